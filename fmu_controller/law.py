@@ -1,0 +1,249 @@
+"""The NN hybrid force/position law and its baselines (``docs/theory.md`` K1-K6).
+
+The controller's state is ``xc = [vec(W), vec(V), z]``: the NN weights
+(row-major) and the force-error integral ``z = int (lambda_d - lambda_m) dt``.
+At each instant the law is *affine in the measured force*::
+
+    tau = tau0 + T lambda_m,      T = K_f J^T
+
+which :class:`LawTerms` exposes so that a master (or the monolithic
+reference) can solve the tau <-> lambda loop exactly.
+
+Modes
+-----
+``learning = True`` (default)
+    ``tau = W^T sigma_hat + K_v L r - J^T (lambda_d + K_f lambda~ + K_I z) - v`` (K3)
+    with the weight tuning laws (K5, K6).
+``learning = False``
+    ``W`` frozen at 0 (and ``V`` frozen): PD plus force feedback.
+``mode = "computed_torque"``
+    the NN output replaced by the exact ``f(x)`` (K2) from the controller's
+    own copy of the arm parameters: the ideal that needs a perfect model.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from plant_models.arm import PlanarArm
+from plant_models.parameters import Param, ParameterSet, positive_int, sizes_for
+from plant_models.plant import ARM_DYNAMICS, GEOMETRY
+from plant_models.surfaces import ConstrainedKinematics, make_surface
+
+from . import network
+
+__all__ = ["ControllerParameters", "NNHybridLaw", "LawTerms", "ReferenceTrajectory",
+           "reference_trajectory"]
+
+
+class ControllerParameters(ParameterSet):
+    """Parameters of the ``NNHybridController`` FMU (names of ``interface.md``)."""
+
+    component = "ctrl"
+    declarations = (
+        Param("Lambda", 5.0, check="positive", unit="1/s", description="filtered-error gain Lambda"),
+        Param("Kv", 20.0, check="positive", description="velocity gain K_v"),
+        Param("Kf", 2.0, check="nonnegative", description="force-error gain K_f"),
+        Param("KI", 0.0, check="nonnegative", unit="1/s", description="integral force gain K_I"),
+        Param("F_gain", 20.0, check="positive", description="W tuning gain F"),
+        Param("G_gain", 20.0, check="positive", description="V tuning gain G"),
+        Param("kappa", 0.01, check="positive", description="e-modification gain kappa"),
+        Param("Kz", 0.01, check="nonnegative", description="robust-term gain K_z"),
+        Param("ZB", 10.0, check="nonnegative", description="bound Z_B on the ideal weights"),
+        Param("N_h", 10, kind="integer", check=positive_int, structural=True,
+              description="hidden sigmoid units"),
+        Param("learning", True, kind="boolean", description="false freezes W = 0 (PD + force feedback)"),
+        Param("mode", "nn", kind="string", choices=("nn", "computed_torque"),
+              description="'nn' or 'computed_torque' (exact-model baseline)"),
+        Param("weight_seed", 0, kind="integer", check=None,
+              description="V(0) ~ U[-1, 1] from numpy.random.default_rng(seed)"),
+        Param("weights_file", "", kind="string", check=None, description="start from saved weights"),
+        Param("weights_out", "", kind="string", check=None, description="save final weights here"),
+        Param("use_external_reference", False, kind="boolean",
+              description="read q1_ref, dq1_ref, ddq1_ref, lambda_ref inputs"),
+        Param("q1_offset", 0.9, "p", unit="rad", description="q1d = offset + amplitude sin(omega t)"),
+        Param("q1_amplitude", 0.3, "p", unit="rad", description="reference amplitude"),
+        Param("q1_omega", 1.0, "p", unit="rad/s", description="reference frequency"),
+        Param("lambda_d", 10.0, "m", unit="N", description="desired contact force"),
+    ) + GEOMETRY + ARM_DYNAMICS
+
+    def __init__(self, n: int = 2, **values):
+        super().__init__(sizes_for(n), **values)
+
+
+class ReferenceTrajectory:
+    """Built-in reference ``q1d = offset + amplitude sin(omega t)`` and ``lambda_d`` (K0)."""
+
+    def __init__(self, params):
+        self.offset = np.array(params.q1_offset)
+        self.A = np.array(params.q1_amplitude)
+        self.w = np.array(params.q1_omega)
+        self.Aw = self.A * self.w
+        self.Aww = self.Aw * self.w
+        self.lam_d = np.array(params.lambda_d)
+
+    def __call__(self, t):
+        """``(q1d, q1d', q1d'', lambda_d)`` at time ``t``."""
+        wt = self.w * t
+        st = np.sin(wt)
+        return self.offset + self.A * st, self.Aw * np.cos(wt), -self.Aww * st, self.lam_d
+
+
+def reference_trajectory(params, t):
+    """``(q1d, q1d', q1d'', lambda_d)`` of the built-in reference at ``t`` (K0)."""
+    return ReferenceTrajectory(params)(t)
+
+
+class LawTerms:
+    """The law evaluated at one instant, before the measured force enters.
+
+    ``tau = tau0 + T @ lambda_m``; :meth:`NNHybridLaw.derivative` takes the
+    same object and ``lambda_m``.
+    """
+
+    __slots__ = ("e", "de", "r", "Lr", "x", "s", "sigma_hat", "z_hidden", "lam_d",
+                 "tau0", "T", "W", "V", "W_norm", "V_norm", "J")
+
+    def tau(self, lam_m):
+        return self.tau0 + self.T @ lam_m
+
+
+class NNHybridLaw:
+    """NN hybrid force/position controller (``docs/theory.md`` K1-K6).
+
+    Parameters
+    ----------
+    params : ControllerParameters
+        Validated on construction.
+    """
+
+    def __init__(self, params: ControllerParameters):
+        params.validate()
+        self.params = params
+        self.arm = PlanarArm(params.m, params.a, params.g, params.Fv, params.Fc, params.Fc_eps)
+        self.kin = ConstrainedKinematics(self.arm, make_surface(params), params.branch)
+        self.n, self.m, self.p = self.kin.n, self.kin.m, self.kin.p
+        self.N_h = params.N_h
+        self.n_in = 5 * self.p + 1
+        self.shape_W = (self.N_h + 1, self.n)
+        self.shape_V = (self.n_in, self.N_h)
+        self.size_W = self.shape_W[0] * self.shape_W[1]
+        self.size_V = self.shape_V[0] * self.shape_V[1]
+        self.nx = self.size_W + self.size_V + self.m
+        self.learning = bool(params.learning) and params.mode == "nn"
+        self.computed_torque = params.mode == "computed_torque"
+        # scalar gains times identity
+        self.Lambda = params.Lambda
+        self.Kv = params.Kv
+        self.Kf = params.Kf
+        self.KI = params.KI
+        self.F = params.F_gain
+        self.G = params.G_gain
+        self.kappa = params.kappa
+        self.Kz = params.Kz
+        self.ZB = params.ZB
+        self.reference = ReferenceTrajectory(params)
+
+    # -- state ------------------------------------------------------------
+    def initial_weights(self):
+        """``W(0) = 0``, ``V(0) ~ U[-1, 1]`` from ``weight_seed`` (benchmark.md)."""
+        W = np.zeros(self.shape_W)
+        V = np.random.default_rng(self.params.weight_seed).uniform(-1.0, 1.0, self.shape_V)
+        return W, V
+
+    def pack(self, W, V, z):
+        return np.concatenate([np.ravel(W), np.ravel(V), np.ravel(z)])
+
+    def unpack(self, xc):
+        W = xc[:self.size_W].reshape(self.shape_W)
+        V = xc[self.size_W:self.size_W + self.size_V].reshape(self.shape_V)
+        return W, V, xc[self.size_W + self.size_V:]
+
+    def initial_state(self, W=None, V=None):
+        W0, V0 = self.initial_weights()
+        return self.pack(W0 if W is None else W, V0 if V is None else V, np.zeros(self.m))
+
+    # -- the law ------------------------------------------------------------
+    def terms(self, ref, q, dq, xc):
+        """Evaluate the law at measurements ``q, dq`` and reference ``ref``.
+
+        Parameters
+        ----------
+        ref : tuple
+            ``(q1d, q1d', q1d'', lambda_d)``, e.g. from :func:`reference_trajectory`.
+        q, dq : ndarray (n,)
+            Measured joint positions and velocities.
+        xc : ndarray
+            Controller state ``[vec W, vec V, z]``.
+
+        Returns
+        -------
+        LawTerms
+        """
+        q1d, dq1d, ddq1d, lam_d = ref
+        p = self.p
+        W, V, zf = self.unpack(xc)
+        kin = self.kin
+        # errors (K1)
+        e = q1d - q[:p]
+        de = dq1d - dq[:p]
+        r = de + self.Lambda * e
+        if self.computed_torque:
+            ct = kin.terms(q, dq)
+            f = self.f_exact(q, dq, ct, e, de, dq1d, ddq1d)
+        else:
+            ct = kin.terms(q)
+        J, L = ct.J, ct.L
+        Lr = L @ r
+        t = LawTerms()
+        t.e, t.de, t.r, t.Lr, t.J, t.lam_d, t.W, t.V = e, de, r, Lr, J, lam_d, W, V
+        t.W_norm = math.sqrt(float(np.sum(W * W)))
+        t.V_norm = math.sqrt(float(np.sum(V * V)))
+        force = J.T @ ((1.0 + self.Kf) * lam_d + self.KI * zf)
+        if self.computed_torque:
+            t.tau0 = f + self.Kv * Lr - force
+        else:
+            x = network.nn_input(e, de, q1d, dq1d, ddq1d)
+            zh, s, sh = network.hidden(V, x)
+            t.x, t.z_hidden, t.s, t.sigma_hat = x, zh, s, sh
+            Zn = math.hypot(t.W_norm, t.V_norm)
+            # tau = W^T sigma_hat + K_v L r - J^T(lambda_d + K_f lambda~ + K_I z) - v,
+            # v = -K_z (||Z||_F + Z_B) L r   (K3, K4)
+            t.tau0 = W.T @ sh + (self.Kv + self.Kz * (Zn + self.ZB)) * Lr - force
+        t.T = self.Kf * J.T
+        return t
+
+    def f_exact(self, q, dq, ct, e, de, dq1d, ddq1d):
+        """``f(x) = M L (q1d'' + Lambda e') + V1 (q1d' + Lambda e) + F(q') + G(q)`` (K2).
+
+        ``ct`` holds ``L`` and ``L_dot`` at the measured ``(q, q')``.
+        """
+        arm = self.arm
+        M, Vm = arm.M_and_V_m(q, dq)
+        L = ct.L
+        V1 = M @ ct.L_dot + Vm @ L
+        return (M @ (L @ (ddq1d + self.Lambda * de)) + V1 @ (dq1d + self.Lambda * e)
+                + arm.friction(dq) + arm.G(q))
+
+    def derivative(self, t: LawTerms, lam_m):
+        """Controller state derivative ``[vec W', vec V', z']`` (K5, K6, K7).
+
+        ``W' = F sigma_hat (Lr)^T - F sigma_hat' V^T x (Lr)^T - kappa F ||Lr|| W``,
+        ``V' = G x (sigma_hat'^T W L r)^T - kappa G ||Lr|| V``, ``z' = lambda_d - lambda_m``.
+        """
+        dz = t.lam_d - lam_m
+        if not self.learning:
+            return np.concatenate([np.zeros(self.size_W + self.size_V), dz])
+        Lr = t.Lr
+        nLr = math.sqrt(float(Lr @ Lr))
+        s = t.s
+        ds = s * (1.0 - s)
+        # sigma_hat' V^T x = [ds * z; 0];  sigma_hat'^T W L r = ds * (W[:N_h] L r)
+        a = t.sigma_hat.copy()
+        a[:-1] -= ds * t.z_hidden
+        dW = self.F * (np.outer(a, Lr) - self.kappa * nLr * t.W)
+        b = ds * (t.W[:-1] @ Lr)
+        dV = self.G * (np.outer(t.x, b) - self.kappa * nLr * t.V)
+        return np.concatenate([dW.ravel(), dV.ravel(), dz])

@@ -1,0 +1,299 @@
+"""Constraint surfaces and the reduced-order kinematics on them.
+
+One module for the plant and the controller (``docs/theory.md``, section
+"Reduced coordinates", equations R1-R6). A surface is given in task space by
+``phi(x)``, positive in free space; in joint space ``phi(q) = phi(x(q))``,
+``J = dphi/dq = grad phi(x)^T J_tip(q)`` (m x n).
+
+The joint vector is split ``q = [q1; q2]``: ``q1`` (the first ``p = n - m``
+joints) is free, ``q2 = Omega(q1)`` (the last ``m`` joints) follows from
+``phi(q1, Omega(q1)) = 0``.
+
+Elbow branch
+------------
+For one constraint (m = 1) the last link closes the chain: with ``P`` the
+position of its base joint, the tip lies on the surface when
+``cos(theta_n - psi) = c`` for a direction ``psi`` and a number ``c`` that the
+surface gives (``psi`` points from ``P`` towards the surface: the wall's foot
+point or the circle's centre). ``branch = -1`` (the default) takes
+``theta_n = psi - arccos(c)``: the last link turned clockwise from that
+direction, which is the elbow of ``benchmark.md`` for both the wall and the
+circle; ``branch = +1`` takes the mirror image. Newton's method then polishes
+the closed form (or, given a guess, follows the previous solution).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .arm import PlanarKinematics
+from .linalg import solve
+
+__all__ = [
+    "ConstraintError", "UnreachableError", "SingularContactError",
+    "Wall", "Circle", "ConstrainedKinematics", "ConstraintTerms", "make_surface",
+]
+
+
+class ConstraintError(ValueError):
+    """The constraint has no usable solution at the requested point."""
+
+
+class UnreachableError(ConstraintError):
+    """No joint configuration puts the tip on the surface."""
+
+
+class SingularContactError(ConstraintError):
+    """``J2 = dphi/dq2`` is singular: the reduced coordinates break down."""
+
+
+class Wall:
+    """Straight wall through ``point`` with unit ``normal`` into free space.
+
+    ``phi(x) = normal . (x - point)`` (S1). The benchmark's wall ``x = c``
+    is ``Wall(point=(c, 0), normal=(-1, 0))``.
+    """
+
+    m = 1
+
+    def __init__(self, point=(1.2, 0.0), normal=(-1.0, 0.0)):
+        nrm = np.asarray(normal, dtype=float)
+        length = float(np.hypot(*nrm))
+        if not length > 0 or not math.isfinite(length):
+            raise ValueError(f"wall normal = {tuple(normal)}: must be a non-zero vector")
+        self.normal = nrm / length
+        self.point = np.asarray(point, dtype=float)
+        self._grad = self.normal[None, :]
+        self._zero = np.zeros((1, 2))
+        self._psi = math.atan2(-self.normal[1], -self.normal[0])
+
+    def phi_x(self, x):
+        """Signed distance from the wall, > 0 in free space (S1)."""
+        return np.array([self.normal @ (x - self.point)])
+
+    def grad_x(self, x):
+        """``d phi / d x`` (1 x 2)."""
+        return self._grad
+
+    def grad_dot_x(self, x, xdot):
+        """``d/dt (d phi/dx) = (Hess phi  x')^T``: zero for a plane."""
+        return self._zero
+
+    def closing_angle(self, P, a_n):
+        """``(psi, c)`` with the tip on the wall iff ``cos(theta_n - psi) = c``."""
+        d = float(self.normal @ (P - self.point))
+        return self._psi, d / a_n
+
+
+class Circle:
+    """Circle of ``radius`` about ``centre``; ``phi = |x - centre| - radius`` (S2)."""
+
+    m = 1
+
+    def __init__(self, centre=(1.0, 0.2), radius=0.4):
+        self.centre = np.asarray(centre, dtype=float)
+        self.radius = float(radius)
+        if not self.radius > 0:
+            raise ValueError(f"circle radius = {radius!r}: must be > 0")
+
+    def phi_x(self, x):
+        return np.array([math.hypot(*(x - self.centre)) - self.radius])
+
+    def grad_x(self, x):
+        d = x - self.centre
+        return (d / math.hypot(*d))[None, :]
+
+    def grad_dot_x(self, x, xdot):
+        d = x - self.centre
+        rho = math.hypot(*d)
+        u = d / rho
+        return ((xdot - u * (u @ xdot)) / rho)[None, :]
+
+    def closing_angle(self, P, a_n):
+        d = self.centre - P
+        D = math.hypot(*d)
+        if D == 0.0:
+            raise UnreachableError("the last joint sits at the circle's centre")
+        c = (a_n * a_n + D * D - self.radius ** 2) / (2.0 * a_n * D)
+        return math.atan2(d[1], d[0]), c
+
+
+def make_surface(params):
+    """Build the surface named by ``params.surface`` from its parameters."""
+    kind = params.surface
+    if kind == "wall":
+        return Wall((params.wall_x, params.wall_y), (params.wall_nx, params.wall_ny))
+    if kind == "circle":
+        return Circle((params.circle_x, params.circle_y), params.circle_R)
+    raise ValueError(f"surface = {kind!r}: must be 'wall' or 'circle'")
+
+
+def _wrap(angle):
+    return math.remainder(angle, 2.0 * math.pi)
+
+
+class ConstraintTerms:
+    """Constraint quantities at one configuration (R1-R4).
+
+    Attributes
+    ----------
+    q, dq : ndarray (n,)
+    x : ndarray (2,)
+        Tip position.
+    phi : ndarray (m,)
+    J, J_dot : ndarray (m, n)
+    L, L_dot : ndarray (n, p)
+    """
+
+    __slots__ = ("q", "dq", "x", "phi", "J", "J_dot", "L", "L_dot")
+
+
+class ConstrainedKinematics:
+    """Joint-space constraint ``phi(q) = 0`` of a planar chain on a surface.
+
+    Parameters
+    ----------
+    kinematics : PlanarKinematics
+    surface : Wall or Circle
+    branch : {-1, +1}
+        Elbow branch of ``Omega`` (see the module docstring).
+    """
+
+    newton_tol = 1e-13
+    newton_maxiter = 30
+
+    def __init__(self, kinematics: PlanarKinematics, surface, branch=-1):
+        self.kin = kinematics
+        self.surface = surface
+        self.branch = -1.0 if branch < 0 else 1.0
+        self.n = kinematics.n
+        self.m = surface.m
+        self.p = self.n - self.m
+        if self.p < 1:
+            raise ValueError(f"n = {self.n} joints leave no free coordinate for m = {self.m}")
+        self._scale = float(np.sum(kinematics.a))
+        self._eye_p = np.eye(self.p)
+        self._zeros_mp = np.zeros((self.m, self.p))
+
+    # -- phi, J, J' -------------------------------------------------------
+    def phi(self, q):
+        """Signed distance ``phi(q) = phi(x(q))`` (m,) (S1, S2)."""
+        return self.surface.phi_x(self.kin.forward_kinematics(q))
+
+    def J(self, q):
+        """Constraint Jacobian ``J = dphi/dq = grad phi^T J_tip`` (m x n) (R1)."""
+        x = self.kin.forward_kinematics(q)
+        return self.surface.grad_x(x) @ self.kin.tip_jacobian(q)
+
+    def J_and_J_dot(self, q, dq):
+        """``J`` and ``J' = dJ/dt`` (R1)."""
+        t = self.terms(q, dq, with_L=False)
+        return t.J, t.J_dot
+
+    def terms(self, q, dq=None, dq1=None, with_L=True):
+        """:class:`ConstraintTerms` at ``q`` from one pass of the tip kinematics.
+
+        Give ``dq`` (full joint velocity) or ``dq1`` (tangential velocity, then
+        ``dq = L dq1``) to get ``J_dot`` and ``L_dot`` too.
+        """
+        kin, srf = self.kin, self.surface
+        c, s = kin.link_vectors(q)
+        x = np.array([c.sum(), s.sum()])
+        Jt = np.array([-s, c]) @ kin.S
+        gr = srf.grad_x(x)
+        t = ConstraintTerms()
+        t.q, t.x = q, x
+        t.J = J = gr @ Jt
+        t.phi = srf.phi_x(x)
+        if with_L or dq1 is not None:
+            t.L = self.L(J, q)
+        if dq1 is not None:
+            dq = t.L @ dq1
+        t.dq = dq
+        if dq is not None:
+            xd = Jt @ dq
+            t.J_dot = srf.grad_dot_x(x, xd) @ Jt + gr @ kin.tip_jacobian_dot(c, s, dq)
+            if with_L:
+                t.L_dot = self.L_dot(J, t.J_dot, t.L)
+        return t
+
+    # -- reduced coordinates ---------------------------------------------
+    def _check_J2(self, J2, q):
+        if self.m == 1:
+            bad = abs(J2[0, 0]) < 1e-9 * self._scale
+        else:
+            bad = np.linalg.cond(J2) > 1e12
+        if bad:
+            raise SingularContactError(
+                f"J2 = dphi/dq2 is singular at q = {np.array2string(np.asarray(q), precision=6)}"
+                " (the last link is tangent to the surface)")
+
+    def L(self, J, q=None):
+        """Extended Jacobian ``L = [I_p; -J2^-1 J1]`` (n x p), ``J L = 0`` (R3)."""
+        J1, J2 = J[:, :self.p], J[:, self.p:]
+        self._check_J2(J2, q if q is not None else [])
+        return np.concatenate((self._eye_p, -solve(J2, J1)))
+
+    def L_dot(self, J, J_dot, L):
+        """``L' = [0; -J2^-1 J' L]`` (R4)."""
+        return np.concatenate((self._zeros_mp, -solve(J[:, self.p:], J_dot @ L)))
+
+    def closed_form_q2(self, q1):
+        """Closed-form ``Omega(q1)`` for one constraint (see the module docstring)."""
+        q1 = np.asarray(q1, dtype=float)
+        a = self.kin.a
+        th = np.cumsum(q1)
+        am = a[:-1]
+        P = np.array([am @ np.cos(th), am @ np.sin(th)])
+        psi, c = self.surface.closing_angle(P, a[-1])
+        if not -1.0 <= c <= 1.0:
+            raise UnreachableError(
+                f"q1 = {np.array2string(q1, precision=6)}: the surface is out of reach"
+                f" of the last link (cos = {c:.6g} outside [-1, 1])")
+        theta_n = psi + self.branch * math.acos(c)
+        return np.array([_wrap(theta_n - th[-1])])
+
+    def Omega(self, q1, guess=None):
+        """Solve ``phi(q1, q2) = 0`` for ``q2 = Omega(q1)`` (R2).
+
+        Without a guess: the closed form of the chosen branch (one
+        constraint), exact to round-off. With ``guess`` (the previous
+        solution, to stay on its branch): Newton's method from it.
+        ``J2`` is checked where the solution is used (:meth:`L`).
+
+        Raises
+        ------
+        UnreachableError
+            No solution (the surface is out of reach, or Newton diverges).
+        SingularContactError
+            ``J2`` is singular on the way.
+        """
+        q1 = np.asarray(q1, dtype=float)
+        if q1.shape != (self.p,):
+            raise ValueError(f"q1 has shape {q1.shape}, expected ({self.p},)")
+        if guess is None:
+            if self.m != 1:
+                raise ConstraintError("Omega needs a guess for more than one constraint")
+            # exact up to round-off: no Newton step needed
+            return self.closed_form_q2(q1)
+        q = np.concatenate([q1, np.array(guess, dtype=float)])
+        tol = self.newton_tol * self._scale
+        for _ in range(self.newton_maxiter):
+            ph = self.phi(q)
+            if np.max(np.abs(ph)) <= tol:
+                return q[self.p:]
+            J2 = self.J(q)[:, self.p:]
+            self._check_J2(J2, q)
+            q[self.p:] -= solve(J2, ph)
+        raise UnreachableError(
+            f"q1 = {np.array2string(q1, precision=6)}: Newton found no point on the surface"
+            f" (|phi| = {np.max(np.abs(self.phi(q))):.3g} after {self.newton_maxiter} iterations)")
+
+    def full_state(self, q1, dq1, guess=None):
+        """``q = [q1; Omega(q1)]`` and ``q' = L q1'`` (R2, R3)."""
+        q2 = self.Omega(q1, guess)
+        q = np.concatenate([np.asarray(q1, dtype=float), q2])
+        L = self.L(self.J(q), q)
+        return q, L @ np.asarray(dq1, dtype=float)
