@@ -73,6 +73,21 @@ class MonolithicSystem:
         dx = np.concatenate([plant.derivative(xp, pt, tau, lam_true), law.derivative(lt, lam_m)])
         return dx, (q, dq, lam_m, lam_true, tau, lt, ref)
 
+    def error_weights(self, atol):
+        """Absolute tolerances per state: states that feed nothing back are left out.
+
+        With ``K_I = 0`` the force integral ``z`` enters no equation, and with
+        ideal sensing the sensor state is unused; letting them steer the step
+        size would make, e.g., the position error depend on ``K_f`` through
+        the integrator alone.
+        """
+        tol = np.full(self.np + self.law.nx, float(atol))
+        if self.law.KI == 0.0:
+            tol[-self.law.m:] = 1e300
+        if self.plant.sensor.ideal:
+            tol[self.np - self.plant.m:self.np] = 1e300
+        return tol
+
     def rhs(self, t, x):
         return self.evaluate(t, x)[0]
 
@@ -93,7 +108,7 @@ class MonolithicSystem:
 
 
 def simulate_reference(scenario: Scenario, output_interval: float | None = None,
-                       rtol: float = 1e-9, atol: float = 1e-9, method: str = "LSODA") -> Results:
+                       rtol: float = 1e-9, atol: float = 1e-9, method: str = "auto") -> Results:
     """Integrate the closed loop with scipy and sample it on ``t_k = k h``.
 
     Parameters
@@ -103,6 +118,11 @@ def simulate_reference(scenario: Scenario, output_interval: float | None = None,
         Sampling interval of the results (default: the scenario's step).
     rtol, atol : float
         Tolerances of ``solve_ivp`` (the issue asks ``rtol <= 1e-9``).
+    method : str
+        A ``solve_ivp`` method, or ``"auto"``: LSODA in rigid contact (half
+        the evaluations of DOP853 there), DOP853 with a compliant surface
+        (LSODA stalled on its non-smooth contact law: more than 60 s for
+        0.5 s of simulated time, against 0.5 s for DOP853, measured here).
 
     Raises
     ------
@@ -115,9 +135,11 @@ def simulate_reference(scenario: Scenario, output_interval: float | None = None,
     k = int(round(T / h))
     grid = np.arange(k + 1) * h
     grid[-1] = min(grid[-1], T)
+    if method == "auto":
+        method = "LSODA" if sys.plant.rigid else "DOP853"
     x0 = sys.initial_state()
     sol = solve_ivp(sys.rhs, (0.0, grid[-1]), x0, method=method, t_eval=grid,
-                    rtol=rtol, atol=atol)
+                    rtol=rtol, atol=sys.error_weights(atol))
     if sol.status != 0:
         raise RuntimeError(f"reference integration failed at t = {sol.t[-1]:.6g} s: {sol.message}")
     data = np.array([sys.signals(t, sol.y[:, i]) for i, t in enumerate(sol.t)])

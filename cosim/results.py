@@ -63,25 +63,28 @@ class Results:
         return cls(rows[0], np.array(rows[1:], dtype=float))
 
 
-def _window(t: np.ndarray, t_from: float | None) -> np.ndarray:
+def _window(t: np.ndarray, t_from: float | None, t_to: float | None) -> np.ndarray:
     if t_from is None:
         t_from = 0.5 * (t[-1] + t[0])
-    return t >= t_from - 1e-9
+    w = t >= t_from - 1e-9
+    if t_to is not None:
+        w &= t <= t_to + 1e-9
+    return w
 
 
-def summary(res: Results, t_from: float | None = None) -> dict:
-    """Figures of ``benchmark.md`` over the window ``t >= t_from`` (default: last half).
+def summary(res: Results, t_from: float | None = None, t_to: float | None = None) -> dict:
+    """Figures of ``benchmark.md`` over ``t_from <= t <= t_to`` (default: the last half).
 
     ``max_abs_e``: max over time and coordinates of ``|q1d - q1|`` (rad).
     ``rms_lambda_err``: rms of ``lambda_d - lambda_true`` (N), the physical force error.
     ``rms_lambda_err_measured``: the same of the measured force ``lambda``.
     """
     t = res.time
-    w = _window(t, t_from)
+    w = _window(t, t_from, t_to)
     e = res.family("e")[w]
     out = {
         "t_from": float(t[w][0]),
-        "t_to": float(t[-1]),
+        "t_to": float(t[w][-1]),
         "max_abs_e": float(np.max(np.abs(e))),
         "rms_e": float(math.sqrt(np.mean(e ** 2))),
     }

@@ -175,7 +175,7 @@ class ConstrainedKinematics:
             raise ValueError(f"n = {self.n} joints leave no free coordinate for m = {self.m}")
         self._scale = float(np.sum(kinematics.a))
         self._eye_p = np.eye(self.p)
-        self._zeros_mp = np.zeros((self.m, self.p))
+        self._zeros_pp = np.zeros((self.p, self.p))
 
     # -- phi, J, J' -------------------------------------------------------
     def phi(self, q):
@@ -238,7 +238,7 @@ class ConstrainedKinematics:
 
     def L_dot(self, J, J_dot, L):
         """``L' = [0; -J2^-1 J' L]`` (R4)."""
-        return np.concatenate((self._zeros_mp, -solve(J[:, self.p:], J_dot @ L)))
+        return np.concatenate((self._zeros_pp, -solve(J[:, self.p:], J_dot @ L)))
 
     def closed_form_q2(self, q1):
         """Closed-form ``Omega(q1)`` for one constraint (see the module docstring)."""

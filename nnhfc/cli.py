@@ -1,0 +1,137 @@
+"""The whole ``nnhfc`` command line (``interface.md``, "Command line").
+
+Every command exits 0 on success and non-zero with a one-line reason
+(``nnhfc: error: ...``) on bad input or a failed run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["main"]
+
+COMMANDS = {
+    "build": "build both FMUs and the SSP into DIR (default dist/)",
+    "run": "co-simulate an SSP with the project's fmpy master and print the summary figures",
+    "reference": "the monolithic high-accuracy reference of the same system (scipy)",
+    "sweep": "communication-step sweep: errors against the reference, order, stability limit",
+    "compare": "NN against learning-off and against computed torque with the exact model",
+}
+
+NOT_BUILT = {"build", "run", "sweep", "compare"}
+
+
+class CommandError(Exception):
+    """A failure to report as one line and a non-zero exit."""
+
+
+def _add_set(p):
+    p.add_argument("--set", dest="settings", action="append", default=[], metavar="COMP.NAME=VALUE",
+                   help="override a parameter, e.g. ctrl.Kf=10 or plant.sensor_tau=0 (repeatable)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="nnhfc",
+        description="NN hybrid force/position control of a constrained arm: FMUs, SSP, co-simulation.")
+    parser.add_argument("--version", action="version", version=f"nnhfc {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    def helptext(name):
+        return COMMANDS[name] + (" (not built yet)" if name in NOT_BUILT else "")
+
+    p = sub.add_parser("build", help=helptext("build"))
+    p.add_argument("--out", default="dist", metavar="DIR")
+    p.add_argument("--joints", type=int, default=2, metavar="N")
+
+    p = sub.add_parser("run", help=helptext("run"))
+    p.add_argument("ssp", nargs="?", default="dist/HybridForceControl.ssp", metavar="SSP")
+    p.add_argument("--step", type=float)
+    p.add_argument("--stop", type=float)
+    _add_set(p)
+    p.add_argument("--out", metavar="FILE")
+
+    p = sub.add_parser("reference", help=helptext("reference"),
+                       description="Integrate plant, controller and weights as one ODE "
+                                   "(scipy, rtol 1e-9; the tau<->lambda loop solved exactly).")
+    p.add_argument("--scenario", default="default",
+                   help="default, three_link_wall or two_link_circle (default: %(default)s)")
+    _add_set(p)
+    p.add_argument("--stop", type=float, help="stop time in s (default 20)")
+    p.add_argument("--output-interval", type=float, default=1e-3, metavar="H",
+                   help="sampling interval of the results in s (default: %(default)s)")
+    p.add_argument("--rtol", type=float, default=1e-9)
+    p.add_argument("--method", default="auto",
+                   help="scipy solve_ivp method; auto: LSODA in rigid contact, DOP853 compliant")
+    p.add_argument("--out", default="reference.csv", metavar="FILE",
+                   help="results CSV (default: %(default)s)")
+    p.add_argument("--json", metavar="FILE", help="also write the summary figures as JSON")
+
+    p = sub.add_parser("sweep", help=helptext("sweep"))
+    p.add_argument("ssp", nargs="?", metavar="SSP")
+    p.add_argument("--steps", nargs="+", type=float)
+    _add_set(p)
+    p.add_argument("--out", default="sweep", metavar="DIR")
+
+    p = sub.add_parser("compare", help=helptext("compare"))
+    p.add_argument("ssp", nargs="?", metavar="SSP")
+    _add_set(p)
+    p.add_argument("--out", default="compare", metavar="DIR")
+    return parser
+
+
+def cmd_reference(args) -> int:
+    from cosim.reference import simulate_reference
+    from cosim.results import format_summary, summary
+    from cosim.scenarios import make_scenario, parse_settings
+
+    sc = make_scenario(args.scenario, parse_settings(args.settings))
+    if args.stop is not None:
+        if not args.stop > 0:
+            raise CommandError(f"--stop {args.stop!r}: must be > 0")
+        sc.stop_time = args.stop
+    if not args.output_interval > 0:
+        raise CommandError(f"--output-interval {args.output_interval!r}: must be > 0")
+    t0 = time.perf_counter()
+    res = simulate_reference(sc, output_interval=args.output_interval, rtol=args.rtol,
+                             method=args.method)
+    wall = time.perf_counter() - t0
+    figs = summary(res)
+    figs["wall_time_s"] = wall
+    res.to_csv(args.out)
+    print(f"reference: scenario {sc.name}, T = {sc.stop_time:g} s, {res.meta['solver']} "
+          f"rtol {args.rtol:g}, {res.meta['nfev']} evaluations, {wall:.2f} s")
+    print(format_summary(figs))
+    print(f"wrote {args.out}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(figs, indent=2))
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    if args.command in NOT_BUILT:
+        print(f"nnhfc: error: '{args.command}' is not built yet", file=sys.stderr)
+        return 2
+    from plant_models.parameters import ParameterError
+    from plant_models.surfaces import ConstraintError
+
+    try:
+        return {"reference": cmd_reference}[args.command](args)
+    except (CommandError, ParameterError, ConstraintError, RuntimeError, OSError) as exc:
+        print(f"nnhfc: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

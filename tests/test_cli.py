@@ -1,0 +1,48 @@
+"""nnhfc.cli: the command line lists every command and fails in one line."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from cosim.results import Results
+from nnhfc.cli import main
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "nnhfc.cli", *args], capture_output=True, text=True)
+
+
+def test_help_lists_every_command_of_the_interface():
+    out = run("--help")
+    assert out.returncode == 0
+    for cmd in ("build", "run", "reference", "sweep", "compare"):
+        assert cmd in out.stdout
+
+
+@pytest.mark.parametrize("args, message", [
+    (["reference", "--set", "ctrl.Kf=-1"], "ctrl.Kf = -1.0: must be >= 0"),
+    (["reference", "--set", "ctrl.Kx=1"], "unknown parameter ctrl.Kx"),
+    (["reference", "--set", "plant.q1_start=1.5"], "out of reach"),
+    (["reference", "--stop", "-2"], "--stop -2.0: must be > 0"),
+    (["reference", "--scenario", "moon"], "scenario 'moon' is unknown"),
+])
+def test_bad_input_exits_nonzero_with_one_line(args, message):
+    out = run(*args)
+    assert out.returncode != 0
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], out.stderr
+
+
+def test_reference_command_writes_csv_and_json(tmp_path, capsys):
+    csv, js = tmp_path / "ref.csv", tmp_path / "ref.json"
+    rc = main(["reference", "--stop", "0.5", "--output-interval", "0.01", "--out", str(csv),
+               "--json", str(js), "--set", "plant.sensor_tau=0"])
+    assert rc == 0
+    res = Results.from_csv(csv)
+    assert res.time[-1] == pytest.approx(0.5)
+    assert len(res.time) == 51
+    figs = json.loads(js.read_text())
+    assert figs["max_abs_e"] == pytest.approx(max(abs(res["e[1]"][res.time >= 0.25 - 1e-9])), rel=1e-12)
+    assert "max_abs_e" in capsys.readouterr().out

@@ -1,0 +1,70 @@
+"""plant_models.contact and plant_models.plant: rigid reduced model, compliant wall, sensor."""
+
+import numpy as np
+import pytest
+
+from plant_models.contact import ForceSensor
+from plant_models.parameters import ParameterError
+from plant_models.plant import ConstrainedArmPlant, PlantParameters
+
+RNG = np.random.default_rng(11)
+
+
+@pytest.fixture(params=[("wall", 2), ("wall", 3), ("circle", 2)])
+def rigid_plant(request):
+    surface, n = request.param
+    if n == 3:
+        P = PlantParameters(3, a=0.8, wall_x=1.6, q1_start=[0.9, -0.9], Fc=0.3)
+    elif surface == "circle":
+        P = PlantParameters(2, surface="circle", q1_start=1.45)
+    else:
+        P = PlantParameters(2)
+    return ConstrainedArmPlant(P)
+
+
+def test_rigid_lambda_is_affine_in_tau_and_satisfies_full_equation(rigid_plant):
+    plant = rigid_plant
+    x = plant.initial_state()
+    x[plant.p:2 * plant.p] = RNG.uniform(-0.5, 0.5, plant.p)     # some tangential velocity
+    t = plant.terms(x, tau_d=RNG.uniform(-0.1, 0.1, plant.n))
+    lam0, B = t.lambda_affine()
+    arm = plant.arm
+    for _ in range(5):
+        tau = RNG.uniform(-20, 20, plant.n)
+        lam = t.lambda_true(tau)
+        np.testing.assert_allclose(lam, lam0 + B @ tau, rtol=1e-12, atol=1e-10)
+        # the full n-equation holds with q'' = L q1'' + L' q1' (equations.md)
+        dq1 = x[plant.p:2 * plant.p]
+        ddq = t.L @ t.ddq1(tau) + t.L_dot @ dq1
+        tau_d = t.h - (t.M @ t.L_dot + t.V_m @ t.L) @ dq1 - arm.friction(t.dq) - arm.G(t.q)
+        res = (arm.M(t.q) @ ddq + arm.V_m(t.q, t.dq) @ t.dq + arm.friction(t.dq) + arm.G(t.q)
+               + tau_d - tau - t.J.T @ lam)
+        assert np.max(np.abs(res)) < 1e-10
+        # and the acceleration is tangent: J q'' + J' q' = 0
+        assert abs((t.J @ ddq + t.J_dot @ t.dq)[0]) < 1e-10
+    # a force command -J^T f appears one-for-one: B J^T = -I
+    np.testing.assert_allclose(B @ t.J.T, -np.eye(plant.m), atol=1e-12)
+
+
+def test_compliant_force_law():
+    plant = ConstrainedArmPlant(PlantParameters(2, contact="compliant", k_env=1e4, d_env=100.0))
+    c = plant.contact
+    assert c.contact_force(np.array([0.001]), np.array([-1.0]))[0] == 0.0        # free space
+    assert c.contact_force(np.array([-0.001]), np.array([0.0]))[0] == pytest.approx(10.0)
+    assert c.contact_force(np.array([-0.001]), np.array([-0.01]))[0] == pytest.approx(11.0)
+    assert c.contact_force(np.array([-0.001]), np.array([0.5]))[0] == 0.0        # pulling away
+
+
+def test_sensor_first_order_lag():
+    s = ForceSensor(0.02)
+    assert s.derivative(np.array([2.0]), np.array([10.0]))[0] == pytest.approx(400.0)
+    assert ForceSensor(0.0).ideal
+    with pytest.raises(ValueError, match="sensor_tau"):
+        ForceSensor(-1.0)
+
+
+def test_plant_parameters_validate_with_named_values():
+    with pytest.raises(ParameterError, match=r"plant\.m\[2\] = -1\.0: must be > 0"):
+        ConstrainedArmPlant(PlantParameters(2, m=[1.0, -1.0]))
+    with pytest.raises(ParameterError, match=r"plant\.contact = 'soft': must be one of rigid, compliant"):
+        ConstrainedArmPlant(PlantParameters(2, contact="soft"))

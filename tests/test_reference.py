@@ -1,0 +1,157 @@
+"""cosim.reference: the figures of benchmark.md from the monolithic reference.
+
+Tolerances: the issue's (15 % on max|e|, 3 % on the (I + K_f)^-1 law); the
+benchmark's figures come from an independent RK4 simulation at h = 1 ms, so
+agreement to a few 1e-3 relative is expected and the tolerances leave room
+for sampling (results every 10 ms here, to keep the suite fast).
+"""
+
+import numpy as np
+import pytest
+
+from cosim.reference import MonolithicSystem, simulate_reference, solve_loop
+from cosim.results import summary
+from cosim.scenarios import make_scenario
+
+IDEAL = {"plant.sensor_tau": 0}
+CASES = {
+    "on": ("default", IDEAL, 60.0),
+    "off": ("default", {**IDEAL, "ctrl.learning": False}, 20.0),
+    "kf0": ("default", {**IDEAL, "ctrl.Kf": 0}, 20.0),
+    "kf10": ("default", {**IDEAL, "ctrl.Kf": 10}, 20.0),
+    "kv50": ("default", {**IDEAL, "ctrl.Kv": 50}, 20.0),
+    "sensor": ("default", {}, 20.0),
+    "compliant": ("default", {**IDEAL, "plant.contact": "compliant"}, 20.0),
+    "three_on": ("three_link_wall", IDEAL, 20.0),
+    "three_off": ("three_link_wall", {**IDEAL, "ctrl.learning": False}, 20.0),
+    "circle_on": ("two_link_circle", IDEAL, 20.0),
+    "circle_off": ("two_link_circle", {**IDEAL, "ctrl.learning": False}, 20.0),
+}
+
+
+@pytest.fixture(scope="module")
+def runs():
+    cache = {}
+
+    def get(key):
+        if key not in cache:
+            name, settings, T = CASES[key]
+            sc = make_scenario(name, settings)
+            sc.stop_time = T
+            res = simulate_reference(sc, output_interval=0.01)
+            cache[key] = (res, summary(res, 10.0, 20.0))
+        return cache[key]
+    return get
+
+
+def test_loop_solution_is_exact():
+    rng = np.random.default_rng(0)
+    lam0, B, tau0 = rng.standard_normal(1), rng.standard_normal((1, 2)), rng.standard_normal(2)
+    T = rng.standard_normal((2, 1))
+    lam = solve_loop(lam0, B, tau0, T)
+    np.testing.assert_allclose(lam, lam0 + B @ (tau0 + T @ lam), atol=1e-14)
+
+
+def test_loop_gain_is_minus_Kf():
+    """d lambda / d lambda_measured = B K_f J^T = -K_f (equations.md)."""
+    sys_ = MonolithicSystem(make_scenario("default", {"ctrl.Kf": 7}))
+    x = sys_.initial_state()
+    pt = sys_.plant.terms(x[:sys_.np])
+    lt = sys_.law.terms(sys_.law.reference(0.0), pt.q, pt.dq, x[sys_.np:])
+    assert (pt.B @ lt.T)[0, 0] == pytest.approx(-7.0, rel=1e-12)
+
+
+@pytest.mark.slow
+def test_nn_tracking_matches_benchmark(runs):
+    _, f = runs("on")
+    assert f["max_abs_e"] == pytest.approx(3.4e-3, rel=0.15)
+    assert f["rms_lambda_err"] == pytest.approx(3.39, rel=0.03)
+
+
+@pytest.mark.slow
+def test_learning_off_matches_benchmark_and_is_50x_worse(runs):
+    _, on = runs("on")
+    _, off = runs("off")
+    assert off["max_abs_e"] == pytest.approx(0.178, rel=0.15)
+    assert off["max_abs_e"] / on["max_abs_e"] > 40
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key, Kf", [("kf0", 0.0), ("on", 2.0), ("kf10", 10.0)])
+def test_force_error_follows_one_over_one_plus_Kf(runs, key, Kf):
+    _, f = runs(key)
+    assert f["rms_lambda_err"] * (1 + Kf) == pytest.approx(10.2, rel=0.03)
+
+
+@pytest.mark.slow
+def test_position_error_does_not_depend_on_Kf():
+    """L^T J^T = 0: K_f drops out of the tangential dynamics.
+
+    At rtol 1e-9 the integrator's own error in e is about 1e-9 (two runs of
+    the same case differ by 1.1e-9), so these runs use rtol 1e-11, where the
+    runs for K_f = 0, 2, 10 agree to 3e-11.
+    """
+    e = {}
+    for Kf in (0, 2, 10):
+        sc = make_scenario("default", {**IDEAL, "ctrl.Kf": Kf})
+        e[Kf] = simulate_reference(sc, output_interval=0.01, rtol=1e-11, atol=1e-11)["e[1]"]
+    for Kf in (0, 10):
+        np.testing.assert_allclose(e[Kf], e[2], rtol=0, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_larger_Kv_tracks_better(runs):
+    assert runs("kv50")[1]["max_abs_e"] < runs("on")[1]["max_abs_e"]
+    assert runs("kv50")[1]["max_abs_e"] == pytest.approx(2.9e-3, rel=0.15)
+
+
+@pytest.mark.slow
+def test_weights_stay_bounded_over_60_s(runs):
+    res, _ = runs("on")
+    Z = np.hypot(res["W_norm"], res["V_norm"])
+    t = res.time
+    assert np.all(np.isfinite(Z))
+    late, early = Z[t >= 40].max(), Z[t <= 20].max()
+    # UUB: no growth in the last 20 s beyond what the first 20 s reached
+    assert late <= 1.05 * early
+    assert np.ptp(Z[t >= 40]) < 0.2 * early
+
+
+@pytest.mark.slow
+def test_rigid_constraint_holds_to_round_off(runs):
+    res, _ = runs("on")
+    assert np.max(np.abs(res["phi"])) < 1e-10
+
+
+@pytest.mark.slow
+def test_sensor_variant_matches_ideal_sensing(runs):
+    _, ideal = runs("on")
+    _, sensor = runs("sensor")
+    assert sensor["rms_lambda_err"] == pytest.approx(ideal["rms_lambda_err"], abs=0.02)
+    assert sensor["max_abs_e"] == pytest.approx(ideal["max_abs_e"], rel=1e-3)
+
+
+@pytest.mark.slow
+def test_compliant_wall_matches_rigid_force_after_1_s(runs):
+    rigid, _ = runs("on")
+    comp, _ = runs("compliant")
+    w = (comp.time >= 1.0) & (comp.time <= 20.0)
+    k = len(comp.time)
+    diff = np.abs(comp["lambda_true[1]"][w] - rigid["lambda_true[1]"][:k][w])
+    assert diff.max() < 0.1
+    # penetration about lambda / k_e = 1 mm
+    assert -comp["phi"][w].min() == pytest.approx(10.0 / 1e4, rel=0.5)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, e_on, e_off, lam_rms", [
+    ("three", 4.30e-3, 0.287, 6.62),
+    ("circle", 2.98e-3, 0.0822, 2.50),
+])
+def test_second_scenarios(runs, name, e_on, e_off, lam_rms):
+    _, on = runs(f"{name}_on")
+    _, off = runs(f"{name}_off")
+    assert off["max_abs_e"] / on["max_abs_e"] >= 10
+    assert on["max_abs_e"] == pytest.approx(e_on, rel=0.15)
+    assert off["max_abs_e"] == pytest.approx(e_off, rel=0.15)
+    assert on["rms_lambda_err"] == pytest.approx(lam_rms, rel=0.05)
