@@ -68,3 +68,24 @@ def test_plant_parameters_validate_with_named_values():
         ConstrainedArmPlant(PlantParameters(2, m=[1.0, -1.0]))
     with pytest.raises(ParameterError, match=r"plant\.contact = 'soft': must be one of rigid, compliant"):
         ConstrainedArmPlant(PlantParameters(2, contact="soft"))
+
+
+def test_reduced_inertia_derivative_minus_2_LT_V1_is_skew():
+    """d/dt(L^T M L) - 2 L^T V1 is skew (the property the Lyapunov proof uses)."""
+    plant = ConstrainedArmPlant(PlantParameters(3, a=0.8, wall_x=1.6, q1_start=[0.9, -0.9]))
+    kin, arm = plant.kin, plant.arm
+    q1, dq1, eps = np.array([0.9, -0.9]), np.array([0.3, -0.7]), 1e-6
+
+    def reduced_inertia(s):
+        q1s = q1 + s * dq1
+        q = np.concatenate([q1s, kin.Omega(q1s)])
+        L = kin.terms(q).L
+        return L.T @ arm.M(q) @ L
+
+    A_dot = (reduced_inertia(eps) - reduced_inertia(-eps)) / (2 * eps)
+    q = np.concatenate([q1, kin.Omega(q1)])
+    t = kin.terms(q, dq1=dq1)
+    M, Vm = arm.M_and_V_m(q, t.dq)
+    N = A_dot - 2 * t.L.T @ (M @ t.L_dot + Vm @ t.L)
+    assert np.max(np.abs(N + N.T)) < 1e-8
+    assert np.max(np.abs(N)) > 0.1      # not trivially zero
