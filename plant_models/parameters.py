@@ -185,6 +185,14 @@ class ParameterSet:
             raise ParameterError(f"{name}: index out of range 1..{length}")
         self._values[base][index - 1] = self._scalar(d, value)
 
+    def get(self, name: str) -> Any:
+        """Value of ``name``: a scalar, one element ``a[2]``, or a whole vector ``a``."""
+        base, index = self._split(name)
+        value = self._values[base]
+        if index is None:
+            return value
+        return float(value[index - 1])
+
     def update(self, values: dict[str, Any]) -> "ParameterSet":
         for k, v in values.items():
             self.set(k, v)

@@ -1,0 +1,135 @@
+"""The ``NNHybridController`` pythonfmu slave: FMI variables in, core call, variables out.
+
+A thin adapter over :class:`fmu_controller.law.NNHybridLaw`. Its state is the
+NN weights and the force integral, integrated inside ``doStep`` with the
+inputs held (RK4, equal sub-steps of at most ``max_substep`` that land on the
+communication point). ``tau`` is a direct feedthrough of the inputs.
+
+Built by ``nnhfc build``; ``n_joints`` and ``n_hidden`` are fixed at build time.
+"""
+
+import math
+
+import numpy as np
+
+from fmu_controller.law import ControllerParameters, NNHybridLaw
+from fmu_controller.weights import load_weights, save_weights
+from plant_models.fmi_base import ArraySlave
+from plant_models.integrators import rk4
+from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, Integer, Real
+from pythonfmu.enums import Fmi2Status
+
+
+class NNHybridController(ArraySlave):
+    """NN hybrid force/position controller (docs/theory.md K0-K7)."""
+
+    author = "nnhfc"
+    description = "Neural-network hybrid force/position controller (Lewis et al.) for an arm on a surface"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
+
+    output_dependencies = {
+        "tau": ("q", "dq", "lambda", "q1_ref", "dq1_ref", "ddq1_ref", "lambda_ref"),
+        "e": ("q", "q1_ref"),
+        "r": ("q", "dq", "q1_ref", "dq1_ref"),
+        "lambda_err": ("lambda", "lambda_ref"),
+        "W_norm": (),
+        "V_norm": (),
+    }
+
+    def __init__(self, n_joints=2, n_hidden=10, **kwargs):
+        super().__init__(ControllerParameters(n_joints, N_h=n_hidden), **kwargs)
+        self.max_substep = 1e-3
+        self.register_variable(Real(
+            "max_substep", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+            start=self.max_substep, description="longest internal RK4 sub-step (s)",
+            getter=lambda: self.max_substep, setter=lambda v: setattr(self, "max_substep", v)))
+        sz = self.params.sizes
+        n, m, p = sz["n"], sz["m"], sz["p"]
+        self.q = self.add_inputs("q", n, description="measured joint positions (rad)")
+        self.dq = self.add_inputs("dq", n, description="measured joint velocities (rad/s)")
+        self.lam = self.add_inputs("lambda", m, description="measured normal contact force (N)")
+        self.q1_ref = self.add_inputs("q1_ref", p)
+        self.dq1_ref = self.add_inputs("dq1_ref", p)
+        self.ddq1_ref = self.add_inputs("ddq1_ref", p)
+        self.lambda_ref = self.add_inputs("lambda_ref", m)
+        self.add_outputs("tau", n, "joint torques (N.m)")
+        self.add_outputs("e", p, "tracking error q1d - q1 (rad)")
+        self.add_outputs("r", p, "filtered error (rad/s)")
+        self.add_outputs("lambda_err", m, "force error lambda_d - lambda (N)")
+        self.add_outputs("W_norm", None, "Frobenius norm of W")
+        self.add_outputs("V_norm", None, "Frobenius norm of V")
+        self.register_variable(Integer("N_h", causality=Fmi2Causality.local,
+                                       variability=Fmi2Variability.constant, start=n_hidden,
+                                       getter=lambda: n_hidden))
+        self.shape_W = (n_hidden + 1, n)
+        self.shape_V = (5 * p + 1, n_hidden)
+        self.add_locals("W", self.shape_W, "output-layer weights")
+        self.add_locals("V", self.shape_V, "hidden-layer weights")
+        self.law = None
+        self.xc = None
+
+    # -- core ---------------------------------------------------------------
+    def initialize(self):
+        if not (self.max_substep > 0 and math.isfinite(self.max_substep)):
+            raise ValueError(f"max_substep = {self.max_substep!r}: must be > 0")
+        self.law = NNHybridLaw(self.params)
+        W = V = None
+        if self.params.weights_file:
+            W, V = load_weights(self.params.weights_file, self.shape_W, self.shape_V)
+            if not self.law.learning and self.params.mode == "nn":
+                W = np.zeros(self.shape_W)
+        self.xc = self.law.initial_state(W, V)
+
+    def reference(self, t):
+        if self.params.use_external_reference:
+            return self.q1_ref, self.dq1_ref, self.ddq1_ref, self.lambda_ref
+        return self.law.reference(t)
+
+    def compute_outputs(self):
+        if self.law is None:
+            return {"tau": np.full(self.q.size, math.nan)}
+        terms = self.law.terms(self.reference(self.time), self.q, self.dq, self.xc)
+        return {"tau": terms.tau(self.lam), "e": terms.e, "r": terms.r,
+                "lambda_err": terms.lam_d - self.lam, "W_norm": terms.W_norm, "V_norm": terms.V_norm}
+
+    def local(self, family, i, j):
+        if self.law is None:
+            W, V = self.law_free_weights()
+        else:
+            W, V, _ = self.law.unpack(self.xc)
+        return float((W if family == "W" else V)[i, j])
+
+    def law_free_weights(self):
+        return np.zeros(self.shape_W), np.full(self.shape_V, math.nan)
+
+    def advance(self, t, h):
+        msg = self.check_finite(q=self.q, dq=self.dq, **{"lambda": self.lam})
+        if msg:
+            return msg
+        law, q, dq, lam = self.law, self.q, self.dq, self.lam
+
+        def f(ti, xc):
+            return law.derivative(law.terms(self.reference(ti), q, dq, xc), lam)
+
+        xc = rk4(f, t, self.xc, h, self.max_substep)
+        if not np.all(np.isfinite(xc)):
+            return f"the weights became non-finite in the step from t = {t!r}"
+        self.xc = xc
+        return None
+
+    def terminate(self):
+        try:
+            if self.params.weights_out and self.law is not None:
+                W, V, _ = self.law.unpack(self.xc)
+                save_weights(self.params.weights_out, W, V, self.params.as_dict(), self.time)
+        except Exception as exc:  # noqa: BLE001
+            self.log(f"weights_out = {self.params.weights_out!r}: cannot save: {exc}", Fmi2Status.error)
+
+    def state_arrays(self):
+        return {"xc": self.xc if self.xc is not None else np.zeros(0)}
+
+    def restore_state(self, arrays):
+        if arrays["xc"].size:
+            if self.law is None:
+                self.law = NNHybridLaw(self.params)
+            self.xc = arrays["xc"]

@@ -1,0 +1,121 @@
+"""Building the FMUs with pythonfmu, then writing the ModelStructure it leaves out.
+
+``build_fmus(out_dir, n_joints)`` writes ``NNHybridController.fmu`` and
+``ConstrainedArm.fmu``. Each carries the project's ``plant_models`` and
+``fmu_controller`` packages in ``resources/``, taken from wherever they are
+imported from (a checkout or an installed, non-editable project), so the host
+needs only Python and numpy.
+
+pythonfmu 0.7 writes ``<Outputs>`` without dependencies and no
+``<InitialUnknowns>``: every output then looks as if it depended on every
+input, and masters see false algebraic loops. :func:`write_model_structure`
+replaces the ModelStructure with the dependencies each slave declares in
+``output_dependencies``.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+import fmu_controller
+import plant_models
+
+__all__ = ["build_fmus", "write_model_structure", "SLAVES"]
+
+#: model identifier -> (package holding the slave script, script name)
+SLAVES = {
+    "NNHybridController": (fmu_controller, "controller_fmu.py"),
+    "ConstrainedArm": (plant_models, "plant_fmu.py"),
+}
+
+
+def _family(name: str) -> str:
+    return name.split("[", 1)[0]
+
+
+def write_model_structure(fmu_path, output_dependencies: dict) -> None:
+    """Rewrite ``modelDescription.xml`` of ``fmu_path`` with real dependencies.
+
+    ``output_dependencies`` maps an output family (``"tau"``) to the input
+    families it depends on at the same instant (``("q", "dq", ...)``).
+    """
+    fmu_path = Path(fmu_path)
+    with zipfile.ZipFile(fmu_path) as z:
+        members = {i.filename: z.read(i.filename) for i in z.infolist()}
+    root = ET.fromstring(members["modelDescription.xml"])
+    variables = root.find("ModelVariables").findall("ScalarVariable")
+    index = {v.get("name"): k for k, v in enumerate(variables, start=1)}
+    inputs: dict[str, list[int]] = {}
+    outputs: list[tuple[int, str]] = []
+    for k, v in enumerate(variables, start=1):
+        if v.get("causality") == "input":
+            inputs.setdefault(_family(v.get("name")), []).append(k)
+        elif v.get("causality") == "output":
+            outputs.append((k, _family(v.get("name"))))
+    for fam in {f for _, f in outputs}:
+        if fam not in output_dependencies:
+            raise ValueError(f"{fmu_path.name}: output {fam!r} has no declared dependencies")
+    old = root.find("ModelStructure")
+    root.remove(old)
+    ms = ET.SubElement(root, "ModelStructure")
+    for tag in ("Outputs", "InitialUnknowns"):
+        node = ET.SubElement(ms, tag)
+        for k, fam in outputs:
+            deps = sorted(i for f in output_dependencies[fam] for i in inputs.get(f, []))
+            ET.SubElement(node, "Unknown", index=str(k), dependencies=" ".join(map(str, deps)))
+    del index
+    ET.indent(root)
+    members["modelDescription.xml"] = (b'<?xml version="1.0" encoding="UTF-8"?>\n'
+                                       + ET.tostring(root, encoding="utf-8"))
+    tmp = fmu_path.with_suffix(".tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    tmp.replace(fmu_path)
+
+
+def _copy_package(pkg, dest: Path) -> Path:
+    src = Path(pkg.__file__).parent
+    target = dest / src.name
+    shutil.copytree(src, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    return target
+
+
+def build_fmus(out_dir="dist", n_joints: int = 2) -> dict[str, Path]:
+    """Build both FMUs into ``out_dir``; returns ``{model identifier: path}``.
+
+    Run it in a fresh process when FMUs are loaded afterwards: pythonfmu
+    imports the slave modules while building.
+    """
+    from pythonfmu.builder import FmuBuilder
+
+    if int(n_joints) < 2:
+        raise ValueError(f"--joints {n_joints}: the arm needs at least 2 joints")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    built = {}
+    with tempfile.TemporaryDirectory(prefix="nnhfc_build_") as tmp:
+        tmp = Path(tmp)
+        pkgs = [_copy_package(plant_models, tmp), _copy_package(fmu_controller, tmp)]
+        for ident, (pkg, script) in SLAVES.items():
+            script_path = tmp / Path(pkg.__file__).parent.name / script
+            path = FmuBuilder.build_FMU(
+                script_path, dest=out / f"{ident}.fmu", project_files=pkgs,
+                newargs={"n_joints": int(n_joints)},
+                needsExecutionTool=False, canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+            cls = _slave_class(ident)
+            write_model_structure(path, cls.output_dependencies)
+            built[ident] = Path(path)
+    return built
+
+
+def _slave_class(ident):
+    if ident == "NNHybridController":
+        from fmu_controller.controller_fmu import NNHybridController as cls
+    else:
+        from plant_models.plant_fmu import ConstrainedArm as cls
+    return cls

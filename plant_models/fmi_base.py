@@ -1,0 +1,199 @@
+"""The FMI 2 adapter shared by both pythonfmu slaves (the only core-side module that imports pythonfmu).
+
+What it does for a slave:
+
+* registers a :class:`~plant_models.parameters.ParameterSet` as FMI
+  parameters, one scalar per element (``a[1]``, ``a[2]``), and arrays of
+  inputs, outputs and locals with explicit getters and setters;
+* computes outputs on demand after a set and caches them until the next set
+  or step (direct feedthrough without a doStep);
+* never lets an exception escape a callback: pythonfmu 0.7 turns one into
+  fmi2Fatal and frees the instance. Errors are logged with the variable and
+  its value; ``do_step`` then returns False (fmi2Discard) and leaves the state
+  as it was, so a master can restore an earlier FMU state and go on;
+* saves and restores the complete state (``_get_fmu_state``) as JSON-safe
+  lists, so serialization is exact (floats round-trip through ``repr``).
+
+Limit of pythonfmu 0.7: ``exit_initialization_mode`` cannot return
+fmi2Error. A bad parameter is logged there (status Error) and the first
+``do_step`` returns fmi2Discard with the same message.
+"""
+
+import math
+
+import numpy as np
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+__all__ = ["ArraySlave"]
+
+_KIND = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
+
+
+class ArraySlave(Fmi2Slave):
+    """Base of the project's slaves: array-valued ports over a numerical core.
+
+    Subclasses declare ``output_dependencies``: output family -> input
+    families it depends on at the same instant (used to write ModelStructure).
+    """
+
+    output_dependencies = {}
+
+    def __init__(self, params, **kwargs):
+        super().__init__(**kwargs)
+        self.params = params
+        self.time = 0.0
+        self.error = None            # message of an unrecoverable (initialization) error
+        self.ports = {}              # family -> ndarray (inputs and locals)
+        self._cache = None
+        self._register_parameters()
+
+    # -- registration -----------------------------------------------------
+    def _register_parameters(self):
+        for fmi_name, decl, value in self.params.items():
+            if decl.structural:
+                continue
+            cls = _KIND[decl.kind]
+            self.register_variable(cls(
+                fmi_name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+                description=decl.description, start=value,
+                getter=lambda n=fmi_name: self.params.get(n),
+                setter=lambda v, n=fmi_name: self._set_parameter(n, v)))
+
+    def _set_parameter(self, name, value):
+        try:
+            self.params.set(name, value)
+        except Exception as exc:  # noqa: BLE001 - report, never raise into the host
+            self.fail(f"{name} = {value!r}: {exc}")
+
+    def add_inputs(self, family, size, start=0.0, description=""):
+        arr = np.full(size, float(start))
+        self.ports[family] = arr
+        for i in range(size):
+            self.register_variable(Real(
+                f"{family}[{i + 1}]", causality=Fmi2Causality.input,
+                variability=Fmi2Variability.continuous, start=float(start), description=description,
+                getter=lambda a=arr, i=i: float(a[i]),
+                setter=lambda v, a=arr, i=i: self._set_input(a, i, v)))
+        return arr
+
+    def _set_input(self, arr, i, value):
+        arr[i] = value
+        self._cache = None
+
+    def add_outputs(self, family, size=None, description=""):
+        names = [family] if size is None else [f"{family}[{i + 1}]" for i in range(size)]
+        for i, name in enumerate(names):
+            self.register_variable(Real(
+                name, causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
+                initial=Fmi2Initial.calculated, description=description,
+                getter=lambda f=family, i=i, s=size: self.output(f, None if s is None else i)))
+
+    def add_locals(self, family, shape, description=""):
+        """Local matrix ``family[i,j]`` (read-only view of the core's state)."""
+        rows, cols = shape
+        for i in range(rows):
+            for j in range(cols):
+                self.register_variable(Real(
+                    f"{family}[{i + 1},{j + 1}]", causality=Fmi2Causality.local,
+                    variability=Fmi2Variability.continuous, initial=Fmi2Initial.calculated,
+                    description=description,
+                    getter=lambda f=family, i=i, j=j: self.local(f, i, j)))
+
+    # -- outputs ----------------------------------------------------------
+    def output(self, family, index):
+        try:
+            if self._cache is None:
+                self._cache = self.compute_outputs()
+            v = self._cache[family]
+            return float(v if index is None else v[index])
+        except Exception as exc:  # noqa: BLE001
+            self.fail(f"cannot compute {family}: {exc}", recoverable=True)
+            return math.nan
+
+    def compute_outputs(self):
+        """Return ``{family: value or array}`` at the current time and inputs."""
+        raise NotImplementedError
+
+    def local(self, family, i, j):
+        return math.nan
+
+    # -- errors -----------------------------------------------------------
+    def fail(self, message, recoverable=False):
+        """Log ``message`` with status Error; unrecoverable errors stick."""
+        self.log(message, Fmi2Status.error)
+        if not recoverable and self.error is None:
+            self.error = message
+
+    def check_finite(self, **arrays):
+        """Message naming the first non-finite input element, or None."""
+        for family, arr in arrays.items():
+            bad = np.flatnonzero(~np.isfinite(arr))
+            if bad.size:
+                i = bad[0]
+                return f"input {family}[{i + 1}] = {arr[i]!r} is not finite"
+        return None
+
+    # -- FMI callbacks ----------------------------------------------------
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self.time = float(start_time)
+
+    def exit_initialization_mode(self):
+        try:
+            self.params.validate()
+            self.initialize()
+        except Exception as exc:  # noqa: BLE001
+            self.fail(f"{self.instance_name}: {exc}")
+        self._cache = None
+
+    def initialize(self):
+        raise NotImplementedError
+
+    def do_step(self, current_time, step_size):
+        if self.error is not None:
+            self.log(f"cannot step: {self.error}", Fmi2Status.discard)
+            return False
+        try:
+            msg = self.advance(float(current_time), float(step_size))
+        except Exception as exc:  # noqa: BLE001
+            msg = f"step at t = {current_time!r} failed: {exc}"
+        if msg:
+            self.log(msg, Fmi2Status.discard)
+            return False
+        self.time = float(current_time) + float(step_size)
+        self._cache = None
+        return True
+
+    def advance(self, t, h):
+        """Integrate from ``t`` to ``t + h``; return an error message or None.
+
+        Must not change the state when it returns a message.
+        """
+        raise NotImplementedError
+
+    # -- FMU state --------------------------------------------------------
+    def state_arrays(self):
+        """``{name: ndarray}`` of everything that evolves (besides inputs and time)."""
+        raise NotImplementedError
+
+    def _get_fmu_state(self):
+        return {"time": self.time, "error": self.error,
+                "ports": {k: v.tolist() for k, v in self.ports.items()},
+                "state": {k: np.asarray(v).tolist() for k, v in self.state_arrays().items()},
+                "params": {k: v for k, v in self.params.as_dict().items()}}
+
+    def _set_fmu_state(self, state):
+        try:
+            self.time = float(state["time"])
+            self.error = state["error"]
+            for k, v in state["ports"].items():
+                self.ports[k][:] = v
+            for k, v in state["params"].items():
+                self.params.set(k, v)
+            self.restore_state({k: np.array(v, dtype=float) for k, v in state["state"].items()})
+            self._cache = None
+        except Exception as exc:  # noqa: BLE001
+            self.fail(f"cannot restore the FMU state: {exc}", recoverable=True)
+
+    def restore_state(self, arrays):
+        raise NotImplementedError

@@ -1,0 +1,99 @@
+"""The ``ConstrainedArm`` pythonfmu slave: FMI variables in, core call, variables out.
+
+A thin adapter over :class:`plant_models.plant.ConstrainedArmPlant`: the arm
+on its surface (rigid reduced model or compliant wall) with a first-order force
+sensor. Integrated inside ``doStep`` with ``tau`` held (RK4, equal sub-steps
+of at most ``max_substep`` that land on the communication point).
+``lambda_true`` depends on ``tau`` at the same instant in rigid contact;
+``q``, ``dq`` and the sensor output ``lambda`` are states.
+
+Built by ``nnhfc build``; ``n_joints`` is fixed at build time.
+"""
+
+import math
+
+import numpy as np
+
+from plant_models.fmi_base import ArraySlave
+from plant_models.integrators import rk4
+from plant_models.plant import ConstrainedArmPlant, PlantParameters
+from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, Real
+
+
+class ConstrainedArm(ArraySlave):
+    """Planar arm constrained to a surface (docs/theory.md P1, R5-R7, C1, C2)."""
+
+    author = "nnhfc"
+    description = "Planar arm on a wall or circle: rigid reduced-order or compliant contact, force sensor"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=1e-3)
+
+    output_dependencies = {
+        "q": (), "dq": (), "lambda": (),
+        "lambda_true": ("tau", "tau_d"),
+        "phi": (), "x_tip": (), "y_tip": (),
+    }
+
+    def __init__(self, n_joints=2, **kwargs):
+        super().__init__(PlantParameters(n_joints), **kwargs)
+        self.max_substep = 1e-3
+        self.register_variable(Real(
+            "max_substep", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+            start=self.max_substep, description="longest internal RK4 sub-step (s)",
+            getter=lambda: self.max_substep, setter=lambda v: setattr(self, "max_substep", v)))
+        sz = self.params.sizes
+        n, m = sz["n"], sz["m"]
+        self.tau = self.add_inputs("tau", n, description="joint torques (N.m)")
+        self.tau_d = self.add_inputs("tau_d", n, description="disturbance torques (N.m)")
+        self.add_outputs("q", n, "joint positions (rad)")
+        self.add_outputs("dq", n, "joint velocities (rad/s)")
+        self.add_outputs("lambda", m, "measured normal contact force: force-sensor output (N)")
+        self.add_outputs("lambda_true", m, "instantaneous normal contact force (N)")
+        self.add_outputs("phi", None, "signed distance to the surface, > 0 free (m)")
+        self.add_outputs("x_tip", None, "tip x (m)")
+        self.add_outputs("y_tip", None, "tip y (m)")
+        self.plant = None
+        self.x = None
+
+    def initialize(self):
+        if not (self.max_substep > 0 and math.isfinite(self.max_substep)):
+            raise ValueError(f"max_substep = {self.max_substep!r}: must be > 0")
+        if not self.params.sensor_tau > 0:
+            raise ValueError(f"sensor_tau = {self.params.sensor_tau!r}: must be > 0 in the FMU"
+                             " (for ideal sensing connect lambda_true)")
+        self.plant = ConstrainedArmPlant(self.params)
+        self.x = self.plant.initial_state()
+
+    def compute_outputs(self):
+        plant = self.plant
+        if plant is None:
+            return {}
+        t = plant.terms(self.x, self.tau_d)
+        q = t.q
+        tip = plant.tip(q)
+        return {"q": q, "dq": t.dq, "lambda": plant.split(self.x)[2],
+                "lambda_true": t.lambda_true(self.tau), "phi": float(plant.kin.phi(q)[0]),
+                "x_tip": tip[0], "y_tip": tip[1]}
+
+    def advance(self, t, h):
+        msg = self.check_finite(tau=self.tau, tau_d=self.tau_d)
+        if msg:
+            return msg
+        plant, tau, tau_d = self.plant, self.tau, self.tau_d
+
+        def f(ti, x):
+            return plant.derivative(x, plant.terms(x, tau_d), tau)
+
+        x = rk4(f, t, self.x, h, self.max_substep)
+        if not np.all(np.isfinite(x)):
+            return f"the plant state became non-finite in the step from t = {t!r}"
+        self.x = x
+        return None
+
+    def state_arrays(self):
+        return {"x": self.x if self.x is not None else np.zeros(0)}
+
+    def restore_state(self, arrays):
+        if arrays["x"].size:
+            if self.plant is None:
+                self.plant = ConstrainedArmPlant(self.params)
+            self.x = arrays["x"]
