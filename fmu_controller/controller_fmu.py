@@ -45,7 +45,9 @@ class NNHybridController(ArraySlave):
             getter=lambda: self.max_substep, setter=lambda v: setattr(self, "max_substep", v)))
         sz = self.params.sizes
         n, m, p = sz["n"], sz["m"], sz["p"]
+        q0 = self._default_configuration(n)
         self.q = self.add_inputs("q", n, description="measured joint positions (rad)")
+        self.q[:] = q0
         self.dq = self.add_inputs("dq", n, description="measured joint velocities (rad/s)")
         self.lam = self.add_inputs("lambda", m, description="measured normal contact force (N)")
         self.q1_ref = self.add_inputs("q1_ref", p)
@@ -67,6 +69,21 @@ class NNHybridController(ArraySlave):
         self.add_locals("V", self.shape_V, "hidden-layer weights")
         self.law = None
         self.xc = None
+
+    @staticmethod
+    def _default_configuration(n):
+        """Start values of ``q``: the default scenario's initial point on the surface.
+
+        So that the FMU runs on its own (``fmpy simulate``) without a singular
+        ``J2`` at ``q = 0``; a master overwrites them before the first step.
+        """
+        from plant_models.plant import PlantParameters, make_kinematics
+        P = PlantParameters(n)
+        try:
+            kin = make_kinematics(P)
+            return np.concatenate([P.q1_start, kin.Omega(P.q1_start)])
+        except ValueError:
+            return np.zeros(n)
 
     # -- core ---------------------------------------------------------------
     def initialize(self):

@@ -22,7 +22,7 @@ COMMANDS = {
     "compare": "NN against learning-off and against computed torque with the exact model",
 }
 
-NOT_BUILT = {"build", "run", "sweep", "compare"}
+NOT_BUILT = {"run", "sweep", "compare"}
 
 
 class CommandError(Exception):
@@ -86,6 +86,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def cmd_build(args) -> int:
+    from .build import build_fmus
+
+    if args.joints < 2:
+        raise CommandError(f"--joints {args.joints}: the arm needs at least 2 joints")
+    t0 = time.perf_counter()
+    built = build_fmus(args.out, args.joints)
+    for ident, path in built.items():
+        print(f"wrote {path}")
+    print(f"built {len(built)} FMUs for {args.joints} joints in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
 def cmd_reference(args) -> int:
     from cosim.reference import simulate_reference
     from cosim.results import format_summary, summary
@@ -127,7 +140,7 @@ def main(argv=None) -> int:
     from plant_models.surfaces import ConstraintError
 
     try:
-        return {"reference": cmd_reference}[args.command](args)
+        return {"reference": cmd_reference, "build": cmd_build}[args.command](args)
     except (CommandError, ParameterError, ConstraintError, RuntimeError, OSError) as exc:
         print(f"nnhfc: error: {exc}", file=sys.stderr)
         return 1

@@ -72,7 +72,7 @@ class ArraySlave(Fmi2Slave):
         for i in range(size):
             self.register_variable(Real(
                 f"{family}[{i + 1}]", causality=Fmi2Causality.input,
-                variability=Fmi2Variability.continuous, start=float(start), description=description,
+                variability=Fmi2Variability.continuous, description=description,
                 getter=lambda a=arr, i=i: float(a[i]),
                 setter=lambda v, a=arr, i=i: self._set_input(a, i, v)))
         return arr
@@ -131,7 +131,7 @@ class ArraySlave(Fmi2Slave):
             bad = np.flatnonzero(~np.isfinite(arr))
             if bad.size:
                 i = bad[0]
-                return f"input {family}[{i + 1}] = {arr[i]!r} is not finite"
+                return f"input {family}[{i + 1}] = {float(arr[i])!r} is not finite"
         return None
 
     # -- FMI callbacks ----------------------------------------------------

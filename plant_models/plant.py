@@ -112,7 +112,9 @@ class ConstrainedArmPlant:
             q, dq = self.kin.full_state(q1, dq1)
             self._q2 = q[self.p:]
             coords = np.concatenate([q, dq])
-        return np.concatenate([coords, np.array(P.lambda_start, dtype=float)])
+        x0 = np.concatenate([coords, np.array(P.lambda_start, dtype=float)])
+        self.terms(x0)      # a singular contact configuration is reported here, not later
+        return x0
 
     def split(self, x):
         nc = self.nc

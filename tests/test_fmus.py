@@ -1,0 +1,254 @@
+"""The two FMUs: validity, ModelStructure, independence, rollback, bad input, plain-fmpy use."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy.fmi1 import FMICallException
+from fmpy.validation import validate_fmu
+
+from fmu_controller.weights import save_weights
+from tests.conftest import ROOT, libpython
+from tests.fmu_helpers import Instance
+
+CTRL, PLANT = "NNHybridController.fmu", "ConstrainedArm.fmu"
+
+
+def structure(path):
+    """``{output name: set of input names}`` from ModelStructure/Outputs, and InitialUnknowns."""
+    with zipfile.ZipFile(path) as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    names = [v.get("name") for v in root.find("ModelVariables")]
+    def read(tag):
+        out = {}
+        for u in root.find("ModelStructure").find(tag):
+            deps = u.get("dependencies")
+            assert deps is not None, f"{tag}: {names[int(u.get('index')) - 1]} without dependencies"
+            out[names[int(u.get("index")) - 1]] = {names[int(i) - 1] for i in deps.split()}
+        return out
+    return read("Outputs"), read("InitialUnknowns"), root
+
+
+@pytest.mark.parametrize("fmu", [CTRL, PLANT])
+def test_fmpy_validate_finds_no_problem(dist, fmu):
+    assert validate_fmu(str(dist / fmu)) == []
+
+
+def test_model_structure_declares_only_real_dependencies(dist):
+    outs, init, root = structure(dist / CTRL)
+    assert init == outs
+    assert root.find("CoSimulation").get("needsExecutionTool") == "false"
+    assert root.find("CoSimulation").get("canGetAndSetFMUstate") == "true"
+    assert root.find("CoSimulation").get("canSerializeFMUstate") == "true"
+    tau = outs["tau[1]"]
+    assert {"q[1]", "q[2]", "dq[1]", "dq[2]", "lambda[1]"} <= tau
+    assert outs["W_norm"] == set() and outs["V_norm"] == set()
+    assert outs["lambda_err[1]"] == {"lambda[1]", "lambda_ref[1]"}
+    outs, init, _ = structure(dist / PLANT)
+    assert init == outs
+    for name in ("q[1]", "q[2]", "dq[1]", "dq[2]", "lambda[1]", "phi", "x_tip", "y_tip"):
+        assert outs[name] == set(), name
+    assert outs["lambda_true[1]"] == {"tau[1]", "tau[2]", "tau_d[1]", "tau_d[2]"}
+
+
+def test_compliance_checker_reports_no_errors_or_warnings(dist, tools, tmp_path):
+    """fmuCheck with libpython preloaded. The plant runs 0.5 s: with zero torque
+    the arm slides down the wall and leaves its reachable part at t = 0.89 s,
+    where the plant (rightly) discards the step."""
+    env = dict(os.environ, LD_PRELOAD=libpython(),
+               PYTHONPATH=":".join(p for p in sys.path if "site-packages" in p))
+    for fmu, stop in ((CTRL, "2"), (PLANT, "0.5")):
+        log = tmp_path / f"{fmu}.log"
+        subprocess.run([str(tools / "fmuCheck.linux64"), "-h", "0.001", "-s", stop, "-o",
+                        str(tmp_path / f"{fmu}.csv"), "-e", str(log), str(dist / fmu)],
+                       env=env, capture_output=True, timeout=600)
+        text = log.read_text()
+        summary = text[text.index("Checker reported:"):]
+        assert "0 Warning(s)" in summary and "0 Error(s)" in summary, text[-2000:]
+        assert "Simulation finished successfully" in text
+        assert "FMU reported:\n\t0 warning(s) and error(s)" in text, text[-2000:]
+
+
+def default_pair(dist, **ctrl_params):
+    ctrl = Instance(dist / CTRL, "ctrl").setup(**ctrl_params)
+    plant = Instance(dist / PLANT, "plant").setup()
+    return ctrl, plant
+
+
+def exchange(ctrl, plant):
+    """Gauss-Seidel exchange at one communication point."""
+    for k in range(1, 3):
+        ctrl.set(**{f"q[{k}]": plant[f"q[{k}]"], f"dq[{k}]": plant[f"dq[{k}]"]})
+    ctrl.set(**{"lambda[1]": plant["lambda[1]"]})
+    plant.set(**{"tau[1]": ctrl["tau[1]"], "tau[2]": ctrl["tau[2]"]})
+
+
+def test_both_fmus_in_one_process_and_instances_stay_independent(dist):
+    a, plant = default_pair(dist)
+    b = Instance(dist / CTRL, "ctrl_b").setup(Kf=10.0)
+    for inst in (a, b):
+        for k in range(1, 3):
+            inst.set(**{f"q[{k}]": plant[f"q[{k}]"], f"dq[{k}]": 0.0})
+        inst.set(**{"lambda[1]": 5.0})
+    # tau = tau0 + K_f J^T lambda with tau0 holding -(1 + K_f) J^T lambda_d: at the same
+    # inputs and weights the two differ by (10 - 2) J^T (lambda - lambda_d) = 8 J^T (5 - 10)
+    q1, q2 = plant["q[1]"], plant["q[2]"]
+    J = np.array([math.sin(q1) + math.sin(q1 + q2), math.sin(q1 + q2)])
+    np.testing.assert_allclose(np.array(b.get(["tau[1]", "tau[2]"])) - a.get(["tau[1]", "tau[2]"]),
+                               -40.0 * J, rtol=1e-9)
+    before = b.get(["W_norm", "V_norm"])
+    for k in range(20):
+        a.fmu.doStep(k * 1e-3, 1e-3)
+    assert b.get(["W_norm", "V_norm"]) == before
+    assert a["W_norm"] != before[0]
+    for inst in (a, b, plant):
+        inst.close()
+
+
+def run_steps(ctrl, plant, k0, steps, h=1e-3):
+    rows = []
+    for k in range(k0, k0 + steps):
+        exchange(ctrl, plant)
+        ctrl.fmu.doStep(k * h, h)
+        plant.fmu.doStep(k * h, h)
+        rows.append(ctrl.get(["tau[1]", "tau[2]", "W_norm", "W[3,1]", "V[2,4]"])
+                    + plant.get(["q[1]", "dq[1]", "lambda[1]"]))
+    return np.array(rows)
+
+
+def test_rollback_replays_bit_for_bit_also_through_serialization(dist):
+    ctrl, plant = default_pair(dist)
+    run_steps(ctrl, plant, 0, 50)
+    sc, sp = ctrl.fmu.getFMUstate(), plant.fmu.getFMUstate()
+    blob_c, blob_p = ctrl.fmu.serializeFMUstate(sc), plant.fmu.serializeFMUstate(sp)
+    first = run_steps(ctrl, plant, 50, 30)
+    ctrl.fmu.setFMUstate(sc)
+    plant.fmu.setFMUstate(sp)
+    again = run_steps(ctrl, plant, 50, 30)
+    np.testing.assert_array_equal(again, first)
+    ctrl.fmu.setFMUstate(ctrl.fmu.deSerializeFMUstate(blob_c))
+    plant.fmu.setFMUstate(plant.fmu.deSerializeFMUstate(blob_p))
+    third = run_steps(ctrl, plant, 50, 30)
+    np.testing.assert_array_equal(third, first)
+    assert np.all(np.diff(first[:, 2]) != 0)        # the weights did evolve
+    ctrl.close()
+    plant.close()
+
+
+def test_weights_out_and_weights_file_round_trip(dist, tmp_path):
+    out = tmp_path / "w.json"
+    ctrl, plant = default_pair(dist, weights_out=str(out))
+    run_steps(ctrl, plant, 0, 100)
+    W_norm = ctrl["W_norm"]
+    W31 = ctrl["W[3,1]"]
+    ctrl.close()
+    plant.close()
+    doc = json.loads(out.read_text())
+    assert doc["format"] == "nnhfc-weights/1" and doc["shape_W"] == [11, 2] and doc["shape_V"] == [6, 10]
+    assert doc["parameters"]["Kv"] == 20.0
+    again = Instance(dist / CTRL, "again").setup(weights_file=str(out))
+    assert again["W_norm"] == pytest.approx(W_norm, rel=1e-15)
+    assert again["W[3,1]"] == W31
+    again.close()
+
+
+def expect_discard(inst, capfd, message, t=0.0):
+    with pytest.raises(FMICallException, match=r"fmi2DoStep failed with status 2 \(discard\)"):
+        inst.fmu.doStep(t, 1e-3)
+    out = capfd.readouterr().out
+    assert message in out, out
+
+
+@pytest.mark.parametrize("fmu, params, message", [
+    (CTRL, {"Kv": -1.0}, "Kv = -1.0: must be > 0"),
+    (CTRL, {"F_gain": 0.0}, "F_gain = 0.0: must be > 0"),
+    (CTRL, {"weights_file": "/nonexistent/w.json"}, "weights_file = '/nonexistent/w.json': no such file"),
+    (PLANT, {"m[2]": -1.0}, "m[2] = -1.0: must be > 0"),
+    (PLANT, {"q1_start[1]": 1.5}, "out of reach of the last link"),
+    (PLANT, {"q1_start[1]": math.acos(0.2)}, "J2 = dphi/dq2 is singular"),
+    (PLANT, {"contact": "soft"}, "contact = 'soft': must be one of rigid, compliant"),
+    (PLANT, {"sensor_tau": 0.0}, "sensor_tau = 0.0: must be > 0 in the FMU"),
+])
+def test_bad_parameters_are_logged_and_discard_without_crashing(dist, capfd, fmu, params, message):
+    inst = Instance(dist / fmu, "bad").setup(**params)
+    out = capfd.readouterr().out
+    assert "[ERROR]" in out and message in out, out        # logged at exitInitializationMode
+    expect_discard(inst, capfd, message)
+    inst.close()
+
+
+def test_mismatched_weights_file_is_refused(dist, tmp_path, capfd):
+    bad = tmp_path / "bad.json"
+    save_weights(bad, np.zeros((7, 2)), np.zeros((6, 10)))
+    inst = Instance(dist / CTRL, "bad").setup(weights_file=str(bad))
+    assert "W has shape (7, 2), this controller needs (11, 2)" in capfd.readouterr().out
+    inst.close()
+
+
+@pytest.mark.parametrize("fmu, name", [(CTRL, "q[1]"), (CTRL, "lambda[1]"), (PLANT, "tau[2]")])
+def test_nan_input_discards_and_a_restored_state_goes_on(dist, capfd, fmu, name):
+    ctrl, plant = default_pair(dist)
+    run_steps(ctrl, plant, 0, 10)
+    inst = ctrl if fmu == CTRL else plant
+    state = inst.fmu.getFMUstate()
+    good = inst[name]
+    inst.set(**{name: float("nan")})
+    expect_discard(inst, capfd, f"input {name} = nan is not finite", t=0.01)
+    inst.fmu.setFMUstate(state)
+    inst.set(**{name: good})
+    inst.fmu.doStep(0.01, 1e-3)                          # goes on
+    assert math.isfinite(inst.get([inst.family("tau")[0] if fmu == CTRL else "q[1]"])[0])
+    ctrl.close()
+    plant.close()
+
+
+@pytest.mark.parametrize("fmu", [CTRL, PLANT])
+def test_fmpy_simulate_command_line_runs_each_fmu(dist, tmp_path, fmu):
+    out = tmp_path / "out.csv"
+    fmpy_cli = Path(sys.executable).parent / "fmpy"        # fmpy's console script
+    r = subprocess.run([str(fmpy_cli), "simulate", str(dist / fmu),
+                        "--stop-time", "0.5", "--output-file", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    rows = out.read_text().splitlines()
+    assert len(rows) > 10
+    last = [float(v) for v in rows[-1].split(",")]
+    assert last[0] == pytest.approx(0.5) and all(math.isfinite(v) for v in last)
+
+
+@pytest.mark.slow
+def test_plain_fmpy_loop_in_a_venv_without_the_project(dist, tmp_path):
+    """Only fmpy and numpy installed; the FMUs carry the project's modules.
+
+    Benchmark (ideal sensing, exact loop): max|e| 3.4e-3 rad; this Gauss-Seidel
+    loop at h = 1 ms with the 20 ms sensor must stay below 5e-3, and 20x below
+    learning off (0.178 rad in benchmark.md).
+    """
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    py = venv / "bin" / "python"
+    subprocess.run([str(py), "-m", "pip", "install", "--quiet", "fmpy", "numpy"], check=True,
+                   capture_output=True)
+    probe = subprocess.run([str(py), "-c", "import plant_models"], capture_output=True, cwd=tmp_path)
+    assert probe.returncode != 0                      # the project is not importable there
+    script = ROOT / "tests" / "plain_fmpy_loop.py"
+    procs = [subprocess.Popen([str(py), str(script), str(dist), *extra], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+             for extra in ([], ["--set", "ctrl.learning=false"])]
+    results = []
+    for p in procs:
+        out, err = p.communicate(timeout=1200)
+        assert p.returncode == 0, err
+        results.append(json.loads(out.strip().splitlines()[-1]))
+    on, off = results
+    assert on["t_end"] == pytest.approx(20.0)
+    assert on["max_abs_e"] < 5e-3
+    assert off["max_abs_e"] / on["max_abs_e"] >= 20
+    assert off["max_abs_e"] == pytest.approx(0.178, rel=0.15)
