@@ -5,7 +5,8 @@ NN weights and the force integral, integrated inside ``doStep`` with the
 inputs held (RK4, equal sub-steps of at most ``max_substep`` that land on the
 communication point). ``tau`` is a direct feedthrough of the inputs.
 
-Built by ``nnhfc build``; ``n_joints`` and ``n_hidden`` are fixed at build time.
+Built by ``nnhfc build``; the sizes (joints, hidden units) are fixed at build time
+(``resources/nnhfc_build.json``).
 """
 
 import math
@@ -14,7 +15,7 @@ import numpy as np
 
 from fmu_controller.law import ControllerParameters, NNHybridLaw
 from fmu_controller.weights import load_weights, save_weights
-from plant_models.fmi_base import ArraySlave
+from plant_models.fmi_base import ArraySlave, build_config
 from plant_models.integrators import rk4
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
@@ -36,7 +37,9 @@ class NNHybridController(ArraySlave):
         "V_norm": (),
     }
 
-    def __init__(self, n_joints=2, n_hidden=10, **kwargs):
+    def __init__(self, **kwargs):
+        cfg = build_config(kwargs.get("resources"))
+        n_joints, n_hidden = int(cfg["n_joints"]), int(cfg["n_hidden"])
         super().__init__(ControllerParameters(n_joints, N_h=n_hidden), **kwargs)
         self.max_substep = 1e-3
         self.register_variable(Real(

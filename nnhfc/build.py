@@ -15,6 +15,7 @@ replaces the ModelStructure with the dependencies each slave declares in
 
 from __future__ import annotations
 
+import json
 import shutil
 import tempfile
 import xml.etree.ElementTree as ET
@@ -23,6 +24,7 @@ from pathlib import Path
 
 import fmu_controller
 import plant_models
+from plant_models.fmi_base import BUILD_CONFIG
 
 __all__ = ["build_fmus", "write_model_structure", "SLAVES"]
 
@@ -85,8 +87,11 @@ def _copy_package(pkg, dest: Path) -> Path:
     return target
 
 
-def build_fmus(out_dir="dist", n_joints: int = 2) -> dict[str, Path]:
+def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
+               suffix: str = "") -> dict[str, Path]:
     """Build both FMUs into ``out_dir``; returns ``{model identifier: path}``.
+
+    Files are named ``<model identifier><suffix>.fmu``.
 
     Run it in a fresh process when FMUs are loaded afterwards: pythonfmu
     imports the slave modules while building.
@@ -101,11 +106,12 @@ def build_fmus(out_dir="dist", n_joints: int = 2) -> dict[str, Path]:
     with tempfile.TemporaryDirectory(prefix="nnhfc_build_") as tmp:
         tmp = Path(tmp)
         pkgs = [_copy_package(plant_models, tmp), _copy_package(fmu_controller, tmp)]
+        config = tmp / BUILD_CONFIG
+        config.write_text(json.dumps({"n_joints": int(n_joints), "n_hidden": int(n_hidden)}))
         for ident, (pkg, script) in SLAVES.items():
             script_path = tmp / Path(pkg.__file__).parent.name / script
             path = FmuBuilder.build_FMU(
-                script_path, dest=out / f"{ident}.fmu", project_files=pkgs,
-                newargs={"n_joints": int(n_joints)},
+                script_path, dest=out / f"{ident}{suffix}.fmu", project_files=pkgs + [config],
                 needsExecutionTool=False, canGetAndSetFMUstate=True, canSerializeFMUstate=True)
             cls = _slave_class(ident)
             write_model_structure(path, cls.output_dependencies)

@@ -25,7 +25,27 @@ import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
-__all__ = ["ArraySlave"]
+__all__ = ["ArraySlave", "build_config", "BUILD_CONFIG"]
+
+#: written into ``resources/`` by ``nnhfc build``: the structural sizes of this FMU
+BUILD_CONFIG = "nnhfc_build.json"
+
+
+def build_config(resources):
+    """``{"n_joints": .., "n_hidden": ..}`` from the FMU's resources (defaults: 2, 10).
+
+    Sizes come from a file rather than from the slave's source, because two
+    builds of the same slave module loaded in one process share that module.
+    """
+    import json
+    import os
+    cfg = {"n_joints": 2, "n_hidden": 10}
+    if resources:
+        path = os.path.join(str(resources), BUILD_CONFIG)
+        if os.path.exists(path):
+            with open(path) as fh:
+                cfg.update(json.load(fh))
+    return cfg
 
 _KIND = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
 

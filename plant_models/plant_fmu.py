@@ -7,14 +7,15 @@ of at most ``max_substep`` that land on the communication point).
 ``lambda_true`` depends on ``tau`` at the same instant in rigid contact;
 ``q``, ``dq`` and the sensor output ``lambda`` are states.
 
-Built by ``nnhfc build``; ``n_joints`` is fixed at build time.
+Built by ``nnhfc build``; the number of joints is fixed at build time
+(``resources/nnhfc_build.json``).
 """
 
 import math
 
 import numpy as np
 
-from plant_models.fmi_base import ArraySlave
+from plant_models.fmi_base import ArraySlave, build_config
 from plant_models.integrators import rk4
 from plant_models.plant import ConstrainedArmPlant, PlantParameters
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, Real
@@ -33,7 +34,8 @@ class ConstrainedArm(ArraySlave):
         "phi": (), "x_tip": (), "y_tip": (),
     }
 
-    def __init__(self, n_joints=2, **kwargs):
+    def __init__(self, **kwargs):
+        n_joints = int(build_config(kwargs.get("resources"))["n_joints"])
         super().__init__(PlantParameters(n_joints), **kwargs)
         self.max_substep = 1e-3
         self.register_variable(Real(
