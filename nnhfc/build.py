@@ -26,7 +26,7 @@ import fmu_controller
 import plant_models
 from plant_models.fmi_base import BUILD_CONFIG
 
-__all__ = ["build_fmus", "write_model_structure", "SLAVES"]
+__all__ = ["build_fmus", "build_all", "write_model_structure", "SLAVES"]
 
 #: model identifier -> (package holding the slave script, script name)
 SLAVES = {
@@ -125,3 +125,21 @@ def _slave_class(ident):
     else:
         from plant_models.plant_fmu import ConstrainedArm as cls
     return cls
+
+
+def build_all(out_dir="dist", n_joints: int = 2) -> list[Path]:
+    """``nnhfc build``: both FMUs for ``n_joints`` and ``HybridForceControl.ssp``.
+
+    The SSP always holds the two-joint FMUs of its default system and the
+    three-joint ones of its ``ThreeLinkWall`` variant.
+    """
+    from ssp.package import SSP_NAME, write_ssp
+
+    out = Path(out_dir)
+    top = build_fmus(out, n_joints)
+    with tempfile.TemporaryDirectory(prefix="nnhfc_ssp_fmus_") as tmp:
+        two = top if int(n_joints) == 2 else build_fmus(tmp, 2)
+        three = build_fmus(tmp, 3, suffix="_3")
+        fmus = {p.name: p for p in list(two.values()) + list(three.values())}
+        ssp = write_ssp(out / SSP_NAME, fmus)
+    return list(top.values()) + [ssp]

@@ -22,7 +22,7 @@ COMMANDS = {
     "compare": "NN against learning-off and against computed torque with the exact model",
 }
 
-NOT_BUILT = {"run", "sweep", "compare"}
+NOT_BUILT = {"sweep", "compare"}
 
 
 class CommandError(Exception):
@@ -50,12 +50,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="dist", metavar="DIR")
     p.add_argument("--joints", type=int, default=2, metavar="N")
 
-    p = sub.add_parser("run", help=helptext("run"))
-    p.add_argument("ssp", nargs="?", default="dist/HybridForceControl.ssp", metavar="SSP")
-    p.add_argument("--step", type=float)
-    p.add_argument("--stop", type=float)
+    p = sub.add_parser("run", help=helptext("run"),
+                       description="Co-simulate an SSP (or one of its variants, X.ssp:Variant, or an .ssd) "
+                                   "with the project's fmpy master; write results and print the figures.")
+    p.add_argument("ssp", nargs="?", default="dist/HybridForceControl.ssp", metavar="SSP",
+                   help="SSP file, SSP:Variant or SSD (default: %(default)s)")
+    p.add_argument("--variant", help="root-level .ssd of the SSP, e.g. IdealSensing")
+    p.add_argument("--step", type=float, help="communication step in s (default: the system's)")
+    p.add_argument("--stop", type=float, help="stop time in s (default: DefaultExperiment)")
     _add_set(p)
-    p.add_argument("--out", metavar="FILE")
+    p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default="gauss-seidel")
+    p.add_argument("--loops", choices=("solve", "delay"), default="solve",
+                   help="solve algebraic loops by Newton (default) or break them by a one-step delay")
+    p.add_argument("--extrapolation", choices=("zoh", "linear"), default="zoh")
+    p.add_argument("--tol", type=float, default=1e-10, help="Newton tolerance for loops")
+    p.add_argument("--out", default="run.csv", metavar="FILE", help="results CSV (default: %(default)s)")
+    p.add_argument("--json", metavar="FILE", help="also write the summary figures as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
 
     p = sub.add_parser("reference", help=helptext("reference"),
                        description="Integrate plant, controller and weights as one ODE "
@@ -87,15 +98,44 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_build(args) -> int:
-    from .build import build_fmus
+    from .build import build_all
 
     if args.joints < 2:
         raise CommandError(f"--joints {args.joints}: the arm needs at least 2 joints")
     t0 = time.perf_counter()
-    built = build_fmus(args.out, args.joints)
-    for ident, path in built.items():
+    built = build_all(args.out, args.joints)
+    for path in built:
         print(f"wrote {path}")
-    print(f"built {len(built)} FMUs for {args.joints} joints in {time.perf_counter() - t0:.1f} s")
+    print(f"built in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def cmd_run(args) -> int:
+    from cosim.results import format_summary, summary
+    from cosim.scenarios import parse_settings
+    from cosim.system import robot_view, run_system
+
+    for flag, v in (("--step", args.step), ("--stop", args.stop)):
+        if v is not None and not v > 0:
+            raise CommandError(f"{flag} {v!r}: must be > 0")
+    t0 = time.perf_counter()
+    res, master = run_system(args.ssp, args.variant, parse_settings(args.settings), args.step, args.stop,
+                             progress=not args.quiet, algorithm=args.algorithm, loops=args.loops,
+                             extrapolation=args.extrapolation, tol=args.tol)
+    wall = time.perf_counter() - t0
+    res.to_csv(args.out)
+    view = robot_view(res)
+    figs = summary(view) if "e[1]" in view else {}
+    figs.update({"wall_time_s": wall, "real_time_factor": (master.stop - master.t0) / wall,
+                 "steps": master.n_steps})
+    loops = res.meta["algebraic_loops"]
+    print(f"run: system {res.meta['system']}, h = {master.h:g} s, T = {master.stop:g} s, "
+          f"{master.algorithm}, loops: {', '.join(f'[{x}]' for x in loops) or 'none'}"
+          + (f" ({args.loops}, {res.meta['newton_iterations']} Newton iterations)" if loops else ""))
+    print(format_summary(figs))
+    print(f"wrote {args.out}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(figs, indent=2))
     return 0
 
 
@@ -140,8 +180,8 @@ def main(argv=None) -> int:
     from plant_models.surfaces import ConstraintError
 
     try:
-        return {"reference": cmd_reference, "build": cmd_build}[args.command](args)
-    except (CommandError, ParameterError, ConstraintError, RuntimeError, OSError) as exc:
+        return {"reference": cmd_reference, "build": cmd_build, "run": cmd_run}[args.command](args)
+    except (CommandError, ParameterError, ConstraintError, RuntimeError, OSError, ValueError) as exc:
         print(f"nnhfc: error: {exc}", file=sys.stderr)
         return 1
 

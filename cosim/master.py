@@ -1,0 +1,446 @@
+"""A co-simulation master for FMI 2.0 co-simulation FMUs, built on fmpy.
+
+It knows FMUs only through fmpy and their modelDescription (it runs the
+Reference FMUs as well as this project's), and follows a fixed call order:
+
+``setup()``
+    instantiate every FMU, ``fmi2SetupExperiment``.
+``initialize()``
+    enter initialization mode, apply parameter values (start values of the
+    SSP's component-level bindings, then system-level ones, then
+    ``settings``), exit initialization mode, and propagate outputs to inputs
+    at ``t0`` so the first step starts from consistent inputs.
+``step()``
+    one communication step from ``t_k = t0 + k h`` to ``t_{k+1}`` (the grid is
+    exact: ``t_k`` is computed, never accumulated): Gauss-Seidel (default:
+    components whose outputs depend on no input step first, and their new
+    outputs feed the later ones) or Jacobi (all step from the values at
+    ``t_k``), then an exchange at ``t_{k+1}``.
+
+An *exchange* resolves every connection in dependency order, so direct
+feedthrough is exact at a communication point. Algebraic loops (strongly
+connected components of the variable graph) are solved by Newton's method
+with a finite-difference Jacobian on a tear set (the loop inputs of the
+component with the fewest of them), or, with ``loops="delay"``, broken by
+feeding the tear inputs the previous point's values, as naive masters do.
+
+Observers (recording, progress, divergence detection) are called after
+``initialize`` and after each step; they are kept apart from the algorithm.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+from collections import defaultdict
+from dataclasses import dataclass
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+
+from .loops import AlgebraicLoopError, newton, strongly_connected_components
+
+__all__ = ["Master", "MasterError", "DivergenceError", "FMUComponent", "ComponentSpec"]
+
+_LABELS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
+
+
+class MasterError(RuntimeError):
+    """A co-simulation that cannot go on (the message says where and why)."""
+
+
+class DivergenceError(MasterError):
+    """Signals became non-finite or exploded."""
+
+
+@dataclass
+class ComponentSpec:
+    """What the master needs to know of one component."""
+
+    name: str
+    path: str
+
+
+class FMUComponent:
+    """One FMU instance, addressed by variable name."""
+
+    def __init__(self, name, path, log_level="error"):
+        self.name = name
+        self.path = str(path)
+        self.md = read_model_description(self.path)
+        if self.md.coSimulation is None:
+            raise MasterError(f"{name}: {path} is not a co-simulation FMU")
+        self.unzip = extract(self.path)
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.inputs = [v.name for v in self.md.modelVariables if v.causality == "input"]
+        self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output"]
+        all_inputs = set(self.inputs)
+        self.depends = {}
+        for u in self.md.outputs:
+            deps = u.dependencies
+            self.depends[u.variable.name] = (all_inputs if deps is None
+                                             else {d.name for d in deps if d.causality == "input"})
+        for o in self.outputs:
+            self.depends.setdefault(o, all_inputs)
+        self.messages = []
+        self._min_status = {"all": 0, "warning": 1, "error": 3}[log_level]
+        self._logger = fmi2CallbackLoggerTYPE(self._log)
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier,
+                             instanceName=name)
+
+    def _log(self, env, instance, status, category, message):
+        text = message.decode("utf-8", "replace") if message else ""
+        self.messages.append((status, text))
+        del self.messages[:-50]
+
+    def last_message(self):
+        for status, text in reversed(self.messages):
+            if status >= 2:
+                return text
+        return self.messages[-1][1] if self.messages else ""
+
+    def vr(self, name):
+        try:
+            return self.vars[name].valueReference
+        except KeyError:
+            raise MasterError(f"{self.name} has no variable {name!r}") from None
+
+    def instantiate(self):
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = self._logger
+        from fmpy.fmi2 import defaultCallbacks
+        self._callbacks.allocateMemory = defaultCallbacks.allocateMemory
+        self._callbacks.freeMemory = defaultCallbacks.freeMemory
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+
+    def set_value(self, name, value):
+        """Set a variable from a number or text, by its declared type.
+
+        An unindexed name of an array (``a`` for ``a[1]``, ``a[2]``) sets every element.
+        """
+        v = self.vars.get(name)
+        if v is None:
+            elements = [n for n in self.vars if n.startswith(name + "[")]
+            if not elements:
+                raise MasterError(f"{self.name} has no variable {name!r}")
+            for n in elements:
+                self.set_value(n, value)
+            return
+        t = v.type
+        try:
+            if t == "Real":
+                self.fmu.setReal([v.valueReference], [float(value)])
+            elif t in ("Integer", "Enumeration"):
+                self.fmu.setInteger([v.valueReference], [int(float(value))])
+            elif t == "Boolean":
+                b = value if isinstance(value, bool) else str(value).strip().lower() in ("1", "true", "yes", "on")
+                if not isinstance(value, bool) and str(value).strip().lower() not in (
+                        "0", "1", "true", "false", "yes", "no", "on", "off"):
+                    raise ValueError(f"not a Boolean: {value!r}")
+                self.fmu.setBoolean([v.valueReference], [b])
+            else:
+                self.fmu.setString([v.valueReference], [str(value)])
+        except (TypeError, ValueError) as exc:
+            raise MasterError(f"{self.name}.{name} = {value!r}: {exc}") from None
+
+    def free(self):
+        try:
+            self.fmu.freeInstance()
+        finally:
+            shutil.rmtree(self.unzip, ignore_errors=True)
+
+
+class Master:
+    """Fixed-step co-simulation of FMUs connected output -> input.
+
+    Parameters
+    ----------
+    components : list of ComponentSpec
+    connections : list of (src_component, src_output, dst_component, dst_input)
+    step : float
+        Communication step ``h``.
+    start, stop : float
+    parameters : list of (component, name, value)
+        Applied in order during initialization (later ones win).
+    algorithm : {"gauss-seidel", "jacobi"}
+    loops : {"solve", "delay"}
+    extrapolation : {"zoh", "linear"}
+        ``linear`` holds, over each step, the midpoint of the linear
+        extrapolation of every input from its last two communication values
+        (pythonfmu FMUs cannot interpolate inputs).
+    tol, maxiter : float, int
+        Newton tolerance and iteration limit for algebraic loops.
+    observers : list
+        Objects with ``started(master)``, ``stepped(master)``, ``finished(master)``.
+    """
+
+    def __init__(self, components, connections, step, start=0.0, stop=1.0, parameters=(),
+                 algorithm="gauss-seidel", loops="solve", extrapolation="zoh", tol=1e-10,
+                 maxiter=20, observers=()):
+        if not (step > 0 and math.isfinite(step)):
+            raise MasterError(f"step = {step!r}: must be > 0")
+        if not (stop > start):
+            raise MasterError(f"stop = {stop!r}: must be after start = {start!r}")
+        if algorithm not in ("gauss-seidel", "jacobi"):
+            raise MasterError(f"algorithm = {algorithm!r}: must be gauss-seidel or jacobi")
+        if loops not in ("solve", "delay"):
+            raise MasterError(f"loops = {loops!r}: must be solve or delay")
+        if extrapolation not in ("zoh", "linear"):
+            raise MasterError(f"extrapolation = {extrapolation!r}: must be zoh or linear")
+        self.specs = list(components)
+        self.connections = list(connections)
+        self.h = float(step)
+        self.t0 = float(start)
+        self.stop = float(stop)
+        self.n_steps = int(round((self.stop - self.t0) / self.h))
+        if abs(self.t0 + self.n_steps * self.h - self.stop) > 1e-9 * max(1.0, abs(self.stop)):
+            raise MasterError(f"stop - start = {self.stop - self.t0!r} is not a whole number of steps h = {self.h!r}")
+        self.parameters = list(parameters)
+        self.algorithm = algorithm
+        self.loop_mode = loops
+        self.extrapolation = extrapolation
+        self.tol, self.maxiter = tol, maxiter
+        self.observers = list(observers)
+        self.comps = {}
+        self.k = 0
+        self.newton_iterations = 0
+
+    # -- time -------------------------------------------------------------
+    @property
+    def time(self):
+        return self.t0 + self.k * self.h
+
+    # -- structure ----------------------------------------------------------
+    def _build_graph(self):
+        comps = self.comps
+        self.source_of = {}
+        for s, so, d, di in self.connections:
+            for c, v, kind in ((s, so, "output"), (d, di, "input")):
+                if c not in comps:
+                    raise MasterError(f"connection {s}.{so} -> {d}.{di}: no component {c!r}")
+                if v not in comps[c].vars:
+                    raise MasterError(f"connection {s}.{so} -> {d}.{di}: {c} has no variable {v!r}")
+            if (d, di) in self.source_of:
+                raise MasterError(f"input {d}.{di} is connected twice")
+            self.source_of[(d, di)] = (s, so)
+        succ = defaultdict(list)
+        nodes = set()
+        for (d, di), (s, so) in self.source_of.items():
+            succ[(s, so)].append((d, di))
+            nodes |= {(s, so), (d, di)}
+        for name, c in comps.items():
+            for o, deps in c.depends.items():
+                for i in deps:
+                    if (name, i) in self.source_of:
+                        succ[(name, i)].append((name, o))
+                        nodes |= {(name, i), (name, o)}
+        self.succ = succ
+        order = strongly_connected_components(sorted(nodes), succ)
+        self.plan = []          # actions of an exchange, in dependency order
+        self.loops = []
+        for scc in order:
+            loop = len(scc) > 1 or scc[0] in succ.get(scc[0], ())
+            if loop:
+                self.loops.append(self._make_loop(scc))
+                self.plan.append(("loop", self.loops[-1]))
+            elif scc[0] in self.source_of:
+                self.plan.append(("copy", [scc[0]]))
+        self.plan = self._batch(self.plan)
+        # Gauss-Seidel order: components by the position of their first output in the plan
+        first = {}
+        for pos, node in enumerate(n for scc in order for n in scc):
+            c, v = node
+            if comps[c].vars[v].causality == "output":
+                first.setdefault(c, pos)
+        self.order = sorted(comps, key=lambda c: first.get(c, -1))
+        # Gauss-Seidel: after order[i] steps, its outputs feed the components after it
+        self._gs = []
+        for i, name in enumerate(self.order):
+            later = set(self.order[i + 1:])
+            inputs = [(d, di) for (d, di), (s, _) in self.source_of.items() if s == name and d in later]
+            self._gs.append(self._transfers(inputs))
+
+    def _batch(self, plan):
+        """Merge consecutive copies into transfers per (source, destination) pair."""
+        out = []
+        for kind, item in plan:
+            if kind == "copy" and out and out[-1][0] == "copy":
+                out[-1][1].extend(item)
+            else:
+                out.append((kind, list(item) if kind == "copy" else item))
+        batched = []
+        for kind, item in out:
+            if kind == "copy":
+                batched.append(("transfer", self._transfers(item)))
+            else:
+                batched.append((kind, item))
+        return batched
+
+    def _transfers(self, inputs):
+        groups = defaultdict(lambda: ([], []))
+        for d, di in inputs:
+            s, so = self.source_of[(d, di)]
+            src, dst = groups[(s, d)]
+            src.append(self.comps[s].vr(so))
+            dst.append(self.comps[d].vr(di))
+        return [(self.comps[s].fmu, src, self.comps[d].fmu, dst) for (s, d), (src, dst) in groups.items()]
+
+    def _make_loop(self, scc):
+        comps = self.comps
+        loop_inputs = [n for n in scc if comps[n[0]].vars[n[1]].causality == "input"]
+        per_comp = defaultdict(list)
+        for n in loop_inputs:
+            per_comp[n[0]].append(n)
+        tear_comp = min(per_comp, key=lambda c: (len(per_comp[c]), c))
+        tear = sorted(per_comp[tear_comp])
+        rest = set(loop_inputs) - set(tear)
+        # order the other loop inputs with the edges into the tear removed
+        sub = {n: [w for w in self.succ.get(n, ()) if w in scc and w not in tear] for n in scc}
+        chain = [n for comp in strongly_connected_components([n for n in scc if n not in tear], sub)
+                 for n in comp if n in rest]
+        return {"name": ", ".join(f"{c}.{v}" for c, v in sorted(loop_inputs)),
+                "tear": tear, "chain": self._transfers(chain) if chain else [],
+                "tear_set": [(comps[c].fmu, comps[c].vr(v)) for c, v in tear],
+                "tear_src": [(comps[s].fmu, comps[s].vr(so)) for s, so in (self.source_of[n] for n in tear)],
+                "previous": None}
+
+    # -- exchange -----------------------------------------------------------
+    @staticmethod
+    def _run_transfers(transfers):
+        for src, svr, dst, dvr in transfers:
+            dst.setReal(dvr, src.getReal(svr))
+
+    def _loop_map(self, loop, u):
+        for (fmu, vr), val in zip(loop["tear_set"], u):
+            fmu.setReal([vr], [float(val)])
+        self._run_transfers(loop["chain"])
+        return np.array([fmu.getReal([vr])[0] for fmu, vr in loop["tear_src"]])
+
+    def _solve_loop(self, loop):
+        current = np.array([fmu.getReal([vr])[0] for fmu, vr in loop["tear_set"]])
+        if self.loop_mode == "delay":
+            u = current if loop["previous"] is None else loop["previous"]
+            loop["previous"] = self._loop_map(loop, u)
+            return
+        try:
+            u, it = newton(lambda x: self._loop_map(loop, x) - x, current, self.tol, self.maxiter,
+                           describe=f"algebraic loop [{loop['name']}] at t = {self.time:.6g}")
+        except AlgebraicLoopError as exc:
+            raise MasterError(str(exc)) from None
+        self.newton_iterations += it
+        self._loop_map(loop, u)
+
+    def exchange(self):
+        """Resolve every connection at the current communication point."""
+        for kind, item in self.plan:
+            if kind == "transfer":
+                self._run_transfers(item)
+            else:
+                self._solve_loop(item)
+
+    # -- the algorithm ------------------------------------------------------
+    def setup(self):
+        for spec in self.specs:
+            c = FMUComponent(spec.name, spec.path)
+            self.comps[spec.name] = c
+        try:
+            self._build_graph()
+        except Exception:
+            self._free()
+            raise
+        for c in self.comps.values():
+            c.instantiate()
+            c.fmu.setupExperiment(startTime=self.t0, stopTime=self.stop)
+
+    def _call(self, comp, what, fn, *args):
+        try:
+            return fn(*args)
+        except FMICallException as exc:
+            msg = comp.last_message()
+            raise MasterError(f"{comp.name}: {what} at t = {self.time:.6g} failed"
+                              f" ({_LABELS[exc.status] if 0 <= exc.status < 6 else exc.status})"
+                              + (f": {msg}" if msg else "")) from None
+
+    def initialize(self):
+        for c in self.comps.values():
+            self._call(c, "fmi2EnterInitializationMode", c.fmu.enterInitializationMode)
+        for comp, name, value in self.parameters:
+            if comp not in self.comps:
+                raise MasterError(f"parameter {comp}.{name}: no component {comp!r}")
+            self.comps[comp].set_value(name, value)
+        for c in self.comps.values():
+            self._call(c, "fmi2ExitInitializationMode", c.fmu.exitInitializationMode)
+            errors = [t for s, t in c.messages if s >= 3]
+            if errors:
+                raise MasterError(f"{c.name}: initialization failed: {errors[0]}")
+        self.k = 0
+        self.exchange()
+        self._last_inputs = None
+        for obs in self.observers:
+            obs.started(self)
+
+    def _input_vectors(self):
+        return {name: (c.fmu, [c.vr(i) for i in c.inputs if (name, i) in self.source_of])
+                for name, c in self.comps.items()}
+
+    def _extrapolate(self):
+        if self.extrapolation != "linear":
+            return
+        if not hasattr(self, "_inputs"):
+            self._inputs = self._input_vectors()
+        now = {n: np.array(f.getReal(vrs)) for n, (f, vrs) in self._inputs.items() if vrs}
+        prev, self._last_inputs = self._last_inputs, now
+        if prev is None:
+            return
+        for n, (f, vrs) in self._inputs.items():
+            if vrs:
+                f.setReal(vrs, list(now[n] + 0.5 * (now[n] - prev[n])))
+
+    def step(self):
+        """One communication step from ``t_k`` to ``t_{k+1}``, then an exchange."""
+        t, h = self.time, self.h
+        self._extrapolate()
+        if self.algorithm == "jacobi":
+            for name in self.order:
+                c = self.comps[name]
+                self._call(c, "fmi2DoStep", c.fmu.doStep, t, h)
+        else:
+            for name, forward in zip(self.order, self._gs):
+                c = self.comps[name]
+                self._call(c, "fmi2DoStep", c.fmu.doStep, t, h)
+                self._run_transfers(forward)
+        self.k += 1
+        self.exchange()
+        for obs in self.observers:
+            obs.stepped(self)
+
+    def run(self):
+        """setup -> initialize -> step until ``stop`` -> terminate; always frees the FMUs."""
+        try:
+            self.setup()
+            self.initialize()
+            while self.k < self.n_steps:
+                self.step()
+            for c in self.comps.values():
+                self._call(c, "fmi2Terminate", c.fmu.terminate)
+            for obs in self.observers:
+                obs.finished(self)
+        finally:
+            self._free()
+        return self
+
+    def _free(self):
+        for c in self.comps.values():
+            try:
+                c.free()
+            except Exception:  # noqa: BLE001 - freeing must not hide the real error
+                pass
+        self.comps = {}
+
+    # -- values -------------------------------------------------------------
+    def get(self, comp, names):
+        c = self.comps[comp]
+        return c.fmu.getReal([c.vr(n) for n in names])

@@ -1,0 +1,117 @@
+"""Observers of a co-simulation: recording, progress, divergence detection.
+
+Each has ``started(master)``, ``stepped(master)`` and ``finished(master)``;
+the master calls them and knows nothing else about them.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+
+from .master import DivergenceError
+from .results import Results
+
+__all__ = ["Recorder", "Progress", "DivergenceDetector"]
+
+
+class Recorder:
+    """Records every output of every component, as ``comp.name``, at each point.
+
+    Parameters
+    ----------
+    variables : dict, optional
+        ``component -> list of names`` to record instead of all outputs.
+    """
+
+    def __init__(self, variables=None, extra=None):
+        self.variables = variables
+        self.extra = extra or {}
+        self.results = None
+
+    def started(self, master):
+        self._plan = []
+        names = ["time"]
+        for cname, c in master.comps.items():
+            wanted = self.variables.get(cname, []) if self.variables is not None else list(c.outputs)
+            wanted += [n for n in self.extra.get(cname, []) if n in c.vars and n not in wanted]
+            if wanted:
+                self._plan.append((c.fmu, [c.vr(n) for n in wanted]))
+                names += [f"{cname}.{n}" for n in wanted]
+        self.names = names
+        self.data = np.full((master.n_steps + 1, len(names)), np.nan)
+        self._record(master)
+
+    def _record(self, master):
+        row = self.data[master.k]
+        row[0] = master.time
+        j = 1
+        for fmu, vrs in self._plan:
+            row[j:j + len(vrs)] = fmu.getReal(vrs)
+            j += len(vrs)
+
+    def stepped(self, master):
+        self._record(master)
+
+    def finished(self, master):
+        pass
+
+    def result(self, upto=None):
+        k = len(self.data) if upto is None else upto + 1
+        return Results(self.names, self.data[:k])
+
+
+class Progress:
+    """A line on stderr every ``every`` seconds of wall time (for long runs)."""
+
+    def __init__(self, every=2.0, stream=None):
+        self.every = every
+        self.stream = stream or sys.stderr
+
+    def started(self, master):
+        self._t0 = self._last = time.perf_counter()
+
+    def stepped(self, master):
+        now = time.perf_counter()
+        if now - self._last >= self.every:
+            self._last = now
+            frac = master.k / master.n_steps
+            eta = (now - self._t0) * (1 - frac) / max(frac, 1e-12)
+            print(f"  t = {master.time:8.3f} s  {100 * frac:5.1f} %  eta {eta:5.1f} s",
+                  file=self.stream, flush=True)
+
+    def finished(self, master):
+        pass
+
+
+class DivergenceDetector:
+    """Stops the run when a recorded signal is non-finite or exceeds ``limit``.
+
+    Reads the values a :class:`Recorder` stored at the current point.
+    """
+
+    def __init__(self, recorder: Recorder, limit=1e6):
+        self.recorder = recorder
+        self.limit = limit
+
+    def started(self, master):
+        self.check(master)
+
+    def stepped(self, master):
+        self.check(master)
+
+    def check(self, master):
+        row = self.recorder.data[master.k, 1:]
+        bad = ~np.isfinite(row) | (np.abs(row) > self.limit)
+        if bad.any():
+            j = int(np.flatnonzero(bad)[0])
+            name = self.recorder.names[j + 1]
+            raise DivergenceError(
+                f"diverged at t = {master.time:.6g} s: {name} = {row[j]:.6g}"
+                + ("" if not math.isfinite(row[j]) else f" (|value| > {self.limit:g})"))
+
+    def finished(self, master):
+        pass

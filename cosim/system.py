@@ -1,0 +1,75 @@
+"""From an SSP (or SSD) to a configured :class:`~cosim.master.Master`, and back to figures.
+
+``run_system`` is what ``nnhfc run`` does: open the system, apply every
+ParameterBinding and the ``--set`` overrides, take the step and stop time
+from the system unless given, co-simulate with observers, and return the
+results with the component prefixes dropped (``ctrl.e[1]`` -> ``e[1]``) so that
+:func:`cosim.results.summary` computes the figures of ``benchmark.md``.
+"""
+
+from __future__ import annotations
+
+from ssp.ssd import open_system
+
+from .master import ComponentSpec, Master, MasterError
+from .observers import DivergenceDetector, Progress, Recorder
+from .results import Results
+
+__all__ = ["build_master", "run_system", "robot_view"]
+
+
+def build_master(ssd, settings=None, step=None, stop=None, observers=(), **options) -> Master:
+    """A :class:`Master` for ``ssd`` with ``settings`` (``{"ctrl.Kf": "10"}``) applied last."""
+    sys_ = ssd.system
+    components = [ComponentSpec(c.name, c.path) for c in sys_.elements.values()]
+    connections = [(c.startElement, c.startConnector, c.endElement, c.endConnector)
+                   for c in sys_.connections]
+    parameters = [(comp, var, p.value) for comp, var, p in ssd.parameter_values()]
+    for key, value in (settings or {}).items():
+        comp, dot, var = key.partition(".")
+        if not dot or comp not in sys_.elements:
+            raise MasterError(f"--set {key}: names are COMPONENT.NAME with a component of "
+                              f"{', '.join(sys_.elements)}")
+        parameters.append((comp, var, value))
+    h = step if step is not None else (sys_.stepSize or 1e-3)
+    start = ssd.defaultExperiment.startTime
+    T = stop if stop is not None else ssd.defaultExperiment.stopTime
+    if T is None:
+        raise MasterError("no stop time: give --stop or a DefaultExperiment stopTime")
+    return Master(components, connections, h, start, T, parameters, observers=observers, **options)
+
+
+def robot_view(res: Results) -> Results:
+    """Drop the ``ctrl.``/``plant.`` prefixes (the FMUs' output names do not collide)."""
+    names = ["time"] + [n.split(".", 1)[1] for n in res.names[1:]]
+    return Results(names, res.data, res.meta)
+
+
+def run_system(path, variant=None, settings=None, step=None, stop=None, progress=False,
+               divergence_limit=1e6, record=None, **options):
+    """Co-simulate an SSP variant; returns ``(results, master)``.
+
+    Raises
+    ------
+    MasterError
+        With the reason (a failed FMU call, an unsolved loop, a divergence),
+        after freeing every FMU. ``exc.partial`` holds the results so far.
+    """
+    ssd = open_system(path, variant)
+    extra = {"ctrl": ["lambda_d[1]"]} if "ctrl" in ssd.system.elements else {}
+    rec = Recorder(record, extra=extra)
+    observers = [rec, DivergenceDetector(rec, divergence_limit)]
+    if progress:
+        observers.append(Progress())
+    master = build_master(ssd, settings, step, stop, observers=observers, **options)
+    try:
+        master.run()
+    except MasterError as exc:
+        exc.partial = rec.result(master.k) if hasattr(rec, "data") else None
+        raise
+    res = rec.result()
+    res.meta.update({"system": ssd.system.name, "step": master.h, "stop": master.stop,
+                     "algorithm": master.algorithm, "loops": master.loop_mode,
+                     "algebraic_loops": [lp["name"] for lp in master.loops],
+                     "newton_iterations": master.newton_iterations})
+    return res, master

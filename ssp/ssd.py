@@ -1,0 +1,235 @@
+"""Reading SSP 1.0 system descriptions: classes named after the schema's elements.
+
+fmpy's ``read_ssd`` reads only ``SystemStructure.ssd`` of an archive and drops
+parameter bindings and the default experiment; this reader handles any
+variant, component- and system-level ``ParameterBinding`` (referenced ``.ssv``
+or inline), ``DefaultExperiment`` and the OMSimulator step-size annotation. It
+reuses fmpy's bundled XSD validation and its ``.ssv`` parser.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from lxml import etree
+
+from .package import safe_extract
+
+__all__ = ["SSPError", "Connector", "Connection", "Parameter", "ParameterBinding", "Component",
+           "System", "DefaultExperiment", "SystemStructureDescription", "read_ssd", "open_system",
+           "validate_ssd"]
+
+NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "oms": "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd",
+}
+
+
+class SSPError(ValueError):
+    """A system description that cannot be read or used."""
+
+
+@dataclass
+class Connector:
+    name: str
+    kind: str
+
+
+@dataclass
+class Connection:
+    startElement: str
+    startConnector: str
+    endElement: str
+    endConnector: str
+
+
+@dataclass
+class Parameter:
+    name: str
+    type: str
+    value: str
+
+
+@dataclass
+class ParameterBinding:
+    """One ``ssd:ParameterBinding``: its parameters, read from the source or inline."""
+
+    source: str | None
+    prefix: str
+    parameters: list[Parameter]
+
+
+@dataclass
+class Component:
+    name: str
+    source: str
+    path: Path                      # the FMU on disk
+    connectors: list[Connector] = field(default_factory=list)
+    parameterBindings: list[ParameterBinding] = field(default_factory=list)
+
+
+@dataclass
+class System:
+    name: str
+    elements: dict[str, Component]
+    connections: list[Connection]
+    parameterBindings: list[ParameterBinding]
+    stepSize: float | None = None
+
+
+@dataclass
+class DefaultExperiment:
+    startTime: float = 0.0
+    stopTime: float | None = None
+
+
+@dataclass
+class SystemStructureDescription:
+    name: str
+    file: Path
+    system: System
+    defaultExperiment: DefaultExperiment
+
+    def parameter_values(self) -> list[tuple[str, str, Parameter]]:
+        """Every bound parameter as ``(component, variable, parameter)``, in the
+        order they apply: component-level bindings, then system-level ones."""
+        out = []
+        for comp in self.system.elements.values():
+            for b in comp.parameterBindings:
+                for p in b.parameters:
+                    out.append((comp.name, _strip(p.name, b.prefix), p))
+        for b in self.system.parameterBindings:
+            for p in b.parameters:
+                name = _strip(p.name, b.prefix)
+                comp, dot, var = name.partition(".")
+                if not dot or comp not in self.system.elements:
+                    raise SSPError(f"system-level parameter {p.name!r} names no component")
+                out.append((comp, var, p))
+        return out
+
+
+def _strip(name, prefix):
+    if prefix and name.startswith(prefix):
+        return name[len(prefix):]
+    return name
+
+
+def validate_ssd(root) -> None:
+    """Validate against the SSP 1.0 XSD that fmpy ships (raises SSPError)."""
+    from fmpy.ssp.ssd import validate_tree
+    try:
+        validate_tree(root, "SystemStructureDescription.xsd")
+    except Exception as exc:  # fmpy raises a bare Exception
+        raise SSPError(str(exc)) from None
+
+
+def _read_binding(elem, base: Path) -> ParameterBinding:
+    from fmpy.ssp.ssd import _get_parameter_set, validate_tree
+    source = elem.get("source")
+    prefix = elem.get("prefix") or ""
+    if source is not None:
+        path = (base / source).resolve()
+        if not path.is_file():
+            raise SSPError(f"ParameterBinding source {source!r} not found")
+        root = etree.parse(str(path)).getroot()
+        try:
+            validate_tree(root, "SystemStructureParameterValues.xsd")
+        except Exception as exc:
+            raise SSPError(f"{source}: {exc}") from None
+    else:
+        root = elem.find("ssd:ParameterValues/ssv:ParameterSet", NS)
+        if root is None:
+            raise SSPError("ParameterBinding without source or inline ParameterValues")
+    ps = _get_parameter_set(root)
+    params = [Parameter(p.name, p.type, p.value) for p in ps.parameters]
+    return ParameterBinding(source, prefix, params)
+
+
+def read_ssd(ssd_file, base_dir=None, validate=True) -> SystemStructureDescription:
+    """Read one ``.ssd`` file; ``source`` paths resolve against ``base_dir``
+    (default: the file's folder, the root of an extracted SSP)."""
+    ssd_file = Path(ssd_file)
+    base = Path(base_dir) if base_dir is not None else ssd_file.parent
+    try:
+        root = etree.parse(str(ssd_file)).getroot()
+    except (OSError, etree.XMLSyntaxError) as exc:
+        raise SSPError(f"{ssd_file}: cannot read ({exc})") from None
+    if validate:
+        validate_ssd(root)
+    sys_el = root.find("ssd:System", NS)
+    elements = {}
+    for c in sys_el.findall("ssd:Elements/ssd:Component", NS):
+        source = c.get("source")
+        path = (base / source).resolve()
+        comp = Component(
+            name=c.get("name"), source=source, path=path,
+            connectors=[Connector(k.get("name"), k.get("kind"))
+                        for k in c.findall("ssd:Connectors/ssd:Connector", NS)],
+            parameterBindings=[_read_binding(b, base)
+                               for b in c.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS)])
+        if not path.is_file():
+            raise SSPError(f"component {comp.name}: FMU {source!r} not found")
+        elements[comp.name] = comp
+    connections = [Connection(c.get("startElement"), c.get("startConnector"),
+                              c.get("endElement"), c.get("endConnector"))
+                   for c in sys_el.findall("ssd:Connections/ssd:Connection", NS)]
+    for c in connections:
+        for el in (c.startElement, c.endElement):
+            if el not in elements:
+                raise SSPError(f"connection {c.startElement}.{c.startConnector} -> "
+                               f"{c.endElement}.{c.endConnector}: no element {el!r}")
+    bindings = [_read_binding(b, base)
+                for b in sys_el.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS)]
+    step = None
+    fsm = sys_el.find(".//oms:FixedStepMaster", NS)
+    if fsm is not None and fsm.get("stepSize"):
+        step = float(fsm.get("stepSize"))
+    de = root.find("ssd:DefaultExperiment", NS)
+    experiment = DefaultExperiment()
+    if de is not None:
+        experiment = DefaultExperiment(float(de.get("startTime", 0.0)),
+                                       float(de.get("stopTime")) if de.get("stopTime") else None)
+    system = System(sys_el.get("name"), elements, connections, bindings, step)
+    return SystemStructureDescription(root.get("name"), ssd_file, system, experiment)
+
+
+def open_system(path, variant: str | None = None, workdir=None) -> SystemStructureDescription:
+    """Open an ``.ssp`` (extracted safely into ``workdir``) or an ``.ssd``.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``X.ssp`` or ``X.ssd``; ``X.ssp:Variant`` selects a variant too.
+    variant : str, optional
+        Name of a root-level ``.ssd`` of the archive (``"IdealSensing"``);
+        default ``SystemStructure.ssd``.
+    """
+    path = str(path)
+    if variant is None and ".ssp:" in path:
+        path, variant = path.split(".ssp:", 1)
+        path += ".ssp"
+    p = Path(path)
+    if not p.exists():
+        raise SSPError(f"{path}: no such file")
+    if p.suffix == ".ssd":
+        if variant:
+            raise SSPError("a variant can only be chosen inside an .ssp")
+        return read_ssd(p)
+    if p.suffix != ".ssp":
+        raise SSPError(f"{path}: expected an .ssp or .ssd file")
+    if workdir is None:
+        import tempfile
+        workdir = tempfile.mkdtemp(prefix="nnhfc_ssp_")
+    root = safe_extract(p, workdir)
+    name = variant or "SystemStructure"
+    if not name.endswith(".ssd"):
+        name += ".ssd"
+    ssd_file = root / name
+    if os.sep in name or not ssd_file.is_file():
+        have = sorted(f.stem for f in root.glob("*.ssd"))
+        raise SSPError(f"{p.name} has no variant {variant!r}; it has {', '.join(have)}")
+    return read_ssd(ssd_file, base_dir=root)
