@@ -72,6 +72,19 @@ class NNHybridController(ArraySlave):
         self.add_locals("V", self.shape_V, "hidden-layer weights")
         self.law = None
         self.xc = None
+        self._terms = None           # law terms at (t, q, dq, reference, xc): independent of lambda
+
+    def input_changed(self, family):
+        if family != "lambda":
+            self._terms = None
+
+    def state_changed(self):
+        self._terms = None
+
+    def terms(self):
+        if self._terms is None:
+            self._terms = self.law.terms(self.reference(self.time), self.q, self.dq, self.xc)
+        return self._terms
 
     @staticmethod
     def _default_configuration(n):
@@ -108,7 +121,7 @@ class NNHybridController(ArraySlave):
     def compute_outputs(self):
         if self.law is None:
             return {"tau": np.full(self.q.size, math.nan)}
-        terms = self.law.terms(self.reference(self.time), self.q, self.dq, self.xc)
+        terms = self.terms()
         return {"tau": terms.tau(self.lam), "e": terms.e, "r": terms.r,
                 "lambda_err": terms.lam_d - self.lam, "W_norm": terms.W_norm, "V_norm": terms.V_norm}
 
@@ -131,7 +144,7 @@ class NNHybridController(ArraySlave):
         def f(ti, xc):
             return law.derivative(law.terms(self.reference(ti), q, dq, xc), lam)
 
-        xc = rk4(f, t, self.xc, h, self.max_substep)
+        xc = rk4(f, t, self.xc, h, self.max_substep, f0=law.derivative(self.terms(), lam) if t == self.time else None)
         if not np.all(np.isfinite(xc)):
             return f"the weights became non-finite in the step from t = {t!r}"
         self.xc = xc

@@ -94,12 +94,20 @@ class ArraySlave(Fmi2Slave):
                 f"{family}[{i + 1}]", causality=Fmi2Causality.input,
                 variability=Fmi2Variability.continuous, description=description,
                 getter=lambda a=arr, i=i: float(a[i]),
-                setter=lambda v, a=arr, i=i: self._set_input(a, i, v)))
+                setter=lambda v, a=arr, i=i, f=family: self._set_input(a, i, v, f)))
         return arr
 
-    def _set_input(self, arr, i, value):
-        arr[i] = value
-        self._cache = None
+    def _set_input(self, arr, i, value, family):
+        if arr[i] != value:
+            arr[i] = value
+            self._cache = None
+            self.input_changed(family)
+
+    def input_changed(self, family):
+        """Hook: an input of ``family`` changed (drop what depended on it)."""
+
+    def state_changed(self):
+        """Hook: the state or time changed (after a step or a state restore)."""
 
     def add_outputs(self, family, size=None, description=""):
         names = [family] if size is None else [f"{family}[{i + 1}]" for i in range(size)]
@@ -165,6 +173,7 @@ class ArraySlave(Fmi2Slave):
         except Exception as exc:  # noqa: BLE001
             self.fail(f"{self.instance_name}: {exc}")
         self._cache = None
+        self.state_changed()
 
     def initialize(self):
         raise NotImplementedError
@@ -182,6 +191,7 @@ class ArraySlave(Fmi2Slave):
             return False
         self.time = float(current_time) + float(step_size)
         self._cache = None
+        self.state_changed()
         return True
 
     def advance(self, t, h):
@@ -212,6 +222,7 @@ class ArraySlave(Fmi2Slave):
                 self.params.set(k, v)
             self.restore_state({k: np.array(v, dtype=float) for k, v in state["state"].items()})
             self._cache = None
+            self.state_changed()
         except Exception as exc:  # noqa: BLE001
             self.fail(f"cannot restore the FMU state: {exc}", recoverable=True)
 

@@ -17,15 +17,17 @@ def substeps(h: float, max_substep: float) -> tuple[int, float]:
     return k, h / k
 
 
-def rk4(f, t: float, x, h: float, max_substep: float):
+def rk4(f, t: float, x, h: float, max_substep: float, f0=None):
     """Classical Runge-Kutta from ``t`` to ``t + h`` in equal sub-steps.
 
-    ``f(t, x)`` returns ``x'``; returns the state at ``t + h``.
+    ``f(t, x)`` returns ``x'``; ``f0``, if given, is ``f(t, x)`` already
+    evaluated (the FMUs have it from computing their outputs). Returns the
+    state at ``t + h``.
     """
     k, dt = substeps(h, max_substep)
     for i in range(k):
         ti = t + i * dt
-        k1 = f(ti, x)
+        k1 = f0 if (i == 0 and f0 is not None) else f(ti, x)
         k2 = f(ti + 0.5 * dt, x + (0.5 * dt) * k1)
         k3 = f(ti + 0.5 * dt, x + (0.5 * dt) * k2)
         k4 = f(ti + dt, x + dt * k3)

@@ -55,6 +55,19 @@ class ConstrainedArm(ArraySlave):
         self.add_outputs("y_tip", None, "tip y (m)")
         self.plant = None
         self.x = None
+        self._terms = None           # model terms at (x, tau_d): independent of tau
+
+    def input_changed(self, family):
+        if family == "tau_d":
+            self._terms = None
+
+    def state_changed(self):
+        self._terms = None
+
+    def terms(self):
+        if self._terms is None:
+            self._terms = self.plant.terms(self.x, self.tau_d)
+        return self._terms
 
     def initialize(self):
         if not (self.max_substep > 0 and math.isfinite(self.max_substep)):
@@ -69,7 +82,7 @@ class ConstrainedArm(ArraySlave):
         plant = self.plant
         if plant is None:
             return {}
-        t = plant.terms(self.x, self.tau_d)
+        t = self.terms()
         q = t.q
         tip = plant.tip(q)
         return {"q": q, "dq": t.dq, "lambda": plant.split(self.x)[2],
@@ -85,7 +98,7 @@ class ConstrainedArm(ArraySlave):
         def f(ti, x):
             return plant.derivative(x, plant.terms(x, tau_d), tau)
 
-        x = rk4(f, t, self.x, h, self.max_substep)
+        x = rk4(f, t, self.x, h, self.max_substep, f0=plant.derivative(self.x, self.terms(), tau))
         if not np.all(np.isfinite(x)):
             return f"the plant state became non-finite in the step from t = {t!r}"
         self.x = x
