@@ -225,6 +225,10 @@ class Master:
                     raise MasterError(f"connection {s}.{so} -> {d}.{di}: {c} has no variable {v!r}")
             if (d, di) in self.source_of:
                 raise MasterError(f"input {d}.{di} is connected twice")
+            for c, v in ((s, so), (d, di)):
+                if comps[c].vars[v].type != "Real":
+                    raise MasterError(f"connection {s}.{so} -> {d}.{di}: {c}.{v} is "
+                                      f"{comps[c].vars[v].type}; only Real connections are supported")
             self.source_of[(d, di)] = (s, so)
         succ = defaultdict(list)
         nodes = set()

@@ -36,7 +36,8 @@ class Recorder:
         self._plan = []
         names = ["time"]
         for cname, c in master.comps.items():
-            wanted = self.variables.get(cname, []) if self.variables is not None else list(c.outputs)
+            wanted = (self.variables.get(cname, []) if self.variables is not None
+                      else [o for o in c.outputs if c.vars[o].type == "Real"])
             wanted += [n for n in self.extra.get(cname, []) if n in c.vars and n not in wanted]
             if wanted:
                 self._plan.append((c.fmu, [c.vr(n) for n in wanted]))

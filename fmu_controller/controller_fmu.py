@@ -74,6 +74,13 @@ class NNHybridController(ArraySlave):
         self.xc = None
         self._terms = None           # law terms at (t, q, dq, reference, xc): independent of lambda
 
+    def has_core(self):
+        return self.law is not None
+
+    def discard_core(self):
+        self.law = None
+        self._terms = None
+
     def input_changed(self, family):
         if family != "lambda":
             self._terms = None
@@ -119,21 +126,18 @@ class NNHybridController(ArraySlave):
         return self.law.reference(t)
 
     def compute_outputs(self):
-        if self.law is None:
-            return {"tau": np.full(self.q.size, math.nan)}
         terms = self.terms()
         return {"tau": terms.tau(self.lam), "e": terms.e, "r": terms.r,
                 "lambda_err": terms.lam_d - self.lam, "W_norm": terms.W_norm, "V_norm": terms.V_norm}
 
     def local(self, family, i, j):
-        if self.law is None:
-            W, V = self.law_free_weights()
-        else:
+        try:
+            self.ensure_core()
             W, V, _ = self.law.unpack(self.xc)
-        return float((W if family == "W" else V)[i, j])
-
-    def law_free_weights(self):
-        return np.zeros(self.shape_W), np.full(self.shape_V, math.nan)
+            return float((W if family == "W" else V)[i, j])
+        except Exception as exc:  # noqa: BLE001
+            self.fail(f"cannot read {family}[{i + 1},{j + 1}]: {exc}", recoverable=True)
+            return math.nan
 
     def advance(self, t, h):
         msg = self.check_finite(q=self.q, dq=self.dq, **{"lambda": self.lam})

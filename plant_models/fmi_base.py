@@ -85,6 +85,24 @@ class ArraySlave(Fmi2Slave):
             self.params.set(name, value)
         except Exception as exc:  # noqa: BLE001 - report, never raise into the host
             self.fail(f"{name} = {value!r}: {exc}")
+        self._cache = None
+        self.discard_core()
+
+    def discard_core(self):
+        """Hook: parameters changed, so a core built from them is stale."""
+
+    def ensure_core(self):
+        """Build the core from the current parameters if there is none.
+
+        Lets a master read outputs in initialization mode (libcosim does);
+        ``exit_initialization_mode`` rebuilds it from the final parameters.
+        """
+        if not self.has_core():
+            self.params.validate()
+            self.initialize()
+
+    def has_core(self):
+        raise NotImplementedError
 
     def add_inputs(self, family, size, start=0.0, description=""):
         arr = np.full(size, float(start))
@@ -132,6 +150,7 @@ class ArraySlave(Fmi2Slave):
     def output(self, family, index):
         try:
             if self._cache is None:
+                self.ensure_core()
                 self._cache = self.compute_outputs()
             v = self._cache[family]
             return float(v if index is None else v[index])

@@ -57,6 +57,13 @@ class ConstrainedArm(ArraySlave):
         self.x = None
         self._terms = None           # model terms at (x, tau_d): independent of tau
 
+    def has_core(self):
+        return self.plant is not None
+
+    def discard_core(self):
+        self.plant = None
+        self._terms = None
+
     def input_changed(self, family):
         if family == "tau_d":
             self._terms = None
@@ -80,8 +87,6 @@ class ConstrainedArm(ArraySlave):
 
     def compute_outputs(self):
         plant = self.plant
-        if plant is None:
-            return {}
         t = self.terms()
         q = t.q
         tip = plant.tip(q)

@@ -1,0 +1,90 @@
+"""cosim.master and cosim.loops on FMUs with known answers (the Modelica Reference FMUs)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from cosim.loops import AlgebraicLoopError, newton, strongly_connected_components
+from cosim.master import ComponentSpec, Master, MasterError
+from cosim.observers import Recorder
+
+
+def ref(tools, name):
+    return ComponentSpec(name.lower(), str(tools / "reference-fmus" / "fmi2" / f"{name}.fmu"))
+
+
+def run(components, connections, h, T, parameters=(), **kw):
+    rec = Recorder()
+    m = Master(components, connections, h, 0.0, T, parameters, observers=[rec], **kw).run()
+    return rec.result(), m
+
+
+def test_scc_finds_cycles_in_topological_order():
+    succ = {"a": ["b"], "b": ["c"], "c": ["b", "d"], "d": []}
+    comps = strongly_connected_components(["a", "b", "c", "d"], succ)
+    assert comps[0] == ["a"] and sorted(comps[1]) == ["b", "c"] and comps[2] == ["d"]
+
+
+def test_newton_solves_an_affine_loop_in_one_step_and_reports_failure():
+    A = np.array([[0.0, -2.0], [0.5, 0.0]])
+    b = np.array([1.0, 3.0])
+    u, it = newton(lambda x: A @ x + b - x, np.zeros(2))
+    # one step is exact up to the forward difference's round-off (~1e-9 here); a second polishes
+    assert it <= 2
+    np.testing.assert_allclose(u, np.linalg.solve(np.eye(2) - A, b), atol=1e-12)
+    with pytest.raises(AlgebraicLoopError, match="no convergence after 3 Newton iterations"):
+        newton(lambda x: np.array([x[0] ** 2 + 1.0]), np.array([0.5]), maxiter=3, describe="test")
+
+
+def test_dahlquist_matches_forward_euler_and_converges_first_order(tools):
+    """Dahlquist: x' = -k x, x(0) = 1. Its co-simulation doStep takes internal
+    Euler steps of 0.1 s (a smaller communication step makes no progress), so
+    its step is refined by scaling time: k -> k/2 with T -> 2T halves the
+    dimensionless step k*dt while kT = 1 stays; the error at kT = 1 against
+    exp(-1) must then halve (first order), and each value must equal Euler's
+    (1 - k dt)^n exactly."""
+    errors = []
+    for k in (1.0, 0.5, 0.25, 0.125):
+        T = 1.0 / k
+        res, _ = run([ref(tools, "Dahlquist")], [], 0.1, T, [("dahlquist", "k", k)])
+        x, t = res["dahlquist.x"], res.time
+        np.testing.assert_allclose(t, 0.1 * np.arange(len(t)), rtol=0, atol=1e-12)   # exact grid
+        np.testing.assert_allclose(x, (1 - k * 0.1) ** np.arange(len(t)), rtol=1e-12)
+        errors.append(abs(x[-1] - math.exp(-1.0)))
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all((orders > 0.9) & (orders < 1.1)), orders
+
+
+def test_feedthrough_outputs_follow_inputs_at_the_same_point(tools):
+    """VanDerPol.x0 -> A.in -> A.out -> B.in -> B.out: B.out equals x0 at every
+    communication point, not one step late (the exchange follows ModelStructure)."""
+    comps = [ref(tools, "VanDerPol"), ComponentSpec("a", ref(tools, "Feedthrough").path),
+             ComponentSpec("b", ref(tools, "Feedthrough").path)]
+    conns = [("vanderpol", "x0", "a", "Float64_continuous_input"),
+             ("a", "Float64_continuous_output", "b", "Float64_continuous_input")]
+    for algorithm in ("gauss-seidel", "jacobi"):
+        res, m = run(comps, conns, 0.01, 1.0, algorithm=algorithm)
+        assert m.loops == []
+        np.testing.assert_array_equal(res["b.Float64_continuous_output"], res["vanderpol.x0"])
+        assert np.ptp(res["vanderpol.x0"]) > 0.1
+
+
+def test_vanderpol_runs_to_its_limit_cycle(tools):
+    res, _ = run([ref(tools, "VanDerPol")], [], 0.01, 20.0)
+    x0 = res["vanderpol.x0"]
+    assert np.all(np.isfinite(x0))
+    # mu = 1: the limit cycle's amplitude is 2.01
+    assert np.max(np.abs(x0[res.time > 10])) == pytest.approx(2.01, abs=0.03)
+
+
+def test_master_rejects_bad_setups(tools):
+    d = ref(tools, "Dahlquist")
+    with pytest.raises(MasterError, match="step = -0.1: must be > 0"):
+        Master([d], [], -0.1, 0.0, 1.0)
+    with pytest.raises(MasterError, match="not a whole number of steps"):
+        Master([d], [], 0.3, 0.0, 1.0)
+    with pytest.raises(MasterError, match="has no variable 'nope'"):
+        Master([d], [("dahlquist", "x", "dahlquist", "nope")], 0.1, 0.0, 1.0).run()
+    with pytest.raises(MasterError, match="dahlquist has no variable 'kk'"):
+        Master([d], [], 0.1, 0.0, 1.0, [("dahlquist", "kk", 1.0)]).run()

@@ -1,0 +1,89 @@
+"""ssp: the packaged archive, its validity, safe extraction and the SSD reader."""
+
+import zipfile
+
+import pytest
+from lxml import etree
+
+from ssp.package import SSP_NAME, SYSTEMS_DIR, UnsafeArchiveError, safe_extract
+from ssp.ssd import SSPError, open_system, validate_ssd
+
+VARIANTS = {"SystemStructure", "IdealSensing", "CompliantWall", "ThreeLinkWall"}
+
+
+def test_every_ssd_in_the_archive_validates_against_the_xsd(dist, tmp_path):
+    with zipfile.ZipFile(dist / SSP_NAME) as z:
+        names = z.namelist()
+        ssds = [n for n in names if n.endswith(".ssd")]
+        assert {n[:-4] for n in ssds} == VARIANTS and all("/" not in n for n in ssds)
+        for n in ssds:
+            validate_ssd(etree.fromstring(z.read(n)))
+        from fmpy.ssp.ssd import validate_tree
+        for n in names:
+            if n.endswith(".ssv"):
+                validate_tree(etree.fromstring(z.read(n)), "SystemStructureParameterValues.xsd")
+        for fmu in ("NNHybridController.fmu", "ConstrainedArm.fmu", "NNHybridController_3.fmu",
+                    "ConstrainedArm_3.fmu"):
+            assert f"resources/{fmu}" in names
+        # variant names are unique (OMSimulator requires it)
+        roots = {etree.fromstring(z.read(n)).get("name") for n in ssds}
+        assert len(roots) == len(ssds)
+
+
+def test_reader_sees_bindings_connections_experiment_and_step(dist):
+    ssd = open_system(dist / SSP_NAME)
+    sys_ = ssd.system
+    assert set(sys_.elements) == {"ctrl", "plant"}
+    assert sys_.stepSize == 0.001
+    assert ssd.defaultExperiment.startTime == 0.0 and ssd.defaultExperiment.stopTime == 20.0
+    conns = {(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in sys_.connections}
+    assert ("ctrl", "tau[2]", "plant", "tau[2]") in conns
+    assert ("plant", "lambda[1]", "ctrl", "lambda[1]") in conns
+    values = {(c, v): p.value for c, v, p in ssd.parameter_values()}
+    assert values[("ctrl", "Kf")] == "2.0" and values[("plant", "sensor_tau")] == "0.02"
+    ideal = open_system(f"{dist / SSP_NAME}:IdealSensing")
+    conns = {(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in ideal.system.connections}
+    assert ("plant", "lambda_true[1]", "ctrl", "lambda[1]") in conns
+    ordered = [(c, v, p.value) for c, v, p in ideal.parameter_values() if v == "Kf"]
+    assert ordered == [("ctrl", "Kf", "2.0"), ("ctrl", "Kf", "10.0")]   # system level applies last
+
+
+def test_the_sources_are_what_the_archive_holds(dist):
+    with zipfile.ZipFile(dist / SSP_NAME) as z:
+        for src in SYSTEMS_DIR.glob("*.ssd"):
+            assert z.read(src.name) == src.read_bytes()
+
+
+def test_unknown_variant_is_a_clear_error(dist):
+    with pytest.raises(SSPError, match="has no variant 'Nope'; it has CompliantWall, IdealSensing"):
+        open_system(dist / SSP_NAME, "Nope")
+    with pytest.raises(SSPError, match="no such file"):
+        open_system(dist / "missing.ssp")
+
+
+@pytest.mark.parametrize("member, why", [
+    ("../evil.txt", "leaves the folder"),
+    ("a/../../evil.txt", "leaves the folder"),
+    ("/etc/evil.txt", "absolute path"),
+    ("C:/evil.txt", "absolute path"),
+])
+def test_extraction_refuses_members_outside_the_folder(tmp_path, member, why):
+    bad = tmp_path / "bad.ssp"
+    with zipfile.ZipFile(bad, "w") as z:
+        z.writestr("SystemStructure.ssd", "<x/>")
+        z.writestr(member, "x")
+    dest = tmp_path / "out"
+    with pytest.raises(UnsafeArchiveError, match=why):
+        safe_extract(bad, dest)
+    assert not dest.exists()                       # nothing written
+    assert not (tmp_path / "evil.txt").exists()
+
+
+def test_extraction_refuses_symbolic_links(tmp_path):
+    bad = tmp_path / "link.ssp"
+    with zipfile.ZipFile(bad, "w") as z:
+        info = zipfile.ZipInfo("resources/link")
+        info.external_attr = (0o120777 << 16)
+        z.writestr(info, "/etc/passwd")
+    with pytest.raises(UnsafeArchiveError, match="symbolic link"):
+        safe_extract(bad, tmp_path / "out")
