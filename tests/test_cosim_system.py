@@ -1,0 +1,161 @@
+"""The whole system through the project's master, libcosim and OMSimulator.
+
+Tolerance between masters: Gauss-Seidel (ours: plant first, then the
+controller sees q(t_{k+1})) and Jacobi (libcosim, OMSimulator: the controller
+steps with q(t_k)) differ by a one-step shift of the measurement the
+controller integrates its weights with, so their q trajectories differ by
+about h * max|dq| (here 1e-3 * 0.5 rad/s = 5e-4 rad); the tests allow twice
+that, 2 h max|dq|, computed from the run itself.
+"""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from cosim.master import MasterError
+from cosim.reference import simulate_reference
+from cosim.results import Results, summary
+from cosim.scenarios import make_scenario
+from cosim.system import robot_view, run_system
+from ssp.package import SSP_NAME
+from tests.conftest import libpython
+
+
+@pytest.fixture(scope="module")
+def ssp(dist):
+    return dist / SSP_NAME
+
+
+def cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "nnhfc.cli", *args], capture_output=True, text=True,
+                          cwd=cwd)
+
+
+@pytest.mark.slow
+def test_nnhfc_run_reproduces_the_default_scenario(ssp, tmp_path):
+    out, js = tmp_path / "run.csv", tmp_path / "run.json"
+    r = cli("run", str(ssp), "--out", str(out), "--json", str(js), "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "loops: none" in r.stdout
+    figs = json.loads(js.read_text())
+    assert figs["max_abs_e"] < 5e-3
+    # and it follows the monolithic reference of the same (sensor) system closely
+    res = robot_view(Results.from_csv(out))
+    ref = simulate_reference(make_scenario("default"), output_interval=1e-3)
+    h = 1e-3
+    tol = 2 * h * np.max(np.abs(ref["dq[1]"]))
+    assert np.max(np.abs(res["q[1]"] - ref["q[1]"])) < tol
+    assert figs["rms_lambda_err"] == pytest.approx(summary(ref)["rms_lambda_err"], abs=0.05)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("settings, expected", [({}, 0.92), ({"ctrl.Kf": "0"}, 10.2)])
+def test_ideal_sensing_loop_solved_reproduces_the_force_figures(ssp, settings, expected):
+    """IdealSensing sets K_f = 10 by a system-level binding; --set overrides it."""
+    res, master = run_system(ssp, "IdealSensing", settings)
+    assert [sorted(lp["tear"]) for lp in master.loops] == [[("ctrl", "lambda[1]")]]
+    figs = summary(robot_view(res))
+    assert figs["rms_lambda_err"] == pytest.approx(expected, rel=0.10)
+    assert figs["max_abs_e"] < 5e-3
+
+
+def test_delay_broken_loop_diverges_and_the_command_says_so(ssp, tmp_path):
+    r = cli("run", str(ssp), "--variant", "IdealSensing", "--loops", "delay", "--set", "ctrl.Kf=2",
+            "--stop", "1", "--quiet", "--out", str(tmp_path / "x.csv"))
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("nnhfc: error: diverged at t = 0.0"), r.stderr
+    # the same loop solved runs
+    res, _ = run_system(ssp, "IdealSensing", {"ctrl.Kf": "2"}, stop=0.1)
+    assert np.all(np.isfinite(res.data))
+
+
+def test_unsolvable_loop_is_reported(ssp):
+    with pytest.raises(MasterError, match=r"algebraic loop \[ctrl.lambda\[1\], plant.tau\[1\], "
+                                          r"plant.tau\[2\]\] at t = 0: no convergence after 0"):
+        run_system(ssp, "IdealSensing", stop=0.01, maxiter=0)
+
+
+def test_bad_set_and_bad_file_exit_nonzero_with_one_line(ssp, tmp_path):
+    for args, msg in ((["--set", "ctrl.Kv=-1"], "Kv = -1.0: must be > 0"),
+                      (["--set", "robot.Kv=1"], "names are COMPONENT.NAME"),
+                      (["--set", "ctrl.Kq=1"], "ctrl has no variable 'Kq'"),
+                      (["--variant", "Nope"], "has no variant 'Nope'"),
+                      (["--step", "0"], "--step 0.0: must be > 0")):
+        r = cli("run", str(ssp), "--stop", "0.01", "--quiet", "--out", str(tmp_path / "x.csv"), *args)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 1 and len(lines) == 1 and msg in lines[0], (args, r.stderr)
+    r = cli("run", str(tmp_path / "none.ssp"))
+    assert r.returncode == 1 and "no such file" in r.stderr
+
+
+def test_orderings_and_extrapolation_agree_to_order_h(ssp):
+    T = 1.0
+    gs, m = run_system(ssp, stop=T)
+    jac, _ = run_system(ssp, stop=T, algorithm="jacobi")
+    lin, _ = run_system(ssp, stop=T, extrapolation="linear")
+    q, tol = gs["plant.q[1]"], 2 * m.h * np.max(np.abs(gs["plant.dq[1]"]))
+    for other in (jac, lin):
+        d = np.max(np.abs(other["plant.q[1]"] - q))
+        assert 0 < d < tol
+    np.testing.assert_allclose(gs.time, np.arange(len(gs.time)) * 1e-3, rtol=0, atol=1e-15)
+
+
+@pytest.mark.slow
+def test_default_ssp_runs_unchanged_in_libcosim(ssp):
+    pytest.importorskip("libcosimpy")
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimObserver import CosimObserver
+    T = 5.0
+    ex = CosimExecution.from_ssp_file(str(ssp), step_size=1_000_000)      # 1 ms in ns
+    obs = CosimObserver.create_time_series()
+    ex.add_observer(obs)
+    pi = ex.slave_index_from_instance_name("plant")
+    refs = {(v.name.decode() if isinstance(v.name, bytes) else v.name): v.reference
+            for v in ex.slave_variables(pi)}
+    obs.start_time_series(pi, refs["q[1]"], CosimVariableType.REAL)
+    assert ex.simulate_until(int(T * 1e9))
+    times, steps, values = obs.time_series_real_samples(pi, refs["q[1]"], from_step=0,
+                                                        sample_count=int(T * 1000) + 1)
+    q_lc = np.array(values)
+    t_lc = np.array(times) * 1e-9
+    ours, m = run_system(ssp, stop=T)
+    q = np.interp(t_lc, ours.time, ours["plant.q[1]"])
+    tol = 2 * m.h * np.max(np.abs(ours["plant.dq[1]"]))
+    assert len(q_lc) > 4000 and t_lc[-1] > T - 2e-3
+    assert np.max(np.abs(q_lc - q)) < tol
+
+
+@pytest.mark.slow
+def test_default_ssp_runs_unchanged_in_omsimulator(ssp, tools, tmp_path):
+    pytest.importorskip("lxml")
+    T = 5.0
+    script = f"""
+import sys
+sys.path.insert(0, {str(tools / 'omsimulator' / 'lib' / 'x86_64-linux-gnu')!r})
+from OMSimulator import SSP, CRef
+model = SSP({str(ssp)!r})
+sim = model.instantiate()
+sim.setResultFile({str(tmp_path / 'oms.csv')!r}); sim.setStopTime({T}); sim.setFixedStepSize(1e-3)
+sim.initialize(); sim.simulate()
+print("W_norm", sim.getValue(CRef("default", "ctrl", "W_norm")))
+sim.terminate(); sim.delete()
+"""
+    env = dict(os.environ, LD_PRELOAD=libpython())
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env,
+                       cwd=tmp_path, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    rows = (tmp_path / "oms.csv").read_text().splitlines()
+    header = [h.strip('"') for h in rows[0].split(",")]
+    data = np.array([[float(v) for v in row.split(",")] for row in rows[1:]])
+    t, q_oms = data[:, 0], data[:, header.index("default.plant.q[1]")]
+    ours, m = run_system(ssp, stop=T)
+    q = np.interp(t, ours.time, ours["plant.q[1]"])
+    tol = 2 * m.h * np.max(np.abs(ours["plant.dq[1]"]))
+    assert t[-1] == pytest.approx(T)
+    assert np.max(np.abs(q_oms - q)) < tol
