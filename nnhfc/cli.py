@@ -22,7 +22,7 @@ COMMANDS = {
     "compare": "NN against learning-off and against computed torque with the exact model",
 }
 
-NOT_BUILT = {"sweep", "compare"}
+NOT_BUILT = {"sweep"}
 
 
 class CommandError(Exception):
@@ -90,9 +90,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_set(p)
     p.add_argument("--out", default="sweep", metavar="DIR")
 
-    p = sub.add_parser("compare", help=helptext("compare"))
-    p.add_argument("ssp", nargs="?", metavar="SSP")
+    p = sub.add_parser("compare", help=helptext("compare"),
+                       description="Co-simulate the NN controller, learning off and computed torque "
+                                   "with the exact model; print the table, write JSON, CSV, plots and report.md.")
+    p.add_argument("ssp", nargs="?", default="dist/HybridForceControl.ssp", metavar="SSP",
+                   help="SSP file or SSP:Variant (default: %(default)s)")
+    p.add_argument("--variant")
     _add_set(p)
+    p.add_argument("--stop", type=float)
+    p.add_argument("--step", type=float)
     p.add_argument("--out", default="compare", metavar="DIR")
     return parser
 
@@ -139,6 +145,48 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_compare(args) -> int:
+    from cosim.compare import CASES, compare, format_table, plant_parameters, table, write_report, write_tables
+    from cosim.plots import comparison_plots
+    from cosim.scenarios import parse_settings
+    from ssp.ssd import open_system
+
+    for flag, v in (("--step", args.step), ("--stop", args.stop)):
+        if v is not None and not v > 0:
+            raise CommandError(f"{flag} {v!r}: must be > 0")
+    settings = parse_settings(args.settings)
+    ssd = open_system(args.ssp, args.variant)      # fails early, with the reason
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    runs = compare(args.ssp, args.variant, settings, args.stop, args.step)
+    figs = table(runs)
+    first = runs["nn"]
+    stop = float(first.time[-1])
+    step = float(first.time[1] - first.time[0])
+    sets = " ".join(f"--set {k}={v}" for k, v in settings.items())
+    title = f"{ssd.system.name}" + (f" ({', '.join(f'{k}={v}' for k, v in settings.items())})" if settings else "")
+    meta = {"title": title, "description": _describe(ssd), "stop": stop, "step": step,
+            "command": f"nnhfc compare {args.ssp}" + (f" --variant {args.variant}" if args.variant else "")
+                       + (f" {sets}" if sets else "") + f" --out {args.out}",
+            "system": ssd.system.name, "settings": settings}
+    labels = {k: v[0] for k, v in CASES.items()}
+    images = comparison_plots(runs, labels, out, title, plant_parameters(args.ssp, args.variant, settings))
+    write_tables(figs, out, meta)
+    report = write_report(figs, images, out, meta)
+    print(format_table(figs))
+    print(f"wrote {out / 'compare.json'}, {out / 'compare.csv'}, {len(images)} plots and {report} "
+          f"in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _describe(ssd):
+    import re
+    text = ssd.file.read_text()
+    m = re.search(r'<ssd:System name="[^"]*" description="([^"]*)"', text)
+    return m.group(1) if m else ssd.system.name
+
+
 def cmd_reference(args) -> int:
     from cosim.reference import simulate_reference
     from cosim.results import format_summary, summary
@@ -180,7 +228,8 @@ def main(argv=None) -> int:
     from plant_models.surfaces import ConstraintError
 
     try:
-        return {"reference": cmd_reference, "build": cmd_build, "run": cmd_run}[args.command](args)
+        return {"reference": cmd_reference, "build": cmd_build, "run": cmd_run,
+                "compare": cmd_compare}[args.command](args)
     except (CommandError, ParameterError, ConstraintError, RuntimeError, OSError, ValueError) as exc:
         print(f"nnhfc: error: {exc}", file=sys.stderr)
         return 1

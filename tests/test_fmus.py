@@ -192,15 +192,17 @@ def test_mismatched_weights_file_is_refused(dist, tmp_path, capfd):
     inst.close()
 
 
-@pytest.mark.parametrize("fmu, name", [(CTRL, "q[1]"), (CTRL, "lambda[1]"), (PLANT, "tau[2]")])
-def test_nan_input_discards_and_a_restored_state_goes_on(dist, capfd, fmu, name):
+@pytest.mark.parametrize("fmu, name, bad", [(CTRL, "q[1]", "nan"), (CTRL, "lambda[1]", "nan"),
+                                           (CTRL, "dq[2]", "inf"), (PLANT, "tau[2]", "nan"),
+                                           (PLANT, "tau_d[1]", "-inf")])
+def test_nan_input_discards_and_a_restored_state_goes_on(dist, capfd, fmu, name, bad):
     ctrl, plant = default_pair(dist)
     run_steps(ctrl, plant, 0, 10)
     inst = ctrl if fmu == CTRL else plant
     state = inst.fmu.getFMUstate()
     good = inst[name]
-    inst.set(**{name: float("nan")})
-    expect_discard(inst, capfd, f"input {name} = nan is not finite", t=0.01)
+    inst.set(**{name: float(bad)})
+    expect_discard(inst, capfd, f"input {name} = {bad} is not finite", t=0.01)
     inst.fmu.setFMUstate(state)
     inst.set(**{name: good})
     inst.fmu.doStep(0.01, 1e-3)                          # goes on

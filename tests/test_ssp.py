@@ -8,7 +8,7 @@ from lxml import etree
 from ssp.package import SSP_NAME, SYSTEMS_DIR, UnsafeArchiveError, safe_extract
 from ssp.ssd import SSPError, open_system, validate_ssd
 
-VARIANTS = {"SystemStructure", "IdealSensing", "CompliantWall", "ThreeLinkWall"}
+VARIANTS = {"SystemStructure", "IdealSensing", "CompliantWall", "ThreeLinkWall", "TwoLinkCircle"}
 
 
 def test_every_ssd_in_the_archive_validates_against_the_xsd(dist, tmp_path):

@@ -1,0 +1,159 @@
+"""``nnhfc compare``: the NN controller against learning-off and computed torque.
+
+Three co-simulations of the same SSP variant with the project's master and
+FMUs, run in parallel processes:
+
+``nn``
+    the NN hybrid controller as configured;
+``learning_off``
+    the same controller with ``learning = false`` (W frozen at 0: PD plus force feedback);
+``computed_torque``
+    ``mode = computed_torque``: the exact f(x) from the plant's own arm
+    parameters (copied into the controller) plus the same force feedback.
+
+Writes ``compare.json``, ``compare.csv``, PNG plots and ``report.md``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from .results import Results, summary
+from .system import robot_view, run_system
+
+__all__ = ["CASES", "compare", "table", "write_report"]
+
+CASES = {
+    "nn": ("NN hybrid (learning on)", {}),
+    "learning_off": ("learning off (PD + force feedback)", {"ctrl.learning": "false"}),
+    "computed_torque": ("computed torque, exact model", {"ctrl.mode": "computed_torque"}),
+}
+
+#: the plant's arm parameters that computed torque must know exactly
+ARM_NAMES = ("m", "g", "Fv", "Fc", "Fc_eps")
+
+COLUMNS = [
+    ("max_abs_e", "max abs e (rad)"), ("rms_e", "rms e (rad)"),
+    ("rms_lambda_err", "rms force error (N)"), ("rms_tau", "rms torque (N m)"),
+    ("max_abs_tau", "peak torque (N m)"), ("W_norm_final", "final norm W"),
+    ("V_norm_final", "final norm V"),
+]
+
+
+def plant_parameters(ssd_path, variant, settings):
+    """The plant's :class:`PlantParameters` as the SSP and ``settings`` give them."""
+    from plant_models.parameters import ParameterError
+    from plant_models.plant import PlantParameters
+    from ssp.ssd import open_system
+    ssd = open_system(ssd_path, variant)
+    values = [(var, p.value) for comp, var, p in ssd.parameter_values() if comp == "plant"]
+    values += [(k.split(".", 1)[1], v) for k, v in settings.items() if k.startswith("plant.")]
+    n = sum(1 for c in ssd.system.connections if c.endElement == "plant" and c.endConnector.startswith("tau["))
+    P = PlantParameters(n)
+    for name, value in values:
+        try:
+            P.set(name, value)
+        except ParameterError:
+            pass
+    return P
+
+
+def _exact_model_settings(ssd_path, variant, settings):
+    """``ctrl.X`` = the plant's value for every arm parameter the plant is given."""
+    from ssp.ssd import open_system
+    ssd = open_system(ssd_path, variant)
+    out = {}
+    for comp, var, p in ssd.parameter_values():
+        if comp == "plant" and var.split("[")[0] in ARM_NAMES:
+            out[f"ctrl.{var}"] = p.value
+    for k, v in settings.items():
+        comp, _, var = k.partition(".")
+        if comp == "plant" and var.split("[")[0] in ARM_NAMES:
+            out[f"ctrl.{var}"] = v
+    return out
+
+
+def _run_case(args):
+    path, variant, settings, stop, step = args
+    res, master = run_system(path, variant, settings, step=step, stop=stop)
+    return robot_view(res).names, robot_view(res).data, res.meta
+
+
+def compare(path, variant=None, settings=None, stop=None, step=None, workers=3):
+    """Run the three cases; returns ``{case: Results}``."""
+    settings = dict(settings or {})
+    jobs = {}
+    for key, (_, extra) in CASES.items():
+        s = {**settings, **extra}
+        if key == "computed_torque":
+            s = {**_exact_model_settings(path, variant, settings), **s}
+        jobs[key] = (str(path), variant, s, stop, step)
+    out = {}
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+        futures = {k: pool.submit(_run_case, a) for k, a in jobs.items()}
+        for k, f in futures.items():
+            names, data, meta = f.result()
+            out[k] = Results(names, data, meta)
+    return out
+
+
+def table(runs: dict) -> dict:
+    """``{case: figures}`` over the last half of the run."""
+    return {k: summary(r) for k, r in runs.items()}
+
+
+def write_tables(figs: dict, out: Path, meta: dict) -> None:
+    (out / "compare.json").write_text(json.dumps({"scenario": meta, "cases": figs}, indent=2))
+    with open(out / "compare.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["case"] + [k for k, _ in COLUMNS])
+        for case, f in figs.items():
+            w.writerow([case] + [repr(f[k]) for k, _ in COLUMNS])
+
+
+def format_table(figs: dict) -> str:
+    """The table as Markdown."""
+    head = "| case | " + " | ".join(label for _, label in COLUMNS) + " |"
+    rule = "|---|" + "---|" * len(COLUMNS)
+    rows = [f"| {CASES[c][0]} | " + " | ".join(f"{f[k]:.4g}" for k, _ in COLUMNS) + " |"
+            for c, f in figs.items()]
+    return "\n".join([head, rule] + rows)
+
+
+def write_report(figs: dict, images: dict, out: Path, meta: dict) -> Path:
+    nn, off, ct = figs["nn"], figs["learning_off"], figs["computed_torque"]
+    gain = off["max_abs_e"] / nn["max_abs_e"]
+    lines = [
+        f"# NN hybrid force/position control: {meta['title']}",
+        "",
+        f"{meta['description']}. Co-simulated with the project's master at h = {meta['step']:g} s "
+        f"for {meta['stop']:g} s; figures over the last half of the run "
+        f"({meta['stop'] / 2:g}–{meta['stop']:g} s). Command: `{meta['command']}`.",
+        "",
+        format_table(figs),
+        "",
+        f"Learning brings the peak tracking error down by a factor of {gain:.0f} against the same "
+        f"controller with learning off, and computed torque with the exact model reaches "
+        f"{ct['max_abs_e']:.3g} rad.",
+        "",
+        f"The force error is nearly the same with and without learning "
+        f"({nn['rms_lambda_err']:.3g} N against {off['rms_lambda_err']:.3g} N) because the weights "
+        "are tuned by L r alone: the network's output stays in the range of L and never cancels the "
+        "normal part of f, which only force feedback acts on, as (I + K_f)^-1. Computed torque "
+        f"cancels all of f and leaves {ct['rms_lambda_err']:.3g} N.",
+        "",
+    ]
+    for key, title in (("tracking", "Tracking error"), ("force", "Contact force"),
+                       ("torque", "Joint torques"), ("weights", "Weight norms"),
+                       ("path", "Tip path along the surface")):
+        if key in images:
+            lines += [f"## {title}", "", f"![{title}]({images[key].name})", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
