@@ -145,6 +145,7 @@ class NNHybridLaw:
         self.Kz = params.Kz
         self.ZB = params.ZB
         self.reference = ReferenceTrajectory(params)
+        self._ct_key, self._ct = None, None
 
     # -- state ------------------------------------------------------------
     def initial_weights(self):
@@ -190,11 +191,9 @@ class NNHybridLaw:
         e = q1d - q[:p]
         de = dq1d - dq[:p]
         r = de + self.Lambda * e
+        ct = self._constraint_terms(q, dq)
         if self.computed_torque:
-            ct = kin.terms(q, dq)
             f = self.f_exact(q, dq, ct, e, de, dq1d, ddq1d)
-        else:
-            ct = kin.terms(q)
         J, L = ct.J, ct.L
         Lr = L @ r
         t = LawTerms()
@@ -214,6 +213,18 @@ class NNHybridLaw:
             t.tau0 = W.T @ sh + (self.Kv + self.Kz * (Zn + self.ZB)) * Lr - force
         t.T = self.Kf * J.T
         return t
+
+    def _constraint_terms(self, q, dq):
+        """``J``, ``L`` (and ``L'`` for computed torque) at the measured point.
+
+        Cached on the measurement: inside a communication step the inputs are
+        held, so every Runge-Kutta stage of the weights sees the same ``q``.
+        """
+        key = q.tobytes() + (dq.tobytes() if self.computed_torque else b"")
+        if key != self._ct_key:
+            self._ct = self.kin.terms(q, dq) if self.computed_torque else self.kin.terms(q)
+            self._ct_key = key
+        return self._ct
 
     def f_exact(self, q, dq, ct, e, de, dq1d, ddq1d):
         """``f(x) = M L (q1d'' + Lambda e') + V1 (q1d' + Lambda e) + F(q') + G(q)`` (K2).
