@@ -19,7 +19,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -95,7 +94,8 @@ def compare(path, variant=None, settings=None, stop=None, step=None, workers=3):
             s = {**_exact_model_settings(path, variant, settings), **s}
         jobs[key] = (str(path), variant, s, stop, step)
     out = {}
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+    from .sweep import process_pool
+    with process_pool(min(workers, len(jobs))) as pool:
         futures = {k: pool.submit(_run_case, a) for k, a in jobs.items()}
         for k, f in futures.items():
             names, data, meta = f.result()

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["comparison_plots"]
+__all__ = ["comparison_plots", "sweep_plots", "history_plot"]
 
 STYLE = {"nn": ("C0", "-"), "learning_off": ("C3", "--"), "computed_torque": ("C2", ":")}
 
@@ -118,3 +118,80 @@ def _draw_surface(ax, P, x0, x1, y0, y1):
         mid = mid + d * (d @ (np.array([(x0 + x1) / 2, (y0 + y1) / 2]) - mid))
         pts = mid[None, :] + s[:, None] * d[None, :]
         ax.plot(pts[:, 0], pts[:, 1], color="0.5", lw=3, alpha=0.5, label="surface")
+
+
+def sweep_plots(result: dict, out: Path, maps=()) -> dict:
+    """Log-log error against h with the observed slope, and the stability maps."""
+    out = Path(out)
+    images = {}
+    rows = [r for r in result["steps"] if not r["diverged"]]
+    if rows:
+        fig, ax = plt.subplots(figsize=(7, 5))
+        h = np.array([r["h"] for r in rows])
+        for key, label, c in (("max_err_q1", "max |q1 - q1_ref| (rad)", "C0"),
+                              ("rms_err_q1", "rms q1 error (rad)", "C1"),
+                              ("max_err_lambda", "max |lambda - lambda_ref| (N)", "C2")):
+            e = np.array([r[key] for r in rows])
+            ax.loglog(h * 1e3, e, "o-", color=c, label=label)
+        if len(h) >= 2:
+            e = np.array([r["max_err_q1"] for r in rows])
+            p = np.polyfit(np.log(h), np.log(e), 1)[0]
+            ref = e[0] * (h / h[0])
+            ax.loglog(h * 1e3, ref, "k--", lw=1, label=f"slope 1 (fit of max q1 error: {p:.2f})")
+        for r in result["steps"]:
+            if r["diverged"]:
+                ax.axvline(r["h"] * 1e3, color="C3", alpha=0.4)
+        lim = result.get("observed_limit", {})
+        if lim.get("stable"):
+            ax.axvline(lim["stable"] * 1e3, color="C3", ls=":", label=f"largest stable h (observed) {lim['stable'] * 1e3:.3g} ms")
+        pred = result.get("predicted_limit")
+        if pred and np.isfinite(pred):
+            ax.axvline(pred * 1e3, color="C4", ls="-.", label=f"predicted limit {pred * 1e3:.3g} ms")
+        ax.set_xlabel("communication step h (ms)")
+        ax.set_ylabel("error against the monolithic reference")
+        ax.set_title(f"Co-simulation error against step: {result['system']}")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+        images["error"] = _save(fig, out / "error_vs_step.png")
+    for m in maps:
+        fig, ax = plt.subplots(figsize=(7, 5))
+        v = np.array([r["value"] for r in m["rows"]], dtype=float)
+        obs = np.array([r["observed_stable"] for r in m["rows"]])
+        pred = np.array([r["predicted"] for r in m["rows"]])
+        ax.loglog(v, obs * 1e3, "o-", label="observed (bisection)")
+        ax.loglog(v, np.where(np.isfinite(pred), pred, np.nan) * 1e3, "s--", label="predicted (sampled-data force loop)")
+        ax.set_xlabel(m["parameter"])
+        ax.set_ylabel("largest stable step (ms)")
+        ax.set_title(f"Stability map: {result['system']}")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+        key = m["parameter"].replace(".", "_")
+        images[f"map_{key}"] = _save(fig, out / f"stability_map_{key}.png")
+    return images
+
+
+def history_plot(res, out: Path, title: str) -> Path:
+    """Time histories of one run: tracking error, force, torques, weight norms."""
+    fig, axes = plt.subplots(4, 1, figsize=(8, 10), sharex=True)
+    t = res.time
+    axes[0].plot(t, res.family("e"))
+    axes[0].set_ylabel("e (rad)")
+    axes[1].plot(t, res["lambda_true[1]"], label="lambda_true")
+    axes[1].plot(t, res["lambda[1]"], label="lambda (sensor)", alpha=0.7)
+    axes[1].plot(t, res["lambda_d[1]"], "k", lw=1, label="lambda_d")
+    axes[1].set_ylabel("force (N)")
+    axes[1].legend(fontsize=8)
+    tau = res.family("tau")
+    for i in range(tau.shape[1]):
+        axes[2].plot(t, tau[:, i], label=f"tau[{i + 1}]")
+    axes[2].set_ylabel("torque (N m)")
+    axes[2].legend(fontsize=8)
+    axes[3].plot(t, res["W_norm"], label="||W||_F")
+    axes[3].plot(t, res["V_norm"], label="||V||_F")
+    axes[3].set_ylabel("norm (-)")
+    axes[3].legend(fontsize=8)
+    axes[3].set_xlabel("time (s)")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[0].set_title(title)
+    return _save(fig, Path(out))

@@ -22,7 +22,7 @@ COMMANDS = {
     "compare": "NN against learning-off and against computed torque with the exact model",
 }
 
-NOT_BUILT = {"sweep"}
+NOT_BUILT = set()
 
 
 class CommandError(Exception):
@@ -84,10 +84,25 @@ def build_parser() -> argparse.ArgumentParser:
                    help="results CSV (default: %(default)s)")
     p.add_argument("--json", metavar="FILE", help="also write the summary figures as JSON")
 
-    p = sub.add_parser("sweep", help=helptext("sweep"))
-    p.add_argument("ssp", nargs="?", metavar="SSP")
-    p.add_argument("--steps", nargs="+", type=float)
+    p = sub.add_parser("sweep", help=helptext("sweep"),
+                       description="Co-simulate at every step, compare with the monolithic reference, "
+                                   "estimate the order, find and predict the stability limit.")
+    p.add_argument("ssp", nargs="?", default="dist/HybridForceControl.ssp", metavar="SSP",
+                   help="SSP file or SSP:Variant (default: %(default)s)")
+    p.add_argument("--variant")
+    p.add_argument("--steps", nargs="+", type=float, metavar="H",
+                   help="communication steps in s (default: 1e-4 2e-4 5e-4 1e-3 2e-3 5e-3 1e-2)")
     _add_set(p)
+    p.add_argument("--stop", type=float, help="stop time of the error runs (default: the system's)")
+    p.add_argument("--stability-stop", type=float, default=5.0,
+                   help="length of each bisection run (default: %(default)s s)")
+    p.add_argument("--no-bisect", action="store_true", help="skip the observed stability limit")
+    p.add_argument("--map-kf", nargs="+", type=float, metavar="KF", help="stability map over ctrl.Kf")
+    p.add_argument("--map-ke", nargs="+", type=float, metavar="KE", help="stability map over plant.k_env")
+    p.add_argument("--loops", choices=("solve", "delay"), default="solve")
+    p.add_argument("--history-step", type=float, default=1e-3, help="step of the time-history plot")
+    p.add_argument("--workers", type=int, help="parallel processes (default: all cores)")
+    p.add_argument("--dask", metavar="ADDRESS", help="run on a Dask cluster (not built yet)")
     p.add_argument("--out", default="sweep", metavar="DIR")
 
     p = sub.add_parser("compare", help=helptext("compare"),
@@ -187,6 +202,72 @@ def _describe(ssd):
     return m.group(1) if m else ssd.system.name
 
 
+def cmd_sweep(args) -> int:
+    import csv
+
+    from cosim.plots import history_plot, sweep_plots
+    from cosim.scenarios import parse_settings
+    from cosim.results import Results
+    from cosim.sweep import DEFAULT_STEPS, history_run, process_pool, stability_map, sweep
+
+    if args.dask:
+        raise CommandError("--dask is not built yet: sweeps run in local processes (--workers)")
+    settings = parse_settings(args.settings)
+    steps = args.steps or list(DEFAULT_STEPS)
+    for h in steps:
+        if not h > 0:
+            raise CommandError(f"--steps {h!r}: every step must be > 0")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    opts = {"loops": args.loops}
+    result = sweep(args.ssp, args.variant, settings, steps, args.stop, args.workers,
+                   args.stability_stop, not args.no_bisect, **opts)
+    result.pop("_runs")
+    maps = []
+    for name, values in (("ctrl.Kf", args.map_kf), ("plant.k_env", args.map_ke)):
+        if values:
+            maps.append(stability_map(args.ssp, args.variant, settings, name, values, max(steps),
+                                      args.stability_stop, args.workers, **opts))
+    result["maps"] = maps
+    images = sweep_plots(result, out, maps)
+    with process_pool(1) as pool:
+        names, data, meta = pool.submit(history_run, args.ssp, args.variant, settings,
+                                        args.history_step, args.stop, opts).result()
+    images["history"] = history_plot(Results(names, data, meta), out / "time_history.png",
+                                     f"{result['system']} at h = {args.history_step * 1e3:g} ms")
+    (out / "sweep.json").write_text(json.dumps(result, indent=2, default=float))
+    with open(out / "sweep.csv", "w", newline="") as fh:
+        keys = ["h", "diverged", "max_err_q1", "rms_err_q1", "max_err_lambda", "rms_err_lambda",
+                "order_q1", "order_lambda", "richardson_err_q1", "wall_s"]
+        w = csv.writer(fh)
+        w.writerow(keys)
+        for r in result["steps"]:
+            w.writerow([r.get(k, "") for k in keys])
+    print(f"sweep: system {result['system']}, T = {result['stop']:g} s, errors on a {result['compare_every']:g} s grid")
+    print(f"{'h (ms)':>8} {'max|dq1| rad':>13} {'order':>6} {'richardson':>11} {'max|dlam| N':>12}  status")
+    for r in result["steps"]:
+        if r["diverged"]:
+            print(f"{r['h'] * 1e3:8.3g} {'':>13} {'':>6} {'':>11} {'':>12}  diverged: {r['message'][:60]}")
+        else:
+            o = r.get("order_q1")
+            rich = r.get("richardson_err_q1")
+            print(f"{r['h'] * 1e3:8.3g} {r['max_err_q1']:13.4g} {'' if o is None else format(o, '6.3f'):>6} "
+                  f"{'' if rich is None else format(rich, '11.4g'):>11} {r['max_err_lambda']:12.4g}  ok")
+    lim = result.get("observed_limit")
+    pred = result["predicted_limit"]
+    if lim:
+        print(f"largest stable step: observed between {lim['stable'] * 1e3:.4g} and "
+              f"{lim['unstable'] * 1e3:.4g} ms; predicted {pred * 1e3:.4g} ms")
+    else:
+        print(f"predicted stability limit {pred * 1e3:.4g} ms")
+    for m in maps:
+        for r in m["rows"]:
+            print(f"  {m['parameter']} = {r['value']:g}: stable up to {r['observed_stable'] * 1e3:.4g} ms "
+                  f"(observed), {r['predicted'] * 1e3:.4g} ms (predicted)")
+    print(f"wrote {out / 'sweep.json'}, {out / 'sweep.csv'} and {len(images)} plots in {result['wall_s']:.1f} s")
+    return 0
+
+
 def cmd_reference(args) -> int:
     from cosim.reference import simulate_reference
     from cosim.results import format_summary, summary
@@ -229,7 +310,7 @@ def main(argv=None) -> int:
 
     try:
         return {"reference": cmd_reference, "build": cmd_build, "run": cmd_run,
-                "compare": cmd_compare}[args.command](args)
+                "compare": cmd_compare, "sweep": cmd_sweep}[args.command](args)
     except (CommandError, ParameterError, ConstraintError, RuntimeError, OSError, ValueError) as exc:
         print(f"nnhfc: error: {exc}", file=sys.stderr)
         return 1

@@ -202,7 +202,8 @@ class ArraySlave(Fmi2Slave):
             self.log(f"cannot step: {self.error}", Fmi2Status.discard)
             return False
         try:
-            msg = self.advance(float(current_time), float(step_size))
+            with np.errstate(all="ignore"):      # non-finite results are checked, not warned about
+                msg = self.advance(float(current_time), float(step_size))
         except Exception as exc:  # noqa: BLE001
             msg = f"step at t = {current_time!r} failed: {exc}"
         if msg:

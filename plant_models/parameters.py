@@ -106,6 +106,8 @@ class ParameterSet:
 
     # -- access ---------------------------------------------------------
     def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):          # also keeps pickling (which probes dunders) working
+            raise AttributeError(name)
         try:
             return self._values[name]
         except KeyError:

@@ -1,0 +1,286 @@
+"""Communication-step sweeps: error against the reference, observed order, stability limits.
+
+``nnhfc sweep`` runs the co-simulation of one SSP variant at every step of a
+list (in parallel local processes), compares each with the monolithic
+reference of the same system on a common grid (every ``max(steps)``
+seconds), and reports:
+
+* max and rms error over time of ``q1`` and of ``lambda_true``;
+* the observed order between successive steps, ``log(err2/err1) / log(h2/h1)``;
+* a Richardson estimate of each run's error from its neighbour alone
+  (first order assumed: ``|q_h - q_2h| / (r - 1)`` for ratio ``r``), to set
+  beside the true error;
+* which runs diverged, and the largest stable step, found by bisection
+  between the largest stable and the smallest unstable step (the list is
+  extended by doubling when every step was stable);
+* the stability limit predicted by :mod:`cosim.stability`.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+
+import numpy as np
+
+__all__ = ["DEFAULT_STEPS", "scenario_from_system", "run_step", "sweep", "stability_map",
+           "observed_limit"]
+
+DEFAULT_STEPS = (1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2)
+
+
+def scenario_from_system(path, variant=None, settings=None):
+    """The :class:`~cosim.scenarios.Scenario` an SSP variant describes, and whether
+    its sensing is ideal (``plant.lambda_true`` feeds ``ctrl.lambda``)."""
+    from fmu_controller.law import ControllerParameters
+    from plant_models.parameters import ParameterError
+    from plant_models.plant import PlantParameters
+    from ssp.ssd import open_system
+
+    from .scenarios import Scenario
+
+    ssd = open_system(path, variant)
+    conns = ssd.system.connections
+    n = sum(1 for c in conns if c.endElement == "plant" and c.endConnector.startswith("tau["))
+    ideal = any(c.startElement == "plant" and c.startConnector.startswith("lambda_true")
+                and c.endElement == "ctrl" for c in conns)
+    sets = {"plant": PlantParameters(n), "ctrl": ControllerParameters(n)}
+    values = [(c, v, p.value) for c, v, p in ssd.parameter_values()]
+    values += [tuple(k.split(".", 1)) + (v,) for k, v in (settings or {}).items()]
+    for comp, var, value in values:
+        if comp in sets:
+            try:
+                sets[comp].set(var, value)
+            except ParameterError:
+                pass                       # an FMU-only variable (max_substep, ...)
+    if ideal:
+        sets["plant"].set("sensor_tau", 0.0)
+    sc = Scenario(ssd.system.name, sets["plant"], sets["ctrl"],
+                  stop_time=ssd.defaultExperiment.stopTime or 20.0, step=ssd.system.stepSize or 1e-3)
+    return sc, ideal
+
+
+def run_step(args):
+    """One co-simulation (a process-pool task). Returns a plain dict."""
+    path, variant, settings, h, stop, every, options = args
+    from .master import MasterError
+    from .system import run_system
+    t0 = time.perf_counter()
+    N = int(round(stop / h))
+    out = {"h": h, "stop": N * h, "diverged": False, "message": "", "wall_s": 0.0}
+    try:
+        res, _ = run_system(path, variant, settings, step=h, stop=N * h, **options)
+    except MasterError as exc:
+        out.update(diverged=True, message=str(exc))
+        out["wall_s"] = time.perf_counter() - t0
+        return out
+    out["wall_s"] = time.perf_counter() - t0
+    if every:
+        stride = int(round(every / h))
+        sel = slice(0, None, stride)
+        out["time"] = res.time[sel]
+        out["q1"] = np.column_stack([res[n] for n in res.names if n.startswith("plant.q[")])[sel]
+        out["lambda"] = np.column_stack([res[n] for n in res.names
+                                         if n.startswith("plant.lambda_true[")])[sel]
+    return out
+
+
+def process_pool(workers):
+    """A pool of fresh (spawned) processes: every co-simulation loads its FMUs in a
+    process of its own, never in the caller (pythonfmu FMUs loaded and freed many
+    times in one process have corrupted its heap at exit here)."""
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+
+def _pool_map(fn, jobs, workers, progress=True, label="runs"):
+    results = [None] * len(jobs)
+    with process_pool(max(1, min(workers, len(jobs)))) as pool:
+        futs = {pool.submit(fn, j): i for i, j in enumerate(jobs)}
+        for done, f in enumerate(as_completed(futs), 1):
+            results[futs[f]] = f.result()
+            if progress:
+                print(f"  {label}: {done}/{len(jobs)} done", file=sys.stderr, flush=True)
+    return results
+
+
+def _reference_task(args):
+    scenario, every = args
+    from .reference import simulate_reference
+    res = simulate_reference(scenario, output_interval=every)
+    q1 = res.family("q")[:, :scenario.plant.sizes["p"]]
+    return {"time": res.time, "q1": q1, "lambda": res.family("lambda_true")}
+
+
+def observed_limit(path, variant, settings, h_stable, h_unstable, stop_stab, workers=1,
+                   rel=0.03, max_doublings=5, options=None):
+    """Bisection (in log h) between a stable and an unstable step, by short runs.
+
+    Returns ``(h_stable, h_unstable)`` after narrowing to ``rel``; ``h_unstable``
+    is ``inf`` when no unstable step was found up to ``h_stable * 2**max_doublings``.
+    """
+    options = dict(options or {})
+    pool = process_pool(1)
+
+    def unstable(h):
+        job = (path, variant, settings, h, math.ceil(stop_stab / h) * h, None, options)
+        return pool.submit(run_step, job).result()["diverged"]
+
+    try:
+        return _bisect(unstable, h_stable, h_unstable, rel, max_doublings)
+    finally:
+        pool.shutdown()
+
+
+def _bisect(unstable, h_stable, h_unstable, rel, max_doublings):
+    if h_unstable is None or math.isinf(h_unstable):
+        h = h_stable
+        for _ in range(max_doublings):
+            h *= 2
+            if unstable(h):
+                h_unstable = h
+                break
+            h_stable = h
+        else:
+            return h_stable, math.inf
+    while h_unstable / h_stable > 1 + rel:
+        mid = math.sqrt(h_stable * h_unstable)
+        if unstable(mid):
+            h_unstable = mid
+        else:
+            h_stable = mid
+    return h_stable, h_unstable
+
+
+def sweep(path, variant=None, settings=None, steps=DEFAULT_STEPS, stop=None, workers=None,
+          stop_stability=5.0, bisect=True, progress=True, **options):
+    """The whole sweep; returns a JSON-ready dict (see the module docstring)."""
+    from .stability import force_loop_for, stability_limit
+
+    steps = sorted(float(h) for h in steps)
+    if not steps or steps[0] <= 0:
+        raise ValueError(f"--steps {steps}: every step must be > 0")
+    settings = dict(settings or {})
+    scenario, ideal = scenario_from_system(path, variant, settings)
+    T = float(stop if stop is not None else scenario.stop_time)
+    ns = [int(round(h * 1e9)) for h in steps]
+    if any(abs(n - h * 1e9) > 1e-3 * h * 1e9 for n, h in zip(ns, steps)):
+        raise ValueError(f"--steps {steps}: steps must be whole nanoseconds")
+    every = math.lcm(*ns) * 1e-9          # the common grid the errors are measured on
+    for h in steps:
+        if abs(T / h - round(T / h)) > 1e-6:
+            raise ValueError(f"step {h:g} s does not divide the stop time {T:g} s")
+    if every > T:
+        raise ValueError(f"the steps' common multiple {every:g} s exceeds the stop time {T:g} s")
+    scenario.stop_time = T
+    workers = workers or os.cpu_count() or 1
+    t0 = time.perf_counter()
+    jobs = [(str(path), variant, settings, h, T, every, options) for h in steps]
+    with process_pool(1) as refpool:
+        ref_future = refpool.submit(_reference_task, (scenario, every))
+        runs = _pool_map(run_step, jobs, max(1, workers - 1) if workers > 1 else 1, progress)
+        ref = ref_future.result()
+    rows = []
+    p = ref["q1"].shape[1]
+    for r in runs:
+        row = {"h": r["h"], "diverged": r["diverged"], "message": r["message"], "wall_s": r["wall_s"]}
+        if not r["diverged"]:
+            r["q1"] = r["q1"][:, :p]          # the free coordinates
+            k = min(len(r["time"]), len(ref["time"]))
+            dq = r["q1"][:k] - ref["q1"][:k]
+            dl = r["lambda"][:k] - ref["lambda"][:k]
+            row.update(max_err_q1=float(np.max(np.abs(dq))), rms_err_q1=float(np.sqrt(np.mean(dq ** 2))),
+                       max_err_lambda=float(np.max(np.abs(dl))),
+                       rms_err_lambda=float(np.sqrt(np.mean(dl ** 2))))
+        rows.append(row)
+    for a, b, ra, rb in zip(rows, rows[1:], runs, runs[1:]):
+        if a["diverged"] or b["diverged"]:
+            continue
+        ratio = b["h"] / a["h"]
+        for key in ("max_err_q1", "max_err_lambda"):
+            if a[key] > 0 and b[key] > 0:
+                b[f"order_{key[8:]}"] = math.log(b[key] / a[key]) / math.log(ratio)
+        k = min(len(ra["q1"]), len(rb["q1"]))
+        a["richardson_err_q1"] = float(np.max(np.abs(ra["q1"][:k] - rb["q1"][:k])) / (ratio - 1))
+    stable = [r["h"] for r in rows if not r["diverged"]]
+    unstable = [r["h"] for r in rows if r["diverged"]]
+    loop = force_loop_for(scenario, ideal, delay=options.get("loops") == "delay")
+    predicted = stability_limit(loop)
+    result = {
+        "system": scenario.name, "variant": variant, "settings": settings, "stop": T,
+        "compare_every": every, "ideal_sensing": ideal, "loops": options.get("loops", "solve"),
+        "steps": rows,
+        "predicted_limit": predicted,
+        "force_loop": {"Kf": loop.Kf, "contact": loop.contact, "sensor_tau": loop.sensor_tau,
+                       "k_env": loop.k_env, "d_env": loop.d_env, "m_n": loop.m_n, "delay": loop.delay},
+    }
+    orders = [r.get("order_q1") for r in rows if r.get("order_q1") is not None]
+    result["observed_order_q1"] = orders
+    if bisect and stable:
+        first_bad = min((h for h in unstable if h > max(stable)), default=math.inf)
+        lo, hi = observed_limit(path, variant, settings, max(stable), first_bad, stop_stability,
+                                options=options)
+        result["observed_limit"] = {"stable": lo, "unstable": hi}
+    elif not stable:
+        result["observed_limit"] = {"stable": 0.0, "unstable": steps[0]}
+    result["wall_s"] = time.perf_counter() - t0
+    result["_runs"] = runs
+    return result
+
+
+def stability_map(path, variant, settings, name, values, h_start, stop_stability=3.0, workers=None,
+                  **options):
+    """Largest stable step against parameter ``name`` (``ctrl.Kf``, ``plant.k_env``), observed and predicted.
+
+    One bisection per value, the values in parallel (each bisection drives a
+    process of its own).
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .stability import force_loop_for, stability_limit
+    workers = workers or os.cpu_count() or 1
+
+    def limit(v):
+        return find_limit(path, variant, {**settings, name: str(v)}, h_start, stop_stability, options)
+
+    with ThreadPoolExecutor(max_workers=workers) as threads:
+        limits = list(threads.map(limit, values))
+    rows = []
+    for v, (lo, hi) in zip(values, limits):
+        sc, ideal = scenario_from_system(path, variant, {**settings, name: str(v)})
+        pred = stability_limit(force_loop_for(sc, ideal, delay=options.get("loops") == "delay"))
+        rows.append({"value": v, "observed_stable": lo, "observed_unstable": hi, "predicted": pred})
+    return {"parameter": name, "rows": rows}
+
+
+def find_limit(path, variant, settings, h_start, stop_stability, options, h_min=1e-5):
+    """``(h_stable, h_unstable)`` around the stability limit, starting the search at ``h_start``."""
+    pool = process_pool(1)
+
+    def unstable(h):
+        job = (path, variant, settings, h, math.ceil(stop_stability / h) * h, None, options)
+        return pool.submit(run_step, job).result()["diverged"]
+
+    try:
+        h = h_start
+        if unstable(h):
+            while True:
+                h /= 2
+                if h < h_min:
+                    return 0.0, 2 * h
+                if not unstable(h):
+                    return _bisect(unstable, h, 2 * h, 0.03, 0)
+        return _bisect(unstable, h, None, 0.03, 5)
+    finally:
+        pool.shutdown()
+
+
+def history_run(path, variant, settings, h, stop, options):
+    """One run's full results (for the time-history plot), as plain data for a pool."""
+    from .system import robot_view, run_system
+    res, _ = run_system(path, variant, settings, step=h, stop=stop, **options)
+    view = robot_view(res)
+    return view.names, view.data, view.meta
