@@ -1,0 +1,82 @@
+"""cosim.sweep and nnhfc sweep: convergence order, errors, stability limits observed and predicted."""
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from cosim.sweep import find_limit, scenario_from_system, sweep
+from ssp.package import SSP_NAME
+
+
+@pytest.fixture(scope="module")
+def ssp(dist):
+    return str(dist / SSP_NAME)
+
+
+@pytest.mark.slow
+def test_default_scenario_converges_first_order(ssp):
+    res = sweep(ssp, steps=[5e-4, 1e-3, 2e-3, 5e-3], stop=2.0, bisect=False, progress=False)
+    rows = {r["h"]: r for r in res["steps"]}
+    assert not any(r["diverged"] for r in rows.values())
+    for order in res["observed_order_q1"]:
+        assert 0.8 <= order <= 1.2
+    assert rows[1e-3]["max_err_q1"] < 1e-3
+    # Richardson's estimate from the neighbour alone agrees with the true error to 20 %
+    for h in (5e-4, 1e-3, 2e-3):
+        assert rows[h]["richardson_err_q1"] == pytest.approx(rows[h]["max_err_q1"], rel=0.2)
+
+
+def test_scenario_from_system_reads_bindings_and_sensing(ssp):
+    sc, ideal = scenario_from_system(ssp, "IdealSensing")
+    assert ideal and sc.plant.sensor_tau == 0.0 and sc.ctrl.Kf == 10.0
+    sc, ideal = scenario_from_system(ssp, "CompliantWall", {"plant.k_env": "2e4"})
+    assert not ideal and sc.plant.contact == "compliant" and sc.plant.k_env == 2e4
+    sc, _ = scenario_from_system(ssp, "ThreeLinkWall")
+    assert sc.n == 3 and sc.plant.wall_x == 1.6
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", [None, "CompliantWall"])
+def test_predicted_limit_within_factor_1_5_of_observed(ssp, variant):
+    from cosim.stability import force_loop_for, stability_limit
+    sc, ideal = scenario_from_system(ssp, variant)
+    predicted = stability_limit(force_loop_for(sc, ideal))
+    lo, hi = find_limit(ssp, variant, {}, 0.01, 3.0, {})
+    observed = math.sqrt(lo * hi)
+    assert 1 / 1.5 <= predicted / observed <= 1.5, (predicted, lo, hi)
+
+
+@pytest.mark.slow
+def test_delay_coupled_ideal_sensing_unstable_for_Kf_above_one_at_every_step(ssp):
+    res = sweep(ssp, "IdealSensing", {"ctrl.Kf": "2"}, steps=[1e-4, 1e-3, 1e-2], stop=0.5,
+                bisect=False, progress=False, loops="delay")
+    assert res["predicted_limit"] == 0.0
+    assert all(r["diverged"] for r in res["steps"])
+    ok = sweep(ssp, "IdealSensing", {"ctrl.Kf": "0.5"}, steps=[1e-3, 1e-2], stop=0.5,
+               bisect=False, progress=False, loops="delay")
+    assert ok["predicted_limit"] == math.inf
+    assert not any(r["diverged"] for r in ok["steps"])
+
+
+@pytest.mark.slow
+def test_sweep_command_writes_figures_and_plots(ssp, tmp_path):
+    out = tmp_path / "sw"
+    r = subprocess.run([sys.executable, "-m", "nnhfc.cli", "sweep", ssp, "--steps", "1e-3", "2e-3",
+                        "--stop", "0.4", "--no-bisect", "--out", str(out)], capture_output=True, text=True,
+                       timeout=900)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((out / "sweep.json").read_text())
+    assert [s["h"] for s in doc["steps"]] == [1e-3, 2e-3]
+    assert doc["predicted_limit"] == pytest.approx(0.02 * math.log(3), rel=1e-3)
+    assert (out / "sweep.csv").read_text().count("\n") == 3
+    for png in ("error_vs_step.png", "time_history.png"):
+        data = (out / png).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_sweep_rejects_steps_that_do_not_fit(ssp):
+    with pytest.raises(ValueError, match="does not divide the stop time"):
+        sweep(ssp, steps=[3e-3], stop=1.0, bisect=False, progress=False)
