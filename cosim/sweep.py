@@ -10,7 +10,7 @@ seconds), and reports:
 * a Richardson estimate of each run's error from its neighbour alone
   (first order assumed: ``|q_h - q_2h| / (r - 1)`` for ratio ``r``), to set
   beside the true error;
-* which runs diverged, and the largest stable step, found by bisection
+* which runs were unstable (diverged, or lost contact: :func:`contact_lost`), and the largest stable step, found by bisection
   between the largest stable and the smallest unstable step (the list is
   extended by doubling when every step was stable);
 * the stability limit predicted by :mod:`cosim.stability`.
@@ -79,6 +79,10 @@ def run_step(args):
         out["wall_s"] = time.perf_counter() - t0
         return out
     out["wall_s"] = time.perf_counter() - t0
+    lost = contact_lost(res)
+    if lost:
+        out.update(diverged=True, message=lost)
+        return out
     if every:
         stride = int(round(every / h))
         sel = slice(0, None, stride)
@@ -94,6 +98,26 @@ def process_pool(workers):
     process of its own, never in the caller (pythonfmu FMUs loaded and freed many
     times in one process have corrupted its heap at exit here)."""
     return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+
+def contact_lost(res, factor=4.0):
+    """Why a finished run counts as unstable, or ``""``.
+
+    Beyond the linear loop's limit the force oscillation grows until the tip
+    leaves the surface; a compliant wall then bounces in a bounded limit
+    cycle that no divergence detector sees. A run is unstable when, in its
+    last half, the contact force leaves ``(0, factor * lambda_d)``.
+    """
+    names = [n for n in res.names if n.startswith("plant.lambda_true[")]
+    if not names or "ctrl.lambda_d[1]" not in res:
+        return ""
+    half = res.time >= 0.5 * res.time[-1]
+    lam, lam_d = res[names[0]][half], res["ctrl.lambda_d[1]"][half]
+    k = int(np.argmax((lam <= 0) | (lam >= factor * lam_d)))
+    if lam[k] <= 0 or lam[k] >= factor * lam_d[k]:
+        return (f"unstable: contact force {lam[k]:.4g} N at t = {res.time[half][k]:.6g} s "
+                f"outside (0, {factor:g} lambda_d) in the last half")
+    return ""
 
 
 def _pool_map(fn, jobs, workers, progress=True, label="runs"):
@@ -117,12 +141,14 @@ def _reference_task(args):
 
 def observed_limit(path, variant, settings, h_stable, h_unstable, stop_stab, workers=1,
                    rel=0.03, max_doublings=5, options=None):
-    """Bisection (in log h) between a stable and an unstable step, by short runs.
+    """Bisection (in log h) between a stable and an unstable step, by short runs
+    from the operating point (:func:`at_operating_point`).
 
     Returns ``(h_stable, h_unstable)`` after narrowing to ``rel``; ``h_unstable``
     is ``inf`` when no unstable step was found up to ``h_stable * 2**max_doublings``.
     """
     options = dict(options or {})
+    settings = at_operating_point(path, variant, settings)
     pool = process_pool(1)
 
     def unstable(h):
@@ -243,21 +269,47 @@ def stability_map(path, variant, settings, name, values, h_start, stop_stability
     from .stability import force_loop_for, stability_limit
     workers = workers or os.cpu_count() or 1
 
+    def point(v):
+        extra = {name: str(v)}
+        if name == "plant.k_env" and "plant.d_env" not in settings:
+            # keep the wall's damping ratio: d_e = 100 N s/m at k_e = 1e4 N/m (benchmark.md)
+            extra["plant.d_env"] = repr(100.0 * math.sqrt(float(v) / 1e4))
+        return {**settings, **extra}
+
     def limit(v):
-        return find_limit(path, variant, {**settings, name: str(v)}, h_start, stop_stability, options)
+        return find_limit(path, variant, point(v), h_start, stop_stability, options)
 
     with ThreadPoolExecutor(max_workers=workers) as threads:
         limits = list(threads.map(limit, values))
     rows = []
     for v, (lo, hi) in zip(values, limits):
-        sc, ideal = scenario_from_system(path, variant, {**settings, name: str(v)})
+        sc, ideal = scenario_from_system(path, variant, point(v))
         pred = stability_limit(force_loop_for(sc, ideal, delay=options.get("loops") == "delay"))
         rows.append({"value": v, "observed_stable": lo, "observed_unstable": hi, "predicted": pred})
     return {"parameter": name, "rows": rows}
 
 
+def at_operating_point(path, variant, settings):
+    """``settings`` with the force sensor starting at ``lambda_d`` (unless set).
+
+    Stability is a property of the loop about its operating point. Started from
+    ``lambda_m = 0`` the controller first pushes with ``(1 + K_f) lambda_d``;
+    on the compliant wall that slam makes the tip bounce off at steps well
+    inside the linear limit (measured: unstable from 11 ms with the slam,
+    stable to 28.9 ms without, predicted 27.3 ms).
+    """
+    if any(k.startswith("plant.lambda_start") for k in settings):
+        return dict(settings)
+    sc, _ = scenario_from_system(path, variant, settings)
+    return {**settings, "plant.lambda_start": repr(float(sc.ctrl.lambda_d[0]))}
+
+
 def find_limit(path, variant, settings, h_start, stop_stability, options, h_min=1e-5):
-    """``(h_stable, h_unstable)`` around the stability limit, starting the search at ``h_start``."""
+    """``(h_stable, h_unstable)`` around the stability limit, starting the search at ``h_start``.
+
+    Runs start at the operating point (:func:`at_operating_point`).
+    """
+    settings = at_operating_point(path, variant, settings)
     pool = process_pool(1)
 
     def unstable(h):
