@@ -33,6 +33,37 @@ __all__ = ["DEFAULT_STEPS", "scenario_from_system", "run_step", "sweep", "stabil
 DEFAULT_STEPS = (1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2)
 
 
+class Shipped:
+    """An SSP that travels with the task (for workers that do not share the file system)."""
+
+    def __init__(self, path):
+        file, sep, variant = str(path).partition(".ssp:")
+        file = file + ".ssp" if sep else file
+        with open(file, "rb") as fh:
+            self.data = fh.read()
+        self.name = os.path.basename(file)
+        self.suffix = f":{variant}" if sep else ""
+        import hashlib
+        self.digest = hashlib.sha256(self.data).hexdigest()[:16]
+
+    def materialize(self):
+        """The SSP's path on this machine (written once per content)."""
+        import tempfile
+        folder = os.path.join(tempfile.gettempdir(), "nnhfc_shipped", self.digest)
+        target = os.path.join(folder, self.name)
+        if not os.path.exists(target):
+            os.makedirs(folder, exist_ok=True)
+            tmp = f"{target}.{os.getpid()}.tmp"
+            with open(tmp, "wb") as fh:
+                fh.write(self.data)
+            os.replace(tmp, target)
+        return target + self.suffix
+
+
+def _local(path):
+    return path.materialize() if isinstance(path, Shipped) else path
+
+
 def scenario_from_system(path, variant=None, settings=None):
     """The :class:`~cosim.scenarios.Scenario` an SSP variant describes, and whether
     its sensing is ideal (``plant.lambda_true`` feeds ``ctrl.lambda``)."""
@@ -67,6 +98,7 @@ def scenario_from_system(path, variant=None, settings=None):
 def run_step(args):
     """One co-simulation (a process-pool task). Returns a plain dict."""
     path, variant, settings, h, stop, every, options = args
+    path = _local(path)
     from .master import MasterError
     from .system import run_system
     t0 = time.perf_counter()
@@ -120,8 +152,16 @@ def contact_lost(res, factor=4.0):
     return ""
 
 
-def _pool_map(fn, jobs, workers, progress=True, label="runs"):
+def _pool_map(fn, jobs, workers, progress=True, label="runs", client=None):
     results = [None] * len(jobs)
+    if client is not None:                  # a Dask cluster
+        from distributed import as_completed as dask_completed
+        futs = {f: i for i, f in enumerate(client.map(fn, jobs, pure=False))}
+        for done, f in enumerate(dask_completed(list(futs)), 1):
+            results[futs[f]] = f.result()
+            if progress:
+                print(f"  {label}: {done}/{len(jobs)} done (dask)", file=sys.stderr, flush=True)
+        return results
     with process_pool(max(1, min(workers, len(jobs)))) as pool:
         futs = {pool.submit(fn, j): i for i, j in enumerate(jobs)}
         for done, f in enumerate(as_completed(futs), 1):
@@ -139,7 +179,7 @@ def _reference_task(args):
     return {"time": res.time, "q1": q1, "lambda": res.family("lambda_true")}
 
 
-def observed_limit(path, variant, settings, h_stable, h_unstable, stop_stab, workers=1,
+def observed_limit(path, variant, settings, h_stable, h_unstable, stop_stab, client=None,
                    rel=0.03, max_doublings=5, options=None):
     """Bisection (in log h) between a stable and an unstable step, by short runs
     from the operating point (:func:`at_operating_point`).
@@ -148,8 +188,8 @@ def observed_limit(path, variant, settings, h_stable, h_unstable, stop_stab, wor
     is ``inf`` when no unstable step was found up to ``h_stable * 2**max_doublings``.
     """
     options = dict(options or {})
-    settings = at_operating_point(path, variant, settings)
-    pool = process_pool(1)
+    settings = at_operating_point(_local(path), variant, settings)
+    pool = client if client is not None else process_pool(1)
 
     def unstable(h):
         job = (path, variant, settings, h, math.ceil(stop_stab / h) * h, None, options)
@@ -158,7 +198,8 @@ def observed_limit(path, variant, settings, h_stable, h_unstable, stop_stab, wor
     try:
         return _bisect(unstable, h_stable, h_unstable, rel, max_doublings)
     finally:
-        pool.shutdown()
+        if client is None:
+            pool.shutdown()
 
 
 def _bisect(unstable, h_stable, h_unstable, rel, max_doublings):
@@ -182,8 +223,12 @@ def _bisect(unstable, h_stable, h_unstable, rel, max_doublings):
 
 
 def sweep(path, variant=None, settings=None, steps=DEFAULT_STEPS, stop=None, workers=None,
-          stop_stability=5.0, bisect=True, progress=True, **options):
-    """The whole sweep; returns a JSON-ready dict (see the module docstring)."""
+          stop_stability=5.0, bisect=True, progress=True, dask=None, **options):
+    """The whole sweep; returns a JSON-ready dict (see the module docstring).
+
+    ``dask``: the address of a dask.distributed scheduler (or a ``Client``);
+    the SSP then travels with every task, so workers need no shared files.
+    """
     from .stability import force_loop_for, stability_limit
 
     steps = sorted(float(h) for h in steps)
@@ -204,11 +249,18 @@ def sweep(path, variant=None, settings=None, steps=DEFAULT_STEPS, stop=None, wor
     scenario.stop_time = T
     workers = workers or os.cpu_count() or 1
     t0 = time.perf_counter()
-    jobs = [(str(path), variant, settings, h, T, every, options) for h in steps]
-    with process_pool(1) as refpool:
-        ref_future = refpool.submit(_reference_task, (scenario, every))
-        runs = _pool_map(run_step, jobs, max(1, workers - 1) if workers > 1 else 1, progress)
+    client = _dask_client(dask) if dask is not None else None
+    where = Shipped(path) if client is not None else str(path)
+    jobs = [(where, variant, settings, h, T, every, options) for h in steps]
+    if client is not None:
+        ref_future = client.submit(_reference_task, (scenario, every), pure=False)
+        runs = _pool_map(run_step, jobs, workers, progress, client=client)
         ref = ref_future.result()
+    else:
+        with process_pool(1) as refpool:
+            ref_future = refpool.submit(_reference_task, (scenario, every))
+            runs = _pool_map(run_step, jobs, max(1, workers - 1) if workers > 1 else 1, progress)
+            ref = ref_future.result()
     rows = []
     p = ref["q1"].shape[1]
     for r in runs:
@@ -247,12 +299,13 @@ def sweep(path, variant=None, settings=None, steps=DEFAULT_STEPS, stop=None, wor
     result["observed_order_q1"] = orders
     if bisect and stable:
         first_bad = min((h for h in unstable if h > max(stable)), default=math.inf)
-        lo, hi = observed_limit(path, variant, settings, max(stable), first_bad, stop_stability,
-                                options=options)
+        lo, hi = observed_limit(where, variant, settings, max(stable), first_bad, stop_stability,
+                                client=client, options=options)
         result["observed_limit"] = {"stable": lo, "unstable": hi}
     elif not stable:
         result["observed_limit"] = {"stable": 0.0, "unstable": steps[0]}
     result["wall_s"] = time.perf_counter() - t0
+    result["ran_on"] = f"dask {client.scheduler.address}" if client is not None else f"{workers} local processes"
     result["_runs"] = runs
     return result
 
@@ -328,6 +381,14 @@ def find_limit(path, variant, settings, h_start, stop_stability, options, h_min=
         return _bisect(unstable, h, None, 0.03, 5)
     finally:
         pool.shutdown()
+
+
+def _dask_client(dask):
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ValueError("--dask needs dask.distributed: pip install 'dask[distributed]'") from None
+    return dask if isinstance(dask, Client) else Client(dask)
 
 
 def history_run(path, variant, settings, h, stop, options):

@@ -102,7 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loops", choices=("solve", "delay"), default="solve")
     p.add_argument("--history-step", type=float, default=1e-3, help="step of the time-history plot")
     p.add_argument("--workers", type=int, help="parallel processes (default: all cores)")
-    p.add_argument("--dask", metavar="ADDRESS", help="run on a Dask cluster (not built yet)")
+    p.add_argument("--dask", metavar="ADDRESS",
+                   help="run the runs on a dask.distributed scheduler at ADDRESS (the SSP travels with the tasks)")
     p.add_argument("--out", default="sweep", metavar="DIR")
 
     p = sub.add_parser("compare", help=helptext("compare"),
@@ -210,8 +211,6 @@ def cmd_sweep(args) -> int:
     from cosim.results import Results
     from cosim.sweep import DEFAULT_STEPS, history_run, process_pool, stability_map, sweep
 
-    if args.dask:
-        raise CommandError("--dask is not built yet: sweeps run in local processes (--workers)")
     settings = parse_settings(args.settings)
     steps = args.steps or list(DEFAULT_STEPS)
     for h in steps:
@@ -221,7 +220,7 @@ def cmd_sweep(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     opts = {"loops": args.loops}
     result = sweep(args.ssp, args.variant, settings, steps, args.stop, args.workers,
-                   args.stability_stop, not args.no_bisect, **opts)
+                   args.stability_stop, not args.no_bisect, dask=args.dask, **opts)
     result.pop("_runs")
     maps = []
     for name, values in (("ctrl.Kf", args.map_kf), ("plant.k_env", args.map_ke)):

@@ -80,3 +80,17 @@ def test_sweep_command_writes_figures_and_plots(ssp, tmp_path):
 def test_sweep_rejects_steps_that_do_not_fit(ssp):
     with pytest.raises(ValueError, match="does not divide the stop time"):
         sweep(ssp, steps=[3e-3], stop=1.0, bisect=False, progress=False)
+
+
+@pytest.mark.slow
+def test_results_do_not_depend_on_where_they_ran(ssp):
+    distributed = pytest.importorskip("distributed")
+    kw = dict(steps=[1e-3, 2e-3], stop=0.2, bisect=False, progress=False)
+    local = sweep(ssp, **kw)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        remote = sweep(ssp, dask=client, **kw)
+    assert remote["ran_on"].startswith("dask")
+    for a, b in zip(local["steps"], remote["steps"]):
+        for key in ("max_err_q1", "rms_err_q1", "max_err_lambda", "rms_err_lambda"):
+            assert a[key] == b[key]
