@@ -254,3 +254,24 @@ def test_plain_fmpy_loop_in_a_venv_without_the_project(dist, tmp_path):
     assert on["max_abs_e"] < 5e-3
     assert off["max_abs_e"] / on["max_abs_e"] >= 20
     assert off["max_abs_e"] == pytest.approx(0.178, rel=0.15)
+
+
+def test_build_works_from_the_installed_project(tmp_path):
+    """`nnhfc build` run outside the checkout uses the installed package (in CI a
+    non-editable install) and carries its modules and SSP sources."""
+    out = tmp_path / "dist"
+    r = subprocess.run([sys.executable, "-m", "nnhfc.cli", "build", "--out", str(out)], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    where = subprocess.run([sys.executable, "-c", "import plant_models; print(plant_models.__file__)"],
+                           cwd=tmp_path, capture_output=True, text=True).stdout.strip()
+    assert where and not where.startswith(str(tmp_path))
+    for fmu in (CTRL, PLANT):
+        with zipfile.ZipFile(out / fmu) as z:
+            names = z.namelist()
+        for module in ("resources/plant_models/arm.py", "resources/plant_models/surfaces.py",
+                       "resources/fmu_controller/law.py", "resources/nnhfc_build.json"):
+            assert module in names, (fmu, module)
+        assert validate_fmu(str(out / fmu)) == []
+    with zipfile.ZipFile(out / "HybridForceControl.ssp") as z:
+        assert "SystemStructure.ssd" in z.namelist()
