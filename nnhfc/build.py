@@ -50,7 +50,6 @@ def write_model_structure(fmu_path, output_dependencies: dict) -> None:
         members = {i.filename: z.read(i.filename) for i in z.infolist()}
     root = ET.fromstring(members["modelDescription.xml"])
     variables = root.find("ModelVariables").findall("ScalarVariable")
-    index = {v.get("name"): k for k, v in enumerate(variables, start=1)}
     inputs: dict[str, list[int]] = {}
     outputs: list[tuple[int, str]] = []
     for k, v in enumerate(variables, start=1):
@@ -69,7 +68,6 @@ def write_model_structure(fmu_path, output_dependencies: dict) -> None:
         for k, fam in outputs:
             deps = sorted(i for f in output_dependencies[fam] for i in inputs.get(f, []))
             ET.SubElement(node, "Unknown", index=str(k), dependencies=" ".join(map(str, deps)))
-    del index
     ET.indent(root)
     members["modelDescription.xml"] = (b'<?xml version="1.0" encoding="UTF-8"?>\n'
                                        + ET.tostring(root, encoding="utf-8"))

@@ -1,0 +1,172 @@
+"""Benchmark: the speed of the FMUs, the master, the reference and the sweeps.
+
+Usage::
+
+    python benchmarks/bench_cosim.py [--dist dist] [--stop 20] [--out benchmarks/results/cosim.json]
+
+(``nnhfc build`` first.) Prints a table and writes JSON with, for the default
+scenario at h = 1 ms:
+
+1. co-simulation through both FMUs with the project's master: wall time,
+   microseconds per communication step, real-time factor;
+2. the same slaves stepped in-process without FMI (their Python classes called
+   directly, same step and sub-steps): the ratio of (1) to (2) is the cost of FMI;
+3. the plain FMI call cost through fmpy (getReal, setReal, doStep per FMU);
+4. the monolithic reference of the scenario;
+5. a sweep of 14 short runs, serial against parallel on the available cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def master_run(ssp, stop):
+    from cosim.system import run_system
+    t0 = time.perf_counter()
+    res, m = run_system(ssp, stop=stop)
+    wall = time.perf_counter() - t0
+    return {"wall_s": wall, "steps": m.n_steps, "us_per_step": wall / m.n_steps * 1e6,
+            "real_time_factor": stop / wall, "max_abs_e": float(np.max(np.abs(res["ctrl.e[1]"][len(res.time) // 2:])))}
+
+
+def in_process_run(stop, h=1e-3):
+    """The pythonfmu slave classes called directly: no FMI, no fmpy, same kernels."""
+    from fmu_controller.controller_fmu import NNHybridController
+    from plant_models.plant_fmu import ConstrainedArm
+    ctrl = NNHybridController(instance_name="ctrl")
+    plant = ConstrainedArm(instance_name="plant")
+    for s in (ctrl, plant):
+        s.setup_experiment(0.0)
+        s.exit_initialization_mode()
+    n = plant.tau.size
+    N = int(round(stop / h))
+
+    def exchange():
+        out = plant.compute_outputs() if plant._cache is None else plant._cache
+        plant._cache = out
+        for arr, val in ((ctrl.q, out["q"]), (ctrl.dq, out["dq"]), (ctrl.lam, out["lambda"])):
+            for i in range(arr.size):
+                ctrl._set_input(arr, i, val[i], "x")
+        ctrl._cache = None
+        tau = ctrl.compute_outputs()["tau"]
+        for i in range(n):
+            plant._set_input(plant.tau, i, tau[i], "tau")
+
+    t0 = time.perf_counter()
+    exchange()
+    for k in range(N):
+        t = k * h
+        plant.do_step(t, h)
+        plant._cache = None
+        ctrl.do_step(t, h)
+        exchange()
+    wall = time.perf_counter() - t0
+    return {"wall_s": wall, "us_per_step": wall / N * 1e6, "real_time_factor": stop / wall}
+
+
+def fmi_call_cost(dist, repeat=20000):
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    out = {}
+    for name in ("NNHybridController", "ConstrainedArm"):
+        path = str(Path(dist) / f"{name}.fmu")
+        md = read_model_description(path)
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), modelIdentifier=name, instanceName="b")
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        vars_ = {v.name: v.valueReference for v in md.modelVariables}
+        inp = [v.valueReference for v in md.modelVariables if v.causality == "input"][:1]
+        outp = [v.valueReference for v in md.modelVariables if v.causality == "output"][:1]
+        vals = fmu.getReal(inp)
+        t0 = time.perf_counter()
+        for _ in range(repeat):
+            fmu.getReal(inp)
+        get = (time.perf_counter() - t0) / repeat * 1e6
+        t0 = time.perf_counter()
+        for _ in range(repeat):
+            fmu.setReal(inp, vals)
+        set_ = (time.perf_counter() - t0) / repeat * 1e6
+        fmu.getReal(outp)
+        t0 = time.perf_counter()
+        steps = 500            # the plant alone, with zero torque, leaves the wall at 0.89 s
+        for k in range(steps):
+            fmu.doStep(k * 1e-3, 1e-3)
+        step = (time.perf_counter() - t0) / steps * 1e6
+        out[name] = {"getReal_us": get, "setReal_us": set_, "doStep_us": step}
+        del vars_
+        fmu.terminate()
+        fmu.freeInstance()
+    return out
+
+
+def reference_run(stop):
+    from cosim.reference import simulate_reference
+    from cosim.scenarios import make_scenario
+    sc = make_scenario("default")
+    sc.stop_time = stop
+    t0 = time.perf_counter()
+    res = simulate_reference(sc, output_interval=1e-3)
+    return {"wall_s": time.perf_counter() - t0, "nfev": res.meta["nfev"]}
+
+
+def sweep_runs(ssp, runs=14, stop=1.0):
+    from cosim.sweep import _pool_map, run_step
+    jobs = [(ssp, None, {"ctrl.Kf": str(1.0 + 0.25 * i)}, 1e-3, stop, None, {}) for i in range(runs)]
+    out = {}
+    for workers in (1, os.cpu_count() or 1):
+        t0 = time.perf_counter()
+        _pool_map(run_step, jobs, workers, progress=False)
+        out[f"workers_{workers}_s"] = time.perf_counter() - t0
+    cores = os.cpu_count() or 1
+    out["parallel_efficiency"] = out["workers_1_s"] / (cores * out[f"workers_{cores}_s"])
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dist", default="dist")
+    ap.add_argument("--stop", type=float, default=20.0)
+    ap.add_argument("--out", default="benchmarks/results/cosim.json")
+    args = ap.parse_args(argv)
+    ssp = str(Path(args.dist) / "HybridForceControl.ssp")
+    results = {"machine": platform.platform(), "python": platform.python_version(),
+               "cores": os.cpu_count(), "stop": args.stop}
+    results["master"] = master_run(ssp, args.stop)
+    results["in_process"] = in_process_run(args.stop)
+    results["fmi_cost_ratio"] = results["master"]["wall_s"] / results["in_process"]["wall_s"]
+    results["fmi_calls"] = fmi_call_cost(args.dist)
+    results["reference"] = reference_run(args.stop)
+    results["sweep_14"] = sweep_runs(ssp)
+    m, p = results["master"], results["in_process"]
+    print(f"1 master, both FMUs      {m['wall_s']:8.2f} s  {m['us_per_step']:8.0f} us/step  RTF {m['real_time_factor']:.3f}")
+    print(f"2 in-process, no FMI     {p['wall_s']:8.2f} s  {p['us_per_step']:8.0f} us/step  RTF {p['real_time_factor']:.3f}")
+    print(f"  cost of FMI (1)/(2)    {results['fmi_cost_ratio']:8.3f}")
+    for name, c in results["fmi_calls"].items():
+        print(f"3 {name:<22} getReal {c['getReal_us']:6.1f} us  setReal {c['setReal_us']:6.1f} us  doStep {c['doStep_us']:7.0f} us")
+    print(f"4 reference {args.stop:g} s         {results['reference']['wall_s']:8.2f} s  ({results['reference']['nfev']} evaluations)")
+    s = results["sweep_14"]
+    cores = os.cpu_count()
+    print(f"5 sweep of 14 runs       serial {s['workers_1_s']:.1f} s, {cores} workers {s[f'workers_{cores}_s']:.1f} s, "
+          f"efficiency {100 * s['parallel_efficiency']:.0f} %")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=2))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
