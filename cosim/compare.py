@@ -18,10 +18,8 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 from pathlib import Path
 
-import numpy as np
 
 from .results import Results, summary
 from .system import robot_view, run_system

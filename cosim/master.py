@@ -66,7 +66,7 @@ class ComponentSpec:
 class FMUComponent:
     """One FMU instance, addressed by variable name."""
 
-    def __init__(self, name, path, log_level="error"):
+    def __init__(self, name, path):
         self.name = name
         self.path = str(path)
         self.md = read_model_description(self.path)
@@ -84,8 +84,7 @@ class FMUComponent:
                                              else {d.name for d in deps if d.causality == "input"})
         for o in self.outputs:
             self.depends.setdefault(o, all_inputs)
-        self.messages = []
-        self._min_status = {"all": 0, "warning": 1, "error": 3}[log_level]
+        self.messages = []            # (status, text) of the FMU's last 50 log calls
         self._logger = fmi2CallbackLoggerTYPE(self._log)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,

@@ -186,7 +186,6 @@ class NNHybridLaw:
         q1d, dq1d, ddq1d, lam_d = ref
         p = self.p
         W, V, zf = self.unpack(xc)
-        kin = self.kin
         # errors (K1)
         e = q1d - q[:p]
         de = dq1d - dq[:p]
