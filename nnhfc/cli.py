@@ -242,6 +242,12 @@ def cmd_sweep(args) -> int:
         w.writerow(keys)
         for r in result["steps"]:
             w.writerow([r.get(k, "") for k in keys])
+    for m in maps:
+        with open(out / f"stability_map_{m['parameter'].replace('.', '_')}.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow([m["parameter"], "observed_stable_s", "observed_unstable_s", "predicted_s"])
+            for r in m["rows"]:
+                w.writerow([r["value"], r["observed_stable"], r["observed_unstable"], r["predicted"]])
     print(f"sweep: system {result['system']}, T = {result['stop']:g} s, errors on a {result['compare_every']:g} s grid")
     print(f"{'h (ms)':>8} {'max|dq1| rad':>13} {'order':>6} {'richardson':>11} {'max|dlam| N':>12}  status")
     for r in result["steps"]:
