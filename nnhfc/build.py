@@ -126,12 +126,15 @@ def _slave_class(ident):
 
 
 def build_all(out_dir="dist", n_joints: int = 2) -> list[Path]:
-    """``nnhfc build``: both FMUs for ``n_joints`` and ``HybridForceControl.ssp``.
+    """``nnhfc build``: both FMUs for ``n_joints``, ``HybridForceControl.ssp`` and
+    the closed loop as one FMU, ``HybridForceControlSystem.fmu`` (two joints).
 
     The SSP always holds the two-joint FMUs of its default system and the
     three-joint ones of its ``ThreeLinkWall`` variant.
     """
     from ssp.package import SSP_NAME, write_ssp
+
+    from .container import CONTAINER_NAME, build_container
 
     out = Path(out_dir)
     top = build_fmus(out, n_joints)
@@ -140,4 +143,5 @@ def build_all(out_dir="dist", n_joints: int = 2) -> list[Path]:
         three = build_fmus(tmp, 3, suffix="_3")
         fmus = {p.name: p for p in list(two.values()) + list(three.values())}
         ssp = write_ssp(out / SSP_NAME, fmus)
-    return list(top.values()) + [ssp]
+        container = build_container(two["NNHybridController"], two["ConstrainedArm"], out / CONTAINER_NAME)
+    return list(top.values()) + [ssp, container]

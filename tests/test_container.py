@@ -1,0 +1,77 @@
+"""HybridForceControlSystem.fmu: the closed loop as one FMU, for fmpy's command line.
+
+Tolerance against the project's master: the container steps the controller
+and the plant in its own order (controller first, with the measurement of
+t_k), the master plant first; as between masters (test_cosim_system), the q
+trajectories then differ by about h max|dq|, and the test allows 2 h max|dq|.
+"""
+
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy.validation import validate_fmu
+
+from cosim.system import run_system
+from nnhfc.container import CONTAINER_NAME
+from ssp.package import SSP_NAME
+from tests.conftest import libpython
+
+
+def read_csv(path):
+    rows = Path(path).read_text().splitlines()
+    names = [h.strip('"') for h in rows[0].split(",")]
+    return names, np.array([[float(v) for v in r.split(",")] for r in rows[1:]])
+
+
+def test_fmpy_validate_finds_no_problem(dist):
+    assert validate_fmu(str(dist / CONTAINER_NAME)) == []
+
+
+@pytest.mark.slow
+def test_fmpy_command_line_reproduces_the_default_scenario(dist, tmp_path):
+    out = tmp_path / "c.csv"
+    fmpy_cli = Path(sys.executable).parent / "fmpy"
+    r = subprocess.run([str(fmpy_cli), "simulate", str(dist / CONTAINER_NAME), "--stop-time", "20",
+                        "--output-interval", "0.001", "--output-file", str(out)],
+                       capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, r.stderr
+    names, data = read_csv(out)
+    t, q1 = data[:, 0], data[:, names.index("q[1]")]
+    assert t[-1] == pytest.approx(20.0)
+    e = 0.9 + 0.3 * np.sin(t) - q1
+    assert np.max(np.abs(e[t >= 10])) < 5e-3
+    np.testing.assert_allclose(data[:, names.index("e[1]")], e, atol=1e-12)
+    ours, m = run_system(dist / SSP_NAME, stop=5.0)
+    w = t <= 5.0
+    tol = 2 * m.h * np.max(np.abs(ours["plant.dq[1]"]))
+    assert np.max(np.abs(q1[w] - np.interp(t[w], ours.time, ours["plant.q[1]"]))) < tol
+
+
+def test_parameters_reach_the_nested_fmus(dist, tmp_path):
+    out = tmp_path / "c.csv"
+    fmpy_cli = Path(sys.executable).parent / "fmpy"
+    r = subprocess.run([str(fmpy_cli), "simulate", str(dist / CONTAINER_NAME), "--stop-time", "0.01",
+                        "--output-interval", "0.001", "--start-values", "lambda_d[1]", "20",
+                        "--output-file", str(out)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    names, data = read_csv(out)
+    # lambda_err = lambda_d - lambda (sensor output, 0 at t = 0)
+    assert data[0, names.index("lambda_err[1]")] == pytest.approx(20.0)
+
+
+def test_runs_in_omsimulator_as_a_single_fmu(dist, tools, tmp_path):
+    env = dict(os.environ, LD_PRELOAD=libpython(),
+               PYTHONPATH=":".join(p for p in sys.path if "site-packages" in p))
+    r = subprocess.run([str(tools / "omsimulator" / "bin" / "OMSimulator"), "--stopTime=0.5",
+                        "--resultFile=oms.csv", str(dist / CONTAINER_NAME)],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    names, data = read_csv(tmp_path / "oms.csv")
+    col = [n for n in names if n.endswith("q[1]")][0]
+    assert data[-1, 0] == pytest.approx(0.5)
+    assert all(math.isfinite(v) for v in data[:, names.index(col)])
