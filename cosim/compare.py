@@ -48,10 +48,11 @@ def plant_parameters(ssd_path, variant, settings):
     from plant_models.parameters import ParameterError
     from plant_models.plant import PlantParameters
     from ssp.ssd import open_system
-    ssd = open_system(ssd_path, variant)
-    values = [(var, p.value) for comp, var, p in ssd.parameter_values() if comp == "plant"]
+    with open_system(ssd_path, variant) as ssd:
+        values = [(var, p.value) for comp, var, p in ssd.parameter_values() if comp == "plant"]
+        n = sum(1 for c in ssd.system.connections
+                if c.endElement == "plant" and c.endConnector.startswith("tau["))
     values += [(k.split(".", 1)[1], v) for k, v in settings.items() if k.startswith("plant.")]
-    n = sum(1 for c in ssd.system.connections if c.endElement == "plant" and c.endConnector.startswith("tau["))
     P = PlantParameters(n)
     for name, value in values:
         try:
@@ -64,9 +65,10 @@ def plant_parameters(ssd_path, variant, settings):
 def _exact_model_settings(ssd_path, variant, settings):
     """``ctrl.X`` = the plant's value for every arm parameter the plant is given."""
     from ssp.ssd import open_system
-    ssd = open_system(ssd_path, variant)
+    with open_system(ssd_path, variant) as ssd:
+        bound = ssd.parameter_values()
     out = {}
-    for comp, var, p in ssd.parameter_values():
+    for comp, var, p in bound:
         if comp == "plant" and var.split("[")[0] in ARM_NAMES:
             out[f"ctrl.{var}"] = p.value
     for k, v in settings.items():

@@ -67,14 +67,19 @@ def _local(path):
 def scenario_from_system(path, variant=None, settings=None):
     """The :class:`~cosim.scenarios.Scenario` an SSP variant describes, and whether
     its sensing is ideal (``plant.lambda_true`` feeds ``ctrl.lambda``)."""
+    from ssp.ssd import open_system
+
+    with open_system(path, variant) as ssd:
+        return _scenario(ssd, settings)
+
+
+def _scenario(ssd, settings):
     from fmu_controller.law import ControllerParameters
     from plant_models.parameters import ParameterError
     from plant_models.plant import PlantParameters
-    from ssp.ssd import open_system
 
     from .scenarios import Scenario
 
-    ssd = open_system(path, variant)
     conns = ssd.system.connections
     n = sum(1 for c in conns if c.endElement == "plant" and c.endConnector.startswith("tau["))
     ideal = any(c.startElement == "plant" and c.startConnector.startswith("lambda_true")

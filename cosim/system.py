@@ -55,7 +55,11 @@ def run_system(path, variant=None, settings=None, step=None, stop=None, progress
         With the reason (a failed FMU call, an unsolved loop, a divergence),
         after freeing every FMU. ``exc.partial`` holds the results so far.
     """
-    ssd = open_system(path, variant)
+    with open_system(path, variant) as ssd:
+        return _run(ssd, settings, step, stop, progress, divergence_limit, record, **options)
+
+
+def _run(ssd, settings, step, stop, progress, divergence_limit, record, **options):
     extra = {"ctrl": ["lambda_d[1]"]} if "ctrl" in ssd.system.elements else {}
     rec = Recorder(record, extra=extra)
     observers = [rec, DivergenceDetector(rec, divergence_limit)]

@@ -171,7 +171,8 @@ def cmd_compare(args) -> int:
         if v is not None and not v > 0:
             raise CommandError(f"{flag} {v!r}: must be > 0")
     settings = parse_settings(args.settings)
-    ssd = open_system(args.ssp, args.variant)      # fails early, with the reason
+    with open_system(args.ssp, args.variant) as ssd:      # fails early, with the reason
+        system_name, description = ssd.system.name, _describe(ssd)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -181,11 +182,11 @@ def cmd_compare(args) -> int:
     stop = float(first.time[-1])
     step = float(first.time[1] - first.time[0])
     sets = " ".join(f"--set {k}={v}" for k, v in settings.items())
-    title = f"{ssd.system.name}" + (f" ({', '.join(f'{k}={v}' for k, v in settings.items())})" if settings else "")
-    meta = {"title": title, "description": _describe(ssd), "stop": stop, "step": step,
+    title = system_name + (f" ({', '.join(f'{k}={v}' for k, v in settings.items())})" if settings else "")
+    meta = {"title": title, "description": description, "stop": stop, "step": step,
             "command": f"nnhfc compare {args.ssp}" + (f" --variant {args.variant}" if args.variant else "")
                        + (f" {sets}" if sets else "") + f" --out {args.out}",
-            "system": ssd.system.name, "settings": settings}
+            "system": system_name, "settings": settings}
     labels = {k: v[0] for k, v in CASES.items()}
     images = comparison_plots(runs, labels, out, title, plant_parameters(args.ssp, args.variant, settings))
     write_tables(figs, out, meta)

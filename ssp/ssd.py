@@ -93,6 +93,20 @@ class SystemStructureDescription:
     file: Path
     system: System
     defaultExperiment: DefaultExperiment
+    owned_dir: Path | None = None      # an extraction folder to remove on close()
+
+    def close(self) -> None:
+        """Remove the folder :func:`open_system` extracted the archive into (if any)."""
+        if self.owned_dir is not None:
+            import shutil
+            shutil.rmtree(self.owned_dir, ignore_errors=True)
+            self.owned_dir = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
     def parameter_values(self) -> list[tuple[str, str, Parameter]]:
         """Every bound parameter as ``(component, variable, parameter)``, in the
@@ -207,6 +221,9 @@ def open_system(path, variant: str | None = None, workdir=None) -> SystemStructu
     variant : str, optional
         Name of a root-level ``.ssd`` of the archive (``"IdealSensing"``);
         default ``SystemStructure.ssd``.
+
+    An archive extracted into a folder of its own is removed by ``close()``
+    (or on leaving ``with open_system(...) as ssd:``).
     """
     path = str(path)
     if variant is None and ".ssp:" in path:
@@ -221,15 +238,24 @@ def open_system(path, variant: str | None = None, workdir=None) -> SystemStructu
         return read_ssd(p)
     if p.suffix != ".ssp":
         raise SSPError(f"{path}: expected an .ssp or .ssd file")
-    if workdir is None:
+    owned = workdir is None
+    if owned:
         import tempfile
         workdir = tempfile.mkdtemp(prefix="nnhfc_ssp_")
-    root = safe_extract(p, workdir)
-    name = variant or "SystemStructure"
-    if not name.endswith(".ssd"):
-        name += ".ssd"
-    ssd_file = root / name
-    if os.sep in name or not ssd_file.is_file():
-        have = sorted(f.stem for f in root.glob("*.ssd"))
-        raise SSPError(f"{p.name} has no variant {variant!r}; it has {', '.join(have)}")
-    return read_ssd(ssd_file, base_dir=root)
+    try:
+        root = safe_extract(p, workdir)
+        name = variant or "SystemStructure"
+        if not name.endswith(".ssd"):
+            name += ".ssd"
+        ssd_file = root / name
+        if os.sep in name or not ssd_file.is_file():
+            have = sorted(f.stem for f in root.glob("*.ssd"))
+            raise SSPError(f"{p.name} has no variant {variant!r}; it has {', '.join(have)}")
+        ssd = read_ssd(ssd_file, base_dir=root)
+    except BaseException:
+        if owned:
+            import shutil
+            shutil.rmtree(workdir, ignore_errors=True)
+        raise
+    ssd.owned_dir = Path(workdir) if owned else None
+    return ssd

@@ -159,3 +159,14 @@ sim.terminate(); sim.delete()
     tol = 2 * m.h * np.max(np.abs(ours["plant.dq[1]"]))
     assert t[-1] == pytest.approx(T)
     assert np.max(np.abs(q_oms - q)) < tol
+
+
+def test_runs_leave_no_extracted_archive_behind(ssp):
+    import glob
+    import tempfile
+    pattern = os.path.join(tempfile.gettempdir(), "nnhfc_ssp_*")
+    before = set(glob.glob(pattern))
+    run_system(ssp, stop=0.01)
+    with pytest.raises(MasterError):
+        run_system(ssp, "IdealSensing", stop=0.01, maxiter=0)
+    assert set(glob.glob(pattern)) == before
