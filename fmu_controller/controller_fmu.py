@@ -17,7 +17,7 @@ from fmu_controller.law import ControllerParameters, NNHybridLaw
 from fmu_controller.weights import load_weights, save_weights
 from plant_models.fmi_base import ArraySlave, build_config
 from plant_models.integrators import rk4
-from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, Integer, Real
+from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, Integer
 from pythonfmu.enums import Fmi2Status
 
 
@@ -41,11 +41,6 @@ class NNHybridController(ArraySlave):
         cfg = build_config(kwargs.get("resources"))
         n_joints, n_hidden = int(cfg["n_joints"]), int(cfg["n_hidden"])
         super().__init__(ControllerParameters(n_joints, N_h=n_hidden), **kwargs)
-        self.max_substep = 1e-3
-        self.register_variable(Real(
-            "max_substep", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
-            start=self.max_substep, description="longest internal RK4 sub-step (s)",
-            getter=lambda: self.max_substep, setter=lambda v: setattr(self, "max_substep", v)))
         sz = self.params.sizes
         n, m, p = sz["n"], sz["m"], sz["p"]
         q0 = self._default_configuration(n)
@@ -110,8 +105,6 @@ class NNHybridController(ArraySlave):
 
     # -- core ---------------------------------------------------------------
     def initialize(self):
-        if not (self.max_substep > 0 and math.isfinite(self.max_substep)):
-            raise ValueError(f"max_substep = {self.max_substep!r}: must be > 0")
         self.law = NNHybridLaw(self.params)
         W = V = None
         if self.params.weights_file:

@@ -67,6 +67,11 @@ class ArraySlave(Fmi2Slave):
         self.ports = {}              # family -> ndarray (inputs and locals)
         self._cache = None
         self._register_parameters()
+        self.max_substep = 1e-3
+        self.register_variable(Real(
+            "max_substep", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+            start=self.max_substep, description="longest internal RK4 sub-step (s)",
+            getter=lambda: self.max_substep, setter=lambda v: setattr(self, "max_substep", v)))
 
     # -- registration -----------------------------------------------------
     def _register_parameters(self):
@@ -98,8 +103,13 @@ class ArraySlave(Fmi2Slave):
         ``exit_initialization_mode`` rebuilds it from the final parameters.
         """
         if not self.has_core():
-            self.params.validate()
+            self._validate()
             self.initialize()
+
+    def _validate(self):
+        self.params.validate()
+        if not (self.max_substep > 0 and math.isfinite(self.max_substep)):
+            raise ValueError(f"max_substep = {self.max_substep!r}: must be > 0")
 
     def has_core(self):
         raise NotImplementedError
@@ -187,7 +197,7 @@ class ArraySlave(Fmi2Slave):
 
     def exit_initialization_mode(self):
         try:
-            self.params.validate()
+            self._validate()
             self.initialize()
         except Exception as exc:  # noqa: BLE001
             self.fail(f"{self.instance_name}: {exc}")

@@ -11,14 +11,12 @@ Built by ``nnhfc build``; the number of joints is fixed at build time
 (``resources/nnhfc_build.json``).
 """
 
-import math
-
 import numpy as np
 
 from plant_models.fmi_base import ArraySlave, build_config
 from plant_models.integrators import rk4
 from plant_models.plant import ConstrainedArmPlant, PlantParameters
-from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, Real
+from pythonfmu import DefaultExperiment
 
 
 class ConstrainedArm(ArraySlave):
@@ -37,11 +35,6 @@ class ConstrainedArm(ArraySlave):
     def __init__(self, **kwargs):
         n_joints = int(build_config(kwargs.get("resources"))["n_joints"])
         super().__init__(PlantParameters(n_joints), **kwargs)
-        self.max_substep = 1e-3
-        self.register_variable(Real(
-            "max_substep", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
-            start=self.max_substep, description="longest internal RK4 sub-step (s)",
-            getter=lambda: self.max_substep, setter=lambda v: setattr(self, "max_substep", v)))
         sz = self.params.sizes
         n, m = sz["n"], sz["m"]
         self.tau = self.add_inputs("tau", n, description="joint torques (N.m)")
@@ -77,8 +70,6 @@ class ConstrainedArm(ArraySlave):
         return self._terms
 
     def initialize(self):
-        if not (self.max_substep > 0 and math.isfinite(self.max_substep)):
-            raise ValueError(f"max_substep = {self.max_substep!r}: must be > 0")
         if not self.params.sensor_tau > 0:
             raise ValueError(f"sensor_tau = {self.params.sensor_tau!r}: must be > 0 in the FMU"
                              " (for ideal sensing connect lambda_true)")

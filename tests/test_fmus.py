@@ -175,6 +175,7 @@ def expect_discard(inst, capfd, message, t=0.0):
     (PLANT, {"q1_start[1]": math.acos(0.2)}, "J2 = dphi/dq2 is singular"),
     (PLANT, {"contact": "soft"}, "contact = 'soft': must be one of rigid, compliant"),
     (PLANT, {"sensor_tau": 0.0}, "sensor_tau = 0.0: must be > 0 in the FMU"),
+    (CTRL, {"max_substep": 0.0}, "max_substep = 0.0: must be > 0"),
 ])
 def test_bad_parameters_are_logged_and_discard_without_crashing(dist, capfd, fmu, params, message):
     inst = Instance(dist / fmu, "bad").setup(**params)
