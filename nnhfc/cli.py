@@ -34,6 +34,20 @@ def _add_set(p):
                    help="override a parameter, e.g. ctrl.Kf=10 or plant.sensor_tau=0 (repeatable)")
 
 
+def _add_system(p):
+    p.add_argument("ssp", nargs="?", default="dist/HybridForceControl.ssp", metavar="SSP",
+                   help="SSP file, SSP:Variant or SSD (default: %(default)s)")
+    p.add_argument("--variant", help="root-level .ssd of the SSP, e.g. IdealSensing")
+
+
+def _check_positive(args, *names):
+    """A one-line error for ``--name`` values that are given but not > 0."""
+    for name in names:
+        v = getattr(args, name)
+        if v is not None and not v > 0:
+            raise CommandError(f"--{name.replace('_', '-')} {v!r}: must be > 0")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -53,9 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help=helptext("run"),
                        description="Co-simulate an SSP (or one of its variants, X.ssp:Variant, or an .ssd) "
                                    "with the project's fmpy master; write results and print the figures.")
-    p.add_argument("ssp", nargs="?", default="dist/HybridForceControl.ssp", metavar="SSP",
-                   help="SSP file, SSP:Variant or SSD (default: %(default)s)")
-    p.add_argument("--variant", help="root-level .ssd of the SSP, e.g. IdealSensing")
+    _add_system(p)
     p.add_argument("--step", type=float, help="communication step in s (default: the system's)")
     p.add_argument("--stop", type=float, help="stop time in s (default: DefaultExperiment)")
     _add_set(p)
@@ -87,9 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sweep", help=helptext("sweep"),
                        description="Co-simulate at every step, compare with the monolithic reference, "
                                    "estimate the order, find and predict the stability limit.")
-    p.add_argument("ssp", nargs="?", default="dist/HybridForceControl.ssp", metavar="SSP",
-                   help="SSP file or SSP:Variant (default: %(default)s)")
-    p.add_argument("--variant")
+    _add_system(p)
     p.add_argument("--steps", nargs="+", type=float, metavar="H",
                    help="communication steps in s (default: 1e-4 2e-4 5e-4 1e-3 2e-3 5e-3 1e-2)")
     _add_set(p)
@@ -109,9 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help=helptext("compare"),
                        description="Co-simulate the NN controller, learning off and computed torque "
                                    "with the exact model; print the table, write JSON, CSV, plots and report.md.")
-    p.add_argument("ssp", nargs="?", default="dist/HybridForceControl.ssp", metavar="SSP",
-                   help="SSP file or SSP:Variant (default: %(default)s)")
-    p.add_argument("--variant")
+    _add_system(p)
     _add_set(p)
     p.add_argument("--stop", type=float)
     p.add_argument("--step", type=float)
@@ -137,9 +145,7 @@ def cmd_run(args) -> int:
     from cosim.scenarios import parse_settings
     from cosim.system import robot_view, run_system
 
-    for flag, v in (("--step", args.step), ("--stop", args.stop)):
-        if v is not None and not v > 0:
-            raise CommandError(f"{flag} {v!r}: must be > 0")
+    _check_positive(args, "step", "stop")
     t0 = time.perf_counter()
     res, master = run_system(args.ssp, args.variant, parse_settings(args.settings), args.step, args.stop,
                              progress=not args.quiet, algorithm=args.algorithm, loops=args.loops,
@@ -167,9 +173,7 @@ def cmd_compare(args) -> int:
     from cosim.scenarios import parse_settings
     from ssp.ssd import open_system
 
-    for flag, v in (("--step", args.step), ("--stop", args.stop)):
-        if v is not None and not v > 0:
-            raise CommandError(f"{flag} {v!r}: must be > 0")
+    _check_positive(args, "step", "stop")
     settings = parse_settings(args.settings)
     with open_system(args.ssp, args.variant) as ssd:      # fails early, with the reason
         system_name, description = ssd.system.name, _describe(ssd)
@@ -280,12 +284,9 @@ def cmd_reference(args) -> int:
     from cosim.scenarios import make_scenario, parse_settings
 
     sc = make_scenario(args.scenario, parse_settings(args.settings))
+    _check_positive(args, "stop", "output_interval")
     if args.stop is not None:
-        if not args.stop > 0:
-            raise CommandError(f"--stop {args.stop!r}: must be > 0")
         sc.stop_time = args.stop
-    if not args.output_interval > 0:
-        raise CommandError(f"--output-interval {args.output_interval!r}: must be > 0")
     t0 = time.perf_counter()
     res = simulate_reference(sc, output_interval=args.output_interval, rtol=args.rtol,
                              method=args.method)
