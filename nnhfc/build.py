@@ -86,16 +86,23 @@ def _copy_package(pkg, dest: Path) -> Path:
 
 
 def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
-               suffix: str = "") -> dict[str, Path]:
+               suffix: str = "", binary: str = "nnhfc") -> dict[str, Path]:
     """Build both FMUs into ``out_dir``; returns ``{model identifier: path}``.
 
-    Files are named ``<model identifier><suffix>.fmu``.
+    Files are named ``<model identifier><suffix>.fmu``. ``binary="nnhfc"``
+    (the default) replaces pythonfmu's Linux binary by the project's own
+    (:mod:`nnhfc.native`: errors as fmi2Error, clean exit in C hosts);
+    ``binary="pythonfmu"`` keeps pythonfmu's.
 
     Run it in a fresh process when FMUs are loaded afterwards: pythonfmu
     imports the slave modules while building.
     """
     from pythonfmu.builder import FmuBuilder
 
+    from .native import compile_binary, install
+
+    if binary not in ("nnhfc", "pythonfmu"):
+        raise ValueError(f"binary = {binary!r}: must be 'nnhfc' or 'pythonfmu'")
     if int(n_joints) < 2:
         raise ValueError(f"--joints {n_joints}: the arm needs at least 2 joints")
     out = Path(out_dir)
@@ -103,6 +110,8 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
     built = {}
     with tempfile.TemporaryDirectory(prefix="nnhfc_build_") as tmp:
         tmp = Path(tmp)
+        native = compile_binary(tmp / "fmi2_python.so", cache_dir=out / ".nnhfc-native") \
+            if binary == "nnhfc" else None
         pkgs = [_copy_package(plant_models, tmp), _copy_package(fmu_controller, tmp)]
         config = tmp / BUILD_CONFIG
         config.write_text(json.dumps({"n_joints": int(n_joints), "n_hidden": int(n_hidden)}))
@@ -113,6 +122,8 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
                 needsExecutionTool=False, canGetAndSetFMUstate=True, canSerializeFMUstate=True)
             cls = _slave_class(ident)
             write_model_structure(path, cls.output_dependencies)
+            if native is not None:
+                install(path, native)
             built[ident] = Path(path)
     return built
 

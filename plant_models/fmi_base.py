@@ -14,9 +14,12 @@ What it does for a slave:
 * saves and restores the complete state (``_get_fmu_state``) as JSON-safe
   lists, so serialization is exact (floats round-trip through ``repr``).
 
-Limit of pythonfmu 0.7: ``exit_initialization_mode`` cannot return
-fmi2Error. A bad parameter is logged there (status Error) and the first
-``do_step`` returns fmi2Discard with the same message.
+Statuses: ``exit_initialization_mode`` returns ``Fmi2Status.error`` when a
+parameter or the start point is bad (the message names it), and ``do_step``
+returns False (fmi2Discard) for a step it cannot take. nnhfc's own FMI binary
+(:mod:`nnhfc.native`, the default of ``nnhfc build``) passes these statuses to
+the host. pythonfmu 0.7's binary ignores the first: there the error is only
+logged and the first ``do_step`` returns fmi2Discard with the same message.
 """
 
 import math
@@ -203,6 +206,7 @@ class ArraySlave(Fmi2Slave):
             self.fail(f"{self.instance_name}: {exc}")
         self._cache = None
         self.state_changed()
+        return Fmi2Status.ok if self.error is None else Fmi2Status.error
 
     def initialize(self):
         raise NotImplementedError

@@ -177,20 +177,29 @@ def expect_discard(inst, capfd, message, t=0.0):
     (PLANT, {"sensor_tau": 0.0}, "sensor_tau = 0.0: must be > 0 in the FMU"),
     (CTRL, {"max_substep": 0.0}, "max_substep = 0.0: must be > 0"),
 ])
-def test_bad_parameters_are_logged_and_discard_without_crashing(dist, capfd, fmu, params, message):
-    inst = Instance(dist / fmu, "bad").setup(**params)
+def test_bad_parameters_give_fmi2Error_at_initialization(dist, capfd, fmu, params, message):
+    """fmi2ExitInitializationMode returns fmi2Error (3), not fmi2Fatal (4), with
+    the message logged; the instance then refuses to step (still fmi2Error)
+    and is freed cleanly."""
+    inst = Instance(dist / fmu, "bad")
+    with pytest.raises(FMICallException, match=r"fmi2ExitInitializationMode failed with status 3 \(error\)"):
+        inst.setup(**params)
     out = capfd.readouterr().out
-    assert "[ERROR]" in out and message in out, out        # logged at exitInitializationMode
-    expect_discard(inst, capfd, message)
-    inst.close()
+    assert "[ERROR]" in out and message in out, out
+    with pytest.raises(FMICallException, match=r"fmi2DoStep failed with status 3 \(error\)"):
+        inst.fmu.doStep(0.0, 1e-3)
+    assert "not allowed after an earlier fmi2Error" in capfd.readouterr().out
+    inst.fmu.freeInstance()
 
 
 def test_mismatched_weights_file_is_refused(dist, tmp_path, capfd):
     bad = tmp_path / "bad.json"
     save_weights(bad, np.zeros((7, 2)), np.zeros((6, 10)))
-    inst = Instance(dist / CTRL, "bad").setup(weights_file=str(bad))
+    inst = Instance(dist / CTRL, "bad")
+    with pytest.raises(FMICallException, match=r"status 3 \(error\)"):
+        inst.setup(weights_file=str(bad))
     assert "W has shape (7, 2), this controller needs (11, 2)" in capfd.readouterr().out
-    inst.close()
+    inst.fmu.freeInstance()
 
 
 @pytest.mark.parametrize("fmu, name, bad", [(CTRL, "q[1]", "nan"), (CTRL, "lambda[1]", "nan"),

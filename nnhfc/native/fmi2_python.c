@@ -1,0 +1,927 @@
+/*
+ * nnhfc's FMI 2.0 co-simulation binary for pythonfmu slaves.
+ *
+ * It replaces pythonfmu 0.7's binary (src/pythonfmu/fmi2.cpp and
+ * PySlaveInstance.cpp, MIT licensed, which this file follows call for call)
+ * and keeps pythonfmu's Python side: the same resources/ layout, the same
+ * Fmi2Slave methods. It differs where that binary stands in the way of a C
+ * host:
+ *
+ * 1. Status mapping instead of "every exception is fmi2Fatal".
+ *    - A callback that returns an int in 0..4 (pythonfmu.enums.Fmi2Status)
+ *      gives that status; None gives fmi2OK; do_step's True/False give
+ *      fmi2OK/fmi2Discard, as before.
+ *    - An exception whose class has an int attribute ``fmi2_status`` gives
+ *      that status; any other exception gives fmi2Error (never fmi2Fatal).
+ *      The message, "ExceptionType: text", is logged with that status.
+ *    - The Python instance is kept: after fmi2Discard the host may restore a
+ *      state and go on; after fmi2Error it may reset or free the instance.
+ *      fmi2Fatal is left for what the binary itself cannot do (start Python,
+ *      load the slave).
+ * 2. No finalization of the interpreter. pythonfmu's binary starts Python on
+ *    a thread of its own and calls Py_Finalize when the library is unloaded;
+ *    with numpy imported, the process then aborts at exit ("free():
+ *    corrupted unsorted chunks"): numpy's extension modules and their bundled
+ *    libraries cannot be finalized and re-used like that. This binary starts
+ *    an interpreter only if the process has none (Py_InitializeEx(0): no
+ *    signal handlers in the host), releases the GIL and never finalizes it:
+ *    an embedded Python with C extensions lives until the process ends.
+ * 3. Errors, warnings and discards are logged even with logging off (the
+ *    Reference FMUs do the same); fmi2OK messages only when logging is on
+ *    and their category is enabled.
+ *
+ * Built by ``nnhfc build`` (nnhfc/native.py) against Python's stable ABI
+ * (3.10 and newer); it is not linked against libpython, which the host
+ * process provides (a Python host, or LD_PRELOAD in a C host).
+ */
+
+#define Py_LIMITED_API 0x030A0000
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+
+#define BOOT_MODULE "nnhfc_fmi2_boot"
+
+typedef enum { LIVE, ERRORED, FATAL } Health;
+
+typedef struct {
+    char *instanceName;
+    char *resources;
+    const fmi2CallbackFunctions *functions;
+    fmi2Boolean visible;
+    fmi2Boolean loggingOn;
+    size_t nCategories;
+    char **categories;
+    Health health;
+    PyObject *cls;       /* the slave class */
+    PyObject *inst;      /* the slave instance */
+    PyObject *queue;     /* inst.log_queue (list of LogMsg) */
+    PyObject *stateBytes;/* cache between SerializedFMUstateSize and SerializeFMUstate */
+    PyObject *stateFor;  /* the state stateBytes was made from */
+} Component;
+
+/* ---------------------------------------------------------------- logging */
+
+static int categoryEnabled(const Component *c, const char *category)
+{
+    if (!c->loggingOn) return 0;
+    if (c->nCategories == 0) return 1;
+    for (size_t i = 0; i < c->nCategories; i++)
+        if (category && strcmp(c->categories[i], category) == 0) return 1;
+    return 0;
+}
+
+/* The FMI 2 logger takes a printf format: '%' in a message is doubled. */
+static void emit(const Component *c, fmi2Status status, const char *category, const char *msg)
+{
+    if (!c || !c->functions || !c->functions->logger) return;
+    if (status == fmi2OK && !categoryEnabled(c, category)) return;
+    size_t n = strlen(msg), extra = 0;
+    for (size_t i = 0; i < n; i++) extra += msg[i] == '%';
+    char *buf = (char *)malloc(n + extra + 1);
+    if (!buf) return;
+    char *p = buf;
+    for (size_t i = 0; i < n; i++) {
+        *p++ = msg[i];
+        if (msg[i] == '%') *p++ = '%';
+    }
+    *p = '\0';
+    c->functions->logger(c->functions->componentEnvironment, c->instanceName, status,
+                         category ? category : "", buf);
+    free(buf);
+}
+
+static void emitf(const Component *c, fmi2Status status, const char *category, const char *fmt, ...)
+{
+    char buf[1024];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(buf, sizeof buf, fmt, ap);
+    va_end(ap);
+    emit(c, status, category, buf);
+}
+
+/* UTF-8 text of an object (new C string; NULL-safe), GIL held. */
+static char *text(PyObject *o)
+{
+    if (!o) return NULL;
+    PyObject *s = PyObject_Str(o);
+    if (!s) { PyErr_Clear(); return NULL; }
+    Py_ssize_t n;
+    const char *u = PyUnicode_AsUTF8AndSize(s, &n);
+    char *out = NULL;
+    if (u) {
+        out = (char *)malloc((size_t)n + 1);
+        if (out) memcpy(out, u, (size_t)n + 1);
+    } else {
+        PyErr_Clear();
+    }
+    Py_DECREF(s);
+    return out;
+}
+
+static long intAttr(PyObject *o, const char *name, long fallback)
+{
+    if (!o || !PyObject_HasAttrString(o, name)) return fallback;
+    PyObject *v = PyObject_GetAttrString(o, name);
+    long r = fallback;
+    if (v && PyLong_Check(v)) {
+        r = PyLong_AsLong(v);
+        if (PyErr_Occurred()) { PyErr_Clear(); r = fallback; }
+    }
+    Py_XDECREF(v);
+    PyErr_Clear();
+    return r;
+}
+
+/* Forward the slave's queued LogMsg objects to the host, GIL held. */
+static void flushLog(Component *c)
+{
+    if (!c->queue || !PyList_Check(c->queue)) return;
+    Py_ssize_t n = PyList_Size(c->queue);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *m = PyList_GetItem(c->queue, i);   /* borrowed */
+        long status = intAttr(m, "status", fmi2OK);
+        PyObject *cat = PyObject_GetAttrString(m, "category");
+        PyObject *msg = PyObject_GetAttrString(m, "msg");
+        PyErr_Clear();
+        char *ccat = (cat && cat != Py_None) ? text(cat) : NULL;
+        char *cmsg = text(msg);
+        if (status < fmi2OK || status > fmi2Pending) status = fmi2Error;
+        emit(c, (fmi2Status)status, ccat, cmsg ? cmsg : "");
+        free(ccat);
+        free(cmsg);
+        Py_XDECREF(cat);
+        Py_XDECREF(msg);
+    }
+    if (n > 0 && PyList_SetSlice(c->queue, 0, n, NULL) != 0) PyErr_Clear();
+}
+
+/* ------------------------------------------------------- status mapping */
+
+/* Status of a raised exception (fetched and cleared here), logged. */
+static fmi2Status exceptionStatus(Component *c, const char *what)
+{
+    PyObject *type, *value, *tb;
+    PyErr_Fetch(&type, &value, &tb);
+    PyErr_NormalizeException(&type, &value, &tb);
+    long status = intAttr(value ? value : type, "fmi2_status", fmi2Error);
+    if (status < fmi2OK || status > fmi2Fatal) status = fmi2Error;
+    char *tname = NULL;
+    if (type) {
+        PyObject *n = PyObject_GetAttrString(type, "__name__");
+        PyErr_Clear();
+        tname = text(n);
+        Py_XDECREF(n);
+    }
+    char *tmsg = text(value);
+    flushLog(c);
+    emitf(c, (fmi2Status)status, "logStatusError", "%s: %s: %s", what,
+          tname ? tname : "exception", tmsg ? tmsg : "");
+    free(tname);
+    free(tmsg);
+    Py_XDECREF(type);
+    Py_XDECREF(value);
+    Py_XDECREF(tb);
+    PyErr_Clear();
+    return (fmi2Status)status;
+}
+
+/* Status of a callback's result (a new reference, consumed), GIL held. */
+static fmi2Status resultStatus(Component *c, PyObject *result, const char *what, int isStep)
+{
+    fmi2Status status = fmi2OK;
+    if (!result) {
+        status = exceptionStatus(c, what);
+    } else {
+        if (PyBool_Check(result)) {
+            status = (result == Py_True || !isStep) ? fmi2OK : fmi2Discard;
+        } else if (PyLong_Check(result)) {
+            long v = PyLong_AsLong(result);
+            if (PyErr_Occurred()) { PyErr_Clear(); v = fmi2Error; }
+            status = (v >= fmi2OK && v <= fmi2Fatal) ? (fmi2Status)v : fmi2Error;
+        }
+        Py_DECREF(result);
+        flushLog(c);
+    }
+    if (status == fmi2Error && c->health == LIVE) c->health = ERRORED;
+    if (status == fmi2Fatal) c->health = FATAL;
+    return status;
+}
+
+/* ------------------------------------------------------------- interpreter */
+
+static int ensurePython(void)
+{
+    if (Py_IsInitialized()) return 0;
+    /* Started here, in a host without Python: never finalized (see above). */
+    Py_InitializeEx(0);
+    if (!Py_IsInitialized()) return -1;
+    PyEval_SaveThread();
+    return 1;
+}
+
+/* resources/<BOOT_MODULE>.py finds the slave class: boot.load(resources, started) */
+static PyObject *loadClass(Component *c, int started)
+{
+    PyObject *sys_path = NULL, *dir = NULL, *boot = NULL, *cls = NULL;
+    PyObject *sys = PyImport_ImportModule("sys");
+    if (!sys) return NULL;
+    sys_path = PyObject_GetAttrString(sys, "path");
+    Py_DECREF(sys);
+    if (!sys_path) return NULL;
+    dir = PyUnicode_FromString(c->resources);
+    if (!dir) goto done;
+    int has = PySequence_Contains(sys_path, dir);
+    if (has < 0) goto done;
+    if (!has && PyList_Insert(sys_path, 0, dir) != 0) goto done;
+    boot = PyImport_ImportModule(BOOT_MODULE);
+    if (!boot) goto done;
+    cls = PyObject_CallMethod(boot, "load", "(Oi)", dir, started);
+done:
+    Py_XDECREF(boot);
+    Py_XDECREF(dir);
+    Py_XDECREF(sys_path);
+    return cls;
+}
+
+static int newInstance(Component *c)
+{
+    Py_CLEAR(c->inst);
+    Py_CLEAR(c->queue);
+    PyObject *args = PyTuple_New(0);
+    PyObject *kwargs = Py_BuildValue("{ss,ss,sO}", "instance_name", c->instanceName,
+                                     "resources", c->resources,
+                                     "visible", c->visible ? Py_True : Py_False);
+    if (args && kwargs) c->inst = PyObject_Call(c->cls, args, kwargs);
+    Py_XDECREF(args);
+    Py_XDECREF(kwargs);
+    if (!c->inst) return -1;
+    c->queue = PyObject_GetAttrString(c->inst, "log_queue");
+    if (!c->queue) PyErr_Clear();
+    return 0;
+}
+
+static char *dupstr(const char *s)
+{
+    if (!s) s = "";
+    size_t n = strlen(s) + 1;
+    char *d = (char *)malloc(n);
+    if (d) memcpy(d, s, n);
+    return d;
+}
+
+/* file:///a%20b/ -> /a b/ ; anything else is taken as a path */
+static char *resourcePath(const char *uri)
+{
+    if (!uri) return NULL;
+    const char *s = uri;
+    if (strncmp(s, "file://", 7) == 0) {
+        s += 7;
+        if (strncmp(s, "localhost/", 10) == 0) s += 9;
+    } else if (strncmp(s, "file:", 5) == 0) {
+        s += 5;
+    }
+    size_t n = strlen(s);
+    char *out = (char *)malloc(n + 1), *p = out;
+    if (!out) return NULL;
+    for (size_t i = 0; i < n; i++) {
+        if (s[i] == '%' && i + 2 < n) {
+            char hex[3] = {s[i + 1], s[i + 2], 0};
+            char *end;
+            long v = strtol(hex, &end, 16);
+            if (*end == '\0') { *p++ = (char)v; i += 2; continue; }
+        }
+        *p++ = s[i];
+    }
+    *p = '\0';
+    while (p > out + 1 && p[-1] == '/') *--p = '\0';
+#ifdef _WIN32
+    if (out[0] == '/' && out[2] == ':') memmove(out, out + 1, strlen(out));
+#endif
+    return out;
+}
+
+static void freeCategories(Component *c)
+{
+    for (size_t i = 0; i < c->nCategories; i++) free(c->categories[i]);
+    free(c->categories);
+    c->categories = NULL;
+    c->nCategories = 0;
+}
+
+/* --------------------------------------------------------- call plumbing */
+
+#define COMPONENT(name)                                                          \
+    Component *c = (Component *)(name);                                          \
+    if (!c) return fmi2Error
+
+/* After fmi2Fatal only fmi2FreeInstance is allowed; after fmi2Error also the
+ * getters, fmi2GetFMUstate and fmi2Reset (FMI 2.0, section 4.2.4). */
+#define REQUIRE_NOT_FATAL(fn)                                                    \
+    if (c->health == FATAL) {                                                    \
+        emitf(c, fmi2Error, "logStatusError",                                    \
+              "%s: not allowed after an earlier fmi2Fatal (only free)", fn);    \
+        return fmi2Fatal;                                                        \
+    }
+
+/* Refuse calls an instance in state Error or Fatal may not take. */
+#define REQUIRE_LIVE(fn)                                                         \
+    if (c->health != LIVE) {                                                     \
+        emitf(c, fmi2Error, "logStatusError",                                    \
+              "%s: not allowed after an earlier %s (only reset or free)", fn,   \
+              c->health == FATAL ? "fmi2Fatal" : "fmi2Error");                   \
+        return c->health == FATAL ? fmi2Fatal : fmi2Error;                       \
+    }
+
+static PyObject *vrList(const fmi2ValueReference vr[], size_t nvr)
+{
+    PyObject *l = PyList_New((Py_ssize_t)nvr);
+    if (!l) return NULL;
+    for (size_t i = 0; i < nvr; i++) {
+        PyObject *v = PyLong_FromUnsignedLong(vr[i]);
+        if (!v) { Py_DECREF(l); return NULL; }
+        PyList_SetItem(l, (Py_ssize_t)i, v);
+    }
+    return l;
+}
+
+/* ------------------------------------------------------- FMI 2.0 functions */
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation,
+                              const fmi2CallbackFunctions *functions, fmi2Boolean visible,
+                              fmi2Boolean loggingOn)
+{
+    (void)fmuGUID;
+    Component *c = (Component *)calloc(1, sizeof(Component));
+    if (!c) return NULL;
+    c->instanceName = dupstr(instanceName);
+    c->functions = functions;
+    c->visible = visible;
+    c->loggingOn = loggingOn;
+    if (fmuType != fmi2CoSimulation) {
+        emit(c, fmi2Error, "logStatusError", "fmi2Instantiate: only co-simulation is supported");
+        goto fail;
+    }
+    c->resources = resourcePath(fmuResourceLocation);
+    if (!c->resources || !*c->resources) {
+        emitf(c, fmi2Error, "logStatusError", "fmi2Instantiate: bad resource location %s",
+              fmuResourceLocation ? fmuResourceLocation : "(null)");
+        goto fail;
+    }
+    int started = ensurePython();
+    if (started < 0) {
+        emit(c, fmi2Fatal, "logStatusFatal", "fmi2Instantiate: cannot start Python");
+        goto fail;
+    }
+    PyGILState_STATE g = PyGILState_Ensure();
+    c->cls = loadClass(c, started);
+    int ok = c->cls && newInstance(c) == 0;
+    if (!ok) exceptionStatus(c, "fmi2Instantiate");
+    PyGILState_Release(g);
+    if (!ok) goto fail;
+    return c;
+fail:
+    if (c->cls || c->inst) {
+        PyGILState_STATE g2 = PyGILState_Ensure();
+        Py_CLEAR(c->queue);
+        Py_CLEAR(c->inst);
+        Py_CLEAR(c->cls);
+        PyGILState_Release(g2);
+    }
+    free(c->resources);
+    free(c->instanceName);
+    free(c);
+    return NULL;
+}
+
+void fmi2FreeInstance(fmi2Component comp)
+{
+    Component *c = (Component *)comp;
+    if (!c) return;
+    if (Py_IsInitialized()) {
+        PyGILState_STATE g = PyGILState_Ensure();
+        flushLog(c);
+        Py_CLEAR(c->stateBytes);
+        Py_CLEAR(c->stateFor);
+        Py_CLEAR(c->queue);
+        Py_CLEAR(c->inst);
+        Py_CLEAR(c->cls);
+        PyGILState_Release(g);
+    }
+    freeCategories(c);
+    free(c->resources);
+    free(c->instanceName);
+    free(c);
+}
+
+fmi2Status fmi2SetDebugLogging(fmi2Component comp, fmi2Boolean loggingOn, size_t nCategories,
+                               const fmi2String categories[])
+{
+    COMPONENT(comp);
+    freeCategories(c);
+    c->loggingOn = loggingOn;
+    if (nCategories > 0 && categories) {
+        c->categories = (char **)calloc(nCategories, sizeof(char *));
+        if (!c->categories) return fmi2Error;
+        for (size_t i = 0; i < nCategories; i++) c->categories[i] = dupstr(categories[i]);
+        c->nCategories = nCategories;
+    }
+    return fmi2OK;
+}
+
+/* A method call without arguments or with a format, mapped to a status. */
+static fmi2Status callMethod(Component *c, const char *fn, const char *method, int isStep,
+                             const char *fmt, ...)
+{
+    REQUIRE_LIVE(fn);
+    PyGILState_STATE g = PyGILState_Ensure();
+    PyObject *result;
+    if (fmt) {
+        va_list ap;
+        va_start(ap, fmt);
+        PyObject *args = Py_VaBuildValue(fmt, ap);
+        va_end(ap);
+        PyObject *m = args ? PyObject_GetAttrString(c->inst, method) : NULL;
+        result = m ? PyObject_CallObject(m, args) : NULL;
+        Py_XDECREF(m);
+        Py_XDECREF(args);
+    } else {
+        result = PyObject_CallMethod(c->inst, method, NULL);
+    }
+    fmi2Status s = resultStatus(c, result, fn, isStep);
+    PyGILState_Release(g);
+    return s;
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toleranceDefined,
+                               fmi2Real tolerance, fmi2Real startTime,
+                               fmi2Boolean stopTimeDefined, fmi2Real stopTime)
+{
+    COMPONENT(comp);
+    REQUIRE_LIVE("fmi2SetupExperiment");
+    PyGILState_STATE g = PyGILState_Ensure();
+    PyObject *stop = stopTimeDefined ? PyFloat_FromDouble(stopTime) : (Py_INCREF(Py_None), Py_None);
+    PyObject *tol = toleranceDefined ? PyFloat_FromDouble(tolerance) : (Py_INCREF(Py_None), Py_None);
+    PyObject *r = PyObject_CallMethod(c->inst, "setup_experiment", "(dOO)", startTime, stop, tol);
+    Py_XDECREF(stop);
+    Py_XDECREF(tol);
+    fmi2Status s = resultStatus(c, r, "fmi2SetupExperiment", 0);
+    PyGILState_Release(g);
+    return s;
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component comp)
+{
+    COMPONENT(comp);
+    return callMethod(c, "fmi2EnterInitializationMode", "enter_initialization_mode", 0, NULL);
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component comp)
+{
+    COMPONENT(comp);
+    return callMethod(c, "fmi2ExitInitializationMode", "exit_initialization_mode", 0, NULL);
+}
+
+fmi2Status fmi2Terminate(fmi2Component comp)
+{
+    COMPONENT(comp);
+    return callMethod(c, "fmi2Terminate", "terminate", 0, NULL);
+}
+
+fmi2Status fmi2Reset(fmi2Component comp)
+{
+    COMPONENT(comp);
+    if (c->health == FATAL) {
+        emit(c, fmi2Error, "logStatusError", "fmi2Reset: not allowed after fmi2Fatal (only free)");
+        return fmi2Fatal;
+    }
+    PyGILState_STATE g = PyGILState_Ensure();
+    Py_CLEAR(c->stateBytes);
+    Py_CLEAR(c->stateFor);
+    fmi2Status s = fmi2OK;
+    if (newInstance(c) != 0) {
+        exceptionStatus(c, "fmi2Reset");
+        c->health = FATAL;   /* no instance left */
+        s = fmi2Fatal;
+    } else {
+        c->health = LIVE;
+    }
+    PyGILState_Release(g);
+    return s;
+}
+
+/* ---------------------------------------------------------- get and set */
+
+static fmi2Status getValues(Component *c, const char *fn, const char *method,
+                            const fmi2ValueReference vr[], size_t nvr, void *out, char kind)
+{
+    REQUIRE_NOT_FATAL(fn);
+    if (nvr == 0) return fmi2OK;
+    if (!vr || !out) {
+        emitf(c, fmi2Error, "logStatusError", "%s: NULL value reference or value array", fn);
+        return fmi2Error;
+    }
+    PyGILState_STATE g = PyGILState_Ensure();
+    PyObject *vrs = vrList(vr, nvr);
+    PyObject *r = vrs ? PyObject_CallMethod(c->inst, method, "(O)", vrs) : NULL;
+    Py_XDECREF(vrs);
+    fmi2Status s = fmi2OK;
+    if (!r) {
+        s = resultStatus(c, NULL, fn, 0);
+    } else if (!PySequence_Check(r) || PySequence_Size(r) != (Py_ssize_t)nvr) {
+        Py_DECREF(r);
+        PyErr_Clear();
+        emitf(c, fmi2Error, "logStatusError", "%s: %s returned no sequence of %zu values", fn,
+              method, nvr);
+        c->health = ERRORED;
+        s = fmi2Error;
+    } else {
+        for (size_t i = 0; i < nvr && s == fmi2OK; i++) {
+            PyObject *v = PySequence_GetItem(r, (Py_ssize_t)i);
+            if (!v) { s = fmi2Error; break; }
+            switch (kind) {
+            case 'r': ((fmi2Real *)out)[i] = PyFloat_AsDouble(v); break;
+            case 'i': ((fmi2Integer *)out)[i] = (fmi2Integer)PyLong_AsLong(v); break;
+            case 'b': ((fmi2Boolean *)out)[i] = PyObject_IsTrue(v) == 1 ? fmi2True : fmi2False; break;
+            default: break;
+            }
+            Py_DECREF(v);
+            if (PyErr_Occurred()) s = fmi2Error;
+        }
+        Py_DECREF(r);
+        if (s != fmi2OK) s = resultStatus(c, NULL, fn, 0);
+        else flushLog(c);
+    }
+    PyGILState_Release(g);
+    return s;
+}
+
+fmi2Status fmi2GetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
+                       fmi2Real value[])
+{
+    COMPONENT(comp);
+    return getValues(c, "fmi2GetReal", "get_real", vr, nvr, value, 'r');
+}
+
+fmi2Status fmi2GetInteger(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Integer value[])
+{
+    COMPONENT(comp);
+    return getValues(c, "fmi2GetInteger", "get_integer", vr, nvr, value, 'i');
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Boolean value[])
+{
+    COMPONENT(comp);
+    return getValues(c, "fmi2GetBoolean", "get_boolean", vr, nvr, value, 'b');
+}
+
+/* Strings stay valid until the next call on this instance: kept in inst. */
+fmi2Status fmi2GetString(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
+                         fmi2String value[])
+{
+    COMPONENT(comp);
+    REQUIRE_NOT_FATAL("fmi2GetString");
+    if (nvr == 0) return fmi2OK;
+    PyGILState_STATE g = PyGILState_Ensure();
+    PyObject *vrs = vrList(vr, nvr);
+    PyObject *r = vrs ? PyObject_CallMethod(c->inst, "get_string", "(O)", vrs) : NULL;
+    Py_XDECREF(vrs);
+    fmi2Status s = fmi2OK;
+    PyObject *keep = r ? PyList_New((Py_ssize_t)nvr) : NULL;
+    if (!keep) {
+        Py_XDECREF(r);
+        s = resultStatus(c, NULL, "fmi2GetString", 0);
+    } else {
+        for (size_t i = 0; i < nvr; i++) {
+            PyObject *v = PySequence_GetItem(r, (Py_ssize_t)i);
+            PyObject *b = v ? PyUnicode_AsUTF8String(v) : NULL;
+            Py_XDECREF(v);
+            if (!b) { s = fmi2Error; break; }
+            value[i] = PyBytes_AsString(b);
+            PyList_SetItem(keep, (Py_ssize_t)i, b);
+        }
+        Py_DECREF(r);
+        if (s == fmi2OK) {
+            /* the bytes live on the instance until the next fmi2GetString */
+            if (PyObject_SetAttrString(c->inst, "_nnhfc_strings", keep) != 0) s = fmi2Error;
+        }
+        Py_DECREF(keep);
+        if (s != fmi2OK) s = resultStatus(c, NULL, "fmi2GetString", 0);
+        else flushLog(c);
+    }
+    PyGILState_Release(g);
+    return s;
+}
+
+static fmi2Status setValues(Component *c, const char *fn, const char *method,
+                            const fmi2ValueReference vr[], size_t nvr, const void *in, char kind)
+{
+    REQUIRE_LIVE(fn);
+    if (nvr == 0) return fmi2OK;
+    if (!vr || !in) {
+        emitf(c, fmi2Error, "logStatusError", "%s: NULL value reference or value array", fn);
+        return fmi2Error;
+    }
+    PyGILState_STATE g = PyGILState_Ensure();
+    PyObject *vrs = vrList(vr, nvr);
+    PyObject *vals = PyList_New((Py_ssize_t)nvr);
+    int ok = vrs && vals;
+    for (size_t i = 0; ok && i < nvr; i++) {
+        PyObject *v = NULL;
+        switch (kind) {
+        case 'r': v = PyFloat_FromDouble(((const fmi2Real *)in)[i]); break;
+        case 'i': v = PyLong_FromLong(((const fmi2Integer *)in)[i]); break;
+        case 'b': v = PyBool_FromLong(((const fmi2Boolean *)in)[i]); break;
+        case 's': {
+            const char *s = ((const fmi2String *)in)[i];
+            v = PyUnicode_FromString(s ? s : "");
+            break;
+        }
+        default: break;
+        }
+        if (!v) { ok = 0; break; }
+        PyList_SetItem(vals, (Py_ssize_t)i, v);
+    }
+    PyObject *r = ok ? PyObject_CallMethod(c->inst, method, "(OO)", vrs, vals) : NULL;
+    Py_XDECREF(vrs);
+    Py_XDECREF(vals);
+    fmi2Status s = resultStatus(c, r, fn, 0);
+    PyGILState_Release(g);
+    return s;
+}
+
+fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
+                       const fmi2Real value[])
+{
+    COMPONENT(comp);
+    return setValues(c, "fmi2SetReal", "set_real", vr, nvr, value, 'r');
+}
+
+fmi2Status fmi2SetInteger(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Integer value[])
+{
+    COMPONENT(comp);
+    return setValues(c, "fmi2SetInteger", "set_integer", vr, nvr, value, 'i');
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Boolean value[])
+{
+    COMPONENT(comp);
+    return setValues(c, "fmi2SetBoolean", "set_boolean", vr, nvr, value, 'b');
+}
+
+fmi2Status fmi2SetString(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
+                         const fmi2String value[])
+{
+    COMPONENT(comp);
+    return setValues(c, "fmi2SetString", "set_string", vr, nvr, value, 's');
+}
+
+/* ------------------------------------------------------------ FMU state */
+
+fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *state)
+{
+    COMPONENT(comp);
+    REQUIRE_NOT_FATAL("fmi2GetFMUstate");
+    if (!state) return fmi2Error;
+    PyGILState_STATE g = PyGILState_Ensure();
+    PyObject *r = PyObject_CallMethod(c->inst, "_get_fmu_state", NULL);
+    fmi2Status s;
+    if (!r) {
+        s = resultStatus(c, NULL, "fmi2GetFMUstate", 0);
+    } else {
+        Py_XDECREF((PyObject *)*state);   /* a state passed in again is overwritten */
+        *state = (fmi2FMUstate)r;
+        flushLog(c);
+        s = fmi2OK;
+    }
+    PyGILState_Release(g);
+    return s;
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate state)
+{
+    COMPONENT(comp);
+    REQUIRE_LIVE("fmi2SetFMUstate");
+    if (!state) {
+        emit(c, fmi2Error, "logStatusError", "fmi2SetFMUstate: NULL state");
+        return fmi2Error;
+    }
+    PyGILState_STATE g = PyGILState_Ensure();
+    PyObject *r = PyObject_CallMethod(c->inst, "_set_fmu_state", "(O)", (PyObject *)state);
+    fmi2Status s = resultStatus(c, r, "fmi2SetFMUstate", 0);
+    PyGILState_Release(g);
+    return s;
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *state)
+{
+    COMPONENT(comp);
+    if (!state || !*state) return fmi2OK;
+    PyGILState_STATE g = PyGILState_Ensure();
+    if (c->stateFor == (PyObject *)*state) {
+        Py_CLEAR(c->stateBytes);
+        Py_CLEAR(c->stateFor);
+    }
+    Py_DECREF((PyObject *)*state);
+    *state = NULL;
+    PyGILState_Release(g);
+    return fmi2OK;
+}
+
+/* bytes of a state, cached for the size-then-serialize call pair; GIL held */
+static PyObject *stateBytes(Component *c, PyObject *state)
+{
+    if (c->stateFor == state && c->stateBytes) return c->stateBytes;
+    PyObject *b = PyObject_CallMethod(c->cls, "_fmu_state_to_bytes", "(O)", state);
+    if (!b) return NULL;
+    if (!PyBytes_Check(b)) {
+        Py_DECREF(b);
+        PyErr_SetString(PyExc_TypeError, "_fmu_state_to_bytes did not return bytes");
+        return NULL;
+    }
+    Py_XDECREF(c->stateBytes);
+    Py_XDECREF(c->stateFor);
+    c->stateBytes = b;
+    Py_INCREF(state);
+    c->stateFor = state;
+    return b;
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate state, size_t *size)
+{
+    COMPONENT(comp);
+    REQUIRE_NOT_FATAL("fmi2SerializedFMUstateSize");
+    if (!state || !size) return fmi2Error;
+    PyGILState_STATE g = PyGILState_Ensure();
+    PyObject *b = stateBytes(c, (PyObject *)state);
+    fmi2Status s = fmi2OK;
+    if (!b) s = resultStatus(c, NULL, "fmi2SerializedFMUstateSize", 0);
+    else *size = (size_t)PyBytes_Size(b);
+    PyGILState_Release(g);
+    return s;
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate state, fmi2Byte bytes[],
+                                 size_t size)
+{
+    COMPONENT(comp);
+    REQUIRE_NOT_FATAL("fmi2SerializeFMUstate");
+    if (!state || !bytes) return fmi2Error;
+    PyGILState_STATE g = PyGILState_Ensure();
+    PyObject *b = stateBytes(c, (PyObject *)state);
+    fmi2Status s = fmi2OK;
+    if (!b) {
+        s = resultStatus(c, NULL, "fmi2SerializeFMUstate", 0);
+    } else if ((size_t)PyBytes_Size(b) > size) {
+        emitf(c, fmi2Error, "logStatusError",
+              "fmi2SerializeFMUstate: buffer of %zu bytes, the state needs %zd", size,
+              PyBytes_Size(b));
+        s = fmi2Error;
+    } else {
+        memcpy(bytes, PyBytes_AsString(b), (size_t)PyBytes_Size(b));
+    }
+    PyGILState_Release(g);
+    return s;
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte serializedState[],
+                                   size_t size, fmi2FMUstate *state)
+{
+    COMPONENT(comp);
+    REQUIRE_LIVE("fmi2DeSerializeFMUstate");
+    if (!serializedState || !state) return fmi2Error;
+    PyGILState_STATE g = PyGILState_Ensure();
+    PyObject *b = PyBytes_FromStringAndSize(serializedState, (Py_ssize_t)size);
+    PyObject *r = b ? PyObject_CallMethod(c->cls, "_fmu_state_from_bytes", "(O)", b) : NULL;
+    Py_XDECREF(b);
+    fmi2Status s;
+    if (!r) {
+        s = resultStatus(c, NULL, "fmi2DeSerializeFMUstate", 0);
+    } else {
+        Py_XDECREF((PyObject *)*state);
+        *state = (fmi2FMUstate)r;
+        s = fmi2OK;
+    }
+    PyGILState_Release(g);
+    return s;
+}
+
+/* ------------------------------------------------------- co-simulation */
+
+fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint,
+                      fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
+{
+    (void)noSetFMUStatePriorToCurrentPoint;
+    COMPONENT(comp);
+    return callMethod(c, "fmi2DoStep", "do_step", 1, "(dd)", currentCommunicationPoint,
+                      communicationStepSize);
+}
+
+fmi2Status fmi2CancelStep(fmi2Component comp)
+{
+    COMPONENT(comp);
+    emit(c, fmi2Error, "logStatusError", "fmi2CancelStep: doStep always completes synchronously");
+    return fmi2Error;
+}
+
+static fmi2Status noStatus(Component *c, const char *fn)
+{
+    emitf(c, fmi2Discard, "logStatusDiscard", "%s: no asynchronous step is pending", fn);
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Status *value)
+{
+    (void)s; (void)value;
+    COMPONENT(comp);
+    return noStatus(c, "fmi2GetStatus");
+}
+
+fmi2Status fmi2GetRealStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Real *value)
+{
+    COMPONENT(comp);
+    if (s == fmi2LastSuccessfulTime && value) {
+        PyGILState_STATE g = PyGILState_Ensure();
+        PyObject *t = PyObject_GetAttrString(c->inst, "time");
+        fmi2Status st = fmi2Discard;
+        if (t && PyFloat_Check(t)) { *value = PyFloat_AsDouble(t); st = fmi2OK; }
+        Py_XDECREF(t);
+        PyErr_Clear();
+        PyGILState_Release(g);
+        if (st == fmi2OK) return st;
+    }
+    return noStatus(c, "fmi2GetRealStatus");
+}
+
+fmi2Status fmi2GetIntegerStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Integer *value)
+{
+    (void)s; (void)value;
+    COMPONENT(comp);
+    return noStatus(c, "fmi2GetIntegerStatus");
+}
+
+fmi2Status fmi2GetBooleanStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Boolean *value)
+{
+    COMPONENT(comp);
+    if (s == fmi2Terminated && value) {
+        *value = fmi2False;   /* the slaves never ask to end the simulation */
+        return fmi2OK;
+    }
+    return noStatus(c, "fmi2GetBooleanStatus");
+}
+
+fmi2Status fmi2GetStringStatus(fmi2Component comp, const fmi2StatusKind s, fmi2String *value)
+{
+    (void)s; (void)value;
+    COMPONENT(comp);
+    return noStatus(c, "fmi2GetStringStatus");
+}
+
+/* ------------------------------------------- not provided (capability flags off) */
+
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component comp, const fmi2ValueReference vUnknown_ref[],
+                                        size_t nUnknown, const fmi2ValueReference vKnown_ref[],
+                                        size_t nKnown, const fmi2Real dvKnown[],
+                                        fmi2Real dvUnknown[])
+{
+    (void)vUnknown_ref; (void)nUnknown; (void)vKnown_ref; (void)nKnown; (void)dvKnown;
+    (void)dvUnknown;
+    COMPONENT(comp);
+    emit(c, fmi2Error, "logStatusError", "fmi2GetDirectionalDerivative is not provided");
+    return fmi2Error;
+}
+
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component comp, const fmi2ValueReference vr[],
+                                       size_t nvr, const fmi2Integer order[],
+                                       const fmi2Real value[])
+{
+    (void)vr; (void)nvr; (void)order; (void)value;
+    COMPONENT(comp);
+    emit(c, fmi2Error, "logStatusError", "fmi2SetRealInputDerivatives is not provided");
+    return fmi2Error;
+}
+
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component comp, const fmi2ValueReference vr[],
+                                        size_t nvr, const fmi2Integer order[], fmi2Real value[])
+{
+    (void)vr; (void)nvr; (void)order; (void)value;
+    COMPONENT(comp);
+    emit(c, fmi2Error, "logStatusError", "fmi2GetRealOutputDerivatives is not provided");
+    return fmi2Error;
+}

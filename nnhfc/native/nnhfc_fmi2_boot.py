@@ -1,0 +1,48 @@
+"""Loaded by nnhfc's FMI binary (``fmi2_python.c``) from the FMU's ``resources/``.
+
+``load(resources, started)`` returns the slave class named by
+``slavemodule.txt``: the most derived ``pythonfmu.Fmi2Slave`` subclass
+defined in that module (pythonfmu's binary makes the same choice from the
+class's ``__mro__``).
+
+``started`` is true when the binary itself started the interpreter (a host
+without Python, such as a C or C++ simulation tool). The interpreter then
+knows only its own installation, so the site-packages directories of the
+Python that built the FMU, recorded in ``nnhfc_python.json``, are appended to
+``sys.path`` when the versions agree: the host needs libpython, not
+``PYTHONPATH``. Directories already on the path (from ``PYTHONPATH``) keep
+their precedence.
+"""
+
+import importlib
+import json
+import os
+import sys
+
+
+def _add_build_paths(resources):
+    path = os.path.join(resources, "nnhfc_python.json")
+    if not os.path.exists(path):
+        return
+    with open(path) as fh:
+        info = json.load(fh)
+    if tuple(info.get("version", ())) != tuple(sys.version_info[:2]):
+        return
+    for p in info.get("paths", []):
+        if p not in sys.path and os.path.isdir(p):
+            sys.path.append(p)
+
+
+def load(resources, started):
+    if started:
+        _add_build_paths(resources)
+    with open(os.path.join(resources, "slavemodule.txt")) as fh:
+        name = fh.readline().strip()
+    module = importlib.import_module(name)
+    from pythonfmu import Fmi2Slave
+    found = [c for c in vars(module).values()
+             if isinstance(c, type) and issubclass(c, Fmi2Slave) and c is not Fmi2Slave
+             and c.__module__ == module.__name__]
+    if not found:
+        raise ImportError(f"{name}.py in {resources} defines no pythonfmu.Fmi2Slave subclass")
+    return max(found, key=lambda c: len(c.__mro__))
