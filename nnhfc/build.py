@@ -136,7 +136,7 @@ def _slave_class(ident):
     return cls
 
 
-def build_all(out_dir="dist", n_joints: int = 2) -> list[Path]:
+def build_all(out_dir="dist", n_joints: int = 2, binary: str = "nnhfc") -> list[Path]:
     """``nnhfc build``: both FMUs for ``n_joints``, ``HybridForceControl.ssp`` and
     the closed loop as one FMU, ``HybridForceControlSystem.fmu`` (two joints).
 
@@ -148,10 +148,10 @@ def build_all(out_dir="dist", n_joints: int = 2) -> list[Path]:
     from .container import CONTAINER_NAME, build_container
 
     out = Path(out_dir)
-    top = build_fmus(out, n_joints)
+    top = build_fmus(out, n_joints, binary=binary)
     with tempfile.TemporaryDirectory(prefix="nnhfc_ssp_fmus_") as tmp:
-        two = top if int(n_joints) == 2 else build_fmus(tmp, 2)
-        three = build_fmus(tmp, 3, suffix="_3")
+        two = top if int(n_joints) == 2 else build_fmus(tmp, 2, binary=binary)
+        three = build_fmus(tmp, 3, suffix="_3", binary=binary)
         fmus = {p.name: p for p in list(two.values()) + list(three.values())}
         ssp = write_ssp(out / SSP_NAME, fmus)
         container = build_container(two["NNHybridController"], two["ConstrainedArm"], out / CONTAINER_NAME)

@@ -63,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("build", help=helptext("build"))
     p.add_argument("--out", default="dist", metavar="DIR")
     p.add_argument("--joints", type=int, default=2, metavar="N")
+    p.add_argument("--binary", choices=("nnhfc", "pythonfmu"), default="nnhfc",
+                   help="Linux FMI binary in the FMUs: the project's own (default; errors as "
+                        "fmi2Error, clean exit in C hosts; needs a C compiler) or pythonfmu's")
 
     p = sub.add_parser("run", help=helptext("run"),
                        description="Co-simulate an SSP (or one of its variants, X.ssp:Variant, or an .ssd) "
@@ -129,11 +132,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cmd_build(args) -> int:
     from .build import build_all
+    from .native import NativeBuildError
 
     if args.joints < 2:
         raise CommandError(f"--joints {args.joints}: the arm needs at least 2 joints")
     t0 = time.perf_counter()
-    built = build_all(args.out, args.joints)
+    try:
+        built = build_all(args.out, args.joints, binary=args.binary)
+    except NativeBuildError as exc:
+        raise CommandError(f"{exc} (or build with --binary pythonfmu)") from None
     for path in built:
         print(f"wrote {path}")
     print(f"built in {time.perf_counter() - t0:.1f} s")

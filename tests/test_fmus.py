@@ -58,17 +58,20 @@ def test_model_structure_declares_only_real_dependencies(dist):
     assert outs["lambda_true[1]"] == {"tau[1]", "tau[2]", "tau_d[1]", "tau_d[2]"}
 
 
-def test_compliance_checker_reports_no_errors_or_warnings(dist, tools, tmp_path):
-    """fmuCheck with libpython preloaded. The plant runs 0.5 s: with zero torque
-    the arm slides down the wall and leaves its reachable part at t = 0.89 s,
-    where the plant (rightly) discards the step."""
-    env = dict(os.environ, LD_PRELOAD=libpython(),
-               PYTHONPATH=":".join(p for p in sys.path if "site-packages" in p))
+def test_compliance_checker_reports_no_errors_or_warnings_and_exits_0(dist, tools, tmp_path):
+    """fmuCheck with libpython preloaded and no ``PYTHONPATH``. The plant runs
+    0.5 s: with zero torque the arm slides down the wall and leaves its
+    reachable part at t = 0.89 s, where the plant (rightly) discards the step.
+    With pythonfmu's own binary the checker's process aborted at exit (status
+    134, "free(): corrupted unsorted chunks") in 2 of 3 runs of the plant."""
+    env = dict(os.environ, LD_PRELOAD=libpython())
+    env.pop("PYTHONPATH", None)
     for fmu, stop in ((CTRL, "2"), (PLANT, "0.5")):
         log = tmp_path / f"{fmu}.log"
-        subprocess.run([str(tools / "fmuCheck.linux64"), "-h", "0.001", "-s", stop, "-o",
-                        str(tmp_path / f"{fmu}.csv"), "-e", str(log), str(dist / fmu)],
-                       env=env, capture_output=True, timeout=600)
+        r = subprocess.run([str(tools / "fmuCheck.linux64"), "-h", "0.001", "-s", stop, "-o",
+                            str(tmp_path / f"{fmu}.csv"), "-e", str(log), str(dist / fmu)],
+                           env=env, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, (fmu, r.returncode, r.stderr[-1000:])
         text = log.read_text()
         summary = text[text.index("Checker reported:"):]
         assert "0 Warning(s)" in summary and "0 Error(s)" in summary, text[-2000:]

@@ -47,8 +47,12 @@ def _fmi_headers() -> Path:
 
 
 def _compiler() -> list[str]:
-    cc = os.environ.get("CC") or sysconfig.get_config_var("CC") or "cc"
-    cmd = cc.split()
+    if os.environ.get("CC"):
+        cmd = os.environ["CC"].split()
+        if not shutil.which(cmd[0]):
+            raise NativeBuildError(f"CC = {os.environ['CC']!r}: no such compiler")
+        return cmd
+    cmd = (sysconfig.get_config_var("CC") or "cc").split()
     if not shutil.which(cmd[0]):
         for alt in ("cc", "gcc", "clang"):
             if shutil.which(alt):
