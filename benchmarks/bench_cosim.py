@@ -8,7 +8,8 @@ Usage::
 scenario at h = 1 ms:
 
 1. co-simulation through both FMUs with the project's master: wall time,
-   microseconds per communication step, real-time factor;
+   microseconds per communication step, real-time factor; and the same in a
+   lean fmpy loop (one getReal, one setReal and one doStep per FMU per step);
 2. the same slaves stepped in-process without FMI (their Python classes called
    directly, same step and sub-steps): the ratio of (1) to (2) is the cost of FMI;
 3. the plain FMI call cost through fmpy (getReal, setReal, doStep per FMU);
@@ -39,6 +40,55 @@ def master_run(ssp, stop):
     wall = time.perf_counter() - t0
     return {"wall_s": wall, "steps": m.n_steps, "us_per_step": wall / m.n_steps * 1e6,
             "real_time_factor": stop / wall, "max_abs_e": float(np.max(np.abs(res["ctrl.e[1]"][len(res.time) // 2:])))}
+
+
+def lean_loop_run(dist, stop, h=1e-3):
+    """Both FMUs in the leanest fmpy loop: per step one getReal, one setReal and
+    one doStep per FMU (value-reference lists built once), Gauss-Seidel with
+    the controller stepped first, as ``tests/plain_fmpy_loop.py``."""
+    import shutil
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    fmus, vrs, dirs = [], [], []
+    for name in ("NNHybridController", "ConstrainedArm"):
+        path = str(Path(dist) / f"{name}.fmu")
+        md = read_model_description(path)
+        d = extract(path)
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=name, instanceName=name)
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmus.append(fmu)
+        dirs.append(d)
+        vrs.append({v.name: v.valueReference for v in md.modelVariables})
+    ctrl, plant = fmus
+    cvr, pvr = vrs
+    meas = ["q[1]", "q[2]", "dq[1]", "dq[2]", "lambda[1]"]
+    p_out, c_in = [pvr[k] for k in meas], [cvr[k] for k in meas]
+    c_out = [cvr["tau[1]"], cvr["tau[2]"], cvr["e[1]"]]
+    p_in = [pvr["tau[1]"], pvr["tau[2]"]]
+    N = int(round(stop / h))
+    e_half = []
+    t0 = time.perf_counter()
+    for k in range(N):
+        t = k * h
+        ctrl.setReal(c_in, plant.getReal(p_out))
+        y = ctrl.getReal(c_out)
+        plant.setReal(p_in, y[:2])
+        if k >= N // 2:
+            e_half.append(y[2])
+        ctrl.doStep(t, h)
+        plant.doStep(t, h)
+    wall = time.perf_counter() - t0
+    for fmu in fmus:
+        fmu.terminate()
+        fmu.freeInstance()
+    for d in dirs:
+        shutil.rmtree(d, ignore_errors=True)
+    return {"wall_s": wall, "steps": N, "us_per_step": wall / N * 1e6, "real_time_factor": stop / wall,
+            "max_abs_e": float(np.max(np.abs(e_half)))}
 
 
 def in_process_run(stop, h=1e-3):
@@ -143,9 +193,14 @@ def main(argv=None):
     ap.add_argument("--out", default="benchmarks/results/cosim.json")
     args = ap.parse_args(argv)
     ssp = str(Path(args.dist) / "HybridForceControl.ssp")
+    # the slave classes of the in-process run, imported before any FMU is loaded (a loaded
+    # FMU puts its resources/ first on sys.path, where these packages lack the slave scripts)
+    import fmu_controller.controller_fmu  # noqa: F401
+    import plant_models.plant_fmu  # noqa: F401
     results = {"machine": platform.platform(), "python": platform.python_version(),
                "cores": os.cpu_count(), "stop": args.stop}
     results["master"] = master_run(ssp, args.stop)
+    results["lean_fmpy_loop"] = lean_loop_run(args.dist, args.stop)
     results["in_process"] = in_process_run(args.stop)
     results["fmi_cost_ratio"] = results["master"]["wall_s"] / results["in_process"]["wall_s"]
     results["fmi_calls"] = fmi_call_cost(args.dist)
@@ -153,6 +208,8 @@ def main(argv=None):
     results["sweep_14"] = sweep_runs(ssp)
     m, p = results["master"], results["in_process"]
     print(f"1 master, both FMUs      {m['wall_s']:8.2f} s  {m['us_per_step']:8.0f} us/step  RTF {m['real_time_factor']:.3f}")
+    lean = results["lean_fmpy_loop"]
+    print(f"1 lean fmpy loop         {lean['wall_s']:8.2f} s  {lean['us_per_step']:8.0f} us/step  RTF {lean['real_time_factor']:.3f}")
     print(f"2 in-process, no FMI     {p['wall_s']:8.2f} s  {p['us_per_step']:8.0f} us/step  RTF {p['real_time_factor']:.3f}")
     print(f"  cost of FMI (1)/(2)    {results['fmi_cost_ratio']:8.3f}")
     for name, c in results["fmi_calls"].items():

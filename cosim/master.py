@@ -38,11 +38,12 @@ from dataclasses import dataclass
 import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real, fmi2ValueReference
 
 from .loops import AlgebraicLoopError, newton, strongly_connected_components
 
-__all__ = ["Master", "MasterError", "DivergenceError", "FMUComponent", "ComponentSpec"]
+__all__ = ["Master", "MasterError", "DivergenceError", "FMUComponent", "ComponentSpec",
+           "RealPort", "Transfer"]
 
 _LABELS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 
@@ -61,6 +62,55 @@ class ComponentSpec:
 
     name: str
     path: str
+
+
+def _raw(fmu, name):
+    """fmpy's ctypes function ``name`` of an FMU (argument types set, no status check)."""
+    return fmu._functions[name]
+
+
+def _check(status, function):
+    if status > 1:
+        raise FMICallException(function=function, status=status)
+
+
+class RealPort:
+    """A fixed list of Real variables of one instantiated FMU, read with one raw
+    ``fmi2GetReal`` into a buffer built once; :attr:`values` is a numpy view of
+    that buffer (valid until the next :meth:`read`)."""
+
+    def __init__(self, fmu, vrs):
+        n = len(vrs)
+        self.n = n
+        self.vr = (fmi2ValueReference * n)(*vrs)
+        self.buf = (fmi2Real * n)()
+        self.values = np.frombuffer(self.buf, dtype=np.float64)
+        self._get = _raw(fmu, "fmi2GetReal")
+        self._c = fmu.component
+
+    def read(self):
+        _check(self._get(self._c, self.vr, self.n, self.buf), "fmi2GetReal")
+        return self.values
+
+
+class Transfer:
+    """Copy outputs of one FMU to inputs of another: one raw ``fmi2GetReal`` and
+    one raw ``fmi2SetReal`` through one buffer (the master's hot path)."""
+
+    def __init__(self, src, svr, dst, dvr):
+        self.src, self.svr, self.dst, self.dvr = src, list(svr), dst, list(dvr)
+        self.port = RealPort(src, svr)
+        self._dvr = (fmi2ValueReference * len(dvr))(*dvr)
+        self._set = _raw(dst, "fmi2SetReal")
+        self._dc = dst.component
+
+    def __iter__(self):       # (src, svr, dst, dvr), as the plain tuples were
+        return iter((self.src, self.svr, self.dst, self.dvr))
+
+    def __call__(self):
+        p = self.port
+        _check(p._get(p._c, p.vr, p.n, p.buf), "fmi2GetReal")
+        _check(self._set(self._dc, self._dvr, p.n, p.buf), "fmi2SetReal")
 
 
 class FMUComponent:
@@ -114,6 +164,11 @@ class FMUComponent:
         self._callbacks.allocateMemory = defaultCallbacks.allocateMemory
         self._callbacks.freeMemory = defaultCallbacks.freeMemory
         self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        self._do_step = _raw(self.fmu, "fmi2DoStep")
+
+    def do_step(self, t, h):
+        """``fmi2DoStep`` through the raw function (fmpy's wrapper costs more than the call)."""
+        _check(self._do_step(self.fmu.component, t, h, 1), "fmi2DoStep")
 
     def set_value(self, name, value):
         """Set a variable from a number or text, by its declared type.
@@ -283,13 +338,19 @@ class Master:
         return batched
 
     def _transfers(self, inputs):
+        """Connections grouped per (source, destination) pair: the value
+        references now, the :class:`Transfer` objects once instantiated."""
         groups = defaultdict(lambda: ([], []))
         for d, di in inputs:
             s, so = self.source_of[(d, di)]
             src, dst = groups[(s, d)]
             src.append(self.comps[s].vr(so))
             dst.append(self.comps[d].vr(di))
-        return [(self.comps[s].fmu, src, self.comps[d].fmu, dst) for (s, d), (src, dst) in groups.items()]
+        return [[s, src, d, dst] for (s, d), (src, dst) in groups.items()]
+
+    def _bind(self, transfers):
+        """Turn ``[source, vrs, destination, vrs]`` groups into :class:`Transfer` objects."""
+        return [Transfer(self.comps[s].fmu, svr, self.comps[d].fmu, dvr) for s, svr, d, dvr in transfers]
 
     def _make_loop(self, scc):
         comps = self.comps
@@ -313,8 +374,8 @@ class Master:
     # -- exchange -----------------------------------------------------------
     @staticmethod
     def _run_transfers(transfers):
-        for src, svr, dst, dvr in transfers:
-            dst.setReal(dvr, src.getReal(svr))
+        for transfer in transfers:
+            transfer()
 
     def _loop_map(self, loop, u):
         for (fmu, vr), val in zip(loop["tear_set"], u):
@@ -357,6 +418,10 @@ class Master:
         for c in self.comps.values():
             c.instantiate()
             c.fmu.setupExperiment(startTime=self.t0, stopTime=self.stop)
+        self.plan = [(kind, self._bind(item) if kind == "transfer" else item) for kind, item in self.plan]
+        for loop in self.loops:
+            loop["chain"] = self._bind(loop["chain"])
+        self._gs = [self._bind(t) for t in self._gs]
 
     def _call(self, comp, what, fn, *args):
         try:
@@ -409,12 +474,13 @@ class Master:
         if self.algorithm == "jacobi":
             for name in self.order:
                 c = self.comps[name]
-                self._call(c, "fmi2DoStep", c.fmu.doStep, t, h)
+                self._call(c, "fmi2DoStep", c.do_step, t, h)
         else:
             for name, forward in zip(self.order, self._gs):
                 c = self.comps[name]
-                self._call(c, "fmi2DoStep", c.fmu.doStep, t, h)
-                self._run_transfers(forward)
+                self._call(c, "fmi2DoStep", c.do_step, t, h)
+                for transfer in forward:
+                    transfer()
         self.k += 1
         self.exchange()
         for obs in self.observers:

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from .master import DivergenceError
+from .master import DivergenceError, RealPort
 from .results import Results
 
 __all__ = ["Recorder", "Progress", "DivergenceDetector"]
@@ -40,7 +40,7 @@ class Recorder:
                       else [o for o in c.outputs if c.vars[o].type == "Real"])
             wanted += [n for n in self.extra.get(cname, []) if n in c.vars and n not in wanted]
             if wanted:
-                self._plan.append((c.fmu, [c.vr(n) for n in wanted]))
+                self._plan.append(RealPort(c.fmu, [c.vr(n) for n in wanted]))
                 names += [f"{cname}.{n}" for n in wanted]
         self.names = names
         self.data = np.full((master.n_steps + 1, len(names)), np.nan)
@@ -50,9 +50,9 @@ class Recorder:
         row = self.data[master.k]
         row[0] = master.time
         j = 1
-        for fmu, vrs in self._plan:
-            row[j:j + len(vrs)] = fmu.getReal(vrs)
-            j += len(vrs)
+        for port in self._plan:
+            row[j:j + port.n] = port.read()
+            j += port.n
 
     def stepped(self, master):
         self._record(master)

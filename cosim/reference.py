@@ -50,8 +50,9 @@ class MonolithicSystem:
     def initial_state(self):
         return np.concatenate([self.plant.initial_state(), self.law.initial_state()])
 
-    def evaluate(self, t, x):
-        """All signals at ``(t, x)``: returns ``(dx, signals)``."""
+    def evaluate(self, t, x, derivative=True):
+        """All signals at ``(t, x)``: returns ``(dx, signals)`` (``dx`` is None
+        without ``derivative``: sampling needs only the signals)."""
         plant, law = self.plant, self.law
         xp, xc = x[:self.np], x[self.np:]
         pt = plant.terms(xp)
@@ -70,8 +71,10 @@ class MonolithicSystem:
             lam_m = plant.split(xp)[2]
             tau = lt.tau(lam_m)
             lam_true = pt.lambda_true(tau)
-        dx = np.concatenate([plant.derivative(xp, pt, tau, lam_true), law.derivative(lt, lam_m)])
-        return dx, (q, dq, lam_m, lam_true, tau, lt, ref)
+        dx = None
+        if derivative:
+            dx = np.concatenate([plant.derivative(xp, pt, tau, lam_true), law.derivative(lt, lam_m)])
+        return dx, (q, dq, lam_m, lam_true, tau, lt, ref, pt)
 
     def error_weights(self, atol):
         """Absolute tolerances per state: states that feed nothing back are left out.
@@ -100,11 +103,10 @@ class MonolithicSystem:
         return names + ["W_norm", "V_norm", "phi", "x_tip", "y_tip"]
 
     def signals(self, t, x):
-        _, (q, dq, lam_m, lam_true, tau, lt, ref) = self.evaluate(t, x)
-        tip = self.plant.tip(q)
+        _, (q, dq, lam_m, lam_true, tau, lt, ref, pt) = self.evaluate(t, x, derivative=False)
+        x_tip, y_tip, phi = self.plant.tip_and_phi(pt)
         return np.concatenate([[t], q, dq, lam_m, lam_true, tau, lt.e, lt.r, ref[3] - lam_m,
-                               ref[3], ref[0], [lt.W_norm, lt.V_norm],
-                               self.plant.kin.phi(q), tip])
+                               ref[3], ref[0], [lt.W_norm, lt.V_norm, phi, x_tip, y_tip]])
 
 
 def simulate_reference(scenario: Scenario, output_interval: float | None = None,

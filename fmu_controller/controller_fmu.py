@@ -15,7 +15,7 @@ import numpy as np
 
 from fmu_controller.law import ControllerParameters, NNHybridLaw
 from fmu_controller.weights import load_weights, save_weights
-from plant_models.fmi_base import ArraySlave, build_config
+from plant_models.fmi_base import ArraySlave, all_finite, build_config
 from plant_models.integrators import rk4
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, Integer
 from pythonfmu.enums import Fmi2Status
@@ -142,7 +142,7 @@ class NNHybridController(ArraySlave):
             return law.derivative(law.terms(self.reference(ti), q, dq, xc), lam)
 
         xc = rk4(f, t, self.xc, h, self.max_substep, f0=law.derivative(self.terms(), lam) if t == self.time else None)
-        if not np.all(np.isfinite(xc)):
+        if not all_finite(xc):
             return f"the weights became non-finite in the step from t = {t!r}"
         self.xc = xc
         return None

@@ -104,10 +104,23 @@ class LawTerms:
     """
 
     __slots__ = ("e", "de", "r", "Lr", "x", "s", "sigma_hat", "z_hidden", "lam_d",
-                 "tau0", "T", "W", "V", "W_norm", "V_norm", "J")
+                 "tau0", "T", "W", "V", "W_norm", "V_norm", "J", "xc")
 
     def tau(self, lam_m):
         return self.tau0 + self.T @ lam_m
+
+
+class _MeasuredConstraint:
+    """Constraint terms at the measured ``q`` with what the law derives from them
+    alone (``K_f J^T``, the force term), computed once per measurement."""
+
+    __slots__ = ("J", "L", "L_dot", "Kf_JT", "force", "force_key")
+
+    def __init__(self, ct, Kf):
+        self.J, self.L = ct.J, ct.L
+        self.L_dot = getattr(ct, "L_dot", None)
+        self.Kf_JT = Kf * ct.J.T
+        self.force = self.force_key = None
 
 
 class NNHybridLaw:
@@ -145,6 +158,7 @@ class NNHybridLaw:
         self.Kz = params.Kz
         self.ZB = params.ZB
         self.reference = ReferenceTrajectory(params)
+        self._FG = np.concatenate([np.full(self.size_W, float(self.F)), np.full(self.size_V, float(self.G))])
         self._ct_key, self._ct = None, None
 
     # -- state ------------------------------------------------------------
@@ -196,10 +210,14 @@ class NNHybridLaw:
         J, L = ct.J, ct.L
         Lr = L @ r
         t = LawTerms()
-        t.e, t.de, t.r, t.Lr, t.J, t.lam_d, t.W, t.V = e, de, r, Lr, J, lam_d, W, V
-        t.W_norm = math.sqrt(float(np.sum(W * W)))
-        t.V_norm = math.sqrt(float(np.sum(V * V)))
-        force = J.T @ ((1.0 + self.Kf) * lam_d + self.KI * zf)
+        t.e, t.de, t.r, t.Lr, t.J, t.lam_d, t.W, t.V, t.xc = e, de, r, Lr, J, lam_d, W, V, xc
+        Wf, Vf = xc[:self.size_W], xc[self.size_W:self.size_W + self.size_V]
+        t.W_norm = math.sqrt(float(Wf @ Wf))
+        t.V_norm = math.sqrt(float(Vf @ Vf))
+        if self.KI == 0.0:
+            force = self._force(ct, lam_d)
+        else:
+            force = J.T @ ((1.0 + self.Kf) * lam_d + self.KI * zf)
         if self.computed_torque:
             t.tau0 = f + self.Kv * Lr - force
         else:
@@ -210,8 +228,17 @@ class NNHybridLaw:
             # tau = W^T sigma_hat + K_v L r - J^T(lambda_d + K_f lambda~ + K_I z) - v,
             # v = -K_z (||Z||_F + Z_B) L r   (K3, K4)
             t.tau0 = W.T @ sh + (self.Kv + self.Kz * (Zn + self.ZB)) * Lr - force
-        t.T = self.Kf * J.T
+        t.T = ct.Kf_JT
         return t
+
+    def _force(self, ct, lam_d):
+        """``J^T (1 + K_f) lambda_d`` (the force terms of K3 with ``K_I = 0``), cached
+        with the constraint terms while ``lambda_d`` stays the same."""
+        key = lam_d.tobytes()
+        if ct.force_key != key:
+            ct.force = ct.J.T @ ((1.0 + self.Kf) * lam_d)
+            ct.force_key = key
+        return ct.force
 
     def _constraint_terms(self, q, dq):
         """``J``, ``L`` (and ``L'`` for computed torque) at the measured point.
@@ -221,7 +248,8 @@ class NNHybridLaw:
         """
         key = q.tobytes() + (dq.tobytes() if self.computed_torque else b"")
         if key != self._ct_key:
-            self._ct = self.kin.terms(q, dq) if self.computed_torque else self.kin.terms(q)
+            ct = self.kin.terms(q, dq) if self.computed_torque else self.kin.terms(q)
+            self._ct = _MeasuredConstraint(ct, self.Kf)
             self._ct_key = key
         return self._ct
 
@@ -244,8 +272,12 @@ class NNHybridLaw:
         ``V' = G x (sigma_hat'^T W L r)^T - kappa G ||Lr|| V``, ``z' = lambda_d - lambda_m``.
         """
         dz = t.lam_d - lam_m
+        out = np.empty(self.nx)
+        sW, sWV = self.size_W, self.size_W + self.size_V
+        out[sWV:] = dz
         if not self.learning:
-            return np.concatenate([np.zeros(self.size_W + self.size_V), dz])
+            out[:sWV] = 0.0
+            return out
         Lr = t.Lr
         nLr = math.sqrt(float(Lr @ Lr))
         s = t.s
@@ -253,7 +285,11 @@ class NNHybridLaw:
         # sigma_hat' V^T x = [ds * z; 0];  sigma_hat'^T W L r = ds * (W[:N_h] L r)
         a = t.sigma_hat.copy()
         a[:-1] -= ds * t.z_hidden
-        dW = self.F * (np.outer(a, Lr) - self.kappa * nLr * t.W)
+        # the kappa terms of both layers in one product: -kappa ||Lr|| [F vec W, G vec V]
+        np.multiply(t.xc[:sWV], (-self.kappa * nLr) * self._FG, out=out[:sWV])
+        dW = out[:sW].reshape(self.shape_W)
+        dW += np.multiply.outer(a, self.F * Lr)
         b = ds * (t.W[:-1] @ Lr)
-        dV = self.G * (np.outer(t.x, b) - self.kappa * nLr * t.V)
-        return np.concatenate([dW.ravel(), dV.ravel(), dz])
+        dV = out[sW:sWV].reshape(self.shape_V)
+        dV += np.multiply.outer(t.x, self.G * b)
+        return out

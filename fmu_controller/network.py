@@ -26,8 +26,14 @@ def nn_input(e, de, q1d, dq1d, ddq1d):
 def hidden(V, x):
     """Hidden layer: ``z = V^T x``, ``s = sigma(z)``, ``sigma_hat = [s; 1]`` (N2)."""
     z = V.T @ x
-    s = sigmoid(z)
-    return z, s, np.append(s, 1.0)
+    sh = np.empty(z.size + 1)
+    s = sh[:-1]
+    np.negative(z, out=s)
+    np.exp(s, out=s)
+    s += 1.0
+    np.reciprocal(s, out=s)              # sigma(z) = 1 / (1 + exp(-z)), written into sigma_hat
+    sh[-1] = 1.0
+    return z, s, sh
 
 
 def sigma_prime(s):

@@ -28,7 +28,7 @@ import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
-__all__ = ["ArraySlave", "build_config", "BUILD_CONFIG"]
+__all__ = ["ArraySlave", "all_finite", "build_config", "BUILD_CONFIG"]
 
 #: written into ``resources/`` by ``nnhfc build``: the structural sizes of this FMU
 BUILD_CONFIG = "nnhfc_build.json"
@@ -49,6 +49,11 @@ def build_config(resources):
             with open(path) as fh:
                 cfg.update(json.load(fh))
     return cfg
+
+def all_finite(arr):
+    """True if every element of the (small) array is finite (cheaper than np.isfinite for a few)."""
+    return all(map(math.isfinite, arr.tolist()))
+
 
 _KIND = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
 
@@ -188,6 +193,8 @@ class ArraySlave(Fmi2Slave):
     def check_finite(self, **arrays):
         """Message naming the first non-finite input element, or None."""
         for family, arr in arrays.items():
+            if all_finite(arr):
+                continue
             bad = np.flatnonzero(~np.isfinite(arr))
             if bad.size:
                 i = bad[0]

@@ -13,7 +13,7 @@ Built by ``nnhfc build``; the number of joints is fixed at build time
 
 import numpy as np
 
-from plant_models.fmi_base import ArraySlave, build_config
+from plant_models.fmi_base import ArraySlave, all_finite, build_config
 from plant_models.integrators import rk4
 from plant_models.plant import ConstrainedArmPlant, PlantParameters
 from pythonfmu import DefaultExperiment
@@ -79,11 +79,9 @@ class ConstrainedArm(ArraySlave):
     def compute_outputs(self):
         plant = self.plant
         t = self.terms()
-        q = t.q
-        tip = plant.tip(q)
-        return {"q": q, "dq": t.dq, "lambda": plant.split(self.x)[2],
-                "lambda_true": t.lambda_true(self.tau), "phi": float(plant.kin.phi(q)[0]),
-                "x_tip": tip[0], "y_tip": tip[1]}
+        x_tip, y_tip, phi = plant.tip_and_phi(t)
+        return {"q": t.q, "dq": t.dq, "lambda": plant.split(self.x)[2],
+                "lambda_true": t.lambda_true(self.tau), "phi": phi, "x_tip": x_tip, "y_tip": y_tip}
 
     def advance(self, t, h):
         msg = self.check_finite(tau=self.tau, tau_d=self.tau_d)
@@ -95,7 +93,7 @@ class ConstrainedArm(ArraySlave):
             return plant.derivative(x, plant.terms(x, tau_d), tau)
 
         x = rk4(f, t, self.x, h, self.max_substep, f0=plant.derivative(self.x, self.terms(), tau))
-        if not np.all(np.isfinite(x)):
+        if not all_finite(x):
             return f"the plant state became non-finite in the step from t = {t!r}"
         self.x = x
         return None

@@ -68,10 +68,16 @@ class Wall:
         self._grad = self.normal[None, :]
         self._zero = np.zeros((1, 2))
         self._psi = math.atan2(-self.normal[1], -self.normal[0])
+        self._nx, self._ny = float(self.normal[0]), float(self.normal[1])
+        self._px, self._py = float(self.point[0]), float(self.point[1])
 
     def phi_x(self, x):
         """Signed distance from the wall, > 0 in free space (S1)."""
-        return np.array([self.normal @ (x - self.point)])
+        return np.array([self.phi_xy(float(x[0]), float(x[1]))])
+
+    def phi_xy(self, x, y):
+        """:meth:`phi_x` at ``(x, y)`` as a float."""
+        return self._nx * (x - self._px) + self._ny * (y - self._py)
 
     def grad_x(self, x):
         """``d phi / d x`` (1 x 2)."""
@@ -81,9 +87,21 @@ class Wall:
         """``d/dt (d phi/dx) = (Hess phi  x')^T``: zero for a plane."""
         return self._zero
 
+    def grad_xy(self, x, y):
+        """:meth:`grad_x` as two floats (the scalar kernels' form)."""
+        return self._nx, self._ny
+
+    def grad_dot_xy(self, x, y, xd, yd):
+        """:meth:`grad_dot_x` as two floats."""
+        return 0.0, 0.0
+
     def closing_angle(self, P, a_n):
         """``(psi, c)`` with the tip on the wall iff ``cos(theta_n - psi) = c``."""
-        d = float(self.normal @ (P - self.point))
+        return self.closing_angle_xy(float(P[0]), float(P[1]), a_n)
+
+    def closing_angle_xy(self, Px, Py, a_n):
+        """:meth:`closing_angle` for ``P = (Px, Py)`` given as floats."""
+        d = self._nx * (Px - self._px) + self._ny * (Py - self._py)
         return self._psi, d / a_n
 
 
@@ -95,29 +113,46 @@ class Circle:
     def __init__(self, centre=(1.0, 0.2), radius=0.4):
         self.centre = np.asarray(centre, dtype=float)
         self.radius = float(radius)
+        self._cx, self._cy = float(self.centre[0]), float(self.centre[1])
         if not self.radius > 0:
             raise ValueError(f"circle radius = {radius!r}: must be > 0")
 
     def phi_x(self, x):
-        return np.array([math.hypot(*(x - self.centre)) - self.radius])
+        return np.array([self.phi_xy(float(x[0]), float(x[1]))])
+
+    def phi_xy(self, x, y):
+        return math.hypot(x - self._cx, y - self._cy) - self.radius
 
     def grad_x(self, x):
-        d = x - self.centre
-        return (d / math.hypot(*d))[None, :]
+        return np.array([self.grad_xy(float(x[0]), float(x[1]))])
 
     def grad_dot_x(self, x, xdot):
-        d = x - self.centre
-        rho = math.hypot(*d)
-        u = d / rho
-        return ((xdot - u * (u @ xdot)) / rho)[None, :]
+        return np.array([self.grad_dot_xy(float(x[0]), float(x[1]), float(xdot[0]), float(xdot[1]))])
+
+    def grad_xy(self, x, y):
+        """``d phi/dx = u = (x - centre) / |x - centre|`` as two floats."""
+        dx, dy = x - self._cx, y - self._cy
+        rho = math.hypot(dx, dy)
+        return dx / rho, dy / rho
+
+    def grad_dot_xy(self, x, y, xd, yd):
+        """``d/dt u = (x' - u (u . x')) / |x - centre|`` as two floats."""
+        dx, dy = x - self._cx, y - self._cy
+        rho = math.hypot(dx, dy)
+        ux, uy = dx / rho, dy / rho
+        ud = ux * xd + uy * yd
+        return (xd - ux * ud) / rho, (yd - uy * ud) / rho
 
     def closing_angle(self, P, a_n):
-        d = self.centre - P
-        D = math.hypot(*d)
+        return self.closing_angle_xy(float(P[0]), float(P[1]), a_n)
+
+    def closing_angle_xy(self, Px, Py, a_n):
+        dx, dy = self._cx - Px, self._cy - Py
+        D = math.hypot(dx, dy)
         if D == 0.0:
             raise UnreachableError("the last joint sits at the circle's centre")
         c = (a_n * a_n + D * D - self.radius ** 2) / (2.0 * a_n * D)
-        return math.atan2(d[1], d[0]), c
+        return math.atan2(dy, dx), c
 
 
 def make_surface(params):
@@ -174,6 +209,8 @@ class ConstrainedKinematics:
         if self.p < 1:
             raise ValueError(f"n = {self.n} joints leave no free coordinate for m = {self.m}")
         self._scale = float(np.sum(kinematics.a))
+        self._a = [float(v) for v in kinematics.a]
+        self._two = self.n == 2 and self.m == 1
         self._eye_p = np.eye(self.p)
         self._zeros_pp = np.zeros((self.p, self.p))
 
@@ -198,6 +235,8 @@ class ConstrainedKinematics:
         Give ``dq`` (full joint velocity) or ``dq1`` (tangential velocity, then
         ``dq = L dq1``) to get ``J_dot`` and ``L_dot`` too.
         """
+        if self._two and dq is None and dq1 is None:
+            return self._terms_two_joint(q, with_L)
         kin, srf = self.kin, self.surface
         c, s = kin.link_vectors(q)
         x = np.array([c.sum(), s.sum()])
@@ -217,6 +256,25 @@ class ConstrainedKinematics:
             t.J_dot = srf.grad_dot_x(x, xd) @ Jt + gr @ kin.tip_jacobian_dot(c, s, dq)
             if with_L:
                 t.L_dot = self.L_dot(J, t.J_dot, t.L)
+        return t
+
+    def _terms_two_joint(self, q, with_L):
+        """:meth:`terms` at a position only, two joints on one surface, in floats (R1, R3)."""
+        a1, a2 = self._a
+        th1 = float(q[0])
+        th2 = th1 + float(q[1])
+        c1, s1, c2, s2 = a1 * math.cos(th1), a1 * math.sin(th1), a2 * math.cos(th2), a2 * math.sin(th2)
+        x, y = c1 + c2, s1 + s2
+        gx, gy = self.surface.grad_xy(x, y)
+        J1, J2 = -gx * y + gy * x, -gx * s2 + gy * c2
+        t = ConstraintTerms()
+        t.q, t.dq, t.x = q, None, np.array([x, y])
+        t.J = np.array([[J1, J2]])
+        t.phi = np.array([self.surface.phi_xy(x, y)])
+        if with_L:
+            if abs(J2) < 1e-9 * self._scale:
+                self._check_J2(t.J[:, 1:], q)
+            t.L = np.array([[1.0], [-J1 / J2]])
         return t
 
     # -- reduced coordinates ---------------------------------------------
@@ -242,18 +300,23 @@ class ConstrainedKinematics:
 
     def closed_form_q2(self, q1):
         """Closed-form ``Omega(q1)`` for one constraint (see the module docstring)."""
-        q1 = np.asarray(q1, dtype=float)
-        a = self.kin.a
-        th = np.cumsum(q1)
-        am = a[:-1]
-        P = np.array([am @ np.cos(th), am @ np.sin(th)])
-        psi, c = self.surface.closing_angle(P, a[-1])
+        return np.array([self.closed_form_q2_scalar(q1)])
+
+    def closed_form_q2_scalar(self, q1):
+        """:meth:`closed_form_q2` as a float (sums over the few free joints in floats)."""
+        a = self._a
+        th = Px = Py = 0.0
+        for k in range(self.p):
+            th += float(q1[k])
+            Px += a[k] * math.cos(th)
+            Py += a[k] * math.sin(th)
+        psi, c = self.surface.closing_angle_xy(Px, Py, a[-1])
         if not -1.0 <= c <= 1.0:
             raise UnreachableError(
-                f"q1 = {np.array2string(q1, precision=6)}: the surface is out of reach"
+                f"q1 = {np.array2string(np.asarray(q1, dtype=float), precision=6)}: the surface is out of reach"
                 f" of the last link (cos = {c:.6g} outside [-1, 1])")
         theta_n = psi + self.branch * math.acos(c)
-        return np.array([_wrap(theta_n - th[-1])])
+        return _wrap(theta_n - th)
 
     def Omega(self, q1, guess=None):
         """Solve ``phi(q1, q2) = 0`` for ``q2 = Omega(q1)`` (R2).

@@ -89,3 +89,45 @@ def test_reduced_inertia_derivative_minus_2_LT_V1_is_skew():
     N = A_dot - 2 * t.L.T @ (M @ t.L_dot + Vm @ t.L)
     assert np.max(np.abs(N + N.T)) < 1e-8
     assert np.max(np.abs(N)) > 0.1      # not trivially zero
+
+
+@pytest.mark.parametrize("surface", ["wall", "circle"])
+def test_two_joint_float_path_equals_the_general_matrices(surface):
+    """RigidContact.terms_two_joint (floats, the FMU's hot path) against
+    terms_general (the n-joint matrix formulas) at random states: equal to
+    round-off, 1e-13 relative, in every term and in q1'' and lambda."""
+    P = PlantParameters(2, surface="circle", q1_start=1.45) if surface == "circle" else PlantParameters(2)
+    plant = ConstrainedArmPlant(P)
+    rc = plant.contact
+    q10 = float(P.q1_start[0])
+    for _ in range(50):
+        q1 = np.array([q10 + RNG.uniform(-0.05, 0.05)])
+        dq1 = RNG.uniform(-1.0, 1.0, 1)
+        tau_d = RNG.uniform(-1.0, 1.0, 2)
+        a, b = rc.terms_two_joint(q1, dq1, tau_d), rc.terms_general(q1, dq1, tau_d)
+        for name in ("q", "dq", "J", "J_dot", "L", "L_dot", "M", "V_m", "h", "B"):
+            want = getattr(b, name)
+            np.testing.assert_allclose(getattr(a, name), want, rtol=1e-13,
+                                       atol=1e-13 * max(1.0, np.max(np.abs(want))), err_msg=name)
+        tau = RNG.uniform(-20.0, 20.0, 2)
+        np.testing.assert_allclose(a.ddq1(tau), b.ddq1(tau), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(a.lambda_true(tau), b.lambda_true(tau), rtol=1e-12, atol=1e-11)
+        np.testing.assert_allclose(a.tip_and_phi(), b.tip_and_phi(), atol=1e-15)
+    # and the constraint-only terms the controller uses
+    kin = plant.kin
+    q = a.q
+    fast = kin.terms(q)
+    kin._two = False
+    slow = kin.terms(q)
+    kin._two = True
+    for name in ("x", "J", "phi", "L"):
+        np.testing.assert_allclose(getattr(fast, name), getattr(slow, name), rtol=1e-14, atol=1e-15)
+
+
+def test_two_joint_float_path_reports_the_same_errors():
+    plant = ConstrainedArmPlant(PlantParameters(2))
+    from plant_models.surfaces import SingularContactError, UnreachableError
+    with pytest.raises(UnreachableError, match="out of reach of the last link"):
+        plant.contact.terms_two_joint(np.array([1.5]), np.array([0.0]))
+    with pytest.raises(SingularContactError, match="J2 = dphi/dq2 is singular"):
+        plant.contact.terms_two_joint(np.array([np.arccos(0.2)]), np.array([0.0]))
