@@ -83,12 +83,28 @@ class ReferenceTrajectory:
         self.Aw = self.A * self.w
         self.Aww = self.Aw * self.w
         self.lam_d = np.array(params.lambda_d)
+        self._scalar = self.offset.size == 1
+        if self._scalar:
+            self._o, self._a, self._w = float(self.offset[0]), float(self.A[0]), float(self.w[0])
+        self._last = (None, None)
 
     def __call__(self, t):
-        """``(q1d, q1d', q1d'', lambda_d)`` at time ``t``."""
-        wt = self.w * t
-        st = np.sin(wt)
-        return self.offset + self.A * st, self.Aw * np.cos(wt), -self.Aww * st, self.lam_d
+        """``(q1d, q1d', q1d'', lambda_d)`` at time ``t`` (the last one is remembered:
+        two Runge-Kutta stages share each midpoint)."""
+        if t == self._last[0]:
+            return self._last[1]
+        if self._scalar:                 # one free joint: floats, three small arrays
+            wt = self._w * t
+            st, ct = math.sin(wt), math.cos(wt)
+            a, w = self._a, self._w
+            out = (np.array([self._o + a * st]), np.array([a * w * ct]), np.array([-a * w * w * st]),
+                   self.lam_d)
+        else:
+            wt = self.w * t
+            st = np.sin(wt)
+            out = self.offset + self.A * st, self.Aw * np.cos(wt), -self.Aww * st, self.lam_d
+        self._last = (t, out)
+        return out
 
 
 def reference_trajectory(params, t):
@@ -207,13 +223,13 @@ class NNHybridLaw:
         ct = self._constraint_terms(q, dq)
         if self.computed_torque:
             f = self.f_exact(q, dq, ct, e, de, dq1d, ddq1d)
-        J, L = ct.J, ct.L
-        Lr = L @ r
+        J = ct.J
+        Lr = ct.L @ r
         t = LawTerms()
         t.e, t.de, t.r, t.Lr, t.J, t.lam_d, t.W, t.V, t.xc = e, de, r, Lr, J, lam_d, W, V, xc
         Wf, Vf = xc[:self.size_W], xc[self.size_W:self.size_W + self.size_V]
-        t.W_norm = math.sqrt(float(Wf @ Wf))
-        t.V_norm = math.sqrt(float(Vf @ Vf))
+        t.W_norm = math.sqrt(Wf @ Wf)
+        t.V_norm = math.sqrt(Vf @ Vf)
         if self.KI == 0.0:
             force = self._force(ct, lam_d)
         else:
