@@ -12,7 +12,10 @@ scenario at h = 1 ms:
    lean fmpy loop (one getReal, one setReal and one doStep per FMU per step);
 2. the same slaves stepped in-process without FMI (their Python classes called
    directly, same step and sub-steps): the ratio of (1) to (2) is the cost of FMI;
-3. the plain FMI call cost through fmpy (getReal, setReal, doStep per FMU);
+3. the plain FMI call cost through fmpy (getReal, setReal, doStep per FMU),
+   and the floor of this design: two empty pythonfmu slaves (five inputs,
+   three outputs, a do_step that does nothing) in the same lean loop, with the
+   project's FMI binary and with pythonfmu's;
 4. the monolithic reference of the scenario;
 5. a sweep of 14 short runs, serial against parallel on the available cores.
 """
@@ -89,6 +92,85 @@ def lean_loop_run(dist, stop, h=1e-3):
         shutil.rmtree(d, ignore_errors=True)
     return {"wall_s": wall, "steps": N, "us_per_step": wall / N * 1e6, "real_time_factor": stop / wall,
             "max_abs_e": float(np.max(np.abs(e_half)))}
+
+
+EMPTY_SLAVE = """
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class {name}(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        for i in range({n_in}):
+            setattr(self, f"u{{i}}", 0.0)
+            self.register_variable(Real(f"u{{i}}", causality=Fmi2Causality.input))
+        for i in range({n_out}):
+            setattr(self, f"y{{i}}", 0.0)
+            self.register_variable(Real(f"y{{i}}", causality=Fmi2Causality.output))
+
+    def do_step(self, t, h):
+        return True
+"""
+
+
+def empty_floor_run(stop, h=1e-3):
+    """Two empty slaves in the lean loop of :func:`lean_loop_run` (5 values one
+    way, 2 the other, as the default scenario), for both FMI binaries."""
+    import subprocess
+    import tempfile
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for binary in ("nnhfc", "pythonfmu"):
+            paths = []
+            for name, n_in, n_out in ((f"EmptyA_{binary}", 5, 3), (f"EmptyB_{binary}", 2, 5)):
+                script = tmp / f"{name.lower()}.py"
+                script.write_text(EMPTY_SLAVE.format(name=name, n_in=n_in, n_out=n_out))
+                code = ("from pythonfmu.builder import FmuBuilder\n"
+                        "from nnhfc.native import compile_binary, install\n"
+                        f"p = FmuBuilder.build_FMU({str(script)!r}, dest={str(tmp)!r}, needsExecutionTool=False)\n"
+                        + (f"install(p, compile_binary({str(tmp / 'b.so')!r}))\n" if binary == "nnhfc" else "")
+                        + "print(p)")
+                r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+                paths.append(r.stdout.strip().splitlines()[-1])
+            out[binary] = _lean_pair(paths, stop, h)
+    return out
+
+
+def _lean_pair(paths, stop, h):
+    import shutil
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    fmus, dirs = [], []
+    for path in paths:
+        md = read_model_description(path)
+        d = extract(path)
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier,
+                        instanceName=md.coSimulation.modelIdentifier)
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmus.append(fmu)
+        dirs.append(d)
+    a, b = fmus
+    N = int(round(stop / h))
+    a_in, a_out, b_in, b_out = [0, 1, 2, 3, 4], [5, 6, 7], [0, 1], [2, 3, 4, 5, 6]
+    t0 = time.perf_counter()
+    for k in range(N):
+        t = k * h
+        a.setReal(a_in, b.getReal(b_out))
+        b.setReal(b_in, a.getReal(a_out)[:2])
+        a.doStep(t, h)
+        b.doStep(t, h)
+    wall = time.perf_counter() - t0
+    for fmu in fmus:
+        fmu.terminate()
+        fmu.freeInstance()
+    for d in dirs:
+        shutil.rmtree(d, ignore_errors=True)
+    return {"wall_s": wall, "us_per_step": wall / N * 1e6, "real_time_factor": stop / wall}
 
 
 def in_process_run(stop, h=1e-3):
@@ -204,6 +286,7 @@ def main(argv=None):
     results["in_process"] = in_process_run(args.stop)
     results["fmi_cost_ratio"] = results["master"]["wall_s"] / results["in_process"]["wall_s"]
     results["fmi_calls"] = fmi_call_cost(args.dist)
+    results["empty_floor"] = empty_floor_run(args.stop)
     results["reference"] = reference_run(args.stop)
     results["sweep_14"] = sweep_runs(ssp)
     m, p = results["master"], results["in_process"]
@@ -214,6 +297,8 @@ def main(argv=None):
     print(f"  cost of FMI (1)/(2)    {results['fmi_cost_ratio']:8.3f}")
     for name, c in results["fmi_calls"].items():
         print(f"3 {name:<22} getReal {c['getReal_us']:6.1f} us  setReal {c['setReal_us']:6.1f} us  doStep {c['doStep_us']:7.0f} us")
+    for binary, f in results["empty_floor"].items():
+        print(f"3 two empty slaves, lean loop, {binary + ' binary':<16} {f['us_per_step']:6.1f} us/step  RTF {f['real_time_factor']:.1f}")
     print(f"4 reference {args.stop:g} s         {results['reference']['wall_s']:8.2f} s  ({results['reference']['nfev']} evaluations)")
     s = results["sweep_14"]
     cores = os.cpu_count()
