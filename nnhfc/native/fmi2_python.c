@@ -182,7 +182,9 @@ static fmi2Status exceptionStatus(Component *c, const char *what)
     }
     char *tmsg = text(value);
     flushLog(c);
-    emitf(c, (fmi2Status)status, "logStatusError", "%s: %s: %s", what,
+    static const char *categories[] = {"logAll", "logStatusWarning", "logStatusDiscard",
+                                       "logStatusError", "logStatusFatal"};
+    emitf(c, (fmi2Status)status, categories[status], "%s: %s: %s", what,
           tname ? tname : "exception", tmsg ? tmsg : "");
     free(tname);
     free(tmsg);
@@ -856,7 +858,7 @@ fmi2Status fmi2GetStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Status 
 fmi2Status fmi2GetRealStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Real *value)
 {
     COMPONENT(comp);
-    if (s == fmi2LastSuccessfulTime && value) {
+    if (s == fmi2LastSuccessfulTime && value && c->inst) {
         PyGILState_STATE g = PyGILState_Ensure();
         PyObject *t = PyObject_GetAttrString(c->inst, "time");
         fmi2Status st = fmi2Discard;
