@@ -137,3 +137,17 @@ def test_errors_are_logged_with_logging_off(probe, capfd):
         fmu.doStep(0.0, 0.5)
     assert "mode 1: a plain exception" in capfd.readouterr().out
     fmu.freeInstance()
+
+
+def test_the_compiled_binary_is_cached_and_stale_builds_are_removed(tmp_path):
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    stale = cache / "fmi2_python-0000000000000000.so"
+    stale.write_bytes(b"old")
+    a = compile_binary(tmp_path / "a.so", cache_dir=cache)
+    built = list(cache.glob("fmi2_python-*.so"))
+    assert len(built) == 1 and not stale.exists()
+    mtime = built[0].stat().st_mtime_ns
+    b = compile_binary(tmp_path / "b.so", cache_dir=cache)          # from the cache: not rebuilt
+    assert built[0].stat().st_mtime_ns == mtime
+    assert a.read_bytes() == b.read_bytes() == built[0].read_bytes()

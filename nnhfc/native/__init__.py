@@ -97,6 +97,9 @@ def compile_binary(dest, cache_dir=None) -> Path:
                 raise NativeBuildError(f"compiling {SOURCE.name} failed ({' '.join(cmd)}):\n"
                                        + proc.stderr.strip())
             out.replace(cached)
+        for old in cache.glob("fmi2_python-*.so"):      # builds of earlier sources
+            if old != cached:
+                old.unlink(missing_ok=True)
     dest.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(cached, dest)
     return dest
