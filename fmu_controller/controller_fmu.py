@@ -139,7 +139,7 @@ class NNHybridController(ArraySlave):
         law, q, dq, lam = self.law, self.q, self.dq, self.lam
 
         def f(ti, xc):
-            return law.derivative(law.terms(self.reference(ti), q, dq, xc), lam)
+            return law.derivative(law.terms(self.reference(ti), q, dq, xc, torque=False), lam)
 
         xc = rk4(f, t, self.xc, h, self.max_substep, f0=law.derivative(self.terms(), lam) if t == self.time else None)
         if not all_finite(xc):

@@ -130,10 +130,11 @@ class _MeasuredConstraint:
     """Constraint terms at the measured ``q`` with what the law derives from them
     alone (``K_f J^T``, the force term), computed once per measurement."""
 
-    __slots__ = ("J", "L", "L_dot", "Kf_JT", "force", "force_key")
+    __slots__ = ("J", "L", "L_col", "L_dot", "Kf_JT", "force", "force_key")
 
     def __init__(self, ct, Kf):
         self.J, self.L = ct.J, ct.L
+        self.L_col = ct.L[:, 0].copy() if ct.L.shape[1] == 1 else None   # one free joint: L r = L_col r
         self.L_dot = getattr(ct, "L_dot", None)
         self.Kf_JT = Kf * ct.J.T
         self.force = self.force_key = None
@@ -197,7 +198,7 @@ class NNHybridLaw:
         return self.pack(W0 if W is None else W, V0 if V is None else V, np.zeros(self.m))
 
     # -- the law ------------------------------------------------------------
-    def terms(self, ref, q, dq, xc):
+    def terms(self, ref, q, dq, xc, torque=True):
         """Evaluate the law at measurements ``q, dq`` and reference ``ref``.
 
         Parameters
@@ -208,6 +209,10 @@ class NNHybridLaw:
             Measured joint positions and velocities.
         xc : ndarray
             Controller state ``[vec W, vec V, z]``.
+        torque : bool
+            False leaves out what only the torque needs (``tau0``, ``T``, the
+            norms): the Runge-Kutta stages of the weights need the errors and
+            the hidden layer alone.
 
         Returns
         -------
@@ -221,12 +226,15 @@ class NNHybridLaw:
         de = dq1d - dq[:p]
         r = de + self.Lambda * e
         ct = self._constraint_terms(q, dq)
-        if self.computed_torque:
-            f = self.f_exact(q, dq, ct, e, de, dq1d, ddq1d)
         J = ct.J
-        Lr = ct.L @ r
+        Lr = ct.L_col * r if ct.L_col is not None else ct.L @ r
         t = LawTerms()
         t.e, t.de, t.r, t.Lr, t.J, t.lam_d, t.W, t.V, t.xc = e, de, r, Lr, J, lam_d, W, V, xc
+        if not torque:
+            if not self.computed_torque:
+                x = network.nn_input(e, de, q1d, dq1d, ddq1d)
+                t.x, (t.z_hidden, t.s, t.sigma_hat) = x, network.hidden(V, x)
+            return t
         Wf, Vf = xc[:self.size_W], xc[self.size_W:self.size_W + self.size_V]
         t.W_norm = math.sqrt(Wf @ Wf)
         t.V_norm = math.sqrt(Vf @ Vf)
@@ -235,6 +243,7 @@ class NNHybridLaw:
         else:
             force = J.T @ ((1.0 + self.Kf) * lam_d + self.KI * zf)
         if self.computed_torque:
+            f = self.f_exact(q, dq, ct, e, de, dq1d, ddq1d)
             t.tau0 = f + self.Kv * Lr - force
         else:
             x = network.nn_input(e, de, q1d, dq1d, ddq1d)
@@ -295,7 +304,7 @@ class NNHybridLaw:
             out[:sWV] = 0.0
             return out
         Lr = t.Lr
-        nLr = math.sqrt(float(Lr @ Lr))
+        nLr = math.hypot(*Lr.tolist())
         s = t.s
         ds = s * (1.0 - s)
         # sigma_hat' V^T x = [ds * z; 0];  sigma_hat'^T W L r = ds * (W[:N_h] L r)

@@ -76,15 +76,19 @@ class RigidTerms2:
 
     __slots__ = ("q", "dq", "_f")
 
+    def accel_and_lambda(self, tau):
+        """``(q1'', lambda)`` as floats: ``X (tau - h)`` and ``B (tau - h)`` (R6, R7)."""
+        f = self._f
+        u0, u1 = float(tau[0]) - f["h0"], float(tau[1]) - f["h1"]
+        return f["X0"] * u0 + f["X1"] * u1, f["B0"] * u0 + f["B1"] * u1
+
     def ddq1(self, tau):
         """``q1'' = X (tau - h)``, ``X = (L^T M L)^-1 L^T`` (R6)."""
-        f = self._f
-        return np.array([f["X0"] * (tau[0] - f["h0"]) + f["X1"] * (tau[1] - f["h1"])])
+        return np.array([self.accel_and_lambda(tau)[0]])
 
     def lambda_true(self, tau):
         """``lambda = B (tau - h)`` (R7)."""
-        f = self._f
-        return np.array([f["B0"] * (tau[0] - f["h0"]) + f["B1"] * (tau[1] - f["h1"])])
+        return np.array([self.accel_and_lambda(tau)[1]])
 
     def lambda_affine(self):
         return -self.B @ self.h, self.B
@@ -267,4 +271,8 @@ class ForceSensor:
     def derivative(self, lam_m, lam_true):
         if self.ideal:
             return np.zeros_like(lam_m)
+        return self.rate(lam_m, lam_true)
+
+    def rate(self, lam_m, lam_true):
+        """``lambda_m' = (lambda_true - lambda_m) / T_s`` (C2), for arrays or floats."""
         return (lam_true - lam_m) / self.T_s

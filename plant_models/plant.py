@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from .arm import PlanarArm, PlanarKinematics
-from .contact import CompliantContact, ForceSensor, RigidContact
+from .contact import CompliantContact, ForceSensor, RigidContact, RigidTerms2
 from .parameters import Param, ParameterSet, branch_check, sizes_for
 from .surfaces import ConstrainedKinematics, make_surface
 
@@ -133,6 +133,10 @@ class ConstrainedArmPlant:
 
     def derivative(self, x, terms, tau, lam_true=None):
         """``x'`` given the torque ``tau`` (and ``lambda_true`` if known)."""
+        if lam_true is None and type(terms) is RigidTerms2 and not self.sensor.ideal:
+            # two joints, one surface, a sensor: [q1', q1'', (lambda - lambda_m) / T_s] in floats
+            acc, lam = terms.accel_and_lambda(tau)
+            return np.array([float(x[1]), acc, self.sensor.rate(float(x[2]), lam)])
         _, dc, lam_m = self.split(x)
         if lam_true is None:
             lam_true = terms.lambda_true(tau)

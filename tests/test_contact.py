@@ -131,3 +131,12 @@ def test_two_joint_float_path_reports_the_same_errors():
         plant.contact.terms_two_joint(np.array([1.5]), np.array([0.0]))
     with pytest.raises(SingularContactError, match="J2 = dphi/dq2 is singular"):
         plant.contact.terms_two_joint(np.array([np.arccos(0.2)]), np.array([0.0]))
+
+
+def test_two_joint_plant_derivative_equals_the_general_one():
+    plant = ConstrainedArmPlant(PlantParameters(2))
+    x = plant.initial_state() + np.array([0.01, 0.3, 4.0])
+    tau = np.array([30.0, 5.0])
+    fast = plant.derivative(x, plant.contact.terms_two_joint(x[:1], x[1:2]), tau)
+    general = plant.derivative(x, plant.contact.terms_general(x[:1], x[1:2]), tau)
+    np.testing.assert_allclose(fast, general, rtol=1e-12, atol=1e-12)
