@@ -27,7 +27,8 @@ def host(tmp_path_factory):
         pytest.skip("no C compiler to build the test host")
     exe = tmp_path_factory.mktemp("host") / "fmu_host"
     headers = os.path.join(os.path.dirname(fmpy.__file__), "c-code")
-    subprocess.run([cc, "-O1", "-Wall", "-Werror", "-I", headers, "-o", str(exe), str(HOST_SRC), "-ldl"],
+    subprocess.run([cc, "-O1", "-Wall", "-Werror", "-I", headers, "-o", str(exe), str(HOST_SRC), "-ldl",
+                    "-lpthread"],
                    check=True, capture_output=True, text=True)
     return exe
 
@@ -45,7 +46,7 @@ def _vrs(path):
     return md, {v.name: v.valueReference for v in md.modelVariables}
 
 
-def default_plan(dist, unzipped, steps=1000, starts=(), expect_init=None):
+def default_plan(dist, unzipped, steps=1000, starts=(), expect_init=None, thread=False):
     """Plan for the host: controller (0) and plant (1) in the order of
     ``tests/plain_fmpy_loop.py`` (plant -> controller, controller -> plant,
     then both step)."""
@@ -53,7 +54,7 @@ def default_plan(dist, unzipped, steps=1000, starts=(), expect_init=None):
     pmd, pvr = _vrs(dist / PLANT)
     lines = [f"fmu {unzipped[CTRL]} {cmd.coSimulation.modelIdentifier} {cmd.guid} ctrl",
              f"fmu {unzipped[PLANT]} {pmd.coSimulation.modelIdentifier} {pmd.guid} plant",
-             f"steps {steps}", "h 0.001"]
+             f"steps {steps}", "h 0.001", f"thread {int(thread)}"]
     if expect_init is not None:
         lines.append("expect_init {} {}".format(*expect_init))
     for fmu, name, value in starts:
@@ -109,6 +110,15 @@ def test_both_fmus_run_1000_steps_and_exit_0_ten_times(host, dist, unzipped, tmp
         assert got[key] == pytest.approx(value, rel=1e-12, abs=1e-12), key
     # and it is the controlled system: after 1 s the force is near lambda_d = 10 N
     assert math.isfinite(got[(0, "W_norm")]) and 0 < got[(1, "lambda_true[1]")] < 40
+
+
+def test_stepping_on_another_thread_than_the_one_that_instantiated(host, dist, unzipped, tmp_path):
+    """Load and instantiate on the main thread, step, terminate and free on a
+    second one (as Simulink does): exit 0 and the same figures as one thread."""
+    one = run_host(host, default_plan(dist, unzipped, steps=300)[0], tmp_path)
+    two = run_host(host, default_plan(dist, unzipped, steps=300, thread=True)[0], tmp_path)
+    assert one.returncode == 0 and two.returncode == 0, (two.returncode, two.stderr[-2000:])
+    assert two.stdout == one.stdout and len(two.stdout.splitlines()) == 6
 
 
 @pytest.mark.parametrize("fmu, name, value, message", [

@@ -19,6 +19,8 @@
  *   h H                        communication step size (default 1e-3)
  *   output I VR                printed after the last step as "I VR VALUE"
  *   rollback 0|1               halfway: get, serialize, deserialize, set the state (default 1)
+ *   thread 0|1                 1: step, terminate and free on a thread other than the one
+ *                              that loaded and instantiated (FMI allows it; Simulink does it)
  *   expect_init I STATUS       FMU I's fmi2ExitInitializationMode must return STATUS
  *                              (then all are freed and unloaded and the host exits 0)
  *
@@ -28,6 +30,7 @@
 
 #define _POSIX_C_SOURCE 200809L
 #include <dlfcn.h>
+#include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -100,6 +103,60 @@ static void *sym(Fmu *f, const char *name)
     return p;
 }
 
+/* the plan, shared with the stepping thread */
+static Fmu fmus[MAX_FMUS];
+static Conn conns[MAX_ITEMS];
+static Out outs[MAX_ITEMS];
+static int nf = 0, nc = 0, no = 0, steps = 1000, rollback = 1;
+static double h = 1e-3;
+
+/* Steps, prints the outputs, terminates and frees every instance (the host's
+ * main thread or, with "thread 1", another one: FMI allows any thread). */
+static void *run(void *arg)
+{
+    (void)arg;
+    fmi2FMUstate saved[MAX_FMUS] = {0};
+    for (int n = 0; n < steps; n++) {
+        double t = n * h;                 /* the exact grid t0 + n*h */
+        for (int m = 0; m < nc; m++) {
+            Fmu *src = &fmus[conns[m].i], *dst = &fmus[conns[m].j];
+            double v;
+            check(src->getReal(src->c, &conns[m].vr, 1, &v), fmi2OK, "fmi2GetReal", src);
+            check(dst->setReal(dst->c, &conns[m].vrj, 1, &v), fmi2OK, "fmi2SetReal", dst);
+        }
+        if (rollback && n == steps / 2) {
+            /* save, serialize, deserialize, restore: the run must go on unchanged */
+            for (int k = 0; k < nf; k++) {
+                Fmu *f = &fmus[k];
+                size_t size = 0;
+                check(f->getState(f->c, &saved[k]), fmi2OK, "fmi2GetFMUstate", f);
+                check(f->stateSize(f->c, saved[k], &size), fmi2OK, "fmi2SerializedFMUstateSize", f);
+                fmi2Byte *bytes = (fmi2Byte *)malloc(size);
+                check(f->serialize(f->c, saved[k], bytes, size), fmi2OK, "fmi2SerializeFMUstate", f);
+                fmi2FMUstate back = NULL;
+                check(f->deserialize(f->c, bytes, size, &back), fmi2OK, "fmi2DeSerializeFMUstate", f);
+                free(bytes);
+                check(f->setState(f->c, back), fmi2OK, "fmi2SetFMUstate", f);
+                check(f->freeState(f->c, &back), fmi2OK, "fmi2FreeFMUstate", f);
+                check(f->freeState(f->c, &saved[k]), fmi2OK, "fmi2FreeFMUstate", f);
+            }
+        }
+        for (int k = 0; k < nf; k++)
+            check(fmus[k].doStep(fmus[k].c, t, h, fmi2True), fmi2OK, "fmi2DoStep", &fmus[k]);
+    }
+    for (int o = 0; o < no; o++) {
+        Fmu *f = &fmus[outs[o].i];
+        double v;
+        check(f->getReal(f->c, &outs[o].vr, 1, &v), fmi2OK, "fmi2GetReal", f);
+        printf("%d %u %.17g\n", outs[o].i, outs[o].vr, v);
+    }
+    for (int k = 0; k < nf; k++) {
+        check(fmus[k].terminate(fmus[k].c), fmi2OK, "fmi2Terminate", &fmus[k]);
+        fmus[k].freeInstance(fmus[k].c);
+    }
+    return NULL;
+}
+
 int main(int argc, char **argv)
 {
     if (argc != 2) {
@@ -111,13 +168,9 @@ int main(int argc, char **argv)
         fprintf(stderr, "fmu_host: cannot open plan %s\n", argv[1]);
         return 1;
     }
-    static Fmu fmus[MAX_FMUS];
     static char dirs[MAX_FMUS][1024], idents[MAX_FMUS][128], guids[MAX_FMUS][128];
     static Start starts[MAX_ITEMS];
-    static Conn conns[MAX_ITEMS];
-    static Out outs[MAX_ITEMS];
-    int nf = 0, ns = 0, nc = 0, no = 0, steps = 1000, rollback = 1, expectFmu = -1, expectInit = 0;
-    double h = 1e-3;
+    int ns = 0, expectFmu = -1, expectInit = 0, threaded = 0;
     char line[2048];
     while (fgets(line, sizeof line, plan)) {
         char *hash = strchr(line, '#');
@@ -145,6 +198,8 @@ int main(int argc, char **argv)
             ok = sscanf(line, "%*s %lf", &h) == 1;
         } else if (!strcmp(key, "rollback")) {
             ok = sscanf(line, "%*s %d", &rollback) == 1;
+        } else if (!strcmp(key, "thread")) {
+            ok = sscanf(line, "%*s %d", &threaded) == 1;
         } else if (!strcmp(key, "expect_init")) {
             ok = sscanf(line, "%*s %d %d", &expectFmu, &expectInit) == 2;
         } else {
@@ -211,44 +266,16 @@ int main(int argc, char **argv)
         check(s, fmi2OK, "fmi2ExitInitializationMode", &fmus[k]);
     }
 
-    fmi2FMUstate saved[MAX_FMUS] = {0};
-    for (int n = 0; n < steps; n++) {
-        double t = n * h;                 /* the exact grid t0 + n*h */
-        for (int m = 0; m < nc; m++) {
-            Fmu *src = &fmus[conns[m].i], *dst = &fmus[conns[m].j];
-            double v;
-            check(src->getReal(src->c, &conns[m].vr, 1, &v), fmi2OK, "fmi2GetReal", src);
-            check(dst->setReal(dst->c, &conns[m].vrj, 1, &v), fmi2OK, "fmi2SetReal", dst);
+    if (threaded) {
+        pthread_t worker;
+        if (pthread_create(&worker, NULL, run, NULL) != 0 || pthread_join(worker, NULL) != 0) {
+            fprintf(stderr, "fmu_host: cannot run the stepping thread\n");
+            return 1;
         }
-        if (rollback && n == steps / 2) {
-            /* save, serialize, deserialize, restore: the run must go on unchanged */
-            for (int k = 0; k < nf; k++) {
-                Fmu *f = &fmus[k];
-                size_t size = 0;
-                check(f->getState(f->c, &saved[k]), fmi2OK, "fmi2GetFMUstate", f);
-                check(f->stateSize(f->c, saved[k], &size), fmi2OK, "fmi2SerializedFMUstateSize", f);
-                fmi2Byte *bytes = (fmi2Byte *)malloc(size);
-                check(f->serialize(f->c, saved[k], bytes, size), fmi2OK, "fmi2SerializeFMUstate", f);
-                fmi2FMUstate back = NULL;
-                check(f->deserialize(f->c, bytes, size, &back), fmi2OK, "fmi2DeSerializeFMUstate", f);
-                free(bytes);
-                check(f->setState(f->c, back), fmi2OK, "fmi2SetFMUstate", f);
-                check(f->freeState(f->c, &back), fmi2OK, "fmi2FreeFMUstate", f);
-                check(f->freeState(f->c, &saved[k]), fmi2OK, "fmi2FreeFMUstate", f);
-            }
-        }
-        for (int k = 0; k < nf; k++)
-            check(fmus[k].doStep(fmus[k].c, t, h, fmi2True), fmi2OK, "fmi2DoStep", &fmus[k]);
-    }
-    for (int o = 0; o < no; o++) {
-        Fmu *f = &fmus[outs[o].i];
-        double v;
-        check(f->getReal(f->c, &outs[o].vr, 1, &v), fmi2OK, "fmi2GetReal", f);
-        printf("%d %u %.17g\n", outs[o].i, outs[o].vr, v);
+    } else {
+        run(NULL);
     }
     for (int k = 0; k < nf; k++) {
-        check(fmus[k].terminate(fmus[k].c), fmi2OK, "fmi2Terminate", &fmus[k]);
-        fmus[k].freeInstance(fmus[k].c);
         if (dlclose(fmus[k].lib) != 0) {
             fprintf(stderr, "fmu_host: dlclose %s: %s\n", fmus[k].name, dlerror());
             return 2;
