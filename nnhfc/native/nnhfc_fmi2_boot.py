@@ -11,7 +11,8 @@ knows only its own installation, so the site-packages directories of the
 Python that built the FMU, recorded in ``nnhfc_python.json``, are appended to
 ``sys.path`` when the versions agree: the host needs libpython, not
 ``PYTHONPATH``. Directories already on the path (from ``PYTHONPATH``) keep
-their precedence.
+their precedence. Later FMUs of this kind in the same process do the same
+(the first one marks the interpreter as embedded).
 """
 
 import importlib
@@ -34,7 +35,10 @@ def _add_build_paths(resources):
 
 
 def load(resources, started):
+    # an interpreter one of these FMUs started: every later one in the process adds its paths too
     if started:
+        sys._nnhfc_embedded = True
+    if getattr(sys, "_nnhfc_embedded", False):
         _add_build_paths(resources)
     with open(os.path.join(resources, "slavemodule.txt")) as fh:
         name = fh.readline().strip()
