@@ -118,15 +118,19 @@ class Circle:
             raise ValueError(f"circle radius = {radius!r}: must be > 0")
 
     def phi_x(self, x):
+        """Distance from the circle, > 0 outside (S2)."""
         return np.array([self.phi_xy(float(x[0]), float(x[1]))])
 
     def phi_xy(self, x, y):
+        """:meth:`phi_x` at ``(x, y)`` as a float: ``|x - centre| - radius`` (S2)."""
         return math.hypot(x - self._cx, y - self._cy) - self.radius
 
     def grad_x(self, x):
+        """``d phi / d x`` (1 x 2), the outward unit normal (S2)."""
         return np.array([self.grad_xy(float(x[0]), float(x[1]))])
 
     def grad_dot_x(self, x, xdot):
+        """``d/dt (d phi/dx)`` along ``x'`` (1 x 2) (S2)."""
         return np.array([self.grad_dot_xy(float(x[0]), float(x[1]), float(xdot[0]), float(xdot[1]))])
 
     def grad_xy(self, x, y):
@@ -144,9 +148,11 @@ class Circle:
         return (xd - ux * ud) / rho, (yd - uy * ud) / rho
 
     def closing_angle(self, P, a_n):
+        """``(psi, c)`` with the tip on the circle iff ``cos(theta_n - psi) = c`` (law of cosines)."""
         return self.closing_angle_xy(float(P[0]), float(P[1]), a_n)
 
     def closing_angle_xy(self, Px, Py, a_n):
+        """:meth:`closing_angle` for ``P = (Px, Py)`` given as floats."""
         dx, dy = self._cx - Px, self._cy - Py
         D = math.hypot(dx, dy)
         if D == 0.0:
