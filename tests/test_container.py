@@ -65,8 +65,10 @@ def test_parameters_reach_the_nested_fmus(dist, tmp_path):
 
 
 def test_runs_in_omsimulator_as_a_single_fmu(dist, tools, tmp_path):
-    env = dict(os.environ, LD_PRELOAD=libpython(),
-               PYTHONPATH=":".join(p for p in sys.path if "site-packages" in p))
+    """OMSimulator's command line (a C++ host) with libpython preloaded and no
+    PYTHONPATH: the nested FMUs find their packages themselves."""
+    env = dict(os.environ, LD_PRELOAD=libpython())
+    env.pop("PYTHONPATH", None)
     r = subprocess.run([str(tools / "omsimulator" / "bin" / "OMSimulator"), "--stopTime=0.5",
                         "--resultFile=oms.csv", str(dist / CONTAINER_NAME)],
                        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)
