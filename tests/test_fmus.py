@@ -63,7 +63,8 @@ def test_compliance_checker_reports_no_errors_or_warnings_and_exits_0(dist, tool
     0.5 s: with zero torque the arm slides down the wall and leaves its
     reachable part at t = 0.89 s, where the plant (rightly) discards the step.
     With pythonfmu's own binary the checker's process aborted at exit (status
-    134, "free(): corrupted unsorted chunks") in 2 of 3 runs of the plant."""
+    134, "free(): corrupted unsorted chunks") in 9 of 10 runs of the plant; with
+    the project's binary in 0 of 10."""
     env = dict(os.environ, LD_PRELOAD=libpython())
     env.pop("PYTHONPATH", None)
     for fmu, stop in ((CTRL, "2"), (PLANT, "0.5")):
