@@ -45,53 +45,62 @@ def master_run(ssp, stop):
             "real_time_factor": stop / wall, "max_abs_e": float(np.max(np.abs(res["ctrl.e[1]"][len(res.time) // 2:])))}
 
 
-def lean_loop_run(dist, stop, h=1e-3):
-    """Both FMUs in the leanest fmpy loop: per step one getReal, one setReal and
-    one doStep per FMU (value-reference lists built once), Gauss-Seidel with
-    the controller stepped first, as ``tests/plain_fmpy_loop.py``."""
-    import shutil
-
+def _open(path, name="b"):
+    """One initialized instance of the FMU at ``path``: ``(fmu, {name: vr}, unzip dir)``."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
-    fmus, vrs, dirs = [], [], []
-    for name in ("NNHybridController", "ConstrainedArm"):
-        path = str(Path(dist) / f"{name}.fmu")
-        md = read_model_description(path)
-        d = extract(path)
-        fmu = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=name, instanceName=name)
-        fmu.instantiate()
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-        fmus.append(fmu)
-        dirs.append(d)
-        vrs.append({v.name: v.valueReference for v in md.modelVariables})
-    ctrl, plant = fmus
-    cvr, pvr = vrs
-    meas = ["q[1]", "q[2]", "dq[1]", "dq[2]", "lambda[1]"]
-    p_out, c_in = [pvr[k] for k in meas], [cvr[k] for k in meas]
-    c_out = [cvr["tau[1]"], cvr["tau[2]"], cvr["e[1]"]]
-    p_in = [pvr["tau[1]"], pvr["tau[2]"]]
+    md = read_model_description(str(path))
+    d = extract(str(path))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName=name)
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    return fmu, {v.name: v.valueReference for v in md.modelVariables}, d
+
+
+def _close(opened):
+    import shutil
+    for fmu, _, d in opened:
+        fmu.terminate()
+        fmu.freeInstance()
+        shutil.rmtree(d, ignore_errors=True)
+
+
+def _lean_loop(a, b, a_in, a_out, b_in, b_out, stop, h):
+    """The lean fmpy loop: per step ``a`` gets ``b``'s outputs, ``b`` the first
+    ``len(b_in)`` of ``a``'s, then both step (``a`` first), one getReal, one
+    setReal and one doStep each. Returns the timing figures and the rest of
+    ``a``'s outputs over the last half."""
     N = int(round(stop / h))
-    e_half = []
+    nb = len(b_in)
+    rest = []
     t0 = time.perf_counter()
     for k in range(N):
         t = k * h
-        ctrl.setReal(c_in, plant.getReal(p_out))
-        y = ctrl.getReal(c_out)
-        plant.setReal(p_in, y[:2])
+        a.setReal(a_in, b.getReal(b_out))
+        y = a.getReal(a_out)
+        b.setReal(b_in, y[:nb])
         if k >= N // 2:
-            e_half.append(y[2])
-        ctrl.doStep(t, h)
-        plant.doStep(t, h)
+            rest.append(y[nb:])
+        a.doStep(t, h)
+        b.doStep(t, h)
     wall = time.perf_counter() - t0
-    for fmu in fmus:
-        fmu.terminate()
-        fmu.freeInstance()
-    for d in dirs:
-        shutil.rmtree(d, ignore_errors=True)
-    return {"wall_s": wall, "steps": N, "us_per_step": wall / N * 1e6, "real_time_factor": stop / wall,
-            "max_abs_e": float(np.max(np.abs(e_half)))}
+    return {"wall_s": wall, "steps": N, "us_per_step": wall / N * 1e6, "real_time_factor": stop / wall}, rest
+
+
+def lean_loop_run(dist, stop, h=1e-3):
+    """Both FMUs in the leanest fmpy loop (value-reference lists built once),
+    Gauss-Seidel with the controller stepped first, as ``tests/plain_fmpy_loop.py``."""
+    opened = [_open(Path(dist) / f"{name}.fmu", name) for name in ("NNHybridController", "ConstrainedArm")]
+    (ctrl, cvr, _), (plant, pvr, _) = opened
+    meas = ["q[1]", "q[2]", "dq[1]", "dq[2]", "lambda[1]"]
+    out, rest = _lean_loop(ctrl, plant, [cvr[k] for k in meas], [cvr["tau[1]"], cvr["tau[2]"], cvr["e[1]"]],
+                           [pvr["tau[1]"], pvr["tau[2]"]], [pvr[k] for k in meas], stop, h)
+    _close(opened)
+    out["max_abs_e"] = float(np.max(np.abs(rest)))
+    return out
 
 
 EMPTY_SLAVE = """
@@ -138,39 +147,13 @@ def empty_floor_run(stop, h=1e-3):
 
 
 def _lean_pair(paths, stop, h):
-    import shutil
-
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
-    fmus, dirs = [], []
-    for path in paths:
-        md = read_model_description(path)
-        d = extract(path)
-        fmu = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier,
-                        instanceName=md.coSimulation.modelIdentifier)
-        fmu.instantiate()
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-        fmus.append(fmu)
-        dirs.append(d)
-    a, b = fmus
-    N = int(round(stop / h))
-    a_in, a_out, b_in, b_out = [0, 1, 2, 3, 4], [5, 6, 7], [0, 1], [2, 3, 4, 5, 6]
-    t0 = time.perf_counter()
-    for k in range(N):
-        t = k * h
-        a.setReal(a_in, b.getReal(b_out))
-        b.setReal(b_in, a.getReal(a_out)[:2])
-        a.doStep(t, h)
-        b.doStep(t, h)
-    wall = time.perf_counter() - t0
-    for fmu in fmus:
-        fmu.terminate()
-        fmu.freeInstance()
-    for d in dirs:
-        shutil.rmtree(d, ignore_errors=True)
-    return {"wall_s": wall, "us_per_step": wall / N * 1e6, "real_time_factor": stop / wall}
+    opened = [_open(path, f"empty{i}") for i, path in enumerate(paths)]
+    (a, _, _), (b, _, _) = opened
+    # EmptyA: inputs u0..u4 (vr 0-4), outputs y0..y2 (5-7); EmptyB: u0, u1 (0, 1), y0..y4 (2-6)
+    out, _ = _lean_loop(a, b, [0, 1, 2, 3, 4], [5, 6, 7], [0, 1], [2, 3, 4, 5, 6], stop, h)
+    _close(opened)
+    del out["steps"]
+    return out
 
 
 def in_process_run(stop, h=1e-3):
@@ -209,18 +192,13 @@ def in_process_run(stop, h=1e-3):
 
 
 def fmi_call_cost(dist, repeat=20000):
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
+    from fmpy import read_model_description
     out = {}
     for name in ("NNHybridController", "ConstrainedArm"):
         path = str(Path(dist) / f"{name}.fmu")
         md = read_model_description(path)
-        fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), modelIdentifier=name, instanceName="b")
-        fmu.instantiate()
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-        vars_ = {v.name: v.valueReference for v in md.modelVariables}
+        opened = _open(path)
+        fmu = opened[0]
         inp = [v.valueReference for v in md.modelVariables if v.causality == "input"][:1]
         outp = [v.valueReference for v in md.modelVariables if v.causality == "output"][:1]
         vals = fmu.getReal(inp)
@@ -239,9 +217,7 @@ def fmi_call_cost(dist, repeat=20000):
             fmu.doStep(k * 1e-3, 1e-3)
         step = (time.perf_counter() - t0) / steps * 1e6
         out[name] = {"getReal_us": get, "setReal_us": set_, "doStep_us": step}
-        del vars_
-        fmu.terminate()
-        fmu.freeInstance()
+        _close([opened])
     return out
 
 

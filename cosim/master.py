@@ -98,18 +98,14 @@ class Transfer:
     one raw ``fmi2SetReal`` through one buffer (the master's hot path)."""
 
     def __init__(self, src, svr, dst, dvr):
-        self.src, self.svr, self.dst, self.dvr = src, list(svr), dst, list(dvr)
         self.port = RealPort(src, svr)
         self._dvr = (fmi2ValueReference * len(dvr))(*dvr)
         self._set = _raw(dst, "fmi2SetReal")
         self._dc = dst.component
 
-    def __iter__(self):       # (src, svr, dst, dvr), as the plain tuples were
-        return iter((self.src, self.svr, self.dst, self.dvr))
-
     def __call__(self):
         p = self.port
-        _check(p._get(p._c, p.vr, p.n, p.buf), "fmi2GetReal")
+        p.read()
         _check(self._set(self._dc, self._dvr, p.n, p.buf), "fmi2SetReal")
 
 

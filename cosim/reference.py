@@ -104,7 +104,7 @@ class MonolithicSystem:
 
     def signals(self, t, x):
         _, (q, dq, lam_m, lam_true, tau, lt, ref, pt) = self.evaluate(t, x, derivative=False)
-        x_tip, y_tip, phi = self.plant.tip_and_phi(pt)
+        x_tip, y_tip, phi = pt.tip_and_phi()
         return np.concatenate([[t], q, dq, lam_m, lam_true, tau, lt.e, lt.r, ref[3] - lam_m,
                                ref[3], ref[0], [lt.W_norm, lt.V_norm, phi, x_tip, y_tip]])
 

@@ -84,8 +84,10 @@ class ReferenceTrajectory:
         self.Aww = self.Aw * self.w
         self.lam_d = np.array(params.lambda_d)
         self._scalar = self.offset.size == 1
-        if self._scalar:
-            self._o, self._a, self._w = float(self.offset[0]), float(self.A[0]), float(self.w[0])
+        # one free joint: the same formulas on floats (cheaper than numpy on 1-vectors)
+        self._c = ((float(self.offset[0]), float(self.A[0]), float(self.w[0]), float(self.Aw[0]),
+                    float(self.Aww[0])) if self._scalar
+                   else (self.offset, self.A, self.w, self.Aw, self.Aww))
         self._last = (None, None)
 
     def __call__(self, t):
@@ -93,16 +95,13 @@ class ReferenceTrajectory:
         two Runge-Kutta stages share each midpoint)."""
         if t == self._last[0]:
             return self._last[1]
-        if self._scalar:                 # one free joint: floats, three small arrays
-            wt = self._w * t
-            st, ct = math.sin(wt), math.cos(wt)
-            a, w = self._a, self._w
-            out = (np.array([self._o + a * st]), np.array([a * w * ct]), np.array([-a * w * w * st]),
-                   self.lam_d)
-        else:
-            wt = self.w * t
-            st = np.sin(wt)
-            out = self.offset + self.A * st, self.Aw * np.cos(wt), -self.Aww * st, self.lam_d
+        offset, A, w, Aw, Aww = self._c
+        wt = w * t
+        st, ct = (math.sin(wt), math.cos(wt)) if self._scalar else (np.sin(wt), np.cos(wt))
+        q1d, dq1d, ddq1d = offset + A * st, Aw * ct, -Aww * st
+        if self._scalar:
+            q1d, dq1d, ddq1d = np.array([q1d]), np.array([dq1d]), np.array([ddq1d])
+        out = (q1d, dq1d, ddq1d, self.lam_d)
         self._last = (t, out)
         return out
 

@@ -13,9 +13,12 @@ import numpy as np
 __all__ = ["sigmoid", "nn_input", "hidden", "sigma_prime", "forward"]
 
 
-def sigmoid(z):
-    """Logistic sigmoid ``1 / (1 + exp(-z))``."""
-    return 1.0 / (1.0 + np.exp(-z))
+def sigmoid(z, out=None):
+    """Logistic sigmoid ``1 / (1 + exp(-z))`` (into ``out`` when given)."""
+    out = np.negative(z, out=out)
+    np.exp(out, out=out)
+    out += 1.0
+    return np.reciprocal(out, out=out)
 
 
 def nn_input(e, de, q1d, dq1d, ddq1d):
@@ -27,11 +30,7 @@ def hidden(V, x):
     """Hidden layer: ``z = V^T x``, ``s = sigma(z)``, ``sigma_hat = [s; 1]`` (N2)."""
     z = V.T @ x
     sh = np.empty(z.size + 1)
-    s = sh[:-1]
-    np.negative(z, out=s)
-    np.exp(s, out=s)
-    s += 1.0
-    np.reciprocal(s, out=s)              # sigma(z) = 1 / (1 + exp(-z)), written into sigma_hat
+    s = sigmoid(z, out=sh[:-1])          # written straight into sigma_hat
     sh[-1] = 1.0
     return z, s, sh
 

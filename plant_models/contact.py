@@ -33,6 +33,12 @@ from .surfaces import ConstrainedKinematics
 __all__ = ["RigidTerms", "RigidTerms2", "CompliantTerms", "RigidContact", "CompliantContact", "ForceSensor"]
 
 
+def _tip_and_phi(tip):
+    """``(x_tip, y_tip, phi)`` as floats from the constraint terms' ``(x, phi)``."""
+    x, phi = tip
+    return float(x[0]), float(x[1]), float(phi[0])
+
+
 class RigidTerms:
     """Everything the rigid reduced model needs at one state.
 
@@ -51,8 +57,7 @@ class RigidTerms:
 
     def tip_and_phi(self):
         """``(x_tip, y_tip, phi)`` as floats."""
-        x, phi = self._tip
-        return float(x[0]), float(x[1]), float(phi[0])
+        return _tip_and_phi(self._tip)
 
     def ddq1(self, tau):
         """Tangential acceleration ``q1'' = (L^T M L)^-1 L^T (tau - h)`` (R6)."""
@@ -112,7 +117,11 @@ class RigidTerms2:
 class CompliantTerms:
     """The compliant model at one state: ``lambda`` does not depend on ``tau``."""
 
-    __slots__ = ("q", "dq", "J", "M", "lam", "rhs0", "phi")
+    __slots__ = ("q", "dq", "J", "M", "lam", "rhs0", "phi", "_tip")
+
+    def tip_and_phi(self):
+        """``(x_tip, y_tip, phi)`` as floats."""
+        return _tip_and_phi(self._tip)
 
     def ddq(self, tau):
         """``q'' = M^-1 (tau + J^T lambda - V_m q' - F - G - tau_d)`` (P1)."""
@@ -132,10 +141,9 @@ class RigidContact:
         self._two = arm.n == 2 and kin.m == 1
         if self._two:
             (a1, a2), (m1, m2) = [float(v) for v in arm.a], [float(v) for v in arm.m]
-            self._k = dict(a1=a1, a2=a2, c00=a1 * a1 * (m1 + m2), c01=a1 * a2 * m2, c11=a2 * a2 * m2,
-                           mga0=(m1 + m2) * arm.g * a1, mga1=m2 * arm.g * a2,
-                           Fv=arm.Fv, Fc=arm.Fc, inv_eps=1.0 / arm.eps,
-                           J2_min=1e-9 * kin._scale)
+            self._k = dict(c00=a1 * a1 * (m1 + m2), c01=a1 * a2 * m2, c11=a2 * a2 * m2,
+                           mg0=(m1 + m2) * arm.g, mg1=m2 * arm.g,
+                           Fv=arm.Fv, Fc=arm.Fc, inv_eps=1.0 / arm.eps)
 
     def terms(self, q1, dq1, tau_d=0.0, q2_guess=None):
         """Evaluate :class:`RigidTerms` at ``(q1, q1')``.
@@ -156,16 +164,7 @@ class RigidContact:
         w1 = float(dq1[0])
         q2 = kin.closed_form_q2_scalar(q1)
         th2 = th1 + q2
-        a1, a2 = k["a1"], k["a2"]
-        cos1, sin1, cos2, sin2 = math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2)
-        c1, s1, c2, s2 = a1 * cos1, a1 * sin1, a2 * cos2, a2 * sin2
-        x, y = c1 + c2, s1 + s2
-        # J = grad phi^T J_tip, J_tip = [[-y, -s2], [x, c2]] (R1, A3)
-        gx, gy = srf.grad_xy(x, y)
-        J1, J2 = -gx * y + gy * x, -gx * s2 + gy * c2
-        if abs(J2) < k["J2_min"]:
-            kin._check_J2(np.array([[J2]]), np.array([th1, q2]))
-        L2 = -J1 / J2                                   # L = [1; L2] (R3)
+        c1, s1, c2, s2, x, y, gx, gy, J1, J2, L2 = kin.two_joint_position(th1, q2)   # R1, R3
         w2 = L2 * w1                                    # q' = L q1'
         dth2 = w1 + w2
         xd, yd = -y * w1 - s2 * w2, x * w1 + c2 * w2
@@ -182,15 +181,15 @@ class RigidContact:
         M00, M01, M11 = k["c00"] + 2.0 * H01 + c11, H01 + c11, c11
         C01, C10 = C * dth2, -C * w1
         V00, V01, V10 = C01 + C10, C01, C10
-        # h = V1 q1' + F + G + tau_d, V1 = M L' + V_m L (R5, A6, A7)
+        # h = V1 q1' + F + G + tau_d, V1 = M L' + V_m L, G_k = sum_{l>=k} mu_l g c_l (R5, A6, A7)
         Fv, Fc, ie = k["Fv"], k["Fc"], k["inv_eps"]
         if isinstance(tau_d, np.ndarray):
             td0, td1 = float(tau_d[0]), float(tau_d[1])
         else:
             td0 = td1 = float(tau_d)
         h0 = (M01 * Ld2 + V00 + V01 * L2) * w1 + Fv * w1 + Fc * math.tanh(w1 * ie) \
-            + k["mga0"] * cos1 + k["mga1"] * cos2 + td0
-        h1 = (M11 * Ld2 + V10) * w1 + Fv * w2 + Fc * math.tanh(w2 * ie) + k["mga1"] * cos2 + td1
+            + k["mg0"] * c1 + k["mg1"] * c2 + td0
+        h1 = (M11 * Ld2 + V10) * w1 + Fv * w2 + Fc * math.tanh(w2 * ie) + k["mg1"] * c2 + td1
         # X = (L^T M L)^-1 L^T, B = (J J^T)^-1 J (M L X - I) (R6, R7)
         ML0, ML1 = M00 + M01 * L2, M01 + M11 * L2
         den = ML0 + L2 * ML1
@@ -251,7 +250,7 @@ class CompliantContact:
         lam = self.contact_force(phi, J @ dq)
         M, Vm = arm.M_and_V_m(q, dq)
         t = CompliantTerms()
-        t.q, t.dq, t.J, t.M, t.lam, t.phi = q, dq, J, M, lam, phi
+        t.q, t.dq, t.J, t.M, t.lam, t.phi, t._tip = q, dq, J, M, lam, phi, (ct.x, ct.phi)
         t.rhs0 = J.T @ lam - Vm @ dq - arm.friction(dq) - arm.G(q) - tau_d
         return t
 

@@ -147,12 +147,3 @@ class ConstrainedArmPlant:
         """The sensor's output: its state, or ``lambda_true`` when ideal."""
         return lam_true if self.sensor.ideal else self.split(x)[2]
 
-    def tip(self, q):
-        return self.kin.kin.forward_kinematics(q)
-
-    def tip_and_phi(self, terms):
-        """``(x_tip, y_tip, phi)`` as floats at the state ``terms`` was made at."""
-        if hasattr(terms, "tip_and_phi"):
-            return terms.tip_and_phi()
-        x, y = self.tip(terms.q)
-        return float(x), float(y), float(self.kin.phi(terms.q)[0])

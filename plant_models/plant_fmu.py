@@ -79,7 +79,7 @@ class ConstrainedArm(ArraySlave):
     def compute_outputs(self):
         plant = self.plant
         t = self.terms()
-        x_tip, y_tip, phi = plant.tip_and_phi(t)
+        x_tip, y_tip, phi = t.tip_and_phi()
         return {"q": t.q, "dq": t.dq, "lambda": plant.split(self.x)[2],
                 "lambda_true": t.lambda_true(self.tau), "phi": phi, "x_tip": x_tip, "y_tip": y_tip}
 

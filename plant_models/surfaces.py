@@ -100,9 +100,8 @@ class Wall:
         return self.closing_angle_xy(float(P[0]), float(P[1]), a_n)
 
     def closing_angle_xy(self, Px, Py, a_n):
-        """:meth:`closing_angle` for ``P = (Px, Py)`` given as floats."""
-        d = self._nx * (Px - self._px) + self._ny * (Py - self._py)
-        return self._psi, d / a_n
+        """:meth:`closing_angle` for ``P = (Px, Py)`` given as floats: ``c = phi(P) / a_n``."""
+        return self._psi, self.phi_xy(Px, Py) / a_n
 
 
 class Circle:
@@ -264,23 +263,38 @@ class ConstrainedKinematics:
                 t.L_dot = self.L_dot(J, t.J_dot, t.L)
         return t
 
-    def _terms_two_joint(self, q, with_L):
-        """:meth:`terms` at a position only, two joints on one surface, in floats (R1, R3)."""
+    def two_joint_position(self, th1, q2, with_L=True):
+        """Two joints on one surface, in floats: the link vectors, the tip and ``J``
+        (R1, A1-A3), and ``L = [1; L2]`` (R3) with ``J2`` checked.
+
+        Returns ``(c1, s1, c2, s2, x, y, gx, gy, J1, J2, L2)``: ``c_k = a_k cos theta_k``,
+        ``s_k = a_k sin theta_k``, tip ``(x, y)``, ``grad phi = (gx, gy)`` there, and
+        ``L2`` (None without ``with_L``). Shared by :meth:`terms` and the plant's
+        :meth:`~plant_models.contact.RigidContact.terms_two_joint`.
+        """
         a1, a2 = self._a
-        th1 = float(q[0])
-        th2 = th1 + float(q[1])
+        th2 = th1 + q2
         c1, s1, c2, s2 = a1 * math.cos(th1), a1 * math.sin(th1), a2 * math.cos(th2), a2 * math.sin(th2)
         x, y = c1 + c2, s1 + s2
+        # J = grad phi^T J_tip, J_tip = [[-y, -s2], [x, c2]]
         gx, gy = self.surface.grad_xy(x, y)
         J1, J2 = -gx * y + gy * x, -gx * s2 + gy * c2
+        L2 = None
+        if with_L:
+            if abs(J2) < 1e-9 * self._scale:
+                self._check_J2(np.array([[J2]]), np.array([th1, q2]))
+            L2 = -J1 / J2
+        return c1, s1, c2, s2, x, y, gx, gy, J1, J2, L2
+
+    def _terms_two_joint(self, q, with_L):
+        """:meth:`terms` at a position only, two joints on one surface, in floats (R1, R3)."""
+        *_, x, y, _, _, J1, J2, L2 = self.two_joint_position(float(q[0]), float(q[1]), with_L)
         t = ConstraintTerms()
         t.q, t.dq, t.x = q, None, np.array([x, y])
         t.J = np.array([[J1, J2]])
         t.phi = np.array([self.surface.phi_xy(x, y)])
         if with_L:
-            if abs(J2) < 1e-9 * self._scale:
-                self._check_J2(t.J[:, 1:], q)
-            t.L = np.array([[1.0], [-J1 / J2]])
+            t.L = np.array([[1.0], [L2]])
         return t
 
     # -- reduced coordinates ---------------------------------------------
