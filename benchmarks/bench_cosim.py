@@ -169,13 +169,14 @@ def in_process_run(stop, h=1e-3):
     N = int(round(stop / h))
 
     def exchange():
-        out = plant.compute_outputs() if plant._cache is None else plant._cache
-        plant._cache = out
+        if not plant._flags[0]:
+            plant._nnhfc_refresh()
+        out = plant.outputs
         for arr, val in ((ctrl.q, out["q"]), (ctrl.dq, out["dq"]), (ctrl.lam, out["lambda"])):
             for i in range(arr.size):
                 ctrl._set_input(arr, i, val[i], "x")
-        ctrl._cache = None
-        tau = ctrl.compute_outputs()["tau"]
+        ctrl._nnhfc_refresh()
+        tau = ctrl.outputs["tau"]
         for i in range(n):
             plant._set_input(plant.tau, i, tau[i], "tau")
 
@@ -184,7 +185,6 @@ def in_process_run(stop, h=1e-3):
     for k in range(N):
         t = k * h
         plant.do_step(t, h)
-        plant._cache = None
         ctrl.do_step(t, h)
         exchange()
     wall = time.perf_counter() - t0

@@ -5,6 +5,11 @@ NN weights and the force integral, integrated inside ``doStep`` with the
 inputs held (RK4, equal sub-steps of at most ``max_substep`` that land on the
 communication point). ``tau`` is a direct feedthrough of the inputs.
 
+In mode ``nn`` the outputs and the step are one call each of the law's
+kernels (:func:`~fmu_controller.kernels.law_outputs`,
+:func:`~fmu_controller.kernels.advance_weights`, compiled where numba is
+installed); the computed-torque baseline goes through the law's methods.
+
 Built by ``nnhfc build``; the sizes (joints, hidden units) are fixed at build time
 (``resources/nnhfc_build.json``).
 """
@@ -13,10 +18,12 @@ import math
 
 import numpy as np
 
+from fmu_controller.kernels import advance_weights, law_outputs
 from fmu_controller.law import ControllerParameters, NNHybridLaw
 from fmu_controller.weights import load_weights, save_weights
-from plant_models.fmi_base import ArraySlave, all_finite, build_config
+from plant_models.fmi_base import ArraySlave, all_finite, build_config, jit_enabled
 from plant_models.integrators import rk4
+from plant_models.surfaces import two_joint_J_L
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, Integer
 from pythonfmu.enums import Fmi2Status
 
@@ -68,6 +75,12 @@ class NNHybridController(ArraySlave):
         self.law = None
         self.xc = None
         self._terms = None           # law terms at (t, q, dq, reference, xc): independent of lambda
+        self._q1, self._dq1 = self.q[:p], self.dq[:p]      # views: the free joints
+        self._ext_ref = np.empty((3, p))
+        self._c = None               # the kernels' constants (mode nn), None: the law's methods
+        self._builtin_ref = None     # (ref, lambda_d) of the built-in reference, None: external
+        self._JL = (np.zeros((1, n)), np.zeros((n, 1))) if (n, m) == (2, 1) else None
+        self._JL_valid = False       # _JL at the current q
 
     def has_core(self):
         return self.law is not None
@@ -79,6 +92,8 @@ class NNHybridController(ArraySlave):
     def input_changed(self, family):
         if family != "lambda":
             self._terms = None
+        if family == "q":
+            self._JL_valid = False
 
     def state_changed(self):
         self._terms = None
@@ -104,8 +119,33 @@ class NNHybridController(ArraySlave):
             return np.zeros(n)
 
     # -- core ---------------------------------------------------------------
-    def initialize(self):
+    def _build_law(self):
         self.law = NNHybridLaw(self.params)
+        self._c = None if self.law.computed_torque else self.law.constants()
+        ref = self.law.reference
+        self._builtin_ref = (None if self.params.use_external_reference
+                             else (ref.coefficients, ref.lam_d))
+        self._JL_valid = False
+        self.compiled = self._c is not None and jit_enabled()
+
+    def measured_J_L(self):
+        """``J`` and ``L`` at the measured ``q`` (R1, R3): a kernel for two joints,
+        else the law's constraint terms; a singular ``J2`` raises by name."""
+        if self._JL is None:
+            ct = self.law._constraint_terms(self.q, self.dq)
+            return ct.J, ct.L
+        if not self._JL_valid:
+            kin = self.law.kin
+            if not two_joint_J_L(kin.a, kin.surface.kind, kin.surface.sp, self.q, *self._JL):
+                msg = self.check_finite(q=self.q)
+                if msg:
+                    raise ValueError(msg)
+                kin.check_J2_two_joint(float(self._JL[0][0, 1]), float(self.q[0]), float(self.q[1]))
+            self._JL_valid = True
+        return self._JL
+
+    def initialize(self):
+        self._build_law()
         W = V = None
         if self.params.weights_file:
             W, V = load_weights(self.params.weights_file, self.shape_W, self.shape_V)
@@ -118,7 +158,22 @@ class NNHybridController(ArraySlave):
             return self.q1_ref, self.dq1_ref, self.ddq1_ref, self.lambda_ref
         return self.law.reference(t)
 
+    def kernel_reference(self):
+        """``(ref, lambda_d)`` of the step kernels: the built-in reference's coefficients,
+        or the external reference's inputs."""
+        if self._builtin_ref is not None:
+            return self._builtin_ref
+        r = self._ext_ref
+        r[0], r[1], r[2] = self.q1_ref, self.dq1_ref, self.ddq1_ref
+        return r, self.lambda_ref
+
     def compute_outputs(self):
+        if self._c is not None:
+            J, L = self.measured_J_L()
+            ref, lam_d = self.kernel_reference()
+            law_outputs(self.time, self.xc, self._q1, self._dq1, J, L, self.lam, lam_d, ref,
+                        self._c, self.output_buffer)
+            return None
         terms = self.terms()
         return {"tau": terms.tau(self.lam), "e": terms.e, "r": terms.r,
                 "lambda_err": terms.lam_d - self.lam, "W_norm": terms.W_norm, "V_norm": terms.V_norm}
@@ -133,15 +188,16 @@ class NNHybridController(ArraySlave):
             return math.nan
 
     def advance(self, t, h):
-        msg = self.check_finite(q=self.q, dq=self.dq, **{"lambda": self.lam})
-        if msg:
-            return msg
         law, q, dq, lam = self.law, self.q, self.dq, self.lam
-
-        def f(ti, xc):
-            return law.derivative(law.terms(self.reference(ti), q, dq, xc, torque=False), lam)
-
-        xc = rk4(f, t, self.xc, h, self.max_substep, f0=law.derivative(self.terms(), lam) if t == self.time else None)
+        if self._c is not None:
+            _, L = self.measured_J_L()
+            ref, lam_d = self.kernel_reference()
+            xc = advance_weights(t, self.xc, h, self.max_substep, self._q1, self._dq1, L, lam,
+                                 lam_d, ref, self._c)
+        else:
+            def f(ti, xc):
+                return law.derivative(law.terms(self.reference(ti), q, dq, xc, torque=False), lam)
+            xc = rk4(f, t, self.xc, h, self.max_substep)
         if not all_finite(xc):
             return f"the weights became non-finite in the step from t = {t!r}"
         self.xc = xc
@@ -161,5 +217,5 @@ class NNHybridController(ArraySlave):
     def restore_state(self, arrays):
         if arrays["xc"].size:
             if self.law is None:
-                self.law = NNHybridLaw(self.params)
+                self._build_law()
             self.xc = arrays["xc"]

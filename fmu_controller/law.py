@@ -32,7 +32,7 @@ from plant_models.parameters import Param, ParameterSet, positive_int, sizes_for
 from plant_models.plant import ARM_DYNAMICS, GEOMETRY
 from plant_models.surfaces import ConstrainedKinematics, make_surface
 
-from . import network
+from . import kernels, network
 
 __all__ = ["ControllerParameters", "NNHybridLaw", "LawTerms", "ReferenceTrajectory",
            "reference_trajectory"]
@@ -74,20 +74,13 @@ class ControllerParameters(ParameterSet):
 
 
 class ReferenceTrajectory:
-    """Built-in reference ``q1d = offset + amplitude sin(omega t)`` and ``lambda_d`` (K0)."""
+    """Built-in reference ``q1d = offset + amplitude sin(omega t)`` and ``lambda_d`` (K0,
+    :func:`fmu_controller.kernels.reference`)."""
 
     def __init__(self, params):
-        self.offset = np.array(params.q1_offset)
-        self.A = np.array(params.q1_amplitude)
-        self.w = np.array(params.q1_omega)
-        self.Aw = self.A * self.w
-        self.Aww = self.Aw * self.w
-        self.lam_d = np.array(params.lambda_d)
-        self._scalar = self.offset.size == 1
-        # one free joint: the same formulas on floats (cheaper than numpy on 1-vectors)
-        self._c = ((float(self.offset[0]), float(self.A[0]), float(self.w[0]), float(self.Aw[0]),
-                    float(self.Aww[0])) if self._scalar
-                   else (self.offset, self.A, self.w, self.Aw, self.Aww))
+        #: ``[offset, amplitude, omega]`` (the ``ref`` of the step kernels)
+        self.coefficients = np.array([params.q1_offset, params.q1_amplitude, params.q1_omega], dtype=float)
+        self.lam_d = np.array(params.lambda_d, dtype=float)
         self._last = (None, None)
 
     def __call__(self, t):
@@ -95,13 +88,8 @@ class ReferenceTrajectory:
         two Runge-Kutta stages share each midpoint)."""
         if t == self._last[0]:
             return self._last[1]
-        offset, A, w, Aw, Aww = self._c
-        wt = w * t
-        st, ct = (math.sin(wt), math.cos(wt)) if self._scalar else (np.sin(wt), np.cos(wt))
-        q1d, dq1d, ddq1d = offset + A * st, Aw * ct, -Aww * st
-        if self._scalar:
-            q1d, dq1d, ddq1d = np.array([q1d]), np.array([dq1d]), np.array([ddq1d])
-        out = (q1d, dq1d, ddq1d, self.lam_d)
+        c = self.coefficients
+        out = (*kernels.reference(float(t), c[0], c[1], c[2]), self.lam_d)
         self._last = (t, out)
         return out
 
@@ -126,17 +114,14 @@ class LawTerms:
 
 
 class _MeasuredConstraint:
-    """Constraint terms at the measured ``q`` with what the law derives from them
-    alone (``K_f J^T``, the force term), computed once per measurement."""
+    """Constraint terms at the measured ``q`` with ``K_f J^T``, computed once per measurement."""
 
-    __slots__ = ("J", "L", "L_col", "L_dot", "Kf_JT", "force", "force_key")
+    __slots__ = ("J", "L", "L_dot", "Kf_JT")
 
     def __init__(self, ct, Kf):
         self.J, self.L = ct.J, ct.L
-        self.L_col = ct.L[:, 0].copy() if ct.L.shape[1] == 1 else None   # one free joint: L r = L_col r
         self.L_dot = getattr(ct, "L_dot", None)
         self.Kf_JT = Kf * ct.J.T
-        self.force = self.force_key = None
 
 
 class NNHybridLaw:
@@ -174,7 +159,6 @@ class NNHybridLaw:
         self.Kz = params.Kz
         self.ZB = params.ZB
         self.reference = ReferenceTrajectory(params)
-        self._FG = np.concatenate([np.full(self.size_W, float(self.F)), np.full(self.size_V, float(self.G))])
         self._ct_key, self._ct = None, None
 
     # -- state ------------------------------------------------------------
@@ -218,51 +202,27 @@ class NNHybridLaw:
         LawTerms
         """
         q1d, dq1d, ddq1d, lam_d = ref
-        p = self.p
         W, V, zf = self.unpack(xc)
-        # errors (K1)
-        e = q1d - q[:p]
-        de = dq1d - dq[:p]
-        r = de + self.Lambda * e
         ct = self._constraint_terms(q, dq)
         J = ct.J
-        Lr = ct.L_col * r if ct.L_col is not None else ct.L @ r
+        e, de, r, Lr = kernels.errors(q1d, dq1d, q[:self.p], dq[:self.p], self.Lambda, ct.L)   # K1
         t = LawTerms()
         t.e, t.de, t.r, t.Lr, t.J, t.lam_d, t.W, t.V, t.xc = e, de, r, Lr, J, lam_d, W, V, xc
+        if not self.computed_torque:
+            x = network.nn_input(e, de, q1d, dq1d, ddq1d)
+            t.x, (t.z_hidden, t.s, t.sigma_hat) = x, network.hidden(V, x)
         if not torque:
-            if not self.computed_torque:
-                x = network.nn_input(e, de, q1d, dq1d, ddq1d)
-                t.x, (t.z_hidden, t.s, t.sigma_hat) = x, network.hidden(V, x)
             return t
-        Wf, Vf = xc[:self.size_W], xc[self.size_W:self.size_W + self.size_V]
-        t.W_norm = math.sqrt(Wf @ Wf)
-        t.V_norm = math.sqrt(Vf @ Vf)
-        if self.KI == 0.0:
-            force = self._force(ct, lam_d)
-        else:
-            force = J.T @ ((1.0 + self.Kf) * lam_d + self.KI * zf)
+        t.W_norm = math.sqrt(np.sum(W * W))
+        t.V_norm = math.sqrt(np.sum(V * V))
         if self.computed_torque:
             f = self.f_exact(q, dq, ct, e, de, dq1d, ddq1d)
-            t.tau0 = f + self.Kv * Lr - force
+            t.tau0 = f + self.Kv * Lr - J.T @ ((1.0 + self.Kf) * lam_d + self.KI * zf)
         else:
-            x = network.nn_input(e, de, q1d, dq1d, ddq1d)
-            zh, s, sh = network.hidden(V, x)
-            t.x, t.z_hidden, t.s, t.sigma_hat = x, zh, s, sh
-            Zn = math.hypot(t.W_norm, t.V_norm)
-            # tau = W^T sigma_hat + K_v L r - J^T(lambda_d + K_f lambda~ + K_I z) - v,
-            # v = -K_z (||Z||_F + Z_B) L r   (K3, K4)
-            t.tau0 = W.T @ sh + (self.Kv + self.Kz * (Zn + self.ZB)) * Lr - force
+            t.tau0 = kernels.torque0(W, t.sigma_hat, Lr, J, lam_d, zf, t.W_norm, t.V_norm,
+                                     self.Kv, self.Kf, self.KI, self.Kz, self.ZB)     # K3, K4
         t.T = ct.Kf_JT
         return t
-
-    def _force(self, ct, lam_d):
-        """``J^T (1 + K_f) lambda_d`` (the force terms of K3 with ``K_I = 0``), cached
-        with the constraint terms while ``lambda_d`` stays the same."""
-        key = lam_d.tobytes()
-        if ct.force_key != key:
-            ct.force = ct.J.T @ ((1.0 + self.Kf) * lam_d)
-            ct.force_key = key
-        return ct.force
 
     def _constraint_terms(self, q, dq):
         """``J``, ``L`` (and ``L'`` for computed torque) at the measured point.
@@ -290,30 +250,21 @@ class NNHybridLaw:
                 + arm.friction(dq) + arm.G(q))
 
     def derivative(self, t: LawTerms, lam_m):
-        """Controller state derivative ``[vec W', vec V', z']`` (K5, K6, K7).
-
-        ``W' = F sigma_hat (Lr)^T - F sigma_hat' V^T x (Lr)^T - kappa F ||Lr|| W``,
-        ``V' = G x (sigma_hat'^T W L r)^T - kappa G ||Lr|| V``, ``z' = lambda_d - lambda_m``.
-        """
-        dz = t.lam_d - lam_m
+        """Controller state derivative ``[vec W', vec V', z']`` (K5, K6, K7,
+        :func:`fmu_controller.kernels.weight_rates`): ``z' = lambda_d - lambda_m``."""
         out = np.empty(self.nx)
-        sW, sWV = self.size_W, self.size_W + self.size_V
-        out[sWV:] = dz
+        sWV = self.size_W + self.size_V
+        out[sWV:] = t.lam_d - lam_m
         if not self.learning:
             out[:sWV] = 0.0
             return out
-        Lr = t.Lr
-        nLr = math.hypot(*Lr.tolist())
-        s = t.s
-        ds = s * (1.0 - s)
-        # sigma_hat' V^T x = [ds * z; 0];  sigma_hat'^T W L r = ds * (W[:N_h] L r)
-        a = t.sigma_hat.copy()
-        a[:-1] -= ds * t.z_hidden
-        # the kappa terms of both layers in one product: -kappa ||Lr|| [F vec W, G vec V]
-        np.multiply(t.xc[:sWV], (-self.kappa * nLr) * self._FG, out=out[:sWV])
-        dW = out[:sW].reshape(self.shape_W)
-        dW += np.multiply.outer(a, self.F * Lr)
-        b = ds * (t.W[:-1] @ Lr)
-        dV = out[sW:sWV].reshape(self.shape_V)
-        dV += np.multiply.outer(t.x, self.G * b)
+        kernels.weight_rates(t.W, t.V, t.x, t.z_hidden, t.s, t.sigma_hat, t.Lr,
+                             float(self.F), float(self.G), float(self.kappa), out)
         return out
+
+    # -- the step kernels' arguments ------------------------------------------
+    def constants(self):
+        """The constants ``c`` of :func:`~fmu_controller.kernels.law_rates` (``CONSTANTS``)."""
+        return np.array([self.Lambda, self.F, self.G, self.kappa, self.Kv, self.Kf, self.KI,
+                         self.Kz, self.ZB, self.N_h, float(self.learning),
+                         float(bool(self.params.use_external_reference))], dtype=float)

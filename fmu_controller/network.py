@@ -4,35 +4,45 @@
 (bias first, ``5p + 1`` entries) and ``sigma_hat = [sigma(V^T x); 1]`` (the
 hidden layer with a trailing bias), so ``W`` is ``(N_h + 1) x n`` and ``V`` is
 ``(5p + 1) x N_h``.
+
+The functions are kernels (:mod:`plant_models.accel`): plain numpy, compiled
+by numba where it is installed.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from plant_models.accel import compile_kernels
+
 __all__ = ["sigmoid", "nn_input", "hidden", "sigma_prime", "forward"]
 
 
-def sigmoid(z, out=None):
-    """Logistic sigmoid ``1 / (1 + exp(-z))`` (into ``out`` when given)."""
-    out = np.negative(z, out=out)
-    np.exp(out, out=out)
-    out += 1.0
-    return np.reciprocal(out, out=out)
+def sigmoid(z):
+    """Logistic sigmoid ``1 / (1 + exp(-z))``."""
+    return 1.0 / (1.0 + np.exp(-z))
 
 
 def nn_input(e, de, q1d, dq1d, ddq1d):
     """NN input ``x = [1, e, e', q1d, q1d', q1d'']`` (N1): ``5p + 1`` entries, no acceleration measurement."""
-    return np.concatenate(([1.0], e, de, q1d, dq1d, ddq1d))
+    p = e.size
+    x = np.empty(5 * p + 1)
+    x[0] = 1.0
+    x[1:1 + p] = e
+    x[1 + p:1 + 2 * p] = de
+    x[1 + 2 * p:1 + 3 * p] = q1d
+    x[1 + 3 * p:1 + 4 * p] = dq1d
+    x[1 + 4 * p:] = ddq1d
+    return x
 
 
 def hidden(V, x):
     """Hidden layer: ``z = V^T x``, ``s = sigma(z)``, ``sigma_hat = [s; 1]`` (N2)."""
     z = V.T @ x
     sh = np.empty(z.size + 1)
-    s = sigmoid(z, out=sh[:-1])          # written straight into sigma_hat
+    sh[:-1] = sigmoid(z)
     sh[-1] = 1.0
-    return z, s, sh
+    return z, sh[:-1], sh
 
 
 def sigma_prime(s):
@@ -43,3 +53,6 @@ def sigma_prime(s):
 def forward(W, V, x):
     """Network output ``W^T sigma_hat(V^T x)`` (N2)."""
     return W.T @ hidden(V, x)[2]
+
+
+compile_kernels(globals(), ["sigmoid", "nn_input", "hidden", "forward"])

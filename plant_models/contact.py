@@ -26,11 +26,16 @@ import math
 
 import numpy as np
 
+from .accel import compile_kernels
 from .arm import PlanarArm
+from .integrators import rk4_of
 from .linalg import solve
-from .surfaces import ConstrainedKinematics
+from .surfaces import (J2_SINGULAR, ConstrainedKinematics, closed_form_q2, surface_grad_dot,
+                       surface_phi, two_joint_position)
 
-__all__ = ["RigidTerms", "RigidTerms2", "CompliantTerms", "RigidContact", "CompliantContact", "ForceSensor"]
+__all__ = ["RigidTerms", "RigidTerms2", "CompliantTerms", "RigidContact", "CompliantContact", "ForceSensor",
+           "TWO_JOINT_FIELDS", "rigid_two_joint", "accel_and_lambda", "sensor_rate", "two_joint_rates",
+           "advance_two_joint", "two_joint_outputs"]
 
 
 def _tip_and_phi(tip):
@@ -72,20 +77,129 @@ class RigidTerms:
         return -self.B @ self.h, self.B
 
 
+#: Fields of the two-joint rigid terms (:func:`rigid_two_joint`), in this order.
+TWO_JOINT_FIELDS = ("q2", "dq2", "x", "y", "phi", "J1", "J2", "Jd1", "Jd2", "L2", "Ld2",
+                    "M00", "M01", "M11", "V00", "V01", "V10", "h0", "h1", "X0", "X1", "B0", "B1")
+_F = {name: i for i, name in enumerate(TWO_JOINT_FIELDS)}
+#: constants of :func:`rigid_two_joint` (``RigidContact.two_joint_constants``), in this order:
+#: ``a1^2 (m1 + m2), a1 a2 m2, a2^2 m2, (m1 + m2) g, m2 g, F_v, F_c, 1 / eps, a1, a2,
+#: surface kind, its five floats, branch``
+N_CONSTANTS = 17
+#: status of :func:`rigid_two_joint`
+OK, OUT_OF_REACH, SINGULAR = 0, 1, 2
+
+
+def rigid_two_joint(k, th1, w1, td0, td1, f):
+    """R5-R7 for ``n = 2, m = 1`` in floats, into ``f`` (:data:`TWO_JOINT_FIELDS`).
+
+    ``q2 = Omega(q1)`` in closed form, ``J``, ``L = [1, L2]``, ``J'``, ``L'``,
+    ``M``, ``V_m``, ``h``, ``X = (L^T M L)^-1 L^T`` and
+    ``B = (J J^T)^-1 J (M L X - I)``; ``k`` holds the arm's and the surface's
+    constants (:data:`N_CONSTANTS`). Returns :data:`OK`, :data:`OUT_OF_REACH`
+    or :data:`SINGULAR` (``J2`` below :data:`~plant_models.surfaces.J2_SINGULAR`
+    times the reach), leaving ``f`` incomplete in the last two cases.
+    """
+    a1, a2, kind, sp, branch = k[8], k[9], int(k[10]), k[11:16], k[16]
+    q2, c = closed_form_q2(k[8:10], kind, sp, branch, np.array([th1]))
+    if math.isnan(q2):
+        return OUT_OF_REACH
+    th2 = th1 + q2
+    c1, s1, c2, s2, x, y, gx, gy, J1, J2, L2 = two_joint_position(a1, a2, kind, sp, th1, q2)   # R1, R3
+    if not abs(J2) >= J2_SINGULAR * (a1 + a2):
+        return SINGULAR
+    w2 = L2 * w1                                    # q' = L q1'
+    dth2 = w1 + w2
+    xd, yd = -y * w1 - s2 * w2, x * w1 + c2 * w2
+    gdx, gdy = surface_grad_dot(kind, sp, x, y, xd, yd)
+    # J' = (grad phi)'^T J_tip + grad phi^T J_tip', J_tip' = -[[c1 w1 + c2 dth2, c2 dth2], [s1 w1 + s2 dth2, s2 dth2]]
+    Jd1 = -gdx * y + gdy * x - gx * (c1 * w1 + c2 * dth2) - gy * (s1 * w1 + s2 * dth2)
+    Jd2 = -gdx * s2 + gdy * c2 - gx * c2 * dth2 - gy * s2 * dth2
+    Ld2 = -(Jd1 + Jd2 * L2) / J2                    # L' = [0; Ld2] (R4)
+    # M = S^T H S, V_m = S^T C S for two links (A4, A5)
+    d = th1 - th2
+    H01 = k[1] * math.cos(d)
+    C = k[1] * math.sin(d)
+    c11 = k[2]
+    M00, M01, M11 = k[0] + 2.0 * H01 + c11, H01 + c11, c11
+    C01, C10 = C * dth2, -C * w1
+    V00, V01, V10 = C01 + C10, C01, C10
+    # h = V1 q1' + F + G + tau_d, V1 = M L' + V_m L, G_k = sum_{l>=k} mu_l g c_l (R5, A6, A7)
+    Fv, Fc, ie = k[5], k[6], k[7]
+    h0 = (M01 * Ld2 + V00 + V01 * L2) * w1 + Fv * w1 + Fc * math.tanh(w1 * ie) \
+        + k[3] * c1 + k[4] * c2 + td0
+    h1 = (M11 * Ld2 + V10) * w1 + Fv * w2 + Fc * math.tanh(w2 * ie) + k[4] * c2 + td1
+    # X = (L^T M L)^-1 L^T, B = (J J^T)^-1 J (M L X - I) (R6, R7)
+    ML0, ML1 = M00 + M01 * L2, M01 + M11 * L2
+    den = ML0 + L2 * ML1
+    JML = (J1 * ML0 + J2 * ML1) / den
+    JJ = J1 * J1 + J2 * J2
+    f[0], f[1], f[2], f[3], f[4] = q2, w2, x, y, surface_phi(kind, sp, x, y)
+    f[5], f[6], f[7], f[8], f[9], f[10] = J1, J2, Jd1, Jd2, L2, Ld2
+    f[11], f[12], f[13], f[14], f[15], f[16] = M00, M01, M11, V00, V01, V10
+    f[17], f[18], f[19], f[20] = h0, h1, 1.0 / den, L2 / den
+    f[21], f[22] = (JML - J1) / JJ, (JML * L2 - J2) / JJ
+    return OK
+
+
+def accel_and_lambda(f, tau0, tau1):
+    """``(q1'', lambda)`` as floats: ``X (tau - h)`` and ``B (tau - h)`` (R6, R7)."""
+    u0, u1 = tau0 - f[17], tau1 - f[18]
+    return f[19] * u0 + f[20] * u1, f[21] * u0 + f[22] * u1
+
+
+def sensor_rate(lam_m, lam_true, T_s):
+    """``lambda_m' = (lambda_true - lambda_m) / T_s`` (C2), for arrays or floats."""
+    return (lam_true - lam_m) / T_s
+
+
+def two_joint_rates(t, x, tau, tau_d, k, T_s):
+    """Plant state derivative ``[q1', q1'', lambda_m']`` for two joints on one surface
+    with a sensor (R5-R7, C2); NaN where :func:`rigid_two_joint` fails."""
+    f = np.empty(23)
+    out = np.empty(3)
+    if rigid_two_joint(k, x[0], x[1], tau_d[0], tau_d[1], f) != OK:
+        out[:] = math.nan
+        return out
+    acc, lam = accel_and_lambda(f, tau[0], tau[1])
+    out[0] = x[1]
+    out[1] = acc
+    out[2] = sensor_rate(x[2], lam, T_s)
+    return out
+
+
+def advance_two_joint(t, x, h, max_substep, tau, tau_d, k, T_s):
+    """The plant state at ``t + h`` by :func:`~plant_models.integrators.rk4` of
+    :func:`two_joint_rates` with ``tau`` and ``tau_d`` held (one compiled call per step)."""
+    return _rk4_two_joint(t, x, h, max_substep, (tau, tau_d, k, T_s))
+
+
+def two_joint_outputs(x, tau, tau_d, k, out):
+    """The plant FMU's outputs into ``out``: ``[q (2), q' (2), lambda_m, lambda_true, phi,
+    x_tip, y_tip]`` (R1-R7); returns the status of :func:`rigid_two_joint`."""
+    f = np.empty(23)
+    status = rigid_two_joint(k, x[0], x[1], tau_d[0], tau_d[1], f)
+    if status != OK:
+        return status
+    out[0], out[1], out[2], out[3] = x[0], f[0], x[1], f[1]
+    out[4] = x[2]
+    out[5] = accel_and_lambda(f, tau[0], tau[1])[1]
+    out[6], out[7], out[8] = f[4], f[2], f[3]
+    return OK
+
+
 class RigidTerms2:
     """:class:`RigidTerms` of the two-joint arm on one surface, held as floats.
 
     Same interface; the arrays (``J``, ``L``, ``M``, ...) are built only when
-    read. Made by :meth:`RigidContact.terms` for ``n = 2, m = 1``.
+    read. Made by :meth:`RigidContact.terms` for ``n = 2, m = 1``; ``_f``
+    holds :data:`TWO_JOINT_FIELDS`.
     """
 
     __slots__ = ("q", "dq", "_f")
 
     def accel_and_lambda(self, tau):
         """``(q1'', lambda)`` as floats: ``X (tau - h)`` and ``B (tau - h)`` (R6, R7)."""
-        f = self._f
-        u0, u1 = float(tau[0]) - f["h0"], float(tau[1]) - f["h1"]
-        return f["X0"] * u0 + f["X1"] * u1, f["B0"] * u0 + f["B1"] * u1
+        return accel_and_lambda(self._f, float(tau[0]), float(tau[1]))
 
     def ddq1(self, tau):
         """``q1'' = X (tau - h)``, ``X = (L^T M L)^-1 L^T`` (R6)."""
@@ -101,17 +215,20 @@ class RigidTerms2:
     def tip_and_phi(self):
         """``(x_tip, y_tip, phi)`` as floats."""
         f = self._f
-        return f["x"], f["y"], f["phi"]
+        return float(f[2]), float(f[3]), float(f[4])
 
     # the rarely read arrays
-    J = property(lambda self: np.array([[self._f["J1"], self._f["J2"]]]))
-    J_dot = property(lambda self: np.array([[self._f["Jd1"], self._f["Jd2"]]]))
-    L = property(lambda self: np.array([[1.0], [self._f["L2"]]]))
-    L_dot = property(lambda self: np.array([[0.0], [self._f["Ld2"]]]))
-    M = property(lambda self: np.array([[self._f["M00"], self._f["M01"]], [self._f["M01"], self._f["M11"]]]))
-    V_m = property(lambda self: np.array([[self._f["V00"], self._f["V01"]], [self._f["V10"], 0.0]]))
-    h = property(lambda self: np.array([self._f["h0"], self._f["h1"]]))
-    B = property(lambda self: np.array([[self._f["B0"], self._f["B1"]]]))
+    J = property(lambda self: self._arr(((5, 6),)))
+    J_dot = property(lambda self: self._arr(((7, 8),)))
+    L = property(lambda self: np.array([[1.0], [self._f[9]]]))
+    L_dot = property(lambda self: np.array([[0.0], [self._f[10]]]))
+    M = property(lambda self: self._arr(((11, 12), (12, 13))))
+    V_m = property(lambda self: np.array([[self._f[14], self._f[15]], [self._f[16], 0.0]]))
+    h = property(lambda self: self._f[17:19].copy())
+    B = property(lambda self: self._arr(((21, 22),)))
+
+    def _arr(self, index):
+        return self._f[np.array(index)]
 
 
 class CompliantTerms:
@@ -138,12 +255,14 @@ class RigidContact:
         self.arm = arm
         self.kin = kin
         self._I = np.eye(arm.n)
-        self._two = arm.n == 2 and kin.m == 1
-        if self._two:
+        self.two_joint = arm.n == 2 and kin.m == 1
+        if self.two_joint:
             (a1, a2), (m1, m2) = [float(v) for v in arm.a], [float(v) for v in arm.m]
-            self._k = dict(c00=a1 * a1 * (m1 + m2), c01=a1 * a2 * m2, c11=a2 * a2 * m2,
-                           mg0=(m1 + m2) * arm.g, mg1=m2 * arm.g,
-                           Fv=arm.Fv, Fc=arm.Fc, inv_eps=1.0 / arm.eps)
+            srf = kin.surface
+            #: the constants of :func:`rigid_two_joint` (:data:`N_CONSTANTS`)
+            self.k = np.array([a1 * a1 * (m1 + m2), a1 * a2 * m2, a2 * a2 * m2,
+                               (m1 + m2) * arm.g, m2 * arm.g, arm.Fv, arm.Fc, 1.0 / arm.eps,
+                               a1, a2, float(srf.kind), *srf.sp, kin.branch], dtype=float)
 
     def terms(self, q1, dq1, tau_d=0.0, q2_guess=None):
         """Evaluate :class:`RigidTerms` at ``(q1, q1')``.
@@ -151,56 +270,27 @@ class RigidContact:
         Two joints on one surface take :meth:`terms_two_joint`, the same
         equations in floats (equal to the general path to round-off, tested).
         """
-        if self._two and q2_guess is None:
+        if self.two_joint and q2_guess is None:
             return self.terms_two_joint(q1, dq1, tau_d)
         return self.terms_general(q1, dq1, tau_d, q2_guess)
 
     def terms_two_joint(self, q1, dq1, tau_d=0.0):
-        """R5-R7 for ``n = 2, m = 1`` in floats: ``q2 = Omega(q1)`` in closed form,
-        ``J``, ``L = [1, L2]``, ``J'``, ``L'``, ``M``, ``V_m``, ``h``, ``X``, ``B``."""
-        k, kin = self._k, self.kin
-        srf = kin.surface
+        """R5-R7 for ``n = 2, m = 1`` in floats (:func:`rigid_two_joint`), with the
+        errors of the general path (out of reach, singular ``J2``) raised by name."""
         th1 = float(q1[0])
-        w1 = float(dq1[0])
-        q2 = kin.closed_form_q2_scalar(q1)
-        th2 = th1 + q2
-        c1, s1, c2, s2, x, y, gx, gy, J1, J2, L2 = kin.two_joint_position(th1, q2)   # R1, R3
-        w2 = L2 * w1                                    # q' = L q1'
-        dth2 = w1 + w2
-        xd, yd = -y * w1 - s2 * w2, x * w1 + c2 * w2
-        gdx, gdy = srf.grad_dot_xy(x, y, xd, yd)
-        # J' = (grad phi)'^T J_tip + grad phi^T J_tip', J_tip' = -[[c1 w1 + c2 dth2, c2 dth2], [s1 w1 + s2 dth2, s2 dth2]]
-        Jd1 = -gdx * y + gdy * x - gx * (c1 * w1 + c2 * dth2) - gy * (s1 * w1 + s2 * dth2)
-        Jd2 = -gdx * s2 + gdy * c2 - gx * c2 * dth2 - gy * s2 * dth2
-        Ld2 = -(Jd1 + Jd2 * L2) / J2                    # L' = [0; Ld2] (R4)
-        # M = S^T H S, V_m = S^T C S for two links (A4, A5)
-        d = th1 - th2
-        H01 = k["c01"] * math.cos(d)
-        C = k["c01"] * math.sin(d)
-        c11 = k["c11"]
-        M00, M01, M11 = k["c00"] + 2.0 * H01 + c11, H01 + c11, c11
-        C01, C10 = C * dth2, -C * w1
-        V00, V01, V10 = C01 + C10, C01, C10
-        # h = V1 q1' + F + G + tau_d, V1 = M L' + V_m L, G_k = sum_{l>=k} mu_l g c_l (R5, A6, A7)
-        Fv, Fc, ie = k["Fv"], k["Fc"], k["inv_eps"]
         if isinstance(tau_d, np.ndarray):
             td0, td1 = float(tau_d[0]), float(tau_d[1])
         else:
             td0 = td1 = float(tau_d)
-        h0 = (M01 * Ld2 + V00 + V01 * L2) * w1 + Fv * w1 + Fc * math.tanh(w1 * ie) \
-            + k["mg0"] * c1 + k["mg1"] * c2 + td0
-        h1 = (M11 * Ld2 + V10) * w1 + Fv * w2 + Fc * math.tanh(w2 * ie) + k["mg1"] * c2 + td1
-        # X = (L^T M L)^-1 L^T, B = (J J^T)^-1 J (M L X - I) (R6, R7)
-        ML0, ML1 = M00 + M01 * L2, M01 + M11 * L2
-        den = ML0 + L2 * ML1
-        JML = (J1 * ML0 + J2 * ML1) / den
-        JJ = J1 * J1 + J2 * J2
+        f = np.empty(len(TWO_JOINT_FIELDS))
+        status = rigid_two_joint(self.k, th1, float(dq1[0]), td0, td1, f)
+        if status != OK:
+            q2 = self.kin.closed_form_q2_scalar(q1)           # raises UnreachableError
+            self.kin.check_J2_two_joint(self.kin.two_joint_position(th1, q2, False)[9], th1, q2)
         t = RigidTerms2()
-        t.q = np.array([th1, q2])
-        t.dq = np.array([w1, w2])
-        t._f = dict(x=x, y=y, phi=srf.phi_xy(x, y), J1=J1, J2=J2, Jd1=Jd1, Jd2=Jd2, L2=L2, Ld2=Ld2, M00=M00, M01=M01, M11=M11,
-                    V00=V00, V01=V01, V10=V10, h0=h0, h1=h1, X0=1.0 / den, X1=L2 / den,
-                    B0=(JML - J1) / JJ, B1=(JML * L2 - J2) / JJ)
+        t.q = np.array([th1, f[0]])
+        t.dq = np.array([float(dq1[0]), f[1]])
+        t._f = f
         return t
 
     def terms_general(self, q1, dq1, tau_d=0.0, q2_guess=None):
@@ -273,5 +363,11 @@ class ForceSensor:
         return self.rate(lam_m, lam_true)
 
     def rate(self, lam_m, lam_true):
-        """``lambda_m' = (lambda_true - lambda_m) / T_s`` (C2), for arrays or floats."""
-        return (lam_true - lam_m) / self.T_s
+        """``lambda_m' = (lambda_true - lambda_m) / T_s`` (C2, :func:`sensor_rate`)."""
+        return sensor_rate(lam_m, lam_true, self.T_s)
+
+
+compile_kernels(globals(), ["rigid_two_joint", "accel_and_lambda", "sensor_rate", "two_joint_rates",
+                            "two_joint_outputs"])
+_rk4_two_joint = rk4_of(two_joint_rates)
+compile_kernels(globals(), ["advance_two_joint"])

@@ -5,8 +5,13 @@ What it does for a slave:
 * registers a :class:`~plant_models.parameters.ParameterSet` as FMI
   parameters, one scalar per element (``a[1]``, ``a[2]``), and arrays of
   inputs, outputs and locals with explicit getters and setters;
-* computes outputs on demand after a set and caches them until the next set
-  or step (direct feedthrough without a doStep);
+* computes outputs on demand after a set and keeps them until the next set
+  or step (direct feedthrough without a doStep), all outputs in one
+  :meth:`ArraySlave._nnhfc_refresh`;
+* offers its real inputs and outputs to nnhfc's FMI binary as plain doubles
+  (:meth:`ArraySlave._nnhfc_fast_reals`), so that ``fmi2GetReal`` and
+  ``fmi2SetReal`` need no Python call per value; any other binary uses the
+  registered getters and setters, with the same results;
 * never lets an exception escape a callback: pythonfmu 0.7 turns one into
   fmi2Fatal and frees the instance. Errors are logged with the variable and
   its value; ``do_step`` then returns False (fmi2Discard) and leaves the state
@@ -28,7 +33,10 @@ import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
-__all__ = ["ArraySlave", "all_finite", "build_config", "BUILD_CONFIG"]
+from .accel import jit_enabled
+from .integrators import all_finite
+
+__all__ = ["ArraySlave", "all_finite", "build_config", "BUILD_CONFIG", "jit_enabled"]
 
 #: written into ``resources/`` by ``nnhfc build``: the structural sizes of this FMU
 BUILD_CONFIG = "nnhfc_build.json"
@@ -50,11 +58,6 @@ def build_config(resources):
                 cfg.update(json.load(fh))
     return cfg
 
-def all_finite(arr):
-    """True if every element of the (small) array is finite (cheaper than np.isfinite for a few)."""
-    return all(map(math.isfinite, arr.tolist()))
-
-
 _KIND = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
 
 
@@ -71,9 +74,18 @@ class ArraySlave(Fmi2Slave):
         super().__init__(**kwargs)
         self.params = params
         self.time = 0.0
+        self.compiled = False        # set by a slave whose step runs compiled kernels only
         self.error = None            # message of an unrecoverable (initialization) error
         self.ports = {}              # family -> ndarray (inputs and locals)
-        self._cache = None
+        self._output_sizes = {}      # family -> size (None: a scalar), in registration order
+        self._buffer = None          # all outputs in one array (see output_buffer)
+        self.outputs = {}            # family -> its view of output_buffer
+        # [outputs valid, mask of the input families changed by the FMI binary since the
+        # last _sync, mask of the input families given a NaN or an infinity since the
+        # last check] (written by nnhfc's binary as well, see _nnhfc_fast_reals)
+        self._flags = np.zeros(3, dtype=np.int64)
+        self._family_bit = {}        # input family -> its bit in _flags[1]
+        self._direct = []            # (value reference, array or output family, index, kind, bit)
         self._register_parameters()
         self.max_substep = 1e-3
         self.register_variable(Real(
@@ -98,7 +110,7 @@ class ArraySlave(Fmi2Slave):
             self.params.set(name, value)
         except Exception as exc:  # noqa: BLE001 - report, never raise into the host
             self.fail(f"{name} = {value!r}: {exc}")
-        self._cache = None
+        self._invalidate()
         self.discard_core()
 
     def discard_core(self):
@@ -125,19 +137,55 @@ class ArraySlave(Fmi2Slave):
     def add_inputs(self, family, size, start=0.0, description=""):
         arr = np.full(size, float(start))
         self.ports[family] = arr
+        bit = self._family_bit[family] = 1 << len(self._family_bit)
         for i in range(size):
-            self.register_variable(Real(
+            var = Real(
                 f"{family}[{i + 1}]", causality=Fmi2Causality.input,
                 variability=Fmi2Variability.continuous, description=description,
                 getter=lambda a=arr, i=i: float(a[i]),
-                setter=lambda v, a=arr, i=i, f=family: self._set_input(a, i, v, f)))
+                setter=lambda v, a=arr, i=i, f=family: self._set_input(a, i, v, f))
+            self.register_variable(var)
+            self._direct.append((var.value_reference, arr, i, 1, bit))
         return arr
 
     def _set_input(self, arr, i, value, family):
         if arr[i] != value:
             arr[i] = value
-            self._cache = None
+            self._invalidate()
             self.input_changed(family)
+        if not math.isfinite(value):
+            self._flags[2] |= self._family_bit[family]
+
+    def _invalidate(self):
+        """The outputs are stale (an input, a parameter, the state or the time changed)."""
+        self._flags[0] = 0
+
+    def _sync(self):
+        """Run :meth:`input_changed` for the input families nnhfc's binary changed."""
+        flags = self._flags
+        if flags[1]:
+            mask = int(flags[1])
+            flags[1] = 0
+            for family, bit in self._family_bit.items():
+                if mask & bit:
+                    self.input_changed(family)
+
+    def _nnhfc_fast_reals(self):
+        """The real inputs and outputs as plain doubles, for nnhfc's FMI binary.
+
+        Returns ``(address of _flags, [(value reference, address, kind, bit)], keep)``
+        with kind 1 for an input (``bit``: its family's bit in ``_flags[1]`` and
+        ``_flags[2]``) and 2 for an output; ``keep`` holds the arrays behind the
+        addresses. The arrays are only ever written in place, so the addresses stay
+        valid.
+        """
+        def address(arr):
+            return arr.__array_interface__["data"][0]
+        self.output_buffer      # noqa: B018 - lays the outputs out
+        arrays = [self.outputs[a] if isinstance(a, str) else a for _, a, _, _, _ in self._direct]
+        entries = [(vr, address(arr) + i * arr.itemsize, kind, bit)
+                   for (vr, _, i, kind, bit), arr in zip(self._direct, arrays)]
+        return address(self._flags), entries, (self._flags, self._buffer, tuple(arrays))
 
     def input_changed(self, family):
         """Hook: an input of ``family`` changed (drop what depended on it)."""
@@ -146,12 +194,32 @@ class ArraySlave(Fmi2Slave):
         """Hook: the state or time changed (after a step or a state restore)."""
 
     def add_outputs(self, family, size=None, description=""):
+        """Outputs ``family[1..size]`` (or the scalar ``family``), in registration order
+        the next elements of :attr:`output_buffer`."""
+        if self._buffer is not None:
+            raise RuntimeError(f"output {family!r} registered after the outputs were laid out")
         names = [family] if size is None else [f"{family}[{i + 1}]" for i in range(size)]
+        self._output_sizes[family] = len(names)
         for i, name in enumerate(names):
-            self.register_variable(Real(
+            var = Real(
                 name, causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
                 initial=Fmi2Initial.calculated, description=description,
-                getter=lambda f=family, i=i, s=size: self.output(f, None if s is None else i)))
+                getter=lambda f=family, i=i: self.output(f, i))
+            self.register_variable(var)
+            self._direct.append((var.value_reference, family, i, 2, 0))
+
+    @property
+    def output_buffer(self):
+        """All outputs in one float array, families in registration order (:attr:`outputs`
+        holds each family's view). Valid while ``_flags[0]``; a slave's
+        :meth:`compute_outputs` may write it directly and return None."""
+        if self._buffer is None:
+            self._buffer = np.full(sum(self._output_sizes.values()), math.nan)
+            k = 0
+            for family, size in self._output_sizes.items():
+                self.outputs[family] = self._buffer[k:k + size]
+                k += size
+        return self._buffer
 
     def add_locals(self, family, shape, description=""):
         """Local matrix ``family[i,j]`` (read-only view of the core's state)."""
@@ -166,18 +234,30 @@ class ArraySlave(Fmi2Slave):
 
     # -- outputs ----------------------------------------------------------
     def output(self, family, index):
+        """Element ``index`` of the output ``family`` (computed if stale)."""
+        if not self._flags[0]:
+            self._nnhfc_refresh()
+        return float(self.outputs[family][index])
+
+    def _nnhfc_refresh(self):
+        """Compute every output into :attr:`output_buffer` (NaN, logged, if it cannot)."""
+        self._sync()
+        buf = self.output_buffer if self._buffer is None else self._buffer
         try:
-            if self._cache is None:
+            if not self.has_core():
                 self.ensure_core()
-                self._cache = self.compute_outputs()
-            v = self._cache[family]
-            return float(v if index is None else v[index])
+            values = self.compute_outputs()
+            if values is not None:
+                for family, arr in self.outputs.items():
+                    arr[:] = values[family]
+            self._flags[0] = 1
         except Exception as exc:  # noqa: BLE001
-            self.fail(f"cannot compute {family}: {exc}", recoverable=True)
-            return math.nan
+            buf[:] = math.nan
+            self.fail(f"cannot compute the outputs: {exc}", recoverable=True)
 
     def compute_outputs(self):
-        """Return ``{family: value or array}`` at the current time and inputs."""
+        """Return ``{family: value or array}`` at the current time and inputs, or
+        write :attr:`output_buffer` and return None."""
         raise NotImplementedError
 
     def local(self, family, i, j):
@@ -189,6 +269,10 @@ class ArraySlave(Fmi2Slave):
         self.log(message, Fmi2Status.error)
         if not recoverable and self.error is None:
             self.error = message
+
+    def ports_of_inputs(self):
+        """``{family: array}`` of the inputs."""
+        return {family: self.ports[family] for family in self._family_bit}
 
     def check_finite(self, **arrays):
         """Message naming the first non-finite input element, or None."""
@@ -211,7 +295,7 @@ class ArraySlave(Fmi2Slave):
             self.initialize()
         except Exception as exc:  # noqa: BLE001
             self.fail(f"{self.instance_name}: {exc}")
-        self._cache = None
+        self._invalidate()
         self.state_changed()
         return Fmi2Status.ok if self.error is None else Fmi2Status.error
 
@@ -222,16 +306,27 @@ class ArraySlave(Fmi2Slave):
         if self.error is not None:
             self.log(f"cannot step: {self.error}", Fmi2Status.discard)
             return False
+        self._sync()
+        t, h = float(current_time), float(step_size)
+        if self._flags[2]:                       # an input was given a NaN or an infinity
+            msg = self.check_finite(**self.ports_of_inputs())
+            if msg:
+                self.log(msg, Fmi2Status.discard)
+                return False
+            self._flags[2] = 0
         try:
-            with np.errstate(all="ignore"):      # non-finite results are checked, not warned about
-                msg = self.advance(float(current_time), float(step_size))
+            if self.compiled:                    # compiled kernels issue no numpy warnings
+                msg = self.advance(t, h)
+            else:
+                with np.errstate(all="ignore"):  # non-finite results are checked, not warned about
+                    msg = self.advance(t, h)
         except Exception as exc:  # noqa: BLE001
             msg = f"step at t = {current_time!r} failed: {exc}"
         if msg:
             self.log(msg, Fmi2Status.discard)
             return False
-        self.time = float(current_time) + float(step_size)
-        self._cache = None
+        self.time = t + h
+        self._flags[0] = 0                       # _invalidate()
         self.state_changed()
         return True
 
@@ -262,7 +357,9 @@ class ArraySlave(Fmi2Slave):
             for k, v in state["params"].items():
                 self.params.set(k, v)
             self.restore_state({k: np.array(v, dtype=float) for k, v in state["state"].items()})
-            self._cache = None
+            self._flags[1] = 0
+            self._flags[2] = -1                  # check the restored inputs before the next step
+            self._invalidate()
             self.state_changed()
         except Exception as exc:  # noqa: BLE001
             self.fail(f"cannot restore the FMU state: {exc}", recoverable=True)

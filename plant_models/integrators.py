@@ -2,34 +2,70 @@
 
 The step ``h`` is split into ``k = ceil(h / max_substep)`` equal sub-steps, so
 the last one lands exactly on ``t + h`` (``docs/theory.md``, "FMU stepping").
+
+:func:`rk4_of` binds the scheme to one right-hand side and compiles it with
+numba where it is installed (:mod:`plant_models.accel`), so that an FMU
+integrates a compiled right-hand side over a whole step in one call.
+:func:`rk4` is the same scheme for any Python callable.
 """
 
 from __future__ import annotations
 
 import math
+import types
 
-__all__ = ["substeps", "rk4"]
+import numpy as np
+
+from .accel import compile_kernels, jit
+
+__all__ = ["substeps", "rk4", "rk4_of", "all_finite"]
 
 
-def substeps(h: float, max_substep: float) -> tuple[int, float]:
+def substeps(h, max_substep):
     """``(k, h/k)`` with the fewest sub-steps no longer than ``max_substep``."""
     k = max(1, math.ceil(h / max_substep - 1e-9))
     return k, h / k
 
 
-def rk4(f, t: float, x, h: float, max_substep: float, f0=None):
-    """Classical Runge-Kutta from ``t`` to ``t + h`` in equal sub-steps.
+def all_finite(x):
+    """True if every element of the array ``x`` is finite."""
+    return bool(np.all(np.isfinite(x)))
 
-    ``f(t, x)`` returns ``x'``; ``f0``, if given, is ``f(t, x)`` already
-    evaluated (the FMUs have it from computing their outputs). Returns the
-    state at ``t + h``.
-    """
+
+def _rk4(t, x, h, max_substep, args):
+    """Classical Runge-Kutta from ``t`` to ``t + h`` in equal sub-steps of
+    ``x' = RHS(t, x, *args)``, ``RHS`` bound by :func:`rk4_of`."""
     k, dt = substeps(h, max_substep)
     for i in range(k):
         ti = t + i * dt
-        k1 = f0 if (i == 0 and f0 is not None) else f(ti, x)
-        k2 = f(ti + 0.5 * dt, x + (0.5 * dt) * k1)
-        k3 = f(ti + 0.5 * dt, x + (0.5 * dt) * k2)
-        k4 = f(ti + dt, x + dt * k3)
+        k1 = RHS(ti, x, *args)  # noqa: F821 - bound by rk4_of
+        k2 = RHS(ti + 0.5 * dt, x + (0.5 * dt) * k1, *args)  # noqa: F821
+        k3 = RHS(ti + 0.5 * dt, x + (0.5 * dt) * k2, *args)  # noqa: F821
+        k4 = RHS(ti + dt, x + dt * k3, *args)  # noqa: F821
         x = x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
     return x
+
+
+def rk4_of(rhs, name=None, compile=True):
+    """``step(t, x, h, max_substep, args)``: the classical Runge-Kutta scheme for
+    ``x' = rhs(t, x, *args)`` from ``t`` to ``t + h`` in equal sub-steps.
+
+    With ``compile`` (and numba installed) it is compiled, ``rhs`` must be a
+    kernel, and ``name`` (default ``rk4_<rhs name>``) keeps its disk cache apart
+    from other right-hand sides'.
+    """
+    g = dict(globals())
+    g["RHS"] = rhs
+    name = name or f"rk4_{getattr(rhs, '__name__', 'rhs')}"
+    fn = types.FunctionType(_rk4.__code__, g, name)
+    fn.__qualname__ = name
+    fn.__doc__ = _rk4.__doc__
+    return jit(fn) if compile else fn
+
+
+def rk4(f, t, x, h, max_substep, args=()):
+    """:func:`rk4_of` for a Python callable ``f(t, x, *args)``, uncompiled."""
+    return rk4_of(f, compile=False)(t, x, h, max_substep, args)
+
+
+compile_kernels(globals(), ["substeps", "all_finite"])

@@ -7,13 +7,20 @@ of at most ``max_substep`` that land on the communication point).
 ``lambda_true`` depends on ``tau`` at the same instant in rigid contact;
 ``q``, ``dq`` and the sensor output ``lambda`` are states.
 
+Two joints in rigid contact (the default scenario) compute the outputs and
+the step with one call each of the contact kernels
+(:func:`~plant_models.contact.two_joint_outputs`,
+:func:`~plant_models.contact.advance_two_joint`, compiled where numba is
+installed); other plants go through :class:`ConstrainedArmPlant`'s methods.
+
 Built by ``nnhfc build``; the number of joints is fixed at build time
 (``resources/nnhfc_build.json``).
 """
 
 import numpy as np
 
-from plant_models.fmi_base import ArraySlave, all_finite, build_config
+from plant_models.contact import OK, advance_two_joint, two_joint_outputs
+from plant_models.fmi_base import ArraySlave, all_finite, build_config, jit_enabled
 from plant_models.integrators import rk4
 from plant_models.plant import ConstrainedArmPlant, PlantParameters
 from pythonfmu import DefaultExperiment
@@ -49,6 +56,7 @@ class ConstrainedArm(ArraySlave):
         self.plant = None
         self.x = None
         self._terms = None           # model terms at (x, tau_d): independent of tau
+        self._k = None               # the contact kernels' constants (two joints, rigid), else None
 
     def has_core(self):
         return self.plant is not None
@@ -73,10 +81,19 @@ class ConstrainedArm(ArraySlave):
         if not self.params.sensor_tau > 0:
             raise ValueError(f"sensor_tau = {self.params.sensor_tau!r}: must be > 0 in the FMU"
                              " (for ideal sensing connect lambda_true)")
-        self.plant = ConstrainedArmPlant(self.params)
+        self._build_plant()
         self.x = self.plant.initial_state()
 
+    def _build_plant(self):
+        self.plant = ConstrainedArmPlant(self.params)
+        contact = self.plant.contact
+        self._k = contact.k if self.plant.rigid and contact.two_joint else None
+        self.compiled = self._k is not None and jit_enabled()
+
     def compute_outputs(self):
+        if self._k is not None and two_joint_outputs(self.x, self.tau, self.tau_d, self._k,
+                                                     self.output_buffer) == OK:
+            return None
         plant = self.plant
         t = self.terms()
         x_tip, y_tip, phi = t.tip_and_phi()
@@ -84,17 +101,19 @@ class ConstrainedArm(ArraySlave):
                 "lambda_true": t.lambda_true(self.tau), "phi": phi, "x_tip": x_tip, "y_tip": y_tip}
 
     def advance(self, t, h):
-        msg = self.check_finite(tau=self.tau, tau_d=self.tau_d)
-        if msg:
-            return msg
         plant, tau, tau_d = self.plant, self.tau, self.tau_d
+        x = None
+        if self._k is not None:
+            x = advance_two_joint(t, self.x, h, self.max_substep, tau, tau_d, self._k,
+                                  plant.sensor.T_s)
+        if x is None or not all_finite(x):
+            # the general path: it also names what went wrong (out of reach, singular J2)
+            def f(ti, x):
+                return plant.derivative(x, plant.terms(x, tau_d), tau)
 
-        def f(ti, x):
-            return plant.derivative(x, plant.terms(x, tau_d), tau)
-
-        x = rk4(f, t, self.x, h, self.max_substep, f0=plant.derivative(self.x, self.terms(), tau))
-        if not all_finite(x):
-            return f"the plant state became non-finite in the step from t = {t!r}"
+            x = rk4(f, t, self.x, h, self.max_substep)
+            if not all_finite(x):
+                return f"the plant state became non-finite in the step from t = {t!r}"
         self.x = x
         return None
 
@@ -104,5 +123,5 @@ class ConstrainedArm(ArraySlave):
     def restore_state(self, arrays):
         if arrays["x"].size:
             if self.plant is None:
-                self.plant = ConstrainedArmPlant(self.params)
+                self._build_plant()
             self.x = arrays["x"]

@@ -28,12 +28,15 @@ import math
 
 import numpy as np
 
+from .accel import compile_kernels
 from .arm import PlanarKinematics
 from .linalg import solve
 
 __all__ = [
     "ConstraintError", "UnreachableError", "SingularContactError",
     "Wall", "Circle", "ConstrainedKinematics", "ConstraintTerms", "make_surface",
+    "WALL", "CIRCLE", "surface_phi", "surface_grad", "surface_grad_dot", "surface_closing_angle",
+    "closed_form_q2", "two_joint_position", "two_joint_J_L", "wrap_angle", "J2_SINGULAR",
 ]
 
 
@@ -49,6 +52,104 @@ class SingularContactError(ConstraintError):
     """``J2 = dphi/dq2`` is singular: the reduced coordinates break down."""
 
 
+# -- the surface kernels (S1, S2), shared by the classes below and the compiled plant ---
+#: surface kinds of the kernels: ``sp`` (five floats) holds a wall's
+#: ``[n_x, n_y, point_x, point_y, psi]`` or a circle's ``[centre_x, centre_y, R, 0, 0]``
+WALL, CIRCLE = 0, 1
+
+
+def surface_phi(kind, sp, x, y):
+    """Signed distance ``phi`` at ``(x, y)``, > 0 in free space: ``n . (x - point)`` (S1)
+    or ``|x - centre| - R`` (S2)."""
+    if kind == WALL:
+        return sp[0] * (x - sp[2]) + sp[1] * (y - sp[3])
+    return math.hypot(x - sp[0], y - sp[1]) - sp[2]
+
+
+def surface_grad(kind, sp, x, y):
+    """``grad phi = d phi / d x`` at ``(x, y)`` as two floats: ``n`` (S1) or the unit
+    vector ``u = (x - centre) / |x - centre|`` (S2)."""
+    if kind == WALL:
+        return sp[0], sp[1]
+    dx, dy = x - sp[0], y - sp[1]
+    rho = math.hypot(dx, dy)
+    return dx / rho, dy / rho
+
+
+def surface_grad_dot(kind, sp, x, y, xd, yd):
+    """``d/dt grad phi`` along ``(x', y')``: 0 for a wall (S1),
+    ``(x' - u (u . x')) / |x - centre|`` for a circle (S2)."""
+    if kind == WALL:
+        return 0.0, 0.0
+    dx, dy = x - sp[0], y - sp[1]
+    rho = math.hypot(dx, dy)
+    ux, uy = dx / rho, dy / rho
+    ud = ux * xd + uy * yd
+    return (xd - ux * ud) / rho, (yd - uy * ud) / rho
+
+
+def surface_closing_angle(kind, sp, Px, Py, a_n):
+    """``(psi, c)``: a last link of length ``a_n`` from ``P`` puts the tip on the surface
+    iff ``cos(theta_n - psi) = c`` (``c = phi(P) / a_n`` for a wall, the law of cosines
+    for a circle; ``c`` is NaN when ``P`` is the circle's centre)."""
+    if kind == WALL:
+        return sp[4], surface_phi(kind, sp, Px, Py) / a_n
+    dx, dy = sp[0] - Px, sp[1] - Py
+    D = math.hypot(dx, dy)
+    if D == 0.0:
+        return 0.0, math.nan
+    return math.atan2(dy, dx), (a_n * a_n + D * D - sp[2] * sp[2]) / (2.0 * a_n * D)
+
+
+def wrap_angle(angle):
+    """``angle`` wrapped into ``[-pi, pi]``."""
+    return angle - 2.0 * math.pi * round(angle / (2.0 * math.pi))
+
+
+def closed_form_q2(a, kind, sp, branch, q1):
+    """``(q2, c)``: the closed-form ``Omega(q1)`` of one constraint on the chosen branch
+    (the module docstring), NaN with ``c`` outside ``[-1, 1]`` (out of reach) (R2)."""
+    th = Px = Py = 0.0
+    for k in range(q1.size):
+        th += q1[k]
+        Px += a[k] * math.cos(th)
+        Py += a[k] * math.sin(th)
+    psi, c = surface_closing_angle(kind, sp, Px, Py, a[a.size - 1])
+    if not -1.0 <= c <= 1.0:
+        return math.nan, c
+    return wrap_angle(psi + branch * math.acos(c) - th), c
+
+
+def two_joint_position(a1, a2, kind, sp, th1, q2):
+    """Two joints on one surface, in floats: link vectors, tip, ``J`` and ``L2`` (R1, R3, A1-A3).
+
+    Returns ``(c1, s1, c2, s2, x, y, gx, gy, J1, J2, L2)``: ``c_k = a_k cos theta_k``,
+    ``s_k = a_k sin theta_k``, tip ``(x, y)``, ``grad phi = (gx, gy)`` there,
+    ``J = [J1, J2] = grad phi^T J_tip`` and ``L = [1; L2]``, ``L2 = -J1 / J2``
+    (not checked here: see :meth:`ConstrainedKinematics.two_joint_position`).
+    """
+    th2 = th1 + q2
+    c1, s1, c2, s2 = a1 * math.cos(th1), a1 * math.sin(th1), a2 * math.cos(th2), a2 * math.sin(th2)
+    x, y = c1 + c2, s1 + s2
+    # J = grad phi^T J_tip, J_tip = [[-y, -s2], [x, c2]]
+    gx, gy = surface_grad(kind, sp, x, y)
+    J1, J2 = -gx * y + gy * x, -gx * s2 + gy * c2
+    return c1, s1, c2, s2, x, y, gx, gy, J1, J2, (-J1 / J2 if J2 != 0.0 else math.inf)
+
+
+#: ``|J2| < J2_SINGULAR * (sum of link lengths)``: singular contact (R3)
+J2_SINGULAR = 1e-9
+
+
+def two_joint_J_L(a, kind, sp, q, J, L):
+    """``J`` (1 x 2) and ``L = [1; L2]`` (2 x 1) at ``q`` into the given arrays, two joints
+    on one surface (R1, R3); False where ``J2`` is singular (``L`` then unusable)."""
+    r = two_joint_position(a[0], a[1], kind, sp, q[0], q[1])
+    J[0, 0], J[0, 1] = r[8], r[9]
+    L[0, 0], L[1, 0] = 1.0, r[10]
+    return abs(r[9]) >= J2_SINGULAR * (a[0] + a[1])
+
+
 class Wall:
     """Straight wall through ``point`` with unit ``normal`` into free space.
 
@@ -57,6 +158,7 @@ class Wall:
     """
 
     m = 1
+    kind = WALL
 
     def __init__(self, point=(1.2, 0.0), normal=(-1.0, 0.0)):
         nrm = np.asarray(normal, dtype=float)
@@ -67,9 +169,8 @@ class Wall:
         self.point = np.asarray(point, dtype=float)
         self._grad = self.normal[None, :]
         self._zero = np.zeros((1, 2))
-        self._psi = math.atan2(-self.normal[1], -self.normal[0])
-        self._nx, self._ny = float(self.normal[0]), float(self.normal[1])
-        self._px, self._py = float(self.point[0]), float(self.point[1])
+        psi = math.atan2(-self.normal[1], -self.normal[0])
+        self.sp = np.array([self.normal[0], self.normal[1], self.point[0], self.point[1], psi])
 
     def phi_x(self, x):
         """Signed distance from the wall, > 0 in free space (S1)."""
@@ -77,7 +178,7 @@ class Wall:
 
     def phi_xy(self, x, y):
         """:meth:`phi_x` at ``(x, y)`` as a float."""
-        return self._nx * (x - self._px) + self._ny * (y - self._py)
+        return surface_phi(WALL, self.sp, x, y)
 
     def grad_x(self, x):
         """``d phi / d x`` (1 x 2)."""
@@ -87,34 +188,23 @@ class Wall:
         """``d/dt (d phi/dx) = (Hess phi  x')^T``: zero for a plane."""
         return self._zero
 
-    def grad_xy(self, x, y):
-        """:meth:`grad_x` as two floats (the scalar kernels' form)."""
-        return self._nx, self._ny
-
-    def grad_dot_xy(self, x, y, xd, yd):
-        """:meth:`grad_dot_x` as two floats."""
-        return 0.0, 0.0
-
     def closing_angle(self, P, a_n):
         """``(psi, c)`` with the tip on the wall iff ``cos(theta_n - psi) = c``."""
-        return self.closing_angle_xy(float(P[0]), float(P[1]), a_n)
-
-    def closing_angle_xy(self, Px, Py, a_n):
-        """:meth:`closing_angle` for ``P = (Px, Py)`` given as floats: ``c = phi(P) / a_n``."""
-        return self._psi, self.phi_xy(Px, Py) / a_n
+        return surface_closing_angle(WALL, self.sp, float(P[0]), float(P[1]), a_n)
 
 
 class Circle:
     """Circle of ``radius`` about ``centre``; ``phi = |x - centre| - radius`` (S2)."""
 
     m = 1
+    kind = CIRCLE
 
     def __init__(self, centre=(1.0, 0.2), radius=0.4):
         self.centre = np.asarray(centre, dtype=float)
         self.radius = float(radius)
-        self._cx, self._cy = float(self.centre[0]), float(self.centre[1])
         if not self.radius > 0:
             raise ValueError(f"circle radius = {radius!r}: must be > 0")
+        self.sp = np.array([self.centre[0], self.centre[1], self.radius, 0.0, 0.0])
 
     def phi_x(self, x):
         """Distance from the circle, > 0 outside (S2)."""
@@ -122,42 +212,20 @@ class Circle:
 
     def phi_xy(self, x, y):
         """:meth:`phi_x` at ``(x, y)`` as a float: ``|x - centre| - radius`` (S2)."""
-        return math.hypot(x - self._cx, y - self._cy) - self.radius
+        return surface_phi(CIRCLE, self.sp, x, y)
 
     def grad_x(self, x):
         """``d phi / d x`` (1 x 2), the outward unit normal (S2)."""
-        return np.array([self.grad_xy(float(x[0]), float(x[1]))])
+        return np.array([surface_grad(CIRCLE, self.sp, float(x[0]), float(x[1]))])
 
     def grad_dot_x(self, x, xdot):
         """``d/dt (d phi/dx)`` along ``x'`` (1 x 2) (S2)."""
-        return np.array([self.grad_dot_xy(float(x[0]), float(x[1]), float(xdot[0]), float(xdot[1]))])
-
-    def grad_xy(self, x, y):
-        """``d phi/dx = u = (x - centre) / |x - centre|`` as two floats."""
-        dx, dy = x - self._cx, y - self._cy
-        rho = math.hypot(dx, dy)
-        return dx / rho, dy / rho
-
-    def grad_dot_xy(self, x, y, xd, yd):
-        """``d/dt u = (x' - u (u . x')) / |x - centre|`` as two floats."""
-        dx, dy = x - self._cx, y - self._cy
-        rho = math.hypot(dx, dy)
-        ux, uy = dx / rho, dy / rho
-        ud = ux * xd + uy * yd
-        return (xd - ux * ud) / rho, (yd - uy * ud) / rho
+        return np.array([surface_grad_dot(CIRCLE, self.sp, float(x[0]), float(x[1]),
+                                          float(xdot[0]), float(xdot[1]))])
 
     def closing_angle(self, P, a_n):
         """``(psi, c)`` with the tip on the circle iff ``cos(theta_n - psi) = c`` (law of cosines)."""
-        return self.closing_angle_xy(float(P[0]), float(P[1]), a_n)
-
-    def closing_angle_xy(self, Px, Py, a_n):
-        """:meth:`closing_angle` for ``P = (Px, Py)`` given as floats."""
-        dx, dy = self._cx - Px, self._cy - Py
-        D = math.hypot(dx, dy)
-        if D == 0.0:
-            raise UnreachableError("the last joint sits at the circle's centre")
-        c = (a_n * a_n + D * D - self.radius ** 2) / (2.0 * a_n * D)
-        return math.atan2(dy, dx), c
+        return surface_closing_angle(CIRCLE, self.sp, float(P[0]), float(P[1]), a_n)
 
 
 def make_surface(params):
@@ -168,10 +236,6 @@ def make_surface(params):
     if kind == "circle":
         return Circle((params.circle_x, params.circle_y), params.circle_R)
     raise ValueError(f"surface = {kind!r}: must be 'wall' or 'circle'")
-
-
-def _wrap(angle):
-    return math.remainder(angle, 2.0 * math.pi)
 
 
 class ConstraintTerms:
@@ -214,7 +278,7 @@ class ConstrainedKinematics:
         if self.p < 1:
             raise ValueError(f"n = {self.n} joints leave no free coordinate for m = {self.m}")
         self._scale = float(np.sum(kinematics.a))
-        self._a = [float(v) for v in kinematics.a]
+        self.a = np.array(kinematics.a, dtype=float)
         self._two = self.n == 2 and self.m == 1
         self._eye_p = np.eye(self.p)
         self._zeros_pp = np.zeros((self.p, self.p))
@@ -264,27 +328,23 @@ class ConstrainedKinematics:
         return t
 
     def two_joint_position(self, th1, q2, with_L=True):
-        """Two joints on one surface, in floats: the link vectors, the tip and ``J``
-        (R1, A1-A3), and ``L = [1; L2]`` (R3) with ``J2`` checked.
+        """:func:`two_joint_position` of this arm and surface, with ``J2`` checked (R1, R3).
 
-        Returns ``(c1, s1, c2, s2, x, y, gx, gy, J1, J2, L2)``: ``c_k = a_k cos theta_k``,
-        ``s_k = a_k sin theta_k``, tip ``(x, y)``, ``grad phi = (gx, gy)`` there, and
-        ``L2`` (None without ``with_L``). Shared by :meth:`terms` and the plant's
+        Returns ``(c1, s1, c2, s2, x, y, gx, gy, J1, J2, L2)`` (``L2`` None
+        without ``with_L``). Shared by :meth:`terms` and the plant's
         :meth:`~plant_models.contact.RigidContact.terms_two_joint`.
         """
-        a1, a2 = self._a
-        th2 = th1 + q2
-        c1, s1, c2, s2 = a1 * math.cos(th1), a1 * math.sin(th1), a2 * math.cos(th2), a2 * math.sin(th2)
-        x, y = c1 + c2, s1 + s2
-        # J = grad phi^T J_tip, J_tip = [[-y, -s2], [x, c2]]
-        gx, gy = self.surface.grad_xy(x, y)
-        J1, J2 = -gx * y + gy * x, -gx * s2 + gy * c2
-        L2 = None
-        if with_L:
-            if abs(J2) < 1e-9 * self._scale:
-                self._check_J2(np.array([[J2]]), np.array([th1, q2]))
-            L2 = -J1 / J2
-        return c1, s1, c2, s2, x, y, gx, gy, J1, J2, L2
+        srf = self.surface
+        *head, J2, L2 = two_joint_position(self.a[0], self.a[1], srf.kind, srf.sp, th1, q2)
+        if not with_L:
+            return (*head, J2, None)
+        self.check_J2_two_joint(J2, th1, q2)
+        return (*head, J2, L2)
+
+    def check_J2_two_joint(self, J2, th1, q2):
+        """Raise :class:`SingularContactError` if ``|J2|`` is below ``J2_SINGULAR`` times the arm's reach."""
+        if not abs(J2) >= J2_SINGULAR * self._scale:
+            self._check_J2(np.array([[J2]]), np.array([th1, q2]))
 
     def _terms_two_joint(self, q, with_L):
         """:meth:`terms` at a position only, two joints on one surface, in floats (R1, R3)."""
@@ -300,7 +360,7 @@ class ConstrainedKinematics:
     # -- reduced coordinates ---------------------------------------------
     def _check_J2(self, J2, q):
         if self.m == 1:
-            bad = abs(J2[0, 0]) < 1e-9 * self._scale
+            bad = not abs(J2[0, 0]) >= J2_SINGULAR * self._scale
         else:
             bad = np.linalg.cond(J2) > 1e12
         if bad:
@@ -323,20 +383,16 @@ class ConstrainedKinematics:
         return np.array([self.closed_form_q2_scalar(q1)])
 
     def closed_form_q2_scalar(self, q1):
-        """:meth:`closed_form_q2` as a float (sums over the few free joints in floats)."""
-        a = self._a
-        th = Px = Py = 0.0
-        for k in range(self.p):
-            th += float(q1[k])
-            Px += a[k] * math.cos(th)
-            Py += a[k] * math.sin(th)
-        psi, c = self.surface.closing_angle_xy(Px, Py, a[-1])
-        if not -1.0 <= c <= 1.0:
+        """:meth:`closed_form_q2` as a float (:func:`closed_form_q2`), or the reason it has none."""
+        srf = self.surface
+        q2, c = closed_form_q2(self.a, srf.kind, srf.sp, self.branch, np.asarray(q1, dtype=float))
+        if math.isnan(c):
+            raise UnreachableError("the last joint sits at the circle's centre")
+        if math.isnan(q2):
             raise UnreachableError(
                 f"q1 = {np.array2string(np.asarray(q1, dtype=float), precision=6)}: the surface is out of reach"
                 f" of the last link (cos = {c:.6g} outside [-1, 1])")
-        theta_n = psi + self.branch * math.acos(c)
-        return _wrap(theta_n - th)
+        return q2
 
     def Omega(self, q1, guess=None):
         """Solve ``phi(q1, q2) = 0`` for ``q2 = Omega(q1)`` (R2).
@@ -380,3 +436,7 @@ class ConstrainedKinematics:
         q = np.concatenate([np.asarray(q1, dtype=float), q2])
         L = self.L(self.J(q), q)
         return q, L @ np.asarray(dq1, dtype=float)
+
+
+compile_kernels(globals(), ["surface_phi", "surface_grad", "surface_grad_dot", "surface_closing_angle",
+                            "wrap_angle", "closed_form_q2", "two_joint_position", "two_joint_J_L"])

@@ -29,6 +29,20 @@
  * 3. Errors, warnings and discards are logged even with logging off (the
  *    Reference FMUs do the same); fmi2OK messages only when logging is on
  *    and their category is enabled.
+ * 4. Real inputs and outputs without a Python call per value. A slave may
+ *    offer ``_nnhfc_fast_reals()`` (plant_models.fmi_base.ArraySlave does):
+ *    it returns ``(flags, entries, keep)``, where ``flags`` is the address
+ *    of three int64 words [outputs valid, changed-input mask, non-finite-input
+ *    mask], each entry is
+ *    ``(vr, address of a double, kind, bit)`` (kind 1: an input, 2: an
+ *    output) and ``keep`` holds the arrays behind those addresses. Then
+ *    fmi2SetReal of inputs writes the doubles and, for a changed value,
+ *    clears "outputs valid" and ORs in the input's bit (and, for a NaN or an
+ *    infinity, ORs it into the third word, which the slave checks and
+ *    clears before it steps); fmi2GetReal copies
+ *    the doubles, after one call of ``_nnhfc_refresh()`` if an output is
+ *    read while the outputs are not valid. Neither needs the GIL otherwise.
+ *    Any other value reference takes the slave's get_real/set_real.
  *
  * Built by ``nnhfc build`` (nnhfc/native.py) against Python's stable ABI
  * (3.10 and newer); it is not linked against libpython, which the host
@@ -39,6 +53,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
+#include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -64,6 +79,14 @@ typedef struct {
     PyObject *queue;     /* inst.log_queue (list of LogMsg) */
     PyObject *stateBytes;/* cache between SerializedFMUstateSize and SerializeFMUstate */
     PyObject *stateFor;  /* the state stateBytes was made from */
+    PyObject *doStep;    /* inst.do_step, bound once */
+    /* direct real inputs and outputs (4. above) */
+    PyObject *fastKeep;  /* keeps the arrays behind the addresses alive */
+    long long *fastFlags;/* [outputs valid, changed-input mask, non-finite-input mask] */
+    size_t nFast;        /* table size: largest direct value reference + 1 */
+    double **fastPtr;    /* per value reference: its double, or NULL */
+    unsigned char *fastKind;
+    long long *fastBit;
 } Component;
 
 /* ---------------------------------------------------------------- logging */
@@ -253,8 +276,71 @@ done:
     return cls;
 }
 
+enum { FAST_INPUT = 1, FAST_OUTPUT = 2 };
+
+static void clearFast(Component *c)
+{
+    Py_CLEAR(c->fastKeep);
+    free(c->fastPtr);
+    free(c->fastKind);
+    free(c->fastBit);
+    c->fastPtr = NULL;
+    c->fastKind = NULL;
+    c->fastBit = NULL;
+    c->fastFlags = NULL;
+    c->nFast = 0;
+}
+
+/* The table of direct reals from inst._nnhfc_fast_reals(), GIL held; on any
+ * mismatch the slave keeps the Python path (no table), and no error is left. */
+static void setupFast(Component *c)
+{
+    clearFast(c);
+    if (!PyObject_HasAttrString(c->inst, "_nnhfc_fast_reals")) return;
+    PyObject *r = PyObject_CallMethod(c->inst, "_nnhfc_fast_reals", NULL);
+    PyObject *entries = NULL;
+    if (!r || !PyTuple_Check(r) || PyTuple_Size(r) != 3) goto bad;
+    entries = PyTuple_GetItem(r, 1);                     /* borrowed */
+    if (!PyList_Check(entries)) goto bad;
+    Py_ssize_t n = PyList_Size(entries);
+    size_t size = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *e = PyList_GetItem(entries, i);
+        if (!PyTuple_Check(e) || PyTuple_Size(e) != 4) goto bad;
+        unsigned long vr = PyLong_AsUnsignedLong(PyTuple_GetItem(e, 0));
+        if (PyErr_Occurred()) goto bad;
+        if (vr + 1 > size) size = vr + 1;
+    }
+    c->fastPtr = (double **)calloc(size ? size : 1, sizeof(double *));
+    c->fastKind = (unsigned char *)calloc(size ? size : 1, 1);
+    c->fastBit = (long long *)calloc(size ? size : 1, sizeof(long long));
+    if (!c->fastPtr || !c->fastKind || !c->fastBit) goto bad;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *e = PyList_GetItem(entries, i);
+        unsigned long vr = PyLong_AsUnsignedLong(PyTuple_GetItem(e, 0));
+        void *addr = PyLong_AsVoidPtr(PyTuple_GetItem(e, 1));
+        long kind = PyLong_AsLong(PyTuple_GetItem(e, 2));
+        long long bit = PyLong_AsLongLong(PyTuple_GetItem(e, 3));
+        if (PyErr_Occurred() || !addr || (kind != FAST_INPUT && kind != FAST_OUTPUT)) goto bad;
+        c->fastPtr[vr] = (double *)addr;
+        c->fastKind[vr] = (unsigned char)kind;
+        c->fastBit[vr] = bit;
+    }
+    c->fastFlags = (long long *)PyLong_AsVoidPtr(PyTuple_GetItem(r, 0));
+    if (PyErr_Occurred() || !c->fastFlags) goto bad;
+    c->nFast = size;
+    c->fastKeep = r;                                     /* owns the arrays */
+    return;
+bad:
+    Py_XDECREF(r);
+    clearFast(c);
+    PyErr_Clear();
+}
+
 static int newInstance(Component *c)
 {
+    clearFast(c);
+    Py_CLEAR(c->doStep);
     Py_CLEAR(c->inst);
     Py_CLEAR(c->queue);
     PyObject *args = PyTuple_New(0);
@@ -267,6 +353,9 @@ static int newInstance(Component *c)
     if (!c->inst) return -1;
     c->queue = PyObject_GetAttrString(c->inst, "log_queue");
     if (!c->queue) PyErr_Clear();
+    c->doStep = PyObject_GetAttrString(c->inst, "do_step");
+    if (!c->doStep) return -1;
+    setupFast(c);
     return 0;
 }
 
@@ -397,6 +486,8 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
 fail:
     if (c->cls || c->inst) {
         PyGILState_STATE g2 = PyGILState_Ensure();
+        clearFast(c);
+        Py_CLEAR(c->doStep);
         Py_CLEAR(c->queue);
         Py_CLEAR(c->inst);
         Py_CLEAR(c->cls);
@@ -417,6 +508,8 @@ void fmi2FreeInstance(fmi2Component comp)
         flushLog(c);
         Py_CLEAR(c->stateBytes);
         Py_CLEAR(c->stateFor);
+        clearFast(c);
+        Py_CLEAR(c->doStep);
         Py_CLEAR(c->queue);
         Py_CLEAR(c->inst);
         Py_CLEAR(c->cls);
@@ -443,26 +536,13 @@ fmi2Status fmi2SetDebugLogging(fmi2Component comp, fmi2Boolean loggingOn, size_t
     return fmi2OK;
 }
 
-/* A method call without arguments or with a format, mapped to a status. */
-static fmi2Status callMethod(Component *c, const char *fn, const char *method, int isStep,
-                             const char *fmt, ...)
+/* A method call without arguments, mapped to a status. */
+static fmi2Status callMethod(Component *c, const char *fn, const char *method)
 {
     REQUIRE_LIVE(fn);
     PyGILState_STATE g = PyGILState_Ensure();
-    PyObject *result;
-    if (fmt) {
-        va_list ap;
-        va_start(ap, fmt);
-        PyObject *args = Py_VaBuildValue(fmt, ap);
-        va_end(ap);
-        PyObject *m = args ? PyObject_GetAttrString(c->inst, method) : NULL;
-        result = m ? PyObject_CallObject(m, args) : NULL;
-        Py_XDECREF(m);
-        Py_XDECREF(args);
-    } else {
-        result = PyObject_CallMethod(c->inst, method, NULL);
-    }
-    fmi2Status s = resultStatus(c, result, fn, isStep);
+    PyObject *result = PyObject_CallMethod(c->inst, method, NULL);
+    fmi2Status s = resultStatus(c, result, fn, 0);
     PyGILState_Release(g);
     return s;
 }
@@ -487,19 +567,19 @@ fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toleranceDefined,
 fmi2Status fmi2EnterInitializationMode(fmi2Component comp)
 {
     COMPONENT(comp);
-    return callMethod(c, "fmi2EnterInitializationMode", "enter_initialization_mode", 0, NULL);
+    return callMethod(c, "fmi2EnterInitializationMode", "enter_initialization_mode");
 }
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component comp)
 {
     COMPONENT(comp);
-    return callMethod(c, "fmi2ExitInitializationMode", "exit_initialization_mode", 0, NULL);
+    return callMethod(c, "fmi2ExitInitializationMode", "exit_initialization_mode");
 }
 
 fmi2Status fmi2Terminate(fmi2Component comp)
 {
     COMPONENT(comp);
-    return callMethod(c, "fmi2Terminate", "terminate", 0, NULL);
+    return callMethod(c, "fmi2Terminate", "terminate");
 }
 
 fmi2Status fmi2Reset(fmi2Component comp)
@@ -570,10 +650,39 @@ static fmi2Status getValues(Component *c, const char *fn, const char *method,
     return s;
 }
 
+/* 1 if every value reference is a direct real (of kind `kind`, or any if 0);
+ * *outputs tells whether one of them is an output. */
+static int allFast(const Component *c, const fmi2ValueReference vr[], size_t nvr, int kind,
+                   int *outputs)
+{
+    int out = 0;
+    for (size_t i = 0; i < nvr; i++) {
+        if (vr[i] >= c->nFast || !c->fastPtr[vr[i]]) return 0;
+        if (kind && c->fastKind[vr[i]] != kind) return 0;
+        out |= c->fastKind[vr[i]] == FAST_OUTPUT;
+    }
+    if (outputs) *outputs = out;
+    return 1;
+}
+
 fmi2Status fmi2GetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
                        fmi2Real value[])
 {
     COMPONENT(comp);
+    int outputs = 0;
+    if (c->nFast && c->health != FATAL && nvr && vr && value
+        && allFast(c, vr, nvr, 0, &outputs)) {
+        if (outputs && !c->fastFlags[0]) {
+            /* outputs stale: one Python call computes all of them */
+            PyGILState_STATE g = PyGILState_Ensure();
+            PyObject *r = PyObject_CallMethod(c->inst, "_nnhfc_refresh", NULL);
+            fmi2Status s = resultStatus(c, r, "fmi2GetReal", 0);
+            PyGILState_Release(g);
+            if (s > fmi2Warning) return s;
+        }
+        for (size_t i = 0; i < nvr; i++) value[i] = *c->fastPtr[vr[i]];
+        return fmi2OK;
+    }
     return getValues(c, "fmi2GetReal", "get_real", vr, nvr, value, 'r');
 }
 
@@ -670,6 +779,24 @@ fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
                        const fmi2Real value[])
 {
     COMPONENT(comp);
+    if (c->nFast && c->health == LIVE && nvr && vr && value
+        && allFast(c, vr, nvr, FAST_INPUT, NULL)) {
+        long long changed = 0, nonfinite = 0;
+        for (size_t i = 0; i < nvr; i++) {
+            double *p = c->fastPtr[vr[i]];
+            if (*p != value[i] || value[i] != value[i]) {   /* NaN counts as a change */
+                *p = value[i];
+                changed |= c->fastBit[vr[i]];
+            }
+            if (!isfinite(value[i])) nonfinite |= c->fastBit[vr[i]];
+        }
+        if (changed) {
+            c->fastFlags[0] = 0;
+            c->fastFlags[1] |= changed;
+        }
+        if (nonfinite) c->fastFlags[2] |= nonfinite;
+        return fmi2OK;
+    }
     return setValues(c, "fmi2SetReal", "set_real", vr, nvr, value, 'r');
 }
 
@@ -831,8 +958,16 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint,
 {
     (void)noSetFMUStatePriorToCurrentPoint;
     COMPONENT(comp);
-    return callMethod(c, "fmi2DoStep", "do_step", 1, "(dd)", currentCommunicationPoint,
-                      communicationStepSize);
+    REQUIRE_LIVE("fmi2DoStep");
+    PyGILState_STATE g = PyGILState_Ensure();
+    PyObject *t = PyFloat_FromDouble(currentCommunicationPoint);
+    PyObject *h = PyFloat_FromDouble(communicationStepSize);
+    PyObject *r = (t && h) ? PyObject_CallFunctionObjArgs(c->doStep, t, h, NULL) : NULL;
+    Py_XDECREF(t);
+    Py_XDECREF(h);
+    fmi2Status s = resultStatus(c, r, "fmi2DoStep", 1);
+    PyGILState_Release(g);
+    return s;
 }
 
 fmi2Status fmi2CancelStep(fmi2Component comp)

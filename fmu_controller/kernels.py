@@ -1,0 +1,156 @@
+"""The controller law's array kernels (``docs/theory.md`` K0-K7, N1-N2).
+
+Plain numpy functions of arrays and numbers, compiled by numba where it is
+installed (:mod:`plant_models.accel`). :class:`fmu_controller.law.NNHybridLaw`
+evaluates the law with them (the monolithic reference and the FMU's
+computed-torque mode go that way), and the controller FMU computes its
+outputs with :func:`law_outputs` and integrates its weights over a
+communication step with :func:`advance_weights`: one compiled call each, with
+the same functions inside. One implementation of each formula.
+
+The controller state is ``xc = [vec W, vec V, z]`` (row-major), ``W`` of
+shape ``(N_h + 1, n)`` and ``V`` of shape ``(5p + 1, N_h)``. The constants
+``c`` of the step kernels are, in this order (:data:`CONSTANTS`):
+``Lambda, F, G, kappa, K_v, K_f, K_I, K_z, Z_B, N_h, learning, external``;
+``ref`` is the ``(3, p)`` array ``[offset, amplitude, omega]`` of the
+built-in reference, or ``[q1d, q1d', q1d'']`` of an external one.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from plant_models.accel import compile_kernels
+from plant_models.integrators import rk4_of
+
+from .network import hidden, nn_input
+
+__all__ = ["CONSTANTS", "reference", "errors", "torque0", "weight_rates", "reference_at",
+           "law_rates", "advance_weights", "law_outputs"]
+
+#: the order of the constants array ``c`` of :func:`law_rates` and :func:`law_outputs`
+CONSTANTS = ("Lambda", "F", "G", "kappa", "Kv", "Kf", "KI", "Kz", "ZB", "N_h", "learning", "external")
+
+
+def reference(t, offset, A, w):
+    """``(q1d, q1d', q1d'')`` of ``q1d = offset + A sin(w t)`` at ``t`` (K0)."""
+    Aw = A * w
+    st = np.sin(w * t)
+    return offset + A * st, Aw * np.cos(w * t), -(Aw * w) * st
+
+
+def errors(q1d, dq1d, q1, dq1, Lambda, L):
+    """``(e, e', r, L r)`` with ``e = q1d - q1``, ``r = e' + Lambda e`` (K1)."""
+    e = q1d - q1
+    de = dq1d - dq1
+    r = de + Lambda * e
+    return e, de, r, L @ r
+
+
+def torque0(W, sigma_hat, Lr, J, lam_d, z, W_norm, V_norm, Kv, Kf, KI, Kz, ZB):
+    """``tau0`` of ``tau = tau0 + K_f J^T lambda_m`` (K3, K4)::
+
+        tau0 = W^T sigma_hat + (K_v + K_z (||Z||_F + Z_B)) L r - J^T ((1 + K_f) lambda_d + K_I z)
+    """
+    Zn = math.sqrt(W_norm * W_norm + V_norm * V_norm)
+    return W.T @ sigma_hat + (Kv + Kz * (Zn + ZB)) * Lr - J.T @ ((1.0 + Kf) * lam_d + KI * z)
+
+
+def weight_rates(W, V, x, z, s, sigma_hat, Lr, F, G, kappa, out):
+    """``[vec W', vec V']`` of the tuning laws into ``out`` (K5, K6).
+
+    ``W' = F sigma_hat (Lr)^T - F sigma_hat' V^T x (Lr)^T - kappa F ||Lr|| W``,
+    ``V' = G x (sigma_hat'^T W L r)^T - kappa G ||Lr|| V``, where
+    ``sigma_hat' V^T x = [ds * z; 0]`` and ``sigma_hat'^T W L r = ds * (W[:N_h] L r)``
+    with ``ds = s (1 - s)``. Written as loops: compiled, they allocate nothing.
+    """
+    nh, n = W.shape
+    nLr = 0.0
+    for j in range(n):
+        nLr += Lr[j] * Lr[j]
+    ck = -kappa * math.sqrt(nLr)
+    k = 0
+    for i in range(nh):
+        a = sigma_hat[i]
+        if i < nh - 1:
+            a -= s[i] * (1.0 - s[i]) * z[i]
+        for j in range(n):
+            out[k] = F * (ck * W[i, j] + a * Lr[j])
+            k += 1
+    rows, cols = V.shape
+    for j in range(cols):
+        acc = 0.0
+        for l in range(n):
+            acc += W[j, l] * Lr[l]
+        b = G * s[j] * (1.0 - s[j]) * acc
+        for i in range(rows):
+            out[k + i * cols + j] = G * ck * V[i, j] + x[i] * b
+
+
+def reference_at(t, ref, external):
+    """``(q1d, q1d', q1d'')`` at ``t``: :func:`reference` of ``ref = [offset, A, w]``,
+    or the rows of ``ref`` when ``external`` (K0)."""
+    if external:
+        return ref[0], ref[1], ref[2]
+    return reference(t, ref[0], ref[1], ref[2])
+
+
+def _unpack(xc, n, p, N_h):
+    sW = (N_h + 1) * n
+    sWV = sW + (5 * p + 1) * N_h
+    return xc[:sW].copy().reshape((N_h + 1, n)), xc[sW:sWV].copy().reshape((5 * p + 1, N_h)), sWV
+
+
+def law_rates(t, xc, q1, dq1, L, lam_m, lam_d, ref, c):
+    """``xc'`` at ``t`` with the measurements held (K0, K1, N1, N2, K5-K7).
+
+    ``L`` is the ``n x p`` matrix at the measured ``q``; ``z' = lambda_d - lambda_m`` (K7).
+    """
+    out = np.empty(xc.size)
+    N_h = int(c[9])
+    W, V, sWV = _unpack(xc, L.shape[0], q1.size, N_h)
+    out[sWV:] = lam_d - lam_m
+    if c[10] == 0.0:                   # learning off: W and V frozen
+        out[:sWV] = 0.0
+        return out
+    q1d, dq1d, ddq1d = reference_at(t, ref, c[11] != 0.0)
+    e, de, r, Lr = errors(q1d, dq1d, q1, dq1, c[0], L)
+    x = nn_input(e, de, q1d, dq1d, ddq1d)
+    z, s, sh = hidden(V, x)
+    weight_rates(W, V, x, z, s, sh, Lr, c[1], c[2], c[3], out)
+    return out
+
+
+def advance_weights(t, xc, h, max_substep, q1, dq1, L, lam_m, lam_d, ref, c):
+    """``xc`` at ``t + h``: :func:`~plant_models.integrators.rk4` of :func:`law_rates`
+    with the measurements held (one compiled call per communication step)."""
+    return _rk4_law(t, xc, h, max_substep, (q1, dq1, L, lam_m, lam_d, ref, c))
+
+
+def law_outputs(t, xc, q1, dq1, J, L, lam_m, lam_d, ref, c, out):
+    """The controller FMU's outputs into ``out``: ``[tau (n), e (p), r (p),
+    lambda_d - lambda_m (m), ||W||_F, ||V||_F]`` (K0-K4, N1, N2)."""
+    n, p, m = L.shape[0], q1.size, lam_m.size
+    N_h = int(c[9])
+    W, V, sWV = _unpack(xc, n, p, N_h)
+    q1d, dq1d, ddq1d = reference_at(t, ref, c[11] != 0.0)
+    e, de, r, Lr = errors(q1d, dq1d, q1, dq1, c[0], L)
+    _, _, sh = hidden(V, nn_input(e, de, q1d, dq1d, ddq1d))
+    W_norm = math.sqrt(np.sum(W * W))
+    V_norm = math.sqrt(np.sum(V * V))
+    tau = torque0(W, sh, Lr, J, lam_d, xc[sWV:], W_norm, V_norm, c[4], c[5], c[6], c[7], c[8]) \
+        + c[5] * (J.T @ lam_m)
+    out[:n] = tau
+    out[n:n + p] = e
+    out[n + p:n + 2 * p] = r
+    out[n + 2 * p:n + 2 * p + m] = lam_d - lam_m
+    out[n + 2 * p + m] = W_norm
+    out[n + 2 * p + m + 1] = V_norm
+
+
+compile_kernels(globals(), ["reference", "errors", "torque0", "weight_rates", "reference_at",
+                            "law_rates", "law_outputs", "_unpack"])
+_rk4_law = rk4_of(law_rates)
+compile_kernels(globals(), ["advance_weights"])
