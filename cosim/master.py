@@ -30,6 +30,7 @@ Observers (recording, progress, divergence detection) are called after
 
 from __future__ import annotations
 
+import ctypes
 import math
 import shutil
 from collections import defaultdict
@@ -82,6 +83,7 @@ class RealPort:
     def __init__(self, fmu, vrs):
         n = len(vrs)
         self.n = n
+        self._n = ctypes.c_size_t(n)          # converted once (ctypes converts ints per call)
         self.vr = (fmi2ValueReference * n)(*vrs)
         self.buf = (fmi2Real * n)()
         self.values = np.frombuffer(self.buf, dtype=np.float64)
@@ -89,24 +91,40 @@ class RealPort:
         self._c = fmu.component
 
     def read(self):
-        _check(self._get(self._c, self.vr, self.n, self.buf), "fmi2GetReal")
+        status = self._get(self._c, self.vr, self._n, self.buf)
+        if status > 1:
+            raise FMICallException(function="fmi2GetReal", status=status)
         return self.values
 
 
 class Transfer:
-    """Copy outputs of one FMU to inputs of another: one raw ``fmi2GetReal`` and
-    one raw ``fmi2SetReal`` through one buffer (the master's hot path)."""
+    """Copy outputs of one component to inputs of another: one raw ``fmi2GetReal``
+    and one raw ``fmi2SetReal`` through one buffer (the master's hot path).
+
+    Skipped when the source's :attr:`FMUComponent.version` is the one of the
+    last copy: the source has neither stepped nor had an input set since, so
+    its outputs are the values already copied.
+    """
 
     def __init__(self, src, svr, dst, dvr):
-        self.port = RealPort(src, svr)
+        self.src, self.dst = src, dst
+        self.port = RealPort(src.fmu, svr)
         self._dvr = (fmi2ValueReference * len(dvr))(*dvr)
-        self._set = _raw(dst, "fmi2SetReal")
-        self._dc = dst.component
+        self._set = _raw(dst.fmu, "fmi2SetReal")
+        self._dc = dst.fmu.component
+        self.last = None             # the source's version at the last copy
 
     def __call__(self):
+        src = self.src
+        if src.version == self.last:
+            return
         p = self.port
         p.read()
-        _check(self._set(self._dc, self._dvr, p.n, p.buf), "fmi2SetReal")
+        status = self._set(self._dc, self._dvr, p._n, p.buf)
+        if status > 1:
+            raise FMICallException(function="fmi2SetReal", status=status)
+        self.last = src.version
+        self.dst.version += 1
 
 
 class FMUComponent:
@@ -131,6 +149,9 @@ class FMUComponent:
         for o in self.outputs:
             self.depends.setdefault(o, all_inputs)
         self.messages = []            # (status, text) of the FMU's last 50 log calls
+        #: bumped by every step and every input set through the master: outputs
+        #: read at an unchanged version are still current (see Transfer)
+        self.version = 0
         self._logger = fmi2CallbackLoggerTYPE(self._log)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
@@ -164,6 +185,7 @@ class FMUComponent:
 
     def do_step(self, t, h):
         """``fmi2DoStep`` through the raw function (fmpy's wrapper costs more than the call)."""
+        self.version += 1
         _check(self._do_step(self.fmu.component, t, h, 1), "fmi2DoStep")
 
     def set_value(self, name, value):
@@ -180,6 +202,7 @@ class FMUComponent:
                 self.set_value(n, value)
             return
         t = v.type
+        self.version += 1
         try:
             if t == "Real":
                 self.fmu.setReal([v.valueReference], [float(value)])
@@ -336,17 +359,25 @@ class Master:
     def _transfers(self, inputs):
         """Connections grouped per (source, destination) pair: the value
         references now, the :class:`Transfer` objects once instantiated."""
-        groups = defaultdict(lambda: ([], []))
+        groups = defaultdict(list)
         for d, di in inputs:
             s, so = self.source_of[(d, di)]
-            src, dst = groups[(s, d)]
-            src.append(self.comps[s].vr(so))
-            dst.append(self.comps[d].vr(di))
-        return [[s, src, d, dst] for (s, d), (src, dst) in groups.items()]
+            groups[(s, d)].append((self.comps[d].vr(di), self.comps[s].vr(so)))
+        # pairs in the order of the destination's value references: equal sets, equal groups
+        return [[s, [sv for _, sv in sorted(pairs)], d, [dv for dv, _ in sorted(pairs)]]
+                for (s, d), pairs in groups.items()]
 
     def _bind(self, transfers):
-        """Turn ``[source, vrs, destination, vrs]`` groups into :class:`Transfer` objects."""
-        return [Transfer(self.comps[s].fmu, svr, self.comps[d].fmu, dvr) for s, svr, d, dvr in transfers]
+        """Turn ``[source, vrs, destination, vrs]`` groups into :class:`Transfer` objects,
+        one object for equal groups (the Gauss-Seidel forward copy and the exchange's
+        then share what was copied last)."""
+        out = []
+        for s, svr, d, dvr in transfers:
+            key = (s, tuple(svr), d, tuple(dvr))
+            if key not in self._transfer_objects:
+                self._transfer_objects[key] = Transfer(self.comps[s], svr, self.comps[d], dvr)
+            out.append(self._transfer_objects[key])
+        return out
 
     def _make_loop(self, scc):
         comps = self.comps
@@ -364,6 +395,7 @@ class Master:
         return {"name": ", ".join(f"{c}.{v}" for c, v in sorted(loop_inputs)),
                 "tear": tear, "chain": self._transfers(chain) if chain else [],
                 "tear_set": [(comps[c].fmu, comps[c].vr(v)) for c, v in tear],
+                "tear_comps": sorted({c for c, _ in tear}),
                 "tear_src": [(comps[s].fmu, comps[s].vr(so)) for s, so in (self.source_of[n] for n in tear)],
                 "previous": None}
 
@@ -376,6 +408,8 @@ class Master:
     def _loop_map(self, loop, u):
         for (fmu, vr), val in zip(loop["tear_set"], u):
             fmu.setReal([vr], [float(val)])
+        for c in loop["tear_comps"]:
+            self.comps[c].version += 1
         self._run_transfers(loop["chain"])
         return np.array([fmu.getReal([vr])[0] for fmu, vr in loop["tear_src"]])
 
@@ -414,19 +448,25 @@ class Master:
         for c in self.comps.values():
             c.instantiate()
             c.fmu.setupExperiment(startTime=self.t0, stopTime=self.stop)
+        self._transfer_objects = {}
         self.plan = [(kind, self._bind(item) if kind == "transfer" else item) for kind, item in self.plan]
         for loop in self.loops:
             loop["chain"] = self._bind(loop["chain"])
         self._gs = [self._bind(t) for t in self._gs]
+        self._gs_plan = [(self.comps[name], forward) for name, forward in zip(self.order, self._gs)]
 
     def _call(self, comp, what, fn, *args):
         try:
             return fn(*args)
         except FMICallException as exc:
-            msg = comp.last_message()
-            raise MasterError(f"{comp.name}: {what} at t = {self.time:.6g} failed"
-                              f" ({_LABELS[exc.status] if 0 <= exc.status < 6 else exc.status})"
-                              + (f": {msg}" if msg else "")) from None
+            raise self._failure(comp, what, exc) from None
+
+    def _failure(self, comp, what, exc):
+        """The :class:`MasterError` of a failed FMI call, with the FMU's last message."""
+        msg = comp.last_message()
+        return MasterError(f"{comp.name}: {what} at t = {self.time:.6g} failed"
+                           f" ({_LABELS[exc.status] if 0 <= exc.status < 6 else exc.status})"
+                           + (f": {msg}" if msg else ""))
 
     def initialize(self):
         for c in self.comps.values():
@@ -462,6 +502,7 @@ class Master:
         for n, (f, vrs) in self._inputs.items():
             if vrs:
                 f.setReal(vrs, list(now[n] + 0.5 * (now[n] - prev[n])))
+                self.comps[n].version += 1
 
     def step(self):
         """One communication step from ``t_k`` to ``t_{k+1}``, then an exchange."""
@@ -472,9 +513,11 @@ class Master:
                 c = self.comps[name]
                 self._call(c, "fmi2DoStep", c.do_step, t, h)
         else:
-            for name, forward in zip(self.order, self._gs):
-                c = self.comps[name]
-                self._call(c, "fmi2DoStep", c.do_step, t, h)
+            for c, forward in self._gs_plan:
+                try:
+                    c.do_step(t, h)
+                except FMICallException as exc:
+                    raise self._failure(c, "fmi2DoStep", exc) from None
                 for transfer in forward:
                     transfer()
         self.k += 1

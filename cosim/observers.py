@@ -33,26 +33,30 @@ class Recorder:
         self.results = None
 
     def started(self, master):
-        self._plan = []
+        self._plan = []               # (first column, port) of the variables read at every point
+        fixed = []                    # (first column, port) of the fixed ones, read once
         names = ["time"]
         for cname, c in master.comps.items():
             wanted = (self.variables.get(cname, []) if self.variables is not None
                       else [o for o in c.outputs if c.vars[o].type == "Real"])
             wanted += [n for n in self.extra.get(cname, []) if n in c.vars and n not in wanted]
-            if wanted:
-                self._plan.append(RealPort(c.fmu, [c.vr(n) for n in wanted]))
-                names += [f"{cname}.{n}" for n in wanted]
+            for is_fixed in (False, True):
+                part = [n for n in wanted if (c.vars[n].variability in ("constant", "fixed")) == is_fixed]
+                if part:
+                    (fixed if is_fixed else self._plan).append(
+                        (len(names), RealPort(c.fmu, [c.vr(n) for n in part])))
+                    names += [f"{cname}.{n}" for n in part]
         self.names = names
         self.data = np.full((master.n_steps + 1, len(names)), np.nan)
+        for j, port in fixed:
+            self.data[:, j:j + port.n] = port.read()
         self._record(master)
 
     def _record(self, master):
         row = self.data[master.k]
         row[0] = master.time
-        j = 1
-        for port in self._plan:
+        for j, port in self._plan:
             row[j:j + port.n] = port.read()
-            j += port.n
 
     def stepped(self, master):
         self._record(master)
@@ -99,6 +103,7 @@ class DivergenceDetector:
         self.limit = limit
 
     def started(self, master):
+        self._limit2 = self.limit * self.limit
         self.check(master)
 
     def stepped(self, master):
@@ -106,6 +111,8 @@ class DivergenceDetector:
 
     def check(self, master):
         row = self.recorder.data[master.k, 1:]
+        if row @ row <= self._limit2:             # every |value| <= limit (False for NaN too)
+            return
         bad = ~np.isfinite(row) | (np.abs(row) > self.limit)
         if bad.any():
             j = int(np.flatnonzero(bad)[0])

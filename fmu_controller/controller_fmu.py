@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from fmu_controller.kernels import advance_weights, law_outputs
+from fmu_controller.kernels import advance_weights, law_outputs, native_outputs, native_step
 from fmu_controller.law import ControllerParameters, NNHybridLaw
 from fmu_controller.weights import load_weights, save_weights
 from plant_models.fmi_base import ArraySlave, all_finite, build_config, jit_enabled
@@ -126,7 +126,20 @@ class NNHybridController(ArraySlave):
         self._builtin_ref = (None if self.params.use_external_reference
                              else (ref.coefficients, ref.lam_d))
         self._JL_valid = False
+        kin = self.law.kin
+        self._native_cfg = (None if self._c is None else np.concatenate([
+            self._c, [self.law.nx, self.law.n, self.law.p, self.law.m, self.max_substep],
+            kin.a[:2] if kin.a.size >= 2 else [0.0, 0.0], [kin.surface.kind], kin.surface.sp]))
         self.compiled = self._c is not None and jit_enabled()
+
+    def native_kernels(self):
+        """The native step and outputs (:mod:`fmu_controller.kernels`) for mode ``nn``,
+        two joints and the built-in reference; None otherwise."""
+        if native_step is None or self._c is None or self._JL is None or self._builtin_ref is None:
+            return None
+        coefficients, lam_d = self._builtin_ref
+        return native_step, native_outputs, [self._native_cfg, self._time, self.xc, self.q, self.dq,
+                                             self.lam, lam_d, coefficients, self.output_buffer]
 
     def measured_J_L(self):
         """``J`` and ``L`` at the measured ``q`` (R1, R3): a kernel for two joints,
@@ -200,7 +213,7 @@ class NNHybridController(ArraySlave):
             xc = rk4(f, t, self.xc, h, self.max_substep)
         if not all_finite(xc):
             return f"the weights became non-finite in the step from t = {t!r}"
-        self.xc = xc
+        self.xc[:] = xc                          # in place: native kernels hold its address
         return None
 
     def terminate(self):

@@ -22,8 +22,9 @@ import math
 
 import numpy as np
 
-from plant_models.accel import compile_kernels
-from plant_models.integrators import rk4_of
+from plant_models.accel import carray, compile_kernels, native
+from plant_models.integrators import all_finite, rk4_of
+from plant_models.surfaces import two_joint_J_L
 
 from .network import hidden, nn_input
 
@@ -36,9 +37,15 @@ CONSTANTS = ("Lambda", "F", "G", "kappa", "Kv", "Kf", "KI", "Kz", "ZB", "N_h", "
 
 def reference(t, offset, A, w):
     """``(q1d, q1d', q1d'')`` of ``q1d = offset + A sin(w t)`` at ``t`` (K0)."""
-    Aw = A * w
-    st = np.sin(w * t)
-    return offset + A * st, Aw * np.cos(w * t), -(Aw * w) * st
+    p = offset.size
+    q1d, dq1d, ddq1d = np.empty(p), np.empty(p), np.empty(p)
+    for i in range(p):
+        Aw = A[i] * w[i]
+        st = math.sin(w[i] * t)
+        q1d[i] = offset[i] + A[i] * st
+        dq1d[i] = Aw * math.cos(w[i] * t)
+        ddq1d[i] = -(Aw * w[i]) * st
+    return q1d, dq1d, ddq1d
 
 
 def errors(q1d, dq1d, q1, dq1, Lambda, L):
@@ -46,7 +53,12 @@ def errors(q1d, dq1d, q1, dq1, Lambda, L):
     e = q1d - q1
     de = dq1d - dq1
     r = de + Lambda * e
-    return e, de, r, L @ r
+    n, p = L.shape
+    Lr = np.zeros(n)
+    for i in range(n):
+        for j in range(p):
+            Lr[i] += L[i, j] * r[j]
+    return e, de, r, Lr
 
 
 def torque0(W, sigma_hat, Lr, J, lam_d, z, W_norm, V_norm, Kv, Kf, KI, Kz, ZB):
@@ -55,7 +67,19 @@ def torque0(W, sigma_hat, Lr, J, lam_d, z, W_norm, V_norm, Kv, Kf, KI, Kz, ZB):
         tau0 = W^T sigma_hat + (K_v + K_z (||Z||_F + Z_B)) L r - J^T ((1 + K_f) lambda_d + K_I z)
     """
     Zn = math.sqrt(W_norm * W_norm + V_norm * V_norm)
-    return W.T @ sigma_hat + (Kv + Kz * (Zn + ZB)) * Lr - J.T @ ((1.0 + Kf) * lam_d + KI * z)
+    gain = Kv + Kz * (Zn + ZB)
+    nh, n = W.shape
+    m = J.shape[0]
+    f = (1.0 + Kf) * lam_d + KI * z
+    tau0 = np.empty(n)
+    for j in range(n):
+        acc = gain * Lr[j]
+        for i in range(nh):
+            acc += W[i, j] * sigma_hat[i]
+        for k in range(m):
+            acc -= J[k, j] * f[k]
+        tau0[j] = acc
+    return tau0
 
 
 def weight_rates(W, V, x, z, s, sigma_hat, Lr, F, G, kappa, out):
@@ -89,6 +113,11 @@ def weight_rates(W, V, x, z, s, sigma_hat, Lr, F, G, kappa, out):
             out[k + i * cols + j] = G * ck * V[i, j] + x[i] * b
 
 
+def frobenius(a):
+    """``sqrt(sum a_i^2)`` of a flat array (the Frobenius norm of the matrix it holds)."""
+    return math.sqrt(np.dot(a, a)) if a.size else 0.0
+
+
 def reference_at(t, ref, external):
     """``(q1d, q1d', q1d'')`` at ``t``: :func:`reference` of ``ref = [offset, A, w]``,
     or the rows of ``ref`` when ``external`` (K0)."""
@@ -100,7 +129,7 @@ def reference_at(t, ref, external):
 def _unpack(xc, n, p, N_h):
     sW = (N_h + 1) * n
     sWV = sW + (5 * p + 1) * N_h
-    return xc[:sW].copy().reshape((N_h + 1, n)), xc[sW:sWV].copy().reshape((5 * p + 1, N_h)), sWV
+    return xc[:sW].reshape((N_h + 1, n)), xc[sW:sWV].reshape((5 * p + 1, N_h)), sWV
 
 
 def law_rates(t, xc, q1, dq1, L, lam_m, lam_d, ref, c):
@@ -138,10 +167,12 @@ def law_outputs(t, xc, q1, dq1, J, L, lam_m, lam_d, ref, c, out):
     q1d, dq1d, ddq1d = reference_at(t, ref, c[11] != 0.0)
     e, de, r, Lr = errors(q1d, dq1d, q1, dq1, c[0], L)
     _, _, sh = hidden(V, nn_input(e, de, q1d, dq1d, ddq1d))
-    W_norm = math.sqrt(np.sum(W * W))
-    V_norm = math.sqrt(np.sum(V * V))
-    tau = torque0(W, sh, Lr, J, lam_d, xc[sWV:], W_norm, V_norm, c[4], c[5], c[6], c[7], c[8]) \
-        + c[5] * (J.T @ lam_m)
+    W_norm = frobenius(xc[:W.size])
+    V_norm = frobenius(xc[W.size:sWV])
+    tau = torque0(W, sh, Lr, J, lam_d, xc[sWV:], W_norm, V_norm, c[4], c[5], c[6], c[7], c[8])
+    for j in range(n):                     # + K_f J^T lambda_m
+        for k in range(m):
+            tau[j] += c[5] * J[k, j] * lam_m[k]
     out[:n] = tau
     out[n:n + p] = e
     out[n + p:n + 2 * p] = r
@@ -150,7 +181,57 @@ def law_outputs(t, xc, q1, dq1, J, L, lam_m, lam_d, ref, c, out):
     out[n + 2 * p + m + 1] = V_norm
 
 
-compile_kernels(globals(), ["reference", "errors", "torque0", "weight_rates", "reference_at",
+compile_kernels(globals(), ["reference", "errors", "torque0", "weight_rates", "frobenius", "reference_at",
                             "law_rates", "law_outputs", "_unpack"])
 _rk4_law = rk4_of(law_rates)
 compile_kernels(globals(), ["advance_weights"])
+
+
+# -- native entry points of the controller FMU (nnhfc's FMI binary calls them) --
+#: ``cfg`` of the native kernels: the law's constants (``CONSTANTS``), then
+#: ``nx, n, p, m, max_substep, a1, a2, surface kind`` and the surface's five floats
+NATIVE_CONFIG = 25
+
+
+def _native_arrays(ptrs):
+    cfg = carray(ptrs[0], NATIVE_CONFIG)
+    nx, n, p, m = int(cfg[12]), int(cfg[13]), int(cfg[14]), int(cfg[15])
+    return (cfg, carray(ptrs[1], 1), carray(ptrs[2], nx), carray(ptrs[3], n), carray(ptrs[4], n),
+            carray(ptrs[5], m), carray(ptrs[6], m), carray(ptrs[7], (3, p)), p)
+
+
+def native_step(t, h, ptrs):
+    """``fmi2DoStep`` of the controller FMU, two joints, built-in reference
+    (``ptrs``: cfg, time, xc, q, q', lambda, lambda_d, ref): :func:`advance_weights`
+    with ``J``, ``L`` at the measured ``q``; 1 for a singular ``J2``, 2 for
+    non-finite weights (the state is then left as it was)."""
+    cfg, time, xc, q, dq, lam, lam_d, ref, p = _native_arrays(ptrs)
+    J = np.empty((1, 2))
+    L = np.empty((2, 1))
+    if not two_joint_J_L(cfg[17:19], int(cfg[19]), cfg[20:25], q, J, L):
+        return 1
+    new = advance_weights(t, xc, h, cfg[16], q[:p], dq[:p], L, lam, lam_d, ref, cfg[:12])
+    if not all_finite(new):
+        return 2
+    xc[:] = new
+    time[0] = t + h
+    return 0
+
+
+def native_outputs(t, h, ptrs):
+    """The controller FMU's outputs (``ptrs`` as :func:`native_step`'s, then the
+    output buffer): :func:`law_outputs` at the FMU's time; 1 for a singular ``J2``."""
+    cfg, time, xc, q, dq, lam, lam_d, ref, p = _native_arrays(ptrs)
+    n, m = q.size, lam.size
+    out = carray(ptrs[8], n + 2 * p + m + 2)
+    J = np.empty((1, 2))
+    L = np.empty((2, 1))
+    if not two_joint_J_L(cfg[17:19], int(cfg[19]), cfg[20:25], q, J, L):
+        return 1
+    law_outputs(time[0], xc, q[:p], dq[:p], J, L, lam, lam_d, ref, cfg[:12], out)
+    return 0
+
+
+compile_kernels(globals(), ["_native_arrays"])
+native_step = native(native_step)
+native_outputs = native(native_outputs)

@@ -202,6 +202,7 @@ class NNHybridLaw:
         LawTerms
         """
         q1d, dq1d, ddq1d, lam_d = ref
+        xc = np.ascontiguousarray(xc)            # the kernels want C-ordered arrays
         W, V, zf = self.unpack(xc)
         ct = self._constraint_terms(q, dq)
         J = ct.J
@@ -213,8 +214,8 @@ class NNHybridLaw:
             t.x, (t.z_hidden, t.s, t.sigma_hat) = x, network.hidden(V, x)
         if not torque:
             return t
-        t.W_norm = math.sqrt(np.sum(W * W))
-        t.V_norm = math.sqrt(np.sum(V * V))
+        t.W_norm = kernels.frobenius(xc[:self.size_W])
+        t.V_norm = kernels.frobenius(xc[self.size_W:self.size_W + self.size_V])
         if self.computed_torque:
             f = self.f_exact(q, dq, ct, e, de, dq1d, ddq1d)
             t.tau0 = f + self.Kv * Lr - J.T @ ((1.0 + self.Kf) * lam_d + self.KI * zf)

@@ -37,9 +37,16 @@ def nn_input(e, de, q1d, dq1d, ddq1d):
 
 
 def hidden(V, x):
-    """Hidden layer: ``z = V^T x``, ``s = sigma(z)``, ``sigma_hat = [s; 1]`` (N2)."""
-    z = V.T @ x
-    sh = np.empty(z.size + 1)
+    """Hidden layer: ``z = V^T x``, ``s = sigma(z)``, ``sigma_hat = [s; 1]`` (N2).
+
+    Loops: compiled, they beat a BLAS call on these small sizes."""
+    rows, cols = V.shape
+    z = np.zeros(cols)
+    for i in range(rows):
+        xi = x[i]
+        for j in range(cols):
+            z[j] += V[i, j] * xi
+    sh = np.empty(cols + 1)
     sh[:-1] = sigmoid(z)
     sh[-1] = 1.0
     return z, sh[:-1], sh

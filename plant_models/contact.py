@@ -26,9 +26,9 @@ import math
 
 import numpy as np
 
-from .accel import compile_kernels
+from .accel import carray, compile_kernels, native
 from .arm import PlanarArm
-from .integrators import rk4_of
+from .integrators import all_finite, rk4_of
 from .linalg import solve
 from .surfaces import (J2_SINGULAR, ConstrainedKinematics, closed_form_q2, surface_grad_dot,
                        surface_phi, two_joint_position)
@@ -371,3 +371,35 @@ compile_kernels(globals(), ["rigid_two_joint", "accel_and_lambda", "sensor_rate"
                             "two_joint_outputs"])
 _rk4_two_joint = rk4_of(two_joint_rates)
 compile_kernels(globals(), ["advance_two_joint"])
+
+
+# -- native entry points of the plant FMU (nnhfc's FMI binary calls them) --
+#: ``cfg`` of the native kernels: :data:`N_CONSTANTS` constants, ``T_s``, ``max_substep``
+NATIVE_CONFIG = N_CONSTANTS + 2
+
+
+def native_step(t, h, ptrs):
+    """``fmi2DoStep`` of the plant FMU, two joints, rigid contact (``ptrs``: cfg,
+    time, x, tau, tau_d): :func:`advance_two_joint`; 1 where it fails (the state is
+    then left as it was, and the Python path names the reason)."""
+    cfg = carray(ptrs[0], NATIVE_CONFIG)
+    time, x = carray(ptrs[1], 1), carray(ptrs[2], 3)
+    new = advance_two_joint(t, x, h, cfg[N_CONSTANTS + 1], carray(ptrs[3], 2), carray(ptrs[4], 2),
+                            cfg[:N_CONSTANTS], cfg[N_CONSTANTS])
+    if not all_finite(new):
+        return 1
+    x[:] = new
+    time[0] = t + h
+    return 0
+
+
+def native_outputs(t, h, ptrs):
+    """The plant FMU's outputs (``ptrs`` as :func:`native_step`'s, then the output
+    buffer): :func:`two_joint_outputs`; its status."""
+    cfg = carray(ptrs[0], NATIVE_CONFIG)
+    return two_joint_outputs(carray(ptrs[2], 3), carray(ptrs[3], 2), carray(ptrs[4], 2),
+                             cfg[:N_CONSTANTS], carray(ptrs[5], 9))
+
+
+native_step = native(native_step)
+native_outputs = native(native_outputs)

@@ -58,6 +58,9 @@ def build_config(resources):
                 cfg.update(json.load(fh))
     return cfg
 
+#: in ``_flags[1]``: a native step changed the state (nnhfc's binary sets it)
+STATE_BIT = 1 << 62
+
 _KIND = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
 
 
@@ -73,7 +76,7 @@ class ArraySlave(Fmi2Slave):
     def __init__(self, params, **kwargs):
         super().__init__(**kwargs)
         self.params = params
-        self.time = 0.0
+        self._time = np.zeros(1)     # the time, where native kernels can write it
         self.compiled = False        # set by a slave whose step runs compiled kernels only
         self.error = None            # message of an unrecoverable (initialization) error
         self.ports = {}              # family -> ndarray (inputs and locals)
@@ -82,8 +85,9 @@ class ArraySlave(Fmi2Slave):
         self.outputs = {}            # family -> its view of output_buffer
         # [outputs valid, mask of the input families changed by the FMI binary since the
         # last _sync, mask of the input families given a NaN or an infinity since the
-        # last check] (written by nnhfc's binary as well, see _nnhfc_fast_reals)
-        self._flags = np.zeros(3, dtype=np.int64)
+        # last check, native kernels usable] (written by nnhfc's binary as well, see
+        # _nnhfc_fast_reals and _nnhfc_native)
+        self._flags = np.zeros(4, dtype=np.int64)
         self._family_bit = {}        # input family -> its bit in _flags[1]
         self._direct = []            # (value reference, array or output family, index, kind, bit)
         self._register_parameters()
@@ -111,6 +115,7 @@ class ArraySlave(Fmi2Slave):
         except Exception as exc:  # noqa: BLE001 - report, never raise into the host
             self.fail(f"{name} = {value!r}: {exc}")
         self._invalidate()
+        self.enable_native(False)
         self.discard_core()
 
     def discard_core(self):
@@ -156,12 +161,52 @@ class ArraySlave(Fmi2Slave):
         if not math.isfinite(value):
             self._flags[2] |= self._family_bit[family]
 
+    @property
+    def time(self):
+        """The FMU's time (the end of the last step)."""
+        return float(self._time[0])
+
+    @time.setter
+    def time(self, value):
+        self._time[0] = value
+
+    def native_kernels(self):
+        """Hook: ``(step, outputs, arrays)`` for nnhfc's binary, or None (the default).
+
+        ``step`` and ``outputs`` are :func:`plant_models.accel.native` functions
+        ``f(t, h, ptrs)`` that return 0 for done and anything else for "take the
+        Python path"; ``ptrs`` points to ``arrays`` (float64, C-ordered, in
+        place). ``step`` must advance the state from ``t`` to ``t + h``, write
+        the time and change nothing when it fails; ``outputs`` must write every
+        output into :attr:`output_buffer`. The binary calls them only while
+        ``_flags[3]`` is set (:meth:`enable_native`) and no input is non-finite.
+        """
+        return None
+
+    def enable_native(self, on):
+        """Let nnhfc's binary use :meth:`native_kernels` (after a good initialization)."""
+        self._flags[3] = 1 if on and self.native_kernels() is not None else 0
+
+    def _nnhfc_native(self):
+        """``(step address, outputs address, address of the pointer array, keep)`` of
+        :meth:`native_kernels`, or None: read by nnhfc's binary after instantiation,
+        initialization, a state restore and a reset."""
+        kernels = self.native_kernels()
+        if kernels is None:
+            return None
+        step, outputs, arrays = kernels
+        if not all(a.dtype == np.float64 and a.flags.c_contiguous for a in arrays):
+            return None                          # the kernels would write copies
+        ptrs = np.array([a.__array_interface__["data"][0] for a in arrays], dtype=np.uint64)
+        return step.address, outputs.address, ptrs.__array_interface__["data"][0], (ptrs, arrays)
+
     def _invalidate(self):
         """The outputs are stale (an input, a parameter, the state or the time changed)."""
         self._flags[0] = 0
 
     def _sync(self):
-        """Run :meth:`input_changed` for the input families nnhfc's binary changed."""
+        """Run :meth:`input_changed` for the input families nnhfc's binary changed, and
+        :meth:`state_changed` after its native steps."""
         flags = self._flags
         if flags[1]:
             mask = int(flags[1])
@@ -169,6 +214,8 @@ class ArraySlave(Fmi2Slave):
             for family, bit in self._family_bit.items():
                 if mask & bit:
                     self.input_changed(family)
+            if mask & STATE_BIT:
+                self.state_changed()
 
     def _nnhfc_fast_reals(self):
         """The real inputs and outputs as plain doubles, for nnhfc's FMI binary.
@@ -297,6 +344,7 @@ class ArraySlave(Fmi2Slave):
             self.fail(f"{self.instance_name}: {exc}")
         self._invalidate()
         self.state_changed()
+        self.enable_native(self.error is None)
         return Fmi2Status.ok if self.error is None else Fmi2Status.error
 
     def initialize(self):
@@ -361,6 +409,7 @@ class ArraySlave(Fmi2Slave):
             self._flags[2] = -1                  # check the restored inputs before the next step
             self._invalidate()
             self.state_changed()
+            self.enable_native(self.error is None and self.has_core())
         except Exception as exc:  # noqa: BLE001
             self.fail(f"cannot restore the FMU state: {exc}", recoverable=True)
 

@@ -34,15 +34,29 @@ def all_finite(x):
 
 def _rk4(t, x, h, max_substep, args):
     """Classical Runge-Kutta from ``t`` to ``t + h`` in equal sub-steps of
-    ``x' = RHS(t, x, *args)``, ``RHS`` bound by :func:`rk4_of`."""
+    ``x' = RHS(t, x, *args)``, ``RHS`` bound by :func:`rk4_of`::
+
+        x+ = x + dt/6 (k1 + 2 (k2 + k3) + k4)
+
+    (the stage points and the sum into two buffers: no array is allocated per stage).
+    """
     k, dt = substeps(h, max_substep)
+    xs = np.empty_like(x)
+    acc = np.empty_like(x)
     for i in range(k):
         ti = t + i * dt
         k1 = RHS(ti, x, *args)  # noqa: F821 - bound by rk4_of
-        k2 = RHS(ti + 0.5 * dt, x + (0.5 * dt) * k1, *args)  # noqa: F821
-        k3 = RHS(ti + 0.5 * dt, x + (0.5 * dt) * k2, *args)  # noqa: F821
-        k4 = RHS(ti + dt, x + dt * k3, *args)  # noqa: F821
-        x = x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+        np.add(x, np.multiply(k1, 0.5 * dt, xs), xs)
+        k2 = RHS(ti + 0.5 * dt, xs, *args)  # noqa: F821
+        np.add(x, np.multiply(k2, 0.5 * dt, xs), xs)
+        k3 = RHS(ti + 0.5 * dt, xs, *args)  # noqa: F821
+        np.add(x, np.multiply(k3, dt, xs), xs)
+        k4 = RHS(ti + dt, xs, *args)  # noqa: F821
+        np.add(k2, k3, acc)
+        np.multiply(acc, 2.0, acc)
+        np.add(acc, k1, acc)
+        np.add(acc, k4, acc)
+        x = x + np.multiply(acc, dt / 6.0, acc)
     return x
 
 

@@ -19,7 +19,7 @@ Built by ``nnhfc build``; the number of joints is fixed at build time
 
 import numpy as np
 
-from plant_models.contact import OK, advance_two_joint, two_joint_outputs
+from plant_models.contact import OK, advance_two_joint, native_outputs, native_step, two_joint_outputs
 from plant_models.fmi_base import ArraySlave, all_finite, build_config, jit_enabled
 from plant_models.integrators import rk4
 from plant_models.plant import ConstrainedArmPlant, PlantParameters
@@ -89,6 +89,16 @@ class ConstrainedArm(ArraySlave):
         contact = self.plant.contact
         self._k = contact.k if self.plant.rigid and contact.two_joint else None
         self.compiled = self._k is not None and jit_enabled()
+        self._native_cfg = (None if self._k is None
+                            else np.concatenate([self._k, [self.plant.sensor.T_s, self.max_substep]]))
+
+    def native_kernels(self):
+        """The native step and outputs (:mod:`plant_models.contact`) for two joints in
+        rigid contact; None otherwise."""
+        if native_step is None or self._k is None:
+            return None
+        return native_step, native_outputs, [self._native_cfg, self._time, self.x, self.tau,
+                                             self.tau_d, self.output_buffer]
 
     def compute_outputs(self):
         if self._k is not None and two_joint_outputs(self.x, self.tau, self.tau_d, self._k,
@@ -114,7 +124,7 @@ class ConstrainedArm(ArraySlave):
             x = rk4(f, t, self.x, h, self.max_substep)
             if not all_finite(x):
                 return f"the plant state became non-finite in the step from t = {t!r}"
-        self.x = x
+        self.x[:] = x                            # in place: native kernels hold its address
         return None
 
     def state_arrays(self):

@@ -43,6 +43,16 @@
  *    the doubles, after one call of ``_nnhfc_refresh()`` if an output is
  *    read while the outputs are not valid. Neither needs the GIL otherwise.
  *    Any other value reference takes the slave's get_real/set_real.
+ * 5. Native kernels. A slave may offer ``_nnhfc_native()``: ``(step,
+ *    outputs, ptrs, keep)``, the addresses of two C functions
+ *    ``long long f(double t, double h, double **ptrs)`` (numba cfuncs of the
+ *    slave's kernels) and of their pointer array. While the fourth flag word
+ *    is set and no input is non-finite, fmi2DoStep calls ``step`` and stale
+ *    outputs are computed by ``outputs``, without the GIL; a result other
+ *    than 0 falls back to the Python call, which then names the problem. A
+ *    native step ORs STATE_BIT into the changed-input mask, so the slave
+ *    drops what it derived from the state when it next runs Python. The
+ *    table is read again after initialization, a state restore and a reset.
  *
  * Built by ``nnhfc build`` (nnhfc/native.py) against Python's stable ABI
  * (3.10 and newer); it is not linked against libpython, which the host
@@ -87,7 +97,15 @@ typedef struct {
     double **fastPtr;    /* per value reference: its double, or NULL */
     unsigned char *fastKind;
     long long *fastBit;
+    /* native kernels (5. above) */
+    long long (*nativeStep)(double, double, double **);
+    long long (*nativeOutputs)(double, double, double **);
+    double **nativePtrs;
+    PyObject *nativeKeep;
 } Component;
+
+/* in the changed-input mask: the state changed in a native step */
+#define STATE_BIT (1LL << 62)
 
 /* ---------------------------------------------------------------- logging */
 
@@ -280,6 +298,10 @@ enum { FAST_INPUT = 1, FAST_OUTPUT = 2 };
 
 static void clearFast(Component *c)
 {
+    Py_CLEAR(c->nativeKeep);
+    c->nativeStep = NULL;
+    c->nativeOutputs = NULL;
+    c->nativePtrs = NULL;
     Py_CLEAR(c->fastKeep);
     free(c->fastPtr);
     free(c->fastKind);
@@ -289,6 +311,26 @@ static void clearFast(Component *c)
     c->fastBit = NULL;
     c->fastFlags = NULL;
     c->nFast = 0;
+}
+
+/* The native kernels from inst._nnhfc_native(), GIL held (none on any mismatch). */
+static void setupNative(Component *c)
+{
+    if (!PyObject_HasAttrString(c->inst, "_nnhfc_native")) return;
+    PyObject *r = PyObject_CallMethod(c->inst, "_nnhfc_native", NULL);
+    if (!r || !PyTuple_Check(r) || PyTuple_Size(r) != 4) goto bad;
+    void *step = PyLong_AsVoidPtr(PyTuple_GetItem(r, 0));
+    void *outputs = PyLong_AsVoidPtr(PyTuple_GetItem(r, 1));
+    void *ptrs = PyLong_AsVoidPtr(PyTuple_GetItem(r, 2));
+    if (PyErr_Occurred() || !step || !outputs || !ptrs) goto bad;
+    *(void **)&c->nativeStep = step;
+    *(void **)&c->nativeOutputs = outputs;
+    c->nativePtrs = (double **)ptrs;
+    c->nativeKeep = r;
+    return;
+bad:
+    Py_XDECREF(r);                                       /* None: no native kernels */
+    PyErr_Clear();
 }
 
 /* The table of direct reals from inst._nnhfc_fast_reals(), GIL held; on any
@@ -330,6 +372,7 @@ static void setupFast(Component *c)
     if (PyErr_Occurred() || !c->fastFlags) goto bad;
     c->nFast = size;
     c->fastKeep = r;                                     /* owns the arrays */
+    setupNative(c);
     return;
 bad:
     Py_XDECREF(r);
@@ -573,7 +616,11 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component comp)
 fmi2Status fmi2ExitInitializationMode(fmi2Component comp)
 {
     COMPONENT(comp);
-    return callMethod(c, "fmi2ExitInitializationMode", "exit_initialization_mode");
+    fmi2Status s = callMethod(c, "fmi2ExitInitializationMode", "exit_initialization_mode");
+    PyGILState_STATE g = PyGILState_Ensure();
+    setupFast(c);                        /* the core (and its arrays) is built now */
+    PyGILState_Release(g);
+    return s;
 }
 
 fmi2Status fmi2Terminate(fmi2Component comp)
@@ -672,6 +719,10 @@ fmi2Status fmi2GetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
     int outputs = 0;
     if (c->nFast && c->health != FATAL && nvr && vr && value
         && allFast(c, vr, nvr, 0, &outputs)) {
+        if (outputs && !c->fastFlags[0] && c->nativeOutputs && c->fastFlags[3]
+            && !c->fastFlags[2] && c->health == LIVE
+            && c->nativeOutputs(0.0, 0.0, c->nativePtrs) == 0)
+            c->fastFlags[0] = 1;
         if (outputs && !c->fastFlags[0]) {
             /* outputs stale: one Python call computes all of them */
             PyGILState_STATE g = PyGILState_Ensure();
@@ -854,6 +905,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate state)
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *r = PyObject_CallMethod(c->inst, "_set_fmu_state", "(O)", (PyObject *)state);
     fmi2Status s = resultStatus(c, r, "fmi2SetFMUstate", 0);
+    setupFast(c);                        /* the restored state may live in new arrays */
     PyGILState_Release(g);
     return s;
 }
@@ -959,6 +1011,12 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint,
     (void)noSetFMUStatePriorToCurrentPoint;
     COMPONENT(comp);
     REQUIRE_LIVE("fmi2DoStep");
+    if (c->nativeStep && c->fastFlags[3] && !c->fastFlags[2]
+        && c->nativeStep(currentCommunicationPoint, communicationStepSize, c->nativePtrs) == 0) {
+        c->fastFlags[0] = 0;
+        c->fastFlags[1] |= STATE_BIT;
+        return fmi2OK;
+    }
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *t = PyFloat_FromDouble(currentCommunicationPoint);
     PyObject *h = PyFloat_FromDouble(communicationStepSize);
