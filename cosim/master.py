@@ -75,6 +75,11 @@ def _check(status, function):
         raise FMICallException(function=function, status=status)
 
 
+#: fmi2GetReal with the value array as a plain address (see RealPort.read_to)
+_GET_TO = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
+                           ctypes.c_void_p)
+
+
 class RealPort:
     """A fixed list of Real variables of one instantiated FMU, read with one raw
     ``fmi2GetReal`` into a buffer built once; :attr:`values` is a numpy view of
@@ -88,6 +93,7 @@ class RealPort:
         self.buf = (fmi2Real * n)()
         self.values = np.frombuffer(self.buf, dtype=np.float64)
         self._get = _raw(fmu, "fmi2GetReal")
+        self._get_to = None
         self._c = fmu.component
 
     def read(self):
@@ -95,6 +101,15 @@ class RealPort:
         if status > 1:
             raise FMICallException(function="fmi2GetReal", status=status)
         return self.values
+
+    def read_to(self, address):
+        """Read into ``n`` doubles at ``address`` (a numpy array's memory: no copy)."""
+        if self._get_to is None:
+            fn = self._get
+            self._get_to = _GET_TO(ctypes.cast(fn, ctypes.c_void_p).value)
+        status = self._get_to(self._c, self.vr, self._n, address)
+        if status > 1:
+            raise FMICallException(function="fmi2GetReal", status=status)
 
 
 class Transfer:
@@ -247,7 +262,8 @@ class Master:
     tol, maxiter : float, int
         Newton tolerance and iteration limit for algebraic loops.
     observers : list
-        Objects with ``started(master)``, ``stepped(master)``, ``finished(master)``.
+        Objects with ``started(master)``, ``stepped(master)``, ``finished(master)``
+        and, optionally, ``failing(master)`` (before a failed FMU call is reported).
     """
 
     def __init__(self, components, connections, step, start=0.0, stop=1.0, parameters=(),
@@ -462,7 +478,16 @@ class Master:
             raise self._failure(comp, what, exc) from None
 
     def _failure(self, comp, what, exc):
-        """The :class:`MasterError` of a failed FMI call, with the FMU's last message."""
+        """The :class:`MasterError` of a failed FMI call, with the FMU's last message.
+
+        Observers with a ``failing(master)`` method are asked first: one may
+        raise an error that explains the failure better (a divergence)."""
+        for obs in self.observers:
+            if hasattr(obs, "failing"):
+                try:
+                    obs.failing(self)
+                except MasterError as better:
+                    return better
         msg = comp.last_message()
         return MasterError(f"{comp.name}: {what} at t = {self.time:.6g} failed"
                            f" ({_LABELS[exc.status] if 0 <= exc.status < 6 else exc.status})"

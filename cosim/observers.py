@@ -50,13 +50,18 @@ class Recorder:
         self.data = np.full((master.n_steps + 1, len(names)), np.nan)
         for j, port in fixed:
             self.data[:, j:j + port.n] = port.read()
+        # the ports read straight into the rows of data (C-ordered float64)
+        self._address = self.data.__array_interface__["data"][0]
+        self._row_bytes = self.data.strides[0]
+        self._reads = [(j * self.data.itemsize, port) for j, port in self._plan]
         self._record(master)
 
     def _record(self, master):
-        row = self.data[master.k]
-        row[0] = master.time
-        for j, port in self._plan:
-            row[j:j + port.n] = port.read()
+        k = master.k
+        self.data[k, 0] = master.time
+        base = self._address + k * self._row_bytes
+        for offset, port in self._reads:
+            port.read_to(base + offset)
 
     def stepped(self, master):
         self._record(master)
@@ -95,31 +100,44 @@ class Progress:
 class DivergenceDetector:
     """Stops the run when a recorded signal is non-finite or exceeds ``limit``.
 
-    Reads the values a :class:`Recorder` stored at the current point.
+    Reads the values a :class:`Recorder` stored. It checks the rows of the
+    last ``every`` points together (one numpy reduction instead of one per
+    step), at the start, at the end, and when an FMU call fails
+    (:meth:`failing`): a blow-up that makes an FMU refuse its inputs is
+    reported as the divergence it is, at the first point it shows.
     """
 
-    def __init__(self, recorder: Recorder, limit=1e6):
+    def __init__(self, recorder: Recorder, limit=1e6, every=10):
         self.recorder = recorder
         self.limit = limit
+        self.every = max(1, int(every))
 
     def started(self, master):
-        self._limit2 = self.limit * self.limit
+        self._checked = -1            # the last row checked
         self.check(master)
 
     def stepped(self, master):
-        self.check(master)
+        if master.k - self._checked >= self.every:
+            self.check(master)
+
+    def failing(self, master):
+        """Called by the master before it reports a failed FMU call."""
+        if hasattr(self, "_checked"):           # not before the run has started
+            self.check(master)
 
     def check(self, master):
-        row = self.recorder.data[master.k, 1:]
-        if row @ row <= self._limit2:             # every |value| <= limit (False for NaN too)
+        k0, k = self._checked + 1, min(master.k, len(self.recorder.data) - 1)
+        self._checked = k
+        block = self.recorder.data[k0:k + 1, 1:]
+        if not block.size or np.max(np.abs(block)) <= self.limit:     # False for NaN too
             return
-        bad = ~np.isfinite(row) | (np.abs(row) > self.limit)
-        if bad.any():
-            j = int(np.flatnonzero(bad)[0])
-            name = self.recorder.names[j + 1]
-            raise DivergenceError(
-                f"diverged at t = {master.time:.6g} s: {name} = {row[j]:.6g}"
-                + ("" if not math.isfinite(row[j]) else f" (|value| > {self.limit:g})"))
+        bad = ~np.isfinite(block) | (np.abs(block) > self.limit)
+        i, j = (int(v) for v in np.argwhere(bad)[0])
+        name, value = self.recorder.names[j + 1], block[i, j]
+        t = self.recorder.data[k0 + i, 0]
+        raise DivergenceError(
+            f"diverged at t = {t:.6g} s: {name} = {value:.6g}"
+            + ("" if not math.isfinite(value) else f" (|value| > {self.limit:g})"))
 
     def finished(self, master):
-        pass
+        self.check(master)

@@ -19,6 +19,7 @@ seconds), and reports:
 from __future__ import annotations
 
 import math
+import importlib.util
 import multiprocessing
 import os
 import sys
@@ -130,11 +131,26 @@ def run_step(args):
     return out
 
 
+#: imported once by the fork server, so that its workers start with them (not the
+#: project's packages: an FMU's script must import its own copy from its resources)
+_PRELOAD = ["numpy", "scipy.linalg", "fmpy", "fmpy.fmi2", "numba"]
+
+
 def process_pool(workers):
-    """A pool of fresh (spawned) processes: every co-simulation loads its FMUs in a
-    process of its own, never in the caller (pythonfmu FMUs loaded and freed many
-    times in one process have corrupted its heap at exit here)."""
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    """A pool of fresh processes: every co-simulation loads its FMUs in a process
+    of its own, never in the caller (pythonfmu FMUs loaded and freed many times in
+    one process have corrupted its heap at exit here).
+
+    Workers fork from a server that has imported :data:`_PRELOAD` (numba alone
+    takes a third of a second to import), where the platform has one; else they
+    are spawned.
+    """
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload([m for m in _PRELOAD if importlib.util.find_spec(m.split(".")[0])])
+    else:
+        ctx = multiprocessing.get_context("spawn")
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
 
 
 def contact_lost(res, factor=4.0):

@@ -19,7 +19,7 @@ __all__ = ["sigmoid", "nn_input", "hidden", "sigma_prime", "forward"]
 
 
 def sigmoid(z):
-    """Logistic sigmoid ``1 / (1 + exp(-z))``."""
+    """Logistic sigmoid ``1 / (1 + exp(-z))`` (of a number or, elementwise, an array)."""
     return 1.0 / (1.0 + np.exp(-z))
 
 
@@ -47,9 +47,10 @@ def hidden(V, x):
         for j in range(cols):
             z[j] += V[i, j] * xi
     sh = np.empty(cols + 1)
-    sh[:-1] = sigmoid(z)
-    sh[-1] = 1.0
-    return z, sh[:-1], sh
+    for j in range(cols):
+        sh[j] = sigmoid(z[j])
+    sh[cols] = 1.0
+    return z, sh[:cols], sh
 
 
 def sigma_prime(s):
