@@ -7,17 +7,23 @@ Usage::
 (``nnhfc build`` first.) Prints a table and writes JSON with, for the default
 scenario at h = 1 ms:
 
-1. co-simulation through both FMUs with the project's master: wall time,
-   microseconds per communication step, real-time factor; and the same in a
-   lean fmpy loop (one getReal, one setReal and one doStep per FMU per step);
-2. the same slaves stepped in-process without FMI (their Python classes called
-   directly, same step and sub-steps): the ratio of (1) to (2) is the cost of FMI;
+1. co-simulation through both FMUs with the project's master: wall time (with
+   loading the FMUs, which is measured apart), microseconds per communication
+   step, real-time factor; the same in a lean fmpy loop (one getReal, one
+   setReal and one doStep per FMU per step); and the master with the kernels
+   uncompiled (``NNHFC_JIT=0``: the path of a host without numba) and with
+   compiled kernels but no native entry points (``NNHFC_NATIVE=0``);
+2. the same kernels stepped in-process without FMI, same step and sub-steps:
+   the slaves' native kernels called directly (the ratio of the master's time to
+   this is the cost of FMI), and the slaves' Python methods called directly;
 3. the plain FMI call cost through fmpy (getReal, setReal, doStep per FMU),
-   and the floor of this design: two empty pythonfmu slaves (five inputs,
-   three outputs, a do_step that does nothing) in the same lean loop, with the
-   project's FMI binary and with pythonfmu's;
+   and floors: two empty slaves (five inputs, three outputs, a step that does
+   nothing) in the same lean loop: pythonfmu slaves with pythonfmu's binary and
+   with the project's, and the project's ``ArraySlave`` with native kernels
+   (the floor of this design);
 4. the monolithic reference of the scenario;
-5. a sweep of 14 short runs, serial against parallel on the available cores.
+5. sweeps of 14 runs (1 s and the whole 20 s scenario), serial against
+   parallel on the available cores.
 """
 
 from __future__ import annotations
@@ -37,12 +43,28 @@ sys.path.insert(0, str(ROOT))
 
 
 def master_run(ssp, stop):
+    """``run_system`` of the default variant, and its loading cost (a one-step run)."""
     from cosim.system import run_system
+    t0 = time.perf_counter()
+    run_system(ssp, stop=1e-3)
+    load = time.perf_counter() - t0
     t0 = time.perf_counter()
     res, m = run_system(ssp, stop=stop)
     wall = time.perf_counter() - t0
     return {"wall_s": wall, "steps": m.n_steps, "us_per_step": wall / m.n_steps * 1e6,
-            "real_time_factor": stop / wall, "max_abs_e": float(np.max(np.abs(res["ctrl.e[1]"][len(res.time) // 2:])))}
+            "real_time_factor": stop / wall, "load_s": load,
+            "stepping_us_per_step": (wall - load) / m.n_steps * 1e6,
+            "max_abs_e": float(np.max(np.abs(res["ctrl.e[1]"][len(res.time) // 2:])))}
+
+
+def master_run_env(ssp, stop, **env):
+    """:func:`master_run` in a fresh process with ``env`` set (``NNHFC_JIT=0`` ...)."""
+    import subprocess
+    code = (f"import sys, json; sys.path.insert(0, {str(ROOT / 'benchmarks')!r}); import bench_cosim as b; "
+            f"print(json.dumps(b.master_run({ssp!r}, {stop!r})))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                       env={**os.environ, **env})
+    return json.loads(r.stdout.strip().splitlines()[-1])
 
 
 def _open(path, name="b"):
@@ -122,35 +144,93 @@ class {name}(Fmi2Slave):
 """
 
 
+EMPTY_ARRAY_SLAVE = """
+from plant_models.accel import native
+from plant_models.fmi_base import ArraySlave
+from plant_models.parameters import ParameterSet
+
+
+class NoParameters(ParameterSet):
+    component = "empty"
+    declarations = ()
+
+
+def _nothing(t, h, ptrs):
+    return 0
+
+
+_STEP = native(_nothing)
+
+
+class {name}(ArraySlave):
+    def __init__(self, **kwargs):
+        super().__init__(NoParameters({{}}), **kwargs)
+        self.add_inputs("u", {n_in})
+        self.add_outputs("y", {n_out})
+        self.output_buffer[:] = 0.0
+
+    def has_core(self):
+        return True
+
+    def initialize(self):
+        pass
+
+    def compute_outputs(self):
+        return None
+
+    def advance(self, t, h):
+        return None
+
+    def state_arrays(self):
+        return {{}}
+
+    def restore_state(self, arrays):
+        pass
+
+    def native_kernels(self):
+        return None if _STEP is None else (_STEP, _STEP, [self._time])
+"""
+
+
 def empty_floor_run(stop, h=1e-3):
     """Two empty slaves in the lean loop of :func:`lean_loop_run` (5 values one
-    way, 2 the other, as the default scenario), for both FMI binaries."""
+    way, 2 the other, as the default scenario): pythonfmu slaves with either FMI
+    binary, and the project's ``ArraySlave`` with native kernels."""
     import subprocess
     import tempfile
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        for binary in ("nnhfc", "pythonfmu"):
+        for kind in ("pythonfmu", "nnhfc", "nnhfc_array_slave"):
             paths = []
-            for name, n_in, n_out in ((f"EmptyA_{binary}", 5, 3), (f"EmptyB_{binary}", 2, 5)):
+            for name, n_in, n_out in (("EmptyA", 5, 3), ("EmptyB", 2, 5)):
+                name = f"{name}_{kind}"
                 script = tmp / f"{name.lower()}.py"
-                script.write_text(EMPTY_SLAVE.format(name=name, n_in=n_in, n_out=n_out))
+                source = EMPTY_ARRAY_SLAVE if kind == "nnhfc_array_slave" else EMPTY_SLAVE
+                script.write_text(source.format(name=name, n_in=n_in, n_out=n_out))
+                extra = [str(ROOT / "plant_models")] if kind == "nnhfc_array_slave" else []
                 code = ("from pythonfmu.builder import FmuBuilder\n"
                         "from nnhfc.native import compile_binary, install\n"
-                        f"p = FmuBuilder.build_FMU({str(script)!r}, dest={str(tmp)!r}, needsExecutionTool=False)\n"
-                        + (f"install(p, compile_binary({str(tmp / 'b.so')!r}))\n" if binary == "nnhfc" else "")
+                        f"p = FmuBuilder.build_FMU({str(script)!r}, dest={str(tmp)!r}, "
+                        f"project_files={extra!r}, needsExecutionTool=False)\n"
+                        + (f"install(p, compile_binary({str(tmp / 'b.so')!r}))\n" if kind != "pythonfmu" else "")
                         + "print(p)")
-                r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+                r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                                   cwd=str(ROOT))
                 paths.append(r.stdout.strip().splitlines()[-1])
-            out[binary] = _lean_pair(paths, stop, h)
+            out[kind] = _lean_pair(paths, stop, h)
     return out
 
 
 def _lean_pair(paths, stop, h):
     opened = [_open(path, f"empty{i}") for i, path in enumerate(paths)]
-    (a, _, _), (b, _, _) = opened
-    # EmptyA: inputs u0..u4 (vr 0-4), outputs y0..y2 (5-7); EmptyB: u0, u1 (0, 1), y0..y4 (2-6)
-    out, _ = _lean_loop(a, b, [0, 1, 2, 3, 4], [5, 6, 7], [0, 1], [2, 3, 4, 5, 6], stop, h)
+    (a, avr, _), (b, bvr, _) = opened
+
+    def vrs(names, family, n):
+        return [names[f"{family}{i}"] if f"{family}{i}" in names else names[f"{family}[{i + 1}]"]
+                for i in range(n)]
+    # EmptyA: inputs u0..u4, outputs y0..y2; EmptyB: u0, u1, y0..y4 (or u[1].., y[1]..)
+    out, _ = _lean_loop(a, b, vrs(avr, "u", 5), vrs(avr, "y", 3), vrs(bvr, "u", 2), vrs(bvr, "y", 5), stop, h)
     _close(opened)
     del out["steps"]
     return out
@@ -191,6 +271,37 @@ def in_process_run(stop, h=1e-3):
     return {"wall_s": wall, "us_per_step": wall / N * 1e6, "real_time_factor": stop / wall}
 
 
+def in_process_native_run(stop, h=1e-3):
+    """The slaves' native kernels (the functions nnhfc's FMI binary calls) called
+    directly through ctypes, values moved by numpy: the kernels without FMI."""
+    import ctypes
+    from fmu_controller.controller_fmu import NNHybridController
+    from plant_models.plant_fmu import ConstrainedArm
+    ctrl = NNHybridController(instance_name="ctrl")
+    plant = ConstrainedArm(instance_name="plant")
+    for s in (ctrl, plant):
+        s.setup_experiment(0.0)
+        s.exit_initialization_mode()
+    proto = ctypes.CFUNCTYPE(ctypes.c_longlong, ctypes.c_double, ctypes.c_double, ctypes.c_void_p)
+    (cs, co, cp, ckeep), (ps, po, pp, pkeep) = ctrl._nnhfc_native(), plant._nnhfc_native()
+    cs, co, ps, po = proto(cs), proto(co), proto(ps), proto(po)
+    y, u = plant.outputs, ctrl.outputs
+    N = int(round(stop / h))
+    t0 = time.perf_counter()
+    for k in range(N + 1):
+        po(0.0, 0.0, pp)
+        ctrl.q[:], ctrl.dq[:], ctrl.lam[:] = y["q"], y["dq"], y["lambda"]
+        co(0.0, 0.0, cp)
+        plant.tau[:] = u["tau"]
+        if k == N:
+            break
+        if ps(k * h, h, pp) or cs(k * h, h, cp):
+            raise RuntimeError(f"a native step failed at t = {k * h}")
+    wall = time.perf_counter() - t0
+    return {"wall_s": wall, "us_per_step": wall / N * 1e6, "real_time_factor": stop / wall,
+            "max_abs_e_final": abs(float(u["e"][0]))}
+
+
 def fmi_call_cost(dist, repeat=20000):
     from fmpy import read_model_description
     out = {}
@@ -202,6 +313,7 @@ def fmi_call_cost(dist, repeat=20000):
         inp = [v.valueReference for v in md.modelVariables if v.causality == "input"][:1]
         outp = [v.valueReference for v in md.modelVariables if v.causality == "output"][:1]
         vals = fmu.getReal(inp)
+        fmu.doStep(0.0, 1e-3)          # the first step loads the compiled kernels: not timed
         t0 = time.perf_counter()
         for _ in range(repeat):
             fmu.getReal(inp)
@@ -213,7 +325,7 @@ def fmi_call_cost(dist, repeat=20000):
         fmu.getReal(outp)
         t0 = time.perf_counter()
         steps = 500            # the plant alone, with zero torque, leaves the wall at 0.89 s
-        for k in range(steps):
+        for k in range(1, steps + 1):
             fmu.doStep(k * 1e-3, 1e-3)
         step = (time.perf_counter() - t0) / steps * 1e6
         out[name] = {"getReal_us": get, "setReal_us": set_, "doStep_us": step}
@@ -232,9 +344,13 @@ def reference_run(stop):
 
 
 def sweep_runs(ssp, runs=14, stop=1.0):
-    from cosim.sweep import _pool_map, run_step
+    """14 runs (K_f from 1 to 4.25) in a pool of 1 worker, then of one per core. The
+    pools' fork server is started before the clock (both pools use it)."""
+    from cosim.sweep import _pool_map, process_pool, run_step
+    with process_pool(1) as pool:
+        pool.submit(int, 0).result()
     jobs = [(ssp, None, {"ctrl.Kf": str(1.0 + 0.25 * i)}, 1e-3, stop, None, {}) for i in range(runs)]
-    out = {}
+    out = {"run_s": stop}
     for workers in (1, os.cpu_count() or 1):
         t0 = time.perf_counter()
         _pool_map(run_step, jobs, workers, progress=False)
@@ -258,28 +374,41 @@ def main(argv=None):
     results = {"machine": platform.platform(), "python": platform.python_version(),
                "cores": os.cpu_count(), "stop": args.stop}
     results["master"] = master_run(ssp, args.stop)
+    results["master_uncompiled"] = master_run_env(ssp, min(args.stop, 2.0), NNHFC_JIT="0")
+    results["master_not_native"] = master_run_env(ssp, args.stop, NNHFC_NATIVE="0")
     results["lean_fmpy_loop"] = lean_loop_run(args.dist, args.stop)
     results["in_process"] = in_process_run(args.stop)
-    results["fmi_cost_ratio"] = results["master"]["wall_s"] / results["in_process"]["wall_s"]
+    results["in_process_native"] = in_process_native_run(args.stop)
+    results["fmi_cost_ratio"] = results["master"]["wall_s"] / results["in_process_native"]["wall_s"]
     results["fmi_calls"] = fmi_call_cost(args.dist)
     results["empty_floor"] = empty_floor_run(args.stop)
     results["reference"] = reference_run(args.stop)
     results["sweep_14"] = sweep_runs(ssp)
+    results["sweep_14_full"] = sweep_runs(ssp, stop=args.stop)
     m, p = results["master"], results["in_process"]
-    print(f"1 master, both FMUs      {m['wall_s']:8.2f} s  {m['us_per_step']:8.0f} us/step  RTF {m['real_time_factor']:.3f}")
+    print(f"1 master, both FMUs      {m['wall_s']:8.2f} s  {m['us_per_step']:8.1f} us/step  RTF {m['real_time_factor']:.3f}"
+          f"  (loading {m['load_s']:.3f} s; stepping {m['stepping_us_per_step']:.1f} us/step,"
+          f" RTF {1e3 / m['stepping_us_per_step']:.1f})")
+    for key, label in (("master_uncompiled", "NNHFC_JIT=0"), ("master_not_native", "NNHFC_NATIVE=0")):
+        u = results[key]
+        print(f"1 master, {label:<14} {u['wall_s']:8.2f} s  {u['us_per_step']:8.1f} us/step  RTF {u['real_time_factor']:.3f}"
+              f"  ({u['steps']} steps)")
     lean = results["lean_fmpy_loop"]
-    print(f"1 lean fmpy loop         {lean['wall_s']:8.2f} s  {lean['us_per_step']:8.0f} us/step  RTF {lean['real_time_factor']:.3f}")
-    print(f"2 in-process, no FMI     {p['wall_s']:8.2f} s  {p['us_per_step']:8.0f} us/step  RTF {p['real_time_factor']:.3f}")
-    print(f"  cost of FMI (1)/(2)    {results['fmi_cost_ratio']:8.3f}")
+    print(f"1 lean fmpy loop         {lean['wall_s']:8.2f} s  {lean['us_per_step']:8.1f} us/step  RTF {lean['real_time_factor']:.3f}")
+    pn = results["in_process_native"]
+    print(f"2 in-process, native     {pn['wall_s']:8.2f} s  {pn['us_per_step']:8.1f} us/step  RTF {pn['real_time_factor']:.3f}")
+    print(f"2 in-process, methods    {p['wall_s']:8.2f} s  {p['us_per_step']:8.1f} us/step  RTF {p['real_time_factor']:.3f}")
+    print(f"  cost of FMI: master / in-process native {results['fmi_cost_ratio']:8.3f}")
     for name, c in results["fmi_calls"].items():
-        print(f"3 {name:<22} getReal {c['getReal_us']:6.1f} us  setReal {c['setReal_us']:6.1f} us  doStep {c['doStep_us']:7.0f} us")
-    for binary, f in results["empty_floor"].items():
-        print(f"3 two empty slaves, lean loop, {binary + ' binary':<16} {f['us_per_step']:6.1f} us/step  RTF {f['real_time_factor']:.1f}")
+        print(f"3 {name:<22} getReal {c['getReal_us']:6.1f} us  setReal {c['setReal_us']:6.1f} us  doStep {c['doStep_us']:7.1f} us")
+    for kind, f in results["empty_floor"].items():
+        print(f"3 two empty slaves, lean loop, {kind:<18} {f['us_per_step']:6.1f} us/step  RTF {f['real_time_factor']:.1f}")
     print(f"4 reference {args.stop:g} s         {results['reference']['wall_s']:8.2f} s  ({results['reference']['nfev']} evaluations)")
-    s = results["sweep_14"]
     cores = os.cpu_count()
-    print(f"5 sweep of 14 runs       serial {s['workers_1_s']:.1f} s, {cores} workers {s[f'workers_{cores}_s']:.1f} s, "
-          f"efficiency {100 * s['parallel_efficiency']:.0f} %")
+    for key in ("sweep_14", "sweep_14_full"):
+        s = results[key]
+        print(f"5 sweep of 14 runs of {s['run_s']:g} s: serial {s['workers_1_s']:.1f} s, {cores} workers "
+              f"{s[f'workers_{cores}_s']:.1f} s, efficiency {100 * s['parallel_efficiency']:.0f} %")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(results, indent=2))

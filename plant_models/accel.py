@@ -4,7 +4,9 @@ The kernels are plain numpy/Python functions: that is the one implementation
 of their formulas, and it runs wherever numpy does. Where numba (and scipy,
 whose BLAS numba's ``np.dot`` uses) can be imported, :func:`compile_kernels`
 replaces a module's kernels with numba dispatchers compiled from the same
-functions. ``NNHFC_JIT=0`` in the environment keeps the plain functions.
+functions. ``NNHFC_JIT=0`` in the environment keeps the plain functions;
+``NNHFC_NATIVE=0`` keeps the compiled kernels but has nnhfc's FMI binary call
+the slaves' Python methods instead of their native entry points.
 
 Compiled code is cached on disk. numba keys its cache by the source file's
 path and time stamp, and an FMU is unpacked into a new folder on every load,
@@ -27,14 +29,25 @@ import shutil
 import types
 from pathlib import Path
 
-__all__ = ["jit_enabled", "compile_kernels", "jit", "native", "carray", "cache_root", "clear_cache"]
+__all__ = ["jit_enabled", "native_enabled", "compile_kernels", "jit", "native", "carray", "cache_root",
+           "clear_cache", "core_digest"]
+
+
+def _off(variable):
+    return os.environ.get(variable, "1").strip().lower() in ("0", "false", "no", "off")
 
 
 def jit_enabled() -> bool:
     """True if kernels are to be compiled: numba and scipy importable, ``NNHFC_JIT`` not ``0``."""
-    if os.environ.get("NNHFC_JIT", "1").strip() in ("0", "false", "no", "off"):
+    if _off("NNHFC_JIT"):
         return False
     return all(importlib.util.find_spec(m) is not None for m in ("numba", "scipy"))
+
+
+def native_enabled() -> bool:
+    """True if FMUs may hand their steps to native kernels (:func:`native`): kernels
+    compiled and ``NNHFC_NATIVE`` not ``0``."""
+    return jit_enabled() and not _off("NNHFC_NATIVE")
 
 
 def cache_root() -> Path:

@@ -33,7 +33,7 @@ import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
-from .accel import jit_enabled
+from .accel import jit_enabled, native_enabled
 from .integrators import all_finite
 
 __all__ = ["ArraySlave", "all_finite", "build_config", "BUILD_CONFIG", "jit_enabled"]
@@ -185,7 +185,7 @@ class ArraySlave(Fmi2Slave):
 
     def enable_native(self, on):
         """Let nnhfc's binary use :meth:`native_kernels` (after a good initialization)."""
-        self._flags[3] = 1 if on and self.native_kernels() is not None else 0
+        self._flags[3] = 1 if on and native_enabled() and self.native_kernels() is not None else 0
 
     def _nnhfc_native(self):
         """``(step address, outputs address, address of the pointer array, keep)`` of

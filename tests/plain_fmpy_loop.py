@@ -1,6 +1,6 @@
 """A plain fmpy co-simulation loop of the two FMUs (no project code imported).
 
-Usage: python plain_fmpy_loop.py DIST_DIR [--set plant|ctrl.NAME=VALUE ...] [--stop T] [--step H]
+Usage: python plain_fmpy_loop.py DIST_DIR [--set plant|ctrl.NAME=VALUE ...] [--stop T] [--step H] [--save E.npy]
 Prints JSON: max |e[1]| over the last half, and the final time.
 It stands for a user with only fmpy and numpy: Gauss-Seidel, controller first.
 """
@@ -30,6 +30,7 @@ def main():
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--stop", type=float, default=20.0)
     ap.add_argument("--step", type=float, default=1e-3)
+    ap.add_argument("--save", help="write e[1] at every point to this .npy file")
     a = ap.parse_args()
     ctrl, cvr, ctypes, cdir = load(os.path.join(a.dist, "NNHybridController.fmu"), "ctrl")
     plant, pvr, ptypes, pdir = load(os.path.join(a.dist, "ConstrainedArm.fmu"), "plant")
@@ -72,6 +73,8 @@ def main():
         fmu.freeInstance()
     shutil.rmtree(cdir, ignore_errors=True)
     shutil.rmtree(pdir, ignore_errors=True)
+    if a.save:
+        np.save(a.save, e)
     half = e[len(e) // 2:]
     print(json.dumps({"max_abs_e": float(np.max(np.abs(half))), "t_end": steps * a.step}))
 

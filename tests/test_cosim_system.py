@@ -170,3 +170,62 @@ def test_runs_leave_no_extracted_archive_behind(ssp):
     with pytest.raises(MasterError):
         run_system(ssp, "IdealSensing", stop=0.01, maxiter=0)
     assert set(glob.glob(pattern)) == before
+
+
+def test_each_step_copies_each_changed_output_once(ssp, monkeypatch):
+    """Gauss-Seidel, plant first: after the plant steps its outputs go to the controller;
+    the exchange at t_{k+1} then copies only the controller's torque (the plant's
+    outputs are unchanged since): two copies per step. The recorder reads each FMU
+    once per point, straight into its table, and the fixed lambda_d once per run."""
+    from cosim import master as M
+    counts = {"read": 0, "read_to": 0}
+    read, read_to = M.RealPort.read, M.RealPort.read_to
+
+    def counted_read(self):
+        counts["read"] += 1
+        return read(self)
+
+    def counted_read_to(self, address):
+        counts["read_to"] += 1
+        return read_to(self, address)
+
+    monkeypatch.setattr(M.RealPort, "read", counted_read)
+    monkeypatch.setattr(M.RealPort, "read_to", counted_read_to)
+    res, m = run_system(ssp, stop=0.05)
+    # initialization: both copies of the exchange, and lambda_d once
+    assert counts["read"] == 2 + 1 + 2 * m.n_steps
+    assert counts["read_to"] == 2 * (m.n_steps + 1)
+    np.testing.assert_array_equal(res["ctrl.lambda_d[1]"], 10.0)
+    assert np.all(np.isfinite(res.data))
+
+
+def test_divergence_is_reported_at_its_first_point_within_a_block():
+    """The detector checks blocks of ``every`` points, and when the master reports a
+    failed call: either way it names the first point that diverged."""
+    from cosim.master import DivergenceError
+    from cosim.observers import DivergenceDetector, Recorder
+
+    class FakeMaster:
+        k = 0
+
+    def detector():
+        rec = Recorder()
+        rec.names = ["time", "a.x", "a.y"]
+        rec.data = np.zeros((31, 3))
+        rec.data[:, 0] = 0.1 * np.arange(31)
+        rec.data[17, 2], rec.data[19, 1] = 2e6, np.nan
+        d, m = DivergenceDetector(rec, limit=1e6, every=10), FakeMaster()
+        d.started(m)
+        return d, m
+
+    d, m = detector()
+    for k in range(1, 20):
+        m.k = k
+        d.stepped(m)                                 # checked at k = 10 only
+    m.k = 20
+    with pytest.raises(DivergenceError, match=r"diverged at t = 1\.7 s: a\.y = 2e\+06 \(\|value\| > 1e\+06\)"):
+        d.stepped(m)
+    d, m = detector()
+    m.k = 19
+    with pytest.raises(DivergenceError, match=r"at t = 1\.7 s"):
+        d.failing(m)
