@@ -298,6 +298,7 @@ def in_process_native_run(stop, h=1e-3):
         if ps(k * h, h, pp) or cs(k * h, h, cp):
             raise RuntimeError(f"a native step failed at t = {k * h}")
     wall = time.perf_counter() - t0
+    del ckeep, pkeep                   # the pointer arrays lived until here
     return {"wall_s": wall, "us_per_step": wall / N * 1e6, "real_time_factor": stop / wall,
             "max_abs_e_final": abs(float(u["e"][0]))}
 

@@ -23,8 +23,6 @@ Modes
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from plant_models.arm import PlanarArm

@@ -32,6 +32,10 @@ def all_finite(x):
     return bool(np.all(np.isfinite(x)))
 
 
+#: the right-hand side of :func:`_rk4`, bound in a copy of this module's globals by :func:`rk4_of`
+RHS = None
+
+
 def _rk4(t, x, h, max_substep, args):
     """Classical Runge-Kutta from ``t`` to ``t + h`` in equal sub-steps of
     ``x' = RHS(t, x, *args)``, ``RHS`` bound by :func:`rk4_of`::
@@ -45,13 +49,13 @@ def _rk4(t, x, h, max_substep, args):
     acc = np.empty_like(x)
     for i in range(k):
         ti = t + i * dt
-        k1 = RHS(ti, x, *args)  # noqa: F821 - bound by rk4_of
+        k1 = RHS(ti, x, *args)
         np.add(x, np.multiply(k1, 0.5 * dt, xs), xs)
-        k2 = RHS(ti + 0.5 * dt, xs, *args)  # noqa: F821
+        k2 = RHS(ti + 0.5 * dt, xs, *args)
         np.add(x, np.multiply(k2, 0.5 * dt, xs), xs)
-        k3 = RHS(ti + 0.5 * dt, xs, *args)  # noqa: F821
+        k3 = RHS(ti + 0.5 * dt, xs, *args)
         np.add(x, np.multiply(k3, dt, xs), xs)
-        k4 = RHS(ti + dt, xs, *args)  # noqa: F821
+        k4 = RHS(ti + dt, xs, *args)
         np.add(k2, k3, acc)
         np.multiply(acc, 2.0, acc)
         np.add(acc, k1, acc)
