@@ -206,7 +206,7 @@ class ArraySlave(Fmi2Slave):
 
     def _sync(self):
         """Run :meth:`input_changed` for the input families nnhfc's binary changed, and
-        :meth:`state_changed` after its native steps."""
+        :meth:`state_changed` after its native steps (all of them after a state restore)."""
         flags = self._flags
         if flags[1]:
             mask = int(flags[1])
@@ -405,10 +405,9 @@ class ArraySlave(Fmi2Slave):
             for k, v in state["params"].items():
                 self.params.set(k, v)
             self.restore_state({k: np.array(v, dtype=float) for k, v in state["state"].items()})
-            self._flags[1] = 0
+            self._flags[1] = -1                  # every input and the state changed: _sync runs the hooks
             self._flags[2] = -1                  # check the restored inputs before the next step
             self._invalidate()
-            self.state_changed()
             self.enable_native(self.error is None and self.has_core())
         except Exception as exc:  # noqa: BLE001
             self.fail(f"cannot restore the FMU state: {exc}", recoverable=True)

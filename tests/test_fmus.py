@@ -289,3 +289,23 @@ def test_build_works_from_the_installed_project(tmp_path):
         assert validate_fmu(str(out / fmu)) == []
     with zipfile.ZipFile(out / "HybridForceControl.ssp") as z:
         assert "SystemStructure.ssd" in z.namelist()
+
+
+@pytest.mark.parametrize("native", ["1", "0"])
+def test_restored_state_gives_the_outputs_of_its_own_inputs(dist, monkeypatch, native):
+    """setFMUstate restores the inputs too: what the controller derived from the
+    measured q (J, L) must follow, even when no input is set afterwards (with the
+    native kernels and through the slave's Python methods)."""
+    monkeypatch.setenv("NNHFC_NATIVE", native)
+    ctrl = Instance(dist / CTRL, "ctrl").setup()
+    try:
+        ctrl.set(**{"q[1]": 1.1, "q[2]": -1.9, "lambda[1]": 9.0})
+        tau_a = ctrl.get(["tau[1]", "tau[2]"])
+        state = ctrl.fmu.getFMUstate()
+        ctrl.set(**{"q[1]": 0.9, "q[2]": -1.5})
+        tau_b = ctrl.get(["tau[1]", "tau[2]"])
+        assert abs(tau_b[0] - tau_a[0]) > 1e-3           # J, L and the errors differ there
+        ctrl.fmu.setFMUstate(state)
+        assert ctrl.get(["tau[1]", "tau[2]"]) == tau_a
+    finally:
+        ctrl.close()
