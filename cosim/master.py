@@ -93,23 +93,16 @@ class RealPort:
         self.buf = (fmi2Real * n)()
         self.values = np.frombuffer(self.buf, dtype=np.float64)
         self._get = _raw(fmu, "fmi2GetReal")
-        self._get_to = None
+        self._get_to = _GET_TO(ctypes.cast(self._get, ctypes.c_void_p).value)
         self._c = fmu.component
 
     def read(self):
-        status = self._get(self._c, self.vr, self._n, self.buf)
-        if status > 1:
-            raise FMICallException(function="fmi2GetReal", status=status)
+        _check(self._get(self._c, self.vr, self._n, self.buf), "fmi2GetReal")
         return self.values
 
     def read_to(self, address):
         """Read into ``n`` doubles at ``address`` (a numpy array's memory: no copy)."""
-        if self._get_to is None:
-            fn = self._get
-            self._get_to = _GET_TO(ctypes.cast(fn, ctypes.c_void_p).value)
-        status = self._get_to(self._c, self.vr, self._n, address)
-        if status > 1:
-            raise FMICallException(function="fmi2GetReal", status=status)
+        _check(self._get_to(self._c, self.vr, self._n, address), "fmi2GetReal")
 
 
 class Transfer:
@@ -135,9 +128,7 @@ class Transfer:
             return
         p = self.port
         p.read()
-        status = self._set(self._dc, self._dvr, p._n, p.buf)
-        if status > 1:
-            raise FMICallException(function="fmi2SetReal", status=status)
+        _check(self._set(self._dc, self._dvr, p._n, p.buf), "fmi2SetReal")
         self.last = src.version
         self.dst.version += 1
 
@@ -380,8 +371,11 @@ class Master:
             s, so = self.source_of[(d, di)]
             groups[(s, d)].append((self.comps[d].vr(di), self.comps[s].vr(so)))
         # pairs in the order of the destination's value references: equal sets, equal groups
-        return [[s, [sv for _, sv in sorted(pairs)], d, [dv for dv, _ in sorted(pairs)]]
-                for (s, d), pairs in groups.items()]
+        out = []
+        for (s, d), pairs in groups.items():
+            pairs.sort()
+            out.append([s, [sv for _, sv in pairs], d, [dv for dv, _ in pairs]])
+        return out
 
     def _bind(self, transfers):
         """Turn ``[source, vrs, destination, vrs]`` groups into :class:`Transfer` objects,

@@ -129,7 +129,7 @@ class NNHybridController(ArraySlave):
         kin = self.law.kin
         self._native_cfg = (None if self._c is None else np.concatenate([
             self._c, [self.law.nx, self.law.n, self.law.p, self.law.m, self.max_substep],
-            kin.a[:2] if kin.a.size >= 2 else [0.0, 0.0], [kin.surface.kind], kin.surface.sp]))
+            kin.a[:2], [kin.surface.kind], kin.surface.sp]))
         self.compiled = self._c is not None and jit_enabled()
 
     def native_kernels(self):

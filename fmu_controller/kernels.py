@@ -23,12 +23,12 @@ import math
 import numpy as np
 
 from plant_models.accel import carray, compile_kernels, native
-from plant_models.integrators import all_finite, rk4_of
+from plant_models.integrators import accept_step, rk4_of
 from plant_models.surfaces import two_joint_J_L
 
 from .network import hidden, nn_input
 
-__all__ = ["CONSTANTS", "reference", "errors", "torque0", "weight_rates", "reference_at",
+__all__ = ["CONSTANTS", "reference", "errors", "force_term", "torque0", "weight_rates", "reference_at",
            "law_rates", "advance_weights", "law_outputs"]
 
 #: the order of the constants array ``c`` of :func:`law_rates` and :func:`law_outputs`
@@ -61,6 +61,17 @@ def errors(q1d, dq1d, q1, dq1, Lambda, L):
     return e, de, r, Lr
 
 
+def force_term(J, lam_d, z, Kf, KI):
+    """``J^T ((1 + K_f) lambda_d + K_I z)``: the force terms of K3 without the measured force."""
+    m, n = J.shape
+    f = (1.0 + Kf) * lam_d + KI * z
+    out = np.zeros(n)
+    for j in range(n):
+        for k in range(m):
+            out[j] += J[k, j] * f[k]
+    return out
+
+
 def torque0(W, sigma_hat, Lr, J, lam_d, z, W_norm, V_norm, Kv, Kf, KI, Kz, ZB):
     """``tau0`` of ``tau = tau0 + K_f J^T lambda_m`` (K3, K4)::
 
@@ -69,17 +80,11 @@ def torque0(W, sigma_hat, Lr, J, lam_d, z, W_norm, V_norm, Kv, Kf, KI, Kz, ZB):
     Zn = math.sqrt(W_norm * W_norm + V_norm * V_norm)
     gain = Kv + Kz * (Zn + ZB)
     nh, n = W.shape
-    m = J.shape[0]
-    f = (1.0 + Kf) * lam_d + KI * z
-    tau0 = np.empty(n)
+    tau0 = gain * Lr
     for j in range(n):
-        acc = gain * Lr[j]
         for i in range(nh):
-            acc += W[i, j] * sigma_hat[i]
-        for k in range(m):
-            acc -= J[k, j] * f[k]
-        tau0[j] = acc
-    return tau0
+            tau0[j] += W[i, j] * sigma_hat[i]
+    return tau0 - force_term(J, lam_d, z, Kf, KI)
 
 
 def weight_rates(W, V, x, z, s, sigma_hat, Lr, F, G, kappa, out):
@@ -181,7 +186,7 @@ def law_outputs(t, xc, q1, dq1, J, L, lam_m, lam_d, ref, c, out):
     out[n + 2 * p + m + 1] = V_norm
 
 
-compile_kernels(globals(), ["reference", "errors", "torque0", "weight_rates", "frobenius", "reference_at",
+compile_kernels(globals(), ["reference", "errors", "force_term", "torque0", "weight_rates", "frobenius", "reference_at",
                             "law_rates", "law_outputs", "_unpack"])
 _rk4_law = rk4_of(law_rates)
 compile_kernels(globals(), ["advance_weights"])
@@ -200,38 +205,38 @@ def _native_arrays(ptrs):
             carray(ptrs[5], m), carray(ptrs[6], m), carray(ptrs[7], (3, p)), p)
 
 
+def _measured_J_L(cfg, q):
+    """``(regular, J, L)`` at the measured ``q`` (:func:`two_joint_J_L` with ``cfg``'s arm and surface)."""
+    J = np.empty((1, 2))
+    L = np.empty((2, 1))
+    return two_joint_J_L(cfg[17:19], int(cfg[19]), cfg[20:25], q, J, L), J, L
+
+
 def native_step(t, h, ptrs):
     """``fmi2DoStep`` of the controller FMU, two joints, built-in reference
     (``ptrs``: cfg, time, xc, q, q', lambda, lambda_d, ref): :func:`advance_weights`
-    with ``J``, ``L`` at the measured ``q``; 1 for a singular ``J2``, 2 for
-    non-finite weights (the state is then left as it was)."""
+    with ``J``, ``L`` at the measured ``q``; 1 for a singular ``J2`` or non-finite
+    weights (the state is then left as it was)."""
     cfg, time, xc, q, dq, lam, lam_d, ref, p = _native_arrays(ptrs)
-    J = np.empty((1, 2))
-    L = np.empty((2, 1))
-    if not two_joint_J_L(cfg[17:19], int(cfg[19]), cfg[20:25], q, J, L):
+    regular, J, L = _measured_J_L(cfg, q)
+    if not regular:
         return 1
     new = advance_weights(t, xc, h, cfg[16], q[:p], dq[:p], L, lam, lam_d, ref, cfg[:12])
-    if not all_finite(new):
-        return 2
-    xc[:] = new
-    time[0] = t + h
-    return 0
+    return accept_step(new, xc, time, t + h)
 
 
 def native_outputs(t, h, ptrs):
     """The controller FMU's outputs (``ptrs`` as :func:`native_step`'s, then the
     output buffer): :func:`law_outputs` at the FMU's time; 1 for a singular ``J2``."""
     cfg, time, xc, q, dq, lam, lam_d, ref, p = _native_arrays(ptrs)
-    n, m = q.size, lam.size
-    out = carray(ptrs[8], n + 2 * p + m + 2)
-    J = np.empty((1, 2))
-    L = np.empty((2, 1))
-    if not two_joint_J_L(cfg[17:19], int(cfg[19]), cfg[20:25], q, J, L):
+    out = carray(ptrs[8], q.size + 2 * p + lam.size + 2)
+    regular, J, L = _measured_J_L(cfg, q)
+    if not regular:
         return 1
     law_outputs(time[0], xc, q[:p], dq[:p], J, L, lam, lam_d, ref, cfg[:12], out)
     return 0
 
 
-compile_kernels(globals(), ["_native_arrays"])
+compile_kernels(globals(), ["_native_arrays", "_measured_J_L"])
 native_step = native(native_step)
 native_outputs = native(native_outputs)

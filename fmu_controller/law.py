@@ -105,7 +105,7 @@ class LawTerms:
     """
 
     __slots__ = ("e", "de", "r", "Lr", "x", "s", "sigma_hat", "z_hidden", "lam_d",
-                 "tau0", "T", "W", "V", "W_norm", "V_norm", "J", "xc")
+                 "tau0", "T", "W", "V", "W_norm", "V_norm", "J")
 
     def tau(self, lam_m):
         return self.tau0 + self.T @ lam_m
@@ -206,7 +206,7 @@ class NNHybridLaw:
         J = ct.J
         e, de, r, Lr = kernels.errors(q1d, dq1d, q[:self.p], dq[:self.p], self.Lambda, ct.L)   # K1
         t = LawTerms()
-        t.e, t.de, t.r, t.Lr, t.J, t.lam_d, t.W, t.V, t.xc = e, de, r, Lr, J, lam_d, W, V, xc
+        t.e, t.de, t.r, t.Lr, t.J, t.lam_d, t.W, t.V = e, de, r, Lr, J, lam_d, W, V
         if not self.computed_torque:
             x = network.nn_input(e, de, q1d, dq1d, ddq1d)
             t.x, (t.z_hidden, t.s, t.sigma_hat) = x, network.hidden(V, x)
@@ -216,7 +216,7 @@ class NNHybridLaw:
         t.V_norm = kernels.frobenius(xc[self.size_W:self.size_W + self.size_V])
         if self.computed_torque:
             f = self.f_exact(q, dq, ct, e, de, dq1d, ddq1d)
-            t.tau0 = f + self.Kv * Lr - J.T @ ((1.0 + self.Kf) * lam_d + self.KI * zf)
+            t.tau0 = f + self.Kv * Lr - kernels.force_term(J, lam_d, zf, self.Kf, self.KI)
         else:
             t.tau0 = kernels.torque0(W, t.sigma_hat, Lr, J, lam_d, zf, t.W_norm, t.V_norm,
                                      self.Kv, self.Kf, self.KI, self.Kz, self.ZB)     # K3, K4

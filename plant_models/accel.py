@@ -25,12 +25,11 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import os
-import shutil
 import types
 from pathlib import Path
 
 __all__ = ["jit_enabled", "native_enabled", "compile_kernels", "jit", "native", "carray", "cache_root",
-           "clear_cache", "core_digest"]
+           "core_digest"]
 
 
 def _off(variable):
@@ -151,8 +150,3 @@ def compile_kernels(namespace: dict, names) -> bool:
     for name in names:
         namespace[name] = jit(namespace[name])
     return True
-
-
-def clear_cache() -> None:
-    """Remove every cached kernel source and its compiled code."""
-    shutil.rmtree(cache_root(), ignore_errors=True)

@@ -28,9 +28,9 @@ import numpy as np
 
 from .accel import carray, compile_kernels, native
 from .arm import PlanarArm
-from .integrators import all_finite, rk4_of
+from .integrators import accept_step, rk4_of
 from .linalg import solve
-from .surfaces import (J2_SINGULAR, ConstrainedKinematics, closed_form_q2, surface_grad_dot,
+from .surfaces import (ConstrainedKinematics, closed_form_q2, regular_J2, surface_grad_dot,
                        surface_phi, two_joint_position)
 
 __all__ = ["RigidTerms", "RigidTerms2", "CompliantTerms", "RigidContact", "CompliantContact", "ForceSensor",
@@ -80,8 +80,8 @@ class RigidTerms:
 #: Fields of the two-joint rigid terms (:func:`rigid_two_joint`), in this order.
 TWO_JOINT_FIELDS = ("q2", "dq2", "x", "y", "phi", "J1", "J2", "Jd1", "Jd2", "L2", "Ld2",
                     "M00", "M01", "M11", "V00", "V01", "V10", "h0", "h1", "X0", "X1", "B0", "B1")
-_F = {name: i for i, name in enumerate(TWO_JOINT_FIELDS)}
-#: constants of :func:`rigid_two_joint` (``RigidContact.two_joint_constants``), in this order:
+N_FIELDS = len(TWO_JOINT_FIELDS)
+#: constants of :func:`rigid_two_joint` (``RigidContact.k``), in this order:
 #: ``a1^2 (m1 + m2), a1 a2 m2, a2^2 m2, (m1 + m2) g, m2 g, F_v, F_c, 1 / eps, a1, a2,
 #: surface kind, its five floats, branch``
 N_CONSTANTS = 17
@@ -105,7 +105,7 @@ def rigid_two_joint(k, th1, w1, td0, td1, f):
         return OUT_OF_REACH
     th2 = th1 + q2
     c1, s1, c2, s2, x, y, gx, gy, J1, J2, L2 = two_joint_position(a1, a2, kind, sp, th1, q2)   # R1, R3
-    if not abs(J2) >= J2_SINGULAR * (a1 + a2):
+    if not regular_J2(J2, a1 + a2):
         return SINGULAR
     w2 = L2 * w1                                    # q' = L q1'
     dth2 = w1 + w2
@@ -155,7 +155,7 @@ def sensor_rate(lam_m, lam_true, T_s):
 def two_joint_rates(t, x, tau, tau_d, k, T_s):
     """Plant state derivative ``[q1', q1'', lambda_m']`` for two joints on one surface
     with a sensor (R5-R7, C2); NaN where :func:`rigid_two_joint` fails."""
-    f = np.empty(23)
+    f = np.empty(N_FIELDS)
     out = np.empty(3)
     if rigid_two_joint(k, x[0], x[1], tau_d[0], tau_d[1], f) != OK:
         out[:] = math.nan
@@ -176,7 +176,7 @@ def advance_two_joint(t, x, h, max_substep, tau, tau_d, k, T_s):
 def two_joint_outputs(x, tau, tau_d, k, out):
     """The plant FMU's outputs into ``out``: ``[q (2), q' (2), lambda_m, lambda_true, phi,
     x_tip, y_tip]`` (R1-R7); returns the status of :func:`rigid_two_joint`."""
-    f = np.empty(23)
+    f = np.empty(N_FIELDS)
     status = rigid_two_joint(k, x[0], x[1], tau_d[0], tau_d[1], f)
     if status != OK:
         return status
@@ -282,7 +282,7 @@ class RigidContact:
             td0, td1 = float(tau_d[0]), float(tau_d[1])
         else:
             td0 = td1 = float(tau_d)
-        f = np.empty(len(TWO_JOINT_FIELDS))
+        f = np.empty(N_FIELDS)
         status = rigid_two_joint(self.k, th1, float(dq1[0]), td0, td1, f)
         if status != OK:
             q2 = self.kin.closed_form_q2_scalar(q1)           # raises UnreachableError
@@ -386,11 +386,7 @@ def native_step(t, h, ptrs):
     time, x = carray(ptrs[1], 1), carray(ptrs[2], 3)
     new = advance_two_joint(t, x, h, cfg[N_CONSTANTS + 1], carray(ptrs[3], 2), carray(ptrs[4], 2),
                             cfg[:N_CONSTANTS], cfg[N_CONSTANTS])
-    if not all_finite(new):
-        return 1
-    x[:] = new
-    time[0] = t + h
-    return 0
+    return accept_step(new, x, time, t + h)
 
 
 def native_outputs(t, h, ptrs):

@@ -18,7 +18,7 @@ import numpy as np
 
 from .accel import compile_kernels, jit
 
-__all__ = ["substeps", "rk4", "rk4_of", "all_finite"]
+__all__ = ["substeps", "rk4", "rk4_of", "all_finite", "accept_step"]
 
 
 def substeps(h, max_substep):
@@ -30,6 +30,16 @@ def substeps(h, max_substep):
 def all_finite(x):
     """True if every element of the array ``x`` is finite."""
     return bool(np.all(np.isfinite(x)))
+
+
+def accept_step(new, state, time, t_end):
+    """End of a native step: 1 (and nothing written) if ``new`` is not finite, else
+    ``state[:] = new``, ``time[0] = t_end`` and 0."""
+    if not all_finite(new):
+        return 1
+    state[:] = new
+    time[0] = t_end
+    return 0
 
 
 #: the right-hand side of :func:`_rk4`, bound in a copy of this module's globals by :func:`rk4_of`
@@ -86,4 +96,4 @@ def rk4(f, t, x, h, max_substep, args=()):
     return rk4_of(f, compile=False)(t, x, h, max_substep, args)
 
 
-compile_kernels(globals(), ["substeps", "all_finite"])
+compile_kernels(globals(), ["substeps", "all_finite", "accept_step"])

@@ -36,7 +36,7 @@ __all__ = [
     "ConstraintError", "UnreachableError", "SingularContactError",
     "Wall", "Circle", "ConstrainedKinematics", "ConstraintTerms", "make_surface",
     "WALL", "CIRCLE", "surface_phi", "surface_grad", "surface_grad_dot", "surface_closing_angle",
-    "closed_form_q2", "two_joint_position", "two_joint_J_L", "wrap_angle", "J2_SINGULAR",
+    "closed_form_q2", "two_joint_position", "two_joint_J_L", "wrap_angle", "J2_SINGULAR", "regular_J2",
 ]
 
 
@@ -141,13 +141,19 @@ def two_joint_position(a1, a2, kind, sp, th1, q2):
 J2_SINGULAR = 1e-9
 
 
+def regular_J2(J2, reach):
+    """False where ``J2 = dphi/dq2`` (one constraint) is singular: ``|J2| < J2_SINGULAR``
+    times the arm's reach (or NaN) (R3)."""
+    return abs(J2) >= J2_SINGULAR * reach
+
+
 def two_joint_J_L(a, kind, sp, q, J, L):
     """``J`` (1 x 2) and ``L = [1; L2]`` (2 x 1) at ``q`` into the given arrays, two joints
     on one surface (R1, R3); False where ``J2`` is singular (``L`` then unusable)."""
     r = two_joint_position(a[0], a[1], kind, sp, q[0], q[1])
     J[0, 0], J[0, 1] = r[8], r[9]
     L[0, 0], L[1, 0] = 1.0, r[10]
-    return abs(r[9]) >= J2_SINGULAR * (a[0] + a[1])
+    return regular_J2(r[9], a[0] + a[1])
 
 
 class Wall:
@@ -343,7 +349,7 @@ class ConstrainedKinematics:
 
     def check_J2_two_joint(self, J2, th1, q2):
         """Raise :class:`SingularContactError` if ``|J2|`` is below ``J2_SINGULAR`` times the arm's reach."""
-        if not abs(J2) >= J2_SINGULAR * self._scale:
+        if not regular_J2(J2, self._scale):
             self._check_J2(np.array([[J2]]), np.array([th1, q2]))
 
     def _terms_two_joint(self, q, with_L):
@@ -360,7 +366,7 @@ class ConstrainedKinematics:
     # -- reduced coordinates ---------------------------------------------
     def _check_J2(self, J2, q):
         if self.m == 1:
-            bad = not abs(J2[0, 0]) >= J2_SINGULAR * self._scale
+            bad = not regular_J2(float(J2[0, 0]), self._scale)
         else:
             bad = np.linalg.cond(J2) > 1e12
         if bad:
@@ -439,4 +445,5 @@ class ConstrainedKinematics:
 
 
 compile_kernels(globals(), ["surface_phi", "surface_grad", "surface_grad_dot", "surface_closing_angle",
-                            "wrap_angle", "closed_form_q2", "two_joint_position", "two_joint_J_L"])
+                            "wrap_angle", "closed_form_q2", "two_joint_position", "regular_J2",
+                            "two_joint_J_L"])
