@@ -10,12 +10,14 @@ scenario at h = 1 ms:
 1. co-simulation through both FMUs with the project's master: wall time (with
    loading the FMUs, which is measured apart), microseconds per communication
    step, real-time factor; the same in a lean fmpy loop (one getReal, one
-   setReal and one doStep per FMU per step); and the master with the kernels
+   setReal and one doStep per FMU per step); the master with its steps in
+   Python instead of its C loop (``NNHFC_MASTER_NATIVE=0``); and with the kernels
    uncompiled (``NNHFC_JIT=0``: the path of a host without numba) and with
    compiled kernels but no native entry points (``NNHFC_NATIVE=0``);
 2. the same kernels stepped in-process without FMI, same step and sub-steps:
-   the slaves' native kernels called directly (the ratio of the master's time to
-   this is the cost of FMI), and the slaves' Python methods called directly;
+   the slaves' native kernels called directly from a loop compiled by numba
+   (the ratio of the master's time to this is the cost of FMI), from a Python
+   loop, and the slaves' Python methods called directly;
 3. the plain FMI call cost through fmpy (getReal, setReal, doStep per FMU),
    and floors: two empty slaves (five inputs, three outputs, a step that does
    nothing) in the same lean loop: pythonfmu slaves with pythonfmu's binary and
@@ -271,9 +273,10 @@ def in_process_run(stop, h=1e-3):
     return {"wall_s": wall, "us_per_step": wall / N * 1e6, "real_time_factor": stop / wall}
 
 
-def in_process_native_run(stop, h=1e-3):
-    """The slaves' native kernels (the functions nnhfc's FMI binary calls) called
-    directly through ctypes, values moved by numpy: the kernels without FMI."""
+def _native_pair():
+    """Both slaves initialized, and their native entry points as ctypes functions
+    ``int64 f(double t, double h, int64 ptrs)`` (the pointer table's address as an
+    integer: same ABI, and numba can pass it)."""
     import ctypes
     from fmu_controller.controller_fmu import NNHybridController
     from plant_models.plant_fmu import ConstrainedArm
@@ -282,23 +285,61 @@ def in_process_native_run(stop, h=1e-3):
     for s in (ctrl, plant):
         s.setup_experiment(0.0)
         s.exit_initialization_mode()
-    proto = ctypes.CFUNCTYPE(ctypes.c_longlong, ctypes.c_double, ctypes.c_double, ctypes.c_void_p)
+    proto = ctypes.CFUNCTYPE(ctypes.c_int64, ctypes.c_double, ctypes.c_double, ctypes.c_int64)
     (cs, co, cp, ckeep), (ps, po, pp, pkeep) = ctrl._nnhfc_native(), plant._nnhfc_native()
-    cs, co, ps, po = proto(cs), proto(co), proto(ps), proto(po)
+    return ctrl, plant, [proto(a) for a in (cs, co, ps, po)], (cp, pp), (ckeep, pkeep)
+
+
+def in_process_native_run(stop, h=1e-3, compiled=True):
+    """The slaves' native kernels (the functions nnhfc's FMI binary calls) called
+    directly, the values moved between their arrays: the kernels without FMI.
+    ``compiled``: the loop itself compiled by numba (the floor: nothing but the
+    kernels and the copies); else a Python loop through ctypes with numpy copies."""
+    ctrl, plant, (cs, co, ps, po), (cp, pp), keep = _native_pair()
     y, u = plant.outputs, ctrl.outputs
     N = int(round(stop / h))
-    t0 = time.perf_counter()
-    for k in range(N + 1):
-        po(0.0, 0.0, pp)
-        ctrl.q[:], ctrl.dq[:], ctrl.lam[:] = y["q"], y["dq"], y["lambda"]
-        co(0.0, 0.0, cp)
-        plant.tau[:] = u["tau"]
-        if k == N:
-            break
-        if ps(k * h, h, pp) or cs(k * h, h, cp):
-            raise RuntimeError(f"a native step failed at t = {k * h}")
-    wall = time.perf_counter() - t0
-    del ckeep, pkeep                   # the pointer arrays lived until here
+    arrays = (y["q"], y["dq"], y["lambda"], ctrl.q, ctrl.dq, ctrl.lam, u["tau"], plant.tau)
+    if compiled:
+        import numba
+
+        @numba.njit
+        def loop(N, h, cp, pp, yq, ydq, ylam, cq, cdq, clam, utau, ptau):
+            for k in range(N + 1):
+                po(0.0, 0.0, pp)
+                for i in range(yq.size):
+                    cq[i], cdq[i] = yq[i], ydq[i]
+                for i in range(ylam.size):
+                    clam[i] = ylam[i]
+                co(0.0, 0.0, cp)
+                for i in range(utau.size):
+                    ptau[i] = utau[i]
+                if k == N:
+                    return -1.0
+                if ps(k * h, h, pp) != 0 or cs(k * h, h, cp) != 0:
+                    return k * h
+            return -1.0
+
+        ctrl2, plant2, (cs2, co2, ps2, po2), ptrs2, keep2 = _native_pair()   # compile on a copy
+        loop(1, h, *ptrs2, *(plant2.outputs["q"], plant2.outputs["dq"], plant2.outputs["lambda"],
+                             ctrl2.q, ctrl2.dq, ctrl2.lam, ctrl2.outputs["tau"], plant2.tau))
+        t0 = time.perf_counter()
+        failed = loop(N, h, cp, pp, *arrays)
+        wall = time.perf_counter() - t0
+        if failed >= 0:
+            raise RuntimeError(f"a native step failed at t = {failed}")
+    else:
+        t0 = time.perf_counter()
+        for k in range(N + 1):
+            po(0.0, 0.0, pp)
+            ctrl.q[:], ctrl.dq[:], ctrl.lam[:] = y["q"], y["dq"], y["lambda"]
+            co(0.0, 0.0, cp)
+            plant.tau[:] = u["tau"]
+            if k == N:
+                break
+            if ps(k * h, h, pp) or cs(k * h, h, cp):
+                raise RuntimeError(f"a native step failed at t = {k * h}")
+        wall = time.perf_counter() - t0
+    del keep                   # the pointer arrays lived until here
     return {"wall_s": wall, "us_per_step": wall / N * 1e6, "real_time_factor": stop / wall,
             "max_abs_e_final": abs(float(u["e"][0]))}
 
@@ -375,11 +416,13 @@ def main(argv=None):
     results = {"machine": platform.platform(), "python": platform.python_version(),
                "cores": os.cpu_count(), "stop": args.stop}
     results["master"] = master_run(ssp, args.stop)
+    results["master_python_loop"] = master_run_env(ssp, args.stop, NNHFC_MASTER_NATIVE="0")
     results["master_uncompiled"] = master_run_env(ssp, min(args.stop, 2.0), NNHFC_JIT="0")
     results["master_not_native"] = master_run_env(ssp, args.stop, NNHFC_NATIVE="0")
     results["lean_fmpy_loop"] = lean_loop_run(args.dist, args.stop)
     results["in_process"] = in_process_run(args.stop)
     results["in_process_native"] = in_process_native_run(args.stop)
+    results["in_process_native_python_loop"] = in_process_native_run(args.stop, compiled=False)
     results["fmi_cost_ratio"] = results["master"]["wall_s"] / results["in_process_native"]["wall_s"]
     results["fmi_calls"] = fmi_call_cost(args.dist)
     results["empty_floor"] = empty_floor_run(args.stop)
@@ -390,14 +433,16 @@ def main(argv=None):
     print(f"1 master, both FMUs      {m['wall_s']:8.2f} s  {m['us_per_step']:8.1f} us/step  RTF {m['real_time_factor']:.3f}"
           f"  (loading {m['load_s']:.3f} s; stepping {m['stepping_us_per_step']:.1f} us/step,"
           f" RTF {1e3 / m['stepping_us_per_step']:.1f})")
-    for key, label in (("master_uncompiled", "NNHFC_JIT=0"), ("master_not_native", "NNHFC_NATIVE=0")):
+    for key, label in (("master_python_loop", "Python loop"), ("master_uncompiled", "NNHFC_JIT=0"),
+                       ("master_not_native", "NNHFC_NATIVE=0")):
         u = results[key]
         print(f"1 master, {label:<14} {u['wall_s']:8.2f} s  {u['us_per_step']:8.1f} us/step  RTF {u['real_time_factor']:.3f}"
               f"  ({u['steps']} steps)")
     lean = results["lean_fmpy_loop"]
     print(f"1 lean fmpy loop         {lean['wall_s']:8.2f} s  {lean['us_per_step']:8.1f} us/step  RTF {lean['real_time_factor']:.3f}")
-    pn = results["in_process_native"]
-    print(f"2 in-process, native     {pn['wall_s']:8.2f} s  {pn['us_per_step']:8.1f} us/step  RTF {pn['real_time_factor']:.3f}")
+    for key, label in (("in_process_native", "native"), ("in_process_native_python_loop", "native, Py loop")):
+        pn = results[key]
+        print(f"2 in-process, {label:<10} {pn['wall_s']:8.2f} s  {pn['us_per_step']:8.1f} us/step  RTF {pn['real_time_factor']:.3f}")
     print(f"2 in-process, methods    {p['wall_s']:8.2f} s  {p['us_per_step']:8.1f} us/step  RTF {p['real_time_factor']:.3f}")
     print(f"  cost of FMI: master / in-process native {results['fmi_cost_ratio']:8.3f}")
     for name, c in results["fmi_calls"].items():

@@ -25,13 +25,24 @@ component with the fewest of them), or, with ``loops="delay"``, broken by
 feeding the tear inputs the previous point's values, as naive masters do.
 
 Observers (recording, progress, divergence detection) are called after
-``initialize`` and after each step; they are kept apart from the algorithm.
+``initialize`` and after steps; they are kept apart from the algorithm. An
+observer that needs values at every point asks the master to read them for
+it (:meth:`Master.tap`); one with a ``stride`` attribute lets that many steps
+pass between its ``stepped`` calls.
+
+The steps themselves run in C where they can (``nnhfc/native/cosim_step.c``:
+the same FMI calls in the same order, on the same buffers and version words
+as the Python loop, one C call per block of steps); ``native=False`` or
+``NNHFC_MASTER_NATIVE=0`` keeps them in Python, and so do algebraic loops,
+``extrapolation="linear"`` and a machine without a C compiler
+(:attr:`Master.native_reason` says why).
 """
 
 from __future__ import annotations
 
 import ctypes
 import math
+import os
 import shutil
 from collections import defaultdict
 from dataclasses import dataclass
@@ -75,6 +86,14 @@ def _check(status, function):
         raise FMICallException(function=function, status=status)
 
 
+class CallFailed(Exception):
+    """An FMI call of the master's own loop returned a status above fmi2Warning."""
+
+    def __init__(self, comp, function, status):
+        super().__init__(f"{comp.name}: {function} returned {status}")
+        self.comp, self.function, self.status = comp, function, status
+
+
 #: fmi2GetReal with the value array as a plain address (see RealPort.read_to)
 _GET_TO = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
                            ctypes.c_void_p)
@@ -111,7 +130,8 @@ class Transfer:
 
     Skipped when the source's :attr:`FMUComponent.version` is the one of the
     last copy: the source has neither stepped nor had an input set since, so
-    its outputs are the values already copied.
+    its outputs are the values already copied. The version words are C
+    integers that the C loop (``cosim_step.c``) reads and writes as well.
     """
 
     def __init__(self, src, svr, dst, dvr):
@@ -120,17 +140,92 @@ class Transfer:
         self._dvr = (fmi2ValueReference * len(dvr))(*dvr)
         self._set = _raw(dst.fmu, "fmi2SetReal")
         self._dc = dst.fmu.component
-        self.last = None             # the source's version at the last copy
+        self._last = ctypes.c_int64(-1)   # the source's version at the last copy
 
     def __call__(self):
-        src = self.src
-        if src.version == self.last:
+        src, last = self.src, self._last
+        if src._version.value == last.value:
             return
         p = self.port
-        p.read()
-        _check(self._set(self._dc, self._dvr, p._n, p.buf), "fmi2SetReal")
-        self.last = src.version
-        self.dst.version += 1
+        status = p._get(p._c, p.vr, p._n, p.buf)
+        if status > 1:
+            raise CallFailed(src, "fmi2GetReal", status)
+        status = self._set(self._dc, self._dvr, p._n, p.buf)
+        if status > 1:
+            raise CallFailed(self.dst, "fmi2SetReal", status)
+        last.value = src._version.value
+        self.dst._version.value += 1
+
+
+# -- the C loop (nnhfc/native/cosim_step.c) ------------------------------------
+OP_STEP, OP_COPY, OP_READ, OP_TIME = range(4)
+_OP_NAMES = ["step", "copy", "read", "time"]
+
+
+class StepOp(ctypes.Structure):
+    """One operation of the C loop: the layout of ``nnhfc_op`` in ``cosim_step.c``."""
+
+    _fields_ = [("kind", ctypes.c_int64), ("fn_a", ctypes.c_void_p), ("comp_a", ctypes.c_void_p),
+                ("fn_b", ctypes.c_void_p), ("comp_b", ctypes.c_void_p),
+                ("vr_a", ctypes.c_void_p), ("vr_b", ctypes.c_void_p), ("n", ctypes.c_int64),
+                ("buf", ctypes.c_void_p), ("stride", ctypes.c_int64),
+                ("version_a", ctypes.c_void_p), ("version_b", ctypes.c_void_p),
+                ("last", ctypes.c_void_p), ("calls", ctypes.c_int64)]
+
+
+def _address(fn):
+    return ctypes.cast(fn, ctypes.c_void_p).value
+
+
+def _copy_op(t):
+    """The :class:`StepOp` of a :class:`Transfer`: its buffers and version words."""
+    p = t.port
+    return StepOp(kind=OP_COPY, fn_a=_address(p._get), comp_a=p._c, fn_b=_address(t._set),
+                  comp_b=t._dc, vr_a=ctypes.addressof(p.vr), vr_b=ctypes.addressof(t._dvr),
+                  n=p.n, buf=ctypes.addressof(p.buf), version_a=ctypes.addressof(t.src._version),
+                  version_b=ctypes.addressof(t.dst._version), last=ctypes.addressof(t._last))
+
+
+class _Program:
+    """The operations of one step, in a C array, and what reports a failure."""
+
+    def __init__(self, run, ops, n_before, calls):
+        self.run = run
+        self.ops = (StepOp * len(ops))(*ops)
+        self.n_ops, self.n_before = len(ops), n_before
+        self.calls = calls            # per operation: (component, function) of each of its calls
+        self.out = np.zeros(4, dtype=np.int64)
+        self.out_p = self.out.ctypes.data
+
+
+_library = None
+
+
+def _step_library():
+    """``nnhfc_run`` of the compiled ``cosim_step.c`` (compiled on first use, cached)."""
+    global _library
+    if _library is None:
+        from nnhfc.native import step_library
+        lib = ctypes.CDLL(str(step_library()))
+        fn = lib.nnhfc_run
+        fn.restype = None
+        fn.argtypes = [ctypes.POINTER(StepOp), ctypes.c_int64, ctypes.c_int64, ctypes.c_double,
+                       ctypes.c_double, ctypes.c_int64, ctypes.c_int64, ctypes.c_void_p]
+        _library = fn
+    return _library
+
+
+def _native_unavailable(master):
+    """Why ``master``'s steps cannot run in C, or None."""
+    if master.native is False:
+        return "native=False"
+    if os.environ.get("NNHFC_MASTER_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
+        return "NNHFC_MASTER_NATIVE=0"
+    if master.loops:
+        return "algebraic loops are solved in Python"
+    if master.extrapolation != "zoh":
+        return f"extrapolation={master.extrapolation!r} runs in Python"
+    return None
 
 
 class FMUComponent:
@@ -155,13 +250,21 @@ class FMUComponent:
         for o in self.outputs:
             self.depends.setdefault(o, all_inputs)
         self.messages = []            # (status, text) of the FMU's last 50 log calls
-        #: bumped by every step and every input set through the master: outputs
-        #: read at an unchanged version are still current (see Transfer)
-        self.version = 0
+        self._version = ctypes.c_int64(0)
         self._logger = fmi2CallbackLoggerTYPE(self._log)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=name)
+
+    @property
+    def version(self):
+        """Bumped by every step and every input set through the master: outputs
+        read at an unchanged version are still current (see :class:`Transfer`)."""
+        return self._version.value
+
+    @version.setter
+    def version(self, value):
+        self._version.value = value
 
     def _log(self, env, instance, status, category, message):
         text = message.decode("utf-8", "replace") if message else ""
@@ -191,8 +294,10 @@ class FMUComponent:
 
     def do_step(self, t, h):
         """``fmi2DoStep`` through the raw function (fmpy's wrapper costs more than the call)."""
-        self.version += 1
-        _check(self._do_step(self.fmu.component, t, h, 1), "fmi2DoStep")
+        self._version.value += 1
+        status = self._do_step(self.fmu.component, t, h, 1)
+        if status > 1:
+            raise CallFailed(self, "fmi2DoStep", status)
 
     def set_value(self, name, value):
         """Set a variable from a number or text, by its declared type.
@@ -254,12 +359,20 @@ class Master:
         Newton tolerance and iteration limit for algebraic loops.
     observers : list
         Objects with ``started(master)``, ``stepped(master)``, ``finished(master)``
-        and, optionally, ``failing(master)`` (before a failed FMU call is reported).
+        and, optionally, ``failing(master)`` (before a failed FMU call is reported)
+        and ``stride`` (the most steps that may pass between two ``stepped``
+        calls; 1 if absent, None for any number).
+    native : bool or None
+        Run the steps in C (``cosim_step.c``): None (default) where possible and
+        ``NNHFC_MASTER_NATIVE`` is not ``0``; False never. Same calls, same results.
     """
+
+    #: the most steps run in one block (between two checks for observers and Ctrl-C)
+    max_block = 1000
 
     def __init__(self, components, connections, step, start=0.0, stop=1.0, parameters=(),
                  algorithm="gauss-seidel", loops="solve", extrapolation="zoh", tol=1e-10,
-                 maxiter=20, observers=()):
+                 maxiter=20, observers=(), native=None):
         if not (step > 0 and math.isfinite(step)):
             raise MasterError(f"step = {step!r}: must be > 0")
         if not (stop > start):
@@ -287,6 +400,10 @@ class Master:
         self.comps = {}
         self.k = 0
         self.newton_iterations = 0
+        self.native = native
+        self.native_reason = None      # why the steps run in Python (None: they run in C)
+        self._taps, self._time_taps = [], []
+        self._program = None
 
     # -- time -------------------------------------------------------------
     @property
@@ -469,9 +586,11 @@ class Master:
         try:
             return fn(*args)
         except FMICallException as exc:
-            raise self._failure(comp, what, exc) from None
+            raise self._failure(comp, what, exc.status) from None
+        except CallFailed as exc:
+            raise self._failure(exc.comp, exc.function, exc.status) from None
 
-    def _failure(self, comp, what, exc):
+    def _failure(self, comp, what, status):
         """The :class:`MasterError` of a failed FMI call, with the FMU's last message.
 
         Observers with a ``failing(master)`` method are asked first: one may
@@ -484,7 +603,7 @@ class Master:
                     return better
         msg = comp.last_message()
         return MasterError(f"{comp.name}: {what} at t = {self.time:.6g} failed"
-                           f" ({_LABELS[exc.status] if 0 <= exc.status < 6 else exc.status})"
+                           f" ({_LABELS[status] if 0 <= status < 6 else status})"
                            + (f": {msg}" if msg else ""))
 
     def initialize(self):
@@ -523,34 +642,164 @@ class Master:
                 f.setReal(vrs, list(now[n] + 0.5 * (now[n] - prev[n])))
                 self.comps[n].version += 1
 
+    # -- observers' reads -----------------------------------------------------
+    def tap(self, port, rows):
+        """Read ``port`` into ``rows[k]`` at every communication point ``k`` from now on
+        (the current point included), in the same loop as the steps.
+
+        Parameters
+        ----------
+        port : RealPort
+            Of one of this master's components.
+        rows : ndarray
+            float64, shape ``(n_steps + 1, port.n)``, each row contiguous
+            (a column block of a C-ordered table); kept until the run ends.
+        """
+        rows = self._check_rows(rows, (self.n_steps + 1, port.n))
+        if rows.strides[1] != 8:
+            raise MasterError(f"tap: the {port.n} values of a row must be contiguous")
+        self._taps.append((port, rows, rows.ctypes.data, rows.strides[0]))
+        self._program = None
+        port.read_to(rows.ctypes.data + self.k * rows.strides[0])
+
+    def tap_time(self, column):
+        """Write ``t_k`` into ``column[k]`` at every point ``k`` from now on (``column``:
+        float64 of shape ``(n_steps + 1,)``, any stride)."""
+        column = self._check_rows(column, (self.n_steps + 1,))
+        self._time_taps.append(column)
+        self._program = None
+        column[self.k] = self.time
+
+    @staticmethod
+    def _check_rows(rows, shape):
+        if not isinstance(rows, np.ndarray) or rows.dtype != np.float64 or rows.shape != shape \
+                or not rows.flags.writeable:
+            raise MasterError(f"tap: need a writeable float64 array of shape {shape}, got "
+                              f"{getattr(rows, 'dtype', type(rows).__name__)} "
+                              f"{getattr(rows, 'shape', '')}")
+        return rows
+
+    def _read_taps(self):
+        k = self.k
+        for port, _, base, stride in self._taps:
+            status = port._get_to(port._c, port.vr, port._n, base + k * stride)
+            if status > 1:
+                raise CallFailed(self._port_owner(port), "fmi2GetReal", status)
+        t = self.time
+        for column in self._time_taps:
+            column[k] = t
+
+    def _port_owner(self, port):
+        return next(c for c in self.comps.values() if c.fmu.component == port._c)
+
+    # -- stepping ---------------------------------------------------------------
     def step(self):
         """One communication step from ``t_k`` to ``t_{k+1}``, then an exchange."""
-        t, h = self.time, self.h
-        self._extrapolate()
-        if self.algorithm == "jacobi":
-            for name in self.order:
-                c = self.comps[name]
-                self._call(c, "fmi2DoStep", c.do_step, t, h)
+        self.advance(1)
+
+    def advance(self, n):
+        """``n`` communication steps (each a step and an exchange, the taps read at
+        every point), then the observers' ``stepped``."""
+        n = min(int(n), self.n_steps - self.k)
+        if n <= 0:
+            return
+        if self._program is None:
+            self._program = self._build_program()
+        if self._program is False:
+            for _ in range(n):
+                self._step_python()
         else:
-            for c, forward in self._gs_plan:
-                try:
-                    c.do_step(t, h)
-                except FMICallException as exc:
-                    raise self._failure(c, "fmi2DoStep", exc) from None
-                for transfer in forward:
-                    transfer()
-        self.k += 1
-        self.exchange()
+            self._step_native(n)
         for obs in self.observers:
             obs.stepped(self)
 
+    def _step_python(self):
+        t, h = self.time, self.h
+        try:
+            self._extrapolate()
+            if self.algorithm == "jacobi":
+                for name in self.order:
+                    self.comps[name].do_step(t, h)
+            else:
+                for c, forward in self._gs_plan:
+                    c.do_step(t, h)
+                    for transfer in forward:
+                        transfer()
+            self.k += 1
+            self.exchange()
+            self._read_taps()
+        except CallFailed as exc:
+            raise self._failure(exc.comp, exc.function, exc.status) from None
+
+    def _step_native(self, n):
+        prog = self._program
+        out = prog.out
+        prog.run(prog.ops, prog.n_ops, prog.n_before, self.t0, self.h, self.k, n, prog.out_p)
+        self.k += out[0]
+        if out[1] >= 0:
+            i = out[1]
+            if i >= prog.n_before:
+                self.k += 1
+            comp, what = prog.calls[i][out[2]]
+            raise self._failure(comp, what, int(out[3]))
+
+    def _build_program(self):
+        """The steps as a list of :class:`StepOp` for ``cosim_step.c``, or False with
+        :attr:`native_reason` set where they must run in Python."""
+        self.native_reason = _native_unavailable(self)
+        if not self.native_reason:
+            try:
+                lib = _step_library()
+            except Exception as exc:  # noqa: BLE001 - any failure to compile or load: the Python loop
+                self.native_reason = f"the C loop is not available: {exc}"
+        if self.native_reason:
+            if self.native:
+                raise MasterError(f"native=True: {self.native_reason}")
+            return False
+        ops, calls = [], []
+        steps = [(self.comps[name], []) for name in self.order] if self.algorithm == "jacobi" \
+            else self._gs_plan
+        for c, forward in steps:
+            ops.append(StepOp(kind=OP_STEP, fn_a=_address(c._do_step), comp_a=c.fmu.component,
+                              version_a=ctypes.addressof(c._version)))
+            calls.append(((c, "fmi2DoStep"),))
+            if self.algorithm != "jacobi":
+                for transfer in forward:
+                    ops.append(_copy_op(transfer))
+                    calls.append(((transfer.src, "fmi2GetReal"), (transfer.dst, "fmi2SetReal")))
+        n_before = len(ops)
+        for _, transfers in self.plan:
+            for transfer in transfers:
+                ops.append(_copy_op(transfer))
+                calls.append(((transfer.src, "fmi2GetReal"), (transfer.dst, "fmi2SetReal")))
+        for column in self._time_taps:
+            ops.append(StepOp(kind=OP_TIME, buf=column.ctypes.data, stride=column.strides[0]))
+            calls.append(((None, "time"),))
+        for port, _, base, stride in self._taps:
+            ops.append(StepOp(kind=OP_READ, fn_a=_address(port._get), comp_a=port._c,
+                              vr_a=ctypes.addressof(port.vr), n=port.n, buf=base, stride=stride))
+            calls.append(((self._port_owner(port), "fmi2GetReal"),))
+        return _Program(lib, ops, n_before, calls)
+
+    def op_calls(self):
+        """FMI calls made so far by the C loop, per operation ``(kind, calls)``
+        (empty where the steps run in Python)."""
+        if not self._program:
+            return []
+        return [(_OP_NAMES[op.kind], op.calls) for op in self._program.ops]
+
     def run(self):
-        """setup -> initialize -> step until ``stop`` -> terminate; always frees the FMUs."""
+        """setup -> initialize -> step until ``stop`` -> terminate; always frees the FMUs.
+
+        Steps are run in blocks of the smallest ``stride`` of the observers
+        (1 for an observer without one, at most :attr:`max_block`)."""
         try:
             self.setup()
             self.initialize()
+            block = min([self.max_block] + [getattr(o, "stride", 1) or self.max_block
+                                            for o in self.observers])
             while self.k < self.n_steps:
-                self.step()
+                self.advance(block)
             for c in self.comps.values():
                 self._call(c, "fmi2Terminate", c.fmu.terminate)
             for obs in self.observers:

@@ -21,11 +21,19 @@ __all__ = ["Recorder", "Progress", "DivergenceDetector"]
 class Recorder:
     """Records every output of every component, as ``comp.name``, at each point.
 
+    The master reads them (:meth:`~cosim.master.Master.tap`), straight into
+    the rows of :attr:`data`, in the loop that steps; fixed variables are read
+    once.
+
     Parameters
     ----------
     variables : dict, optional
         ``component -> list of names`` to record instead of all outputs.
+    extra : dict, optional
+        ``component -> list of names`` recorded as well, where they exist.
     """
+
+    stride = None                     # nothing to do at a step: the master reads
 
     def __init__(self, variables=None, extra=None):
         self.variables = variables
@@ -33,7 +41,7 @@ class Recorder:
         self.results = None
 
     def started(self, master):
-        self._plan = []               # (first column, port) of the variables read at every point
+        taps = []                     # (first column, port) of the variables read at every point
         fixed = []                    # (first column, port) of the fixed ones, read once
         names = ["time"]
         for cname, c in master.comps.items():
@@ -43,28 +51,19 @@ class Recorder:
             for is_fixed in (False, True):
                 part = [n for n in wanted if (c.vars[n].variability in ("constant", "fixed")) == is_fixed]
                 if part:
-                    (fixed if is_fixed else self._plan).append(
+                    (fixed if is_fixed else taps).append(
                         (len(names), RealPort(c.fmu, [c.vr(n) for n in part])))
                     names += [f"{cname}.{n}" for n in part]
         self.names = names
         self.data = np.full((master.n_steps + 1, len(names)), np.nan)
         for j, port in fixed:
             self.data[:, j:j + port.n] = port.read()
-        # the ports read straight into the rows of data (C-ordered float64)
-        self._address = self.data.__array_interface__["data"][0]
-        self._row_bytes = self.data.strides[0]
-        self._reads = [(j * self.data.itemsize, port) for j, port in self._plan]
-        self._record(master)
-
-    def _record(self, master):
-        k = master.k
-        self.data[k, 0] = master.time
-        base = self._address + k * self._row_bytes
-        for offset, port in self._reads:
-            port.read_to(base + offset)
+        master.tap_time(self.data[:, 0])
+        for j, port in taps:
+            master.tap(port, self.data[:, j:j + port.n])
 
     def stepped(self, master):
-        self._record(master)
+        pass
 
     def finished(self, master):
         pass
@@ -76,6 +75,8 @@ class Recorder:
 
 class Progress:
     """A line on stderr every ``every`` seconds of wall time (for long runs)."""
+
+    stride = 100                      # steps between two looks at the clock
 
     def __init__(self, every=2.0, stream=None):
         self.every = every
@@ -110,7 +111,7 @@ class DivergenceDetector:
     def __init__(self, recorder: Recorder, limit=1e6, every=10):
         self.recorder = recorder
         self.limit = limit
-        self.every = max(1, int(every))
+        self.every = self.stride = max(1, int(every))
 
     def started(self, master):
         self._checked = -1            # the last row checked

@@ -46,8 +46,12 @@ def robot_view(res: Results) -> Results:
 
 
 def run_system(path, variant=None, settings=None, step=None, stop=None, progress=False,
-               divergence_limit=1e6, record=None, **options):
+               divergence_limit=1e6, record=None, observers=(), **options):
     """Co-simulate an SSP variant; returns ``(results, master)``.
+
+    The master gets a :class:`Recorder`, a :class:`DivergenceDetector`, a
+    :class:`Progress` line if ``progress``, then ``observers``; ``options``
+    go to :class:`Master` (``algorithm``, ``loops``, ``native``, …).
 
     Raises
     ------
@@ -56,15 +60,17 @@ def run_system(path, variant=None, settings=None, step=None, stop=None, progress
         after freeing every FMU. ``exc.partial`` holds the results so far.
     """
     with open_system(path, variant) as ssd:
-        return _run(ssd, settings, step, stop, progress, divergence_limit, record, **options)
+        return _run(ssd, settings, step, stop, progress, divergence_limit, record, observers,
+                    **options)
 
 
-def _run(ssd, settings, step, stop, progress, divergence_limit, record, **options):
+def _run(ssd, settings, step, stop, progress, divergence_limit, record, more=(), **options):
     extra = {"ctrl": ["lambda_d[1]"]} if "ctrl" in ssd.system.elements else {}
     rec = Recorder(record, extra=extra)
     observers = [rec, DivergenceDetector(rec, divergence_limit)]
     if progress:
         observers.append(Progress())
+    observers += list(more)
     master = build_master(ssd, settings, step, stop, observers=observers, **options)
     try:
         master.run()

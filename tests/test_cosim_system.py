@@ -172,31 +172,124 @@ def test_runs_leave_no_extracted_archive_behind(ssp):
     assert set(glob.glob(pattern)) == before
 
 
-def test_each_step_copies_each_changed_output_once(ssp, monkeypatch):
+@pytest.mark.parametrize("native", [True, False], ids=["C loop", "Python loop"])
+def test_each_step_copies_each_changed_output_once(ssp, monkeypatch, native):
     """Gauss-Seidel, plant first: after the plant steps its outputs go to the controller;
     the exchange at t_{k+1} then copies only the controller's torque (the plant's
-    outputs are unchanged since): two copies per step. The recorder reads each FMU
-    once per point, straight into its table, and the fixed lambda_d once per run."""
+    outputs are unchanged since): two copies per step. The recorder has each FMU
+    read once per point, straight into its table, and the fixed lambda_d once per run.
+    The C loop counts its own FMI calls; the Python loop's are counted here."""
     from cosim import master as M
-    counts = {"read": 0, "read_to": 0}
-    read, read_to = M.RealPort.read, M.RealPort.read_to
+    counts = {"copies": 0, "reads": 0, "fixed": 0}
+    call, read_taps, read = M.Transfer.__call__, M.Master._read_taps, M.RealPort.read
+
+    def counted_call(self):
+        counts["copies"] += self._last.value != self.src._version.value
+        return call(self)
+
+    def counted_read_taps(self):
+        counts["reads"] += len(self._taps)
+        return read_taps(self)
 
     def counted_read(self):
-        counts["read"] += 1
+        counts["fixed"] += 1
         return read(self)
 
-    def counted_read_to(self, address):
-        counts["read_to"] += 1
-        return read_to(self, address)
-
+    monkeypatch.setattr(M.Transfer, "__call__", counted_call)
+    monkeypatch.setattr(M.Master, "_read_taps", counted_read_taps)
     monkeypatch.setattr(M.RealPort, "read", counted_read)
-    monkeypatch.setattr(M.RealPort, "read_to", counted_read_to)
-    res, m = run_system(ssp, stop=0.05)
-    # initialization: both copies of the exchange, and lambda_d once
-    assert counts["read"] == 2 + 1 + 2 * m.n_steps
-    assert counts["read_to"] == 2 * (m.n_steps + 1)
+    res, m = run_system(ssp, stop=0.05, native=native)
+    n = m.n_steps
+    assert counts["fixed"] == 1
+    if native:
+        assert m.native_reason is None
+        # plant step, plant -> ctrl, ctrl step; the exchange: plant -> ctrl (the same
+        # copy, skipped), ctrl -> plant; the recorder's time and its two reads
+        assert m.op_calls() == [("step", n), ("copy", 2 * n), ("step", n), ("copy", 0),
+                                ("copy", 2 * n), ("time", 0), ("read", n), ("read", n)]
+        assert counts["copies"] == 2 and counts["reads"] == 0     # the initial exchange only
+    else:
+        assert m.native_reason == "native=False" and m.op_calls() == []
+        assert counts["copies"] == 2 + 2 * n
+        assert counts["reads"] == 2 * n
     np.testing.assert_array_equal(res["ctrl.lambda_d[1]"], 10.0)
     assert np.all(np.isfinite(res.data))
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+def test_c_loop_gives_the_python_loops_numbers_bit_for_bit(ssp, algorithm):
+    """The C loop makes the Python loop's FMI calls in the same order on the same
+    buffers: every recorded value is the same double."""
+    res_c, m = run_system(ssp, stop=0.5, algorithm=algorithm)
+    assert m.native_reason is None
+    res_py, m = run_system(ssp, stop=0.5, algorithm=algorithm, native=False)
+    assert m.native_reason == "native=False"
+    np.testing.assert_array_equal(res_c.data, res_py.data)
+    assert np.ptp(res_c["plant.q[1]"]) > 0.1
+
+
+def test_c_loop_reports_a_failed_step_as_the_python_loop_does(ssp):
+    """h = 0.05 s is beyond the stability limit: the plant refuses a step once the
+    arm leaves the surface's reach. Both loops stop at the same point, with the
+    same message, and keep the same rows."""
+    from cosim.observers import Recorder
+    from cosim.system import build_master
+    from ssp.ssd import open_system
+
+    seen = []
+    for native in (True, False):
+        with open_system(ssp) as ssd:
+            rec = Recorder()
+            m = build_master(ssd, step=0.05, stop=5.0, observers=[rec], native=native)
+            with pytest.raises(MasterError, match=r"^plant: fmi2DoStep at t = 0\.6 failed "
+                                                  r"\(DISCARD\): .*out of reach") as err:
+                m.run()
+            seen.append((m.k, str(err.value), rec.data[:m.k + 1]))
+    (k_c, msg_c, rows_c), (k_py, msg_py, rows_py) = seen
+    assert k_c == k_py == 12 and msg_c == msg_py
+    np.testing.assert_array_equal(rows_c, rows_py)
+    assert np.all(np.isfinite(rows_c))
+
+
+def test_observers_are_called_after_blocks_of_their_stride(ssp):
+    """run() steps in blocks of the smallest stride: an observer without one sees
+    every point; with only strided ones, the master calls them every 7 steps."""
+    class Seen:
+        def __init__(self, stride=...):
+            if stride is not ...:
+                self.stride = stride
+            self.points = []
+
+        def started(self, master):
+            self.points.append(master.k)
+
+        def stepped(self, master):
+            self.points.append(master.k)
+
+        def finished(self, master):
+            pass
+
+    every, strided = Seen(), Seen(7)
+    run_system(ssp, stop=0.05, observers=[every, strided])
+    assert every.points == list(range(51)) == strided.points
+    a, b = Seen(7), Seen(None)
+    run_system(ssp, stop=0.05, observers=[a, b])
+    assert a.points == [0, 7, 14, 21, 28, 35, 42, 49, 50] == b.points
+
+
+def test_tap_refuses_a_table_of_the_wrong_shape_and_native_true_says_why_not(ssp):
+    import cosim.observers as obs
+
+    class BadRecorder(obs.Recorder):
+        def started(self, master):
+            port = obs.RealPort(master.comps["plant"].fmu, [0, 1])
+            master.tap(port, np.zeros((master.n_steps, 2)))
+
+    with pytest.raises(MasterError, match=r"tap: need a writeable float64 array of shape \(11, 2\), "
+                                          r"got float64 \(10, 2\)"):
+        run_system(ssp, stop=0.01, observers=[BadRecorder()])
+    with pytest.raises(MasterError, match="native=True: algebraic loops are solved in Python"):
+        run_system(ssp, "IdealSensing", stop=0.01, native=True)
 
 
 def test_divergence_is_reported_at_its_first_point_within_a_block():

@@ -65,9 +65,13 @@ def test_feedthrough_outputs_follow_inputs_at_the_same_point(tools):
              ("a", "Float64_continuous_output", "b", "Float64_continuous_input")]
     for algorithm in ("gauss-seidel", "jacobi"):
         res, m = run(comps, conns, 0.01, 1.0, algorithm=algorithm)
-        assert m.loops == []
+        assert m.loops == [] and m.native_reason is None          # the C loop
         np.testing.assert_array_equal(res["b.Float64_continuous_output"], res["vanderpol.x0"])
         assert np.ptp(res["vanderpol.x0"]) > 0.1
+        # the Python loop makes the same calls: the same numbers, bit for bit
+        res_py, m = run(comps, conns, 0.01, 1.0, algorithm=algorithm, native=False)
+        assert m.native_reason == "native=False"
+        np.testing.assert_array_equal(res_py.data, res.data)
 
 
 def test_vanderpol_runs_to_its_limit_cycle(tools):

@@ -26,10 +26,12 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-__all__ = ["SOURCE", "BOOT", "NativeBuildError", "compile_binary", "install", "python_info"]
+__all__ = ["SOURCE", "STEP_SOURCE", "BOOT", "NativeBuildError", "compile_binary", "step_library", "install",
+           "python_info"]
 
 HERE = Path(__file__).parent
 SOURCE = HERE / "fmi2_python.c"
+STEP_SOURCE = HERE / "cosim_step.c"
 BOOT = HERE / "nnhfc_fmi2_boot.py"
 PY_INFO = "nnhfc_python.json"
 
@@ -63,6 +65,33 @@ def _compiler() -> list[str]:
     return cmd
 
 
+def _shared_library(source: Path, flags, cache: Path, key_extra=b"") -> Path:
+    """``source`` compiled into a shared library in ``cache``, named after a hash of the
+    source, the compiler command and ``key_extra``; compiled only if not there yet.
+    Earlier builds of the same source are removed."""
+    cmd = _compiler() + ["-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra",
+                         "-Wno-unused-parameter", "-fvisibility=default", *flags]
+    key = hashlib.sha256()
+    key.update(source.read_bytes())
+    key.update(" ".join(cmd).encode())
+    key.update(key_extra)
+    cached = cache / f"{source.stem}-{key.hexdigest()[:16]}.so"
+    if not cached.exists():
+        cache.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=cache) as tmp:
+            out = Path(tmp) / f"{source.stem}.so"
+            proc = subprocess.run(cmd + ["-o", str(out), str(source)],
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise NativeBuildError(f"compiling {source.name} failed ({' '.join(cmd)}):\n"
+                                       + proc.stderr.strip())
+            out.replace(cached)             # atomic: a parallel build sees all of it or none
+        for old in cache.glob(f"{source.stem}-*.so"):      # builds of earlier sources
+            if old != cached:
+                old.unlink(missing_ok=True)
+    return cached
+
+
 def compile_binary(dest, cache_dir=None) -> Path:
     """Compile ``fmi2_python.c`` into the shared library ``dest``.
 
@@ -78,31 +107,33 @@ def compile_binary(dest, cache_dir=None) -> Path:
         raise NativeBuildError(
             f"Python's headers are missing ({include}/Python.h): install them "
             "(Debian: apt install python3-dev)")
-    cmd = _compiler() + ["-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra",
-                         "-Wno-unused-parameter", "-fvisibility=default",
-                         f"-I{include}", f"-I{_fmi_headers()}"]
-    key = hashlib.sha256()
-    key.update(SOURCE.read_bytes())
-    key.update(" ".join(cmd).encode())
-    key.update((Path(include) / "patchlevel.h").read_bytes())
     cache = Path(cache_dir) if cache_dir else dest.parent / ".nnhfc-native"
-    cached = cache / f"fmi2_python-{key.hexdigest()[:16]}.so"
-    if not cached.exists():
-        cache.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=cache) as tmp:
-            out = Path(tmp) / "fmi2_python.so"
-            proc = subprocess.run(cmd + ["-o", str(out), str(SOURCE)],
-                                  capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise NativeBuildError(f"compiling {SOURCE.name} failed ({' '.join(cmd)}):\n"
-                                       + proc.stderr.strip())
-            out.replace(cached)
-        for old in cache.glob("fmi2_python-*.so"):      # builds of earlier sources
-            if old != cached:
-                old.unlink(missing_ok=True)
+    cached = _shared_library(SOURCE, [f"-I{include}", f"-I{_fmi_headers()}"], cache,
+                             (Path(include) / "patchlevel.h").read_bytes())
     dest.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(cached, dest)
     return dest
+
+
+def step_library() -> Path:
+    """The master's C hot loop (``cosim_step.c``), compiled once per source and
+    compiler into ``$XDG_CACHE_HOME/nnhfc/native`` (default ``~/.cache``), or into
+    a temporary folder where that cannot be written.
+
+    Raises
+    ------
+    NativeBuildError
+        No C compiler, or it failed (the message says which).
+    """
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    cache = Path(base) / "nnhfc" / "native"
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        if not os.access(cache, os.W_OK):
+            raise OSError(f"{cache} is not writable")
+    except OSError:
+        cache = Path(tempfile.gettempdir()) / f"nnhfc-native-{os.getuid()}"
+    return _shared_library(STEP_SOURCE, [], cache)
 
 
 def python_info() -> dict:
