@@ -404,6 +404,7 @@ class Master:
         self.native_reason = None      # why the steps run in Python (None: they run in C)
         self._taps, self._time_taps = [], []
         self._program = None
+        self._freed_calls = []
 
     # -- time -------------------------------------------------------------
     @property
@@ -703,6 +704,9 @@ class Master:
         n = min(int(n), self.n_steps - self.k)
         if n <= 0:
             return
+        if not self.comps:
+            raise MasterError("advance: no FMU is instantiated (setup() and initialize() first; "
+                              "run() frees them at the end)")
         if self._program is None:
             self._program = self._build_program()
         if self._program is False:
@@ -785,7 +789,7 @@ class Master:
         """FMI calls made so far by the C loop, per operation ``(kind, calls)``
         (empty where the steps run in Python)."""
         if not self._program:
-            return []
+            return list(self._freed_calls)
         return [(_OP_NAMES[op.kind], op.calls) for op in self._program.ops]
 
     def run(self):
@@ -809,6 +813,7 @@ class Master:
         return self
 
     def _free(self):
+        self._freed_calls, self._program = self.op_calls(), None     # the ops point into the FMUs
         for c in self.comps.values():
             try:
                 c.free()

@@ -81,5 +81,7 @@ def _run(ssd, settings, step, stop, progress, divergence_limit, record, more=(),
     res.meta.update({"system": ssd.system.name, "step": master.h, "stop": master.stop,
                      "algorithm": master.algorithm, "loops": master.loop_mode,
                      "algebraic_loops": [lp["name"] for lp in master.loops],
-                     "newton_iterations": master.newton_iterations})
+                     "newton_iterations": master.newton_iterations,
+                     "stepping": "C" if master.native_reason is None
+                                 else f"Python ({master.native_reason})"})
     return res, master

@@ -166,7 +166,8 @@ def cmd_run(args) -> int:
     loops = res.meta["algebraic_loops"]
     print(f"run: system {res.meta['system']}, h = {master.h:g} s, T = {master.stop:g} s, "
           f"{master.algorithm}, loops: {', '.join(f'[{x}]' for x in loops) or 'none'}"
-          + (f" ({args.loops}, {res.meta['newton_iterations']} Newton iterations)" if loops else ""))
+          + (f" ({args.loops}, {res.meta['newton_iterations']} Newton iterations)" if loops else "")
+          + f", steps in {res.meta['stepping']}")
     print(format_summary(figs))
     print(f"wrote {args.out}")
     if args.json:

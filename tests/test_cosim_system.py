@@ -40,7 +40,7 @@ def test_nnhfc_run_reproduces_the_default_scenario(ssp, tmp_path):
     out, js = tmp_path / "run.csv", tmp_path / "run.json"
     r = cli("run", str(ssp), "--out", str(out), "--json", str(js), "--quiet")
     assert r.returncode == 0, r.stderr
-    assert "loops: none" in r.stdout
+    assert "loops: none, steps in C" in r.stdout
     figs = json.loads(js.read_text())
     assert figs["max_abs_e"] < 5e-3
     # and it follows the monolithic reference of the same (sensor) system closely
@@ -290,6 +290,10 @@ def test_tap_refuses_a_table_of_the_wrong_shape_and_native_true_says_why_not(ssp
         run_system(ssp, stop=0.01, observers=[BadRecorder()])
     with pytest.raises(MasterError, match="native=True: algebraic loops are solved in Python"):
         run_system(ssp, "IdealSensing", stop=0.01, native=True)
+    _, m = run_system(ssp, stop=0.01)
+    m.k = 0                                     # the FMUs are freed: no call reaches them
+    with pytest.raises(MasterError, match=r"advance: no FMU is instantiated"):
+        m.step()
 
 
 def test_divergence_is_reported_at_its_first_point_within_a_block():
