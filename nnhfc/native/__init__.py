@@ -1,4 +1,5 @@
-"""nnhfc's own FMI 2.0 binary for the pythonfmu slaves (Linux), and its installation into an FMU.
+"""nnhfc's C code: its own FMI 2.0 binary for the pythonfmu slaves (Linux) and its
+installation into an FMU, and the master's step loop.
 
 pythonfmu 0.7's binary turns every Python exception into fmi2Fatal and
 finalizes the interpreter when it is unloaded, which aborts a C host at exit
@@ -8,6 +9,10 @@ with the system's C compiler against Python's stable ABI; :func:`install`
 puts it into an FMU built by pythonfmu, with the loader module
 ``nnhfc_fmi2_boot.py`` and ``nnhfc_python.json`` (where this Python's
 packages are, for hosts without Python).
+
+``cosim_step.c`` is the hot loop of :class:`cosim.master.Master` (plain C,
+calling an FMU's exported functions); :func:`step_library` compiles it on first
+use into the user's cache.
 
 Windows: the FMU keeps pythonfmu's own ``binaries/win64`` DLL, which has the
 two defects above (see the README's "Windows" section).
