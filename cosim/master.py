@@ -168,7 +168,7 @@ class StepOp(ctypes.Structure):
     _fields_ = [("kind", ctypes.c_int64), ("fn_a", ctypes.c_void_p), ("comp_a", ctypes.c_void_p),
                 ("fn_b", ctypes.c_void_p), ("comp_b", ctypes.c_void_p),
                 ("vr_a", ctypes.c_void_p), ("vr_b", ctypes.c_void_p), ("n", ctypes.c_int64),
-                ("buf", ctypes.c_void_p), ("stride", ctypes.c_int64),
+                ("buf", ctypes.c_void_p), ("stride", ctypes.c_int64), ("rows", ctypes.c_int64),
                 ("version_a", ctypes.c_void_p), ("version_b", ctypes.c_void_p),
                 ("last", ctypes.c_void_p), ("calls", ctypes.c_int64)]
 
@@ -760,29 +760,34 @@ class Master:
             if self.native:
                 raise MasterError(f"native=True: {self.native_reason}")
             return False
-        ops, calls = [], []
+        ops, calls = [], []           # per operation: its StepOp, (component, function) per call
+
+        def add(op, *who):
+            ops.append(op)
+            calls.append(who)
+
+        def copy(t):
+            add(_copy_op(t), (t.src, "fmi2GetReal"), (t.dst, "fmi2SetReal"))
+
         steps = [(self.comps[name], []) for name in self.order] if self.algorithm == "jacobi" \
             else self._gs_plan
-        for c, forward in steps:
-            ops.append(StepOp(kind=OP_STEP, fn_a=_address(c._do_step), comp_a=c.fmu.component,
-                              version_a=ctypes.addressof(c._version)))
-            calls.append(((c, "fmi2DoStep"),))
-            if self.algorithm != "jacobi":
-                for transfer in forward:
-                    ops.append(_copy_op(transfer))
-                    calls.append(((transfer.src, "fmi2GetReal"), (transfer.dst, "fmi2SetReal")))
+        for c, forward in steps:                     # Jacobi: no forward copies
+            add(StepOp(kind=OP_STEP, fn_a=_address(c._do_step), comp_a=c.fmu.component,
+                       version_a=ctypes.addressof(c._version)), (c, "fmi2DoStep"))
+            for t in forward:
+                copy(t)
         n_before = len(ops)
-        for _, transfers in self.plan:
-            for transfer in transfers:
-                ops.append(_copy_op(transfer))
-                calls.append(((transfer.src, "fmi2GetReal"), (transfer.dst, "fmi2SetReal")))
+        for _, transfers in self.plan:               # no loops: the exchange is copies only
+            for t in transfers:
+                copy(t)
         for column in self._time_taps:
-            ops.append(StepOp(kind=OP_TIME, buf=column.ctypes.data, stride=column.strides[0]))
-            calls.append(((None, "time"),))
-        for port, _, base, stride in self._taps:
-            ops.append(StepOp(kind=OP_READ, fn_a=_address(port._get), comp_a=port._c,
-                              vr_a=ctypes.addressof(port.vr), n=port.n, buf=base, stride=stride))
-            calls.append(((self._port_owner(port), "fmi2GetReal"),))
+            add(StepOp(kind=OP_TIME, buf=column.ctypes.data, stride=column.strides[0],
+                       rows=len(column)), (None, "time"))
+        for port, rows, base, stride in self._taps:
+            add(StepOp(kind=OP_READ, fn_a=_address(port._get), comp_a=port._c,
+                       vr_a=ctypes.addressof(port.vr), n=port.n, buf=base, stride=stride,
+                       rows=len(rows)),
+                (self._port_owner(port), "fmi2GetReal"))
         return _Program(lib, ops, n_before, calls)
 
     def op_calls(self):

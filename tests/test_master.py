@@ -92,3 +92,81 @@ def test_master_rejects_bad_setups(tools):
         Master([d], [("dahlquist", "x", "dahlquist", "nope")], 0.1, 0.0, 1.0).run()
     with pytest.raises(MasterError, match="dahlquist has no variable 'kk'"):
         Master([d], [], 0.1, 0.0, 1.0, [("dahlquist", "kk", 1.0)]).run()
+
+
+def test_c_step_loop_makes_its_calls_in_order_skips_unchanged_copies_and_reports_failures():
+    """cosim_step.c on fake FMI functions (ctypes callbacks): the order of the calls,
+    the version rule of copies, reads into row k+1 at t_{k+1} = t0 + (k+1) h, and
+    which call failed and after how many steps."""
+    import ctypes
+
+    from cosim.master import OP_COPY, OP_READ, OP_STEP, OP_TIME, StepOp, _address, _step_library
+
+    log, fail_at = [], {}
+    DO = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+    IO = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t,
+                          ctypes.POINTER(ctypes.c_double))
+
+    @DO
+    def do_step(c, t, h, _):
+        log.append(("step", c, round(t, 12)))
+        return fail_at.get(("step", c, round(t, 12)), 0)
+
+    @IO
+    def get(c, vr, n, v):
+        for i in range(n):
+            v[i] = 100 * c + vr[i] + len(log)
+        log.append(("get", c))
+        return fail_at.get(("get", c, len(log)), 0)
+
+    @IO
+    def set_(c, vr, n, v):
+        log.append(("set", c, tuple(v[i] for i in range(n))))
+        return 0
+
+    vr = (ctypes.c_uint * 2)(1, 2)
+    buf = (ctypes.c_double * 2)()
+    ver = [ctypes.c_int64(0), ctypes.c_int64(0)]
+    last = ctypes.c_int64(-1)
+    rows = np.full((6, 3), np.nan)
+    ops = (StepOp * 5)(
+        StepOp(kind=OP_STEP, fn_a=_address(do_step), comp_a=1, version_a=ctypes.addressof(ver[0])),
+        StepOp(kind=OP_COPY, fn_a=_address(get), comp_a=1, fn_b=_address(set_), comp_b=2,
+               vr_a=ctypes.addressof(vr), vr_b=ctypes.addressof(vr), n=2, buf=ctypes.addressof(buf),
+               version_a=ctypes.addressof(ver[0]), version_b=ctypes.addressof(ver[1]),
+               last=ctypes.addressof(last)),
+        # after k := k + 1: the same copy again (skipped: the source is unchanged), time, a read
+        StepOp(kind=OP_COPY, fn_a=_address(get), comp_a=1, fn_b=_address(set_), comp_b=2,
+               vr_a=ctypes.addressof(vr), vr_b=ctypes.addressof(vr), n=2, buf=ctypes.addressof(buf),
+               version_a=ctypes.addressof(ver[0]), version_b=ctypes.addressof(ver[1]),
+               last=ctypes.addressof(last)),
+        StepOp(kind=OP_TIME, buf=rows.ctypes.data, stride=rows.strides[0], rows=6),
+        StepOp(kind=OP_READ, fn_a=_address(get), comp_a=2, vr_a=ctypes.addressof(vr), n=2,
+               buf=rows.ctypes.data + 8, stride=rows.strides[0], rows=6))
+    run = _step_library()
+    out = np.zeros(4, dtype=np.int64)
+    run(ops, 5, 2, 0.5, 0.1, 0, 2, out.ctypes.data)
+    assert list(out) == [2, -1, 0, 0]
+    assert log == [("step", 1, 0.5), ("get", 1), ("set", 2, (102.0, 103.0)), ("get", 2),
+                   ("step", 1, 0.6), ("get", 1), ("set", 2, (106.0, 107.0)), ("get", 2)]
+    np.testing.assert_array_equal(rows[1:3, 0], [0.5 + 0.1, 0.5 + 2 * 0.1])   # t0 + (k+1) h
+    np.testing.assert_array_equal(rows[1:3, 1:], [[204.0, 205.0], [208.0, 209.0]])
+    assert np.isnan(rows[0]).all() and np.isnan(rows[3:]).all()
+    assert ver[0].value == 2 and ver[1].value == 2 and last.value == 2
+    assert [op.calls for op in ops] == [2, 4, 0, 0, 2]
+    # a failing step: one step completed, operation 0, its first call, the status
+    del log[:]
+    fail_at[("step", 1, 0.9)] = 3
+    run(ops, 5, 2, 0.5, 0.1, 3, 2, out.ctypes.data)
+    assert list(out) == [1, 0, 0, 3]
+    # a failing read after k := k + 1 (operation 4): zero steps completed
+    del log[:]
+    fail_at[("get", 2, 4)] = 2
+    run(ops, 5, 2, 0.5, 0.1, 0, 1, out.ctypes.data)
+    assert list(out) == [0, 4, 0, 2]
+    # a step that would write past the table's last row stops before writing (status 3)
+    del fail_at[("step", 1, 0.9)], fail_at[("get", 2, 4)]
+    before = rows.copy()
+    run(ops, 5, 2, 0.5, 0.1, 5, 1, out.ctypes.data)
+    assert list(out) == [0, 3, 0, 3]
+    np.testing.assert_array_equal(rows, before)

@@ -23,7 +23,9 @@
  * any FMI 2.0 co-simulation FMU goes. A status above fmi2Warning stops the
  * loop; the caller learns how many steps completed, which operation failed,
  * in which of its calls, and the status, and reports it with the FMU's log.
- * Each operation counts the FMI calls it made (``calls``), for tests.
+ * A read or a time past the last row of its table fails the same way (status
+ * fmi2Error), before anything is written. Each operation counts the FMI calls
+ * it made (``calls``), for tests.
  */
 
 #include <stddef.h>
@@ -47,6 +49,7 @@ typedef struct {
     int64_t n;               /* number of values */
     double *buf;             /* OP_COPY: the values; OP_READ, OP_TIME: row 0 */
     int64_t stride;          /* OP_READ, OP_TIME: bytes from one row to the next */
+    int64_t rows;            /* OP_READ, OP_TIME: rows of the table (a row past it fails) */
     int64_t *version_a;      /* the stepped or read component's version */
     int64_t *version_b;      /* OP_COPY: the destination's version */
     int64_t *last;           /* OP_COPY: the source's version at the last copy */
@@ -90,12 +93,20 @@ void nnhfc_run(nnhfc_op *ops, int64_t n_ops, int64_t n_before, double t0, double
                 *op->version_b += 1;
                 break;
             case OP_READ:
+                if (row >= op->rows) {
+                    status = 3;
+                    goto failed_a;
+                }
                 op->calls++;
                 status = ((get_real_fn)op->fn_a)(op->comp_a, op->vr_a, (size_t)op->n,
                                                  (double *)((char *)op->buf + row * op->stride));
                 if (status > 1) goto failed_a;
                 break;
             case OP_TIME:
+                if (row >= op->rows) {
+                    status = 3;
+                    goto failed_a;
+                }
                 *(double *)((char *)op->buf + row * op->stride) = t0 + (double)row * h;
                 break;
             default:
