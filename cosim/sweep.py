@@ -133,7 +133,7 @@ def run_step(args):
 
 #: imported once by the fork server, so that its workers start with them (not the
 #: project's packages: an FMU's script must import its own copy from its resources)
-_PRELOAD = ["numpy", "scipy.linalg", "fmpy", "fmpy.fmi2", "numba"]
+_PRELOAD = ["numpy", "scipy.linalg", "fmpy", "fmpy.fmi2", "numba", "cosim.warm"]
 
 
 def process_pool(workers):
@@ -142,8 +142,9 @@ def process_pool(workers):
     one process have corrupted its heap at exit here).
 
     Workers fork from a server that has imported :data:`_PRELOAD` (numba alone
-    takes a third of a second to import), where the platform has one; else they
-    are spawned.
+    takes a third of a second to import; :mod:`cosim.warm` builds numba's
+    compiler contexts and loads the master's C loop), where the platform has
+    one; else they are spawned.
     """
     if "forkserver" in multiprocessing.get_all_start_methods():
         ctx = multiprocessing.get_context("forkserver")

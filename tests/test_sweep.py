@@ -94,3 +94,18 @@ def test_results_do_not_depend_on_where_they_ran(ssp):
     for a, b in zip(local["steps"], remote["steps"]):
         for key in ("max_err_q1", "rms_err_q1", "max_err_lambda", "rms_err_lambda"):
             assert a[key] == b[key]
+
+
+def test_sweep_workers_fork_warm_and_without_the_core():
+    """Workers fork from a server that has built numba's contexts and loaded the
+    master's C loop, and has not imported the project's core (each FMU imports
+    its own copy)."""
+    import multiprocessing
+
+    from cosim.sweep import process_pool
+    from cosim.warm import warmed
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        pytest.skip("no forkserver on this platform: workers are spawned cold")
+    with process_pool(1) as pool:
+        state = pool.submit(warmed).result()
+    assert state == {"numba": True, "step_library": True, "inherited": True, "core_imported": []}
