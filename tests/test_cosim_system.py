@@ -251,6 +251,23 @@ def test_c_loop_reports_a_failed_step_as_the_python_loop_does(ssp):
     assert np.all(np.isfinite(rows_c))
 
 
+def test_without_a_c_compiler_the_master_steps_in_python_and_says_why(ssp, monkeypatch):
+    from cosim import master as M
+    from nnhfc.native import NativeBuildError
+
+    def no_compiler():
+        raise NativeBuildError("no C compiler found (tried 'cc', cc, gcc, clang)")
+
+    monkeypatch.setattr(M, "_library", None)
+    monkeypatch.setattr(M, "_step_library", no_compiler)
+    res, m = run_system(ssp, stop=0.02)
+    assert m.native_reason == "the C loop is not available: no C compiler found (tried 'cc', cc, gcc, clang)"
+    assert res.meta["stepping"].startswith("Python (the C loop is not available")
+    assert np.all(np.isfinite(res.data)) and len(res.time) == 21
+    with pytest.raises(MasterError, match="native=True: the C loop is not available: no C compiler"):
+        run_system(ssp, stop=0.02, native=True)
+
+
 def test_observers_are_called_after_blocks_of_their_stride(ssp):
     """run() steps in blocks of the smallest stride: an observer without one sees
     every point; with only strided ones, the master calls them every 7 steps."""
