@@ -805,8 +805,8 @@ class Master:
         try:
             self.setup()
             self.initialize()
-            block = min([self.max_block] + [getattr(o, "stride", 1) or self.max_block
-                                            for o in self.observers])
+            block = max(1, min([self.max_block] + [getattr(o, "stride", 1) or self.max_block
+                                                   for o in self.observers]))
             while self.k < self.n_steps:
                 self.advance(block)
             for c in self.comps.values():
