@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["strongly_connected_components", "AlgebraicLoopError", "newton"]
+__all__ = ["strongly_connected_components", "AlgebraicLoopError", "newton", "solve_small"]
 
 
 class AlgebraicLoopError(RuntimeError):
@@ -68,11 +68,60 @@ def strongly_connected_components(nodes, successors):
     return out
 
 
-def newton(residual, u0, tol=1e-10, maxiter=20, fd_rel=1e-6, describe="loop"):
+def solve_small(A, b):
+    """``x`` with ``A x = b``: Gaussian elimination with partial pivoting, in the
+    order of operations of ``nnhfc_solve`` in ``nnhfc/native/cosim_step.c``, so
+    the master's two loops solve a tear to the same doubles (``x = b / a`` for
+    one unknown).
+
+    Raises
+    ------
+    ZeroDivisionError
+        On a zero pivot (a singular ``A``).
+    """
+    n = len(b)
+    a = [[float(v) for v in row] for row in A]
+    x = [float(v) for v in b]
+    for k in range(n):
+        p, best = k, abs(a[k][k])
+        for i in range(k + 1, n):
+            if abs(a[i][k]) > best:
+                p, best = i, abs(a[i][k])
+        if a[p][k] == 0.0:
+            raise ZeroDivisionError("zero pivot")
+        if p != k:
+            a[k], a[p] = a[p], a[k]
+            x[k], x[p] = x[p], x[k]
+        for i in range(k + 1, n):
+            f = a[i][k] / a[k][k]
+            for j in range(k + 1, n):
+                a[i][j] = a[i][j] - f * a[k][j]
+            x[i] = x[i] - f * x[k]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for j in range(i + 1, n):
+            s = s - a[i][j] * x[j]
+        x[i] = s / a[i][i]
+    return np.array(x)
+
+
+def converged(r, u, tol):
+    """Newton's test: ``max|r| <= tol (1 + max|u|)``, False for a non-finite ``r``."""
+    return bool(np.all(np.isfinite(r))) and \
+        np.max(np.abs(r), initial=0.0) <= tol * (1.0 + np.max(np.abs(u), initial=0.0))
+
+
+#: relative step of the forward-difference Jacobian (of a variable's magnitude, at least 1)
+FD_REL = 1e-6
+
+
+def newton(residual, u0, tol=1e-10, maxiter=20, fd_rel=FD_REL, describe="loop"):
     """Solve ``residual(u) = 0`` by Newton's method with a forward-difference Jacobian.
 
     Converged when ``max|r| <= tol * (1 + max|u|)``. An affine residual is
-    solved exactly by one step (to round-off). Returns ``(u, iterations)``.
+    solved exactly by one step (to round-off). The step solves with
+    :func:`solve_small`; ``newton_loop`` in ``nnhfc/native/cosim_step.c`` is the
+    same algorithm, operation for operation. Returns ``(u, iterations)``.
 
     Raises
     ------
@@ -82,7 +131,7 @@ def newton(residual, u0, tol=1e-10, maxiter=20, fd_rel=1e-6, describe="loop"):
     u = np.array(u0, dtype=float)
     r = residual(u)
     for it in range(maxiter + 1):
-        if np.all(np.isfinite(r)) and np.max(np.abs(r), initial=0.0) <= tol * (1.0 + np.max(np.abs(u), initial=0.0)):
+        if converged(r, u, tol):
             return u, it
         if it == maxiter or not np.all(np.isfinite(r)):
             break
@@ -93,10 +142,15 @@ def newton(residual, u0, tol=1e-10, maxiter=20, fd_rel=1e-6, describe="loop"):
             up[j] += du
             J[:, j] = (residual(up) - r) / du
         try:
-            u = u - np.linalg.solve(J, r)
-        except np.linalg.LinAlgError:
+            u = u - solve_small(J, r)
+        except ZeroDivisionError:
             raise AlgebraicLoopError(f"{describe}: singular Jacobian") from None
         r = residual(u)
-    raise AlgebraicLoopError(
-        f"{describe}: no convergence after {it} Newton iterations "
-        f"(residual {np.max(np.abs(r)) if np.all(np.isfinite(r)) else float('nan'):.3g}, tol {tol:g})")
+    res = np.max(np.abs(r)) if np.all(np.isfinite(r)) else float("nan")
+    raise AlgebraicLoopError(no_convergence(describe, it, res, tol))
+
+
+def no_convergence(describe, it, residual, tol):
+    """The message of a Newton solve that stopped after ``it`` iterations at
+    ``residual`` = max|r| (NaN where r is not finite)."""
+    return f"{describe}: no convergence after {it} Newton iterations (residual {residual:.3g}, tol {tol:g})"

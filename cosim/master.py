@@ -52,7 +52,7 @@ from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real, fmi2ValueReference
 
-from .loops import AlgebraicLoopError, newton, strongly_connected_components
+from .loops import FD_REL, AlgebraicLoopError, newton, no_convergence, strongly_connected_components
 
 __all__ = ["Master", "MasterError", "DivergenceError", "FMUComponent", "ComponentSpec",
            "RealPort", "Transfer"]
@@ -158,8 +158,9 @@ class Transfer:
 
 
 # -- the C loop (nnhfc/native/cosim_step.c) ------------------------------------
-OP_STEP, OP_COPY, OP_READ, OP_TIME = range(4)
-_OP_NAMES = ["step", "copy", "read", "time"]
+OP_STEP, OP_COPY, OP_READ, OP_TIME, OP_LOOP = range(5)
+_OP_NAMES = ["step", "copy", "read", "time", "loop"]
+LOOP_NO_CONVERGENCE, LOOP_SINGULAR = 1000, 1001
 
 
 class StepOp(ctypes.Structure):
@@ -186,11 +187,71 @@ def _copy_op(t):
                   version_b=ctypes.addressof(t.dst._version), last=ctypes.addressof(t._last))
 
 
+class _TearInput:
+    """One tear input of an algebraic loop: its component, its source, the raw
+    functions and one-value buffers the loop map calls them with."""
+
+    def __init__(self, comp, vr, src, svr):
+        self.comp, self.src = comp, src
+        self.vr = (fmi2ValueReference * 1)(vr)
+        self.svr = (fmi2ValueReference * 1)(svr)
+        self.val = (fmi2Real * 1)()
+        self.set, self.get = _raw(comp.fmu, "fmi2SetReal"), _raw(comp.fmu, "fmi2GetReal")
+        self.src_get = _raw(src.fmu, "fmi2GetReal")
+
+
+class LoopSpec(ctypes.Structure):
+    """An algebraic loop for the C loop: the layout of ``nnhfc_loop`` in ``cosim_step.c``."""
+
+    _fields_ = [("n", ctypes.c_int64), ("mode", ctypes.c_int64), ("maxiter", ctypes.c_int64),
+                ("tol", ctypes.c_double), ("fd_rel", ctypes.c_double),
+                ("in_set", ctypes.c_void_p), ("in_get", ctypes.c_void_p), ("in_comp", ctypes.c_void_p),
+                ("in_vr", ctypes.c_void_p), ("src_get", ctypes.c_void_p), ("src_comp", ctypes.c_void_p),
+                ("src_vr", ctypes.c_void_p), ("bump", ctypes.c_void_p), ("n_bump", ctypes.c_int64),
+                ("chain", ctypes.c_void_p), ("n_chain", ctypes.c_int64), ("work", ctypes.c_void_p),
+                ("previous", ctypes.c_void_p), ("has_previous", ctypes.c_int64),
+                ("iterations", ctypes.c_int64), ("last_it", ctypes.c_int64),
+                ("residual", ctypes.c_double), ("failed_call", ctypes.c_int64)]
+
+
+def _loop_op(master, loop):
+    """The :class:`StepOp` of an algebraic loop, the :class:`LoopSpec` it points to
+    (with the arrays it needs, kept on it), and the (component, function) of each
+    call it numbers (``loop_map`` in ``cosim_step.c``)."""
+    inputs, n = loop["inputs"], len(loop["inputs"])
+    ptrs = ctypes.c_void_p * n
+    spec = LoopSpec(n=n, mode=1 if master.loop_mode == "delay" else 0, maxiter=master.maxiter,
+                    tol=master.tol, fd_rel=FD_REL)
+    spec.keep = keep = {
+        "in_set": ptrs(*[_address(t.set) for t in inputs]),
+        "in_get": ptrs(*[_address(t.get) for t in inputs]),
+        "in_comp": ptrs(*[t.comp.fmu.component for t in inputs]),
+        "in_vr": (fmi2ValueReference * n)(*[t.vr[0] for t in inputs]),
+        "src_get": ptrs(*[_address(t.src_get) for t in inputs]),
+        "src_comp": ptrs(*[t.src.fmu.component for t in inputs]),
+        "src_vr": (fmi2ValueReference * n)(*[t.svr[0] for t in inputs]),
+        "bump": (ctypes.c_void_p * len(loop["tear_comps"]))(
+            *[ctypes.addressof(master.comps[c]._version) for c in loop["tear_comps"]]),
+        "chain": (StepOp * max(1, len(loop["chain"])))(*[_copy_op(t) for t in loop["chain"]]),
+        "work": (ctypes.c_double * (5 * n + n * n))(),
+        "previous": (ctypes.c_double * n)(*(loop["previous"] if loop["previous"] is not None else [])),
+    }
+    for name, arr in keep.items():
+        setattr(spec, name, ctypes.addressof(arr))
+    spec.n_bump, spec.n_chain = len(loop["tear_comps"]), len(loop["chain"])
+    spec.has_previous = loop["previous"] is not None
+    calls = ([(t.comp, "fmi2SetReal") for t in inputs] + [(t.src, "fmi2GetReal") for t in inputs]
+             + [(t.comp, "fmi2GetReal") for t in inputs]
+             + [w for t in loop["chain"] for w in ((t.src, "fmi2GetReal"), (t.dst, "fmi2SetReal"))])
+    return StepOp(kind=OP_LOOP, buf=ctypes.addressof(spec)), spec, calls
+
+
 class _Program:
     """The operations of one step, in a C array, and what reports a failure."""
 
-    def __init__(self, run, ops, n_before, calls):
+    def __init__(self, run, ops, n_before, calls, loops=()):
         self.run = run
+        self.loops = list(loops)      # (LoopSpec, loop) of the algebraic loops
         self.ops = (StepOp * len(ops))(*ops)
         self.n_ops, self.n_before = len(ops), n_before
         self.calls = calls            # per operation: (component, function) of each of its calls
@@ -221,8 +282,6 @@ def _native_unavailable(master):
         return "native=False"
     if os.environ.get("NNHFC_MASTER_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
         return "NNHFC_MASTER_NATIVE=0"
-    if master.loops:
-        return "algebraic loops are solved in Python"
     if master.extrapolation != "zoh":
         return f"extrapolation={master.extrapolation!r} runs in Python"
     return None
@@ -522,9 +581,9 @@ class Master:
                  for n in comp if n in rest]
         return {"name": ", ".join(f"{c}.{v}" for c, v in sorted(loop_inputs)),
                 "tear": tear, "chain": self._transfers(chain) if chain else [],
-                "tear_set": [(comps[c].fmu, comps[c].vr(v)) for c, v in tear],
+                "tear_vrs": [(c, comps[c].vr(v), s, comps[s].vr(so))
+                             for (c, v), (s, so) in ((n, self.source_of[n]) for n in tear)],
                 "tear_comps": sorted({c for c, _ in tear}),
-                "tear_src": [(comps[s].fmu, comps[s].vr(so)) for s, so in (self.source_of[n] for n in tear)],
                 "previous": None}
 
     # -- exchange -----------------------------------------------------------
@@ -534,26 +593,46 @@ class Master:
             transfer()
 
     def _loop_map(self, loop, u):
-        for (fmu, vr), val in zip(loop["tear_set"], u):
-            fmu.setReal([vr], [float(val)])
+        """g(u): set the tear inputs, run the chain, read the tear inputs' sources
+        (``loop_map`` in ``cosim_step.c`` makes the same calls)."""
+        inputs = loop["inputs"]
+        for ti, val in zip(inputs, u):
+            ti.val[0] = val
+            status = ti.set(ti.comp.fmu.component, ti.vr, 1, ti.val)
+            if status > 1:
+                raise CallFailed(ti.comp, "fmi2SetReal", status)
         for c in loop["tear_comps"]:
-            self.comps[c].version += 1
+            self.comps[c]._version.value += 1
         self._run_transfers(loop["chain"])
-        return np.array([fmu.getReal([vr])[0] for fmu, vr in loop["tear_src"]])
+        g = np.empty(len(inputs))
+        for j, ti in enumerate(inputs):
+            status = ti.src_get(ti.src.fmu.component, ti.svr, 1, ti.val)
+            if status > 1:
+                raise CallFailed(ti.src, "fmi2GetReal", status)
+            g[j] = ti.val[0]
+        return g
 
     def _solve_loop(self, loop):
-        current = np.array([fmu.getReal([vr])[0] for fmu, vr in loop["tear_set"]])
+        current = np.empty(len(loop["inputs"]))
+        for j, ti in enumerate(loop["inputs"]):
+            status = ti.get(ti.comp.fmu.component, ti.vr, 1, ti.val)
+            if status > 1:
+                raise CallFailed(ti.comp, "fmi2GetReal", status)
+            current[j] = ti.val[0]
         if self.loop_mode == "delay":
             u = current if loop["previous"] is None else loop["previous"]
             loop["previous"] = self._loop_map(loop, u)
             return
         try:
             u, it = newton(lambda x: self._loop_map(loop, x) - x, current, self.tol, self.maxiter,
-                           describe=f"algebraic loop [{loop['name']}] at t = {self.time:.6g}")
+                           describe=self._describe(loop))
         except AlgebraicLoopError as exc:
             raise MasterError(str(exc)) from None
         self.newton_iterations += it
         self._loop_map(loop, u)
+
+    def _describe(self, loop):
+        return f"algebraic loop [{loop['name']}] at t = {self.time:.6g}"
 
     def exchange(self):
         """Resolve every connection at the current communication point."""
@@ -580,6 +659,8 @@ class Master:
         self.plan = [(kind, self._bind(item) if kind == "transfer" else item) for kind, item in self.plan]
         for loop in self.loops:
             loop["chain"] = self._bind(loop["chain"])
+            loop["inputs"] = [_TearInput(self.comps[c], vr, self.comps[src], svr)
+                              for c, vr, src, svr in loop["tear_vrs"]]
         self._gs = [self._bind(t) for t in self._gs]
         self._gs_plan = [(self.comps[name], forward) for name, forward in zip(self.order, self._gs)]
 
@@ -620,7 +701,10 @@ class Master:
             if errors:
                 raise MasterError(f"{c.name}: initialization failed: {errors[0]}")
         self.k = 0
-        self.exchange()
+        try:
+            self.exchange()
+        except CallFailed as exc:
+            raise self._failure(exc.comp, exc.function, exc.status) from None
         self._last_inputs = None
         for obs in self.observers:
             obs.started(self)
@@ -740,12 +824,21 @@ class Master:
         out = prog.out
         prog.run(prog.ops, prog.n_ops, prog.n_before, self.t0, self.h, self.k, n, prog.out_p)
         self.k += out[0]
+        for spec, _ in prog.loops:
+            self.newton_iterations += spec.iterations
+            spec.iterations = 0
         if out[1] >= 0:
-            i = out[1]
+            i, status = out[1], int(out[3])
             if i >= prog.n_before:
                 self.k += 1
+            if status >= LOOP_NO_CONVERGENCE:
+                spec, loop = next((sp, lp) for sp, lp in prog.loops
+                                  if ctypes.addressof(sp) == prog.ops[i].buf)
+                raise MasterError(f"{self._describe(loop)}: singular Jacobian" if status == LOOP_SINGULAR
+                                  else no_convergence(self._describe(loop), spec.last_it, spec.residual,
+                                                      self.tol))
             comp, what = prog.calls[i][out[2]]
-            raise self._failure(comp, what, int(out[3]))
+            raise self._failure(comp, what, status)
 
     def _build_program(self):
         """The steps as a list of :class:`StepOp` for ``cosim_step.c``, or False with
@@ -777,9 +870,15 @@ class Master:
             for t in forward:
                 copy(t)
         n_before = len(ops)
-        for _, transfers in self.plan:               # no loops: the exchange is copies only
-            for t in transfers:
-                copy(t)
+        loops = []
+        for kind, item in self.plan:                 # the exchange: copies and loops, in order
+            if kind == "transfer":
+                for t in item:
+                    copy(t)
+            else:
+                op, spec, loop_calls = _loop_op(self, item)
+                loops.append((spec, item))
+                add(op, *loop_calls)
         for column in self._time_taps:
             add(StepOp(kind=OP_TIME, buf=column.ctypes.data, stride=column.strides[0],
                        rows=len(column)), (None, "time"))
@@ -788,7 +887,7 @@ class Master:
                        vr_a=ctypes.addressof(port.vr), n=port.n, buf=base, stride=stride,
                        rows=len(rows)),
                 (self._port_owner(port), "fmi2GetReal"))
-        return _Program(lib, ops, n_before, calls)
+        return _Program(lib, ops, n_before, calls, loops)
 
     def op_calls(self):
         """FMI calls made so far by the C loop, per operation ``(kind, calls)``

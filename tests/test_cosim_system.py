@@ -216,15 +216,23 @@ def test_each_step_copies_each_changed_output_once(ssp, monkeypatch, native):
     assert np.all(np.isfinite(res.data))
 
 
-@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
-def test_c_loop_gives_the_python_loops_numbers_bit_for_bit(ssp, algorithm):
+@pytest.mark.parametrize("variant, options", [
+    (None, {"algorithm": "gauss-seidel"}), (None, {"algorithm": "jacobi"}),
+    ("IdealSensing", {}),                                                   # Newton at every point
+    ("IdealSensing", {"loops": "delay", "settings": {"ctrl.Kf": "0.5"}}),   # a one-step delay
+], ids=["gauss-seidel", "jacobi", "loop solved", "loop delayed"])
+def test_c_loop_gives_the_python_loops_numbers_bit_for_bit(ssp, variant, options):
     """The C loop makes the Python loop's FMI calls in the same order on the same
-    buffers: every recorded value is the same double."""
-    res_c, m = run_system(ssp, stop=0.5, algorithm=algorithm)
-    assert m.native_reason is None
-    res_py, m = run_system(ssp, stop=0.5, algorithm=algorithm, native=False)
-    assert m.native_reason == "native=False"
+    buffers, and solves algebraic loops by the same Newton iteration operation for
+    operation: every recorded value is the same double, and so is the count of
+    Newton iterations."""
+    res_c, m_c = run_system(ssp, variant, stop=0.5, **options)
+    assert m_c.native_reason is None
+    res_py, m_py = run_system(ssp, variant, stop=0.5, native=False, **options)
+    assert m_py.native_reason == "native=False"
     np.testing.assert_array_equal(res_c.data, res_py.data)
+    assert m_c.newton_iterations == m_py.newton_iterations
+    assert (m_c.newton_iterations >= 500) == (variant is not None and "loops" not in options)
     assert np.ptp(res_c["plant.q[1]"]) > 0.1
 
 
@@ -305,8 +313,8 @@ def test_tap_refuses_a_table_of_the_wrong_shape_and_native_true_says_why_not(ssp
     with pytest.raises(MasterError, match=r"tap: need a writeable float64 array of shape \(11, 2\), "
                                           r"got float64 \(10, 2\)"):
         run_system(ssp, stop=0.01, observers=[BadRecorder()])
-    with pytest.raises(MasterError, match="native=True: algebraic loops are solved in Python"):
-        run_system(ssp, "IdealSensing", stop=0.01, native=True)
+    with pytest.raises(MasterError, match="native=True: extrapolation='linear' runs in Python"):
+        run_system(ssp, stop=0.01, native=True, extrapolation="linear")
     _, m = run_system(ssp, stop=0.01)
     m.k = 0                                     # the FMUs are freed: no call reaches them
     with pytest.raises(MasterError, match=r"advance: no FMU is instantiated"):

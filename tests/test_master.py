@@ -170,3 +170,84 @@ def test_c_step_loop_makes_its_calls_in_order_skips_unchanged_copies_and_reports
     run(ops, 5, 2, 0.5, 0.1, 5, 1, out.ctypes.data)
     assert list(out) == [0, 3, 0, 3]
     np.testing.assert_array_equal(rows, before)
+
+
+def _fake_loop(A, b, u0, maxiter=20, tol=1e-10, mode=0):
+    """An OP_LOOP on fake FMI functions: the tear inputs u (component 1, value
+    references 0..n-1, starting at u0) feed sources that output g(u) = A u + b."""
+    import ctypes
+
+    from cosim.master import OP_LOOP, LoopSpec, StepOp, _address, _step_library
+    n = len(b)
+    state = {"u": list(map(float, u0)), "sets": 0}
+    IO = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t,
+                          ctypes.POINTER(ctypes.c_double))
+
+    def g(u):
+        return [sum(A[j][k] * u[k] for k in range(n)) + b[j] for j in range(n)]
+
+    @IO
+    def set_(c, vr, m, v):
+        state["u"][vr[0]] = v[0]
+        state["sets"] += 1
+        return 0
+
+    @IO
+    def get(c, vr, m, v):
+        v[0] = state["u"][vr[0]]
+        return 0
+
+    @IO
+    def src_get(c, vr, m, v):
+        v[0] = g(state["u"])[vr[0]]
+        return 0
+
+    ptrs = ctypes.c_void_p * n
+    version = ctypes.c_int64(0)
+    keep = {"in_set": ptrs(*[_address(set_)] * n), "in_get": ptrs(*[_address(get)] * n),
+            "in_comp": ptrs(*[1] * n), "in_vr": (ctypes.c_uint * n)(*range(n)),
+            "src_get": ptrs(*[_address(src_get)] * n), "src_comp": ptrs(*[2] * n),
+            "src_vr": (ctypes.c_uint * n)(*range(n)),
+            "bump": (ctypes.c_void_p * 1)(ctypes.addressof(version)),
+            "work": (ctypes.c_double * (5 * n + n * n))(), "previous": (ctypes.c_double * n)()}
+    spec = LoopSpec(n=n, mode=mode, maxiter=maxiter, tol=tol, fd_rel=1e-6, n_bump=1, n_chain=0)
+    for name, arr in keep.items():
+        setattr(spec, name, ctypes.addressof(arr))
+    ops = (StepOp * 1)(StepOp(kind=OP_LOOP, buf=ctypes.addressof(spec)))
+    out = np.zeros(4, dtype=np.int64)
+    _step_library()(ops, 1, 0, 0.0, 0.1, 0, 1, out.ctypes.data)
+    return out, spec, state, g, version.value
+
+
+def test_c_loop_newton_is_the_python_newton_to_the_last_bit():
+    """cosim_step.c's Newton on a 2-variable affine loop ends where cosim.loops.newton
+    ends, bit for bit (the same algorithm, operation for operation), at the
+    solution of (I - A) u = b; and it fails as newton does: no convergence
+    within maxiter, a singular Jacobian, named by status."""
+    A, b, u0 = [[0.0, -2.0], [0.5, 0.3]], [1.0, 3.0], [0.25, -4.0]
+    out, spec, state, g, version = _fake_loop(A, b, u0)
+    assert list(out) == [1, -1, 0, 0]
+    u_py, it = newton(lambda x: np.array(g(list(x))) - x, np.array(u0))
+    assert spec.iterations == it
+    assert state["u"] == list(u_py)                                     # bit for bit
+    np.testing.assert_allclose(state["u"], np.linalg.solve(np.eye(2) - np.array(A), b), atol=1e-12)
+    # maps: the first residual, per iteration n = 2 for the Jacobian and one residual,
+    # and g at the solution (master.py's final _loop_map); each sets n inputs, bumps once
+    maps = 1 + 3 * it + 1
+    assert it in (1, 2) and state["sets"] == 2 * maps and version == maps   # affine: 1 step + round-off
+    # no convergence: maxiter 0 reports the first residual
+    out, spec, _, _, _ = _fake_loop(A, b, u0, maxiter=0)
+    assert list(out) == [0, 0, 0, 1000] and spec.last_it == 0
+    r0 = np.max(np.abs(np.array(g(u0)) - u0))
+    assert spec.residual == r0
+    with pytest.raises(AlgebraicLoopError, match=rf"no convergence after 0 Newton iterations \(residual {r0:.3g}"):
+        newton(lambda x: np.array(g(list(x))) - x, np.array(u0), maxiter=0)
+    # singular: g(u) = u + b has a constant residual
+    out, _, _, _, _ = _fake_loop([[1.0, 0.0], [0.0, 1.0]], b, u0)
+    assert list(out) == [0, 0, 0, 1001]
+    with pytest.raises(AlgebraicLoopError, match="singular Jacobian"):
+        newton(lambda x: x + np.array(b) - x, np.array(u0))
+    # a one-step delay applies g once, to the inputs' current values
+    out, spec, state, _, version = _fake_loop(A, b, u0, mode=1)
+    assert list(out) == [1, -1, 0, 0] and state["u"] == u0 and state["sets"] == 2 and version == 1
+    assert spec.has_previous == 1 and spec.iterations == 0

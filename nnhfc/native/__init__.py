@@ -138,7 +138,8 @@ def step_library() -> Path:
             raise OSError(f"{cache} is not writable")
     except OSError:
         cache = Path(tempfile.gettempdir()) / f"nnhfc-native-{os.getuid()}"
-    return _shared_library(STEP_SOURCE, [], cache)
+    # no fused multiply-add: the loop's Newton solve must round as Python's does
+    return _shared_library(STEP_SOURCE, ["-ffp-contract=off"], cache)
 
 
 def python_info() -> dict:

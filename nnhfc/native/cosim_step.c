@@ -10,7 +10,8 @@
  *         OP_STEP  fmi2DoStep(t_k, h)                 (version += 1)
  *         OP_COPY  its Gauss-Seidel forward copies
  *     (k := k + 1)
- *     OP_COPY      the exchange at t_{k+1}
+ *     OP_COPY, OP_LOOP   the exchange at t_{k+1}: copies, and algebraic loops
+ *                        solved by Newton's method (nnhfc_loop below)
  *     OP_TIME, OP_READ   the observers' reads into row k+1 of their tables
  *
  * and ``nnhfc_run`` does ``n_steps`` of them. OP_COPY is fmi2GetReal of the
@@ -28,6 +29,7 @@
  * it made (``calls``), for tests.
  */
 
+#include <math.h>
 #include <stddef.h>
 #include <stdint.h>
 
@@ -35,7 +37,10 @@ typedef int (*do_step_fn)(void *c, double t, double h, int no_prior);
 typedef int (*get_real_fn)(void *c, const unsigned int *vr, size_t n, double *v);
 typedef int (*set_real_fn)(void *c, const unsigned int *vr, size_t n, const double *v);
 
-enum { OP_STEP = 0, OP_COPY = 1, OP_READ = 2, OP_TIME = 3 };
+enum { OP_STEP = 0, OP_COPY = 1, OP_READ = 2, OP_TIME = 3, OP_LOOP = 4 };
+
+/* Statuses of an algebraic loop that are not an FMU's. */
+enum { LOOP_NO_CONVERGENCE = 1000, LOOP_SINGULAR = 1001 };
 
 /* Every field is 8 bytes wide: cosim.master.StepOp mirrors this layout. */
 typedef struct {
@@ -56,13 +61,201 @@ typedef struct {
     int64_t calls;           /* FMI calls made by this operation */
 } nnhfc_op;
 
+/*
+ * An algebraic loop (OP_LOOP, pointed to by the op's buf): master.py's
+ * _solve_loop and _loop_map, call for call. Its tear inputs u (n of them,
+ * each an input of a tear component) are set one by one, the tear
+ * components' versions bumped, the chain of copies run, and each tear input's
+ * source read: that is the loop map g(u). Newton solves g(u) - u = 0 from the
+ * inputs' current values (cosim/loops.py's newton, operation for operation,
+ * with nnhfc_solve for its linear step), then g is applied at the solution;
+ * mode 1 instead applies g to the previous point's result (a one-step delay).
+ */
+typedef struct {
+    int64_t n, mode, maxiter;
+    double tol, fd_rel;
+    void **in_set, **in_get, **in_comp;      /* per tear input: setReal, getReal, instance */
+    const unsigned int *in_vr;
+    void **src_get, **src_comp;              /* per tear input: its source's getReal, instance */
+    const unsigned int *src_vr;
+    int64_t **bump;                          /* the tear components' version words */
+    int64_t n_bump;
+    nnhfc_op *chain;                         /* copies from the tear inputs to the sources */
+    int64_t n_chain;
+    double *work;                            /* 5 n + n n doubles */
+    double *previous;                        /* mode 1: g at the previous point */
+    int64_t has_previous;
+    int64_t iterations;                      /* Newton iterations, summed */
+    int64_t last_it;                         /* at a failure: the iterations done */
+    double residual;                         /* at a failure: max |r| (NaN if not finite) */
+    int64_t failed_call;                     /* at an FMU's failure: which call (see loop_calls) */
+} nnhfc_loop;
+
+/* Gaussian elimination with partial pivoting: cosim/loops.py's solve_small,
+ * operation for operation. A (n x n, row-major) and b are overwritten; x in b.
+ * Returns 0, or 1 on a zero pivot. */
+static int nnhfc_solve(int64_t n, double *a, double *b)
+{
+    int64_t i, j, k, p;
+    for (k = 0; k < n; k++) {
+        double best = fabs(a[k * n + k]);
+        p = k;
+        for (i = k + 1; i < n; i++) {
+            if (fabs(a[i * n + k]) > best) {
+                p = i;
+                best = fabs(a[i * n + k]);
+            }
+        }
+        if (a[p * n + k] == 0.0) return 1;
+        if (p != k) {
+            for (j = 0; j < n; j++) {
+                double t = a[k * n + j];
+                a[k * n + j] = a[p * n + j];
+                a[p * n + j] = t;
+            }
+            double t = b[k];
+            b[k] = b[p];
+            b[p] = t;
+        }
+        for (i = k + 1; i < n; i++) {
+            double f = a[i * n + k] / a[k * n + k];
+            for (j = k + 1; j < n; j++) a[i * n + j] = a[i * n + j] - f * a[k * n + j];
+            b[i] = b[i] - f * b[k];
+        }
+    }
+    for (i = n - 1; i >= 0; i--) {
+        double s = b[i];
+        for (j = i + 1; j < n; j++) s = s - a[i * n + j] * b[j];
+        b[i] = s / a[i * n + i];
+    }
+    return 0;
+}
+
+static int64_t run_copy(nnhfc_op *op, int64_t *which);
+
+/* The calls of a loop, numbered for failed_call: setReal of tear input j is
+ * j, the read of its source n + j, the read of its current value 2 n + j;
+ * the chain's copy c makes calls 3 n + 2 c (getReal) and 3 n + 2 c + 1. */
+static int64_t loop_map(nnhfc_loop *lp, const double *u, double *g)
+{
+    int64_t j, n = lp->n, status, which;
+    for (j = 0; j < n; j++) {
+        status = ((set_real_fn)lp->in_set[j])(lp->in_comp[j], &lp->in_vr[j], 1, &u[j]);
+        if (status > 1) { lp->failed_call = j; return status; }
+    }
+    for (j = 0; j < lp->n_bump; j++) *lp->bump[j] += 1;
+    for (j = 0; j < lp->n_chain; j++) {
+        status = run_copy(&lp->chain[j], &which);
+        if (status > 1) { lp->failed_call = 3 * n + 2 * j + which; return status; }
+    }
+    for (j = 0; j < n; j++) {
+        status = ((get_real_fn)lp->src_get[j])(lp->src_comp[j], &lp->src_vr[j], 1, &g[j]);
+        if (status > 1) { lp->failed_call = n + j; return status; }
+    }
+    return 0;
+}
+
+static int all_finite(int64_t n, const double *v)
+{
+    int64_t i;
+    for (i = 0; i < n; i++) if (!isfinite(v[i])) return 0;
+    return 1;
+}
+
+/* max |v_i|, 0 for n = 0, NaN if any v_i is (numpy's max with initial=0) */
+static double max_abs(int64_t n, const double *v)
+{
+    int64_t i;
+    double m = 0.0;
+    for (i = 0; i < n; i++) {
+        if (isnan(v[i])) return NAN;
+        if (fabs(v[i]) > m) m = fabs(v[i]);
+    }
+    return m;
+}
+
+/* residual r = g(u) - u */
+static int64_t residual(nnhfc_loop *lp, const double *u, double *r)
+{
+    int64_t j, status = loop_map(lp, u, r);
+    if (status > 1) return status;
+    for (j = 0; j < lp->n; j++) r[j] = r[j] - u[j];
+    return 0;
+}
+
+static int64_t run_loop(nnhfc_loop *lp)
+{
+    int64_t j, c, it, status, n = lp->n;
+    double *u = lp->work, *r = u + n, *up = r + n, *rp = up + n, *step = rp + n, *J = step + n;
+    for (j = 0; j < n; j++) {
+        status = ((get_real_fn)lp->in_get[j])(lp->in_comp[j], &lp->in_vr[j], 1, &u[j]);
+        if (status > 1) { lp->failed_call = 2 * n + j; return status; }
+    }
+    if (lp->mode == 1) {
+        if (lp->has_previous)
+            for (j = 0; j < n; j++) u[j] = lp->previous[j];
+        status = loop_map(lp, u, lp->previous);
+        if (status > 1) return status;
+        lp->has_previous = 1;
+        return 0;
+    }
+    status = residual(lp, u, r);
+    if (status > 1) return status;
+    for (it = 0; it <= lp->maxiter; it++) {
+        int finite = all_finite(n, r);
+        if (finite && max_abs(n, r) <= lp->tol * (1.0 + max_abs(n, u))) {
+            lp->iterations += it;
+            return loop_map(lp, u, rp);           /* g at the solution */
+        }
+        if (it == lp->maxiter || !finite) break;
+        for (c = 0; c < n; c++) {
+            double du = lp->fd_rel * (fabs(u[c]) > 1.0 ? fabs(u[c]) : 1.0);
+            for (j = 0; j < n; j++) up[j] = u[j];
+            up[c] += du;
+            status = residual(lp, up, rp);
+            if (status > 1) return status;
+            for (j = 0; j < n; j++) J[j * n + c] = (rp[j] - r[j]) / du;
+        }
+        for (j = 0; j < n; j++) step[j] = r[j];
+        if (nnhfc_solve(n, J, step)) {
+            lp->last_it = it;
+            return LOOP_SINGULAR;
+        }
+        for (j = 0; j < n; j++) u[j] = u[j] - step[j];
+        status = residual(lp, u, r);
+        if (status > 1) return status;
+    }
+    lp->last_it = it;
+    lp->residual = all_finite(n, r) ? max_abs(n, r) : NAN;
+    return LOOP_NO_CONVERGENCE;
+}
+
+/* OP_COPY: returns the status, *which = 0 (getReal) or 1 (setReal) */
+static int64_t run_copy(nnhfc_op *op, int64_t *which)
+{
+    int64_t status;
+    *which = 0;
+    if (*op->last == *op->version_a) return 0;
+    op->calls++;
+    status = ((get_real_fn)op->fn_a)(op->comp_a, op->vr_a, (size_t)op->n, op->buf);
+    if (status > 1) return status;
+    op->calls++;
+    *which = 1;
+    status = ((set_real_fn)op->fn_b)(op->comp_b, op->vr_b, (size_t)op->n, op->buf);
+    if (status > 1) return status;
+    *which = 0;
+    *op->last = *op->version_a;
+    *op->version_b += 1;
+    return 0;
+}
+
 /* out[0]: steps completed; out[1]: index of the failed operation (-1: none);
  * out[2]: which of its calls failed (0: the first, 1: fmi2SetReal);
  * out[3]: the status. Operations from n_before on run after k := k + 1. */
 void nnhfc_run(nnhfc_op *ops, int64_t n_ops, int64_t n_before, double t0, double h,
                int64_t k0, int64_t n_steps, int64_t *out)
 {
-    int64_t s, i, status;
+    int64_t s, i, status, which;
     out[1] = -1;
     out[2] = 0;
     out[3] = 0;
@@ -79,19 +272,22 @@ void nnhfc_run(nnhfc_op *ops, int64_t n_ops, int64_t n_before, double t0, double
                 if (status > 1) goto failed_a;
                 break;
             case OP_COPY:
-                if (*op->last == *op->version_a) break;
-                op->calls++;
-                status = ((get_real_fn)op->fn_a)(op->comp_a, op->vr_a, (size_t)op->n, op->buf);
-                if (status > 1) goto failed_a;
-                op->calls++;
-                status = ((set_real_fn)op->fn_b)(op->comp_b, op->vr_b, (size_t)op->n, op->buf);
+                status = run_copy(op, &which);
                 if (status > 1) {
-                    out[2] = 1;
+                    out[2] = which;
                     goto failed_a;
                 }
-                *op->last = *op->version_a;
-                *op->version_b += 1;
                 break;
+            case OP_LOOP: {
+                nnhfc_loop *lp = (nnhfc_loop *)op->buf;
+                op->calls++;
+                status = run_loop(lp);
+                if (status > 1) {
+                    out[2] = status >= LOOP_NO_CONVERGENCE ? 0 : lp->failed_call;
+                    goto failed_a;
+                }
+                break;
+            }
             case OP_READ:
                 if (row >= op->rows) {
                     status = 3;
