@@ -11,7 +11,9 @@ scenario at h = 1 ms:
    loading the FMUs, which is measured apart), microseconds per communication
    step, real-time factor; the same in a lean fmpy loop (one getReal, one
    setReal and one doStep per FMU per step); the master with its steps in
-   Python instead of its C loop (``NNHFC_MASTER_NATIVE=0``); and with the kernels
+   Python instead of its C loop (``NNHFC_MASTER_NATIVE=0``); the IdealSensing
+   variant (the tau-lambda loop solved by Newton at every point) with both
+   loops; and with the kernels
    uncompiled (``NNHFC_JIT=0``: the path of a host without numba) and with
    compiled kernels but no native entry points (``NNHFC_NATIVE=0``);
 2. the same kernels stepped in-process without FMI, same step and sub-steps:
@@ -44,26 +46,28 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def master_run(ssp, stop):
-    """``run_system`` of the default variant, and its loading cost (a one-step run)."""
+def master_run(ssp, stop, variant=None):
+    """``run_system`` of a variant (default: the default scenario), and its loading
+    cost (a one-step run)."""
     from cosim.system import run_system
     t0 = time.perf_counter()
-    run_system(ssp, stop=1e-3)
+    run_system(ssp, variant, stop=1e-3)
     load = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res, m = run_system(ssp, stop=stop)
+    res, m = run_system(ssp, variant, stop=stop)
     wall = time.perf_counter() - t0
     return {"wall_s": wall, "steps": m.n_steps, "us_per_step": wall / m.n_steps * 1e6,
             "real_time_factor": stop / wall, "load_s": load,
             "stepping_us_per_step": (wall - load) / m.n_steps * 1e6,
-            "max_abs_e": float(np.max(np.abs(res["ctrl.e[1]"][len(res.time) // 2:])))}
+            "max_abs_e": float(np.max(np.abs(res["ctrl.e[1]"][len(res.time) // 2:]))),
+            "newton_iterations": m.newton_iterations}
 
 
-def master_run_env(ssp, stop, **env):
+def master_run_env(ssp, stop, variant=None, **env):
     """:func:`master_run` in a fresh process with ``env`` set (``NNHFC_JIT=0`` ...)."""
     import subprocess
     code = (f"import sys, json; sys.path.insert(0, {str(ROOT / 'benchmarks')!r}); import bench_cosim as b; "
-            f"print(json.dumps(b.master_run({ssp!r}, {stop!r})))")
+            f"print(json.dumps(b.master_run({ssp!r}, {stop!r}, {variant!r})))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                        env={**os.environ, **env})
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -417,6 +421,9 @@ def main(argv=None):
                "cores": os.cpu_count(), "stop": args.stop}
     results["master"] = master_run(ssp, args.stop)
     results["master_python_loop"] = master_run_env(ssp, args.stop, NNHFC_MASTER_NATIVE="0")
+    results["master_ideal_sensing"] = master_run_env(ssp, args.stop, "IdealSensing")
+    results["master_ideal_sensing_python_loop"] = master_run_env(ssp, args.stop, "IdealSensing",
+                                                                 NNHFC_MASTER_NATIVE="0")
     results["master_uncompiled"] = master_run_env(ssp, min(args.stop, 2.0), NNHFC_JIT="0")
     results["master_not_native"] = master_run_env(ssp, args.stop, NNHFC_NATIVE="0")
     results["lean_fmpy_loop"] = lean_loop_run(args.dist, args.stop)
@@ -433,8 +440,9 @@ def main(argv=None):
     print(f"1 master, both FMUs      {m['wall_s']:8.2f} s  {m['us_per_step']:8.1f} us/step  RTF {m['real_time_factor']:.3f}"
           f"  (loading {m['load_s']:.3f} s; stepping {m['stepping_us_per_step']:.1f} us/step,"
           f" RTF {1e3 / m['stepping_us_per_step']:.1f})")
-    for key, label in (("master_python_loop", "Python loop"), ("master_uncompiled", "NNHFC_JIT=0"),
-                       ("master_not_native", "NNHFC_NATIVE=0")):
+    for key, label in (("master_python_loop", "Python loop"), ("master_ideal_sensing", "ideal sensing"),
+                       ("master_ideal_sensing_python_loop", "ideal, Py loop"),
+                       ("master_uncompiled", "NNHFC_JIT=0"), ("master_not_native", "NNHFC_NATIVE=0")):
         u = results[key]
         print(f"1 master, {label:<14} {u['wall_s']:8.2f} s  {u['us_per_step']:8.1f} us/step  RTF {u['real_time_factor']:.3f}"
               f"  ({u['steps']} steps)")

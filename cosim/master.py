@@ -32,10 +32,10 @@ pass between its ``stepped`` calls.
 
 The steps themselves run in C where they can (``nnhfc/native/cosim_step.c``:
 the same FMI calls in the same order, on the same buffers and version words
-as the Python loop, one C call per block of steps); ``native=False`` or
-``NNHFC_MASTER_NATIVE=0`` keeps them in Python, and so do algebraic loops,
-``extrapolation="linear"`` and a machine without a C compiler
-(:attr:`Master.native_reason` says why).
+as the Python loop, algebraic loops solved by the same Newton iteration, one
+C call per block of steps); ``native=False`` or ``NNHFC_MASTER_NATIVE=0``
+keeps them in Python, and so do ``extrapolation="linear"`` and a machine
+without a C compiler (:attr:`Master.native_reason` says why).
 """
 
 from __future__ import annotations
