@@ -890,8 +890,9 @@ class Master:
         return _Program(lib, ops, n_before, calls, loops)
 
     def op_calls(self):
-        """FMI calls made so far by the C loop, per operation ``(kind, calls)``
-        (empty where the steps run in Python)."""
+        """FMI calls made so far by the C loop, per operation ``(kind, calls)``; for
+        a ``loop``, the number of times it was solved (empty where the steps run
+        in Python)."""
         if not self._program:
             return list(self._freed_calls)
         return [(_OP_NAMES[op.kind], op.calls) for op in self._program.ops]

@@ -58,7 +58,7 @@ typedef struct {
     int64_t *version_a;      /* the stepped or read component's version */
     int64_t *version_b;      /* OP_COPY: the destination's version */
     int64_t *last;           /* OP_COPY: the source's version at the last copy */
-    int64_t calls;           /* FMI calls made by this operation */
+    int64_t calls;           /* FMI calls made by this operation (OP_LOOP: its solves) */
 } nnhfc_op;
 
 /*
