@@ -30,12 +30,12 @@ observer that needs values at every point asks the master to read them for
 it (:meth:`Master.tap`); one with a ``stride`` attribute lets that many steps
 pass between its ``stepped`` calls.
 
-The steps themselves run in C where they can (``nnhfc/native/cosim_step.c``:
-the same FMI calls in the same order, on the same buffers and version words
-as the Python loop, algebraic loops solved by the same Newton iteration, one
-C call per block of steps); ``native=False`` or ``NNHFC_MASTER_NATIVE=0``
-keeps them in Python, and so do ``extrapolation="linear"`` and a machine
-without a C compiler (:attr:`Master.native_reason` says why).
+The steps themselves run in C (``nnhfc/native/cosim_step.c``: the same FMI
+calls in the same order, on the same buffers and version words as the Python
+loop, algebraic loops solved by the same Newton iteration, inputs extrapolated
+by the same formula, one C call per block of steps); ``native=False``,
+``NNHFC_MASTER_NATIVE=0`` and a machine without a C compiler keep them in
+Python (:attr:`Master.native_reason` says why).
 """
 
 from __future__ import annotations
@@ -158,8 +158,8 @@ class Transfer:
 
 
 # -- the C loop (nnhfc/native/cosim_step.c) ------------------------------------
-OP_STEP, OP_COPY, OP_READ, OP_TIME, OP_LOOP = range(5)
-_OP_NAMES = ["step", "copy", "read", "time", "loop"]
+OP_STEP, OP_COPY, OP_READ, OP_TIME, OP_LOOP, OP_HOLD_READ, OP_HOLD_SET = range(7)
+_OP_NAMES = ["step", "copy", "read", "time", "loop", "hold read", "hold set"]
 LOOP_NO_CONVERGENCE, LOOP_SINGULAR = 1000, 1001
 
 
@@ -198,6 +198,24 @@ class _TearInput:
         self.val = (fmi2Real * 1)()
         self.set, self.get = _raw(comp.fmu, "fmi2SetReal"), _raw(comp.fmu, "fmi2GetReal")
         self.src_get = _raw(src.fmu, "fmi2GetReal")
+
+
+class _HeldInputs:
+    """The connected inputs of one component under linear extrapolation: their
+    value references, and one buffer of ``3 n`` doubles, the values read now, at
+    the previous step and the ones set (shared with the C loop)."""
+
+    def __init__(self, comp, vrs):
+        n = len(vrs)
+        self.comp, self.n, self._n = comp, n, ctypes.c_size_t(n)
+        self.vr = (fmi2ValueReference * n)(*vrs)
+        self.buf = (fmi2Real * (3 * n))()
+        self.now = (fmi2Real * n).from_buffer(self.buf)
+        self.value = (fmi2Real * n).from_buffer(self.buf, 16 * n)
+        a = np.frombuffer(self.buf, dtype=np.float64)
+        self.arrays = (a[:n], a[n:2 * n], a[2 * n:])
+        self.has_prev = ctypes.c_int64(0)
+        self.get, self.set = _raw(comp.fmu, "fmi2GetReal"), _raw(comp.fmu, "fmi2SetReal")
 
 
 class LoopSpec(ctypes.Structure):
@@ -282,8 +300,6 @@ def _native_unavailable(master):
         return "native=False"
     if os.environ.get("NNHFC_MASTER_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
         return "NNHFC_MASTER_NATIVE=0"
-    if master.extrapolation != "zoh":
-        return f"extrapolation={master.extrapolation!r} runs in Python"
     return None
 
 
@@ -705,27 +721,31 @@ class Master:
             self.exchange()
         except CallFailed as exc:
             raise self._failure(exc.comp, exc.function, exc.status) from None
-        self._last_inputs = None
+        self._held = [] if self.extrapolation != "linear" else [
+            _HeldInputs(c, [c.vr(i) for i in c.inputs if (name, i) in self.source_of])
+            for name, c in self.comps.items() if any((name, i) in self.source_of for i in c.inputs)]
         for obs in self.observers:
             obs.started(self)
 
-    def _input_vectors(self):
-        return {name: (c.fmu, [c.vr(i) for i in c.inputs if (name, i) in self.source_of])
-                for name, c in self.comps.items()}
-
     def _extrapolate(self):
-        if self.extrapolation != "linear":
-            return
-        if not hasattr(self, "_inputs"):
-            self._inputs = self._input_vectors()
-        now = {n: np.array(f.getReal(vrs)) for n, (f, vrs) in self._inputs.items() if vrs}
-        prev, self._last_inputs = self._last_inputs, now
-        if prev is None:
-            return
-        for n, (f, vrs) in self._inputs.items():
-            if vrs:
-                f.setReal(vrs, list(now[n] + 0.5 * (now[n] - prev[n])))
-                self.comps[n].version += 1
+        """``extrapolation="linear"``: each component's connected inputs are read, and
+        from the second step on set to ``now + (now - previous) / 2`` (the midpoint of
+        the linear extrapolation over the step); ``OP_HOLD_READ`` and ``OP_HOLD_SET``
+        in ``cosim_step.c`` do the same on the same buffers."""
+        for held in self._held:
+            status = held.get(held.comp.fmu.component, held.vr, held._n, held.now)
+            if status > 1:
+                raise CallFailed(held.comp, "fmi2GetReal", status)
+        for held in self._held:
+            now, prev, value = held.arrays
+            if held.has_prev.value:
+                np.add(now, 0.5 * (now - prev), out=value)
+                status = held.set(held.comp.fmu.component, held.vr, held._n, held.value)
+                if status > 1:
+                    raise CallFailed(held.comp, "fmi2SetReal", status)
+                held.comp._version.value += 1
+            prev[:] = now
+            held.has_prev.value = 1
 
     # -- observers' reads -----------------------------------------------------
     def tap(self, port, rows):
@@ -804,7 +824,8 @@ class Master:
     def _step_python(self):
         t, h = self.time, self.h
         try:
-            self._extrapolate()
+            if self._held:
+                self._extrapolate()
             if self.algorithm == "jacobi":
                 for name in self.order:
                     self.comps[name].do_step(t, h)
@@ -862,6 +883,16 @@ class Master:
         def copy(t):
             add(_copy_op(t), (t.src, "fmi2GetReal"), (t.dst, "fmi2SetReal"))
 
+        for held in self._held:                      # extrapolation="linear": at t_k, first
+            add(StepOp(kind=OP_HOLD_READ, fn_a=_address(held.get), comp_a=held.comp.fmu.component,
+                       vr_a=ctypes.addressof(held.vr), n=held.n, buf=ctypes.addressof(held.buf)),
+                (held.comp, "fmi2GetReal"))
+        for held in self._held:
+            add(StepOp(kind=OP_HOLD_SET, fn_b=_address(held.set), comp_b=held.comp.fmu.component,
+                       vr_b=ctypes.addressof(held.vr), n=held.n, buf=ctypes.addressof(held.buf),
+                       version_b=ctypes.addressof(held.comp._version),
+                       last=ctypes.addressof(held.has_prev)),
+                (held.comp, "fmi2SetReal"))
         steps = [(self.comps[name], []) for name in self.order] if self.algorithm == "jacobi" \
             else self._gs_plan
         for c, forward in steps:                     # Jacobi: no forward copies

@@ -218,9 +218,10 @@ def test_each_step_copies_each_changed_output_once(ssp, monkeypatch, native):
 
 @pytest.mark.parametrize("variant, options", [
     (None, {"algorithm": "gauss-seidel"}), (None, {"algorithm": "jacobi"}),
+    (None, {"extrapolation": "linear"}),
     ("IdealSensing", {}),                                                   # Newton at every point
     ("IdealSensing", {"loops": "delay", "settings": {"ctrl.Kf": "0.5"}}),   # a one-step delay
-], ids=["gauss-seidel", "jacobi", "loop solved", "loop delayed"])
+], ids=["gauss-seidel", "jacobi", "linear extrapolation", "loop solved", "loop delayed"])
 def test_c_loop_gives_the_python_loops_numbers_bit_for_bit(ssp, variant, options):
     """The C loop makes the Python loop's FMI calls in the same order on the same
     buffers, and solves algebraic loops by the same Newton iteration operation for
@@ -232,6 +233,9 @@ def test_c_loop_gives_the_python_loops_numbers_bit_for_bit(ssp, variant, options
     assert m_py.native_reason == "native=False"
     np.testing.assert_array_equal(res_c.data, res_py.data)
     assert m_c.newton_iterations == m_py.newton_iterations
+    held = [calls for kind, calls in m_c.op_calls() if kind == "hold set"]
+    # linear extrapolation: both components' inputs set at every step but the first
+    assert held == ([m_c.n_steps - 1] * 2 if options.get("extrapolation") == "linear" else [])
     assert (m_c.newton_iterations >= 500) == (variant is not None and "loops" not in options)
     assert np.ptp(res_c["plant.q[1]"]) > 0.1
 
@@ -302,7 +306,7 @@ def test_observers_are_called_after_blocks_of_their_stride(ssp):
     assert a.points == [0, 7, 14, 21, 28, 35, 42, 49, 50] == b.points
 
 
-def test_tap_refuses_a_table_of_the_wrong_shape_and_native_true_says_why_not(ssp):
+def test_tap_refuses_a_table_of_the_wrong_shape_and_stepping_after_the_run_is_refused(ssp):
     import cosim.observers as obs
 
     class BadRecorder(obs.Recorder):
@@ -313,8 +317,6 @@ def test_tap_refuses_a_table_of_the_wrong_shape_and_native_true_says_why_not(ssp
     with pytest.raises(MasterError, match=r"tap: need a writeable float64 array of shape \(11, 2\), "
                                           r"got float64 \(10, 2\)"):
         run_system(ssp, stop=0.01, observers=[BadRecorder()])
-    with pytest.raises(MasterError, match="native=True: extrapolation='linear' runs in Python"):
-        run_system(ssp, stop=0.01, native=True, extrapolation="linear")
     _, m = run_system(ssp, stop=0.01)
     m.k = 0                                     # the FMUs are freed: no call reaches them
     with pytest.raises(MasterError, match=r"advance: no FMU is instantiated"):

@@ -6,6 +6,7 @@
  * objects its Python loop uses (Transfer buffers and value references, the
  * components' version words): one step is
  *
+ *     OP_HOLD_READ, OP_HOLD_SET   linear extrapolation of the inputs (optional)
  *     for each component in the algorithm's order:
  *         OP_STEP  fmi2DoStep(t_k, h)                 (version += 1)
  *         OP_COPY  its Gauss-Seidel forward copies
@@ -37,7 +38,8 @@ typedef int (*do_step_fn)(void *c, double t, double h, int no_prior);
 typedef int (*get_real_fn)(void *c, const unsigned int *vr, size_t n, double *v);
 typedef int (*set_real_fn)(void *c, const unsigned int *vr, size_t n, const double *v);
 
-enum { OP_STEP = 0, OP_COPY = 1, OP_READ = 2, OP_TIME = 3, OP_LOOP = 4 };
+enum { OP_STEP = 0, OP_COPY = 1, OP_READ = 2, OP_TIME = 3, OP_LOOP = 4, OP_HOLD_READ = 5,
+       OP_HOLD_SET = 6 };
 
 /* Statuses of an algebraic loop that are not an FMU's. */
 enum { LOOP_NO_CONVERGENCE = 1000, LOOP_SINGULAR = 1001 };
@@ -52,12 +54,14 @@ typedef struct {
     const unsigned int *vr_a;
     const unsigned int *vr_b;
     int64_t n;               /* number of values */
-    double *buf;             /* OP_COPY: the values; OP_READ, OP_TIME: row 0 */
+    double *buf;             /* OP_COPY: the values; OP_READ, OP_TIME: row 0; OP_HOLD_*:
+                                3 n doubles, the inputs now, at the previous step, set */
     int64_t stride;          /* OP_READ, OP_TIME: bytes from one row to the next */
     int64_t rows;            /* OP_READ, OP_TIME: rows of the table (a row past it fails) */
     int64_t *version_a;      /* the stepped or read component's version */
     int64_t *version_b;      /* OP_COPY: the destination's version */
-    int64_t *last;           /* OP_COPY: the source's version at the last copy */
+    int64_t *last;           /* OP_COPY: the source's version at the last copy;
+                                OP_HOLD_SET: 1 once there is a previous step */
     int64_t calls;           /* FMI calls made by this operation (OP_LOOP: its solves) */
 } nnhfc_op;
 
@@ -286,6 +290,25 @@ void nnhfc_run(nnhfc_op *ops, int64_t n_ops, int64_t n_before, double t0, double
                     out[2] = status >= LOOP_NO_CONVERGENCE ? 0 : lp->failed_call;
                     goto failed_a;
                 }
+                break;
+            }
+            case OP_HOLD_READ:       /* master.py's _extrapolate, call for call */
+                op->calls++;
+                status = ((get_real_fn)op->fn_a)(op->comp_a, op->vr_a, (size_t)op->n, op->buf);
+                if (status > 1) goto failed_a;
+                break;
+            case OP_HOLD_SET: {
+                double *now = op->buf, *prev = now + op->n, *value = prev + op->n;
+                int64_t j;
+                if (*op->last) {
+                    for (j = 0; j < op->n; j++) value[j] = now[j] + 0.5 * (now[j] - prev[j]);
+                    op->calls++;
+                    status = ((set_real_fn)op->fn_b)(op->comp_b, op->vr_b, (size_t)op->n, value);
+                    if (status > 1) goto failed_a;
+                    *op->version_b += 1;
+                }
+                for (j = 0; j < op->n; j++) prev[j] = now[j];
+                *op->last = 1;
                 break;
             }
             case OP_READ:
