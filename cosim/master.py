@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import ctypes
 import math
-import os
 import shutil
 from collections import defaultdict
 from dataclasses import dataclass
@@ -52,7 +51,8 @@ from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real, fmi2ValueReference
 
-from .loops import FD_REL, AlgebraicLoopError, newton, no_convergence, strongly_connected_components
+from . import native_loop
+from .loops import AlgebraicLoopError, newton, no_convergence, strongly_connected_components
 
 __all__ = ["Master", "MasterError", "DivergenceError", "FMUComponent", "ComponentSpec",
            "RealPort", "Transfer"]
@@ -157,36 +157,6 @@ class Transfer:
         self.dst._version.value += 1
 
 
-# -- the C loop (nnhfc/native/cosim_step.c) ------------------------------------
-OP_STEP, OP_COPY, OP_READ, OP_TIME, OP_LOOP, OP_HOLD_READ, OP_HOLD_SET = range(7)
-_OP_NAMES = ["step", "copy", "read", "time", "loop", "hold read", "hold set"]
-LOOP_NO_CONVERGENCE, LOOP_SINGULAR = 1000, 1001
-
-
-class StepOp(ctypes.Structure):
-    """One operation of the C loop: the layout of ``nnhfc_op`` in ``cosim_step.c``."""
-
-    _fields_ = [("kind", ctypes.c_int64), ("fn_a", ctypes.c_void_p), ("comp_a", ctypes.c_void_p),
-                ("fn_b", ctypes.c_void_p), ("comp_b", ctypes.c_void_p),
-                ("vr_a", ctypes.c_void_p), ("vr_b", ctypes.c_void_p), ("n", ctypes.c_int64),
-                ("buf", ctypes.c_void_p), ("stride", ctypes.c_int64), ("rows", ctypes.c_int64),
-                ("version_a", ctypes.c_void_p), ("version_b", ctypes.c_void_p),
-                ("last", ctypes.c_void_p), ("calls", ctypes.c_int64)]
-
-
-def _address(fn):
-    return ctypes.cast(fn, ctypes.c_void_p).value
-
-
-def _copy_op(t):
-    """The :class:`StepOp` of a :class:`Transfer`: its buffers and version words."""
-    p = t.port
-    return StepOp(kind=OP_COPY, fn_a=_address(p._get), comp_a=p._c, fn_b=_address(t._set),
-                  comp_b=t._dc, vr_a=ctypes.addressof(p.vr), vr_b=ctypes.addressof(t._dvr),
-                  n=p.n, buf=ctypes.addressof(p.buf), version_a=ctypes.addressof(t.src._version),
-                  version_b=ctypes.addressof(t.dst._version), last=ctypes.addressof(t._last))
-
-
 class _TearInput:
     """One tear input of an algebraic loop: its component, its source, the raw
     functions and one-value buffers the loop map calls them with."""
@@ -216,91 +186,6 @@ class _HeldInputs:
         self.arrays = (a[:n], a[n:2 * n], a[2 * n:])
         self.has_prev = ctypes.c_int64(0)
         self.get, self.set = _raw(comp.fmu, "fmi2GetReal"), _raw(comp.fmu, "fmi2SetReal")
-
-
-class LoopSpec(ctypes.Structure):
-    """An algebraic loop for the C loop: the layout of ``nnhfc_loop`` in ``cosim_step.c``."""
-
-    _fields_ = [("n", ctypes.c_int64), ("mode", ctypes.c_int64), ("maxiter", ctypes.c_int64),
-                ("tol", ctypes.c_double), ("fd_rel", ctypes.c_double),
-                ("in_set", ctypes.c_void_p), ("in_get", ctypes.c_void_p), ("in_comp", ctypes.c_void_p),
-                ("in_vr", ctypes.c_void_p), ("src_get", ctypes.c_void_p), ("src_comp", ctypes.c_void_p),
-                ("src_vr", ctypes.c_void_p), ("bump", ctypes.c_void_p), ("n_bump", ctypes.c_int64),
-                ("chain", ctypes.c_void_p), ("n_chain", ctypes.c_int64), ("work", ctypes.c_void_p),
-                ("previous", ctypes.c_void_p), ("has_previous", ctypes.c_int64),
-                ("iterations", ctypes.c_int64), ("last_it", ctypes.c_int64),
-                ("residual", ctypes.c_double), ("failed_call", ctypes.c_int64)]
-
-
-def _loop_op(master, loop):
-    """The :class:`StepOp` of an algebraic loop, the :class:`LoopSpec` it points to
-    (with the arrays it needs, kept on it), and the (component, function) of each
-    call it numbers (``loop_map`` in ``cosim_step.c``)."""
-    inputs, n = loop["inputs"], len(loop["inputs"])
-    ptrs = ctypes.c_void_p * n
-    spec = LoopSpec(n=n, mode=1 if master.loop_mode == "delay" else 0, maxiter=master.maxiter,
-                    tol=master.tol, fd_rel=FD_REL)
-    spec.keep = keep = {
-        "in_set": ptrs(*[_address(t.set) for t in inputs]),
-        "in_get": ptrs(*[_address(t.get) for t in inputs]),
-        "in_comp": ptrs(*[t.comp.fmu.component for t in inputs]),
-        "in_vr": (fmi2ValueReference * n)(*[t.vr[0] for t in inputs]),
-        "src_get": ptrs(*[_address(t.src_get) for t in inputs]),
-        "src_comp": ptrs(*[t.src.fmu.component for t in inputs]),
-        "src_vr": (fmi2ValueReference * n)(*[t.svr[0] for t in inputs]),
-        "bump": (ctypes.c_void_p * len(loop["tear_comps"]))(
-            *[ctypes.addressof(master.comps[c]._version) for c in loop["tear_comps"]]),
-        "chain": (StepOp * max(1, len(loop["chain"])))(*[_copy_op(t) for t in loop["chain"]]),
-        "work": (ctypes.c_double * (5 * n + n * n))(),
-        "previous": (ctypes.c_double * n)(*(loop["previous"] if loop["previous"] is not None else [])),
-    }
-    for name, arr in keep.items():
-        setattr(spec, name, ctypes.addressof(arr))
-    spec.n_bump, spec.n_chain = len(loop["tear_comps"]), len(loop["chain"])
-    spec.has_previous = loop["previous"] is not None
-    calls = ([(t.comp, "fmi2SetReal") for t in inputs] + [(t.src, "fmi2GetReal") for t in inputs]
-             + [(t.comp, "fmi2GetReal") for t in inputs]
-             + [w for t in loop["chain"] for w in ((t.src, "fmi2GetReal"), (t.dst, "fmi2SetReal"))])
-    return StepOp(kind=OP_LOOP, buf=ctypes.addressof(spec)), spec, calls
-
-
-class _Program:
-    """The operations of one step, in a C array, and what reports a failure."""
-
-    def __init__(self, run, ops, n_before, calls, loops=()):
-        self.run = run
-        self.loops = list(loops)      # (LoopSpec, loop) of the algebraic loops
-        self.ops = (StepOp * len(ops))(*ops)
-        self.n_ops, self.n_before = len(ops), n_before
-        self.calls = calls            # per operation: (component, function) of each of its calls
-        self.out = np.zeros(4, dtype=np.int64)
-        self.out_p = self.out.ctypes.data
-
-
-_library = None
-
-
-def _step_library():
-    """``nnhfc_run`` of the compiled ``cosim_step.c`` (compiled on first use, cached)."""
-    global _library
-    if _library is None:
-        from nnhfc.native import step_library
-        lib = ctypes.CDLL(str(step_library()))
-        fn = lib.nnhfc_run
-        fn.restype = None
-        fn.argtypes = [ctypes.POINTER(StepOp), ctypes.c_int64, ctypes.c_int64, ctypes.c_double,
-                       ctypes.c_double, ctypes.c_int64, ctypes.c_int64, ctypes.c_void_p]
-        _library = fn
-    return _library
-
-
-def _native_unavailable(master):
-    """Why ``master``'s steps cannot run in C, or None."""
-    if master.native is False:
-        return "native=False"
-    if os.environ.get("NNHFC_MASTER_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
-        return "NNHFC_MASTER_NATIVE=0"
-    return None
 
 
 class FMUComponent:
@@ -841,92 +726,38 @@ class Master:
             raise self._failure(exc.comp, exc.function, exc.status) from None
 
     def _step_native(self, n):
-        prog = self._program
-        out = prog.out
-        prog.run(prog.ops, prog.n_ops, prog.n_before, self.t0, self.h, self.k, n, prog.out_p)
-        self.k += out[0]
-        for spec, _ in prog.loops:
-            self.newton_iterations += spec.iterations
-            spec.iterations = 0
-        if out[1] >= 0:
-            i, status = out[1], int(out[3])
-            if i >= prog.n_before:
-                self.k += 1
-            if status >= LOOP_NO_CONVERGENCE:
-                spec, loop = next((sp, lp) for sp, lp in prog.loops
-                                  if ctypes.addressof(sp) == prog.ops[i].buf)
-                raise MasterError(f"{self._describe(loop)}: singular Jacobian" if status == LOOP_SINGULAR
-                                  else no_convergence(self._describe(loop), spec.last_it, spec.residual,
+        done, iterations, failure = self._program.run(self.t0, self.h, self.k, n)
+        self.k += done
+        self.newton_iterations += iterations
+        if failure is not None:
+            self.k += failure.after_exchange_began
+            if failure.loop is not None:
+                describe = self._describe(failure.loop)
+                raise MasterError(f"{describe}: singular Jacobian" if failure.residual is None
+                                  else no_convergence(describe, failure.iterations, failure.residual,
                                                       self.tol))
-            comp, what = prog.calls[i][out[2]]
-            raise self._failure(comp, what, status)
+            raise self._failure(failure.comp, failure.function, failure.status)
 
     def _build_program(self):
-        """The steps as a list of :class:`StepOp` for ``cosim_step.c``, or False with
-        :attr:`native_reason` set where they must run in Python."""
-        self.native_reason = _native_unavailable(self)
+        """The steps as a :class:`~cosim.native_loop.Program` for ``cosim_step.c``, or
+        False with :attr:`native_reason` set where they must run in Python."""
+        self.native_reason = native_loop.unavailable(self)
         if not self.native_reason:
             try:
-                lib = _step_library()
+                run = native_loop.library()
             except Exception as exc:  # noqa: BLE001 - any failure to compile or load: the Python loop
                 self.native_reason = f"the C loop is not available: {exc}"
         if self.native_reason:
             if self.native:
                 raise MasterError(f"native=True: {self.native_reason}")
             return False
-        ops, calls = [], []           # per operation: its StepOp, (component, function) per call
-
-        def add(op, *who):
-            ops.append(op)
-            calls.append(who)
-
-        def copy(t):
-            add(_copy_op(t), (t.src, "fmi2GetReal"), (t.dst, "fmi2SetReal"))
-
-        for held in self._held:                      # extrapolation="linear": at t_k, first
-            add(StepOp(kind=OP_HOLD_READ, fn_a=_address(held.get), comp_a=held.comp.fmu.component,
-                       vr_a=ctypes.addressof(held.vr), n=held.n, buf=ctypes.addressof(held.buf)),
-                (held.comp, "fmi2GetReal"))
-        for held in self._held:
-            add(StepOp(kind=OP_HOLD_SET, fn_b=_address(held.set), comp_b=held.comp.fmu.component,
-                       vr_b=ctypes.addressof(held.vr), n=held.n, buf=ctypes.addressof(held.buf),
-                       version_b=ctypes.addressof(held.comp._version),
-                       last=ctypes.addressof(held.has_prev)),
-                (held.comp, "fmi2SetReal"))
-        steps = [(self.comps[name], []) for name in self.order] if self.algorithm == "jacobi" \
-            else self._gs_plan
-        for c, forward in steps:                     # Jacobi: no forward copies
-            add(StepOp(kind=OP_STEP, fn_a=_address(c._do_step), comp_a=c.fmu.component,
-                       version_a=ctypes.addressof(c._version)), (c, "fmi2DoStep"))
-            for t in forward:
-                copy(t)
-        n_before = len(ops)
-        loops = []
-        for kind, item in self.plan:                 # the exchange: copies and loops, in order
-            if kind == "transfer":
-                for t in item:
-                    copy(t)
-            else:
-                op, spec, loop_calls = _loop_op(self, item)
-                loops.append((spec, item))
-                add(op, *loop_calls)
-        for column in self._time_taps:
-            add(StepOp(kind=OP_TIME, buf=column.ctypes.data, stride=column.strides[0],
-                       rows=len(column)), (None, "time"))
-        for port, rows, base, stride in self._taps:
-            add(StepOp(kind=OP_READ, fn_a=_address(port._get), comp_a=port._c,
-                       vr_a=ctypes.addressof(port.vr), n=port.n, buf=base, stride=stride,
-                       rows=len(rows)),
-                (self._port_owner(port), "fmi2GetReal"))
-        return _Program(lib, ops, n_before, calls, loops)
+        return native_loop.Program(self, run)
 
     def op_calls(self):
         """FMI calls made so far by the C loop, per operation ``(kind, calls)``; for
         a ``loop``, the number of times it was solved (empty where the steps run
         in Python)."""
-        if not self._program:
-            return list(self._freed_calls)
-        return [(_OP_NAMES[op.kind], op.calls) for op in self._program.ops]
+        return self._program.op_calls() if self._program else list(self._freed_calls)
 
     def run(self):
         """setup -> initialize -> step until ``stop`` -> terminate; always frees the FMUs.

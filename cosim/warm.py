@@ -4,7 +4,7 @@ every worker forks with the one-time costs of a co-simulation already paid:
 - numba's CPU target: its typing and target contexts are built on the first
   compile or cache load in a process (0.27 s here), which would otherwise be
   the first FMU's;
-- the master's C step loop (:func:`cosim.master._step_library`), compiled or
+- the master's C step loop (:func:`cosim.native_loop.library`), compiled or
   found in the cache and loaded.
 
 Neither imports the project's core: each FMU imports its own copy of it.
@@ -28,9 +28,9 @@ def warm() -> None:
         cpu_target.typing_context.refresh()
         cpu_target.target_context.refresh()
         _done["numba"] = True
-    from .master import _step_library
+    from .native_loop import library
     try:
-        _step_library()
+        library()
         _done["step_library"] = True
     except Exception:  # noqa: BLE001 - no C loop here: the master says so when it runs
         pass

@@ -264,14 +264,13 @@ def test_c_loop_reports_a_failed_step_as_the_python_loop_does(ssp):
 
 
 def test_without_a_c_compiler_the_master_steps_in_python_and_says_why(ssp, monkeypatch):
-    from cosim import master as M
+    from cosim import native_loop
     from nnhfc.native import NativeBuildError
 
     def no_compiler():
         raise NativeBuildError("no C compiler found (tried 'cc', cc, gcc, clang)")
 
-    monkeypatch.setattr(M, "_library", None)
-    monkeypatch.setattr(M, "_step_library", no_compiler)
+    monkeypatch.setattr(native_loop, "library", no_compiler)
     res, m = run_system(ssp, stop=0.02)
     assert m.native_reason == "the C loop is not available: no C compiler found (tried 'cc', cc, gcc, clang)"
     assert res.meta["stepping"].startswith("Python (the C loop is not available")

@@ -100,7 +100,7 @@ def test_c_step_loop_makes_its_calls_in_order_skips_unchanged_copies_and_reports
     which call failed and after how many steps."""
     import ctypes
 
-    from cosim.master import OP_COPY, OP_READ, OP_STEP, OP_TIME, StepOp, _address, _step_library
+    from cosim.native_loop import OP_COPY, OP_READ, OP_STEP, OP_TIME, StepOp, address, library
 
     log, fail_at = [], {}
     DO = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
@@ -130,20 +130,20 @@ def test_c_step_loop_makes_its_calls_in_order_skips_unchanged_copies_and_reports
     last = ctypes.c_int64(-1)
     rows = np.full((6, 3), np.nan)
     ops = (StepOp * 5)(
-        StepOp(kind=OP_STEP, fn_a=_address(do_step), comp_a=1, version_a=ctypes.addressof(ver[0])),
-        StepOp(kind=OP_COPY, fn_a=_address(get), comp_a=1, fn_b=_address(set_), comp_b=2,
+        StepOp(kind=OP_STEP, fn_a=address(do_step), comp_a=1, version_a=ctypes.addressof(ver[0])),
+        StepOp(kind=OP_COPY, fn_a=address(get), comp_a=1, fn_b=address(set_), comp_b=2,
                vr_a=ctypes.addressof(vr), vr_b=ctypes.addressof(vr), n=2, buf=ctypes.addressof(buf),
                version_a=ctypes.addressof(ver[0]), version_b=ctypes.addressof(ver[1]),
                last=ctypes.addressof(last)),
         # after k := k + 1: the same copy again (skipped: the source is unchanged), time, a read
-        StepOp(kind=OP_COPY, fn_a=_address(get), comp_a=1, fn_b=_address(set_), comp_b=2,
+        StepOp(kind=OP_COPY, fn_a=address(get), comp_a=1, fn_b=address(set_), comp_b=2,
                vr_a=ctypes.addressof(vr), vr_b=ctypes.addressof(vr), n=2, buf=ctypes.addressof(buf),
                version_a=ctypes.addressof(ver[0]), version_b=ctypes.addressof(ver[1]),
                last=ctypes.addressof(last)),
         StepOp(kind=OP_TIME, buf=rows.ctypes.data, stride=rows.strides[0], rows=6),
-        StepOp(kind=OP_READ, fn_a=_address(get), comp_a=2, vr_a=ctypes.addressof(vr), n=2,
+        StepOp(kind=OP_READ, fn_a=address(get), comp_a=2, vr_a=ctypes.addressof(vr), n=2,
                buf=rows.ctypes.data + 8, stride=rows.strides[0], rows=6))
-    run = _step_library()
+    run = library()
     out = np.zeros(4, dtype=np.int64)
     run(ops, 5, 2, 0.5, 0.1, 0, 2, out.ctypes.data)
     assert list(out) == [2, -1, 0, 0]
@@ -177,7 +177,7 @@ def _fake_loop(A, b, u0, maxiter=20, tol=1e-10, mode=0):
     references 0..n-1, starting at u0) feed sources that output g(u) = A u + b."""
     import ctypes
 
-    from cosim.master import OP_LOOP, LoopSpec, StepOp, _address, _step_library
+    from cosim.native_loop import OP_LOOP, LoopSpec, StepOp, address, library
     n = len(b)
     state = {"u": list(map(float, u0)), "sets": 0}
     IO = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t,
@@ -204,9 +204,9 @@ def _fake_loop(A, b, u0, maxiter=20, tol=1e-10, mode=0):
 
     ptrs = ctypes.c_void_p * n
     version = ctypes.c_int64(0)
-    keep = {"in_set": ptrs(*[_address(set_)] * n), "in_get": ptrs(*[_address(get)] * n),
+    keep = {"in_set": ptrs(*[address(set_)] * n), "in_get": ptrs(*[address(get)] * n),
             "in_comp": ptrs(*[1] * n), "in_vr": (ctypes.c_uint * n)(*range(n)),
-            "src_get": ptrs(*[_address(src_get)] * n), "src_comp": ptrs(*[2] * n),
+            "src_get": ptrs(*[address(src_get)] * n), "src_comp": ptrs(*[2] * n),
             "src_vr": (ctypes.c_uint * n)(*range(n)),
             "bump": (ctypes.c_void_p * 1)(ctypes.addressof(version)),
             "work": (ctypes.c_double * (5 * n + n * n))(), "previous": (ctypes.c_double * n)()}
@@ -215,7 +215,7 @@ def _fake_loop(A, b, u0, maxiter=20, tol=1e-10, mode=0):
         setattr(spec, name, ctypes.addressof(arr))
     ops = (StepOp * 1)(StepOp(kind=OP_LOOP, buf=ctypes.addressof(spec)))
     out = np.zeros(4, dtype=np.int64)
-    _step_library()(ops, 1, 0, 0.0, 0.1, 0, 1, out.ctypes.data)
+    library()(ops, 1, 0, 0.0, 0.1, 0, 1, out.ctypes.data)
     return out, spec, state, g, version.value
 
 

@@ -2,9 +2,9 @@
  * The hot loop of cosim.master.Master: communication steps as a fixed list
  * of FMI calls, run in C.
  *
- * The master builds the list once, after instantiation, from the same
- * objects its Python loop uses (Transfer buffers and value references, the
- * components' version words): one step is
+ * cosim/native_loop.py builds the list once, after instantiation, from the
+ * objects the master's Python loop uses (Transfer buffers and value
+ * references, the components' version words): one step is
  *
  *     OP_HOLD_READ, OP_HOLD_SET   linear extrapolation of the inputs (optional)
  *     for each component in the algorithm's order:
