@@ -363,6 +363,7 @@ class Master:
         self.native = native
         self.native_reason = None      # why the steps run in Python (None: they run in C)
         self._taps, self._time_taps = [], []
+        self._held = []                # the inputs extrapolated (set by initialize)
         self._program = None
         self._freed_calls = []
 
