@@ -121,7 +121,9 @@ def newton(residual, u0, tol=1e-10, maxiter=20, fd_rel=FD_REL, describe="loop"):
     Converged when ``max|r| <= tol * (1 + max|u|)``. An affine residual is
     solved exactly by one step (to round-off). The step solves with
     :func:`solve_small`; ``newton_loop`` in ``nnhfc/native/cosim_step.c`` is the
-    same algorithm, operation for operation. Returns ``(u, iterations)``.
+    same algorithm, operation for operation. Returns ``(u, iterations)``; the last
+    call of ``residual`` was at that ``u`` (a loop map then leaves its FMUs at the
+    solution).
 
     Raises
     ------
@@ -144,10 +146,15 @@ def newton(residual, u0, tol=1e-10, maxiter=20, fd_rel=FD_REL, describe="loop"):
         try:
             u = u - solve_small(J, r)
         except ZeroDivisionError:
-            raise AlgebraicLoopError(f"{describe}: singular Jacobian") from None
+            raise AlgebraicLoopError(singular_jacobian(describe)) from None
         r = residual(u)
     res = np.max(np.abs(r)) if np.all(np.isfinite(r)) else float("nan")
     raise AlgebraicLoopError(no_convergence(describe, it, res, tol))
+
+
+def singular_jacobian(describe):
+    """The message of a Newton solve stopped by a singular Jacobian."""
+    return f"{describe}: singular Jacobian"
 
 
 def no_convergence(describe, it, residual, tol):

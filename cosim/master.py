@@ -52,7 +52,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real, fmi2ValueReference
 
 from . import native_loop
-from .loops import AlgebraicLoopError, newton, no_convergence, strongly_connected_components
+from .loops import AlgebraicLoopError, newton, no_convergence, singular_jacobian, strongly_connected_components
 
 __all__ = ["Master", "MasterError", "DivergenceError", "FMUComponent", "ComponentSpec",
            "RealPort", "Transfer"]
@@ -81,11 +81,6 @@ def _raw(fmu, name):
     return fmu._functions[name]
 
 
-def _check(status, function):
-    if status > 1:
-        raise FMICallException(function=function, status=status)
-
-
 class CallFailed(Exception):
     """An FMI call of the master's own loop returned a status above fmi2Warning."""
 
@@ -94,17 +89,25 @@ class CallFailed(Exception):
         self.comp, self.function, self.status = comp, function, status
 
 
+def _ok(status, comp, function):
+    """Raise :class:`CallFailed` for a status above fmi2Warning of ``comp``'s ``function``."""
+    if status > 1:
+        raise CallFailed(comp, function, status)
+
+
 #: fmi2GetReal with the value array as a plain address (see RealPort.read_to)
 _GET_TO = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
                            ctypes.c_void_p)
 
 
 class RealPort:
-    """A fixed list of Real variables of one instantiated FMU, read with one raw
-    ``fmi2GetReal`` into a buffer built once; :attr:`values` is a numpy view of
-    that buffer (valid until the next :meth:`read`)."""
+    """A fixed list of Real variables of one instantiated component, read with one
+    raw ``fmi2GetReal`` into a buffer built once; :attr:`values` is a numpy view
+    of that buffer (valid until the next :meth:`read`)."""
 
-    def __init__(self, fmu, vrs):
+    def __init__(self, comp, vrs):
+        fmu = comp.fmu
+        self.comp = comp
         n = len(vrs)
         self.n = n
         self._n = ctypes.c_size_t(n)          # converted once (ctypes converts ints per call)
@@ -116,12 +119,12 @@ class RealPort:
         self._c = fmu.component
 
     def read(self):
-        _check(self._get(self._c, self.vr, self._n, self.buf), "fmi2GetReal")
+        _ok(self._get(self._c, self.vr, self._n, self.buf), self.comp, "fmi2GetReal")
         return self.values
 
     def read_to(self, address):
         """Read into ``n`` doubles at ``address`` (a numpy array's memory: no copy)."""
-        _check(self._get_to(self._c, self.vr, self._n, address), "fmi2GetReal")
+        _ok(self._get_to(self._c, self.vr, self._n, address), self.comp, "fmi2GetReal")
 
 
 class Transfer:
@@ -136,7 +139,7 @@ class Transfer:
 
     def __init__(self, src, svr, dst, dvr):
         self.src, self.dst = src, dst
-        self.port = RealPort(src.fmu, svr)
+        self.port = RealPort(src, svr)
         self._dvr = (fmi2ValueReference * len(dvr))(*dvr)
         self._set = _raw(dst.fmu, "fmi2SetReal")
         self._dc = dst.fmu.component
@@ -147,12 +150,8 @@ class Transfer:
         if src._version.value == last.value:
             return
         p = self.port
-        status = p._get(p._c, p.vr, p._n, p.buf)
-        if status > 1:
-            raise CallFailed(src, "fmi2GetReal", status)
-        status = self._set(self._dc, self._dvr, p._n, p.buf)
-        if status > 1:
-            raise CallFailed(self.dst, "fmi2SetReal", status)
+        p.read()
+        _ok(self._set(self._dc, self._dvr, p._n, p.buf), self.dst, "fmi2SetReal")
         last.value = src._version.value
         self.dst._version.value += 1
 
@@ -255,9 +254,7 @@ class FMUComponent:
     def do_step(self, t, h):
         """``fmi2DoStep`` through the raw function (fmpy's wrapper costs more than the call)."""
         self._version.value += 1
-        status = self._do_step(self.fmu.component, t, h, 1)
-        if status > 1:
-            raise CallFailed(self, "fmi2DoStep", status)
+        _ok(self._do_step(self.fmu.component, t, h, 1), self, "fmi2DoStep")
 
     def set_value(self, name, value):
         """Set a variable from a number or text, by its declared type.
@@ -500,26 +497,20 @@ class Master:
         inputs = loop["inputs"]
         for ti, val in zip(inputs, u):
             ti.val[0] = val
-            status = ti.set(ti.comp.fmu.component, ti.vr, 1, ti.val)
-            if status > 1:
-                raise CallFailed(ti.comp, "fmi2SetReal", status)
+            _ok(ti.set(ti.comp.fmu.component, ti.vr, 1, ti.val), ti.comp, "fmi2SetReal")
         for c in loop["tear_comps"]:
             self.comps[c]._version.value += 1
         self._run_transfers(loop["chain"])
         g = np.empty(len(inputs))
         for j, ti in enumerate(inputs):
-            status = ti.src_get(ti.src.fmu.component, ti.svr, 1, ti.val)
-            if status > 1:
-                raise CallFailed(ti.src, "fmi2GetReal", status)
+            _ok(ti.src_get(ti.src.fmu.component, ti.svr, 1, ti.val), ti.src, "fmi2GetReal")
             g[j] = ti.val[0]
         return g
 
     def _solve_loop(self, loop):
         current = np.empty(len(loop["inputs"]))
         for j, ti in enumerate(loop["inputs"]):
-            status = ti.get(ti.comp.fmu.component, ti.vr, 1, ti.val)
-            if status > 1:
-                raise CallFailed(ti.comp, "fmi2GetReal", status)
+            _ok(ti.get(ti.comp.fmu.component, ti.vr, 1, ti.val), ti.comp, "fmi2GetReal")
             current[j] = ti.val[0]
         if self.loop_mode == "delay":
             u = current if loop["previous"] is None else loop["previous"]
@@ -530,8 +521,7 @@ class Master:
                            describe=self._describe(loop))
         except AlgebraicLoopError as exc:
             raise MasterError(str(exc)) from None
-        self.newton_iterations += it
-        self._loop_map(loop, u)
+        self.newton_iterations += it         # newton's last map was at u: the FMUs hold the solution
 
     def _describe(self, loop):
         return f"algebraic loop [{loop['name']}] at t = {self.time:.6g}"
@@ -603,32 +593,29 @@ class Master:
             if errors:
                 raise MasterError(f"{c.name}: initialization failed: {errors[0]}")
         self.k = 0
-        try:
-            self.exchange()
-        except CallFailed as exc:
-            raise self._failure(exc.comp, exc.function, exc.status) from None
         self._held = [] if self.extrapolation != "linear" else [
             _HeldInputs(c, [c.vr(i) for i in c.inputs if (name, i) in self.source_of])
             for name, c in self.comps.items() if any((name, i) in self.source_of for i in c.inputs)]
-        for obs in self.observers:
-            obs.started(self)
+        try:
+            self.exchange()
+            for obs in self.observers:
+                obs.started(self)          # the observers' first reads (taps read at once)
+        except CallFailed as exc:
+            raise self._failure(exc.comp, exc.function, exc.status) from None
 
     def _extrapolate(self):
         """``extrapolation="linear"``: each component's connected inputs are read, and
         from the second step on set to ``now + (now - previous) / 2`` (the midpoint of
-        the linear extrapolation over the step); ``OP_HOLD_READ`` and ``OP_HOLD_SET``
-        in ``cosim_step.c`` do the same on the same buffers."""
+        the linear extrapolation over the step); ``OP_READ`` (into one place) and
+        ``OP_HOLD_SET`` in ``cosim_step.c`` do the same on the same buffers."""
         for held in self._held:
-            status = held.get(held.comp.fmu.component, held.vr, held._n, held.now)
-            if status > 1:
-                raise CallFailed(held.comp, "fmi2GetReal", status)
+            _ok(held.get(held.comp.fmu.component, held.vr, held._n, held.now), held.comp, "fmi2GetReal")
         for held in self._held:
             now, prev, value = held.arrays
             if held.has_prev.value:
                 np.add(now, 0.5 * (now - prev), out=value)
-                status = held.set(held.comp.fmu.component, held.vr, held._n, held.value)
-                if status > 1:
-                    raise CallFailed(held.comp, "fmi2SetReal", status)
+                _ok(held.set(held.comp.fmu.component, held.vr, held._n, held.value), held.comp,
+                    "fmi2SetReal")
                 held.comp._version.value += 1
             prev[:] = now
             held.has_prev.value = 1
@@ -673,15 +660,10 @@ class Master:
     def _read_taps(self):
         k = self.k
         for port, _, base, stride in self._taps:
-            status = port._get_to(port._c, port.vr, port._n, base + k * stride)
-            if status > 1:
-                raise CallFailed(self._port_owner(port), "fmi2GetReal", status)
+            port.read_to(base + k * stride)
         t = self.time
         for column in self._time_taps:
             column[k] = t
-
-    def _port_owner(self, port):
-        return next(c for c in self.comps.values() if c.fmu.component == port._c)
 
     # -- stepping ---------------------------------------------------------------
     def step(self):
@@ -734,7 +716,7 @@ class Master:
             self.k += failure.after_exchange_began
             if failure.loop is not None:
                 describe = self._describe(failure.loop)
-                raise MasterError(f"{describe}: singular Jacobian" if failure.residual is None
+                raise MasterError(singular_jacobian(describe) if failure.residual is None
                                   else no_convergence(describe, failure.iterations, failure.residual,
                                                       self.tol))
             raise self._failure(failure.comp, failure.function, failure.status)

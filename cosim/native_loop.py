@@ -25,8 +25,10 @@ from .loops import FD_REL
 __all__ = ["StepOp", "LoopSpec", "Program", "Failure", "library", "unavailable"]
 
 #: operation kinds (``OP_*`` in ``cosim_step.c``)
-OP_STEP, OP_COPY, OP_READ, OP_TIME, OP_LOOP, OP_HOLD_READ, OP_HOLD_SET = range(7)
-OP_NAMES = ["step", "copy", "read", "time", "loop", "hold read", "hold set"]
+OP_STEP, OP_COPY, OP_READ, OP_TIME, OP_LOOP, OP_HOLD_SET = range(6)
+OP_NAMES = ["step", "copy", "read", "time", "loop", "hold set"]
+#: the rows of a read into one place (stride 0): no bound
+_ONE_PLACE = 2 ** 63 - 1
 #: statuses of an algebraic loop that are not an FMU's
 LOOP_NO_CONVERGENCE, LOOP_SINGULAR = 1000, 1001
 
@@ -142,8 +144,9 @@ class Program:
             add(copy_op(t), (t.src, "fmi2GetReal"), (t.dst, "fmi2SetReal"))
 
         for held in master._held:                    # extrapolation="linear": at t_k, first
-            add(StepOp(kind=OP_HOLD_READ, fn_a=address(held.get), comp_a=held.comp.fmu.component,
-                       vr_a=ctypes.addressof(held.vr), n=held.n, buf=ctypes.addressof(held.buf)),
+            add(StepOp(kind=OP_READ, fn_a=address(held.get), comp_a=held.comp.fmu.component,
+                       vr_a=ctypes.addressof(held.vr), n=held.n, buf=ctypes.addressof(held.buf),
+                       stride=0, rows=_ONE_PLACE),
                 (held.comp, "fmi2GetReal"))
         for held in master._held:
             add(StepOp(kind=OP_HOLD_SET, fn_b=address(held.set), comp_b=held.comp.fmu.component,
@@ -175,7 +178,7 @@ class Program:
             add(StepOp(kind=OP_READ, fn_a=address(port._get), comp_a=port._c,
                        vr_a=ctypes.addressof(port.vr), n=port.n, buf=base, stride=stride,
                        rows=len(rows)),
-                (master._port_owner(port), "fmi2GetReal"))
+                (port.comp, "fmi2GetReal"))
         self.ops = (StepOp * len(ops))(*ops)
         self.n_ops = len(ops)
         self.calls = calls

@@ -52,7 +52,7 @@ class Recorder:
                 part = [n for n in wanted if (c.vars[n].variability in ("constant", "fixed")) == is_fixed]
                 if part:
                     (fixed if is_fixed else taps).append(
-                        (len(names), RealPort(c.fmu, [c.vr(n) for n in part])))
+                        (len(names), RealPort(c, [c.vr(n) for n in part])))
                     names += [f"{cname}.{n}" for n in part]
         self.names = names
         self.data = np.full((master.n_steps + 1, len(names)), np.nan)
@@ -111,7 +111,12 @@ class DivergenceDetector:
     def __init__(self, recorder: Recorder, limit=1e6, every=10):
         self.recorder = recorder
         self.limit = limit
-        self.every = self.stride = max(1, int(every))
+        self.every = max(1, int(every))
+
+    @property
+    def stride(self):
+        """The master may run ``every`` steps between two checks."""
+        return self.every
 
     def started(self, master):
         self._checked = -1            # the last row checked

@@ -191,13 +191,22 @@ def test_each_step_copies_each_changed_output_once(ssp, monkeypatch, native):
         counts["reads"] += len(self._taps)
         return read_taps(self)
 
-    def counted_read(self):
-        counts["fixed"] += 1
+    def counted_read(self):                 # reads of a transfer's port are its copies
+        counts["fixed"] += not any(self is t.port for t in transfers)
         return read(self)
 
     monkeypatch.setattr(M.Transfer, "__call__", counted_call)
     monkeypatch.setattr(M.Master, "_read_taps", counted_read_taps)
     monkeypatch.setattr(M.RealPort, "read", counted_read)
+    transfers = []
+    bind = M.Master._bind
+
+    def kept_bind(self, groups):
+        out = bind(self, groups)
+        transfers.extend(out)
+        return out
+
+    monkeypatch.setattr(M.Master, "_bind", kept_bind)
     res, m = run_system(ssp, stop=0.05, native=native)
     n = m.n_steps
     assert counts["fixed"] == 1
@@ -310,7 +319,7 @@ def test_tap_refuses_a_table_of_the_wrong_shape_and_stepping_after_the_run_is_re
 
     class BadRecorder(obs.Recorder):
         def started(self, master):
-            port = obs.RealPort(master.comps["plant"].fmu, [0, 1])
+            port = obs.RealPort(master.comps["plant"], [0, 1])
             master.tap(port, np.zeros((master.n_steps, 2)))
 
     with pytest.raises(MasterError, match=r"tap: need a writeable float64 array of shape \(11, 2\), "

@@ -231,9 +231,9 @@ def test_c_loop_newton_is_the_python_newton_to_the_last_bit():
     assert spec.iterations == it
     assert state["u"] == list(u_py)                                     # bit for bit
     np.testing.assert_allclose(state["u"], np.linalg.solve(np.eye(2) - np.array(A), b), atol=1e-12)
-    # maps: the first residual, per iteration n = 2 for the Jacobian and one residual,
-    # and g at the solution (master.py's final _loop_map); each sets n inputs, bumps once
-    maps = 1 + 3 * it + 1
+    # maps: the first residual, per iteration n = 2 for the Jacobian and one residual
+    # (the last, at the solution); each sets n inputs, bumps once
+    maps = 1 + 3 * it
     assert it in (1, 2) and state["sets"] == 2 * maps and version == maps   # affine: 1 step + round-off
     # no convergence: maxiter 0 reports the first residual
     out, spec, _, _, _ = _fake_loop(A, b, u0, maxiter=0)

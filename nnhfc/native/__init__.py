@@ -70,10 +70,11 @@ def _compiler() -> list[str]:
     return cmd
 
 
-def _shared_library(source: Path, flags, cache: Path, key_extra=b"") -> Path:
+def _shared_library(source: Path, flags, cache: Path, key_extra=b"", prune=True) -> Path:
     """``source`` compiled into a shared library in ``cache``, named after a hash of the
     source, the compiler command and ``key_extra``; compiled only if not there yet.
-    Earlier builds of the same source are removed."""
+    With ``prune``, earlier builds of the same source are removed (not in a cache
+    that other checkouts share: one may be loading its build)."""
     cmd = _compiler() + ["-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra",
                          "-Wno-unused-parameter", "-fvisibility=default", *flags]
     key = hashlib.sha256()
@@ -91,7 +92,7 @@ def _shared_library(source: Path, flags, cache: Path, key_extra=b"") -> Path:
                 raise NativeBuildError(f"compiling {source.name} failed ({' '.join(cmd)}):\n"
                                        + proc.stderr.strip())
             out.replace(cached)             # atomic: a parallel build sees all of it or none
-        for old in cache.glob(f"{source.stem}-*.so"):      # builds of earlier sources
+        for old in cache.glob(f"{source.stem}-*.so") if prune else ():   # of earlier sources
             if old != cached:
                 old.unlink(missing_ok=True)
     return cached
@@ -139,7 +140,7 @@ def step_library() -> Path:
     except OSError:
         cache = Path(tempfile.gettempdir()) / f"nnhfc-native-{os.getuid()}"
     # no fused multiply-add: the loop's Newton solve must round as Python's does
-    return _shared_library(STEP_SOURCE, ["-ffp-contract=off"], cache)
+    return _shared_library(STEP_SOURCE, ["-ffp-contract=off"], cache, prune=False)
 
 
 def python_info() -> dict:

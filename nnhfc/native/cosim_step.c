@@ -6,7 +6,8 @@
  * objects the master's Python loop uses (Transfer buffers and value
  * references, the components' version words): one step is
  *
- *     OP_HOLD_READ, OP_HOLD_SET   linear extrapolation of the inputs (optional)
+ *     OP_READ, OP_HOLD_SET   linear extrapolation of the inputs (optional): the
+ *                            inputs read (stride 0), then set from two points
  *     for each component in the algorithm's order:
  *         OP_STEP  fmi2DoStep(t_k, h)                 (version += 1)
  *         OP_COPY  its Gauss-Seidel forward copies
@@ -38,8 +39,7 @@ typedef int (*do_step_fn)(void *c, double t, double h, int no_prior);
 typedef int (*get_real_fn)(void *c, const unsigned int *vr, size_t n, double *v);
 typedef int (*set_real_fn)(void *c, const unsigned int *vr, size_t n, const double *v);
 
-enum { OP_STEP = 0, OP_COPY = 1, OP_READ = 2, OP_TIME = 3, OP_LOOP = 4, OP_HOLD_READ = 5,
-       OP_HOLD_SET = 6 };
+enum { OP_STEP = 0, OP_COPY = 1, OP_READ = 2, OP_TIME = 3, OP_LOOP = 4, OP_HOLD_SET = 5 };
 
 /* Statuses of an algebraic loop that are not an FMU's. */
 enum { LOOP_NO_CONVERGENCE = 1000, LOOP_SINGULAR = 1001 };
@@ -54,9 +54,9 @@ typedef struct {
     const unsigned int *vr_a;
     const unsigned int *vr_b;
     int64_t n;               /* number of values */
-    double *buf;             /* OP_COPY: the values; OP_READ, OP_TIME: row 0; OP_HOLD_*:
+    double *buf;             /* OP_COPY: the values; OP_READ, OP_TIME: row 0; OP_HOLD_SET:
                                 3 n doubles, the inputs now, at the previous step, set */
-    int64_t stride;          /* OP_READ, OP_TIME: bytes from one row to the next */
+    int64_t stride;          /* OP_READ, OP_TIME: bytes from one row to the next (0: one row) */
     int64_t rows;            /* OP_READ, OP_TIME: rows of the table (a row past it fails) */
     int64_t *version_a;      /* the stepped or read component's version */
     int64_t *version_b;      /* OP_COPY: the destination's version */
@@ -72,7 +72,7 @@ typedef struct {
  * components' versions bumped, the chain of copies run, and each tear input's
  * source read: that is the loop map g(u). Newton solves g(u) - u = 0 from the
  * inputs' current values (cosim/loops.py's newton, operation for operation,
- * with nnhfc_solve for its linear step), then g is applied at the solution;
+ * with nnhfc_solve for its linear step), whose last map is at the solution;
  * mode 1 instead applies g to the previous point's result (a one-step delay).
  */
 typedef struct {
@@ -209,7 +209,7 @@ static int64_t run_loop(nnhfc_loop *lp)
         int finite = all_finite(n, r);
         if (finite && max_abs(n, r) <= lp->tol * (1.0 + max_abs(n, u))) {
             lp->iterations += it;
-            return loop_map(lp, u, rp);           /* g at the solution */
+            return 0;                 /* the last map was at u: the FMUs hold the solution */
         }
         if (it == lp->maxiter || !finite) break;
         for (c = 0; c < n; c++) {
@@ -292,11 +292,6 @@ void nnhfc_run(nnhfc_op *ops, int64_t n_ops, int64_t n_before, double t0, double
                 }
                 break;
             }
-            case OP_HOLD_READ:       /* master.py's _extrapolate, call for call */
-                op->calls++;
-                status = ((get_real_fn)op->fn_a)(op->comp_a, op->vr_a, (size_t)op->n, op->buf);
-                if (status > 1) goto failed_a;
-                break;
             case OP_HOLD_SET: {
                 double *now = op->buf, *prev = now + op->n, *value = prev + op->n;
                 int64_t j;
@@ -312,22 +307,22 @@ void nnhfc_run(nnhfc_op *ops, int64_t n_ops, int64_t n_before, double t0, double
                 break;
             }
             case OP_READ:
+            case OP_TIME: {
+                double *dst;
                 if (row >= op->rows) {
                     status = 3;
                     goto failed_a;
+                }
+                dst = (double *)((char *)op->buf + row * op->stride);
+                if (op->kind == OP_TIME) {
+                    *dst = t0 + (double)row * h;
+                    break;
                 }
                 op->calls++;
-                status = ((get_real_fn)op->fn_a)(op->comp_a, op->vr_a, (size_t)op->n,
-                                                 (double *)((char *)op->buf + row * op->stride));
+                status = ((get_real_fn)op->fn_a)(op->comp_a, op->vr_a, (size_t)op->n, dst);
                 if (status > 1) goto failed_a;
                 break;
-            case OP_TIME:
-                if (row >= op->rows) {
-                    status = 3;
-                    goto failed_a;
-                }
-                *(double *)((char *)op->buf + row * op->stride) = t0 + (double)row * h;
-                break;
+            }
             default:
                 status = 3;
                 goto failed_a;
