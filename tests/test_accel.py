@@ -38,9 +38,12 @@ def test_compiled_law_kernels_equal_the_plain_functions():
     want = K.law_rates.py_func(0.37, xc, q1, dq1, L, lam_m, lam_d, ref, c)
     # the same operations in the same order; exp and sin may differ by an ulp (libm vs numpy)
     np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)
-    out1, out2 = np.empty(8), np.empty(8)
+    # [tau (n), e (p), r (p), lambda_err (m), ||W||, ||V||]: every element written (NaN marks one missed)
+    size = L.shape[0] + 2 * q1.size + lam_m.size + 2
+    out1, out2 = np.full(size, np.nan), np.full(size, np.nan)
     K.law_outputs(0.37, xc, q1, dq1, J, L, lam_m, lam_d, ref, c, out1)
     K.law_outputs.py_func(0.37, xc, q1, dq1, J, L, lam_m, lam_d, ref, c, out2)
+    assert np.isfinite(out1).all() and np.isfinite(out2).all()
     np.testing.assert_allclose(out1, out2, rtol=1e-13, atol=1e-13)
     from plant_models.integrators import rk4
     step = K.advance_weights(0.37, xc, 1e-3, 2.5e-4, q1, dq1, L, lam_m, lam_d, ref, c)
@@ -59,8 +62,9 @@ def test_compiled_contact_kernels_equal_the_plain_functions():
         k = plant.contact.k
         x = plant.initial_state() + np.array([0.0, 0.3, 2.0])
         tau, tau_d = np.array([3.0, -2.0]), np.array([0.1, 0.0])
-        f1, f2 = np.empty(23), np.empty(23)
+        f1, f2 = np.full(len(C.TWO_JOINT_FIELDS), np.nan), np.full(len(C.TWO_JOINT_FIELDS), np.nan)
         assert C.rigid_two_joint(k, x[0], x[1], 0.1, 0.0, f1) == C.rigid_two_joint.py_func(k, x[0], x[1], 0.1, 0.0, f2) == C.OK
+        assert np.isfinite(f1).all()           # every field written
         np.testing.assert_allclose(f1, f2, rtol=1e-13, atol=1e-13)
         a = C.advance_two_joint(0.0, x, 1e-3, 2.5e-4, tau, tau_d, k, 0.02)
         b = C.advance_two_joint.py_func(0.0, x, 1e-3, 2.5e-4, tau, tau_d, k, 0.02)
