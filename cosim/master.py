@@ -51,6 +51,8 @@ from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real, fmi2ValueReference
 
+from plant_models.parameters import parse_value
+
 from . import native_loop
 from .loops import AlgebraicLoopError, newton, no_convergence, singular_jacobian, strongly_connected_components
 
@@ -93,6 +95,34 @@ def _ok(status, comp, function):
     """Raise :class:`CallFailed` for a status above fmi2Warning of ``comp``'s ``function``."""
     if status > 1:
         raise CallFailed(comp, function, status)
+
+
+def _settable(v):
+    """Whether FMI 2 lets a master set ``v`` before or during initialization: not a
+    constant, and a parameter or input, or a variable with an exact or approximate
+    start value."""
+    return v.variability != "constant" and (v.causality in ("parameter", "input")
+                                            or v.initial in ("exact", "approx"))
+
+
+def _integer(value):
+    """``value`` (a number or its text) as an int; a ValueError for a fraction or
+    a value outside fmi2Integer's 32 bits (ctypes would wrap it silently)."""
+    if isinstance(value, (bool, int)):
+        i = int(value)
+    else:
+        x = float(value)
+        if not x.is_integer():
+            raise ValueError(f"not an integer: {value!r}")
+        i = int(x)
+    if not -2**31 <= i < 2**31:
+        raise ValueError(f"outside fmi2Integer's range [-2^31, 2^31): {value!r}")
+    return i
+
+
+def _boolean(value):
+    """``value`` (a bool, or the core's Boolean words: 1/true/yes/on, 0/false/no/off) as a bool."""
+    return value if isinstance(value, bool) else parse_value(str(value), "boolean")
 
 
 #: fmi2GetReal with the value array as a plain address (see RealPort.read_to)
@@ -260,6 +290,14 @@ class FMUComponent:
         """Set a variable from a number or text, by its declared type.
 
         An unindexed name of an array (``a`` for ``a[1]``, ``a[2]``) sets every element.
+
+        Raises
+        ------
+        MasterError
+            In one line naming ``comp.name`` and the value: no such variable, one
+            that cannot be set (a constant, a calculated or output variable), a
+            value that is not of the variable's type, or the FMU's refusal with
+            its logged message.
         """
         v = self.vars.get(name)
         if v is None:
@@ -269,23 +307,32 @@ class FMUComponent:
             for n in elements:
                 self.set_value(n, value)
             return
+        where = f"{self.name}.{name} = {value!r}"
+        if not _settable(v):
+            what = (f"a constant ({v.start})" if v.variability == "constant"
+                    else f"{'an' if v.causality[0] in 'aeiou' else 'a'} {v.causality} variable"
+                         f" (initial {v.initial or 'calculated'})")
+            raise MasterError(f"{where}: cannot be set, it is {what}")
         t = v.type
         self.version += 1
         try:
             if t == "Real":
-                self.fmu.setReal([v.valueReference], [float(value)])
+                call, args = "fmi2SetReal", (self.fmu.setReal, [float(value)])
             elif t in ("Integer", "Enumeration"):
-                self.fmu.setInteger([v.valueReference], [int(float(value))])
+                call, args = "fmi2SetInteger", (self.fmu.setInteger, [_integer(value)])
             elif t == "Boolean":
-                b = value if isinstance(value, bool) else str(value).strip().lower() in ("1", "true", "yes", "on")
-                if not isinstance(value, bool) and str(value).strip().lower() not in (
-                        "0", "1", "true", "false", "yes", "no", "on", "off"):
-                    raise ValueError(f"not a Boolean: {value!r}")
-                self.fmu.setBoolean([v.valueReference], [b])
+                call, args = "fmi2SetBoolean", (self.fmu.setBoolean, [_boolean(value)])
             else:
-                self.fmu.setString([v.valueReference], [str(value)])
+                call, args = "fmi2SetString", (self.fmu.setString, [str(value)])
         except (TypeError, ValueError) as exc:
-            raise MasterError(f"{self.name}.{name} = {value!r}: {exc}") from None
+            raise MasterError(f"{where}: {exc}") from None
+        fn, values = args
+        try:
+            fn([v.valueReference], values)
+        except FMICallException as exc:
+            msg = self.last_message()
+            raise MasterError(f"{where}: {call} failed ({_LABELS[exc.status] if 0 <= exc.status < 6 else exc.status})"
+                              + (f": {msg}" if msg else "")) from None
 
     def free(self):
         try:

@@ -55,7 +55,7 @@ class ControllerParameters(ParameterSet):
         Param("learning", True, kind="boolean", description="false freezes W = 0 (PD + force feedback)"),
         Param("mode", "nn", kind="string", choices=("nn", "computed_torque"),
               description="'nn' or 'computed_torque' (exact-model baseline)"),
-        Param("weight_seed", 0, kind="integer", check=None,
+        Param("weight_seed", 0, kind="integer", check="nonnegative",
               description="V(0) ~ U[-1, 1] from numpy.random.default_rng(seed)"),
         Param("weights_file", "", kind="string", check=None, description="start from saved weights"),
         Param("weights_out", "", kind="string", check=None, description="save final weights here"),

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -46,6 +47,21 @@ def _check_positive(args, *names):
         v = getattr(args, name)
         if v is not None and not v > 0:
             raise CommandError(f"--{name.replace('_', '-')} {v!r}: must be > 0")
+
+
+def _check_writable(args, *names):
+    """A one-line error, before any work, for ``--name`` files whose folder is missing or read-only."""
+    for name in names:
+        v = getattr(args, name)
+        if not v:
+            continue
+        folder = Path(v).parent
+        if not folder.is_dir():
+            raise CommandError(f"--{name} {v}: no folder {str(folder)!r}")
+        if not os.access(folder, os.W_OK):
+            raise CommandError(f"--{name} {v}: folder {str(folder)!r} is not writable")
+        if Path(v).is_dir():
+            raise CommandError(f"--{name} {v}: is a folder, not a file")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -153,6 +169,7 @@ def cmd_run(args) -> int:
     from cosim.system import robot_view, run_system
 
     _check_positive(args, "step", "stop")
+    _check_writable(args, "out", "json")
     t0 = time.perf_counter()
     res, master = run_system(args.ssp, args.variant, parse_settings(args.settings), args.step, args.stop,
                              progress=not args.quiet, algorithm=args.algorithm, loops=args.loops,
@@ -293,6 +310,7 @@ def cmd_reference(args) -> int:
 
     sc = make_scenario(args.scenario, parse_settings(args.settings))
     _check_positive(args, "stop", "output_interval")
+    _check_writable(args, "out", "json")
     if args.stop is not None:
         sc.stop_time = args.stop
     t0 = time.perf_counter()

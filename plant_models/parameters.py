@@ -215,9 +215,9 @@ class ParameterSet:
     def _check(d: Param, v: Any) -> str | None:
         if d.choices is not None and v not in d.choices:
             return "must be one of " + ", ".join(d.choices)
-        if d.kind != "real":
+        if d.kind not in ("real", "integer"):
             return d.check(v) if callable(d.check) else None
-        if not math.isfinite(v):
+        if d.kind == "real" and not math.isfinite(v):
             return "must be finite"
         if d.check == "positive" and not v > 0:
             return "must be > 0"

@@ -24,6 +24,8 @@ def test_help_lists_every_command_of_the_interface():
 @pytest.mark.parametrize("args, message", [
     (["reference", "--set", "ctrl.Kf=-1"], "ctrl.Kf = -1.0: must be >= 0"),
     (["reference", "--set", "ctrl.Kx=1"], "unknown parameter ctrl.Kx"),
+    (["reference", "--set", "ctrl.weight_seed=-1"], "ctrl.weight_seed = -1: must be >= 0"),
+    (["reference", "--stop", "1", "--out", "/nonexistent-folder/ref.csv"], "--out /nonexistent-folder/ref.csv: no folder"),
     (["reference", "--set", "plant.q1_start=1.5"], "out of reach"),
     (["reference", "--stop", "-2"], "--stop -2.0: must be > 0"),
     (["reference", "--scenario", "moon"], "scenario 'moon' is unknown"),

@@ -93,6 +93,59 @@ def test_bad_set_and_bad_file_exit_nonzero_with_one_line(ssp, tmp_path):
     assert r.returncode == 1 and "no such file" in r.stderr
 
 
+
+@pytest.mark.parametrize("setting, message", [
+    (("ctrl.N_h", "3"), "ctrl.N_h = '3': cannot be set, it is a constant (10)"),
+    (("ctrl.tau", "1"), "ctrl.tau[1] = '1': cannot be set, it is an output variable (initial calculated)"),
+    (("ctrl.weight_seed", "1.5"), "ctrl.weight_seed = '1.5': not an integer: '1.5'"),
+    # 2^31 would wrap to -2^31 in ctypes' c_int and run with that seed
+    (("ctrl.weight_seed", str(2**31)), "ctrl.weight_seed = '2147483648': outside fmi2Integer's range"),
+    (("ctrl.weight_seed", "-1"), "ctrl.weight_seed = -1: must be >= 0"),
+    (("ctrl.learning", "maybe"), "ctrl.learning = 'maybe': expected a Boolean, got 'maybe'"),
+])
+def test_settings_that_cannot_be_applied_are_refused_in_one_line(ssp, setting, message):
+    with pytest.raises(MasterError) as err:
+        run_system(ssp, settings=dict([setting]), stop=0.01)
+    text = str(err.value)
+    assert message in text and "\n" not in text
+
+
+def test_an_fmu_refusing_a_set_call_is_reported_with_its_message(ssp, monkeypatch):
+    """fmpy raises on a status above Warning; the master names the variable, the
+    value, the call and the FMU's logged message instead of letting it through."""
+    from fmpy.fmi1 import FMICallException
+
+    from cosim.master import FMUComponent
+
+    real = FMUComponent.instantiate
+
+    def instantiate(self):
+        real(self)
+        if self.name == "ctrl":
+            set_real, kf = self.fmu.setReal, self.vr("Kf")
+
+            def refuse_kf(vrs, values):
+                if list(vrs) != [kf] or list(values) != [3.0]:      # the SSP binds Kf = 2 first
+                    return set_real(vrs, values)
+                self.messages.append((3, "ctrl: Kf cannot be set now"))
+                raise FMICallException(function="fmi2SetReal", status=3)
+            self.fmu.setReal = refuse_kf
+
+    monkeypatch.setattr(FMUComponent, "instantiate", instantiate)
+    with pytest.raises(MasterError, match=r"^ctrl\.Kf = '3': fmi2SetReal failed \(ERROR\): "
+                                          r"ctrl: Kf cannot be set now$"):
+        run_system(ssp, settings={"ctrl.Kf": "3"}, stop=0.01)
+
+
+def test_output_files_are_checked_before_the_run(ssp, tmp_path):
+    for args, msg in ((["--out", str(tmp_path / "no" / "x.csv")], f"--out {tmp_path / 'no' / 'x.csv'}: no folder"),
+                      (["--json", str(tmp_path)], f"--json {tmp_path}: is a folder, not a file")):
+        r = cli("run", str(ssp), "--stop", "0.01", "--quiet", "--out", str(tmp_path / "x.csv"), *args)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 1 and len(lines) == 1 and msg in lines[0], (args, r.stderr)
+        assert "run: system" not in r.stdout          # refused before co-simulating
+
+
 def test_orderings_and_extrapolation_agree_to_order_h(ssp):
     T = 1.0
     gs, m = run_system(ssp, stop=T)
