@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import numbers
 import shutil
 from collections import defaultdict
 from dataclasses import dataclass
@@ -379,8 +380,14 @@ class Master:
                  maxiter=20, observers=(), native=None):
         if not (step > 0 and math.isfinite(step)):
             raise MasterError(f"step = {step!r}: must be > 0")
+        if not (math.isfinite(start) and math.isfinite(stop)):
+            raise MasterError(f"start = {start!r}, stop = {stop!r}: must be finite")
         if not (stop > start):
             raise MasterError(f"stop = {stop!r}: must be after start = {start!r}")
+        if not (tol > 0 and math.isfinite(tol)):
+            raise MasterError(f"tol = {tol!r}: must be > 0")
+        if isinstance(maxiter, bool) or not isinstance(maxiter, numbers.Integral) or maxiter < 0:
+            raise MasterError(f"maxiter = {maxiter!r}: must be an integer >= 0")
         if algorithm not in ("gauss-seidel", "jacobi"):
             raise MasterError(f"algorithm = {algorithm!r}: must be gauss-seidel or jacobi")
         if loops not in ("solve", "delay"):

@@ -94,6 +94,24 @@ def test_master_rejects_bad_setups(tools):
         Master([d], [], 0.1, 0.0, 1.0, [("dahlquist", "kk", 1.0)]).run()
 
 
+
+@pytest.mark.parametrize("options, message", [
+    ({"step": float("nan")}, "step = nan: must be > 0"),
+    ({"stop": float("inf")}, "start = 0.0, stop = inf: must be finite"),
+    ({"stop": 0.0}, "stop = 0.0: must be after start = 0.0"),
+    ({"tol": -1e-10}, "tol = -1e-10: must be > 0"),
+    ({"tol": float("nan")}, "tol = nan: must be > 0"),
+    ({"maxiter": 2.5}, "maxiter = 2.5: must be an integer >= 0"),
+    ({"maxiter": -1}, "maxiter = -1: must be an integer >= 0"),
+    ({"algorithm": "euler"}, "algorithm = 'euler': must be gauss-seidel or jacobi"),
+])
+def test_master_options_are_checked_before_any_fmu_is_loaded(options, message):
+    kw = {"step": 0.1, "start": 0.0, "stop": 1.0, **options}
+    with pytest.raises(MasterError) as err:
+        Master([], [], kw.pop("step"), kw.pop("start"), kw.pop("stop"), **kw)
+    assert str(err.value) == message
+
+
 def test_c_step_loop_makes_its_calls_in_order_skips_unchanged_copies_and_reports_failures():
     """cosim_step.c on fake FMI functions (ctypes callbacks): the order of the calls,
     the version rule of copies, reads into row k+1 at t_{k+1} = t0 + (k+1) h, and
