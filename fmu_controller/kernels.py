@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from plant_models.accel import carray, compile_kernels, native
-from plant_models.integrators import accept_step, rk4_of
+from plant_models.integrators import accept_step, rk4_of, step_problem
 from plant_models.surfaces import two_joint_J_L
 
 from .network import hidden, nn_input
@@ -218,6 +218,8 @@ def native_step(t, h, ptrs):
     with ``J``, ``L`` at the measured ``q``; 1 for a singular ``J2`` or non-finite
     weights (the state is then left as it was)."""
     cfg, time, xc, q, dq, lam, lam_d, ref, p = _native_arrays(ptrs)
+    if step_problem(t, h, time[0], cfg[16]):
+        return 1
     regular, J, L = _measured_J_L(cfg, q)
     if not regular:
         return 1

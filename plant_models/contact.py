@@ -28,7 +28,7 @@ import numpy as np
 
 from .accel import carray, compile_kernels, native
 from .arm import PlanarArm
-from .integrators import accept_step, rk4_of
+from .integrators import accept_step, rk4_of, step_problem
 from .linalg import solve
 from .surfaces import (ConstrainedKinematics, closed_form_q2, regular_J2, surface_grad_dot,
                        surface_phi, two_joint_position)
@@ -384,6 +384,8 @@ def native_step(t, h, ptrs):
     then left as it was, and the Python path names the reason)."""
     cfg = carray(ptrs[0], NATIVE_CONFIG)
     time, x = carray(ptrs[1], 1), carray(ptrs[2], 3)
+    if step_problem(t, h, time[0], cfg[N_CONSTANTS + 1]):
+        return 1
     new = advance_two_joint(t, x, h, cfg[N_CONSTANTS + 1], carray(ptrs[3], 2), carray(ptrs[4], 2),
                             cfg[:N_CONSTANTS], cfg[N_CONSTANTS])
     return accept_step(new, x, time, t + h)

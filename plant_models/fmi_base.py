@@ -20,11 +20,15 @@ What it does for a slave:
   lists, so serialization is exact (floats round-trip through ``repr``).
 
 Statuses: ``exit_initialization_mode`` returns ``Fmi2Status.error`` when a
-parameter or the start point is bad (the message names it), and ``do_step``
-returns False (fmi2Discard) for a step it cannot take. nnhfc's own FMI binary
-(:mod:`nnhfc.native`, the default of ``nnhfc build``) passes these statuses to
-the host. pythonfmu 0.7's binary ignores the first: there the error is only
-logged and the first ``do_step`` returns fmi2Discard with the same message.
+parameter or the start point is bad (the message names it); ``do_step``
+returns ``Fmi2Status.error`` for a step size that is not finite and > 0 or a
+``currentCommunicationPoint`` that is not the FMU's time (the host's error, as
+in the Reference FMUs), and False (fmi2Discard) for a step it cannot take
+(more than :data:`~plant_models.integrators.MAX_SUBSTEPS` sub-steps, a
+non-finite input or result). nnhfc's own FMI binary (:mod:`nnhfc.native`, the
+default of ``nnhfc build``) passes these statuses to the host. pythonfmu 0.7's
+binary ignores the first and reads do_step's result as a bool: there the
+error is only logged and ``do_step`` returns fmi2Discard with the same message.
 """
 
 import math
@@ -34,7 +38,7 @@ from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Intege
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from .accel import jit_enabled, native_enabled
-from .integrators import all_finite
+from .integrators import MAX_SUBSTEPS, STEP_SIZE, STEP_WORK, all_finite, step_problem
 
 __all__ = ["ArraySlave", "all_finite", "build_config", "BUILD_CONFIG", "jit_enabled"]
 
@@ -64,6 +68,24 @@ STATE_BIT = 1 << 62
 _KIND = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
 
 
+def _getter(kind, convert):
+    """``get_<kind>`` of the FMI 2 API: :meth:`ArraySlave.variables`, then their getters."""
+    def get(self, vrs):
+        return [convert(var.getter()) for var in self.variables(vrs, kind)]
+    get.__name__ = f"get_{kind.__name__.lower()}"
+    return get
+
+
+def _setter(kind):
+    """``set_<kind>`` of the FMI 2 API: every value reference checked
+    (:meth:`ArraySlave.variables`) before any value is set."""
+    def set_(self, vrs, values):
+        for var, value in zip(self.variables(vrs, kind, setting=True), values):
+            var.setter(value)
+    set_.__name__ = f"set_{kind.__name__.lower()}"
+    return set_
+
+
 class ArraySlave(Fmi2Slave):
     """Base of the project's slaves: array-valued ports over a numerical core.
 
@@ -76,6 +98,7 @@ class ArraySlave(Fmi2Slave):
     def __init__(self, params, **kwargs):
         super().__init__(**kwargs)
         self.params = params
+        self.initialized = False     # fmi2ExitInitializationMode done: fixed parameters are fixed
         self._time = np.zeros(1)     # the time, where native kernels can write it
         self.compiled = False        # set by a slave whose step runs compiled kernels only
         self.error = None            # message of an unrecoverable (initialization) error
@@ -279,6 +302,37 @@ class ArraySlave(Fmi2Slave):
                     description=description,
                     getter=lambda f=family, i=i, j=j: self.local(f, i, j)))
 
+    # -- the FMI 2 getters and setters -----------------------------------
+    def variables(self, vrs, kind, setting=False):
+        """The registered variables of the value references ``vrs``, all of type ``kind``.
+
+        Raises a one-line error naming the first value reference that has no
+        variable or another type or, with ``setting``, a variable that cannot be
+        set: one without a setter (an output, a local, a constant) or a fixed
+        parameter after initialization (setting it would rebuild the core from
+        its start). The binary logs it as fmi2Error; nothing has been set.
+        """
+        out = []
+        for vr in vrs:
+            var = self.vars.get(vr)
+            if var is None:
+                raise LookupError(f"value reference {vr}: no such variable")
+            if not isinstance(var, kind):
+                raise TypeError(f"{var.name} (value reference {vr}) is {type(var).__name__}, not {kind.__name__}")
+            if setting and var.setter is None:
+                what = "a constant" if var.variability == Fmi2Variability.constant else f"an {var.causality.name}"
+                raise TypeError(f"{var.name} is {what}: it cannot be set")
+            if setting and self.initialized and var.variability == Fmi2Variability.fixed:
+                raise TypeError(f"{var.name} is a fixed parameter: it can be set only before"
+                                " fmi2ExitInitializationMode (or after fmi2Reset)")
+            out.append(var)
+        return out
+
+    get_real, get_integer = _getter(Real, float), _getter(Integer, int)
+    get_boolean, get_string = _getter(Boolean, bool), _getter(String, str)
+    set_real, set_integer = _setter(Real), _setter(Integer)
+    set_boolean, set_string = _setter(Boolean), _setter(String)
+
     # -- outputs ----------------------------------------------------------
     def output(self, family, index):
         """Element ``index`` of the output ``family`` (computed if stale)."""
@@ -337,6 +391,7 @@ class ArraySlave(Fmi2Slave):
         self.time = float(start_time)
 
     def exit_initialization_mode(self):
+        self.initialized = True
         try:
             self._validate()
             self.initialize()
@@ -350,12 +405,18 @@ class ArraySlave(Fmi2Slave):
     def initialize(self):
         raise NotImplementedError
 
+    #: True on an instance nnhfc's FMI binary created: a status do_step returns reaches the host
+    nnhfc_statuses = False
+
     def do_step(self, current_time, step_size):
         if self.error is not None:
             self.log(f"cannot step: {self.error}", Fmi2Status.discard)
             return False
-        self._sync()
         t, h = float(current_time), float(step_size)
+        code = step_problem(t, h, self.time, self.max_substep)
+        if code:
+            return self._refuse_step(code, t, h)
+        self._sync()
         if self._flags[2]:                       # an input was given a NaN or an infinity
             msg = self.check_finite(**self.ports_of_inputs())
             if msg:
@@ -377,6 +438,23 @@ class ArraySlave(Fmi2Slave):
         self._flags[0] = 0                       # _invalidate()
         self.state_changed()
         return True
+
+    def _refuse_step(self, code, t, h):
+        """What ``do_step`` returns for a refused step (:func:`step_problem`'s ``code``).
+
+        A step size that is not finite and > 0, or a ``t`` that is not the FMU's time,
+        is the host's error: fmi2Error, logged, and the instance refuses further steps
+        (fmi2Discard from pythonfmu's binary, which cannot pass fmi2Error on). A step
+        of more than :data:`MAX_SUBSTEPS` sub-steps is fmi2Discard: a shorter one may
+        be taken. The state is not changed."""
+        if code == STEP_WORK:
+            self.log(f"fmi2DoStep: communicationStepSize = {h!r} would take {math.ceil(h / self.max_substep):.3g}"
+                     f" sub-steps of max_substep = {self.max_substep!r}; at most {MAX_SUBSTEPS:.0e}",
+                     Fmi2Status.discard)
+            return False
+        self.fail(f"fmi2DoStep: communicationStepSize = {h!r}: must be > 0 and finite" if code == STEP_SIZE
+                  else f"fmi2DoStep: currentCommunicationPoint = {t!r}, but the FMU is at t = {self.time!r}")
+        return Fmi2Status.error if self.nnhfc_statuses else False
 
     def advance(self, t, h):
         """Integrate from ``t`` to ``t + h``; return an error message or None.

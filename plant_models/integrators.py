@@ -18,13 +18,40 @@ import numpy as np
 
 from .accel import compile_kernels, jit
 
-__all__ = ["substeps", "rk4", "rk4_of", "all_finite", "accept_step"]
+__all__ = ["substeps", "step_problem", "rk4", "rk4_of", "all_finite", "accept_step",
+           "MAX_SUBSTEPS", "TIME_TOL", "STEP_SIZE", "STEP_TIME", "STEP_WORK"]
 
 
 def substeps(h, max_substep):
     """``(k, h/k)`` with the fewest sub-steps no longer than ``max_substep``."""
     k = max(1, math.ceil(h / max_substep - 1e-9))
     return k, h / k
+
+
+#: the most sub-steps one communication step may take: a longer step is refused
+#: (fmi2Discard) instead of holding the host for hours (1e6 steps of the FMUs'
+#: RK4 take about 2 s compiled)
+MAX_SUBSTEPS = 1_000_000
+#: ``|t - time|`` allowed between fmi2DoStep's ``currentCommunicationPoint`` and
+#: the FMU's time, relative to ``max(1, |time|)``: rounding of a master's grid
+#: ``t0 + k h`` against the FMU's ``t + h``, not a missed or repeated step
+TIME_TOL = 1e-9
+#: the codes of :func:`step_problem`
+STEP_SIZE, STEP_TIME, STEP_WORK = 1, 2, 3
+
+
+def step_problem(t, h, time, max_substep):
+    """0 if an FMU at ``time`` may step from ``t`` by ``h``, else the first check that fails:
+    :data:`STEP_SIZE` (``h`` not finite and > 0), :data:`STEP_TIME` (``t`` not the FMU's
+    ``time`` within :data:`TIME_TOL`) or :data:`STEP_WORK` (more than
+    :data:`MAX_SUBSTEPS` sub-steps of ``max_substep``)."""
+    if not (h > 0.0 and h < math.inf):
+        return STEP_SIZE
+    if not abs(t - time) <= TIME_TOL * max(1.0, abs(time)):
+        return STEP_TIME
+    if h / max_substep > MAX_SUBSTEPS:
+        return STEP_WORK
+    return 0
 
 
 def all_finite(x):
@@ -96,4 +123,4 @@ def rk4(f, t, x, h, max_substep, args=()):
     return rk4_of(f, compile=False)(t, x, h, max_substep, args)
 
 
-compile_kernels(globals(), ["substeps", "all_finite", "accept_step"])
+compile_kernels(globals(), ["substeps", "step_problem", "all_finite", "accept_step"])

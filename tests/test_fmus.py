@@ -309,3 +309,114 @@ def test_restored_state_gives_the_outputs_of_its_own_inputs(dist, monkeypatch, n
         assert ctrl.get(["tau[1]", "tau[2]"]) == tau_a
     finally:
         ctrl.close()
+
+
+# -- the host's mistakes: bad step arguments and bad value references --------------------------
+
+@pytest.mark.parametrize("native", ["1", "0"])
+@pytest.mark.parametrize("fmu", [CTRL, PLANT])
+@pytest.mark.parametrize("t, h, message", [
+    (1e-3, -1e-3, "fmi2DoStep: communicationStepSize = -0.001: must be > 0 and finite"),
+    (1e-3, 0.0, "fmi2DoStep: communicationStepSize = 0.0: must be > 0 and finite"),
+    (1e-3, math.nan, "fmi2DoStep: communicationStepSize = nan: must be > 0 and finite"),
+    (1e-3, math.inf, "fmi2DoStep: communicationStepSize = inf: must be > 0 and finite"),
+    # a repeated step (t = 0 again) and a skipped one
+    (0.0, 1e-3, "fmi2DoStep: currentCommunicationPoint = 0.0, but the FMU is at t = 0.001"),
+    (2e-3, 1e-3, "fmi2DoStep: currentCommunicationPoint = 0.002, but the FMU is at t = 0.001"),
+])
+def test_bad_step_arguments_are_fmi2Error_and_change_nothing(dist, capfd, monkeypatch, native, fmu, t, h, message):
+    """As in the Reference FMUs, a step size that is not > 0 is fmi2Error; so is a
+    communication point that is not the FMU's time (its state is at that time, not t).
+    Before, h < 0 and a wrong t returned fmi2OK. Checked in the native kernels and
+    in the slave's Python path."""
+    monkeypatch.setenv("NNHFC_NATIVE", native)
+    inst = Instance(dist / fmu, "host").setup()
+    outputs = [n for n, v in inst.vars.items() if v.causality == "output"]
+    inst.fmu.doStep(0.0, 1e-3)
+    before = inst.get(outputs)
+    capfd.readouterr()
+    with pytest.raises(FMICallException, match=r"fmi2DoStep failed with status 3 \(error\)"):
+        inst.fmu.doStep(t, h)
+    assert f"[ERROR] {message}" in capfd.readouterr().out
+    assert inst.get(outputs) == before            # getters answer after fmi2Error: nothing moved
+    inst.fmu.freeInstance()
+
+
+@pytest.mark.parametrize("fmu", [CTRL, PLANT])
+def test_communication_points_are_matched_to_1e_9_relative(dist, fmu):
+    """TIME_TOL: a master's grid t0 + k h differs from the FMU's t + h by rounding only
+    (here 1e-12 at t = 0.5, where the tolerance is 1e-9 max(1, t) = 1e-9); 1e-8 is a
+    step out of place."""
+    from plant_models.integrators import TIME_TOL
+    assert TIME_TOL == 1e-9
+    inst = Instance(dist / fmu, "grid").setup()
+    inst.fmu.doStep(0.0, 0.5)                     # the FMU is at t = 0.5
+    inst.fmu.doStep(0.5 + 1e-12, 1e-3)           # accepted
+    with pytest.raises(FMICallException, match=r"status 3"):
+        inst.fmu.doStep(0.501 + 1e-8, 1e-3)
+    inst.fmu.freeInstance()
+
+
+@pytest.mark.parametrize("fmu", [CTRL, PLANT])
+def test_a_step_of_too_many_substeps_is_discarded_and_a_shorter_one_goes_on(dist, capfd, fmu):
+    """h = 1e6 s at max_substep = 1e-3 is 1e9 RK4 sub-steps (hours): fmi2Discard at once,
+    with the count, and the instance steps on (before, the call did not return)."""
+    from plant_models.integrators import MAX_SUBSTEPS
+    inst = Instance(dist / fmu, "long").setup()
+    with pytest.raises(FMICallException, match=r"status 2 \(discard\)"):
+        inst.fmu.doStep(0.0, 1e6)
+    out = capfd.readouterr().out
+    assert ("fmi2DoStep: communicationStepSize = 1000000.0 would take 1e+09 sub-steps of max_substep = 0.001;"
+            f" at most {MAX_SUBSTEPS:.0e}") in out, out
+    inst.fmu.doStep(0.0, MAX_SUBSTEPS * 1e-3 / 1e4)     # 100 sub-steps: fine
+    inst.fmu.freeInstance()
+
+
+@pytest.mark.parametrize("call, message", [
+    (lambda i: i.fmu.setReal([999999], [1.0]), "fmi2SetReal: LookupError: value reference 999999: no such variable"),
+    (lambda i: i.fmu.getInteger([999999]), "fmi2GetInteger: LookupError: value reference 999999: no such variable"),
+    (lambda i: i.fmu.setReal([i.vr("tau[1]")], [1.0]), "fmi2SetReal: TypeError: tau[1] is an output: it cannot be set"),
+    (lambda i: i.fmu.setInteger([i.vr("N_h")], [3]), "fmi2SetInteger: TypeError: N_h is a constant: it cannot be set"),
+    (lambda i: i.fmu.setInteger([i.vr("q[1]")], [1]),
+     "fmi2SetInteger: TypeError: q[1] (value reference {vr}) is Real, not Integer"),
+    (lambda i: i.fmu.setReal([i.vr("Kf")], [3.0]), "fmi2SetReal: TypeError: Kf is a fixed parameter: it can be set "
+                                                   "only before fmi2ExitInitializationMode (or after fmi2Reset)"),
+])
+def test_bad_value_references_are_fmi2Error_with_the_variable_named(dist, capfd, call, message):
+    """pythonfmu's own messages were "KeyError: 999999" and "'NoneType' object is not
+    callable". A fixed parameter set after initialization used to discard the core, and
+    the next step failed with "'NoneType' object has no attribute 'kin'"."""
+    inst = Instance(dist / CTRL, "vr").setup()
+    capfd.readouterr()
+    with pytest.raises(FMICallException, match=r"status 3 \(error\)"):
+        call(inst)
+    assert message.format(vr=inst.vr("q[1]")) in capfd.readouterr().out
+    inst.fmu.freeInstance()
+
+
+def test_a_set_call_with_one_bad_reference_sets_nothing(dist):
+    inst = Instance(dist / CTRL, "atomic")
+    inst.fmu.setupExperiment(startTime=0.0)
+    inst.fmu.enterInitializationMode()
+    with pytest.raises(FMICallException):
+        inst.fmu.setReal([inst.vr("Kf"), inst.vr("tau[1]")], [7.0, 1.0])
+    assert inst["Kf"] == 2.0                      # its start value: the valid reference was not set
+    inst.fmu.freeInstance()
+
+
+def test_under_pythonfmus_binary_a_bad_step_is_a_discard_that_sticks():
+    """pythonfmu 0.7's binary reads do_step's result as a bool (an int status 3 would be
+    fmi2OK there): without ``nnhfc_statuses`` the slave returns False and refuses later
+    steps with the same message; with it, Fmi2Status.error."""
+    from pythonfmu.enums import Fmi2Status
+
+    from plant_models.plant_fmu import ConstrainedArm
+    for statuses, first in ((False, False), (True, Fmi2Status.error)):
+        s = ConstrainedArm(instance_name="slave", resources="/nonexistent")
+        s.nnhfc_statuses = statuses
+        s.setup_experiment(0.0)
+        s.enter_initialization_mode()
+        assert s.exit_initialization_mode() == Fmi2Status.ok
+        assert s.do_step(0.0, -1e-3) == first
+        assert s.do_step(0.0, 1e-3) is False
+        assert s.error == "fmi2DoStep: communicationStepSize = -0.001: must be > 0 and finite"

@@ -14,6 +14,9 @@
  *    - An exception whose class has an int attribute ``fmi2_status`` gives
  *      that status; any other exception gives fmi2Error (never fmi2Fatal).
  *      The message, "ExceptionType: text", is logged with that status.
+ *    - The binary sets ``nnhfc_statuses = True`` on each slave instance, so a
+ *      slave can tell that fmi2Error reaches the host (pythonfmu's binary
+ *      reads do_step's result as a bool: any int but 0 there is fmi2OK).
  *    - The Python instance is kept: after fmi2Discard the host may restore a
  *      state and go on; after fmi2Error it may reset or free the instance.
  *      fmi2Fatal is left for what the binary itself cannot do (start Python,
@@ -398,6 +401,8 @@ static int newInstance(Component *c)
     if (!c->queue) PyErr_Clear();
     c->doStep = PyObject_GetAttrString(c->inst, "do_step");
     if (!c->doStep) return -1;
+    /* tells the slave that a status it returns reaches the host (1. above) */
+    if (PyObject_SetAttrString(c->inst, "nnhfc_statuses", Py_True) < 0) PyErr_Clear();
     setupFast(c);
     return 0;
 }
