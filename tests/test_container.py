@@ -64,6 +64,24 @@ def test_parameters_reach_the_nested_fmus(dist, tmp_path):
     assert data[0, names.index("lambda_err[1]")] == pytest.approx(20.0)
 
 
+
+@pytest.mark.parametrize("name, value, message", [
+    ("Kf", "-1", "ctrl.Kf = -1.0: must be >= 0"),
+    ("plant_k_env", "0", "plant.k_env = 0.0: must be > 0"),
+])
+def test_a_bad_start_value_is_an_error_of_the_nested_fmu_not_a_crash(dist, name, value, message):
+    """fmpy's container passes fmi2Instantiate a callback struct that does not outlive the
+    call; nnhfc's binary kept the pointer, so the first message it logged (only errors
+    are logged with logging off) jumped through freed memory: SIGSEGV, exit -11. It
+    copies the struct now: exit 1, the FMU's message, fmi2Error."""
+    fmpy_cli = Path(sys.executable).parent / "fmpy"
+    r = subprocess.run([str(fmpy_cli), "simulate", str(dist / CONTAINER_NAME), "--stop-time", "0.01",
+                        "--start-values", name, value], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 1, (r.returncode, r.stderr[-2000:])
+    assert "[ERROR]" in r.stdout and message in r.stdout, r.stdout
+    assert "fmi2ExitInitializationMode failed with status 3 (error)" in r.stderr
+
+
 def test_runs_in_omsimulator_as_a_single_fmu(dist, tools, tmp_path):
     """OMSimulator's command line (a C++ host) with libpython preloaded and no
     PYTHONPATH: the nested FMUs find their packages themselves."""

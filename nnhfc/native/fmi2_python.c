@@ -81,7 +81,7 @@ typedef enum { LIVE, ERRORED, FATAL } Health;
 typedef struct {
     char *instanceName;
     char *resources;
-    const fmi2CallbackFunctions *functions;
+    fmi2CallbackFunctions functions; /* a copy: hosts may pass a struct that does not outlive fmi2Instantiate */
     fmi2Boolean visible;
     fmi2Boolean loggingOn;
     size_t nCategories;
@@ -124,7 +124,7 @@ static int categoryEnabled(const Component *c, const char *category)
 /* The FMI 2 logger takes a printf format: '%' in a message is doubled. */
 static void emit(const Component *c, fmi2Status status, const char *category, const char *msg)
 {
-    if (!c || !c->functions || !c->functions->logger) return;
+    if (!c || !c->functions.logger) return;
     if (status == fmi2OK && !categoryEnabled(c, category)) return;
     size_t n = strlen(msg), extra = 0;
     for (size_t i = 0; i < n; i++) extra += msg[i] == '%';
@@ -136,8 +136,8 @@ static void emit(const Component *c, fmi2Status status, const char *category, co
         if (msg[i] == '%') *p++ = '%';
     }
     *p = '\0';
-    c->functions->logger(c->functions->componentEnvironment, c->instanceName, status,
-                         category ? category : "", buf);
+    c->functions.logger(c->functions.componentEnvironment, c->instanceName, status,
+                        category ? category : "", buf);
     free(buf);
 }
 
@@ -506,7 +506,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     Component *c = (Component *)calloc(1, sizeof(Component));
     if (!c) return NULL;
     c->instanceName = dupstr(instanceName);
-    c->functions = functions;
+    if (functions) c->functions = *functions;
     c->visible = visible;
     c->loggingOn = loggingOn;
     if (fmuType != fmi2CoSimulation) {
