@@ -14,6 +14,8 @@ FMUs; nothing here re-implements a formula.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.integrate import solve_ivp
 
@@ -109,6 +111,10 @@ class MonolithicSystem:
                                ref[3], ref[0], [lt.W_norm, lt.V_norm, phi, x_tip, y_tip]])
 
 
+#: the ``method`` values of :func:`simulate_reference`: ``auto`` and solve_ivp's
+METHODS = ("auto", "LSODA", "DOP853", "RK45", "RK23", "Radau", "BDF")
+
+
 def simulate_reference(scenario: Scenario, output_interval: float | None = None,
                        rtol: float = 1e-9, atol: float = 1e-9, method: str = "auto") -> Results:
     """Integrate the closed loop with scipy and sample it on ``t_k = k h``.
@@ -128,9 +134,16 @@ def simulate_reference(scenario: Scenario, output_interval: float | None = None,
 
     Raises
     ------
+    ValueError
+        For a tolerance that is not finite and > 0, or an unknown method.
     RuntimeError
         When the integrator fails (the message names the time).
     """
+    for name, tol in (("rtol", rtol), ("atol", atol)):
+        if not (tol > 0 and math.isfinite(tol)):
+            raise ValueError(f"{name} = {tol!r}: must be > 0")
+    if method not in METHODS:
+        raise ValueError(f"method = {method!r}: must be one of {', '.join(METHODS)}")
     sys = MonolithicSystem(scenario)
     h = output_interval or scenario.step
     T = scenario.stop_time

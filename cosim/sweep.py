@@ -136,6 +136,15 @@ def run_step(args):
 _PRELOAD = ["numpy", "scipy.linalg", "fmpy", "fmpy.fmi2", "numba", "cosim.warm"]
 
 
+def worker_count(workers):
+    """``workers`` processes, all cores for None; a ValueError for anything but an int >= 1."""
+    if workers is None:
+        return os.cpu_count() or 1
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers = {workers!r}: must be an integer >= 1")
+    return workers
+
+
 def process_pool(workers):
     """A pool of fresh processes: every co-simulation loads its FMUs in a process
     of its own, never in the caller (pythonfmu FMUs loaded and freed many times in
@@ -269,7 +278,7 @@ def sweep(path, variant=None, settings=None, steps=DEFAULT_STEPS, stop=None, wor
     if every > T:
         raise ValueError(f"the steps' common multiple {every:g} s exceeds the stop time {T:g} s")
     scenario.stop_time = T
-    workers = workers or os.cpu_count() or 1
+    workers = worker_count(workers)
     t0 = time.perf_counter()
     client = _dask_client(dask) if dask is not None else None
     where = Shipped(path) if client is not None else str(path)
@@ -342,7 +351,7 @@ def stability_map(path, variant, settings, name, values, h_start, stop_stability
     from concurrent.futures import ThreadPoolExecutor
 
     from .stability import force_loop_for, stability_limit
-    workers = workers or os.cpu_count() or 1
+    workers = worker_count(workers)
 
     def point(v):
         extra = {name: str(v)}

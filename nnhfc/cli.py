@@ -241,6 +241,7 @@ def cmd_sweep(args) -> int:
     from cosim.results import Results
     from cosim.sweep import DEFAULT_STEPS, history_run, process_pool, stability_map, sweep
 
+    _check_positive(args, "stop", "stability_stop", "history_step", "workers")
     settings = parse_settings(args.settings)
     steps = args.steps or list(DEFAULT_STEPS)
     for h in steps:
@@ -309,7 +310,7 @@ def cmd_reference(args) -> int:
     from cosim.scenarios import make_scenario, parse_settings
 
     sc = make_scenario(args.scenario, parse_settings(args.settings))
-    _check_positive(args, "stop", "output_interval")
+    _check_positive(args, "stop", "output_interval", "rtol")
     _check_writable(args, "out", "json")
     if args.stop is not None:
         sc.stop_time = args.stop

@@ -6,6 +6,8 @@ agreement to a few 1e-3 relative is expected and the tolerances leave room
 for sampling (results every 10 ms here, to keep the suite fast).
 """
 
+import re
+
 import numpy as np
 import pytest
 
@@ -155,3 +157,15 @@ def test_second_scenarios(runs, name, e_on, e_off, lam_rms):
     assert on["max_abs_e"] == pytest.approx(e_on, rel=0.15)
     assert off["max_abs_e"] == pytest.approx(e_off, rel=0.15)
     assert on["rms_lambda_err"] == pytest.approx(lam_rms, rel=0.05)
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"rtol": 0.0}, "rtol = 0.0: must be > 0"),
+    ({"atol": float("nan")}, "atol = nan: must be > 0"),
+    ({"method": "Euler"}, "method = 'Euler': must be one of auto, LSODA"),
+])
+def test_bad_solver_options_are_refused_before_integrating(options, message):
+    """scipy accepted rtol = -1 (it clamps to 100 eps with a warning) and dumped its
+    method dictionary for an unknown method."""
+    with pytest.raises(ValueError, match=re.escape(message)):
+        simulate_reference(make_scenario(), **options)

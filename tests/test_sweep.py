@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 import subprocess
 import sys
 
@@ -109,3 +110,11 @@ def test_sweep_workers_fork_warm_and_without_the_core():
     with process_pool(1) as pool:
         state = pool.submit(warmed).result()
     assert state == {"numba": True, "step_library": True, "inherited": True, "core_imported": []}
+
+
+@pytest.mark.parametrize("workers", [0, -2, 1.5, True])
+def test_a_worker_count_below_one_is_refused(workers):
+    from cosim.sweep import worker_count
+    with pytest.raises(ValueError, match=r"workers = .*: must be an integer >= 1"):
+        worker_count(workers)
+    assert worker_count(None) == (os.cpu_count() or 1) and worker_count(3) == 3
