@@ -46,6 +46,7 @@ import numbers
 import shutil
 from collections import defaultdict
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from fmpy import extract, read_model_description
@@ -73,10 +74,12 @@ class DivergenceError(MasterError):
 
 @dataclass
 class ComponentSpec:
-    """What the master needs to know of one component."""
+    """What the master needs to know of one component: its name, its FMU and, from an
+    SSD, its declared connectors (``{name: kind}``), checked against the FMU."""
 
     name: str
     path: str
+    connectors: dict | None = None
 
 
 def _raw(fmu, name):
@@ -221,13 +224,17 @@ class _HeldInputs:
 class FMUComponent:
     """One FMU instance, addressed by variable name."""
 
-    def __init__(self, name, path):
+    def __init__(self, name, path, connectors=None):
         self.name = name
         self.path = str(path)
-        self.md = read_model_description(self.path)
+        self.unzip = None
+        try:
+            self.md = read_model_description(self.path)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises zipfile's, lxml's and its own
+            raise MasterError(f"{name}: {Path(self.path).name} is not a readable FMU "
+                              f"({type(exc).__name__}: {exc})") from None
         if self.md.coSimulation is None:
             raise MasterError(f"{name}: {path} is not a co-simulation FMU")
-        self.unzip = extract(self.path)
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.inputs = [v.name for v in self.md.modelVariables if v.causality == "input"]
         self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output"]
@@ -239,12 +246,26 @@ class FMUComponent:
                                              else {d.name for d in deps if d.causality == "input"})
         for o in self.outputs:
             self.depends.setdefault(o, all_inputs)
+        for connector, kind in (connectors or {}).items():
+            v = self.vars.get(connector)
+            if v is None:
+                raise MasterError(f"{name}: the SSD's connector {connector!r} ({kind}) is no variable of "
+                                  f"{Path(self.path).name}")
+            if kind in ("input", "output", "parameter", "calculatedParameter") and v.causality != kind:
+                raise MasterError(f"{name}: the SSD declares {connector!r} {kind}, but {Path(self.path).name}"
+                                  f" has it {v.causality}")
         self.messages = []            # (status, text) of the FMU's last 50 log calls
         self._version = ctypes.c_int64(0)
         self._logger = fmi2CallbackLoggerTYPE(self._log)
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName=name)
+        self.fmu = None
+        self.unzip = extract(self.path)
+        try:
+            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
+                                 modelIdentifier=self.md.coSimulation.modelIdentifier,
+                                 instanceName=name)
+        except Exception as exc:  # noqa: BLE001 - no binary for this platform, a missing symbol
+            shutil.rmtree(self.unzip, ignore_errors=True)
+            raise MasterError(f"{name}: cannot load {Path(self.path).name}'s binary ({exc})") from None
 
     @property
     def version(self):
@@ -279,7 +300,11 @@ class FMUComponent:
         from fmpy.fmi2 import defaultCallbacks
         self._callbacks.allocateMemory = defaultCallbacks.allocateMemory
         self._callbacks.freeMemory = defaultCallbacks.freeMemory
-        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        try:
+            self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        except Exception:  # noqa: BLE001 - fmpy: "Failed to instantiate FMU"
+            msg = self.last_message()
+            raise MasterError(f"{self.name}: fmi2Instantiate failed" + (f": {msg}" if msg else "")) from None
         self._do_step = _raw(self.fmu, "fmi2DoStep")
 
     def do_step(self, t, h):
@@ -336,10 +361,17 @@ class FMUComponent:
                               + (f": {msg}" if msg else "")) from None
 
     def free(self):
+        """Free the instance (or only unload the binary, if it was never instantiated)
+        and remove the extracted FMU."""
         try:
-            self.fmu.freeInstance()
+            if self.fmu is not None:
+                if getattr(self.fmu, "component", None):
+                    self.fmu.freeInstance()
+                else:
+                    self.fmu.freeLibrary()
         finally:
-            shutil.rmtree(self.unzip, ignore_errors=True)
+            if self.unzip:
+                shutil.rmtree(self.unzip, ignore_errors=True)
 
 
 class Master:
@@ -590,17 +622,16 @@ class Master:
 
     # -- the algorithm ------------------------------------------------------
     def setup(self):
-        for spec in self.specs:
-            c = FMUComponent(spec.name, spec.path)
-            self.comps[spec.name] = c
         try:
+            for spec in self.specs:
+                self.comps[spec.name] = FMUComponent(spec.name, spec.path, spec.connectors)
             self._build_graph()
+            for c in self.comps.values():
+                c.instantiate()
+                self._call(c, "fmi2SetupExperiment", c.fmu.setupExperiment, None, self.t0, self.stop)
         except Exception:
-            self._free()
+            self._free()             # what was loaded so far, extracted folders included
             raise
-        for c in self.comps.values():
-            c.instantiate()
-            c.fmu.setupExperiment(startTime=self.t0, stopTime=self.stop)
         self._transfer_objects = {}
         self.plan = [(kind, self._bind(item) if kind == "transfer" else item) for kind, item in self.plan]
         for loop in self.loops:

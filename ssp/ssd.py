@@ -132,28 +132,41 @@ def _strip(name, prefix):
     return name
 
 
-def validate_ssd(root) -> None:
-    """Validate against the SSP 1.0 XSD that fmpy ships (raises SSPError)."""
+def _validate(root, xsd, label) -> None:
+    """Validate ``root`` against one of the SSP 1.0 XSDs that fmpy ships; an SSPError of
+    one line, ``label: ...``, with the schema's first complaint."""
     from fmpy.ssp.ssd import validate_tree
     try:
-        validate_tree(root, "SystemStructureDescription.xsd")
-    except Exception as exc:  # fmpy raises a bare Exception
-        raise SSPError(str(exc)) from None
+        validate_tree(root, xsd)
+    except Exception as exc:  # fmpy raises a bare Exception, "Failed to validate X:\nERROR (line ...)"
+        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        detail = " ".join(lines[1:] if len(lines) > 1 and lines[0].startswith("Failed to validate") else lines)
+        raise SSPError(f"{label}: not valid against {xsd}: {detail}") from None
+
+
+def _parse(path, label):
+    """The root element of the XML file ``path``; an SSPError naming ``label`` if it cannot be read."""
+    try:
+        return etree.parse(str(path)).getroot()
+    except (OSError, etree.XMLSyntaxError) as exc:
+        raise SSPError(f"{label}: cannot read ({exc})") from None
+
+
+def validate_ssd(root, label="the SSD") -> None:
+    """Validate against the SSP 1.0 XSD that fmpy ships (raises SSPError)."""
+    _validate(root, "SystemStructureDescription.xsd", label)
 
 
 def _read_binding(elem, base: Path) -> ParameterBinding:
-    from fmpy.ssp.ssd import _get_parameter_set, validate_tree
+    from fmpy.ssp.ssd import _get_parameter_set
     source = elem.get("source")
     prefix = elem.get("prefix") or ""
     if source is not None:
         path = (base / source).resolve()
         if not path.is_file():
             raise SSPError(f"ParameterBinding source {source!r} not found")
-        root = etree.parse(str(path)).getroot()
-        try:
-            validate_tree(root, "SystemStructureParameterValues.xsd")
-        except Exception as exc:
-            raise SSPError(f"{source}: {exc}") from None
+        root = _parse(path, source)
+        _validate(root, "SystemStructureParameterValues.xsd", source)
     else:
         root = elem.find("ssd:ParameterValues/ssv:ParameterSet", NS)
         if root is None:
@@ -163,17 +176,22 @@ def _read_binding(elem, base: Path) -> ParameterBinding:
     return ParameterBinding(source, prefix, params)
 
 
-def read_ssd(ssd_file, base_dir=None, validate=True) -> SystemStructureDescription:
+def read_ssd(ssd_file, base_dir=None, validate=True, label=None) -> SystemStructureDescription:
     """Read one ``.ssd`` file; ``source`` paths resolve against ``base_dir``
-    (default: the file's folder, the root of an extracted SSP)."""
+    (default: the file's folder, the root of an extracted SSP). Errors name the
+    file as ``label`` (default: its path; ``X.ssp:Variant.ssd`` from :func:`open_system`).
+
+    Besides the XSD, it checks that every component's FMU exists, that a
+    connection joins declared connectors of existing elements (an output or
+    parameter to an input or parameter) and that DefaultExperiment's times are
+    numbers.
+    """
     ssd_file = Path(ssd_file)
+    label = label or str(ssd_file)
     base = Path(base_dir) if base_dir is not None else ssd_file.parent
-    try:
-        root = etree.parse(str(ssd_file)).getroot()
-    except (OSError, etree.XMLSyntaxError) as exc:
-        raise SSPError(f"{ssd_file}: cannot read ({exc})") from None
+    root = _parse(ssd_file, label)
     if validate:
-        validate_ssd(root)
+        validate_ssd(root, label)
     sys_el = root.find("ssd:System", NS)
     elements = {}
     for c in sys_el.findall("ssd:Elements/ssd:Component", NS):
@@ -186,16 +204,22 @@ def read_ssd(ssd_file, base_dir=None, validate=True) -> SystemStructureDescripti
             parameterBindings=[_read_binding(b, base)
                                for b in c.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS)])
         if not path.is_file():
-            raise SSPError(f"component {comp.name}: FMU {source!r} not found")
+            raise SSPError(f"{label}: component {comp.name}: FMU {source!r} not found")
         elements[comp.name] = comp
     connections = [Connection(c.get("startElement"), c.get("startConnector"),
                               c.get("endElement"), c.get("endConnector"))
                    for c in sys_el.findall("ssd:Connections/ssd:Connection", NS)]
     for c in connections:
-        for el in (c.startElement, c.endElement):
+        where = f"{label}: connection {c.startElement}.{c.startConnector} -> {c.endElement}.{c.endConnector}"
+        for el, connector, wrong in ((c.startElement, c.startConnector, "input"),
+                                     (c.endElement, c.endConnector, "output")):
             if el not in elements:
-                raise SSPError(f"connection {c.startElement}.{c.startConnector} -> "
-                               f"{c.endElement}.{c.endConnector}: no element {el!r}")
+                raise SSPError(f"{where}: no element {el!r}")
+            kinds = {k.name: k.kind for k in elements[el].connectors}
+            if kinds and connector not in kinds:
+                raise SSPError(f"{where}: {el} declares no connector {connector!r}")
+            if kinds.get(connector) == wrong:
+                raise SSPError(f"{where}: {el}.{connector} is an {wrong} connector")
     bindings = [_read_binding(b, base)
                 for b in sys_el.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS)]
     step = None
@@ -205,8 +229,12 @@ def read_ssd(ssd_file, base_dir=None, validate=True) -> SystemStructureDescripti
     de = root.find("ssd:DefaultExperiment", NS)
     experiment = DefaultExperiment()
     if de is not None:
-        experiment = DefaultExperiment(float(de.get("startTime", 0.0)),
-                                       float(de.get("stopTime")) if de.get("stopTime") else None)
+        try:
+            experiment = DefaultExperiment(float(de.get("startTime", 0.0)),
+                                           float(de.get("stopTime")) if de.get("stopTime") else None)
+        except ValueError:
+            raise SSPError(f"{label}: DefaultExperiment startTime = {de.get('startTime')!r}, "
+                           f"stopTime = {de.get('stopTime')!r}: not numbers") from None
     system = System(sys_el.get("name"), elements, connections, bindings, step)
     return SystemStructureDescription(root.get("name"), ssd_file, system, experiment)
 
@@ -251,7 +279,7 @@ def open_system(path, variant: str | None = None, workdir=None) -> SystemStructu
         if os.sep in name or not ssd_file.is_file():
             have = sorted(f.stem for f in root.glob("*.ssd"))
             raise SSPError(f"{p.name} has no variant {variant!r}; it has {', '.join(have)}")
-        ssd = read_ssd(ssd_file, base_dir=root)
+        ssd = read_ssd(ssd_file, base_dir=root, label=f"{p.name}:{name}")
     except BaseException:
         if owned:
             import shutil
