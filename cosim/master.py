@@ -72,6 +72,12 @@ class DivergenceError(MasterError):
     """Signals became non-finite or exploded."""
 
 
+class SetupError(MasterError):
+    """The system cannot start: an FMU that cannot be loaded, a setting it refuses, an
+    initialization that fails. Raised before the first step, so it says nothing about
+    the step size (a sweep reports it instead of counting the step unstable)."""
+
+
 @dataclass
 class ComponentSpec:
     """What the master needs to know of one component: its name, its FMU and, from an
@@ -833,8 +839,13 @@ class Master:
         Steps are run in blocks of the smallest ``stride`` of the observers
         (1 for an observer without one, at most :attr:`max_block`)."""
         try:
-            self.setup()
-            self.initialize()
+            try:
+                self.setup()
+                self.initialize()
+            except (SetupError, DivergenceError):
+                raise
+            except MasterError as exc:
+                raise SetupError(str(exc)) from None
             block = max(1, min([self.max_block] + [getattr(o, "stride", 1) or self.max_block
                                                    for o in self.observers]))
             while self.k < self.n_steps:

@@ -102,16 +102,19 @@ def _scenario(ssd, settings):
 
 
 def run_step(args):
-    """One co-simulation (a process-pool task). Returns a plain dict."""
+    """One co-simulation (a process-pool task). Returns a plain dict; a run that fails
+    after it started is ``diverged``, one that cannot start raises its :class:`SetupError`."""
     path, variant, settings, h, stop, every, options = args
     path = _local(path)
-    from .master import MasterError
+    from .master import MasterError, SetupError
     from .system import run_system
     t0 = time.perf_counter()
     N = int(round(stop / h))
     out = {"h": h, "stop": N * h, "diverged": False, "message": "", "wall_s": 0.0}
     try:
         res, _ = run_system(path, variant, settings, step=h, stop=N * h, **options)
+    except SetupError:
+        raise                    # the system cannot start at any step: not an instability
     except MasterError as exc:
         out.update(diverged=True, message=str(exc))
         out["wall_s"] = time.perf_counter() - t0

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from ssp.ssd import open_system
 
-from .master import ComponentSpec, Master, MasterError
+from .master import ComponentSpec, Master, MasterError, SetupError
 from .observers import DivergenceDetector, Progress, Recorder
 from .results import Results
 
@@ -29,14 +29,14 @@ def build_master(ssd, settings=None, step=None, stop=None, observers=(), **optio
     for key, value in (settings or {}).items():
         comp, dot, var = key.partition(".")
         if not dot or comp not in sys_.elements:
-            raise MasterError(f"--set {key}: names are COMPONENT.NAME with a component of "
+            raise SetupError(f"--set {key}: names are COMPONENT.NAME with a component of "
                               f"{', '.join(sys_.elements)}")
         parameters.append((comp, var, value))
     h = step if step is not None else (sys_.stepSize or 1e-3)
     start = ssd.defaultExperiment.startTime
     T = stop if stop is not None else ssd.defaultExperiment.stopTime
     if T is None:
-        raise MasterError("no stop time: give --stop or a DefaultExperiment stopTime")
+        raise SetupError("no stop time: give --stop or a DefaultExperiment stopTime")
     return Master(components, connections, h, start, T, parameters, observers=observers, **options)
 
 

@@ -118,3 +118,12 @@ def test_a_worker_count_below_one_is_refused(workers):
     with pytest.raises(ValueError, match=r"workers = .*: must be an integer >= 1"):
         worker_count(workers)
     assert worker_count(None) == (os.cpu_count() or 1) and worker_count(3) == 3
+
+
+def test_a_system_that_cannot_start_is_an_error_not_an_instability(ssp):
+    """Kf = -1 is refused at initialization, whatever the step. The bisection used to
+    count every such run unstable and report a limit of 0 (unstable from 1.95e-5 s) in
+    ``nnhfc sweep --map-kf -1``; the run's SetupError now reaches the caller."""
+    from cosim.master import SetupError
+    with pytest.raises(SetupError, match=r"ctrl\.Kf = -1\.0: must be >= 0"):
+        find_limit(ssp, None, {"ctrl.Kf": "-1"}, 1e-3, 0.05, {})
