@@ -231,4 +231,6 @@ class NNHybridController(ArraySlave):
         if arrays["xc"].size:
             if self.law is None:
                 self._build_law()
+            if arrays["xc"].size != self.law.nx:
+                raise ValueError(f"xc has {arrays['xc'].size} values, this FMU {self.law.nx}")
             self.xc = arrays["xc"]

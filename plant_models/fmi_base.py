@@ -31,6 +31,7 @@ binary ignores the first and reads do_step's result as a bool: there the
 error is only logged and ``do_step`` returns fmi2Discard with the same message.
 """
 
+import json
 import math
 
 import numpy as np
@@ -468,27 +469,69 @@ class ArraySlave(Fmi2Slave):
         """``{name: ndarray}`` of everything that evolves (besides inputs and time)."""
         raise NotImplementedError
 
+    #: the keys of a saved state (:meth:`_get_fmu_state`)
+    STATE_KEYS = ("kind", "time", "error", "ports", "state", "params")
+
     def _get_fmu_state(self):
-        return {"time": self.time, "error": self.error,
+        return {"kind": type(self).__name__, "time": self.time, "error": self.error,
                 "ports": {k: v.tolist() for k, v in self.ports.items()},
                 "state": {k: np.asarray(v).tolist() for k, v in self.state_arrays().items()},
                 "params": {k: v for k, v in self.params.as_dict().items()}}
 
-    def _set_fmu_state(self, state):
+    @classmethod
+    def _state_problem(cls, state):
+        """Why ``state`` is not a state of this kind of FMU, or None."""
+        if not isinstance(state, dict) or set(state) != set(cls.STATE_KEYS):
+            keys = sorted(state) if isinstance(state, dict) else type(state).__name__
+            return f"not an FMU state of {cls.__name__} (it has {keys})"
+        if state["kind"] != cls.__name__:
+            return f"a state of {state['kind']}, not of {cls.__name__}"
+        return None
+
+    @classmethod
+    def _fmu_state_from_bytes(cls, data):
+        """fmi2DeSerializeFMUstate: the JSON of :meth:`_get_fmu_state`, checked to be this FMU's."""
         try:
-            self.time = float(state["time"])
-            self.error = state["error"]
-            for k, v in state["ports"].items():
-                self.ports[k][:] = v
-            for k, v in state["params"].items():
-                self.params.set(k, v)
-            self.restore_state({k: np.array(v, dtype=float) for k, v in state["state"].items()})
-            self._flags[1] = -1                  # every input and the state changed: _sync runs the hooks
-            self._flags[2] = -1                  # check the restored inputs before the next step
-            self._invalidate()
-            self.enable_native(self.error is None and self.has_core())
-        except Exception as exc:  # noqa: BLE001
-            self.fail(f"cannot restore the FMU state: {exc}", recoverable=True)
+            state = json.loads(bytes(data).decode("utf-8"))
+        except ValueError as exc:                # UnicodeDecodeError and JSONDecodeError are ValueErrors
+            raise ValueError(f"{len(data)} bytes that are not a serialized FMU state ({exc})") from None
+        problem = cls._state_problem(state)
+        if problem:
+            raise ValueError(problem)
+        return state
+
+    def _set_fmu_state(self, state):
+        """fmi2SetFMUstate: all of ``state`` or, if any of it does not fit this instance,
+        none of it (fmi2Error, logged; the instance keeps its own state)."""
+        problem = self._state_problem(state)
+        if problem is None:
+            before = self._get_fmu_state()
+            try:
+                self._apply_state(state)
+                return None
+            except Exception as exc:  # noqa: BLE001 - a state of other sizes, bad values
+                problem = f"it does not fit this instance ({exc})"
+                self._apply_state(before)
+        self.fail(f"fmi2SetFMUstate: {problem}", recoverable=True)
+        return Fmi2Status.error
+
+    def _apply_state(self, state):
+        if set(state["ports"]) != set(self.ports):
+            raise ValueError(f"ports {sorted(state['ports'])}, this FMU has {sorted(self.ports)}")
+        for k, v in state["ports"].items():
+            if len(v) != self.ports[k].size:
+                raise ValueError(f"{k} has {len(v)} values, this FMU {self.ports[k].size}")
+        self.time = float(state["time"])
+        self.error = state["error"]
+        for k, v in state["ports"].items():
+            self.ports[k][:] = v
+        for k, v in state["params"].items():
+            self.params.set(k, v)
+        self.restore_state({k: np.array(v, dtype=float) for k, v in state["state"].items()})
+        self._flags[1] = -1                  # every input and the state changed: _sync runs the hooks
+        self._flags[2] = -1                  # check the restored inputs before the next step
+        self._invalidate()
+        self.enable_native(self.error is None and self.has_core())
 
     def restore_state(self, arrays):
         raise NotImplementedError

@@ -134,4 +134,6 @@ class ConstrainedArm(ArraySlave):
         if arrays["x"].size:
             if self.plant is None:
                 self._build_plant()
+            if arrays["x"].size != self.plant.nx:
+                raise ValueError(f"x has {arrays['x'].size} values, this FMU {self.plant.nx}")
             self.x = arrays["x"]

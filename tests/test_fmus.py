@@ -1,5 +1,6 @@
 """The two FMUs: validity, ModelStructure, independence, rollback, bad input, plain-fmpy use."""
 
+import ctypes
 import json
 import math
 import os
@@ -420,3 +421,83 @@ def test_under_pythonfmus_binary_a_bad_step_is_a_discard_that_sticks():
         assert s.do_step(0.0, -1e-3) == first
         assert s.do_step(0.0, 1e-3) is False
         assert s.error == "fmi2DoStep: communicationStepSize = -0.001: must be > 0 and finite"
+
+
+# -- FMU states from elsewhere --------------------------------------------------------------------
+
+@pytest.mark.parametrize("data, message", [
+    (b"", "fmi2DeSerializeFMUstate: ValueError: 0 bytes that are not a serialized FMU state"),
+    (b"\x00garbage\xff", "9 bytes that are not a serialized FMU state ('utf-8' codec can't decode"),
+    (b'{"a": 1}', "not an FMU state of NNHybridController (it has ['a'])"),
+    ("plant", "a state of ConstrainedArm, not of NNHybridController"),
+    ("truncated", "bytes that are not a serialized FMU state (Expecting"),
+])
+def test_bytes_that_are_not_this_fmus_state_are_refused_at_deserialization(dist, capfd, data, message):
+    """Before, any JSON deserialized (b'{"a": 1}' included), and a restore of it logged
+    an error but returned fmi2OK, half applied."""
+    ctrl = Instance(dist / CTRL, "ctrl").setup()
+    if data == "plant":
+        plant = Instance(dist / PLANT, "plant").setup()
+        data = plant.fmu.serializeFMUstate(plant.fmu.getFMUstate())
+        plant.fmu.freeInstance()
+    elif data == "truncated":
+        whole = ctrl.fmu.serializeFMUstate(ctrl.fmu.getFMUstate())
+        data = whole[:len(whole) // 2]
+    capfd.readouterr()
+    with pytest.raises(FMICallException, match=r"fmi2DeSerializeFMUstate failed with status 3"):
+        ctrl.fmu.deSerializeFMUstate(data)
+    assert message in capfd.readouterr().out
+    ctrl.fmu.freeInstance()
+
+
+def test_a_state_that_does_not_fit_is_refused_whole_and_changes_nothing(dist, capfd, tmp_path):
+    """A two-joint controller's state set into the three-joint controller (the SSP's
+    NNHybridController_3.fmu): the same class, other sizes. fmi2Error, and every value
+    reads as before: nothing was half restored. Also a plant's state handle into a controller."""
+    from ssp.package import SSP_NAME
+    with zipfile.ZipFile(dist / SSP_NAME) as z:
+        three = tmp_path / "NNHybridController_3.fmu"
+        three.write_bytes(z.read("resources/NNHybridController_3.fmu"))
+    two, big, plant = (Instance(dist / CTRL, "two").setup(), Instance(three, "three").setup(),
+                       Instance(dist / PLANT, "plant").setup())
+    big.set(**{"q[1]": 0.3, "lambda[1]": 4.0})
+    big.fmu.doStep(0.0, 1e-3)
+    names = [n for n, v in big.vars.items() if v.type == "Real" and v.causality in ("output", "input", "parameter")]
+    before = big.get(names)
+    for donor, message in ((two, "fmi2SetFMUstate: it does not fit this instance (q has 2 values, this FMU 3)"),
+                           (plant, "fmi2SetFMUstate: a state of ConstrainedArm, not of NNHybridController")):
+        capfd.readouterr()
+        with pytest.raises(FMICallException, match=r"fmi2SetFMUstate failed with status 3"):
+            big.fmu.setFMUstate(donor.fmu.getFMUstate())
+        assert message in capfd.readouterr().out
+        assert big.get(names) == before
+        big.fmu.reset()                          # after fmi2Error: reset, then the same run again
+        big.setup()
+        big.set(**{"q[1]": 0.3, "lambda[1]": 4.0})
+        big.fmu.doStep(0.0, 1e-3)
+    for inst in (two, big, plant):
+        inst.fmu.freeInstance()
+
+
+def test_a_state_failing_halfway_is_rolled_back(dist, capfd):
+    """A state whose time and inputs apply but whose parameters do not (an unknown one):
+    the instance gets its own time and inputs back (fmi2Error; before, the time and the
+    inputs stayed changed and the call returned fmi2OK)."""
+    ctrl = Instance(dist / CTRL, "ctrl").setup()
+    state = json.loads(ctrl.fmu.serializeFMUstate(ctrl.fmu.getFMUstate()))
+    state["time"], state["ports"]["q"] = 7.0, [0.5, -1.0]
+    state["params"]["no_such_gain"] = 1.0
+    handle = ctrl.fmu.deSerializeFMUstate(json.dumps(state).encode())
+    ctrl.set(**{"q[1]": 1.2})
+    ctrl.fmu.doStep(0.0, 1e-3)
+    names = [n for n, v in ctrl.vars.items() if v.type == "Real" and v.variability != "constant"]
+    before = ctrl.get(names)
+    capfd.readouterr()
+    with pytest.raises(FMICallException, match=r"fmi2SetFMUstate failed with status 3"):
+        ctrl.fmu.setFMUstate(handle)
+    assert "fmi2SetFMUstate: it does not fit this instance" in capfd.readouterr().out
+    assert ctrl.get(names) == before
+    status = ctypes.c_double()
+    ctrl.fmu.fmi2GetRealStatus(ctrl.fmu.component, 2, ctypes.byref(status))     # fmi2LastSuccessfulTime
+    assert status.value == pytest.approx(1e-3)
+    ctrl.fmu.freeInstance()
