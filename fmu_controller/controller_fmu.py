@@ -217,6 +217,7 @@ class NNHybridController(ArraySlave):
         return None
 
     def terminate(self):
+        super().terminate()
         try:
             if self.params.weights_out and self.law is not None:
                 W, V, _ = self.law.unpack(self.xc)

@@ -100,6 +100,7 @@ class ArraySlave(Fmi2Slave):
         super().__init__(**kwargs)
         self.params = params
         self.initialized = False     # fmi2ExitInitializationMode done: fixed parameters are fixed
+        self.terminated = False      # fmi2Terminate done: no more steps
         self._time = np.zeros(1)     # the time, where native kernels can write it
         self.compiled = False        # set by a slave whose step runs compiled kernels only
         self.error = None            # message of an unrecoverable (initialization) error
@@ -391,6 +392,17 @@ class ArraySlave(Fmi2Slave):
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self.time = float(start_time)
 
+    def enter_initialization_mode(self):
+        if self.initialized:
+            return self._host_error("fmi2EnterInitializationMode: not allowed after "
+                                    "fmi2ExitInitializationMode (reset first)")
+        return None
+
+    def terminate(self):
+        """fmi2Terminate: no step after it (the native step is switched off too)."""
+        self.terminated = True
+        self.enable_native(False)
+
     def exit_initialization_mode(self):
         self.initialized = True
         try:
@@ -410,6 +422,10 @@ class ArraySlave(Fmi2Slave):
     nnhfc_statuses = False
 
     def do_step(self, current_time, step_size):
+        if not self.initialized or self.terminated:
+            return self._host_error("fmi2DoStep: not allowed " + (
+                "after fmi2Terminate (only reset or free)" if self.terminated
+                else "before fmi2ExitInitializationMode"))
         if self.error is not None:
             self.log(f"cannot step: {self.error}", Fmi2Status.discard)
             return False
@@ -453,8 +469,15 @@ class ArraySlave(Fmi2Slave):
                      f" sub-steps of max_substep = {self.max_substep!r}; at most {MAX_SUBSTEPS:.0e}",
                      Fmi2Status.discard)
             return False
-        self.fail(f"fmi2DoStep: communicationStepSize = {h!r}: must be > 0 and finite" if code == STEP_SIZE
-                  else f"fmi2DoStep: currentCommunicationPoint = {t!r}, but the FMU is at t = {self.time!r}")
+        return self._host_error(
+            f"fmi2DoStep: communicationStepSize = {h!r}: must be > 0 and finite" if code == STEP_SIZE
+            else f"fmi2DoStep: currentCommunicationPoint = {t!r}, but the FMU is at t = {self.time!r}")
+
+    def _host_error(self, message):
+        """A call the host should not have made: ``message`` logged as fmi2Error, the
+        instance refuses to step from now on; fmi2Error where the binary passes it on
+        (``nnhfc_statuses``), else False (pythonfmu's binary: fmi2Discard from do_step)."""
+        self.fail(message)
         return Fmi2Status.error if self.nnhfc_statuses else False
 
     def advance(self, t, h):

@@ -501,3 +501,27 @@ def test_a_state_failing_halfway_is_rolled_back(dist, capfd):
     ctrl.fmu.fmi2GetRealStatus(ctrl.fmu.component, 2, ctypes.byref(status))     # fmi2LastSuccessfulTime
     assert status.value == pytest.approx(1e-3)
     ctrl.fmu.freeInstance()
+
+
+# -- the call sequence -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("fmu", [CTRL, PLANT])
+@pytest.mark.parametrize("calls, message", [
+    # before, a doStep before initialization was fmi2Discard "'NoneType' object has no attribute 'derivative'",
+    # a second fmi2EnterInitializationMode and a doStep after fmi2Terminate returned fmi2OK
+    (lambda i: i.fmu.doStep(0.0, 1e-3), "fmi2DoStep: not allowed before fmi2ExitInitializationMode"),
+    (lambda i: (i.setup(), i.fmu.enterInitializationMode()),
+     "fmi2EnterInitializationMode: not allowed after fmi2ExitInitializationMode (reset first)"),
+    (lambda i: (i.setup(), i.fmu.doStep(0.0, 1e-3), i.fmu.terminate(), i.fmu.doStep(1e-3, 1e-3)),
+     "fmi2DoStep: not allowed after fmi2Terminate (only reset or free)"),
+])
+def test_calls_out_of_sequence_are_fmi2Error_and_a_reset_starts_over(dist, capfd, fmu, calls, message):
+    inst = Instance(dist / fmu, "seq")
+    with pytest.raises(FMICallException, match=r"status 3 \(error\)"):
+        calls(inst)
+    assert f"[ERROR] {message}" in capfd.readouterr().out
+    inst.fmu.reset()
+    inst.setup()
+    inst.fmu.doStep(0.0, 1e-3)
+    inst.fmu.terminate()
+    inst.fmu.freeInstance()
