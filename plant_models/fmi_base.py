@@ -493,10 +493,13 @@ class ArraySlave(Fmi2Slave):
         raise NotImplementedError
 
     #: the keys of a saved state (:meth:`_get_fmu_state`)
-    STATE_KEYS = ("kind", "time", "error", "ports", "state", "params")
+    STATE_KEYS = ("kind", "phase", "time", "error", "ports", "state", "params")
 
     def _get_fmu_state(self):
-        return {"kind": type(self).__name__, "time": self.time, "error": self.error,
+        # the phase too, as the Reference FMUs do: a host may restore a state into a fresh
+        # instance and step on without initializing it (fmusim --initial-fmu-state-file)
+        return {"kind": type(self).__name__, "phase": [self.initialized, self.terminated],
+                "time": self.time, "error": self.error,
                 "ports": {k: v.tolist() for k, v in self.ports.items()},
                 "state": {k: np.asarray(v).tolist() for k, v in self.state_arrays().items()},
                 "params": {k: v for k, v in self.params.as_dict().items()}}
@@ -546,6 +549,7 @@ class ArraySlave(Fmi2Slave):
                 raise ValueError(f"{k} has {len(v)} values, this FMU {self.ports[k].size}")
         self.time = float(state["time"])
         self.error = state["error"]
+        self.initialized, self.terminated = (bool(b) for b in state["phase"])
         for k, v in state["ports"].items():
             self.ports[k][:] = v
         for k, v in state["params"].items():
@@ -554,7 +558,7 @@ class ArraySlave(Fmi2Slave):
         self._flags[1] = -1                  # every input and the state changed: _sync runs the hooks
         self._flags[2] = -1                  # check the restored inputs before the next step
         self._invalidate()
-        self.enable_native(self.error is None and self.has_core())
+        self.enable_native(self.error is None and self.has_core() and not self.terminated)
 
     def restore_state(self, arrays):
         raise NotImplementedError

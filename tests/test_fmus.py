@@ -525,3 +525,25 @@ def test_calls_out_of_sequence_are_fmi2Error_and_a_reset_starts_over(dist, capfd
     inst.fmu.doStep(0.0, 1e-3)
     inst.fmu.terminate()
     inst.fmu.freeInstance()
+
+
+@pytest.mark.parametrize("fmu", [CTRL, PLANT])
+def test_a_state_restored_into_a_fresh_instance_steps_on_without_initialization(dist, fmu):
+    """fmusim --initial-fmu-state-file: fmi2Instantiate, fmi2SetFMUstate, then fmi2DoStep
+    with no initialization. The state carries its phase (as the Reference FMUs' does), so
+    the fresh instance steps on, bit for bit with the one the state came from."""
+    a = Instance(dist / fmu, "a").setup()
+    inputs = {"q[1]": 1.05, "lambda[1]": 8.0} if fmu == CTRL else {"tau[1]": 5.0, "tau[2]": -1.0}
+    a.set(**inputs)
+    for k in range(5):
+        a.fmu.doStep(k * 1e-3, 1e-3)
+    data = a.fmu.serializeFMUstate(a.fmu.getFMUstate())
+    b = Instance(dist / fmu, "b")                  # instantiated only
+    b.fmu.setFMUstate(b.fmu.deSerializeFMUstate(data))
+    outputs = [n for n, v in a.vars.items() if v.causality == "output"]
+    for k in range(5, 10):
+        a.fmu.doStep(k * 1e-3, 1e-3)
+        b.fmu.doStep(k * 1e-3, 1e-3)
+        assert b.get(outputs) == a.get(outputs)
+    a.fmu.freeInstance()
+    b.fmu.freeInstance()
