@@ -64,6 +64,11 @@ __all__ = ["Master", "MasterError", "DivergenceError", "FMUComponent", "Componen
 _LABELS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 
 
+def _label(status):
+    """An fmi2Status's name (the number itself if it is none)."""
+    return _LABELS[status] if 0 <= status < len(_LABELS) else status
+
+
 class MasterError(RuntimeError):
     """A co-simulation that cannot go on (the message says where and why)."""
 
@@ -133,6 +138,11 @@ def _integer(value):
 def _boolean(value):
     """``value`` (a bool, or the core's Boolean words: 1/true/yes/on, 0/false/no/off) as a bool."""
     return value if isinstance(value, bool) else parse_value(str(value), "boolean")
+
+
+#: a declared type -> (the fmi2Set function's type, the conversion of a number or its text)
+_SETTERS = {"Real": ("Real", float), "Integer": ("Integer", _integer), "Enumeration": ("Integer", _integer),
+            "Boolean": ("Boolean", _boolean)}
 
 
 #: fmi2GetReal with the value array as a plain address (see RealPort.read_to)
@@ -233,7 +243,6 @@ class FMUComponent:
     def __init__(self, name, path, connectors=None):
         self.name = name
         self.path = str(path)
-        self.unzip = None
         try:
             self.md = read_model_description(self.path)
         except Exception as exc:  # noqa: BLE001 - fmpy raises zipfile's, lxml's and its own
@@ -263,7 +272,6 @@ class FMUComponent:
         self.messages = []            # (status, text) of the FMU's last 50 log calls
         self._version = ctypes.c_int64(0)
         self._logger = fmi2CallbackLoggerTYPE(self._log)
-        self.fmu = None
         self.unzip = extract(self.path)
         try:
             self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
@@ -345,39 +353,29 @@ class FMUComponent:
                     else f"{'an' if v.causality[0] in 'aeiou' else 'a'} {v.causality} variable"
                          f" (initial {v.initial or 'calculated'})")
             raise MasterError(f"{where}: cannot be set, it is {what}")
-        t = v.type
+        kind, convert = _SETTERS.get(v.type, ("String", str))
         self.version += 1
         try:
-            if t == "Real":
-                call, args = "fmi2SetReal", (self.fmu.setReal, [float(value)])
-            elif t in ("Integer", "Enumeration"):
-                call, args = "fmi2SetInteger", (self.fmu.setInteger, [_integer(value)])
-            elif t == "Boolean":
-                call, args = "fmi2SetBoolean", (self.fmu.setBoolean, [_boolean(value)])
-            else:
-                call, args = "fmi2SetString", (self.fmu.setString, [str(value)])
+            x = convert(value)
         except (TypeError, ValueError) as exc:
             raise MasterError(f"{where}: {exc}") from None
-        fn, values = args
         try:
-            fn([v.valueReference], values)
+            getattr(self.fmu, f"set{kind}")([v.valueReference], [x])
         except FMICallException as exc:
             msg = self.last_message()
-            raise MasterError(f"{where}: {call} failed ({_LABELS[exc.status] if 0 <= exc.status < 6 else exc.status})"
+            raise MasterError(f"{where}: fmi2Set{kind} failed ({_label(exc.status)})"
                               + (f": {msg}" if msg else "")) from None
 
     def free(self):
         """Free the instance (or only unload the binary, if it was never instantiated)
         and remove the extracted FMU."""
         try:
-            if self.fmu is not None:
-                if getattr(self.fmu, "component", None):
-                    self.fmu.freeInstance()
-                else:
-                    self.fmu.freeLibrary()
+            if self.fmu.component:
+                self.fmu.freeInstance()
+            else:
+                self.fmu.freeLibrary()
         finally:
-            if self.unzip:
-                shutil.rmtree(self.unzip, ignore_errors=True)
+            shutil.rmtree(self.unzip, ignore_errors=True)
 
 
 class Master:
@@ -668,7 +666,7 @@ class Master:
                     return better
         msg = comp.last_message()
         return MasterError(f"{comp.name}: {what} at t = {self.time:.6g} failed"
-                           f" ({_LABELS[status] if 0 <= status < 6 else status})"
+                           f" ({_label(status)})"
                            + (f": {msg}" if msg else ""))
 
     def initialize(self):

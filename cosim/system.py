@@ -21,8 +21,7 @@ __all__ = ["build_master", "run_system", "robot_view"]
 def build_master(ssd, settings=None, step=None, stop=None, observers=(), **options) -> Master:
     """A :class:`Master` for ``ssd`` with ``settings`` (``{"ctrl.Kf": "10"}``) applied last."""
     sys_ = ssd.system
-    components = [ComponentSpec(c.name, c.path, {k.name: k.kind for k in c.connectors})
-                  for c in sys_.elements.values()]
+    components = [ComponentSpec(c.name, c.path, c.kinds) for c in sys_.elements.values()]
     connections = [(c.startElement, c.startConnector, c.endElement, c.endConnector)
                    for c in sys_.connections]
     parameters = [(comp, var, p.value) for comp, var, p in ssd.parameter_values()]

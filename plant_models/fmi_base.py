@@ -465,7 +465,7 @@ class ArraySlave(Fmi2Slave):
         of more than :data:`MAX_SUBSTEPS` sub-steps is fmi2Discard: a shorter one may
         be taken. The state is not changed."""
         if code == STEP_WORK:
-            self.log(f"fmi2DoStep: communicationStepSize = {h!r} would take {math.ceil(h / self.max_substep):.3g}"
+            self.log(f"fmi2DoStep: communicationStepSize = {h!r} would take {h / self.max_substep:.3g}"
                      f" sub-steps of max_substep = {self.max_substep!r}; at most {MAX_SUBSTEPS:.0e}",
                      Fmi2Status.discard)
             return False

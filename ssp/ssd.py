@@ -71,6 +71,11 @@ class Component:
     connectors: list[Connector] = field(default_factory=list)
     parameterBindings: list[ParameterBinding] = field(default_factory=list)
 
+    @property
+    def kinds(self) -> dict[str, str]:
+        """``{connector name: kind}`` of the declared connectors."""
+        return {k.name: k.kind for k in self.connectors}
+
 
 @dataclass
 class System:
@@ -209,13 +214,14 @@ def read_ssd(ssd_file, base_dir=None, validate=True, label=None) -> SystemStruct
     connections = [Connection(c.get("startElement"), c.get("startConnector"),
                               c.get("endElement"), c.get("endConnector"))
                    for c in sys_el.findall("ssd:Connections/ssd:Connection", NS)]
+    kinds_of = {name: comp.kinds for name, comp in elements.items()}
     for c in connections:
         where = f"{label}: connection {c.startElement}.{c.startConnector} -> {c.endElement}.{c.endConnector}"
         for el, connector, wrong in ((c.startElement, c.startConnector, "input"),
                                      (c.endElement, c.endConnector, "output")):
             if el not in elements:
                 raise SSPError(f"{where}: no element {el!r}")
-            kinds = {k.name: k.kind for k in elements[el].connectors}
+            kinds = kinds_of[el]
             if kinds and connector not in kinds:
                 raise SSPError(f"{where}: {el} declares no connector {connector!r}")
             if kinds.get(connector) == wrong:
