@@ -151,8 +151,8 @@ class {name}(Fmi2Slave):
 
 
 EMPTY_ARRAY_SLAVE = """
-from plant_models.accel import native
-from plant_models.fmi_base import ArraySlave
+from fmu_runtime.accel import native
+from fmu_runtime.slave import ArraySlave
 from plant_models.parameters import ParameterSet
 
 

@@ -70,7 +70,7 @@ def strongly_connected_components(nodes, successors):
 
 def solve_small(A, b):
     """``x`` with ``A x = b``: Gaussian elimination with partial pivoting, in the
-    order of operations of ``nnhfc_solve`` in ``nnhfc/native/cosim_step.c``, so
+    order of operations of ``nnhfc_solve`` in ``cosim/cosim_step.c``, so
     the master's two loops solve a tear to the same doubles (``x = b / a`` for
     one unknown).
 
@@ -120,7 +120,7 @@ def newton(residual, u0, tol=1e-10, maxiter=20, fd_rel=FD_REL, describe="loop"):
 
     Converged when ``max|r| <= tol * (1 + max|u|)``. An affine residual is
     solved exactly by one step (to round-off). The step solves with
-    :func:`solve_small`; ``newton_loop`` in ``nnhfc/native/cosim_step.c`` is the
+    :func:`solve_small`; ``newton_loop`` in ``cosim/cosim_step.c`` is the
     same algorithm, operation for operation. Returns ``(u, iterations)``; the last
     call of ``residual`` was at that ``u`` (a loop map then leaves its FMUs at the
     solution).

@@ -30,7 +30,7 @@ observer that needs values at every point asks the master to read them for
 it (:meth:`Master.tap`); one with a ``stride`` attribute lets that many steps
 pass between its ``stepped`` calls.
 
-The steps themselves run in C (``nnhfc/native/cosim_step.c``: the same FMI
+The steps themselves run in C (``cosim/cosim_step.c``: the same FMI
 calls in the same order, on the same buffers and version words as the Python
 loop, algebraic loops solved by the same Newton iteration, inputs extrapolated
 by the same formula, one C call per block of steps); ``native=False``,

@@ -1,4 +1,4 @@
-"""The master's steps in C: the ctypes mirror of ``nnhfc/native/cosim_step.c``,
+"""The master's steps in C: the ctypes mirror of ``cosim/cosim_step.c``,
 and the :class:`Program` a :class:`~cosim.master.Master` is turned into.
 
 A program is the list of FMI calls of one communication step, built once from
@@ -220,12 +220,12 @@ def library():
 
     Raises
     ------
-    nnhfc.native.NativeBuildError
+    cosim.ccompiler.NativeBuildError
         No C compiler, or it failed.
     """
     global _library
     if _library is None:
-        from nnhfc.native import step_library
+        from .ccompiler import step_library
         lib = ctypes.CDLL(str(step_library()))
         fn = lib.nnhfc_run
         fn.restype = None

@@ -41,7 +41,7 @@ def warmed() -> dict:
     (``inherited``), and which core packages it has imported."""
     done = {k: v for k, v in _done.items() if k != "pid"}
     return {**done, "inherited": _done["pid"] != os.getpid(),
-            "core_imported": sorted(m for m in ("plant_models", "fmu_controller") if m in sys.modules)}
+            "core_imported": sorted(m for m in ("fmu_runtime", "plant_models", "fmu_controller") if m in sys.modules)}
 
 
 warm()

@@ -21,7 +21,7 @@ import numpy as np
 from fmu_controller.kernels import advance_weights, law_outputs, native_outputs, native_step
 from fmu_controller.law import ControllerParameters, NNHybridLaw
 from fmu_controller.weights import load_weights, save_weights
-from plant_models.fmi_base import ArraySlave, all_finite, build_config, jit_enabled
+from fmu_runtime.slave import ArraySlave, all_finite, build_config, jit_enabled
 from plant_models.integrators import rk4
 from plant_models.surfaces import two_joint_J_L
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, Integer

@@ -1,7 +1,7 @@
 """The controller law's array kernels (``docs/theory.md`` K0-K7, N1-N2).
 
 Plain numpy functions of arrays and numbers, compiled by numba where it is
-installed (:mod:`plant_models.accel`). :class:`fmu_controller.law.NNHybridLaw`
+installed (:mod:`fmu_runtime.accel`). :class:`fmu_controller.law.NNHybridLaw`
 evaluates the law with them (the monolithic reference and the FMU's
 computed-torque mode go that way), and the controller FMU computes its
 outputs with :func:`law_outputs` and integrates its weights over a
@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from plant_models.accel import carray, compile_kernels, native
+from fmu_runtime.accel import carray, compile_kernels, native
 from plant_models.integrators import accept_step, rk4_of, step_problem
 from plant_models.surfaces import two_joint_J_L
 

@@ -1,8 +1,8 @@
 """Building the FMUs with pythonfmu, then writing the ModelStructure it leaves out.
 
 ``build_fmus(out_dir, n_joints)`` writes ``NNHybridController.fmu`` and
-``ConstrainedArm.fmu``. Each carries the project's ``plant_models`` and
-``fmu_controller`` packages in ``resources/``, taken from wherever they are
+``ConstrainedArm.fmu``. Each carries the project's ``fmu_runtime``,
+``plant_models`` and ``fmu_controller`` packages in ``resources/``, taken from wherever they are
 imported from (a checkout or an installed, non-editable project), so the host
 needs only Python and numpy.
 
@@ -23,8 +23,9 @@ import zipfile
 from pathlib import Path
 
 import fmu_controller
+import fmu_runtime
 import plant_models
-from plant_models.fmi_base import BUILD_CONFIG
+from fmu_runtime.slave import BUILD_CONFIG
 
 __all__ = ["build_fmus", "build_all", "write_model_structure", "SLAVES"]
 
@@ -81,7 +82,8 @@ def write_model_structure(fmu_path, output_dependencies: dict) -> None:
 def _copy_package(pkg, dest: Path) -> Path:
     src = Path(pkg.__file__).parent
     target = dest / src.name
-    shutil.copytree(src, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    # sources of native code are built into binaries/, not carried in resources/
+    shutil.copytree(src, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.c", "nnhfc_fmi2_boot.py"))
     return target
 
 
@@ -112,7 +114,7 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
         tmp = Path(tmp)
         native = compile_binary(tmp / "fmi2_python.so", cache_dir=out / ".nnhfc-native") \
             if binary == "nnhfc" else None
-        pkgs = [_copy_package(plant_models, tmp), _copy_package(fmu_controller, tmp)]
+        pkgs = [_copy_package(pkg, tmp) for pkg in (fmu_runtime, plant_models, fmu_controller)]
         config = tmp / BUILD_CONFIG
         config.write_text(json.dumps({"n_joints": int(n_joints), "n_hidden": int(n_hidden)}))
         for ident, (pkg, script) in SLAVES.items():

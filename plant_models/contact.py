@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from .accel import carray, compile_kernels, native
+from fmu_runtime.accel import carray, compile_kernels, native
 from .arm import PlanarArm
 from .integrators import accept_step, rk4_of, step_problem
 from .linalg import solve

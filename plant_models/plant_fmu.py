@@ -20,7 +20,7 @@ Built by ``nnhfc build``; the number of joints is fixed at build time
 import numpy as np
 
 from plant_models.contact import OK, advance_two_joint, native_outputs, native_step, two_joint_outputs
-from plant_models.fmi_base import ArraySlave, all_finite, build_config, jit_enabled
+from fmu_runtime.slave import ArraySlave, all_finite, build_config, jit_enabled
 from plant_models.integrators import rk4
 from plant_models.plant import ConstrainedArmPlant, PlantParameters
 from pythonfmu import DefaultExperiment

@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from .accel import compile_kernels
+from fmu_runtime.accel import compile_kernels
 from .arm import PlanarKinematics
 from .linalg import solve
 

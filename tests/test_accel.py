@@ -1,4 +1,4 @@
-"""The compiled kernels (plant_models.accel): the same numbers as the plain functions,
+"""The compiled kernels (fmu_runtime.accel): the same numbers as the plain functions,
 a disk cache that survives unpacking the core elsewhere, and FMUs that compute the
 same trajectory on every path (native, compiled, plain Python)."""
 
@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from plant_models.accel import core_digest, jit_enabled
+from fmu_runtime.accel import core_digest, jit_enabled
 
 ROOT = Path(__file__).resolve().parents[1]
 LOOP = Path(__file__).with_name("plain_fmpy_loop.py")
@@ -72,7 +72,7 @@ def test_compiled_contact_kernels_equal_the_plain_functions():
 
 
 def _copy_core(dest):
-    for package in ("plant_models", "fmu_controller"):
+    for package in ("fmu_runtime", "plant_models", "fmu_controller"):
         shutil.copytree(ROOT / package, dest / package, ignore=shutil.ignore_patterns("__pycache__"))
     return dest
 
@@ -88,7 +88,7 @@ def test_the_cache_is_named_after_the_whole_core(tmp_path):
     """A change to any file of the core gives a new cache folder: a compiled kernel
     holds the kernels it calls from other files, which numba's cache does not track."""
     a = _copy_core(tmp_path / "a")
-    code = "from plant_models.accel import core_digest; print(core_digest())"
+    code = "from fmu_runtime.accel import core_digest; print(core_digest())"
     assert _run(code, a, NNHFC_JIT="0") == core_digest()
     with open(a / "fmu_controller" / "network.py", "a") as fh:
         fh.write("\n# changed\n")

@@ -33,7 +33,7 @@
  *    Reference FMUs do the same); fmi2OK messages only when logging is on
  *    and their category is enabled.
  * 4. Real inputs and outputs without a Python call per value. A slave may
- *    offer ``_nnhfc_fast_reals()`` (plant_models.fmi_base.ArraySlave does):
+ *    offer ``_nnhfc_fast_reals()`` (fmu_runtime.slave.ArraySlave does):
  *    it returns ``(flags, entries, keep)``, where ``flags`` is the address
  *    of three int64 words [outputs valid, changed-input mask, non-finite-input
  *    mask], each entry is

@@ -1,4 +1,4 @@
-"""The FMI 2 adapter shared by both pythonfmu slaves (the only core-side module that imports pythonfmu).
+"""The FMI 2 adapter shared by both pythonfmu slaves (the only module of the FMUs that imports pythonfmu).
 
 What it does for a slave:
 
@@ -39,7 +39,7 @@ from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Intege
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from .accel import jit_enabled, native_enabled
-from .integrators import MAX_SUBSTEPS, STEP_SIZE, STEP_WORK, all_finite, step_problem
+from plant_models.integrators import MAX_SUBSTEPS, STEP_SIZE, STEP_WORK, all_finite, step_problem
 
 __all__ = ["ArraySlave", "all_finite", "build_config", "BUILD_CONFIG", "jit_enabled"]
 
@@ -198,7 +198,7 @@ class ArraySlave(Fmi2Slave):
     def native_kernels(self):
         """Hook: ``(step, outputs, arrays)`` for nnhfc's binary, or None (the default).
 
-        ``step`` and ``outputs`` are :func:`plant_models.accel.native` functions
+        ``step`` and ``outputs`` are :func:`fmu_runtime.accel.native` functions
         ``f(t, h, ptrs)`` that return 0 for done and anything else for "take the
         Python path"; ``ptrs`` points to ``arrays`` (float64, C-ordered, in
         place). ``step`` must advance the state from ``t`` to ``t + h``, write

@@ -11,7 +11,7 @@ the slaves' Python methods instead of their native entry points.
 Compiled code is cached on disk. numba keys its cache by the source file's
 path and time stamp, and an FMU is unpacked into a new folder on every load,
 so the source is first copied to a folder named after the content of the
-whole core (every ``.py`` file of ``plant_models`` and ``fmu_controller``:
+whole core (every ``.py`` file of ``fmu_runtime``, ``plant_models`` and ``fmu_controller``:
 ``$NNHFC_CACHE_DIR`` or ``~/.cache/nnhfc/kernels/<sha256>/``) and the
 functions are re-created with that file as their origin: every load of the
 same core then finds the same cache. The name covers the whole core, not one
@@ -58,7 +58,7 @@ def cache_root() -> Path:
     return Path(base) / "nnhfc" / "kernels"
 
 
-_CORE = ("plant_models", "fmu_controller")
+_CORE = ("fmu_runtime", "plant_models", "fmu_controller")
 _digest = None
 
 
@@ -119,7 +119,7 @@ def native(fn):
     :func:`jit_enabled` is false. ``ptrs`` is an array of pointers to float64
     arrays; :func:`carray` views them. nnhfc's FMI binary calls such functions
     for ``fmi2DoStep`` and the outputs without entering Python
-    (:meth:`plant_models.fmi_base.ArraySlave.native_kernels`)."""
+    (:meth:`fmu_runtime.slave.ArraySlave.native_kernels`)."""
     if not jit_enabled():
         return None
     import numba

@@ -1,0 +1,93 @@
+"""The C compiler as the project uses it: found once, a source compiled into a
+shared library cached by the hash of the source and the command.
+
+Used by the master's C step loop (:func:`step_library`, ``cosim_step.c`` in this
+folder, compiled on first use) and by ``nnhfc build`` (:mod:`nnhfc.native`: the
+FMUs' FMI binary and kernel library).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import sysconfig
+import tempfile
+from pathlib import Path
+
+__all__ = ["NativeBuildError", "compiler", "shared_library", "step_library", "STEP_SOURCE"]
+
+STEP_SOURCE = Path(__file__).parent / "cosim_step.c"
+
+
+class NativeBuildError(RuntimeError):
+    """The C compiler is missing or failed; the message says which and why."""
+
+
+def compiler() -> list[str]:
+    """The C compiler command: ``$CC``, Python's configured compiler, or cc, gcc, clang."""
+    if os.environ.get("CC"):
+        cmd = os.environ["CC"].split()
+        if not shutil.which(cmd[0]):
+            raise NativeBuildError(f"CC = {os.environ['CC']!r}: no such compiler")
+        return cmd
+    cmd = (sysconfig.get_config_var("CC") or "cc").split()
+    if not shutil.which(cmd[0]):
+        for alt in ("cc", "gcc", "clang"):
+            if shutil.which(alt):
+                return [alt]
+        raise NativeBuildError(
+            f"no C compiler found (tried {cmd[0]!r}, cc, gcc, clang): nnhfc build needs one "
+            "to compile its FMI binary (Debian: apt install gcc)")
+    return cmd
+
+
+def shared_library(source: Path, flags, cache: Path, key_extra=b"", prune=True) -> Path:
+    """``source`` compiled into a shared library in ``cache``, named after a hash of the
+    source, the compiler command and ``key_extra``; compiled only if not there yet.
+    With ``prune``, earlier builds of the same source are removed (not in a cache
+    that other checkouts share: one may be loading its build)."""
+    cmd = compiler() + ["-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra",
+                         "-Wno-unused-parameter", "-fvisibility=default", *flags]
+    key = hashlib.sha256()
+    key.update(source.read_bytes())
+    key.update(" ".join(cmd).encode())
+    key.update(key_extra)
+    cached = cache / f"{source.stem}-{key.hexdigest()[:16]}.so"
+    if not cached.exists():
+        cache.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=cache) as tmp:
+            out = Path(tmp) / f"{source.stem}.so"
+            proc = subprocess.run(cmd + ["-o", str(out), str(source)],
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise NativeBuildError(f"compiling {source.name} failed ({' '.join(cmd)}):\n"
+                                       + proc.stderr.strip())
+            out.replace(cached)             # atomic: a parallel build sees all of it or none
+        for old in cache.glob(f"{source.stem}-*.so") if prune else ():   # of earlier sources
+            if old != cached:
+                old.unlink(missing_ok=True)
+    return cached
+
+
+def step_library() -> Path:
+    """The master's C hot loop (``cosim_step.c``), compiled once per source and
+    compiler into ``$XDG_CACHE_HOME/nnhfc/native`` (default ``~/.cache``), or into
+    a temporary folder where that cannot be written.
+
+    Raises
+    ------
+    NativeBuildError
+        No C compiler, or it failed (the message says which).
+    """
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    cache = Path(base) / "nnhfc" / "native"
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        if not os.access(cache, os.W_OK):
+            raise OSError(f"{cache} is not writable")
+    except OSError:
+        cache = Path(tempfile.gettempdir()) / f"nnhfc-native-{os.getuid()}"
+    # no fused multiply-add: the loop's Newton solve must round as Python's does
+    return shared_library(STEP_SOURCE, ["-ffp-contract=off"], cache, prune=False)

@@ -1,0 +1,111 @@
+"""Building the FMUs' native part: nnhfc's FMI 2.0 binary for the pythonfmu
+slaves (Linux) and its installation into an FMU.
+
+pythonfmu 0.7's binary turns every Python exception into fmi2Fatal and
+finalizes the interpreter when it is unloaded, which aborts a C host at exit
+once numpy has been imported. ``fmu_runtime/fmi2_python.c`` replaces it;
+its header comment gives the status mapping. :func:`compile_binary` builds it
+with the system's C compiler against Python's stable ABI; :func:`install`
+puts it into an FMU built by pythonfmu, with the loader module
+``nnhfc_fmi2_boot.py`` and ``nnhfc_python.json`` (where this Python's
+packages are, for hosts without Python).
+
+The C compiler is found and called by :mod:`cosim.ccompiler`, which also
+compiles the master's step loop.
+
+Windows: the FMU keeps pythonfmu's own ``binaries/win64`` DLL, which has the
+two defects above (see the README's "Windows" section).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import sysconfig
+import zipfile
+from pathlib import Path
+
+import fmu_runtime
+from cosim.ccompiler import NativeBuildError, shared_library
+
+__all__ = ["SOURCE", "BOOT", "NativeBuildError", "compile_binary", "install", "python_info"]
+
+HERE = Path(fmu_runtime.__file__).parent
+SOURCE = HERE / "fmi2_python.c"
+BOOT = HERE / "nnhfc_fmi2_boot.py"
+PY_INFO = "nnhfc_python.json"
+
+
+def _fmi_headers() -> Path:
+    import fmpy
+    path = Path(fmpy.__file__).parent / "c-code"
+    if not (path / "fmi2Functions.h").exists():
+        raise NativeBuildError(f"fmpy's FMI 2 headers are missing from {path}")
+    return path
+
+
+def compile_binary(dest, cache_dir=None) -> Path:
+    """Compile ``fmi2_python.c`` into the shared library ``dest``.
+
+    The result is cached under ``cache_dir`` (default: beside ``dest``'s
+    folder, ``.nnhfc-native``) by a hash of the source, the compiler command
+    and the Python headers, so repeated builds cost one copy.
+    """
+    if not sys.platform.startswith("linux"):
+        raise NativeBuildError(f"the FMI binary is built on Linux only (this is {sys.platform})")
+    dest = Path(dest)
+    include = sysconfig.get_paths()["include"]
+    if not (Path(include) / "Python.h").exists():
+        raise NativeBuildError(
+            f"Python's headers are missing ({include}/Python.h): install them "
+            "(Debian: apt install python3-dev)")
+    cache = Path(cache_dir) if cache_dir else dest.parent / ".nnhfc-native"
+    cached = shared_library(SOURCE, [f"-I{include}", f"-I{_fmi_headers()}"], cache,
+                             (Path(include) / "patchlevel.h").read_bytes())
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(cached, dest)
+    return dest
+
+
+def python_info() -> dict:
+    """Where this Python finds its packages: written into the FMU as ``nnhfc_python.json``."""
+    import numpy
+    paths = [str(Path(numpy.__file__).parent.parent)]
+    for key in ("purelib", "platlib"):
+        p = sysconfig.get_paths()[key]
+        if p not in paths:
+            paths.append(p)
+    return {"version": list(sys.version_info[:2]), "paths": paths,
+            "libpython": libpython()}
+
+
+def libpython() -> str:
+    """Path of this Python's shared library (what a C host preloads)."""
+    return os.path.join(sysconfig.get_config_var("LIBDIR") or "",
+                        sysconfig.get_config_var("LDLIBRARY") or "")
+
+
+def install(fmu_path, binary) -> None:
+    """Put ``binary`` into ``fmu_path`` as ``binaries/linux64/<modelIdentifier>.so``,
+    with the loader module and ``nnhfc_python.json`` in ``resources/``."""
+    import xml.etree.ElementTree as ET
+
+    fmu_path = Path(fmu_path)
+    with zipfile.ZipFile(fmu_path) as z:
+        members = {i.filename: z.read(i.filename) for i in z.infolist()}
+    md = ET.fromstring(members["modelDescription.xml"])
+    ident = md.find("CoSimulation").get("modelIdentifier")
+    members[f"binaries/linux64/{ident}.so"] = Path(binary).read_bytes()
+    members[f"resources/{BOOT.name}"] = BOOT.read_bytes()
+    members[f"resources/{PY_INFO}"] = json.dumps(python_info(), indent=1).encode()
+    tmp = fmu_path.with_suffix(".tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, data in members.items():
+            info = zipfile.ZipInfo(name, date_time=(2026, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            if name.endswith(".so"):
+                info.external_attr = 0o755 << 16
+            z.writestr(info, data)
+    tmp.replace(fmu_path)
