@@ -16,7 +16,7 @@ import sysconfig
 import tempfile
 from pathlib import Path
 
-__all__ = ["NativeBuildError", "compiler", "shared_library", "step_library", "STEP_SOURCE"]
+__all__ = ["NativeBuildError", "compiler", "shared_library", "step_library", "user_cache", "STEP_SOURCE"]
 
 STEP_SOURCE = Path(__file__).parent / "cosim_step.c"
 
@@ -81,6 +81,13 @@ def step_library() -> Path:
     NativeBuildError
         No C compiler, or it failed (the message says which).
     """
+    # no fused multiply-add: the loop's Newton solve must round as Python's does
+    return shared_library(STEP_SOURCE, ["-ffp-contract=off"], user_cache(), prune=False)
+
+
+def user_cache() -> Path:
+    """``$XDG_CACHE_HOME/nnhfc/native`` (default ``~/.cache``), or a temporary folder
+    where that cannot be written: where compiled native code is kept between runs."""
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     cache = Path(base) / "nnhfc" / "native"
     try:
@@ -89,5 +96,5 @@ def step_library() -> Path:
             raise OSError(f"{cache} is not writable")
     except OSError:
         cache = Path(tempfile.gettempdir()) / f"nnhfc-native-{os.getuid()}"
-    # no fused multiply-add: the loop's Newton solve must round as Python's does
-    return shared_library(STEP_SOURCE, ["-ffp-contract=off"], cache, prune=False)
+        cache.mkdir(parents=True, exist_ok=True)
+    return cache

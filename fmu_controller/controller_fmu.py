@@ -135,7 +135,9 @@ class NNHybridController(ArraySlave):
     def native_kernels(self):
         """The native step and outputs (:mod:`fmu_controller.kernels`) for mode ``nn``,
         two joints and the built-in reference; None otherwise."""
-        if native_step is None or self._c is None or self._JL is None or self._builtin_ref is None:
+        if self._c is None or self._JL is None or self._builtin_ref is None:
+            return None
+        if native_step.address is None or native_outputs.address is None:
             return None
         coefficients, lam_d = self._builtin_ref
         return native_step, native_outputs, [self._native_cfg, self._time, self.xc, self.q, self.dq,

@@ -119,8 +119,13 @@ def weight_rates(W, V, x, z, s, sigma_hat, Lr, F, G, kappa, out):
 
 
 def frobenius(a):
-    """``sqrt(sum a_i^2)`` of a flat array (the Frobenius norm of the matrix it holds)."""
-    return math.sqrt(np.dot(a, a)) if a.size else 0.0
+    """``sqrt(sum a_i^2)`` of a flat array (the Frobenius norm of the matrix it holds),
+    summed in order: the same doubles compiled and as Python (a BLAS dot product sums
+    in an order of its own, and needs BLAS in native code)."""
+    s = 0.0
+    for i in range(a.size):
+        s += a[i] * a[i]
+    return math.sqrt(s)
 
 
 def reference_at(t, ref, external):

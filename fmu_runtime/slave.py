@@ -33,12 +33,13 @@ error is only logged and ``do_step`` returns fmi2Discard with the same message.
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
-from .accel import jit_enabled, native_enabled
+from .accel import LIBRARY_NAME, jit_enabled, native_enabled, use_library
 from plant_models.integrators import MAX_SUBSTEPS, STEP_SIZE, STEP_WORK, all_finite, step_problem
 
 __all__ = ["ArraySlave", "all_finite", "build_config", "BUILD_CONFIG", "jit_enabled"]
@@ -98,6 +99,9 @@ class ArraySlave(Fmi2Slave):
 
     def __init__(self, params, **kwargs):
         super().__init__(**kwargs)
+        resources = kwargs.get("resources")
+        if resources:                # the kernel library this FMU carries (fmu_runtime.accel)
+            use_library(Path(resources).parent / "binaries" / "linux64" / LIBRARY_NAME)
         self.params = params
         self.initialized = False     # fmi2ExitInitializationMode done: fixed parameters are fixed
         self.terminated = False      # fmi2Terminate done: no more steps

@@ -25,6 +25,7 @@ from pathlib import Path
 import fmu_controller
 import fmu_runtime
 import plant_models
+from fmu_runtime.accel import LIBRARY_NAME
 from fmu_runtime.slave import BUILD_CONFIG
 
 __all__ = ["build_fmus", "build_all", "write_model_structure", "SLAVES"]
@@ -83,7 +84,7 @@ def _copy_package(pkg, dest: Path) -> Path:
     src = Path(pkg.__file__).parent
     target = dest / src.name
     # sources of native code are built into binaries/, not carried in resources/
-    shutil.copytree(src, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.c", "nnhfc_fmi2_boot.py"))
+    shutil.copytree(src, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.c"))
     return target
 
 
@@ -101,6 +102,7 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
     """
     from pythonfmu.builder import FmuBuilder
 
+    from .kernels_aot import compile_kernel_library
     from .native import compile_binary, install
 
     if binary not in ("nnhfc", "pythonfmu"):
@@ -114,6 +116,7 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
         tmp = Path(tmp)
         native = compile_binary(tmp / "fmi2_python.so", cache_dir=out / ".nnhfc-native") \
             if binary == "nnhfc" else None
+        kernels = compile_kernel_library(tmp / LIBRARY_NAME) if binary == "nnhfc" else None
         pkgs = [_copy_package(pkg, tmp) for pkg in (fmu_runtime, plant_models, fmu_controller)]
         config = tmp / BUILD_CONFIG
         config.write_text(json.dumps({"n_joints": int(n_joints), "n_hidden": int(n_hidden)}))
@@ -125,7 +128,7 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
             cls = _slave_class(ident)
             write_model_structure(path, cls.output_dependencies)
             if native is not None:
-                install(path, native)
+                install(path, native, kernels)
             built[ident] = Path(path)
     return built
 

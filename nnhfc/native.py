@@ -28,6 +28,7 @@ import zipfile
 from pathlib import Path
 
 import fmu_runtime
+from fmu_runtime.accel import LIBRARY_NAME
 from cosim.ccompiler import NativeBuildError, shared_library
 
 __all__ = ["SOURCE", "BOOT", "NativeBuildError", "compile_binary", "install", "python_info"]
@@ -87,9 +88,10 @@ def libpython() -> str:
                         sysconfig.get_config_var("LDLIBRARY") or "")
 
 
-def install(fmu_path, binary) -> None:
+def install(fmu_path, binary, kernels=None) -> None:
     """Put ``binary`` into ``fmu_path`` as ``binaries/linux64/<modelIdentifier>.so``,
-    with the loader module and ``nnhfc_python.json`` in ``resources/``."""
+    with the loader module and ``nnhfc_python.json`` in ``resources/``, and the
+    kernel library ``kernels`` (:mod:`nnhfc.kernels_aot`) beside the binary."""
     import xml.etree.ElementTree as ET
 
     fmu_path = Path(fmu_path)
@@ -98,6 +100,8 @@ def install(fmu_path, binary) -> None:
     md = ET.fromstring(members["modelDescription.xml"])
     ident = md.find("CoSimulation").get("modelIdentifier")
     members[f"binaries/linux64/{ident}.so"] = Path(binary).read_bytes()
+    if kernels is not None:
+        members[f"binaries/linux64/{LIBRARY_NAME}"] = Path(kernels).read_bytes()
     members[f"resources/{BOOT.name}"] = BOOT.read_bytes()
     members[f"resources/{PY_INFO}"] = json.dumps(python_info(), indent=1).encode()
     tmp = fmu_path.with_suffix(".tmp")

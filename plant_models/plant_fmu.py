@@ -95,7 +95,7 @@ class ConstrainedArm(ArraySlave):
     def native_kernels(self):
         """The native step and outputs (:mod:`plant_models.contact`) for two joints in
         rigid contact; None otherwise."""
-        if native_step is None or self._k is None:
+        if self._k is None or native_step.address is None or native_outputs.address is None:
             return None
         return native_step, native_outputs, [self._native_cfg, self._time, self.x, self.tau,
                                              self.tau_d, self.output_buffer]

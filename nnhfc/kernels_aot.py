@@ -1,0 +1,168 @@
+"""The FMUs' kernel library: the native entry points compiled ahead of time.
+
+``nnhfc build`` puts ``binaries/linux64/nnhfc_kernels.so`` into each FMU: the
+entry points of :mod:`fmu_runtime.accel` (:data:`~fmu_runtime.accel.NATIVE_KERNELS`:
+each FMU's step and outputs) as C functions, which the FMI binary calls as it
+called the numba ``cfunc``s compiled in the host before. The host then needs no
+numba, no compiler and no cache (``docs/theory.md``, "Speed").
+
+How (and why this route, ``docs/theory.md``): numba compiles each entry point
+from the same Python function, in a fresh process with an empty cache (so that
+its LLVM module holds the code of every kernel it calls) and for the baseline
+x86-64 CPU (``NUMBA_CPU_NAME``), without its Python and cfunc wrappers;
+llvmlite emits the module as object code; the system's C compiler links the
+objects with ``fmu_runtime/kernels_rt.c`` (the few functions of numba's runtime
+the code calls) and a generated file of entry points, ``nnhfc_<module>__<name>``,
+which call numba's calling convention and return 1 ("take the Python path") on
+an exception. Only ``nnhfc_*`` is exported, and the link refuses any symbol
+that libc and libm do not define. The library records the core it was built
+from (``nnhfc_kernels_digest``); an FMU uses it only with that core.
+
+The result is cached in the user's cache (:func:`cosim.ccompiler.user_cache`),
+keyed by the core, the numba and llvmlite versions, the runtime source and the
+compiler command: the first build after a change of the core takes about 14 s
+more, later ones a copy.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import fmu_runtime
+from cosim.ccompiler import NativeBuildError, compiler, user_cache
+from fmu_runtime.accel import LIBRARY_NAME, core_digest, symbol_name
+
+__all__ = ["compile_kernel_library", "RUNTIME_SOURCE", "TARGET_CPU"]
+
+RUNTIME_SOURCE = Path(fmu_runtime.__file__).parent / "kernels_rt.c"
+#: the CPU the library is compiled for: any x86-64 machine runs it
+TARGET_CPU = "x86-64"
+#: the modules whose import defines every native entry point (the slaves)
+ENTRY_MODULES = ("fmu_controller.controller_fmu", "plant_models.plant_fmu")
+
+
+def _versions():
+    from importlib.metadata import version
+    return f"numba {version('numba')}, llvmlite {version('llvmlite')}"
+
+
+def compile_kernel_library(dest, cache_dir=None) -> Path:
+    """Compile the kernel library into ``dest``; returns ``dest``. It is cached in
+    ``cache_dir`` (default :func:`cosim.ccompiler.user_cache`): a build of the same
+    core with the same tools costs one copy, whatever the output folder.
+
+    Raises
+    ------
+    NativeBuildError
+        numba is not installed, the compilation failed, or the link found a
+        symbol the library would need from elsewhere (the message says which).
+    """
+    import importlib.util
+    if importlib.util.find_spec("numba") is None:
+        raise NativeBuildError("the FMUs' kernel library is compiled by numba at build time: "
+                               "pip install numba")
+    cmd = compiler()
+    key = hashlib.sha256()
+    for part in (core_digest(), _versions(), TARGET_CPU, " ".join(cmd), sys.platform):
+        key.update(part.encode() + b"\0")
+    key.update(RUNTIME_SOURCE.read_bytes())
+    cache = Path(cache_dir) if cache_dir else user_cache()
+    cached = cache / f"nnhfc_kernels-{key.hexdigest()[:16]}.so"
+    if not cached.exists():
+        cache.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=cache) as tmp:
+            tmp = Path(tmp)
+            manifest = _emit_objects(tmp)
+            out = tmp / LIBRARY_NAME
+            _link(cmd, manifest, tmp, out)
+            out.replace(cached)
+    dest = Path(dest)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(cached, dest)
+    return dest
+
+
+def _emit_objects(tmp: Path) -> dict:
+    """Run :func:`_main` in a fresh process (empty numba cache, baseline CPU): the
+    object files and ``manifest.json`` in ``tmp``."""
+    env = {k: v for k, v in os.environ.items() if k not in ("NNHFC_JIT", "NUMBA_DISABLE_JIT")}
+    env.update(NNHFC_CACHE_DIR=str(tmp / "cache"), NUMBA_CPU_NAME=TARGET_CPU, NUMBA_CPU_FEATURES="")
+    root = str(Path(fmu_runtime.__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    proc = subprocess.run([sys.executable, "-m", "nnhfc.kernels_aot", str(tmp)], env=env,
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise NativeBuildError("compiling the kernels ahead of time failed:\n" + proc.stderr.strip()[-3000:])
+    manifest = json.loads((tmp / "manifest.json").read_text())
+    if manifest["digest"] != core_digest():
+        raise NativeBuildError(f"the kernels were compiled from core {manifest['digest']}, "
+                               f"this is core {core_digest()}")
+    return manifest
+
+
+def _entry_source(manifest) -> str:
+    lines = ["/* generated by nnhfc/kernels_aot.py: the kernel library's entry points */",
+             "#include <stdint.h>", ""]
+    for i, entry in enumerate(manifest["entries"]):
+        lines += [
+            f'extern int32_t k{i}(int64_t *, void **, double, double, double **) __asm__("{entry["symbol"]}");',
+            f"/* {entry['key']} */",
+            f"long long {symbol_name(entry['key'])}(double t, double h, double **ptrs)",
+            "{",
+            "    int64_t r = 1;",
+            "    void *exc = 0;",
+            f"    return k{i}(&r, &exc, t, h, ptrs) == 0 ? r : 1;   /* an exception: the Python path */",
+            "}", ""]
+    lines.append(f'const char *const nnhfc_kernels_digest = "{manifest["digest"]}";')
+    return "\n".join(lines) + "\n"
+
+
+def _link(cmd, manifest, tmp: Path, out: Path):
+    entries = tmp / "entries.c"
+    entries.write_text(_entry_source(manifest))
+    script = tmp / "exports.map"
+    script.write_text("{ global: nnhfc_*; local: *; };\n")
+    objects = [str(tmp / e["object"]) for e in manifest["entries"]]
+    args = cmd + ["-shared", "-fPIC", "-O2", "-std=c99", "-o", str(out), str(RUNTIME_SOURCE), str(entries),
+                  *objects, f"-Wl,--version-script={script}", "-Wl,--no-undefined", "-Wl,-z,noexecstack",
+                  "-lm"]
+    proc = subprocess.run(args, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise NativeBuildError(f"linking the kernel library failed ({' '.join(cmd)}):\n" + proc.stderr.strip())
+
+
+def _main(folder):
+    """In the fresh process: compile every entry point, emit one object file each."""
+    import importlib
+
+    import llvmlite.binding as ll
+    import numba
+
+    from fmu_runtime import accel
+
+    for name in ENTRY_MODULES:
+        importlib.import_module(name)
+    folder = Path(folder)
+    tm = ll.Target.from_default_triple().create_target_machine(
+        cpu=TARGET_CPU, features="", opt=3, reloc="pic", codemodel="default")
+    sig = accel.native_signature()
+    entries = []
+    for i, (key, kernel) in enumerate(sorted(accel.NATIVE_KERNELS.items())):
+        dispatcher = numba.njit(sig, no_cpython_wrapper=True, no_cfunc_wrapper=True,
+                                error_model="numpy")(kernel.py_func)
+        cres = dispatcher.overloads[sig.args]
+        obj = f"k{i}.o"
+        (folder / obj).write_bytes(tm.emit_object(cres.library._final_module))
+        entries.append({"key": key, "symbol": cres.fndesc.llvm_func_name, "object": obj})
+    (folder / "manifest.json").write_text(json.dumps({"digest": accel.core_digest(), "entries": entries}))
+
+
+if __name__ == "__main__":
+    _main(sys.argv[1])
