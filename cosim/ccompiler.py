@@ -43,7 +43,7 @@ def compiler() -> list[str]:
     return cmd
 
 
-def shared_library(source: Path, flags, cache: Path, key_extra=b"", prune=True) -> Path:
+def shared_library(source: Path, flags, cache: Path, key_extra=b"", prune=True, libs=()) -> Path:
     """``source`` compiled into a shared library in ``cache``, named after a hash of the
     source, the compiler command and ``key_extra``; compiled only if not there yet.
     With ``prune``, earlier builds of the same source are removed (not in a cache
@@ -52,14 +52,14 @@ def shared_library(source: Path, flags, cache: Path, key_extra=b"", prune=True) 
                          "-Wno-unused-parameter", "-fvisibility=default", *flags]
     key = hashlib.sha256()
     key.update(source.read_bytes())
-    key.update(" ".join(cmd).encode())
+    key.update(" ".join(cmd + list(libs)).encode())
     key.update(key_extra)
     cached = cache / f"{source.stem}-{key.hexdigest()[:16]}.so"
     if not cached.exists():
         cache.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=cache) as tmp:
             out = Path(tmp) / f"{source.stem}.so"
-            proc = subprocess.run(cmd + ["-o", str(out), str(source)],
+            proc = subprocess.run(cmd + ["-o", str(out), str(source), *libs],
                                   capture_output=True, text=True)
             if proc.returncode != 0:
                 raise NativeBuildError(f"compiling {source.name} failed ({' '.join(cmd)}):\n"

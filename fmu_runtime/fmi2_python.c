@@ -57,22 +57,210 @@
  *    drops what it derived from the state when it next runs Python. The
  *    table is read again after initialization, a state restore and a reset.
  *
- * Built by ``nnhfc build`` (nnhfc/native.py) against Python's stable ABI
- * (3.10 and newer); it is not linked against libpython, which the host
- * process provides (a Python host, or LD_PRELOAD in a C host).
+ * 6. No preloading. The binary is built against Python's stable ABI (3.10
+ *    and newer) and not linked against libpython: it uses the Python of a
+ *    Python host, and finds and loads one itself in a C host ("finding
+ *    Python" below), so no host needs LD_PRELOAD or PYTHONPATH.
+ *
+ * Built by ``nnhfc build`` (nnhfc/native.py).
  */
 
+#define _GNU_SOURCE                     /* RTLD_DEFAULT */
 #define Py_LIMITED_API 0x030A0000
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
+#include <dlfcn.h>
 #include <math.h>
+#include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 
 #include "fmi2Functions.h"
+
+/* ------------------------------------------------------ the Python C API
+ *
+ * The binary is not linked against libpython, and it does not leave the
+ * Python symbols it uses for the host's dynamic linker to resolve (that
+ * needed LD_PRELOAD in a C host): every function and object of the C API it
+ * uses is looked up with dlsym in the Python it found (findPython below) and
+ * called through the pointers here. The names stay those of the C API: each
+ * one is a macro for its pointer, and the header's inline helpers that would
+ * reach a symbol (Py_DECREF's _Py_Dealloc, the type checks' PyType_GetFlags
+ * and type objects) are replaced by their stable-ABI equivalents. nnhfc
+ * build checks that the compiled binary has no undefined Py symbol left.
+ */
+
+#define PY_FUNCTIONS(X)                                                                     \
+    X(int, Py_IsInitialized, (void))                                                        \
+    X(void, Py_InitializeEx, (int))                                                         \
+    X(PyThreadState *, PyEval_SaveThread, (void))                                           \
+    X(PyGILState_STATE, PyGILState_Ensure, (void))                                          \
+    X(void, PyGILState_Release, (PyGILState_STATE))                                         \
+    X(void, Py_IncRef, (PyObject *))                                                        \
+    X(void, Py_DecRef, (PyObject *))                                                        \
+    X(unsigned long, PyType_GetFlags, (PyTypeObject *))                                     \
+    X(int, PyType_IsSubtype, (PyTypeObject *, PyTypeObject *))                              \
+    X(void, PyErr_Clear, (void))                                                            \
+    X(PyObject *, PyErr_Occurred, (void))                                                   \
+    X(void, PyErr_Fetch, (PyObject **, PyObject **, PyObject **))                           \
+    X(void, PyErr_NormalizeException, (PyObject **, PyObject **, PyObject **))              \
+    X(void, PyErr_SetString, (PyObject *, const char *))                                    \
+    X(PyObject *, PyImport_ImportModule, (const char *))                                    \
+    X(PyObject *, PyObject_CallMethod, (PyObject *, const char *, const char *, ...))       \
+    X(PyObject *, PyObject_CallFunctionObjArgs, (PyObject *, ...))                          \
+    X(PyObject *, PyObject_Call, (PyObject *, PyObject *, PyObject *))                      \
+    X(PyObject *, PyObject_GetAttrString, (PyObject *, const char *))                       \
+    X(int, PyObject_SetAttrString, (PyObject *, const char *, PyObject *))                  \
+    X(int, PyObject_HasAttrString, (PyObject *, const char *))                              \
+    X(PyObject *, PyObject_Str, (PyObject *))                                               \
+    X(int, PyObject_IsTrue, (PyObject *))                                                   \
+    X(PyObject *, Py_BuildValue, (const char *, ...))                                       \
+    X(PyObject *, PyTuple_New, (Py_ssize_t))                                                \
+    X(Py_ssize_t, PyTuple_Size, (PyObject *))                                               \
+    X(PyObject *, PyTuple_GetItem, (PyObject *, Py_ssize_t))                                \
+    X(PyObject *, PyList_New, (Py_ssize_t))                                                 \
+    X(Py_ssize_t, PyList_Size, (PyObject *))                                                \
+    X(PyObject *, PyList_GetItem, (PyObject *, Py_ssize_t))                                 \
+    X(int, PyList_SetItem, (PyObject *, Py_ssize_t, PyObject *))                            \
+    X(int, PyList_Insert, (PyObject *, Py_ssize_t, PyObject *))                             \
+    X(int, PyList_Append, (PyObject *, PyObject *))                                         \
+    X(int, PyList_SetSlice, (PyObject *, Py_ssize_t, Py_ssize_t, PyObject *))               \
+    X(int, PySequence_Check, (PyObject *))                                                  \
+    X(Py_ssize_t, PySequence_Size, (PyObject *))                                            \
+    X(PyObject *, PySequence_GetItem, (PyObject *, Py_ssize_t))                             \
+    X(int, PySequence_Contains, (PyObject *, PyObject *))                                   \
+    X(PyObject *, PyLong_FromLong, (long))                                                  \
+    X(PyObject *, PyLong_FromUnsignedLong, (unsigned long))                                 \
+    X(long, PyLong_AsLong, (PyObject *))                                                    \
+    X(long long, PyLong_AsLongLong, (PyObject *))                                           \
+    X(unsigned long, PyLong_AsUnsignedLong, (PyObject *))                                   \
+    X(void *, PyLong_AsVoidPtr, (PyObject *))                                               \
+    X(PyObject *, PyFloat_FromDouble, (double))                                             \
+    X(double, PyFloat_AsDouble, (PyObject *))                                               \
+    X(PyObject *, PyBool_FromLong, (long))                                                  \
+    X(PyObject *, PyUnicode_FromString, (const char *))                                     \
+    X(const char *, PyUnicode_AsUTF8AndSize, (PyObject *, Py_ssize_t *))                    \
+    X(PyObject *, PyUnicode_AsUTF8String, (PyObject *))                                     \
+    X(PyObject *, PyBytes_FromStringAndSize, (const char *, Py_ssize_t))                    \
+    X(Py_ssize_t, PyBytes_Size, (PyObject *))                                               \
+    X(char *, PyBytes_AsString, (PyObject *))                                               \
+    X(PyObject *, PySys_GetObject, (const char *))
+
+#define PY_OBJECTS(X)                                                                       \
+    X(PyObject, _Py_NoneStruct)                                                             \
+    X(PyObject, _Py_TrueStruct)                                                             \
+    X(PyObject, _Py_FalseStruct)                                                            \
+    X(PyTypeObject, PyBool_Type)                                                            \
+    X(PyTypeObject, PyFloat_Type)                                                           \
+    X(PyObject *, PyExc_TypeError)
+
+#define DECLARE_FUNCTION(ret, name, args) static ret (*nn_##name) args;
+#define DECLARE_OBJECT(type, name) static type *nn_##name;
+PY_FUNCTIONS(DECLARE_FUNCTION)
+PY_OBJECTS(DECLARE_OBJECT)
+
+/* Look every name up in `handle`; NULL, or the first name that is missing. */
+static const char *resolveApi(void *handle)
+{
+#define RESOLVE_FUNCTION(ret, name, args)                                                   \
+    if (!(*(void **)&nn_##name = dlsym(handle, #name))) return #name;
+#define RESOLVE_OBJECT(type, name)                                                          \
+    if (!(nn_##name = (type *)dlsym(handle, #name))) return #name;
+    PY_FUNCTIONS(RESOLVE_FUNCTION)
+    PY_OBJECTS(RESOLVE_OBJECT)
+    return NULL;
+}
+
+#undef Py_None
+#undef Py_True
+#undef Py_False
+#undef Py_INCREF
+#undef Py_DECREF
+#undef Py_XDECREF
+#undef Py_CLEAR
+#undef PyTuple_Check
+#undef PyList_Check
+#undef PyLong_Check
+#undef PyBytes_Check
+#undef PyFloat_Check
+#undef PyBool_Check
+#define Py_None (nn__Py_NoneStruct)
+#define Py_True (nn__Py_TrueStruct)
+#define Py_False (nn__Py_FalseStruct)
+#define Py_INCREF(o) nn_Py_IncRef((PyObject *)(o))
+#define Py_DECREF(o) nn_Py_DecRef((PyObject *)(o))
+#define Py_XDECREF(o) nn_Py_DecRef((PyObject *)(o))     /* Py_DecRef takes NULL */
+#define Py_CLEAR(o) do { PyObject *tmp_ = (PyObject *)(o); (o) = NULL; nn_Py_DecRef(tmp_); } while (0)
+#define HAS_FLAG_(o, f) ((nn_PyType_GetFlags(Py_TYPE(o)) & (f)) != 0)
+#define PyTuple_Check(o) HAS_FLAG_(o, Py_TPFLAGS_TUPLE_SUBCLASS)
+#define PyList_Check(o) HAS_FLAG_(o, Py_TPFLAGS_LIST_SUBCLASS)
+#define PyLong_Check(o) HAS_FLAG_(o, Py_TPFLAGS_LONG_SUBCLASS)
+#define PyBytes_Check(o) HAS_FLAG_(o, Py_TPFLAGS_BYTES_SUBCLASS)
+#define PyFloat_Check(o) (Py_TYPE(o) == nn_PyFloat_Type || nn_PyType_IsSubtype(Py_TYPE(o), nn_PyFloat_Type))
+#define PyBool_Check(o) (Py_TYPE(o) == nn_PyBool_Type)
+#define PyExc_TypeError (*nn_PyExc_TypeError)
+
+/* the C API's names for the pointers */
+#define Py_IsInitialized nn_Py_IsInitialized
+#define Py_InitializeEx nn_Py_InitializeEx
+#define PyEval_SaveThread nn_PyEval_SaveThread
+#define PyGILState_Ensure nn_PyGILState_Ensure
+#define PyGILState_Release nn_PyGILState_Release
+#define Py_IncRef nn_Py_IncRef
+#define Py_DecRef nn_Py_DecRef
+#define PyType_GetFlags nn_PyType_GetFlags
+#define PyType_IsSubtype nn_PyType_IsSubtype
+#define PyErr_Clear nn_PyErr_Clear
+#define PyErr_Occurred nn_PyErr_Occurred
+#define PyErr_Fetch nn_PyErr_Fetch
+#define PyErr_NormalizeException nn_PyErr_NormalizeException
+#define PyErr_SetString nn_PyErr_SetString
+#define PyImport_ImportModule nn_PyImport_ImportModule
+#undef PyObject_CallMethod            /* PY_SSIZE_T_CLEAN's alias: no '#' format is used here */
+#define PyObject_CallMethod nn_PyObject_CallMethod
+#define PyObject_CallFunctionObjArgs nn_PyObject_CallFunctionObjArgs
+#define PyObject_Call nn_PyObject_Call
+#define PyObject_GetAttrString nn_PyObject_GetAttrString
+#define PyObject_SetAttrString nn_PyObject_SetAttrString
+#define PyObject_HasAttrString nn_PyObject_HasAttrString
+#define PyObject_Str nn_PyObject_Str
+#define PyObject_IsTrue nn_PyObject_IsTrue
+#undef Py_BuildValue
+#define Py_BuildValue nn_Py_BuildValue
+#define PyTuple_New nn_PyTuple_New
+#define PyTuple_Size nn_PyTuple_Size
+#define PyTuple_GetItem nn_PyTuple_GetItem
+#define PyList_New nn_PyList_New
+#define PyList_Size nn_PyList_Size
+#define PyList_GetItem nn_PyList_GetItem
+#define PyList_SetItem nn_PyList_SetItem
+#define PyList_Insert nn_PyList_Insert
+#define PyList_Append nn_PyList_Append
+#define PyList_SetSlice nn_PyList_SetSlice
+#define PySequence_Check nn_PySequence_Check
+#define PySequence_Size nn_PySequence_Size
+#define PySequence_GetItem nn_PySequence_GetItem
+#define PySequence_Contains nn_PySequence_Contains
+#define PyLong_FromLong nn_PyLong_FromLong
+#define PyLong_FromUnsignedLong nn_PyLong_FromUnsignedLong
+#define PyLong_AsLong nn_PyLong_AsLong
+#define PyLong_AsLongLong nn_PyLong_AsLongLong
+#define PyLong_AsUnsignedLong nn_PyLong_AsUnsignedLong
+#define PyLong_AsVoidPtr nn_PyLong_AsVoidPtr
+#define PyFloat_FromDouble nn_PyFloat_FromDouble
+#define PyFloat_AsDouble nn_PyFloat_AsDouble
+#define PyBool_FromLong nn_PyBool_FromLong
+#define PyUnicode_FromString nn_PyUnicode_FromString
+#define PyUnicode_AsUTF8AndSize nn_PyUnicode_AsUTF8AndSize
+#define PyUnicode_AsUTF8String nn_PyUnicode_AsUTF8String
+#define PyBytes_FromStringAndSize nn_PyBytes_FromStringAndSize
+#define PyBytes_Size nn_PyBytes_Size
+#define PyBytes_AsString nn_PyBytes_AsString
+#define PySys_GetObject nn_PySys_GetObject
 
 #define BOOT_MODULE "nnhfc_fmi2_boot"
 
@@ -261,16 +449,239 @@ static fmi2Status resultStatus(Component *c, PyObject *result, const char *what,
     return status;
 }
 
-/* ------------------------------------------------------------- interpreter */
+static char *dupstr(const char *s);
 
-static int ensurePython(void)
+/* ------------------------------------------------------------- finding Python
+ *
+ * A Python host (fmpy, libcosim's or OMSimulator's Python API) has an
+ * interpreter in the process: its symbols are found with dlsym(RTLD_DEFAULT)
+ * and used. A C host (OMSimulator's command line, the FMU Compliance
+ * Checker, Dymola, Simulink) has none, and the binary loads a libpython
+ * itself, RTLD_GLOBAL (numpy's extension modules need its symbols), from the
+ * first of:
+ *
+ *   1. NNHFC_PYTHON: a Python interpreter, or its libpython*.so. When it is
+ *      set it is the only candidate: an explicit choice is never overridden.
+ *   2. The interpreter that built the FMU (resources/nnhfc_python.txt), if it
+ *      still exists.
+ *   3. python3 on PATH.
+ *   4. The libpython of the interpreter that built the FMU, if it still
+ *      exists: last, since a library alone cannot be asked whether its
+ *      Python has numpy (the boot module then adds the build's package
+ *      folders where they still exist).
+ *
+ * An interpreter is asked (one short `python -c`) for its version, its
+ * shared libpython and its sys.path; it must be 3.10 or newer, have a
+ * shared libpython and numpy. Its sys.path entries are added to the started
+ * interpreter's, so a virtual environment's packages are found. If nothing
+ * fits, fmi2Instantiate logs one message naming each candidate and why it
+ * was refused, and returns NULL.
+ */
+
+static pthread_mutex_t pyLock = PTHREAD_MUTEX_INITIALIZER;
+static int apiReady = 0;        /* the pointers above are set */
+static char *pyPaths = NULL;    /* sys.path entries of the interpreter found (newline-separated) */
+static char pyWhich[1024];      /* which Python this is, for the log */
+
+/* append "what: why; " to the buffer of what was searched */
+static void searched(char *buf, size_t n, const char *what, const char *why)
 {
-    if (Py_IsInitialized()) return 0;
-    /* Started here, in a host without Python: never finalized (see above). */
-    Py_InitializeEx(0);
-    if (!Py_IsInitialized()) return -1;
-    PyEval_SaveThread();
-    return 1;
+    size_t len = strlen(buf);
+    snprintf(buf + len, n > len ? n - len : 0, "%s%.1200s: %.1200s", len ? "; " : "", what, why);
+}
+
+static int isFile(const char *path)
+{
+    struct stat st;
+    return path && *path && stat(path, &st) == 0 && S_ISREG(st.st_mode);
+}
+
+/* A libpython: opened, version >= 3.10, every symbol found. 0, or -1 with `why`. */
+static int tryLibrary(const char *path, char *why, size_t n)
+{
+    if (!isFile(path)) { snprintf(why, n, "no such file"); return -1; }
+    void *h = dlopen(path, RTLD_NOW | RTLD_GLOBAL);
+    if (!h) { snprintf(why, n, "cannot be loaded (%s)", dlerror()); return -1; }
+    const char *(*version)(void) = (const char *(*)(void))dlsym(h, "Py_GetVersion");
+    int major = 0, minor = 0;
+    if (!version || sscanf(version(), "%d.%d", &major, &minor) != 2 || major != 3 || minor < 10) {
+        snprintf(why, n, "Python %d.%d, not 3.10 or newer", major, minor);
+        return -1;                      /* left loaded: unloading a libpython is not safe */
+    }
+    const char *missing = resolveApi(h);
+    if (missing) { snprintf(why, n, "has no %s", missing); return -1; }
+    return 0;
+}
+
+/* the shell's single-quoted form of s */
+static void shellQuote(char *out, size_t n, const char *s)
+{
+    size_t k = 0;
+    if (k + 1 < n) out[k++] = '\'';
+    for (; *s && k + 5 < n; s++) {
+        if (*s == '\'') { memcpy(out + k, "'\\''", 4); k += 4; }
+        else out[k++] = *s;
+    }
+    if (k + 1 < n) out[k++] = '\'';
+    out[k] = '\0';
+}
+
+#define QUERY                                                                            \
+    "import sys,os,sysconfig as s,importlib.util as u;g=s.get_config_var;L=g(\"LIBDIR\") or \"\";" \
+    "c=[os.path.join(d,x) for x in (g(\"INSTSONAME\") or \"\",g(\"LDLIBRARY\") or \"\") "          \
+    "for d in (L,os.path.join(L,g(\"MULTIARCH\") or \"\"))];"                                      \
+    "print(\"%d.%d\"%sys.version_info[:2]);"                                                      \
+    "print(next((p for p in c if \".so\" in os.path.basename(p) and os.path.isfile(p)),\"\"));"   \
+    "print(\"numpy\" if u.find_spec(\"numpy\") else \"\");"                                      \
+    "[print(p) for p in sys.path if p]"
+
+/* An interpreter: asked for its version, libpython, numpy and sys.path, then its
+ * libpython tried. 0 (pyPaths set), or -1 with `why`. */
+static int tryInterpreter(const char *exe, char *why, size_t n)
+{
+    char quoted[4096], cmd[8192];
+    shellQuote(quoted, sizeof quoted, exe);
+    snprintf(cmd, sizeof cmd, "%s -c '%s' 2>/dev/null", quoted, QUERY);
+    FILE *f = popen(cmd, "r");
+    if (!f) { snprintf(why, n, "cannot be run"); return -1; }
+    size_t cap = 4096, len = 0;
+    char *out = (char *)malloc(cap);
+    if (!out) { pclose(f); snprintf(why, n, "out of memory"); return -1; }
+    size_t got;
+    while ((got = fread(out + len, 1, cap - len - 1, f)) > 0) {
+        len += got;
+        if (cap - len < 2) {
+            char *bigger = (char *)realloc(out, cap * 2);
+            if (!bigger) break;
+            out = bigger;
+            cap *= 2;
+        }
+    }
+    out[len] = '\0';
+    int rc = pclose(f);
+    char *version = out, *lib = strchr(version, '\n'), *numpy = NULL, *paths = NULL;
+    if (lib) { *lib++ = '\0'; numpy = strchr(lib, '\n'); }
+    if (numpy) { *numpy++ = '\0'; paths = strchr(numpy, '\n'); }
+    if (paths) *paths++ = '\0';
+    int major = 0, minor = 0;
+    int status = -1;
+    if (rc != 0 || !paths || sscanf(version, "%d.%d", &major, &minor) != 2)
+        snprintf(why, n, "not found, or not a Python that answers");
+    else if (major != 3 || minor < 10)
+        snprintf(why, n, "Python %d.%d, not 3.10 or newer", major, minor);
+    else if (!*lib)
+        snprintf(why, n, "Python %d.%d without a shared libpython", major, minor);
+    else if (!*numpy)
+        snprintf(why, n, "Python %d.%d without numpy", major, minor);
+    else {
+        char libWhy[512];
+        if (tryLibrary(lib, libWhy, sizeof libWhy) != 0) {
+            snprintf(why, n, "its %s %s", lib, libWhy);
+        } else {
+            free(pyPaths);
+            pyPaths = dupstr(paths);
+            snprintf(pyWhich, sizeof pyWhich, "%s (%s)", exe, lib);
+            status = 0;
+        }
+    }
+    free(out);
+    return status;
+}
+
+/* "key=value" lines of resources/nnhfc_python.txt: the value of `key`, or "" */
+static void hint(const char *resources, const char *key, char *out, size_t n)
+{
+    char path[4096], line[4096];
+    out[0] = '\0';
+    snprintf(path, sizeof path, "%s/nnhfc_python.txt", resources);
+    FILE *f = fopen(path, "r");
+    if (!f) return;
+    size_t k = strlen(key);
+    while (fgets(line, sizeof line, f)) {
+        if (strncmp(line, key, k) == 0 && line[k] == '=') {
+            line[strcspn(line, "\r\n")] = '\0';
+            snprintf(out, n, "%s", line + k + 1);
+            break;
+        }
+    }
+    fclose(f);
+}
+
+/* The C API's pointers set, from the process or a libpython found as above.
+ * 0, or -1 with the message of what was searched in `msg`. Lock held. */
+static int findPython(const char *resources, char *msg, size_t n)
+{
+    msg[0] = '\0';
+    if (dlsym(RTLD_DEFAULT, "Py_IsInitialized")) {
+        const char *missing = resolveApi(RTLD_DEFAULT);
+        if (!missing) { snprintf(pyWhich, sizeof pyWhich, "the process's own"); return 0; }
+        searched(msg, n, "the Python in the process", "it has no ");
+        strncat(msg, missing, n - strlen(msg) - 1);
+        return -1;
+    }
+    char why[1024], what[4200];
+    const char *env = getenv("NNHFC_PYTHON");
+    if (env && *env) {
+        int ok = strstr(env, ".so") ? tryLibrary(env, why, sizeof why) : tryInterpreter(env, why, sizeof why);
+        if (ok == 0) { if (strstr(env, ".so")) snprintf(pyWhich, sizeof pyWhich, "%s", env); return 0; }
+        snprintf(what, sizeof what, "NNHFC_PYTHON=%s", env);
+        searched(msg, n, what, why);
+        return -1;
+    }
+    searched(msg, n, "NNHFC_PYTHON", "not set");
+    char exe[4096], lib[4096];
+    hint(resources, "executable", exe, sizeof exe);
+    hint(resources, "libpython", lib, sizeof lib);
+    if (*exe) {
+        if (isFile(exe) && tryInterpreter(exe, why, sizeof why) == 0) return 0;
+        snprintf(what, sizeof what, "the building Python %s", exe);
+        searched(msg, n, what, isFile(exe) ? why : "no longer exists");
+    }
+    if (tryInterpreter("python3", why, sizeof why) == 0) return 0;
+    searched(msg, n, "python3 on PATH", why);
+    if (*lib) {
+        /* last: a library alone cannot be asked whether its Python has numpy */
+        if (tryLibrary(lib, why, sizeof why) == 0) { snprintf(pyWhich, sizeof pyWhich, "%s", lib); return 0; }
+        snprintf(what, sizeof what, "the building Python's libpython %s", lib);
+        searched(msg, n, what, why);
+    }
+    return -1;
+}
+
+/* 1 if the interpreter was started here, 0 if it was running, -1 (msg set) if
+ * there is no Python to start. */
+static int ensurePython(const char *resources, char *msg, size_t n)
+{
+    int started = 0;
+    pthread_mutex_lock(&pyLock);
+    if (!apiReady && findPython(resources, msg, n) == 0) apiReady = 1;
+    if (!apiReady) { pthread_mutex_unlock(&pyLock); return -1; }
+    if (!Py_IsInitialized()) {
+        /* Started here, in a host without Python: never finalized (see above). */
+        Py_InitializeEx(0);
+        if (!Py_IsInitialized()) {
+            snprintf(msg, n, "%s Python did not start", pyWhich);
+            pthread_mutex_unlock(&pyLock);
+            return -1;
+        }
+        /* the found interpreter's sys.path (its venv's packages), after the started one's */
+        PyObject *path = PySys_GetObject("path");          /* borrowed */
+        for (char *p = pyPaths; p && *p && path;) {
+            char *end = strchr(p, '\n');
+            if (end) *end = '\0';
+            PyObject *s = PyUnicode_FromString(p);
+            if (s && PySequence_Contains(path, s) == 0) PyList_Append(path, s);
+            Py_XDECREF(s);
+            PyErr_Clear();
+            if (!end) break;
+            *end = '\n';
+            p = end + 1;
+        }
+        PyEval_SaveThread();
+        started = 1;
+    }
+    pthread_mutex_unlock(&pyLock);
+    return started;
 }
 
 /* resources/<BOOT_MODULE>.py finds the slave class: boot.load(resources, started) */
@@ -519,9 +930,12 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
               fmuResourceLocation ? fmuResourceLocation : "(null)");
         goto fail;
     }
-    int started = ensurePython();
+    char searchedFor[4096];
+    int started = ensurePython(c->resources, searchedFor, sizeof searchedFor);
     if (started < 0) {
-        emit(c, fmi2Fatal, "logStatusFatal", "fmi2Instantiate: cannot start Python");
+        emitf(c, fmi2Error, "logStatusError", "fmi2Instantiate: no Python to run the FMU: %s. Set "
+              "NNHFC_PYTHON to a Python 3.10 or newer with numpy (its executable or libpython)",
+              searchedFor);
         goto fail;
     }
     PyGILState_STATE g = PyGILState_Ensure();
@@ -551,7 +965,7 @@ void fmi2FreeInstance(fmi2Component comp)
 {
     Component *c = (Component *)comp;
     if (!c) return;
-    if (Py_IsInitialized()) {
+    if (apiReady && Py_IsInitialized()) {
         PyGILState_STATE g = PyGILState_Ensure();
         flushLog(c);
         Py_CLEAR(c->stateBytes);

@@ -37,6 +37,8 @@ HERE = Path(fmu_runtime.__file__).parent
 SOURCE = HERE / "fmi2_python.c"
 BOOT = HERE / "nnhfc_fmi2_boot.py"
 PY_INFO = "nnhfc_python.json"
+#: the Python that built the FMU, for the FMI binary's search in a host without Python (a hint only)
+PY_HINT = "nnhfc_python.txt"
 
 
 def _fmi_headers() -> Path:
@@ -63,8 +65,8 @@ def compile_binary(dest, cache_dir=None) -> Path:
             f"Python's headers are missing ({include}/Python.h): install them "
             "(Debian: apt install python3-dev)")
     cache = Path(cache_dir) if cache_dir else dest.parent / ".nnhfc-native"
-    cached = shared_library(SOURCE, [f"-I{include}", f"-I{_fmi_headers()}"], cache,
-                             (Path(include) / "patchlevel.h").read_bytes())
+    cached = shared_library(SOURCE, [f"-I{include}", f"-I{_fmi_headers()}", "-pthread"], cache,
+                            (Path(include) / "patchlevel.h").read_bytes(), libs=["-ldl"])
     dest.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(cached, dest)
     return dest
@@ -104,6 +106,7 @@ def install(fmu_path, binary, kernels=None) -> None:
         members[f"binaries/linux64/{LIBRARY_NAME}"] = Path(kernels).read_bytes()
     members[f"resources/{BOOT.name}"] = BOOT.read_bytes()
     members[f"resources/{PY_INFO}"] = json.dumps(python_info(), indent=1).encode()
+    members[f"resources/{PY_HINT}"] = (f"executable={sys.executable}\nlibpython={libpython()}\n").encode()
     tmp = fmu_path.with_suffix(".tmp")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
         for name, data in members.items():

@@ -17,6 +17,14 @@ def libpython():
     return os.path.join(sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("LDLIBRARY"))
 
 
+def bare_env(**extra):
+    """This environment without ``LD_PRELOAD`` and ``PYTHONPATH``, as a C host's user has
+    it: the FMUs' binary must find a Python itself."""
+    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "PYTHONPATH")}
+    env.update(extra)
+    return env
+
+
 @pytest.fixture(scope="session")
 def dist(tmp_path_factory):
     """``nnhfc build`` into a temporary folder (a subprocess: pythonfmu imports the slaves)."""
@@ -31,3 +39,48 @@ def tools():
     if not TOOLS.is_dir():
         pytest.skip(f"third-party tools folder {TOOLS} is absent (only present in this environment)")
     return TOOLS
+
+
+def make_venv(path, python=sys.executable, packages=("fmpy", "numpy")):
+    """A virtual environment of ``python`` at ``path`` with only ``packages``; its python."""
+    subprocess.run([str(python), "-m", "venv", str(path)], check=True, capture_output=True)
+    py = Path(path) / "bin" / "python"
+    if packages:
+        subprocess.run([str(py), "-m", "pip", "install", "--quiet", *packages], check=True,
+                       capture_output=True, timeout=900)
+    return py
+
+
+@pytest.fixture(scope="session")
+def bare_venv(tmp_path_factory):
+    """The python of a venv with only fmpy and numpy: no numba, no scipy, no project."""
+    return make_venv(tmp_path_factory.mktemp("bare") / "venv")
+
+
+def other_python():
+    """A CPython 3.10-3.13 of another minor version than this one (pyenv's or on PATH), or None."""
+    import glob
+    import shutil
+    mine = f"{sys.version_info[0]}.{sys.version_info[1]}"
+    found = []
+    for minor in ("3.12", "3.13", "3.10", "3.11"):
+        if minor == mine:
+            continue
+        found += sorted(glob.glob(os.path.expanduser(f"~/.pyenv/versions/{minor}.*/bin/python{minor}")))
+        if shutil.which(f"python{minor}"):
+            found.append(shutil.which(f"python{minor}"))
+    for exe in found:
+        r = subprocess.run([exe, "-c", "import sys, venv; print('%d.%d' % sys.version_info[:2])"],
+                           capture_output=True, text=True)
+        if r.returncode == 0 and r.stdout.strip() != mine:
+            return exe
+    return None
+
+
+@pytest.fixture(scope="session")
+def other_venv(tmp_path_factory):
+    """The python of a venv with fmpy and numpy under another CPython minor version."""
+    exe = other_python()
+    if exe is None:
+        pytest.skip("no CPython 3.10-3.13 of another minor version on this machine")
+    return make_venv(tmp_path_factory.mktemp("other") / "venv", python=exe)

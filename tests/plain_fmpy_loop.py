@@ -1,13 +1,16 @@
 """A plain fmpy co-simulation loop of the two FMUs (no project code imported).
 
 Usage: python plain_fmpy_loop.py DIST_DIR [--set plant|ctrl.NAME=VALUE ...] [--stop T] [--step H] [--save E.npy]
-Prints JSON: max |e[1]| over the last half, and the final time.
+Prints JSON: max |e[1]| over the last half, the final time, and where each native
+entry point came from (``kernels``: "library", "numba" or null, read from the FMUs'
+own ``fmu_runtime.accel`` in this process).
 It stands for a user with only fmpy and numpy: Gauss-Seidel, controller first.
 """
 import argparse
 import json
 import os
 import shutil
+import sys
 
 import numpy as np
 from fmpy import extract, read_model_description
@@ -76,7 +79,9 @@ def main():
     if a.save:
         np.save(a.save, e)
     half = e[len(e) // 2:]
-    print(json.dumps({"max_abs_e": float(np.max(np.abs(half))), "t_end": steps * a.step}))
+    accel = sys.modules.get("fmu_runtime.accel")
+    kernels = {k: v.source for k, v in accel.NATIVE_KERNELS.items()} if accel else {}
+    print(json.dumps({"max_abs_e": float(np.max(np.abs(half))), "t_end": steps * a.step, "kernels": kernels}))
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ from fmpy.validation import validate_fmu
 from cosim.system import run_system
 from nnhfc.container import CONTAINER_NAME
 from ssp.package import SSP_NAME
-from tests.conftest import libpython
+from tests.conftest import bare_env
 
 
 def read_csv(path):
@@ -83,10 +83,9 @@ def test_a_bad_start_value_is_an_error_of_the_nested_fmu_not_a_crash(dist, name,
 
 
 def test_runs_in_omsimulator_as_a_single_fmu(dist, tools, tmp_path):
-    """OMSimulator's command line (a C++ host) with libpython preloaded and no
-    PYTHONPATH: the nested FMUs find their packages themselves."""
-    env = dict(os.environ, LD_PRELOAD=libpython())
-    env.pop("PYTHONPATH", None)
+    """OMSimulator's command line (a C++ host) with neither LD_PRELOAD nor
+    PYTHONPATH: the nested FMUs find Python and their packages themselves."""
+    env = bare_env()
     r = subprocess.run([str(tools / "omsimulator" / "bin" / "OMSimulator"), "--stopTime=0.5",
                         "--resultFile=oms.csv", str(dist / CONTAINER_NAME)],
                        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)

@@ -22,7 +22,7 @@ from cosim.results import Results, summary
 from cosim.scenarios import make_scenario
 from cosim.system import robot_view, run_system
 from ssp.package import SSP_NAME
-from tests.conftest import libpython
+from tests.conftest import bare_env
 
 
 @pytest.fixture(scope="module")
@@ -199,7 +199,7 @@ sim.initialize(); sim.simulate()
 print("W_norm", sim.getValue(CRef("default", "ctrl", "W_norm")))
 sim.terminate(); sim.delete()
 """
-    env = dict(os.environ, LD_PRELOAD=libpython())
+    env = bare_env()
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env,
                        cwd=tmp_path, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]

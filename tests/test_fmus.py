@@ -16,7 +16,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
 from fmu_controller.weights import save_weights
-from tests.conftest import ROOT, libpython
+from tests.conftest import ROOT, bare_env
 from tests.fmu_helpers import Instance
 
 CTRL, PLANT = "NNHybridController.fmu", "ConstrainedArm.fmu"
@@ -60,14 +60,13 @@ def test_model_structure_declares_only_real_dependencies(dist):
 
 
 def test_compliance_checker_reports_no_errors_or_warnings_and_exits_0(dist, tools, tmp_path):
-    """fmuCheck with libpython preloaded and no ``PYTHONPATH``. The plant runs
+    """fmuCheck with neither ``LD_PRELOAD`` nor ``PYTHONPATH``: the binary finds Python itself. The plant runs
     0.5 s: with zero torque the arm slides down the wall and leaves its
     reachable part at t = 0.89 s, where the plant (rightly) discards the step.
     With pythonfmu's own binary the checker's process aborted at exit (status
     134, "free(): corrupted unsorted chunks") in 9 of 10 runs of the plant; with
     the project's binary in 0 of 10."""
-    env = dict(os.environ, LD_PRELOAD=libpython())
-    env.pop("PYTHONPATH", None)
+    env = bare_env()
     for fmu, stop in ((CTRL, "2"), (PLANT, "0.5")):
         log = tmp_path / f"{fmu}.log"
         r = subprocess.run([str(tools / "fmuCheck.linux64"), "-h", "0.001", "-s", stop, "-o",
@@ -241,18 +240,14 @@ def test_fmpy_simulate_command_line_runs_each_fmu(dist, tmp_path, fmu):
 
 
 @pytest.mark.slow
-def test_plain_fmpy_loop_in_a_venv_without_the_project(dist, tmp_path):
+def test_plain_fmpy_loop_in_a_venv_without_the_project(dist, tmp_path, bare_venv):
     """Only fmpy and numpy installed; the FMUs carry the project's modules.
 
     Benchmark (ideal sensing, exact loop): max|e| 3.4e-3 rad; this Gauss-Seidel
     loop at h = 1 ms with the 20 ms sensor must stay below 5e-3, and 20x below
     learning off (0.178 rad in benchmark.md).
     """
-    venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
-    py = venv / "bin" / "python"
-    subprocess.run([str(py), "-m", "pip", "install", "--quiet", "fmpy", "numpy"], check=True,
-                   capture_output=True)
+    py = bare_venv
     probe = subprocess.run([str(py), "-c", "import plant_models"], capture_output=True, cwd=tmp_path)
     assert probe.returncode != 0                      # the project is not importable there
     script = ROOT / "tests" / "plain_fmpy_loop.py"

@@ -7,7 +7,7 @@
  * (Gauss-Seidel in the order the connections are listed, then one doStep per
  * FMU), saves and restores an FMU state halfway, prints the requested
  * outputs, terminates, frees and unloads, and exits. It has no Python of its
- * own: Python FMUs need libpython preloaded (LD_PRELOAD).
+ * own: the Python FMUs find and load one themselves.
  *
  * Usage: fmu_host PLAN
  *
