@@ -14,8 +14,9 @@ scenario at h = 1 ms:
    Python instead of its C loop (``NNHFC_MASTER_NATIVE=0``); the IdealSensing
    variant (the tau-lambda loop solved by Newton at every point) with both
    loops; and with the kernels
-   uncompiled (``NNHFC_JIT=0``: the path of a host without numba) and with
-   compiled kernels but no native entry points (``NNHFC_NATIVE=0``);
+   uncompiled (``NNHFC_JIT=0``: the slaves' Python side as plain Python; the steps
+   still run in the FMUs' kernel library, as in a host without numba) and with
+   compiled kernels but no native entry points (``NNHFC_NATIVE=0 NNHFC_JIT=1``);
 2. the same kernels stepped in-process without FMI, same step and sub-steps:
    the slaves' native kernels called directly from a loop compiled by numba
    (the ratio of the master's time to this is the cost of FMI), from a Python
@@ -48,8 +49,10 @@ sys.path.insert(0, str(ROOT))
 
 def master_run(ssp, stop, variant=None):
     """``run_system`` of a variant (default: the default scenario), and its loading
-    cost (a one-step run)."""
+    cost (a one-step run, after one that pays the process's one-time costs: imports,
+    loading the C loop)."""
     from cosim.system import run_system
+    run_system(ssp, variant, stop=1e-3)
     t0 = time.perf_counter()
     run_system(ssp, variant, stop=1e-3)
     load = time.perf_counter() - t0
@@ -425,7 +428,9 @@ def main(argv=None):
     results["master_ideal_sensing_python_loop"] = master_run_env(ssp, args.stop, "IdealSensing",
                                                                  NNHFC_MASTER_NATIVE="0")
     results["master_uncompiled"] = master_run_env(ssp, min(args.stop, 2.0), NNHFC_JIT="0")
-    results["master_not_native"] = master_run_env(ssp, args.stop, NNHFC_NATIVE="0")
+    # the slaves' Python methods with compiled kernels (NNHFC_JIT=1: an FMU with its kernel
+    # library otherwise runs its Python side plain)
+    results["master_not_native"] = master_run_env(ssp, args.stop, NNHFC_NATIVE="0", NNHFC_JIT="1")
     results["lean_fmpy_loop"] = lean_loop_run(args.dist, args.stop)
     results["in_process"] = in_process_run(args.stop)
     results["in_process_native"] = in_process_native_run(args.stop)
@@ -442,7 +447,7 @@ def main(argv=None):
           f" RTF {1e3 / m['stepping_us_per_step']:.1f})")
     for key, label in (("master_python_loop", "Python loop"), ("master_ideal_sensing", "ideal sensing"),
                        ("master_ideal_sensing_python_loop", "ideal, Py loop"),
-                       ("master_uncompiled", "NNHFC_JIT=0"), ("master_not_native", "NNHFC_NATIVE=0")):
+                       ("master_uncompiled", "NNHFC_JIT=0"), ("master_not_native", "NATIVE=0 JIT=1")):
         u = results[key]
         print(f"1 master, {label:<14} {u['wall_s']:8.2f} s  {u['us_per_step']:8.1f} us/step  RTF {u['real_time_factor']:.3f}"
               f"  ({u['steps']} steps)")

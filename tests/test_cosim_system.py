@@ -214,6 +214,29 @@ sim.terminate(); sim.delete()
     assert np.max(np.abs(q_oms - q)) < tol
 
 
+@pytest.mark.slow
+def test_default_ssp_runs_in_omsimulators_command_line_with_nothing_preloaded(ssp, tools, tmp_path):
+    """OMSimulator's command line, a C++ host with no Python: the FMUs' binary finds
+    and loads one itself (no LD_PRELOAD, no PYTHONPATH). Over 5 s its q1 agrees
+    with the project's master within 2 h max|dq1| (the two masters' coupling
+    differs by at most a step of the fastest signal)."""
+    T = 5.0
+    r = subprocess.run([str(tools / "omsimulator" / "bin" / "OMSimulator"), f"--stopTime={T}",
+                        "--resultFile=oms.csv", str(ssp)], capture_output=True, text=True,
+                       env=bare_env(), cwd=tmp_path, timeout=900)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    rows = (tmp_path / "oms.csv").read_text().splitlines()
+    header = [h.strip('"') for h in rows[0].split(",")]
+    data = np.array([[float(v) for v in row.split(",")] for row in rows[1:]])
+    column = next(i for i, h in enumerate(header) if h.endswith("default.plant.q[1]"))   # system-qualified
+    t, q_oms = data[:, 0], data[:, column]
+    ours, m = run_system(ssp, stop=T)
+    q = np.interp(t, ours.time, ours["plant.q[1]"])
+    tol = 2 * m.h * np.max(np.abs(ours["plant.dq[1]"]))
+    assert t[-1] == pytest.approx(T)
+    assert np.max(np.abs(q_oms - q)) < tol
+
+
 def test_runs_leave_no_extracted_archive_behind(ssp):
     import glob
     import tempfile
