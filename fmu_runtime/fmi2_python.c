@@ -264,7 +264,31 @@ static const char *resolveApi(void *handle)
 
 #define BOOT_MODULE "nnhfc_fmi2_boot"
 
-typedef enum { LIVE, ERRORED, FATAL } Health;
+/* The FMI 2.0 co-simulation states (section 4.2.4), one bit each */
+enum {
+    S_INSTANTIATED = 1, S_INIT = 2, S_STEP_COMPLETE = 4, S_STEP_FAILED = 8, S_TERMINATED = 16,
+    S_ERROR = 32, S_FATAL = 64
+};
+#define ANY_BUT_FATAL (S_INSTANTIATED | S_INIT | S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED | S_ERROR)
+/* fmi2Get{Real,Integer,Boolean,String} */
+#define GET_STATES (S_INIT | S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED | S_ERROR)
+/* fmi2Set{Real,Integer,Boolean,String}: not after a Discard, until a state is restored */
+#define SET_STATES (S_INSTANTIATED | S_INIT | S_STEP_COMPLETE)
+/* fmi2Get*Status */
+#define STATUS_STATES (S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED | S_ERROR)
+
+static const char *stateName(int state)
+{
+    switch (state) {
+    case S_INSTANTIATED: return "Instantiated";
+    case S_INIT: return "InitializationMode";
+    case S_STEP_COMPLETE: return "StepComplete";
+    case S_STEP_FAILED: return "StepFailed (after fmi2Discard)";
+    case S_TERMINATED: return "Terminated";
+    case S_ERROR: return "Error";
+    default: return "Fatal";
+    }
+}
 
 typedef struct {
     char *instanceName;
@@ -274,7 +298,8 @@ typedef struct {
     fmi2Boolean loggingOn;
     size_t nCategories;
     char **categories;
-    Health health;
+    int state;           /* the FMI state (S_*) */
+    int initialized;     /* fmi2ExitInitializationMode succeeded since instantiation or reset */
     PyObject *cls;       /* the slave class */
     PyObject *inst;      /* the slave instance */
     PyObject *queue;     /* inst.log_queue (list of LogMsg) */
@@ -444,8 +469,8 @@ static fmi2Status resultStatus(Component *c, PyObject *result, const char *what,
         Py_DECREF(result);
         flushLog(c);
     }
-    if (status == fmi2Error && c->health == LIVE) c->health = ERRORED;
-    if (status == fmi2Fatal) c->health = FATAL;
+    if (status == fmi2Error && c->state != S_FATAL) c->state = S_ERROR;
+    if (status == fmi2Fatal) c->state = S_FATAL;
     return status;
 }
 
@@ -872,23 +897,50 @@ static void freeCategories(Component *c)
     Component *c = (Component *)(name);                                          \
     if (!c) return fmi2Error
 
-/* After fmi2Fatal only fmi2FreeInstance is allowed; after fmi2Error also the
- * getters, fmi2GetFMUstate and fmi2Reset (FMI 2.0, section 4.2.4). */
-#define REQUIRE_NOT_FATAL(fn)                                                    \
-    if (c->health == FATAL) {                                                    \
-        emitf(c, fmi2Error, "logStatusError",                                    \
-              "%s: not allowed after an earlier fmi2Fatal (only free)", fn);    \
-        return fmi2Fatal;                                                        \
-    }
+/* The state machine of FMI 2.0 (section 4.2.4), as the Reference FMUs implement it:
+ * a call the current state does not allow is logged and returns fmi2Error, and
+ * the instance is then in state Error, from which fmi2SetFMUstate (of a state saved
+ * before), fmi2Reset and fmi2FreeInstance lead on; after fmi2Fatal only
+ * fmi2FreeInstance. */
+static int allowed(Component *c, const char *fn, int states)
+{
+    if (c->state & states) return 1;
+    char list[256] = "";
+    for (int bit = S_INSTANTIATED; bit <= S_ERROR; bit <<= 1)
+        if (states & bit) {
+            if (*list) strncat(list, ", ", sizeof list - strlen(list) - 1);
+            strncat(list, stateName(bit), sizeof list - strlen(list) - 1);
+        }
+    if (c->state == S_FATAL)
+        emitf(c, fmi2Error, "logStatusError", "%s: not allowed after fmi2Fatal (only fmi2FreeInstance)", fn);
+    else
+        emitf(c, fmi2Error, "logStatusError", "%s: not allowed in state %s (only in %s)", fn,
+              stateName(c->state), *list ? list : "no state: it is not provided");
+    if (c->state != S_FATAL) c->state = S_ERROR;
+    return 0;
+}
 
-/* Refuse calls an instance in state Error or Fatal may not take. */
-#define REQUIRE_LIVE(fn)                                                         \
-    if (c->health != LIVE) {                                                     \
-        emitf(c, fmi2Error, "logStatusError",                                    \
-              "%s: not allowed after an earlier %s (only reset or free)", fn,   \
-              c->health == FATAL ? "fmi2Fatal" : "fmi2Error");                   \
-        return c->health == FATAL ? fmi2Fatal : fmi2Error;                       \
+#define ALLOW(fn, states)                                                        \
+    if (!allowed(c, fn, states)) return c->state == S_FATAL ? fmi2Fatal : fmi2Error
+
+/* The state a restored FMU state puts the instance in: its phase, where the slave
+ * records one (fmu_runtime.slave.ArraySlave does), else StepComplete once the
+ * instance was initialized. GIL held. */
+static int restoredState(Component *c)
+{
+    if (!PyObject_HasAttrString(c->inst, "initialized"))
+        return c->initialized ? S_STEP_COMPLETE : S_INSTANTIATED;
+    static const char *names[] = {"error", "terminated", "initialized", "in_initialization"};
+    int flag[4] = {0, 0, 0, 0};
+    for (int i = 0; i < 4; i++) {
+        PyObject *v = PyObject_GetAttrString(c->inst, names[i]);
+        flag[i] = v && v != Py_None && PyObject_IsTrue(v) == 1;
+        Py_XDECREF(v);
+        PyErr_Clear();
     }
+    return flag[0] ? S_ERROR : flag[1] ? S_TERMINATED : flag[2] ? S_STEP_COMPLETE
+         : flag[3] ? S_INIT : S_INSTANTIATED;
+}
 
 static PyObject *vrList(const fmi2ValueReference vr[], size_t nvr)
 {
@@ -941,6 +993,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     PyGILState_STATE g = PyGILState_Ensure();
     c->cls = loadClass(c, started);
     int ok = c->cls && newInstance(c) == 0;
+    c->state = S_INSTANTIATED;
     if (!ok) exceptionStatus(c, "fmi2Instantiate");
     PyGILState_Release(g);
     if (!ok) goto fail;
@@ -987,6 +1040,7 @@ fmi2Status fmi2SetDebugLogging(fmi2Component comp, fmi2Boolean loggingOn, size_t
                                const fmi2String categories[])
 {
     COMPONENT(comp);
+    ALLOW("fmi2SetDebugLogging", ANY_BUT_FATAL);
     freeCategories(c);
     c->loggingOn = loggingOn;
     if (nCategories > 0 && categories) {
@@ -999,9 +1053,9 @@ fmi2Status fmi2SetDebugLogging(fmi2Component comp, fmi2Boolean loggingOn, size_t
 }
 
 /* A method call without arguments, mapped to a status. */
-static fmi2Status callMethod(Component *c, const char *fn, const char *method)
+static fmi2Status callMethod(Component *c, const char *fn, const char *method, int states)
 {
-    REQUIRE_LIVE(fn);
+    ALLOW(fn, states);
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *result = PyObject_CallMethod(c->inst, method, NULL);
     fmi2Status s = resultStatus(c, result, fn, 0);
@@ -1014,7 +1068,7 @@ fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toleranceDefined,
                                fmi2Boolean stopTimeDefined, fmi2Real stopTime)
 {
     COMPONENT(comp);
-    REQUIRE_LIVE("fmi2SetupExperiment");
+    ALLOW("fmi2SetupExperiment", S_INSTANTIATED);
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *stop = stopTimeDefined ? PyFloat_FromDouble(stopTime) : (Py_INCREF(Py_None), Py_None);
     PyObject *tol = toleranceDefined ? PyFloat_FromDouble(tolerance) : (Py_INCREF(Py_None), Py_None);
@@ -1029,13 +1083,19 @@ fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toleranceDefined,
 fmi2Status fmi2EnterInitializationMode(fmi2Component comp)
 {
     COMPONENT(comp);
-    return callMethod(c, "fmi2EnterInitializationMode", "enter_initialization_mode");
+    fmi2Status s = callMethod(c, "fmi2EnterInitializationMode", "enter_initialization_mode", S_INSTANTIATED);
+    if (s <= fmi2Warning) c->state = S_INIT;
+    return s;
 }
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component comp)
 {
     COMPONENT(comp);
-    fmi2Status s = callMethod(c, "fmi2ExitInitializationMode", "exit_initialization_mode");
+    if (!(c->state & S_INIT)) {
+        ALLOW("fmi2ExitInitializationMode", S_INIT);
+    }
+    fmi2Status s = callMethod(c, "fmi2ExitInitializationMode", "exit_initialization_mode", S_INIT);
+    if (s <= fmi2Warning) c->state = S_STEP_COMPLETE, c->initialized = 1;
     PyGILState_STATE g = PyGILState_Ensure();
     setupFast(c);                        /* the core (and its arrays) is built now */
     PyGILState_Release(g);
@@ -1045,26 +1105,26 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp)
 fmi2Status fmi2Terminate(fmi2Component comp)
 {
     COMPONENT(comp);
-    return callMethod(c, "fmi2Terminate", "terminate");
+    fmi2Status s = callMethod(c, "fmi2Terminate", "terminate", S_STEP_COMPLETE | S_STEP_FAILED);
+    if (s <= fmi2Warning) c->state = S_TERMINATED;
+    return s;
 }
 
 fmi2Status fmi2Reset(fmi2Component comp)
 {
     COMPONENT(comp);
-    if (c->health == FATAL) {
-        emit(c, fmi2Error, "logStatusError", "fmi2Reset: not allowed after fmi2Fatal (only free)");
-        return fmi2Fatal;
-    }
+    ALLOW("fmi2Reset", ANY_BUT_FATAL);
     PyGILState_STATE g = PyGILState_Ensure();
     Py_CLEAR(c->stateBytes);
     Py_CLEAR(c->stateFor);
     fmi2Status s = fmi2OK;
     if (newInstance(c) != 0) {
         exceptionStatus(c, "fmi2Reset");
-        c->health = FATAL;   /* no instance left */
+        c->state = S_FATAL;   /* no instance left */
         s = fmi2Fatal;
     } else {
-        c->health = LIVE;
+        c->state = S_INSTANTIATED;
+        c->initialized = 0;
     }
     PyGILState_Release(g);
     return s;
@@ -1075,7 +1135,7 @@ fmi2Status fmi2Reset(fmi2Component comp)
 static fmi2Status getValues(Component *c, const char *fn, const char *method,
                             const fmi2ValueReference vr[], size_t nvr, void *out, char kind)
 {
-    REQUIRE_NOT_FATAL(fn);
+    ALLOW(fn, GET_STATES);
     if (nvr == 0) return fmi2OK;
     if (!vr || !out) {
         emitf(c, fmi2Error, "logStatusError", "%s: NULL value reference or value array", fn);
@@ -1093,7 +1153,7 @@ static fmi2Status getValues(Component *c, const char *fn, const char *method,
         PyErr_Clear();
         emitf(c, fmi2Error, "logStatusError", "%s: %s returned no sequence of %zu values", fn,
               method, nvr);
-        c->health = ERRORED;
+        c->state = S_ERROR;
         s = fmi2Error;
     } else {
         for (size_t i = 0; i < nvr && s == fmi2OK; i++) {
@@ -1136,10 +1196,10 @@ fmi2Status fmi2GetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
 {
     COMPONENT(comp);
     int outputs = 0;
-    if (c->nFast && c->health != FATAL && nvr && vr && value
+    if (c->nFast && (c->state & GET_STATES) && nvr && vr && value
         && allFast(c, vr, nvr, 0, &outputs)) {
         if (outputs && !c->fastFlags[0] && c->nativeOutputs && c->fastFlags[3]
-            && !c->fastFlags[2] && c->health == LIVE
+            && !c->fastFlags[2] && (c->state & (S_STEP_COMPLETE | S_STEP_FAILED))
             && c->nativeOutputs(0.0, 0.0, c->nativePtrs) == 0)
             c->fastFlags[0] = 1;
         if (outputs && !c->fastFlags[0]) {
@@ -1175,7 +1235,7 @@ fmi2Status fmi2GetString(fmi2Component comp, const fmi2ValueReference vr[], size
                          fmi2String value[])
 {
     COMPONENT(comp);
-    REQUIRE_NOT_FATAL("fmi2GetString");
+    ALLOW("fmi2GetString", GET_STATES);
     if (nvr == 0) return fmi2OK;
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *vrs = vrList(vr, nvr);
@@ -1211,7 +1271,7 @@ fmi2Status fmi2GetString(fmi2Component comp, const fmi2ValueReference vr[], size
 static fmi2Status setValues(Component *c, const char *fn, const char *method,
                             const fmi2ValueReference vr[], size_t nvr, const void *in, char kind)
 {
-    REQUIRE_LIVE(fn);
+    ALLOW(fn, SET_STATES);
     if (nvr == 0) return fmi2OK;
     if (!vr || !in) {
         emitf(c, fmi2Error, "logStatusError", "%s: NULL value reference or value array", fn);
@@ -1249,7 +1309,7 @@ fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
                        const fmi2Real value[])
 {
     COMPONENT(comp);
-    if (c->nFast && c->health == LIVE && nvr && vr && value
+    if (c->nFast && (c->state & SET_STATES) && nvr && vr && value
         && allFast(c, vr, nvr, FAST_INPUT, NULL)) {
         long long changed = 0, nonfinite = 0;
         for (size_t i = 0; i < nvr; i++) {
@@ -1296,7 +1356,7 @@ fmi2Status fmi2SetString(fmi2Component comp, const fmi2ValueReference vr[], size
 fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *state)
 {
     COMPONENT(comp);
-    REQUIRE_NOT_FATAL("fmi2GetFMUstate");
+    ALLOW("fmi2GetFMUstate", ANY_BUT_FATAL);
     if (!state) return fmi2Error;
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *r = PyObject_CallMethod(c->inst, "_get_fmu_state", NULL);
@@ -1316,14 +1376,17 @@ fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *state)
 fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate state)
 {
     COMPONENT(comp);
-    REQUIRE_LIVE("fmi2SetFMUstate");
+    ALLOW("fmi2SetFMUstate", ANY_BUT_FATAL);
     if (!state) {
         emit(c, fmi2Error, "logStatusError", "fmi2SetFMUstate: NULL state");
         return fmi2Error;
     }
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *r = PyObject_CallMethod(c->inst, "_set_fmu_state", "(O)", (PyObject *)state);
+    int before = c->state;
     fmi2Status s = resultStatus(c, r, "fmi2SetFMUstate", 0);
+    /* restored: the state of its phase; refused (nothing applied): as before, but Error */
+    c->state = s <= fmi2Warning ? restoredState(c) : (s == fmi2Fatal ? S_FATAL : (before == S_FATAL ? S_FATAL : S_ERROR));
     setupFast(c);                        /* the restored state may live in new arrays */
     PyGILState_Release(g);
     return s;
@@ -1332,6 +1395,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate state)
 fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *state)
 {
     COMPONENT(comp);
+    ALLOW("fmi2FreeFMUstate", ANY_BUT_FATAL);
     if (!state || !*state) return fmi2OK;
     PyGILState_STATE g = PyGILState_Ensure();
     if (c->stateFor == (PyObject *)*state) {
@@ -1366,7 +1430,7 @@ static PyObject *stateBytes(Component *c, PyObject *state)
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate state, size_t *size)
 {
     COMPONENT(comp);
-    REQUIRE_NOT_FATAL("fmi2SerializedFMUstateSize");
+    ALLOW("fmi2SerializedFMUstateSize", ANY_BUT_FATAL);
     if (!state || !size) return fmi2Error;
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *b = stateBytes(c, (PyObject *)state);
@@ -1381,7 +1445,7 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate state, fmi2Byt
                                  size_t size)
 {
     COMPONENT(comp);
-    REQUIRE_NOT_FATAL("fmi2SerializeFMUstate");
+    ALLOW("fmi2SerializeFMUstate", ANY_BUT_FATAL);
     if (!state || !bytes) return fmi2Error;
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *b = stateBytes(c, (PyObject *)state);
@@ -1404,7 +1468,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte serialized
                                    size_t size, fmi2FMUstate *state)
 {
     COMPONENT(comp);
-    REQUIRE_LIVE("fmi2DeSerializeFMUstate");
+    ALLOW("fmi2DeSerializeFMUstate", ANY_BUT_FATAL);
     if (!serializedState || !state) return fmi2Error;
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *b = PyBytes_FromStringAndSize(serializedState, (Py_ssize_t)size);
@@ -1429,7 +1493,7 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint,
 {
     (void)noSetFMUStatePriorToCurrentPoint;
     COMPONENT(comp);
-    REQUIRE_LIVE("fmi2DoStep");
+    ALLOW("fmi2DoStep", S_STEP_COMPLETE);
     if (c->nativeStep && c->fastFlags[3] && !c->fastFlags[2]
         && c->nativeStep(currentCommunicationPoint, communicationStepSize, c->nativePtrs) == 0) {
         c->fastFlags[0] = 0;
@@ -1444,14 +1508,19 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint,
     Py_XDECREF(h);
     fmi2Status s = resultStatus(c, r, "fmi2DoStep", 1);
     PyGILState_Release(g);
+    if (s <= fmi2Warning) c->state = S_STEP_COMPLETE;
+    else if (s == fmi2Discard) c->state = S_STEP_FAILED;
     return s;
 }
 
 fmi2Status fmi2CancelStep(fmi2Component comp)
 {
     COMPONENT(comp);
-    emit(c, fmi2Error, "logStatusError", "fmi2CancelStep: doStep always completes synchronously");
-    return fmi2Error;
+    /* allowed only while a step is pending (StepInProgress), which never happens here */
+    emit(c, fmi2Error, "logStatusError", "fmi2CancelStep: not allowed: no step is pending "
+         "(fmi2DoStep always completes synchronously)");
+    if (c->state != S_FATAL) c->state = S_ERROR;
+    return c->state == S_FATAL ? fmi2Fatal : fmi2Error;
 }
 
 static fmi2Status noStatus(Component *c, const char *fn)
@@ -1464,12 +1533,14 @@ fmi2Status fmi2GetStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Status 
 {
     (void)s; (void)value;
     COMPONENT(comp);
+    ALLOW("fmi2GetStatus", STATUS_STATES);
     return noStatus(c, "fmi2GetStatus");
 }
 
 fmi2Status fmi2GetRealStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Real *value)
 {
     COMPONENT(comp);
+    ALLOW("fmi2GetRealStatus", STATUS_STATES);
     if (s == fmi2LastSuccessfulTime && value && c->inst) {
         PyGILState_STATE g = PyGILState_Ensure();
         PyObject *t = PyObject_GetAttrString(c->inst, "time");
@@ -1487,12 +1558,14 @@ fmi2Status fmi2GetIntegerStatus(fmi2Component comp, const fmi2StatusKind s, fmi2
 {
     (void)s; (void)value;
     COMPONENT(comp);
+    ALLOW("fmi2GetIntegerStatus", STATUS_STATES);
     return noStatus(c, "fmi2GetIntegerStatus");
 }
 
 fmi2Status fmi2GetBooleanStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Boolean *value)
 {
     COMPONENT(comp);
+    ALLOW("fmi2GetBooleanStatus", STATUS_STATES);
     if (s == fmi2Terminated && value) {
         *value = fmi2False;   /* the slaves never ask to end the simulation */
         return fmi2OK;
@@ -1504,6 +1577,7 @@ fmi2Status fmi2GetStringStatus(fmi2Component comp, const fmi2StatusKind s, fmi2S
 {
     (void)s; (void)value;
     COMPONENT(comp);
+    ALLOW("fmi2GetStringStatus", STATUS_STATES);
     return noStatus(c, "fmi2GetStringStatus");
 }
 

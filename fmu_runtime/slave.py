@@ -105,6 +105,7 @@ class ArraySlave(Fmi2Slave):
         self.params = params
         self.initialized = False     # fmi2ExitInitializationMode done: fixed parameters are fixed
         self.terminated = False      # fmi2Terminate done: no more steps
+        self.in_initialization = False   # between fmi2Enter- and fmi2ExitInitializationMode
         self._time = np.zeros(1)     # the time, where native kernels can write it
         self.compiled = False        # set by a slave whose step runs compiled kernels only
         self.error = None            # message of an unrecoverable (initialization) error
@@ -400,6 +401,7 @@ class ArraySlave(Fmi2Slave):
         if self.initialized:
             return self._host_error("fmi2EnterInitializationMode: not allowed after "
                                     "fmi2ExitInitializationMode (reset first)")
+        self.in_initialization = True
         return None
 
     def terminate(self):
@@ -408,7 +410,7 @@ class ArraySlave(Fmi2Slave):
         self.enable_native(False)
 
     def exit_initialization_mode(self):
-        self.initialized = True
+        self.initialized, self.in_initialization = True, False
         try:
             self._validate()
             self.initialize()
@@ -502,7 +504,7 @@ class ArraySlave(Fmi2Slave):
     def _get_fmu_state(self):
         # the phase too, as the Reference FMUs do: a host may restore a state into a fresh
         # instance and step on without initializing it (fmusim --initial-fmu-state-file)
-        return {"kind": type(self).__name__, "phase": [self.initialized, self.terminated],
+        return {"kind": type(self).__name__, "phase": [self.initialized, self.terminated, self.in_initialization],
                 "time": self.time, "error": self.error,
                 "ports": {k: v.tolist() for k, v in self.ports.items()},
                 "state": {k: np.asarray(v).tolist() for k, v in self.state_arrays().items()},
@@ -553,7 +555,8 @@ class ArraySlave(Fmi2Slave):
                 raise ValueError(f"{k} has {len(v)} values, this FMU {self.ports[k].size}")
         self.time = float(state["time"])
         self.error = state["error"]
-        self.initialized, self.terminated = (bool(b) for b in state["phase"])
+        phase = [bool(b) for b in state["phase"]] + [False]     # states of before 0.2 have two entries
+        self.initialized, self.terminated, self.in_initialization = phase[:3]
         for k, v in state["ports"].items():
             self.ports[k][:] = v
         for k, v in state["params"].items():

@@ -192,7 +192,7 @@ def test_bad_parameters_give_fmi2Error_at_initialization(dist, capfd, fmu, param
     assert "[ERROR]" in out and message in out, out
     with pytest.raises(FMICallException, match=r"fmi2DoStep failed with status 3 \(error\)"):
         inst.fmu.doStep(0.0, 1e-3)
-    assert "not allowed after an earlier fmi2Error" in capfd.readouterr().out
+    assert "fmi2DoStep: not allowed in state Error (only in StepComplete)" in capfd.readouterr().out
     inst.fmu.freeInstance()
 
 
@@ -356,15 +356,24 @@ def test_communication_points_are_matched_to_1e_9_relative(dist, fmu):
 @pytest.mark.parametrize("fmu", [CTRL, PLANT])
 def test_a_step_of_too_many_substeps_is_discarded_and_a_shorter_one_goes_on(dist, capfd, fmu):
     """h = 1e6 s at max_substep = 1e-3 is 1e9 RK4 sub-steps (hours): fmi2Discard at once,
-    with the count, and the instance steps on (before, the call did not return)."""
+    with the count (before, the call did not return). As the standard has it, the
+    instance is then in StepFailed, where fmi2DoStep is not allowed; restoring the state
+    saved before, a shorter step goes on."""
     from plant_models.integrators import MAX_SUBSTEPS
     inst = Instance(dist / fmu, "long").setup()
+    saved = inst.fmu.getFMUstate()
     with pytest.raises(FMICallException, match=r"status 2 \(discard\)"):
         inst.fmu.doStep(0.0, 1e6)
     out = capfd.readouterr().out
     assert ("fmi2DoStep: communicationStepSize = 1000000.0 would take 1e+09 sub-steps of max_substep = 0.001;"
             f" at most {MAX_SUBSTEPS:.0e}") in out, out
+    with pytest.raises(FMICallException, match=r"status 3 \(error\)"):
+        inst.fmu.doStep(0.0, 1e-3)
+    assert "fmi2DoStep: not allowed in state StepFailed (after fmi2Discard) (only in StepComplete)" in \
+        capfd.readouterr().out
+    inst.fmu.setFMUstate(saved)
     inst.fmu.doStep(0.0, MAX_SUBSTEPS * 1e-3 / 1e4)     # 100 sub-steps: fine
+    inst.fmu.freeFMUstate(saved)
     inst.fmu.freeInstance()
 
 
@@ -504,11 +513,11 @@ def test_a_state_failing_halfway_is_rolled_back(dist, capfd):
 @pytest.mark.parametrize("calls, message", [
     # before, a doStep before initialization was fmi2Discard "'NoneType' object has no attribute 'derivative'",
     # a second fmi2EnterInitializationMode and a doStep after fmi2Terminate returned fmi2OK
-    (lambda i: i.fmu.doStep(0.0, 1e-3), "fmi2DoStep: not allowed before fmi2ExitInitializationMode"),
+    (lambda i: i.fmu.doStep(0.0, 1e-3), "fmi2DoStep: not allowed in state Instantiated (only in StepComplete)"),
     (lambda i: (i.setup(), i.fmu.enterInitializationMode()),
-     "fmi2EnterInitializationMode: not allowed after fmi2ExitInitializationMode (reset first)"),
+     "fmi2EnterInitializationMode: not allowed in state StepComplete (only in Instantiated)"),
     (lambda i: (i.setup(), i.fmu.doStep(0.0, 1e-3), i.fmu.terminate(), i.fmu.doStep(1e-3, 1e-3)),
-     "fmi2DoStep: not allowed after fmi2Terminate (only reset or free)"),
+     "fmi2DoStep: not allowed in state Terminated (only in StepComplete)"),
 ])
 def test_calls_out_of_sequence_are_fmi2Error_and_a_reset_starts_over(dist, capfd, fmu, calls, message):
     inst = Instance(dist / fmu, "seq")

@@ -86,6 +86,7 @@ def step(inst, mode, t=0.0):
 def test_exceptions_and_return_values_map_to_statuses(probe, capfd, mode, status, message):
     inst = Instance(probe, "probe").setup()
     step(inst, 0)
+    saved = inst.fmu.getFMUstate()
     names = {2: "discard", 3: "error"}
     with pytest.raises(FMICallException, match=rf"fmi2DoStep failed with status {status} \({names[status]}\)"):
         step(inst, mode, t=0.5)
@@ -93,14 +94,18 @@ def test_exceptions_and_return_values_map_to_statuses(probe, capfd, mode, status
     if message:
         assert message in out, out
     if status == 2:
-        # after a Discard the instance goes on
+        # after a Discard the instance is in StepFailed: no step until a state is restored
+        with pytest.raises(FMICallException, match=r"status 3 \(error\)"):
+            inst.fmu.doStep(0.5, 0.5)
+        assert "not allowed in state StepFailed (after fmi2Discard)" in capfd.readouterr().out
+        inst.fmu.setFMUstate(saved)
         step(inst, 0, t=0.5)
-        assert inst["x"] >= 1.0
+        assert inst["x"] == 1.0
     else:
         # after an Error only reset and free: a step is refused (still Error, not Fatal)
         with pytest.raises(FMICallException, match=r"status 3 \(error\)"):
             inst.fmu.doStep(0.5, 0.5)
-        assert "fmi2DoStep: not allowed after an earlier fmi2Error" in capfd.readouterr().out
+        assert "fmi2DoStep: not allowed in state Error (only in StepComplete)" in capfd.readouterr().out
         assert inst["x"] == 0.5                  # getters still answer
         inst.fmu.reset()                         # a reset makes a fresh instance
         inst.fmu.setupExperiment(startTime=0.0)
