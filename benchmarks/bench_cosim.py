@@ -293,7 +293,7 @@ def _native_pair():
         s.setup_experiment(0.0)
         s.exit_initialization_mode()
     proto = ctypes.CFUNCTYPE(ctypes.c_int64, ctypes.c_double, ctypes.c_double, ctypes.c_int64)
-    (cs, co, cp, ckeep), (ps, po, pp, pkeep) = ctrl._nnhfc_native(), plant._nnhfc_native()
+    (cs, co, cp, _, ckeep), (ps, po, pp, _, pkeep) = ctrl._nnhfc_native(), plant._nnhfc_native()
     return ctrl, plant, [proto(a) for a in (cs, co, ps, po)], (cp, pp), (ckeep, pkeep)
 
 

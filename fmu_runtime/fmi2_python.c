@@ -78,6 +78,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
+#include <time.h>
 
 #include "fmi2Functions.h"
 
@@ -308,15 +309,18 @@ typedef struct {
     PyObject *doStep;    /* inst.do_step, bound once */
     /* direct real inputs and outputs (4. above) */
     PyObject *fastKeep;  /* keeps the arrays behind the addresses alive */
-    long long *fastFlags;/* [outputs valid, changed-input mask, non-finite-input mask] */
+    long long *fastFlags;/* [outputs valid, changed-input mask, non-finite-input mask, native usable, over budget] */
     size_t nFast;        /* table size: largest direct value reference + 1 */
     double **fastPtr;    /* per value reference: its double, or NULL */
     unsigned char *fastKind;
     long long *fastBit;
+    double **outPtr;     /* every direct output, for the finiteness check */
+    size_t nOut;
     /* native kernels (5. above) */
     long long (*nativeStep)(double, double, double **);
     long long (*nativeOutputs)(double, double, double **);
     double **nativePtrs;
+    double *budget;      /* [s per native sub-step, s per Python sub-step, max_substep, s per call] */
     PyObject *nativeKeep;
 } Component;
 
@@ -741,10 +745,14 @@ static void clearFast(Component *c)
     c->nativeStep = NULL;
     c->nativeOutputs = NULL;
     c->nativePtrs = NULL;
+    c->budget = NULL;
     Py_CLEAR(c->fastKeep);
     free(c->fastPtr);
     free(c->fastKind);
     free(c->fastBit);
+    free(c->outPtr);
+    c->outPtr = NULL;
+    c->nOut = 0;
     c->fastPtr = NULL;
     c->fastKind = NULL;
     c->fastBit = NULL;
@@ -757,11 +765,13 @@ static void setupNative(Component *c)
 {
     if (!PyObject_HasAttrString(c->inst, "_nnhfc_native")) return;
     PyObject *r = PyObject_CallMethod(c->inst, "_nnhfc_native", NULL);
-    if (!r || !PyTuple_Check(r) || PyTuple_Size(r) != 4) goto bad;
+    if (!r || !PyTuple_Check(r) || PyTuple_Size(r) != 5) goto bad;
     void *step = PyLong_AsVoidPtr(PyTuple_GetItem(r, 0));
     void *outputs = PyLong_AsVoidPtr(PyTuple_GetItem(r, 1));
     void *ptrs = PyLong_AsVoidPtr(PyTuple_GetItem(r, 2));
-    if (PyErr_Occurred() || !step || !outputs || !ptrs) goto bad;
+    void *budget = PyLong_AsVoidPtr(PyTuple_GetItem(r, 3));
+    if (PyErr_Occurred() || !step || !outputs || !ptrs || !budget) goto bad;
+    c->budget = (double *)budget;
     *(void **)&c->nativeStep = step;
     *(void **)&c->nativeOutputs = outputs;
     c->nativePtrs = (double **)ptrs;
@@ -807,6 +817,10 @@ static void setupFast(Component *c)
         c->fastKind[vr] = (unsigned char)kind;
         c->fastBit[vr] = bit;
     }
+    c->outPtr = (double **)calloc(n ? (size_t)n : 1, sizeof(double *));
+    if (!c->outPtr) goto bad;
+    for (size_t vr = 0; vr < size; vr++)
+        if (c->fastKind[vr] == FAST_OUTPUT) c->outPtr[c->nOut++] = c->fastPtr[vr];
     c->fastFlags = (long long *)PyLong_AsVoidPtr(PyTuple_GetItem(r, 0));
     if (PyErr_Occurred() || !c->fastFlags) goto bad;
     c->nFast = size;
@@ -1176,6 +1190,13 @@ static fmi2Status getValues(Component *c, const char *fn, const char *method,
     return s;
 }
 
+static int allFinite(double *const *p, size_t n)
+{
+    for (size_t i = 0; i < n; i++)
+        if (!isfinite(*p[i])) return 0;
+    return 1;
+}
+
 /* 1 if every value reference is a direct real (of kind `kind`, or any if 0);
  * *outputs tells whether one of them is an output. */
 static int allFast(const Component *c, const fmi2ValueReference vr[], size_t nvr, int kind,
@@ -1200,8 +1221,8 @@ fmi2Status fmi2GetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
         && allFast(c, vr, nvr, 0, &outputs)) {
         if (outputs && !c->fastFlags[0] && c->nativeOutputs && c->fastFlags[3]
             && !c->fastFlags[2] && (c->state & (S_STEP_COMPLETE | S_STEP_FAILED))
-            && c->nativeOutputs(0.0, 0.0, c->nativePtrs) == 0)
-            c->fastFlags[0] = 1;
+            && c->nativeOutputs(0.0, 0.0, c->nativePtrs) == 0 && allFinite(c->outPtr, c->nOut))
+            c->fastFlags[0] = 1;         /* else Python computes them again and names the problem */
         if (outputs && !c->fastFlags[0]) {
             /* outputs stale: one Python call computes all of them */
             PyGILState_STATE g = PyGILState_Ensure();
@@ -1488,17 +1509,55 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte serialized
 
 /* ------------------------------------------------------- co-simulation */
 
+/* The time bound of one step (fmu_runtime.slave.ArraySlave._step_budget): its sub-steps
+ * times the measured cost of one native sub-step within the seconds per call. A step
+ * over it (or an h that is not a number) takes the Python path, which refuses it with
+ * the reason. */
+static int withinBudget(const double *b, double h)
+{
+    if (!(h > 0.0)) return 0;
+    double n = ceil(h / b[2] - 1e-9);
+    return (n < 1.0 ? 1.0 : n) * b[0] <= b[3];
+}
+
+/* _cost_update of the slave, for a native step of h that took `seconds` */
+static void measured(double *b, double h, double seconds)
+{
+    double n = ceil(h / b[2] - 1e-9);
+    double per = seconds / (n < 1.0 ? 1.0 : n);
+    if (per > 4.0 * b[0]) per = 4.0 * b[0];
+    b[0] = 0.9 * b[0] + 0.1 * per;
+}
+
 fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
     (void)noSetFMUStatePriorToCurrentPoint;
     COMPONENT(comp);
     ALLOW("fmi2DoStep", S_STEP_COMPLETE);
-    if (c->nativeStep && c->fastFlags[3] && !c->fastFlags[2]
-        && c->nativeStep(currentCommunicationPoint, communicationStepSize, c->nativePtrs) == 0) {
-        c->fastFlags[0] = 0;
-        c->fastFlags[1] |= STATE_BIT;
-        return fmi2OK;
+    if (c->nativeStep && c->fastFlags[3] && c->fastFlags[2]) {
+        /* an input was set to a non-finite value, or a state was restored: the slave
+         * checks the inputs (and clears the mark) so that the step can still be native */
+        PyGILState_STATE g = PyGILState_Ensure();
+        PyObject *r = PyObject_CallMethod(c->inst, "_nnhfc_inputs_finite", NULL);
+        if (!r) PyErr_Clear();
+        Py_XDECREF(r);
+        PyGILState_Release(g);
+    }
+    int overBudget = c->nativeStep && c->fastFlags[3] && !c->fastFlags[2]
+                     && !withinBudget(c->budget, communicationStepSize);
+    if (overBudget) c->fastFlags[4] = 1;    /* the Python path says why, with the native cost */
+    if (c->nativeStep && c->fastFlags[3] && !c->fastFlags[2] && !overBudget) {
+        struct timespec t0, t1;
+        clock_gettime(CLOCK_MONOTONIC, &t0);
+        if (c->nativeStep(currentCommunicationPoint, communicationStepSize, c->nativePtrs) == 0) {
+            clock_gettime(CLOCK_MONOTONIC, &t1);
+            measured(c->budget, communicationStepSize,
+                     (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec));
+            c->fastFlags[0] = 0;
+            c->fastFlags[1] |= STATE_BIT;
+            return fmi2OK;
+        }
     }
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *t = PyFloat_FromDouble(currentCommunicationPoint);

@@ -33,6 +33,7 @@ error is only logged and ``do_step`` returns fmi2Discard with the same message.
 
 import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -63,6 +64,27 @@ def build_config(resources):
             with open(path) as fh:
                 cfg.update(json.load(fh))
     return cfg
+
+def _same(a, b):
+    """Equal values, NaN equal to NaN (a parameter restored from a state against the current one)."""
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return type(a) is type(b) and a == b if not isinstance(b, float) else float(a) == b
+
+
+#: the longest one fmi2DoStep may take (s): a step predicted to take longer is fmi2Discard at once
+STEP_SECONDS = 0.25
+#: the cost of one RK4 sub-step assumed before any step is measured (s): about four times
+#: the slowest measured here (native 2-5 us, the plain-Python path 0.2-0.3 ms)
+NATIVE_SUBSTEP_SECONDS, PYTHON_SUBSTEP_SECONDS = 2e-5, 1e-3
+
+
+def _cost_update(estimate, measured):
+    """The cost of one sub-step after a step that measured ``measured``: an average that
+    follows a slower machine and does not jump at one preempted step (a measurement is
+    taken as at most four times the estimate). nnhfc's binary repeats it in C."""
+    return 0.9 * estimate + 0.1 * min(measured, 4.0 * estimate)
+
 
 #: in ``_flags[1]``: a native step changed the state (nnhfc's binary sets it)
 STATE_BIT = 1 << 62
@@ -111,17 +133,20 @@ class ArraySlave(Fmi2Slave):
         self.error = None            # message of an unrecoverable (initialization) error
         self.ports = {}              # family -> ndarray (inputs and locals)
         self._output_sizes = {}      # family -> size (None: a scalar), in registration order
+        self._scalars = set()        # the output families that are one scalar
         self._buffer = None          # all outputs in one array (see output_buffer)
         self.outputs = {}            # family -> its view of output_buffer
         # [outputs valid, mask of the input families changed by the FMI binary since the
         # last _sync, mask of the input families given a NaN or an infinity since the
-        # last check, native kernels usable] (written by nnhfc's binary as well, see
-        # _nnhfc_fast_reals and _nnhfc_native)
-        self._flags = np.zeros(4, dtype=np.int64)
+        # last check, native kernels usable, the binary refused a native step for its time
+        # bound] (written by nnhfc's binary as well, see _nnhfc_fast_reals and _nnhfc_native)
+        self._flags = np.zeros(5, dtype=np.int64)
         self._family_bit = {}        # input family -> its bit in _flags[1]
         self._direct = []            # (value reference, array or output family, index, kind, bit)
         self._register_parameters()
-        self.max_substep = 1e-3
+        # the work of one fmi2DoStep, bounded in time (see _step_budget): [seconds per
+        # sub-step of the native step, of the Python step, max_substep, seconds per call]
+        self._budget = np.array([NATIVE_SUBSTEP_SECONDS, PYTHON_SUBSTEP_SECONDS, 1e-3, STEP_SECONDS])
         self.register_variable(Real(
             "max_substep", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
             start=self.max_substep, description="longest internal RK4 sub-step (s)",
@@ -200,6 +225,34 @@ class ArraySlave(Fmi2Slave):
     def time(self, value):
         self._time[0] = value
 
+    @property
+    def max_substep(self):
+        """The longest internal RK4 sub-step (s), a fixed parameter."""
+        return float(self._budget[2])
+
+    @max_substep.setter
+    def max_substep(self, value):
+        self._budget[2] = value
+
+    def _step_budget(self, h, native):
+        """Why a step of ``h`` would take too long, or None: its sub-steps times the
+        measured cost of one (``native`` or Python; the slowest measured here before
+        the first step), against :data:`STEP_SECONDS`. nnhfc's binary checks the same
+        numbers before a native step."""
+        n = math.ceil(h / self.max_substep - 1e-9)
+        per = self._budget[0 if native else 1]
+        if n * per <= self._budget[3]:
+            return None
+        return (f"fmi2DoStep: communicationStepSize = {h!r} would take {n} sub-steps of max_substep = "
+                f"{self.max_substep!r}, about {n * per:.3g} s at {per * 1e6:.3g} us each; at most "
+                f"{self._budget[3]:g} s per call: take shorter steps")
+
+    def _measured(self, h, seconds, native):
+        """Update the cost of one sub-step from a step of ``h`` that took ``seconds``."""
+        n = max(1, math.ceil(h / self.max_substep - 1e-9))
+        k = 0 if native else 1
+        self._budget[k] = _cost_update(self._budget[k], seconds / n)
+
     def native_kernels(self):
         """Hook: ``(step, outputs, arrays)`` for nnhfc's binary, or None (the default).
 
@@ -218,9 +271,12 @@ class ArraySlave(Fmi2Slave):
         self._flags[3] = 1 if on and native_enabled() and self.native_kernels() is not None else 0
 
     def _nnhfc_native(self):
-        """``(step address, outputs address, address of the pointer array, keep)`` of
-        :meth:`native_kernels`, or None: read by nnhfc's binary after instantiation,
-        initialization, a state restore and a reset."""
+        """``(step address, outputs address, address of the pointer array, address of
+        the step budget, keep)`` of :meth:`native_kernels`, or None: read by nnhfc's
+        binary after instantiation, initialization, a state restore and a reset. The
+        budget is ``[seconds per native sub-step, per Python sub-step, max_substep,
+        seconds per call]``: the binary refuses a native step over it (the Python
+        path then says why) and updates the first entry after each native step."""
         kernels = self.native_kernels()
         if kernels is None:
             return None
@@ -228,7 +284,8 @@ class ArraySlave(Fmi2Slave):
         if not all(a.dtype == np.float64 and a.flags.c_contiguous for a in arrays):
             return None                          # the kernels would write copies
         ptrs = np.array([a.__array_interface__["data"][0] for a in arrays], dtype=np.uint64)
-        return step.address, outputs.address, ptrs.__array_interface__["data"][0], (ptrs, arrays)
+        return (step.address, outputs.address, ptrs.__array_interface__["data"][0],
+                self._budget.__array_interface__["data"][0], (ptrs, arrays, self._budget))
 
     def _invalidate(self):
         """The outputs are stale (an input, a parameter, the state or the time changed)."""
@@ -277,6 +334,8 @@ class ArraySlave(Fmi2Slave):
             raise RuntimeError(f"output {family!r} registered after the outputs were laid out")
         names = [family] if size is None else [f"{family}[{i + 1}]" for i in range(size)]
         self._output_sizes[family] = len(names)
+        if size is None:
+            self._scalars.add(family)
         for i, name in enumerate(names):
             var = Real(
                 name, causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
@@ -343,25 +402,45 @@ class ArraySlave(Fmi2Slave):
     # -- outputs ----------------------------------------------------------
     def output(self, family, index):
         """Element ``index`` of the output ``family`` (computed if stale)."""
-        if not self._flags[0]:
-            self._nnhfc_refresh()
+        if not self._flags[0] and self._nnhfc_refresh() is not None:
+            raise FloatingPointError("the outputs cannot be computed (see the message before)")
         return float(self.outputs[family][index])
 
     def _nnhfc_refresh(self):
-        """Compute every output into :attr:`output_buffer` (NaN, logged, if it cannot)."""
+        """Compute every output into :attr:`output_buffer`. None, or ``Fmi2Status.error``
+        (logged; the outputs NaN and stale) if they cannot be computed or one of them is
+        not finite: a non-finite output is never OK."""
         self._sync()
         buf = self.output_buffer if self._buffer is None else self._buffer
         try:
-            if not self.has_core():
-                self.ensure_core()
-            values = self.compute_outputs()
+            with np.errstate(all="ignore"):      # non-finite results are checked below, not warned about
+                if not self.has_core():
+                    self.ensure_core()
+                values = self.compute_outputs()
             if values is not None:
                 for family, arr in self.outputs.items():
                     arr[:] = values[family]
+            bad = self._nonfinite_output()
+            if bad:
+                raise FloatingPointError(bad)
             self._flags[0] = 1
+            return None
         except Exception as exc:  # noqa: BLE001
             buf[:] = math.nan
-            self.fail(f"cannot compute the outputs: {exc}", recoverable=True)
+            self._flags[0] = 0
+            self.fail(f"cannot compute the outputs at t = {self.time!r}: {exc}", recoverable=True)
+            return Fmi2Status.error
+
+    def _nonfinite_output(self):
+        """Message naming the first output that is not finite, or None."""
+        if all_finite(self._buffer):
+            return None
+        for family, arr in self.outputs.items():
+            for i, v in enumerate(arr):
+                if not math.isfinite(v):
+                    name = family if family in self._scalars else f"{family}[{i + 1}]"
+                    return f"output {name} = {float(v)!r} is not finite (a parameter or input out of range)"
+        return None
 
     def compute_outputs(self):
         """Return ``{family: value or array}`` at the current time and inputs, or
@@ -413,7 +492,8 @@ class ArraySlave(Fmi2Slave):
         self.initialized, self.in_initialization = True, False
         try:
             self._validate()
-            self.initialize()
+            with np.errstate(all="ignore"):      # an overflow shows in the outputs, which are checked
+                self.initialize()
         except Exception as exc:  # noqa: BLE001
             self.fail(f"{self.instance_name}: {exc}")
         self._invalidate()
@@ -439,6 +519,14 @@ class ArraySlave(Fmi2Slave):
         code = step_problem(t, h, self.time, self.max_substep)
         if code:
             return self._refuse_step(code, t, h)
+        # the cost of the path refused: the native one where nnhfc's binary refused it for this
+        # bound (_flags[4]), else this one (also after a native step that failed: this one redoes it)
+        refused_native = bool(self._flags[4])
+        self._flags[4] = 0
+        too_long = self._step_budget(h, native=refused_native)
+        if too_long:
+            self.log(too_long, Fmi2Status.discard)
+            return False
         self._sync()
         if self._flags[2]:                       # an input was given a NaN or an infinity
             msg = self.check_finite(**self.ports_of_inputs())
@@ -446,6 +534,7 @@ class ArraySlave(Fmi2Slave):
                 self.log(msg, Fmi2Status.discard)
                 return False
             self._flags[2] = 0
+        start = time.perf_counter()
         try:
             if self.compiled:                    # compiled kernels issue no numpy warnings
                 msg = self.advance(t, h)
@@ -454,12 +543,22 @@ class ArraySlave(Fmi2Slave):
                     msg = self.advance(t, h)
         except Exception as exc:  # noqa: BLE001
             msg = f"step at t = {current_time!r} failed: {exc}"
+        self._measured(h, time.perf_counter() - start, native=False)
         if msg:
             self.log(msg, Fmi2Status.discard)
             return False
         self.time = t + h
         self._flags[0] = 0                       # _invalidate()
         self.state_changed()
+        return True
+
+    def _nnhfc_inputs_finite(self):
+        """For nnhfc's binary before a native step, while an input is marked as possibly
+        non-finite (``_flags[2]``): True, and the mark cleared, if every input is finite;
+        False otherwise (the Python step then names the input)."""
+        if self.check_finite(**self.ports_of_inputs()):
+            return False
+        self._flags[2] = 0
         return True
 
     def _refuse_step(self, code, t, h):
@@ -543,11 +642,33 @@ class ArraySlave(Fmi2Slave):
                 return None
             except Exception as exc:  # noqa: BLE001 - a state of other sizes, bad values
                 problem = f"it does not fit this instance ({exc})"
-                self._apply_state(before)
+                self._apply_state(before, trusted=True)
         self.fail(f"fmi2SetFMUstate: {problem}", recoverable=True)
         return Fmi2Status.error
 
-    def _apply_state(self, state):
+    def _apply_state(self, state, trusted=False):
+        """Apply ``state`` (raises, leaving it half applied, if it does not fit).
+
+        A state is data from outside and is checked as strictly as the calls that
+        could set the same values (``trusted``: this instance's own, for a rollback).
+        Its parameters must be this instance's where the instance is initialized (a
+        fixed parameter cannot change after fmi2ExitInitializationMode; ``fmi2GetReal``
+        would report one value and the core use another); into an instance not yet
+        initialized they are set as ``fmi2Set*`` sets them, and validated as
+        ``fmi2ExitInitializationMode`` validates them when the state is of an
+        initialized instance.
+        """
+        params = state["params"]
+        current = self.params.as_dict()
+        if not trusted:
+            unknown = sorted(set(params) - set(current))
+            if unknown:
+                raise ValueError(f"parameters {unknown} are not this FMU's")
+            if self.initialized:
+                for k, v in params.items():
+                    if not _same(v, current[k]):
+                        raise ValueError(f"it was made with {k} = {v!r}, this instance has {k} = {current[k]!r}: "
+                                         "parameters are fixed after initialization (reset first)")
         if set(state["ports"]) != set(self.ports):
             raise ValueError(f"ports {sorted(state['ports'])}, this FMU has {sorted(self.ports)}")
         for k, v in state["ports"].items():
@@ -559,8 +680,11 @@ class ArraySlave(Fmi2Slave):
         self.initialized, self.terminated, self.in_initialization = phase[:3]
         for k, v in state["ports"].items():
             self.ports[k][:] = v
-        for k, v in state["params"].items():
-            self.params.set(k, v)
+        for k, v in params.items():
+            if not _same(v, current[k]):
+                self.params.set(k, v)
+        if self.initialized and not trusted:
+            self._validate()                 # as at fmi2ExitInitializationMode
         self.restore_state({k: np.array(v, dtype=float) for k, v in state["state"].items()})
         self._flags[1] = -1                  # every input and the state changed: _sync runs the hooks
         self._flags[2] = -1                  # check the restored inputs before the next step

@@ -114,8 +114,8 @@ class Prober:
         raw(f, "ExitInitializationMode")
         statuses = {"terminated": lambda: raw(f, "Terminate"),
                     "error": lambda: raw(f, "DoStep", c_double(0.0), c_double(-1.0), 1),
-                    "stepFailed": lambda: (self.set_input(f, float("nan")),
-                                           raw(f, "DoStep", c_double(0.0), c_double(1e-3), 1))[1]}
+                    # a step of 1e9 sub-steps: discarded at once, the inputs left finite
+                    "stepFailed": lambda: raw(f, "DoStep", c_double(0.0), c_double(1e6), 1)}
         if state in statuses:
             expected = {"terminated": 0, "error": 3, "stepFailed": 2}[state]
             assert statuses[state]() == expected, state
