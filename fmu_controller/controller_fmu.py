@@ -194,6 +194,13 @@ class NNHybridController(ArraySlave):
                 "lambda_err": terms.lam_d - self.lam, "W_norm": terms.W_norm, "V_norm": terms.V_norm}
 
     def local(self, family, i, j):
+        """``W[i,j]`` or ``V[i,j]``. Before fmi2ExitInitializationMode with a
+        ``weights_file`` set, NaN and a warning: the start weights come from that file,
+        read at fmi2ExitInitializationMode, not by a get."""
+        if not self.has_core() and self.params.weights_file:
+            self.log(f"{family}[{i + 1},{j + 1}]: the start weights come from weights_file = "
+                     f"{self.params.weights_file!r}, read at fmi2ExitInitializationMode", Fmi2Status.warning)
+            return math.nan
         try:
             self.ensure_core()
             W, V, _ = self.law.unpack(self.xc)
@@ -219,13 +226,18 @@ class NNHybridController(ArraySlave):
         return None
 
     def terminate(self):
+        """fmi2Terminate: saves the weights to ``weights_out``; fmi2Error if they cannot be
+        (the weights would be lost: no host reads a log), the old file left whole."""
         super().terminate()
+        if not (self.params.weights_out and self.law is not None):
+            return None
         try:
-            if self.params.weights_out and self.law is not None:
-                W, V, _ = self.law.unpack(self.xc)
-                save_weights(self.params.weights_out, W, V, self.params.as_dict(), self.time)
+            W, V, _ = self.law.unpack(self.xc)
+            save_weights(self.params.weights_out, W, V, self.params.as_dict(), self.time)
         except Exception as exc:  # noqa: BLE001
-            self.log(f"weights_out = {self.params.weights_out!r}: cannot save: {exc}", Fmi2Status.error)
+            self.log(f"fmi2Terminate: the weights are not saved: {exc}", Fmi2Status.error)
+            return Fmi2Status.error
+        return None
 
     def state_arrays(self):
         return {"xc": self.xc if self.xc is not None else np.zeros(0)}

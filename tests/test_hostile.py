@@ -7,6 +7,7 @@ import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -160,3 +161,128 @@ def test_a_step_predicted_to_take_too_long_is_discarded_at_once(dist, fmu):
     per_step_us = float(message.split(" s at ")[1].split(" us each")[0])
     assert seconds == pytest.approx(999000 * per_step_us * 1e-6, rel=2e-3)    # printed to 3 digits
     assert seconds > 0.25
+
+
+# -- files the FMU reads and writes ----------------------------------------------------------------
+
+def test_weights_out_that_cannot_be_written_is_fmi2Error_at_terminate(dist, capfd, tmp_path):
+    """The weights would be lost (no host reads a log): fmi2Terminate is fmi2Error, naming
+    the path and why. Before, it returned fmi2OK."""
+    for target, why in ((tmp_path, "it is a directory"), (tmp_path / "missing" / "w.json", "No such file"),
+                        (Path("/dev/null"), "it is not a regular file")):
+        inst = Instance(dist / CTRL, "w").setup(weights_out=str(target))
+        _run(inst, 3)
+        capfd.readouterr()
+        with pytest.raises(FMICallException, match=r"fmi2Terminate failed with status 3"):
+            inst.fmu.terminate()
+        out = capfd.readouterr().out
+        assert f"fmi2Terminate: the weights are not saved: weights_out = {str(target)!r}: cannot be written" in out
+        assert why in out, out
+        inst.fmu.freeInstance()
+    assert Path("/dev/null").is_char_device()                       # left as it was
+
+
+def test_a_failed_save_leaves_the_old_weights_file_whole(tmp_path, monkeypatch):
+    """A full disk halfway through the write: the old file is still there, whole, and no
+    temporary file is left (the write goes to a temporary file renamed over it)."""
+    import fmu_controller.weights as weights
+    path = tmp_path / "w.json"
+    weights.save_weights(path, np.ones((11, 2)), np.ones((6, 10)))
+    good = path.read_bytes()
+
+    real_fdopen = os.fdopen
+
+    class FullDisk:
+        def __init__(self, fh):
+            self.fh = fh
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.fh.close()
+
+        def write(self, text):
+            self.fh.write(text[: len(text) // 2])
+            raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(weights.os, "fdopen", lambda fd, mode: FullDisk(real_fdopen(fd, mode)))
+    with pytest.raises(weights.WeightsError, match=r"weights_out = .*w\.json': cannot be written "
+                                                   r"\(No space left on device\)"):
+        weights.save_weights(path, np.zeros((11, 2)), np.zeros((6, 10)))
+    assert path.read_bytes() == good
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["w.json"]
+
+
+READ_PROBE = """
+import resource, sys, time
+sys.path[:0] = [{tests!r}, {root!r}]
+from tests.fmu_helpers import Instance
+from fmpy.fmi1 import FMICallException
+t0 = time.perf_counter()
+inst = Instance({fmu!r}, "x")
+try:
+    inst.setup(weights_file={path!r})
+    print("OK")
+except FMICallException as exc:
+    print(exc)
+print("seconds", time.perf_counter() - t0)
+print("maxrss_kib", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+"""
+
+
+def _read_weights_in_a_subprocess(dist, path):
+    code = READ_PROBE.format(tests=str(ROOT / "tests"), root=str(ROOT), fmu=str(dist / CTRL), path=str(path))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.strip().splitlines()
+    return lines, float(lines[-2].split()[1]), int(lines[-1].split()[1])
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device", "sparse", "nested"])
+def test_a_weights_file_that_is_not_a_sane_regular_file_is_refused_at_once(dist, tmp_path, kind):
+    """A FIFO blocked fmi2ExitInitializationMode forever, /dev/zero read until memory ran
+    out, a 2 GB sparse file took 19 s and 4.3 GB, deep nesting gave a recursion error
+    without the variable's name. Each is fmi2Error naming weights_file and why, before
+    anything is read (the process is checked for the memory it took; the subprocess's
+    timeout guards against a hang)."""
+    if kind == "fifo":
+        path = tmp_path / "fifo"
+        os.mkfifo(path)
+        why = "is a FIFO, not a regular file"
+    elif kind == "device":
+        path = Path("/dev/zero")
+        why = "is a device, not a regular file"
+    elif kind == "sparse":
+        path = tmp_path / "sparse.json"
+        with open(path, "wb") as fh:
+            fh.truncate(2 * 1024 ** 3)
+        why = f"is {2 * 1024 ** 3} bytes, more than a weights file's 16777216 at most"
+    else:
+        path = tmp_path / "nested.json"
+        path.write_text("[" * 200_000 + "]" * 200_000)
+        why = "not a JSON weights file (nested too deeply)"
+    lines, seconds, maxrss_kib = _read_weights_in_a_subprocess(dist, path)
+    text = "\n".join(lines)
+    assert "fmi2ExitInitializationMode failed with status 3" in text, text
+    assert f"weights_file = {str(path)!r}: {why}" in text, text
+    assert maxrss_kib < 400 * 1024                                 # a fmpy process with numpy: ~100 MB
+
+
+def test_a_local_read_in_initialization_mode_does_not_read_the_weights_file(dist, capfd, tmp_path):
+    """Reading W[1,1] before fmi2ExitInitializationMode built the whole core and so read
+    weights_file. Now it is NaN with a warning; the file is read at initialization."""
+    import fmu_controller.weights as weights
+    path = tmp_path / "w.json"
+    weights.save_weights(path, np.full((11, 2), 0.5), np.full((6, 10), 0.25))
+    inst = Instance(dist / CTRL, "local")
+    inst.fmu.setupExperiment(startTime=0.0)
+    inst.fmu.enterInitializationMode()
+    inst.set(weights_file=str(path))
+    path.unlink()                                  # a read now would fail
+    assert math.isnan(inst["W[1,1]"])
+    assert "W[1,1]: the start weights come from weights_file" in capfd.readouterr().out
+    weights.save_weights(path, np.full((11, 2), 0.5), np.full((6, 10), 0.25))
+    inst.fmu.exitInitializationMode()
+    assert inst["W[1,1]"] == 0.5 and inst["V[6,10]"] == 0.25
+    inst.close()
