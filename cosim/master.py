@@ -44,6 +44,7 @@ import ctypes
 import math
 import numbers
 import shutil
+import tempfile
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -237,6 +238,45 @@ class _HeldInputs:
         self.get, self.set = _raw(comp.fmu, "fmi2GetReal"), _raw(comp.fmu, "fmi2SetReal")
 
 
+class _Extractions:
+    """Each distinct FMU of the process extracted once, for all its instances (a system of
+    many components of one FMU extracted a copy per component: 10,000 copies, 6 GB),
+    removed when its last instance is freed."""
+
+    def __init__(self):
+        self._dirs = {}                  # resolved path -> [folder, instances]
+
+    def acquire(self, path):
+        key = str(Path(path).resolve())
+        entry = self._dirs.get(key)
+        if entry is None or not Path(entry[0]).is_dir():
+            folder = tempfile.mkdtemp(prefix="nnhfc_fmu_")
+            try:
+                extract(key, unzipdir=folder)
+            except BaseException:            # an interrupt or a bad archive leaves nothing behind
+                shutil.rmtree(folder, ignore_errors=True)
+                raise
+            entry = self._dirs[key] = [folder, 0]
+        entry[1] += 1
+        return entry[0]
+
+    def release(self, path):
+        key = str(Path(path).resolve())
+        entry = self._dirs.get(key)
+        if entry is None:
+            return
+        entry[1] -= 1
+        if entry[1] <= 0:
+            del self._dirs[key]
+            shutil.rmtree(entry[0], ignore_errors=True)
+
+    def folders(self):
+        return [entry[0] for entry in self._dirs.values()]
+
+
+EXTRACTIONS = _Extractions()
+
+
 class FMUComponent:
     """One FMU instance, addressed by variable name."""
 
@@ -272,13 +312,13 @@ class FMUComponent:
         self.messages = []            # (status, text) of the FMU's last 50 log calls
         self._version = ctypes.c_int64(0)
         self._logger = fmi2CallbackLoggerTYPE(self._log)
-        self.unzip = extract(self.path)
+        self.unzip = EXTRACTIONS.acquire(self.path)
         try:
             self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
                                  modelIdentifier=self.md.coSimulation.modelIdentifier,
                                  instanceName=name)
         except Exception as exc:  # noqa: BLE001 - no binary for this platform, a missing symbol
-            shutil.rmtree(self.unzip, ignore_errors=True)
+            EXTRACTIONS.release(self.path)
             raise MasterError(f"{name}: cannot load {Path(self.path).name}'s binary ({exc})") from None
 
     @property
@@ -375,7 +415,7 @@ class FMUComponent:
             else:
                 self.fmu.freeLibrary()
         finally:
-            shutil.rmtree(self.unzip, ignore_errors=True)
+            EXTRACTIONS.release(self.path)
 
 
 class Master:

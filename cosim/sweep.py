@@ -163,7 +163,14 @@ def process_pool(workers):
         ctx.set_forkserver_preload([m for m in _PRELOAD if importlib.util.find_spec(m.split(".")[0])])
     else:
         ctx = multiprocessing.get_context("spawn")
-    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_exit_cleanly_on_sigterm)
+
+
+def _exit_cleanly_on_sigterm():
+    """In a worker: SIGTERM (the pool shutting down, the user's kill) exits through every
+    ``with`` and ``finally``, so that the extracted archives and FMUs are removed."""
+    import signal
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(143))
 
 
 def contact_lost(res, factor=4.0):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -39,6 +40,9 @@ def _add_system(p):
     p.add_argument("ssp", nargs="?", default="dist/HybridForceControl.ssp", metavar="SSP",
                    help="SSP file, SSP:Variant or SSD (default: %(default)s)")
     p.add_argument("--variant", help="root-level .ssd of the SSP, e.g. IdealSensing")
+    p.add_argument("--allow-external-sources", action="store_true",
+                   help="let components and parameter bindings name files outside the SSP "
+                        "(SSP 1.0 resolves them inside it; refused by default)")
 
 
 def _check_positive(args, *names):
@@ -342,12 +346,33 @@ def main(argv=None) -> int:
     from plant_models.parameters import ParameterError
     from plant_models.surfaces import ConstraintError
 
+    if getattr(args, "allow_external_sources", False):
+        from ssp.ssd import ALLOW_EXTERNAL_ENV
+        os.environ[ALLOW_EXTERNAL_ENV] = "1"           # the environment reaches the sweep's workers too
+    previous = signal.signal(signal.SIGTERM, _terminated)
     try:
         return {"reference": cmd_reference, "build": cmd_build, "run": cmd_run,
                 "compare": cmd_compare, "sweep": cmd_sweep}[args.command](args)
     except (CommandError, ParameterError, ConstraintError, RuntimeError, OSError, ValueError) as exc:
         print(f"nnhfc: error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print("nnhfc: interrupted (what was extracted is removed)", file=sys.stderr)
+        return 130
+    except Terminated:
+        print("nnhfc: terminated (what was extracted is removed)", file=sys.stderr)
+        return 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised where the program is so that every ``with`` and ``finally`` runs:
+    extracted archives and FMUs are removed as on a normal exit."""
+
+
+def _terminated(signum, frame):
+    raise Terminated()
 
 
 if __name__ == "__main__":

@@ -16,17 +16,32 @@ The ``.ssd`` and ``.ssv`` sources live in ``ssp/systems/``.
 from __future__ import annotations
 
 import re
+import shutil
 import stat
 import zipfile
 from pathlib import Path, PurePosixPath
 
-__all__ = ["SYSTEMS_DIR", "SSP_NAME", "write_ssp", "safe_extract", "UnsafeArchiveError"]
+__all__ = ["SYSTEMS_DIR", "SSP_NAME", "write_ssp", "safe_extract", "ArchiveError", "UnsafeArchiveError",
+           "MAX_MEMBERS", "MAX_MEMBER_BYTES", "MAX_TOTAL_BYTES", "MAX_RATIO"]
 
 SYSTEMS_DIR = Path(__file__).resolve().parent / "systems"
 SSP_NAME = "HybridForceControl.ssp"
 
+#: what an archive may hold, checked from its directory before anything is written: the
+#: number of members, the bytes of one member and of all of them once extracted, and the
+#: ratio of a member's extracted to compressed size (beyond 1 MiB; FMUs and XML compress
+#: 3-20 times, a zip bomb a thousand times). The SSP nnhfc builds holds 11 members, 1.9 MB.
+MAX_MEMBERS = 10_000
+MAX_MEMBER_BYTES = 1024 ** 3
+MAX_TOTAL_BYTES = 2 * 1024 ** 3
+MAX_RATIO = 200
 
-class UnsafeArchiveError(ValueError):
+
+class ArchiveError(ValueError):
+    """An archive that is not a zip file, or would cost more than its limits to extract."""
+
+
+class UnsafeArchiveError(ArchiveError):
     """An archive member would land outside the extraction folder."""
 
 
@@ -51,25 +66,77 @@ def write_ssp(path, fmus: dict[str, Path]) -> Path:
 
 
 def safe_extract(archive, dest) -> Path:
-    """Extract ``archive`` into ``dest``, refusing absolute paths, ``..`` and links.
+    """Extract ``archive`` into ``dest``, refusing absolute paths, ``..`` and links, and
+    archives over the limits above (:data:`MAX_MEMBERS` ...).
 
-    Returns the resolved ``dest``. Nothing is written if any member is unsafe.
+    Returns the resolved ``dest``. Every check is made from the archive's directory
+    before anything is written; while extracting, a member that inflates past the size
+    its header declares is refused too (and what was written is removed). Errors are
+    one line naming the archive (:class:`ArchiveError`).
     """
     dest = Path(dest).resolve()
-    with zipfile.ZipFile(archive) as z:
+    label = Path(archive).name
+    try:
+        z = zipfile.ZipFile(archive)
+    except (zipfile.BadZipFile, zipfile.LargeZipFile) as exc:
+        raise ArchiveError(f"{label}: not a zip archive ({exc})") from None
+    except OSError as exc:
+        raise ArchiveError(f"{label}: cannot be read ({exc.strerror or exc})") from None
+    with z:
         members = z.infolist()
+        if len(members) > MAX_MEMBERS:
+            raise ArchiveError(f"{label}: {len(members)} members, more than {MAX_MEMBERS}")
+        total = 0
         for m in members:
             name = m.filename
             pp = PurePosixPath(name.replace("\\", "/"))
             if pp.is_absolute() or name.startswith(("/", "\\")) or (len(name) > 1 and name[1] == ":"):
-                raise UnsafeArchiveError(f"{Path(archive).name}: member {name!r} has an absolute path")
+                raise UnsafeArchiveError(f"{label}: member {name!r} has an absolute path")
             if ".." in pp.parts:
-                raise UnsafeArchiveError(f"{Path(archive).name}: member {name!r} leaves the folder")
+                raise UnsafeArchiveError(f"{label}: member {name!r} leaves the folder")
             if stat.S_ISLNK(m.external_attr >> 16):
-                raise UnsafeArchiveError(f"{Path(archive).name}: member {name!r} is a symbolic link")
+                raise UnsafeArchiveError(f"{label}: member {name!r} is a symbolic link")
             target = (dest / pp).resolve()
             if dest != target and dest not in target.parents:
-                raise UnsafeArchiveError(f"{Path(archive).name}: member {name!r} leaves the folder")
+                raise UnsafeArchiveError(f"{label}: member {name!r} leaves the folder")
+            if m.file_size > MAX_MEMBER_BYTES:
+                raise ArchiveError(f"{label}: member {name!r} extracts to {m.file_size} bytes, "
+                                   f"more than {MAX_MEMBER_BYTES}")
+            if m.file_size > 1024 ** 2 and m.file_size > MAX_RATIO * max(m.compress_size, 1):
+                raise ArchiveError(f"{label}: member {name!r} extracts {m.file_size / max(m.compress_size, 1):.0f}"
+                                   f" times its compressed size, more than {MAX_RATIO} (a zip bomb?)")
+            total += m.file_size
+        if total > MAX_TOTAL_BYTES:
+            raise ArchiveError(f"{label}: extracts to {total} bytes, more than {MAX_TOTAL_BYTES}")
         dest.mkdir(parents=True, exist_ok=True)
-        z.extractall(dest)
+        try:
+            for m in members:
+                _extract_member(z, m, dest, label)
+        except BaseException:
+            for child in dest.iterdir():          # nothing half extracted stays
+                shutil.rmtree(child, ignore_errors=True) if child.is_dir() else child.unlink(missing_ok=True)
+            raise
     return dest
+
+
+def _extract_member(z, m, dest, label):
+    """One member, written in chunks and stopped where it inflates past its declared size."""
+    target = dest / PurePosixPath(m.filename.replace("\\", "/"))
+    if m.is_dir():
+        target.mkdir(parents=True, exist_ok=True)
+        return
+    target.parent.mkdir(parents=True, exist_ok=True)
+    written = 0
+    try:
+        with z.open(m) as src, open(target, "wb") as out:
+            while True:
+                chunk = src.read(1 << 20)
+                if not chunk:
+                    break
+                written += len(chunk)
+                if written > m.file_size:
+                    raise ArchiveError(f"{label}: member {m.filename!r} inflates past the "
+                                       f"{m.file_size} bytes its header declares")
+                out.write(chunk)
+    except (zipfile.BadZipFile, EOFError, zipfile.LargeZipFile) as exc:
+        raise ArchiveError(f"{label}: member {m.filename!r} is corrupt ({exc})") from None

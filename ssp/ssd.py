@@ -162,12 +162,38 @@ def validate_ssd(root, label="the SSD") -> None:
     _validate(root, "SystemStructureDescription.xsd", label)
 
 
-def _read_binding(elem, base: Path) -> ParameterBinding:
+#: in the environment, "1": sources outside the archive (or the .ssd's folder) are allowed
+#: (``nnhfc ... --allow-external-sources``; the environment reaches sweep workers too)
+ALLOW_EXTERNAL_ENV = "NNHFC_ALLOW_EXTERNAL_SOURCES"
+#: the most components a system may have: every component is an FMU instance in memory
+MAX_COMPONENTS = 256
+
+
+def _external_allowed(allow_external):
+    if allow_external is None:
+        return os.environ.get(ALLOW_EXTERNAL_ENV, "").strip().lower() in ("1", "true", "yes", "on")
+    return bool(allow_external)
+
+
+def _source_path(base: Path, source: str, what: str, allow_external) -> Path:
+    """``source`` resolved against ``base`` (the root of an extracted SSP, or an .ssd's
+    folder). SSP 1.0 resolves sources relative to the archive: a source that leaves it
+    (an absolute path, a URI, ``..``) is refused unless ``allow_external``."""
+    path = (base / source).resolve()
+    root = base.resolve()
+    inside = "://" not in source and not os.path.isabs(source) and (path == root or root in path.parents)
+    if not inside and not _external_allowed(allow_external):
+        raise SSPError(f"{what} source {source!r} is outside the archive (SSP 1.0 resolves sources "
+                       f"inside it; --allow-external-sources or {ALLOW_EXTERNAL_ENV}=1 to use it)")
+    return path
+
+
+def _read_binding(elem, base: Path, allow_external=None) -> ParameterBinding:
     from fmpy.ssp.ssd import _get_parameter_set
     source = elem.get("source")
     prefix = elem.get("prefix") or ""
     if source is not None:
-        path = (base / source).resolve()
+        path = _source_path(base, source, "ParameterBinding", allow_external)
         if not path.is_file():
             raise SSPError(f"ParameterBinding source {source!r} not found")
         root = _parse(path, source)
@@ -181,7 +207,7 @@ def _read_binding(elem, base: Path) -> ParameterBinding:
     return ParameterBinding(source, prefix, params)
 
 
-def read_ssd(ssd_file, base_dir=None, validate=True, label=None) -> SystemStructureDescription:
+def read_ssd(ssd_file, base_dir=None, validate=True, label=None, allow_external=None) -> SystemStructureDescription:
     """Read one ``.ssd`` file; ``source`` paths resolve against ``base_dir``
     (default: the file's folder, the root of an extracted SSP). Errors name the
     file as ``label`` (default: its path; ``X.ssp:Variant.ssd`` from :func:`open_system`).
@@ -189,7 +215,9 @@ def read_ssd(ssd_file, base_dir=None, validate=True, label=None) -> SystemStruct
     Besides the XSD, it checks that every component's FMU exists, that a
     connection joins declared connectors of existing elements (an output or
     parameter to an input or parameter) and that DefaultExperiment's times are
-    numbers.
+    numbers. Component and ParameterBinding sources must lie inside ``base_dir`` unless
+    ``allow_external`` (default: the ``NNHFC_ALLOW_EXTERNAL_SOURCES`` environment
+    variable), and a system has at most :data:`MAX_COMPONENTS` components.
     """
     ssd_file = Path(ssd_file)
     label = label or str(ssd_file)
@@ -199,14 +227,18 @@ def read_ssd(ssd_file, base_dir=None, validate=True, label=None) -> SystemStruct
         validate_ssd(root, label)
     sys_el = root.find("ssd:System", NS)
     elements = {}
-    for c in sys_el.findall("ssd:Elements/ssd:Component", NS):
+    components = sys_el.findall("ssd:Elements/ssd:Component", NS)
+    if len(components) > MAX_COMPONENTS:
+        raise SSPError(f"{label}: {len(components)} components, more than {MAX_COMPONENTS} "
+                       "(each is an FMU instance in memory)")
+    for c in components:
         source = c.get("source")
-        path = (base / source).resolve()
+        path = _source_path(base, source, f"{label}: component {c.get('name')}:", allow_external)
         comp = Component(
             name=c.get("name"), source=source, path=path,
             connectors=[Connector(k.get("name"), k.get("kind"))
                         for k in c.findall("ssd:Connectors/ssd:Connector", NS)],
-            parameterBindings=[_read_binding(b, base)
+            parameterBindings=[_read_binding(b, base, allow_external)
                                for b in c.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS)])
         if not path.is_file():
             raise SSPError(f"{label}: component {comp.name}: FMU {source!r} not found")
@@ -226,7 +258,7 @@ def read_ssd(ssd_file, base_dir=None, validate=True, label=None) -> SystemStruct
                 raise SSPError(f"{where}: {el} declares no connector {connector!r}")
             if kinds.get(connector) == wrong:
                 raise SSPError(f"{where}: {el}.{connector} is an {wrong} connector")
-    bindings = [_read_binding(b, base)
+    bindings = [_read_binding(b, base, allow_external)
                 for b in sys_el.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS)]
     step = None
     fsm = sys_el.find(".//oms:FixedStepMaster", NS)
@@ -245,7 +277,7 @@ def read_ssd(ssd_file, base_dir=None, validate=True, label=None) -> SystemStruct
     return SystemStructureDescription(root.get("name"), ssd_file, system, experiment)
 
 
-def open_system(path, variant: str | None = None, workdir=None) -> SystemStructureDescription:
+def open_system(path, variant: str | None = None, workdir=None, allow_external=None) -> SystemStructureDescription:
     """Open an ``.ssp`` (extracted safely into ``workdir``) or an ``.ssd``.
 
     Parameters
@@ -269,7 +301,7 @@ def open_system(path, variant: str | None = None, workdir=None) -> SystemStructu
     if p.suffix == ".ssd":
         if variant:
             raise SSPError("a variant can only be chosen inside an .ssp")
-        return read_ssd(p)
+        return read_ssd(p, allow_external=allow_external)
     if p.suffix != ".ssp":
         raise SSPError(f"{path}: expected an .ssp or .ssd file")
     owned = workdir is None
@@ -285,7 +317,7 @@ def open_system(path, variant: str | None = None, workdir=None) -> SystemStructu
         if os.sep in name or not ssd_file.is_file():
             have = sorted(f.stem for f in root.glob("*.ssd"))
             raise SSPError(f"{p.name} has no variant {variant!r}; it has {', '.join(have)}")
-        ssd = read_ssd(ssd_file, base_dir=root, label=f"{p.name}:{name}")
+        ssd = read_ssd(ssd_file, base_dir=root, label=f"{p.name}:{name}", allow_external=allow_external)
     except BaseException:
         if owned:
             import shutil

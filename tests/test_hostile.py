@@ -159,7 +159,8 @@ def test_a_step_predicted_to_take_too_long_is_discarded_at_once(dist, fmu):
     assert "at most 0.25 s per call: take shorter steps" in message
     seconds = float(message.split(", about ")[1].split(" s at ")[0])
     per_step_us = float(message.split(" s at ")[1].split(" us each")[0])
-    assert seconds == pytest.approx(999000 * per_step_us * 1e-6, rel=2e-3)    # printed to 3 digits
+    # both printed to 3 significant digits: each within 0.5 % of its value, the product within 1 %
+    assert seconds == pytest.approx(999000 * per_step_us * 1e-6, rel=1e-2)
     assert seconds > 0.25
 
 

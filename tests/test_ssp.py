@@ -150,3 +150,154 @@ def test_a_broken_system_is_refused_in_one_line_and_leaves_no_files(dist, tmp_pa
         run_system(path, stop=0.01)
     assert message in str(err.value) and "\n" not in str(err.value)
     assert list(scratch.iterdir()) == []          # nothing extracted is left behind
+
+
+# -- archives that are not what they claim, or cost too much --------------------------------------
+
+def _nnhfc(*args, env=None, timeout=300, **kw):
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-m", "nnhfc.cli", *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout, env=env, **kw)
+
+
+def _env_with_tmpdir(tmpdir):
+    import os
+    return {**os.environ, "TMPDIR": str(tmpdir)}
+
+
+def test_a_file_that_is_not_a_zip_is_one_line(tmp_path):
+    """It was a 24-line traceback (BadZipFile)."""
+    bad = tmp_path / "not.ssp"
+    bad.write_text("hello")
+    r = _nnhfc("run", bad, "--stop", "0.01")
+    assert r.returncode == 1
+    assert r.stderr.strip() == "nnhfc: error: not.ssp: not a zip archive (File is not a zip file)"
+
+
+@pytest.mark.parametrize("kind", ["ratio", "member", "count"])
+def test_an_archive_bomb_is_refused_before_anything_is_extracted(tmp_path, kind):
+    """Sizes and compression ratios are checked from the archive's directory first: a
+    member of 300 MB of zeros (compressed 1000 times), a member that would extract to
+    more than 1 GiB, more than 10,000 members. Refused in one line, nothing written
+    (TMPDIR stays empty), in a process whose memory stays that of Python and numpy."""
+    import resource
+    from ssp import package
+    bomb = tmp_path / "bomb.ssp"
+    with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("SystemStructure.ssd", "<x/>")
+        if kind == "ratio":
+            with z.open("resources/zeros.fmu", "w", force_zip64=True) as fh:
+                chunk = bytes(1 << 20)
+                for _ in range(300):
+                    fh.write(chunk)
+            why = "member 'resources/zeros.fmu' extracts 1"
+        elif kind == "member":
+            info = zipfile.ZipInfo("resources/huge.bin")
+            z.writestr(info, b"x")
+            why = "member 'resources/huge.bin' extracts to"
+        else:
+            for i in range(package.MAX_MEMBERS + 1):
+                z.writestr(f"resources/m{i}", b"")
+            why = f"{package.MAX_MEMBERS + 2} members, more than {package.MAX_MEMBERS}"
+    if kind == "member":                      # the central directory declares 2 GiB for the one byte
+        import struct
+        data = bytearray(bomb.read_bytes())
+        pos = data.rfind(b"resources/huge.bin") - 46          # its central directory entry
+        assert data[pos:pos + 4] == b"PK\x01\x02"
+        struct.pack_into("<I", data, pos + 24, 2 ** 31)      # the uncompressed size
+        bomb.write_bytes(bytes(data))
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    r = _nnhfc("run", bomb, "--stop", "0.01", env=_env_with_tmpdir(scratch))
+    assert r.returncode == 1, r.stderr
+    assert r.stderr.startswith("nnhfc: error: bomb.ssp: ") and why in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert list(scratch.iterdir()) == []
+    assert resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss < max(before, 1) + 400 * 1024
+
+
+def test_sources_outside_the_archive_are_refused_unless_allowed(dist, tmp_path):
+    """A component or ParameterBinding source that leaves the archive (``..``, an
+    absolute path) was opened and used. SSP 1.0 resolves sources inside the archive:
+    refused by name, unless --allow-external-sources."""
+    import shutil
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    with zipfile.ZipFile(dist / SSP_NAME) as z:
+        (outside / "ConstrainedArm.fmu").write_bytes(z.read("resources/ConstrainedArm.fmu"))
+        (outside / "plant.ssv").write_bytes(z.read("resources/plant.ssv"))
+    cases = [('source="resources/ConstrainedArm.fmu"', f'source="{outside}/ConstrainedArm.fmu"',
+              f"component plant: source '{outside}/ConstrainedArm.fmu' is outside the archive"),
+             ('source="resources/plant.ssv"', f'source="{outside}/plant.ssv"',
+              f"ParameterBinding source '{outside}/plant.ssv' is outside the archive")]
+    for old, new, message in cases:
+        path = _edited(dist, tmp_path, SSD, old, new)
+        r = _nnhfc("run", path, "--stop", "0.01", "--out", tmp_path / "r.csv")
+        assert r.returncode == 1 and message in r.stderr, r.stderr
+        assert "--allow-external-sources" in r.stderr
+        ok = _nnhfc("run", path, "--stop", "0.01", "--out", tmp_path / "r.csv", "--allow-external-sources")
+        assert ok.returncode == 0, ok.stderr
+    shutil.rmtree(outside)
+
+
+def test_a_system_of_too_many_components_is_refused_up_front(dist, tmp_path):
+    """10,001 components of one FMU ran for minutes, took 4.2 GB and left 10,000
+    extracted copies: refused in one line before any FMU is loaded."""
+    component = ('<ssd:Component name="c{i}" type="application/x-fmu-sharedlibrary" '
+                 'source="resources/ConstrainedArm.fmu"/>')
+    many = "\n".join(component.format(i=i) for i in range(10_001))
+    path = _edited(dist, tmp_path, SSD, "<ssd:Elements>", "<ssd:Elements>\n" + many)
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    r = _nnhfc("run", path, "--stop", "0.01", env=_env_with_tmpdir(scratch), timeout=120)
+    assert r.returncode == 1
+    assert "edited.ssp:SystemStructure.ssd: 10003 components, more than 256 (each is an FMU instance in memory)" \
+        in r.stderr, r.stderr
+    assert list(scratch.iterdir()) == []
+
+
+def test_each_distinct_fmu_is_extracted_once(dist, tmp_path):
+    from cosim.master import EXTRACTIONS
+    with zipfile.ZipFile(dist / SSP_NAME) as z:
+        fmu = tmp_path / "ConstrainedArm.fmu"
+        fmu.write_bytes(z.read("resources/ConstrainedArm.fmu"))
+    a, b = EXTRACTIONS.acquire(fmu), EXTRACTIONS.acquire(fmu)
+    assert a == b and EXTRACTIONS.folders().count(a) == 1
+    EXTRACTIONS.release(fmu)
+    from pathlib import Path
+    assert Path(a).is_dir()                       # one instance still uses it
+    EXTRACTIONS.release(fmu)
+    assert not Path(a).exists()
+
+
+def test_sigterm_during_extraction_leaves_nothing_in_tmpdir(dist, tmp_path):
+    """Killed by SIGTERM, it left every extracted copy behind. Now SIGTERM (and Ctrl-C)
+    unwind as an error does: exit 143 with one line, TMPDIR empty."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    big = tmp_path / "big.ssp"
+    with zipfile.ZipFile(dist / SSP_NAME) as src, zipfile.ZipFile(big, "w", zipfile.ZIP_STORED) as dst:
+        for info in src.infolist():
+            dst.writestr(info, src.read(info))
+        block = os.urandom(1 << 20)
+        for i in range(400):                       # 400 MB that do not compress: extraction takes a while
+            dst.writestr(f"resources/data/{i}.bin", block[i:] + block[:i])
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    proc = subprocess.Popen([sys.executable, "-m", "nnhfc.cli", "run", str(big), "--stop", "0.01"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=_env_with_tmpdir(scratch))
+    deadline = time.time() + 60
+    while time.time() < deadline and not any((d / "resources" / "data").is_dir() for d in scratch.glob("nnhfc_ssp_*")):
+        time.sleep(0.01)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert err.strip() == "nnhfc: terminated (what was extracted is removed)"
+    assert list(scratch.iterdir()) == []
