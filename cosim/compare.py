@@ -126,29 +126,59 @@ def format_table(figs: dict) -> str:
     return "\n".join([head, rule] + rows)
 
 
-def write_report(figs: dict, images: dict, out: Path, meta: dict) -> Path:
+#: two figures within this ratio of each other are "about the same" in the report
+SAME = 1.2
+
+
+def findings(figs: dict) -> list[str]:
+    """The report's sentences about its figures, each chosen by the figures themselves:
+    a comparison is stated as what the numbers show (down, up or about the same), and
+    the explanation of the equal force errors only where they are equal."""
     nn, off, ct = figs["nn"], figs["learning_off"], figs["computed_torque"]
-    gain = off["max_abs_e"] / nn["max_abs_e"]
+    out = []
+    a, b = nn["max_abs_e"], off["max_abs_e"]
+    if b > SAME * a:
+        out.append(f"Learning brings the peak tracking error down by a factor of {b / a:.3g} against the "
+                   f"same controller with learning off ({a:.3g} against {b:.3g} rad).")
+    elif a > SAME * b:
+        out.append(f"Learning raises the peak tracking error by a factor of {a / b:.3g} against the same "
+                   f"controller with learning off ({a:.3g} against {b:.3g} rad).")
+    else:
+        out.append(f"Learning leaves the peak tracking error about the same as with learning off "
+                   f"({a:.3g} against {b:.3g} rad).")
+    c = ct["max_abs_e"]
+    relation = ("below" if c * SAME < a else "above" if c > SAME * a else "about at")
+    out.append(f"Computed torque with the exact model reaches {c:.3g} rad, {relation} the NN's.")
+    fa, fb, fc = nn["rms_lambda_err"], off["rms_lambda_err"], ct["rms_lambda_err"]
+    if max(fa, fb) <= SAME * min(fa, fb):
+        out.append(f"The force error is about the same with and without learning ({fa:.3g} N against "
+                   f"{fb:.3g} N): the weights are tuned by L r alone, so the network's output stays in "
+                   "the range of L and never cancels the normal part of f, which only force feedback "
+                   "acts on, as (I + K_f)^-1.")
+    else:
+        out.append(f"The force error differs with learning: {fa:.3g} N against {fb:.3g} N with learning "
+                   f"off ({'lower' if fa < fb else 'higher'} by a factor of {max(fa, fb) / min(fa, fb):.3g}).")
+    if fc * SAME < min(fa, fb):
+        out.append(f"Computed torque cancels all of f and leaves {fc:.3g} N.")
+    else:
+        out.append(f"Computed torque leaves a force error of {fc:.3g} N.")
+    return out
+
+
+def write_report(figs: dict, images: dict, out: Path, meta: dict) -> Path:
+    """``report.md``: the table, :func:`findings`, the plots, and the exact command."""
     lines = [
         f"# NN hybrid force/position control: {meta['title']}",
         "",
         f"{meta['description']}. Co-simulated with the project's master at h = {meta['step']:g} s "
         f"for {meta['stop']:g} s; figures over the last half of the run "
-        f"({meta['stop'] / 2:g}–{meta['stop']:g} s). Command: `{meta['command']}`.",
+        f"({meta['stop'] / 2:g}–{meta['stop']:g} s). Made by `{meta['command']}`.",
         "",
         format_table(figs),
         "",
-        f"Learning brings the peak tracking error down by a factor of {gain:.0f} against the same "
-        f"controller with learning off, and computed torque with the exact model reaches "
-        f"{ct['max_abs_e']:.3g} rad.",
-        "",
-        f"The force error is nearly the same with and without learning "
-        f"({nn['rms_lambda_err']:.3g} N against {off['rms_lambda_err']:.3g} N) because the weights "
-        "are tuned by L r alone: the network's output stays in the range of L and never cancels the "
-        "normal part of f, which only force feedback acts on, as (I + K_f)^-1. Computed torque "
-        f"cancels all of f and leaves {ct['rms_lambda_err']:.3g} N.",
-        "",
     ]
+    for sentence in findings(figs):
+        lines += [sentence, ""]
     for key, title in (("tracking", "Tracking error"), ("force", "Contact force"),
                        ("torque", "Joint torques"), ("weights", "Weight norms"),
                        ("path", "Tip path along the surface")):

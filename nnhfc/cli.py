@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
+import shlex
 import signal
 import sys
 import time
@@ -147,6 +149,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop", type=float)
     p.add_argument("--step", type=float)
     p.add_argument("--out", default="compare", metavar="DIR")
+    # "--step -1e-3" is a value, not an option: argparse before 3.13 reads only "-1", "-.5" as
+    # negative numbers, and refused the rest with "expected one argument" instead of the check's line
+    for parser_ in [parser, *sub.choices.values()]:
+        parser_._negative_number_matcher = re.compile(r"^-\.?\d")
     return parser
 
 
@@ -214,11 +220,9 @@ def cmd_compare(args) -> int:
     first = runs["nn"]
     stop = float(first.time[-1])
     step = float(first.time[1] - first.time[0])
-    sets = " ".join(f"--set {k}={v}" for k, v in settings.items())
     title = system_name + (f" ({', '.join(f'{k}={v}' for k, v in settings.items())})" if settings else "")
     meta = {"title": title, "description": description, "stop": stop, "step": step,
-            "command": f"nnhfc compare {args.ssp}" + (f" --variant {args.variant}" if args.variant else "")
-                       + (f" {sets}" if sets else "") + f" --out {args.out}",
+            "command": args.command_line,
             "system": system_name, "settings": settings}
     labels = {k: v[0] for k, v in CASES.items()}
     images = comparison_plots(runs, labels, out, title, plant_parameters(args.ssp, args.variant, settings))
@@ -336,7 +340,9 @@ def cmd_reference(args) -> int:
 
 def main(argv=None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    args.command_line = "nnhfc " + shlex.join(argv)     # what reports print: the exact command
     if args.command is None:
         parser.print_help()
         return 2

@@ -159,7 +159,11 @@ class ParameterSet:
 
     def _scalar(self, d: Param, value: Any) -> Any:
         if isinstance(value, str) and d.kind != "string":
-            value = parse_value(value, d.kind)
+            try:
+                value = parse_value(value, d.kind)
+            except ParameterError as exc:
+                comp = f"{self.component}." if self.component else ""
+                raise ParameterError(f"{comp}{d.name} = {value!r}: {exc}") from None
         if d.kind == "real":
             try:
                 return float(value)

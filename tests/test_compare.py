@@ -45,6 +45,9 @@ def test_default_scenario_comparison(dist, tmp_path):
     report = (out / "report.md").read_text()
     assert "![Tracking error](tracking_error.png)" in report
     assert "tuned by L r alone" in report
+    assert (f"The force error is about the same with and without learning ({nn['rms_lambda_err']:.3g} N "
+            f"against {off['rms_lambda_err']:.3g} N)") in report
+    assert f"Made by `nnhfc compare {dist / SSP_NAME} --out {out}`." in report
     assert (out / "compare.csv").read_text().count("\n") == 4
 
 
@@ -60,3 +63,47 @@ def test_compare_rejects_bad_input_in_one_line(dist, tmp_path):
     r = subprocess.run([sys.executable, "-m", "nnhfc.cli", "compare", str(dist / SSP_NAME),
                         "--variant", "Nope", "--out", str(tmp_path)], capture_output=True, text=True)
     assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "no variant 'Nope'" in r.stderr
+
+
+def _figs(e_nn, e_off, e_ct, f_nn, f_off, f_ct):
+    return {"nn": {"max_abs_e": e_nn, "rms_lambda_err": f_nn},
+            "learning_off": {"max_abs_e": e_off, "rms_lambda_err": f_off},
+            "computed_torque": {"max_abs_e": e_ct, "rms_lambda_err": f_ct}}
+
+
+@pytest.mark.parametrize("figs, says, never", [
+    (_figs(3.45e-3, 0.1775, 3.2e-5, 3.371, 3.245, 1.04e-3),
+     ["down by a factor of 51.4", "about the same with and without learning (3.37 N against 3.25 N)",
+      "cancels all of f and leaves 0.00104 N", "reaches 3.2e-05 rad, below the NN's"], ["differs"]),
+    (_figs(3.45e-3, 0.1775, 3.2e-5, 2.19, 3.61, 1.04e-3),
+     ["The force error differs with learning: 2.19 N against 3.61 N with learning off (lower by a factor of 1.65)"],
+     ["about the same", "tuned by L r alone"]),
+    (_figs(0.2, 0.1, 0.3, 3.0, 3.0, 4.0),
+     ["raises the peak tracking error by a factor of 2", "reaches 0.3 rad, above the NN's",
+      "Computed torque leaves a force error of 4 N"], ["down by", "cancels all of f"]),
+    (_figs(0.1, 0.11, 0.1, 3.0, 3.0, 3.0), ["leaves the peak tracking error about the same"], ["down by"]),
+])
+def test_the_reports_sentences_follow_its_figures(figs, says, never):
+    """Each sentence is chosen and filled by the figures (a fixed one said 'nearly the
+    same ... 2.19 N against 3.61 N'). Within a factor SAME = 1.2 is 'about the same'."""
+    from cosim.compare import findings
+    text = " ".join(findings(figs))
+    for phrase in says:
+        assert phrase in text, (phrase, text)
+    for phrase in never:
+        assert phrase not in text, (phrase, text)
+
+
+@pytest.mark.slow
+def test_a_short_comparison_reports_what_its_figures_show_and_its_exact_command(dist, tmp_path):
+    """`nnhfc compare --stop 5`: the force errors of the NN and of learning off differ by
+    more than 20 % (over 2.5-5 s the weights are still settling), and the report says so
+    with its own figures, and carries the command that made it, --stop 5 included."""
+    out = tmp_path / "short"
+    cases, _ = run_compare(dist, out, "--stop", "5")
+    nn, off = cases["nn"]["rms_lambda_err"], cases["learning_off"]["rms_lambda_err"]
+    assert max(nn, off) > 1.2 * min(nn, off), (nn, off)
+    report = (out / "report.md").read_text()
+    assert f"The force error differs with learning: {nn:.3g} N against {off:.3g} N" in report
+    assert "tuned by L r alone" not in report
+    assert f"Made by `nnhfc compare {dist / SSP_NAME} --stop 5 --out {out}`." in report
