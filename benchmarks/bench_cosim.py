@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/bench_cosim.py [--dist dist] [--stop 20] [--out benchmarks/results/cosim.json]
+    python benchmarks/bench_cosim.py [--dist dist] [--stop 20] [--out out/benchmarks/cosim.json]
 
 (``nnhfc build`` first.) Prints a table and writes JSON with, for the default
 scenario at h = 1 ms:
@@ -413,7 +413,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dist", default="dist")
     ap.add_argument("--stop", type=float, default=20.0)
-    ap.add_argument("--out", default="benchmarks/results/cosim.json")
+    ap.add_argument("--out", default="out/benchmarks/cosim.json",
+                    help="where the JSON goes (default: %(default)s, untracked; the recorded runs are "
+                         "benchmarks/results/*.json: pass that path to record one)")
     args = ap.parse_args(argv)
     ssp = str(Path(args.dist) / "HybridForceControl.ssp")
     # the slave classes of the in-process run, imported before any FMU is loaded (a loaded

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/bench_dropin.py [--stop 20] [--out benchmarks/results/dropin.json]
+    python benchmarks/bench_dropin.py [--stop 20] [--out out/benchmarks/dropin.json]
 
 Builds both FMUs into a temporary folder, makes a second venv holding only fmpy
 and numpy, and measures in that venv and in this one (the project's, with
@@ -73,7 +73,9 @@ def main():
     ap.add_argument("--stop", type=float, default=20.0)
     ap.add_argument("--repeat", type=int, default=3, help="loops per case (the median is reported), and "
                     "fresh processes per FMU with its library (the slowest is reported)")
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "dropin.json"))
+    ap.add_argument("--out", default="out/benchmarks/dropin.json",
+                    help="where the JSON goes (default: %(default)s, untracked; the recorded runs are "
+                         "benchmarks/results/*.json: pass that path to record one)")
     a = ap.parse_args()
     results = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                            "platform": platform.platform()}, "stop": a.stop, "runs": []}

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/bench_reference.py [--out benchmarks/results/reference.json]
+    python benchmarks/bench_reference.py [--out out/benchmarks/reference.json]
 
 Prints a table and writes JSON with the wall time, the number of right-hand
 side evaluations and the cost per evaluation for the default scenario (sensor
@@ -40,18 +40,23 @@ def rhs_cost_us(settings, repeat=2000):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="benchmarks/results/reference.json")
+    ap.add_argument("--out", default="out/benchmarks/reference.json",
+                    help="where the JSON goes (default: %(default)s, untracked; the recorded runs are "
+                         "benchmarks/results/*.json: pass that path to record one)")
+    ap.add_argument("--stop", type=float, default=None, help="seconds simulated (default: the scenario's 20)")
     args = ap.parse_args(argv)
     rows = []
     for name, settings in CASES.items():
         sc = make_scenario("default", settings)
+        if args.stop is not None:
+            sc.stop_time = args.stop
         t0 = time.perf_counter()
         res = simulate_reference(sc, output_interval=1e-3)
         wall = time.perf_counter() - t0
         rows.append({"case": name, "settings": settings, "stop_time": sc.stop_time,
                      "solver": res.meta["solver"], "nfev": res.meta["nfev"], "wall_s": wall,
                      "rhs_us": rhs_cost_us(settings), "samples": len(res.time),
-                     "max_abs_e": float(np.max(np.abs(res["e[1]"][res.time >= 10])))})
+                     "max_abs_e": float(np.max(np.abs(res["e[1]"][res.time >= sc.stop_time / 2])))})
     print(f"{'case':<24} {'solver':<7} {'nfev':>7} {'rhs µs':>7} {'wall s':>7}")
     for r in rows:
         print(f"{r['case']:<24} {r['solver']:<7} {r['nfev']:>7} {r['rhs_us']:>7.0f} {r['wall_s']:>7.2f}")

@@ -47,10 +47,13 @@ class NNHybridController(ArraySlave):
     def __init__(self, **kwargs):
         cfg = build_config(kwargs.get("resources"))
         n_joints, n_hidden = int(cfg["n_joints"]), int(cfg["n_hidden"])
-        super().__init__(ControllerParameters(n_joints, N_h=n_hidden), **kwargs)
+        params = ControllerParameters(n_joints, N_h=n_hidden)
+        for name, value in cfg["start"].get("ctrl", {}).items():     # the scenario's start values
+            params.set(name, value)
+        super().__init__(params, **kwargs)
         sz = self.params.sizes
         n, m, p = sz["n"], sz["m"], sz["p"]
-        q0 = self._default_configuration(n)
+        q0 = self._default_configuration(n, cfg["start"].get("plant", {}))
         self.q = self.add_inputs("q", n, description="measured joint positions (rad)")
         self.q[:] = q0
         self.dq = self.add_inputs("dq", n, description="measured joint velocities (rad/s)")
@@ -104,14 +107,17 @@ class NNHybridController(ArraySlave):
         return self._terms
 
     @staticmethod
-    def _default_configuration(n):
-        """Start values of ``q``: the default scenario's initial point on the surface.
+    def _default_configuration(n, plant_values=None):
+        """Start values of ``q``: the initial point on the surface of the plant the FMU
+        was built with (``plant_values``: the build's start values, over the defaults).
 
         So that the FMU runs on its own (``fmpy simulate``) without a singular
         ``J2`` at ``q = 0``; a master overwrites them before the first step.
         """
         from plant_models.plant import PlantParameters, make_kinematics
         P = PlantParameters(n)
+        for name, value in (plant_values or {}).items():
+            P.set(name, value)
         try:
             kin = make_kinematics(P)
             return np.concatenate([P.q1_start, kin.Omega(P.q1_start)])

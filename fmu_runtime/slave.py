@@ -50,14 +50,16 @@ BUILD_CONFIG = "nnhfc_build.json"
 
 
 def build_config(resources):
-    """``{"n_joints": .., "n_hidden": ..}`` from the FMU's resources (defaults: 2, 10).
+    """``{"n_joints": .., "n_hidden": .., "start": {"plant": {..}, "ctrl": {..}}}`` from
+    the FMU's resources (defaults: 2, 10, none): ``start`` holds the parameter values the
+    build chose as start values (those of the scenario of that many joints).
 
     Sizes come from a file rather than from the slave's source, because two
     builds of the same slave module loaded in one process share that module.
     """
     import json
     import os
-    cfg = {"n_joints": 2, "n_hidden": 10}
+    cfg = {"n_joints": 2, "n_hidden": 10, "start": {}}
     if resources:
         path = os.path.join(str(resources), BUILD_CONFIG)
         if os.path.exists(path):

@@ -119,7 +119,8 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
         kernels = compile_kernel_library(tmp / LIBRARY_NAME) if binary == "nnhfc" else None
         pkgs = [_copy_package(pkg, tmp) for pkg in (fmu_runtime, plant_models, fmu_controller)]
         config = tmp / BUILD_CONFIG
-        config.write_text(json.dumps({"n_joints": int(n_joints), "n_hidden": int(n_hidden)}))
+        config.write_text(json.dumps({"n_joints": int(n_joints), "n_hidden": int(n_hidden),
+                                      "start": scenario_start_values(int(n_joints))}))
         for ident, (pkg, script) in SLAVES.items():
             script_path = tmp / Path(pkg.__file__).parent.name / script
             path = FmuBuilder.build_FMU(
@@ -131,6 +132,31 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
                 install(path, native, kernels)
             built[ident] = Path(path)
     return built
+
+
+#: the scenario whose values are the FMUs' start values, by number of joints
+SCENARIO_OF_JOINTS = {2: "default", 3: "three_link_wall"}
+
+
+def scenario_start_values(n_joints: int) -> dict:
+    """``{"plant": {name: value}, "ctrl": {...}}``: the parameters in which the scenario
+    for ``n_joints`` (:data:`SCENARIO_OF_JOINTS`) differs from the declarations'
+    defaults, so that an FMU of that many joints starts from a point it can run from
+    (the three-link FMUs' own defaults were off the reachable surface, and q = 0, where
+    J2 is singular). Other joint counts have no scenario: the declarations' defaults."""
+    from cosim.scenarios import make_scenario
+    from fmu_controller.law import ControllerParameters
+    from plant_models.plant import PlantParameters
+    name = SCENARIO_OF_JOINTS.get(n_joints)
+    if name is None:
+        return {"plant": {}, "ctrl": {}}
+    sc = make_scenario(name)
+    out = {}
+    for comp, params, defaults in (("plant", sc.plant, PlantParameters(n_joints)),
+                                   ("ctrl", sc.ctrl, ControllerParameters(n_joints))):
+        base = defaults.as_dict()
+        out[comp] = {k: v for k, v in params.as_dict().items() if k in base and v != base[k]}
+    return out
 
 
 def _slave_class(ident):

@@ -55,6 +55,34 @@ def _check_positive(args, *names):
             raise CommandError(f"--{name.replace('_', '-')} {v!r}: must be > 0")
 
 
+def warn_no_effect(sc, settings) -> list[str]:
+    """Print (to stderr) and return a warning for each ``--set`` that changes nothing under
+    the scenario's other values: ``plant.k_env`` while ``plant.contact`` is rigid, a wall
+    coordinate on a circle, a tuning gain in computed-torque mode."""
+    out = []
+    for key in settings:
+        comp, _, var = key.partition(".")
+        params = {"plant": sc.plant, "ctrl": sc.ctrl}.get(comp)
+        why = params.no_effect(var) if params is not None else None
+        if why:
+            out.append(f"nnhfc: warning: {why}")
+            print(out[-1], file=sys.stderr)
+    return out
+
+
+def _warn_no_effect_in_system(args, settings):
+    """:func:`warn_no_effect` for an SSP variant (its bindings, then ``settings``); a system
+    that is not the project's controller and plant is not checked."""
+    if not settings:
+        return
+    from cosim.sweep import scenario_from_system
+    try:
+        sc, _ = scenario_from_system(args.ssp, args.variant, settings)
+    except Exception:  # noqa: BLE001 - the run itself reports a system it cannot use
+        return
+    warn_no_effect(sc, settings)
+
+
 def _check_writable(args, *names):
     """A one-line error, before any work, for ``--name`` files whose folder is missing or read-only."""
     for name in names:
@@ -167,8 +195,16 @@ def cmd_build(args) -> int:
         built = build_all(args.out, args.joints, binary=args.binary)
     except NativeBuildError as exc:
         raise CommandError(f"{exc} (or build with --binary pythonfmu)") from None
+    from .build import SCENARIO_OF_JOINTS
     for path in built:
-        print(f"wrote {path}")
+        note = ""
+        if path.name.endswith("System.fmu") and args.joints != 2:
+            note = " (two joints, whatever --joints: fmpy's container of the default SSP's FMUs)"
+        print(f"wrote {path}{note}")
+    scenario = SCENARIO_OF_JOINTS.get(args.joints)
+    print(f"start values: the {scenario} scenario's" if scenario else
+          f"start values: the parameters' defaults (no scenario has {args.joints} joints: set the "
+          "arm, the surface and q1_start before initializing)")
     print(f"built in {time.perf_counter() - t0:.1f} s")
     return 0
 
@@ -180,8 +216,10 @@ def cmd_run(args) -> int:
 
     _check_positive(args, "step", "stop")
     _check_writable(args, "out", "json")
+    settings = parse_settings(args.settings)
+    _warn_no_effect_in_system(args, settings)
     t0 = time.perf_counter()
-    res, master = run_system(args.ssp, args.variant, parse_settings(args.settings), args.step, args.stop,
+    res, master = run_system(args.ssp, args.variant, settings, args.step, args.stop,
                              progress=not args.quiet, algorithm=args.algorithm, loops=args.loops,
                              extrapolation=args.extrapolation, tol=args.tol)
     wall = time.perf_counter() - t0
@@ -212,6 +250,7 @@ def cmd_compare(args) -> int:
     settings = parse_settings(args.settings)
     with open_system(args.ssp, args.variant) as ssd:      # fails early, with the reason
         system_name, description = ssd.system.name, _describe(ssd)
+    _warn_no_effect_in_system(args, settings)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -251,6 +290,7 @@ def cmd_sweep(args) -> int:
 
     _check_positive(args, "stop", "stability_stop", "history_step", "workers")
     settings = parse_settings(args.settings)
+    _warn_no_effect_in_system(args, settings)
     steps = args.steps or list(DEFAULT_STEPS)
     for h in steps:
         if not h > 0:
@@ -317,7 +357,9 @@ def cmd_reference(args) -> int:
     from cosim.results import format_summary, summary
     from cosim.scenarios import make_scenario, parse_settings
 
-    sc = make_scenario(args.scenario, parse_settings(args.settings))
+    settings = parse_settings(args.settings)
+    sc = make_scenario(args.scenario, settings)
+    warn_no_effect(sc, settings)
     _check_positive(args, "stop", "output_interval", "rtol")
     _check_writable(args, "out", "json")
     if args.stop is not None:

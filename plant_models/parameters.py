@@ -45,6 +45,10 @@ class Param:
     choices : sequence of str, optional
         Allowed values of a string parameter.
     unit, description : str
+    active : (str, tuple), optional
+        ``(name, values)``: the parameter acts only while parameter ``name`` has one
+        of ``values`` (``k_env`` only with ``contact = "compliant"``);
+        :meth:`ParameterSet.no_effect` says so when it is set otherwise.
     """
 
     name: str
@@ -56,6 +60,7 @@ class Param:
     unit: str = ""
     description: str = ""
     structural: bool = False
+    active: Any = None
 
 
 _INDEXED = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\[(\d+)\]$")
@@ -244,6 +249,21 @@ class ParameterSet:
         for d in self.declarations:
             for fmi_name, v in self._elements(d, self._values[d.name]):
                 yield fmi_name, d, v
+
+    def no_effect(self, name: str) -> str | None:
+        """Why setting ``name`` changes nothing under the current values (its
+        declaration's ``active`` condition does not hold), or None."""
+        d = self._decl.get(self._split(name)[0])
+        if d is None or d.active is None:
+            return None
+        control, values = d.active
+        current = self._values[control]
+        if current in values:
+            return None
+        comp = f"{self.component}." if self.component else ""
+        wanted = " or ".join(repr(v) for v in values)
+        return (f"{comp}{name} has no effect: it acts only when {comp}{control} = {wanted} "
+                f"(it is {current!r})")
 
     def as_dict(self) -> dict[str, Any]:
         """Flat ``{fmi_name: value}`` of every element."""

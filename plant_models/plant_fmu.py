@@ -40,8 +40,12 @@ class ConstrainedArm(ArraySlave):
     }
 
     def __init__(self, **kwargs):
-        n_joints = int(build_config(kwargs.get("resources"))["n_joints"])
-        super().__init__(PlantParameters(n_joints), **kwargs)
+        cfg = build_config(kwargs.get("resources"))
+        n_joints = int(cfg["n_joints"])
+        params = PlantParameters(n_joints)
+        for name, value in cfg["start"].get("plant", {}).items():    # the scenario's start values
+            params.set(name, value)
+        super().__init__(params, **kwargs)
         sz = self.params.sizes
         n, m = sz["n"], sz["m"]
         self.tau = self.add_inputs("tau", n, description="joint torques (N.m)")

@@ -52,3 +52,24 @@ def test_reference_command_writes_csv_and_json(tmp_path, capsys):
     figs = json.loads(js.read_text())
     assert figs["max_abs_e"] == pytest.approx(max(abs(res["e[1]"][res.time >= 0.25 - 1e-9])), rel=1e-12)
     assert "max_abs_e" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("sets, warned", [
+    (["plant.k_env=1e4", "plant.d_env=100"],
+     ["plant.k_env has no effect: it acts only when plant.contact = 'compliant' (it is 'rigid')",
+      "plant.d_env has no effect: it acts only when plant.contact = 'compliant' (it is 'rigid')"]),
+    (["plant.contact=compliant", "plant.k_env=1e4"], []),
+    (["ctrl.mode=computed_torque", "ctrl.F_gain=5"],
+     ["ctrl.F_gain has no effect: it acts only when ctrl.mode = 'nn' (it is 'computed_torque')"]),
+    (["plant.circle_R=0.5"], ["plant.circle_R has no effect: it acts only when plant.surface = 'circle' (it is 'wall')"]),
+])
+def test_a_setting_that_changes_nothing_is_warned_about(tmp_path, capsys, sets, warned):
+    """The compliant-wall figures need plant.contact=compliant; k_env and d_env alone
+    changed nothing, silently."""
+    args = ["reference", "--stop", "0.01", "--out", str(tmp_path / "r.csv")]
+    for item in sets:
+        args += ["--set", item]
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    got = [line for line in err.splitlines() if line.startswith("nnhfc: warning: ")]
+    assert got == [f"nnhfc: warning: {w}" for w in warned], err

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
@@ -551,3 +552,31 @@ def test_a_state_restored_into_a_fresh_instance_steps_on_without_initialization(
         assert b.get(outputs) == a.get(outputs)
     a.fmu.freeInstance()
     b.fmu.freeInstance()
+
+
+@pytest.mark.parametrize("fmu", ["NNHybridController_3.fmu", "ConstrainedArm_3.fmu"])
+def test_three_joint_fmus_run_from_their_own_start_values(dist, tmp_path, fmu):
+    """`nnhfc build --joints 3` (here: the SSP's three-joint FMUs, built the same way):
+    the plant's own start values were off the reachable surface (fmi2Error at
+    initialization), the controller's inputs started at q = 0 where J2 is singular
+    (every step discarded; fmpy simulate spun for minutes). Their start values are the
+    three_link_wall scenario's: `fmpy simulate` runs each alone to 1 s."""
+    from ssp.package import SSP_NAME
+    with zipfile.ZipFile(dist / SSP_NAME) as z:
+        path = tmp_path / fmu
+        path.write_bytes(z.read(f"resources/{fmu}"))
+    out = tmp_path / "out.csv"
+    fmpy_cli = Path(sys.executable).parent / "fmpy"        # fmpy's console script
+    r = subprocess.run([str(fmpy_cli), "simulate", str(path), "--stop-time", "1",
+                        "--output-file", str(out)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = [line.split(",") for line in out.read_text().splitlines()[1:]]
+    assert float(rows[-1][0]) == pytest.approx(1.0)
+    assert all(math.isfinite(float(v)) for row in rows for v in row)
+    md = read_model_description(str(path))
+    starts = {v.name: v.start for v in md.modelVariables}
+    if fmu.startswith("Constrained"):
+        assert float(starts["a[1]"]) == 0.8 and float(starts["wall_x"]) == 1.6      # the scenario's arm
+    else:
+        q = [float(starts[f"q[{i}]"]) for i in (1, 2, 3)]
+        assert q[:2] == [0.9, -0.9] and abs(q[2]) > 0.1                              # on the surface
