@@ -424,25 +424,43 @@ def main(argv=None):
     import plant_models.plant_fmu  # noqa: F401
     results = {"machine": platform.platform(), "python": platform.python_version(),
                "cores": os.cpu_count(), "stop": args.stop}
+    from cosim.progress import Tracker
+    tracker = Tracker(15, "bench_cosim")
+    tracker.start("master")
     results["master"] = master_run(ssp, args.stop)
+    tracker.start("master python loop")
     results["master_python_loop"] = master_run_env(ssp, args.stop, NNHFC_MASTER_NATIVE="0")
+    tracker.start("master ideal sensing")
     results["master_ideal_sensing"] = master_run_env(ssp, args.stop, "IdealSensing")
+    tracker.start("master ideal sensing python loop")
     results["master_ideal_sensing_python_loop"] = master_run_env(ssp, args.stop, "IdealSensing",
                                                                  NNHFC_MASTER_NATIVE="0")
+    tracker.start("master uncompiled")
     results["master_uncompiled"] = master_run_env(ssp, min(args.stop, 2.0), NNHFC_JIT="0")
     # the slaves' Python methods with compiled kernels (NNHFC_JIT=1: an FMU with its kernel
     # library otherwise runs its Python side plain)
+    tracker.start("master not native")
     results["master_not_native"] = master_run_env(ssp, args.stop, NNHFC_NATIVE="0", NNHFC_JIT="1")
+    tracker.start("lean fmpy loop")
     results["lean_fmpy_loop"] = lean_loop_run(args.dist, args.stop)
+    tracker.start("in process")
     results["in_process"] = in_process_run(args.stop)
+    tracker.start("in process native")
     results["in_process_native"] = in_process_native_run(args.stop)
+    tracker.start("in process native python loop")
     results["in_process_native_python_loop"] = in_process_native_run(args.stop, compiled=False)
     results["fmi_cost_ratio"] = results["master"]["wall_s"] / results["in_process_native"]["wall_s"]
+    tracker.start("fmi calls")
     results["fmi_calls"] = fmi_call_cost(args.dist)
+    tracker.start("empty floor")
     results["empty_floor"] = empty_floor_run(args.stop)
+    tracker.start("reference")
     results["reference"] = reference_run(args.stop)
+    tracker.start("sweep 14")
     results["sweep_14"] = sweep_runs(ssp)
+    tracker.start("sweep 14 full")
     results["sweep_14_full"] = sweep_runs(ssp, stop=args.stop)
+    tracker.close()
     m, p = results["master"], results["in_process"]
     print(f"1 master, both FMUs      {m['wall_s']:8.2f} s  {m['us_per_step']:8.1f} us/step  RTF {m['real_time_factor']:.3f}"
           f"  (loading {m['load_s']:.3f} s; stepping {m['stepping_us_per_step']:.1f} us/step,"

@@ -84,8 +84,8 @@ def _run_case(args):
     return robot_view(res).names, robot_view(res).data, res.meta
 
 
-def compare(path, variant=None, settings=None, stop=None, step=None, workers=3):
-    """Run the three cases; returns ``{case: Results}``."""
+def compare(path, variant=None, settings=None, stop=None, step=None, workers=3, progress=False):
+    """Run the three cases; returns ``{case: Results}`` (``progress``: :class:`~cosim.progress.Tracker`)."""
     settings = dict(settings or {})
     jobs = {}
     for key, (_, extra) in CASES.items():
@@ -94,13 +94,18 @@ def compare(path, variant=None, settings=None, stop=None, step=None, workers=3):
             s = {**_exact_model_settings(path, variant, settings), **s}
         jobs[key] = (str(path), variant, s, stop, step)
     out = {}
+    from concurrent.futures import as_completed
+
+    from .progress import Tracker
     from .sweep import process_pool
-    with process_pool(min(workers, len(jobs))) as pool:
-        futures = {k: pool.submit(_run_case, a) for k, a in jobs.items()}
-        for k, f in futures.items():
+    with process_pool(min(workers, len(jobs))) as pool, Tracker(len(jobs), "compare", enabled=progress) as tracker:
+        futures = {pool.submit(_run_case, a): k for k, a in jobs.items()}
+        tracker.start(", ".join(CASES[k][0] for k in jobs))
+        for f in as_completed(futures):
             names, data, meta = f.result()
-            out[k] = Results(names, data, meta)
-    return out
+            out[futures[f]] = Results(names, data, meta)
+            tracker.advance(CASES[futures[f]][0])
+    return {k: out[k] for k in jobs}
 
 
 def table(runs: dict) -> dict:
@@ -181,7 +186,7 @@ def write_report(figs: dict, images: dict, out: Path, meta: dict) -> Path:
         lines += [sentence, ""]
     for key, title in (("tracking", "Tracking error"), ("force", "Contact force"),
                        ("torque", "Joint torques"), ("weights", "Weight norms"),
-                       ("path", "Tip path along the surface")):
+                       ("path", "The arm on its surface")):
         if key in images:
             lines += [f"## {title}", "", f"![{title}]({images[key].name})", ""]
     path = out / "report.md"

@@ -38,17 +38,31 @@ def comparison_plots(runs: dict, labels: dict, out: Path, title: str, plant=None
     ax.legend()
     images["tracking"] = _save(fig, out / "tracking_error.png")
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    # two panels: the whole run (the start-up spike), and from 1 s on at the scale of the
+    # force band; lambda_d dashed on top, so the computed-torque line under it shows
+    r0 = next(iter(runs.values()))
+    fig, (ax_all, ax) = plt.subplots(2, 1, figsize=(8, 6.5), gridspec_kw={"height_ratios": [1, 2]})
+    later = r0.time >= min(1.0, r0.time[-1] / 2)
+    band = []
     for k, r in runs.items():
         c, ls = STYLE.get(k, (None, "-"))
-        ax.plot(r.time, r["lambda_true[1]"], color=c, ls=ls, label=f"{labels[k]}: lambda")
-    r0 = next(iter(runs.values()))
-    ax.plot(r0.time, r0["lambda_d[1]"], color="k", lw=1, label="lambda_d")
+        lw = 2.5 if k == "computed_torque" else 1.2
+        for a in (ax_all, ax):
+            a.plot(r.time, r["lambda_true[1]"], color=c, ls=ls, lw=lw, label=f"{labels[k]}: lambda")
+        band.append(r["lambda_true[1]"][later])
+    for a in (ax_all, ax):
+        a.plot(r0.time, r0["lambda_d[1]"], color="k", lw=1, ls="--", zorder=5, label="lambda_d")
+        a.grid(True, alpha=0.3)
+    values = np.concatenate(band + [r0["lambda_d[1]"][later]])
+    lo, hi = np.percentile(values, [0.5, 99.5])
+    pad = 0.1 * max(hi - lo, 1e-3)
+    ax.set_xlim(r0.time[later][0], r0.time[-1])
+    ax.set_ylim(lo - pad, hi + pad)
+    ax_all.set_title(f"Contact force against lambda_d: {title}")
+    ax_all.set_ylabel("force (N)")
+    ax.set_ylabel(f"normal contact force (N), from {r0.time[later][0]:g} s")
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("normal contact force (N)")
-    ax.set_title(f"Contact force against lambda_d: {title}")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper right")
     images["force"] = _save(fig, out / "contact_force.png")
 
     n = r0.family("tau").shape[1]
@@ -64,25 +78,39 @@ def comparison_plots(runs: dict, labels: dict, out: Path, title: str, plant=None
     np.atleast_1d(axes)[-1].set_xlabel("time (s)")
     images["torque"] = _save(fig, out / "torques.png")
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for k, r in runs.items():
-        c, ls = STYLE.get(k, (None, "-"))
-        ax.plot(r.time, r["W_norm"], color=c, ls=ls, label=f"{labels[k]}: ||W||_F")
-        ax.plot(r.time, r["V_norm"], color=c, ls=ls, alpha=0.5, label=f"{labels[k]}: ||V||_F")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("Frobenius norm (-)")
-    ax.set_title(f"Weight norms: {title}")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    # ||W|| and ||V|| apart; runs whose curves are the same share one line and one legend
+    # entry (learning off and computed torque keep W = 0 and V at its start); the legend
+    # beside the axes, where it covers no peak
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for ax, name, what in zip(axes, ("W_norm", "V_norm"), ("||W||_F", "||V||_F")):
+        groups = []
+        for k, r in runs.items():
+            for g in groups:
+                if np.array_equal(runs[g[0]][name], r[name]):
+                    g.append(k)
+                    break
+            else:
+                groups.append([k])
+        for g in groups:
+            c, ls = STYLE.get(g[0], (None, "-"))
+            r = runs[g[0]]
+            ax.plot(r.time, r[name], color=c, ls=ls, label=" = ".join(labels[k] for k in g))
+        ax.set_ylabel(f"{what} (-)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    axes[0].set_title(f"Weight norms: {title}")
+    axes[-1].set_xlabel("time (s)")
     images["weights"] = _save(fig, out / "weight_norms.png")
 
+    # the arm on its surface (the NN run): the three controllers' tip paths lie on the
+    # surface line, where they could not be told apart (the tracking plot compares them)
     fig, ax = plt.subplots(figsize=(6, 6))
     xs, ys = [], []
-    for k, r in runs.items():
-        c, ls = STYLE.get(k, (None, "-"))
-        ax.plot(r["x_tip"], r["y_tip"], color=c, ls=ls, label=labels[k])
-        xs += [r["x_tip"].min(), r["x_tip"].max()]
-        ys += [r["y_tip"].min(), r["y_tip"].max()]
+    r = runs.get("nn", r0)
+    c, ls = STYLE.get("nn", (None, "-"))
+    ax.plot(r["x_tip"], r["y_tip"], color=c, ls=ls, lw=2, label=f"tip path ({labels.get('nn', 'NN')})")
+    xs += [r["x_tip"].min(), r["x_tip"].max()]
+    ys += [r["y_tip"].min(), r["y_tip"].max()]
     if plant is not None:
         from plant_models.arm import PlanarKinematics
         kin = PlanarKinematics(plant.a)
@@ -94,10 +122,10 @@ def comparison_plots(runs: dict, labels: dict, out: Path, title: str, plant=None
             xs += list(pts[:, 0])
             ys += list(pts[:, 1])
         _draw_surface(ax, plant, min(xs), max(xs), min(ys), max(ys))
-    ax.set_xlabel("x_tip (m)")
-    ax.set_ylabel("y_tip (m)")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title(f"Tip path along the surface: {title}")
+    ax.set_title(f"The arm on its surface: {title}")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     images["path"] = _save(fig, out / "tip_path.png")

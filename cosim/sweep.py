@@ -194,21 +194,21 @@ def contact_lost(res, factor=4.0):
 
 
 def _pool_map(fn, jobs, workers, progress=True, label="runs", client=None):
+    from .progress import Tracker
     results = [None] * len(jobs)
-    if client is not None:                  # a Dask cluster
-        from distributed import as_completed as dask_completed
-        futs = {f: i for i, f in enumerate(client.map(fn, jobs, pure=False))}
-        for done, f in enumerate(dask_completed(list(futs)), 1):
-            results[futs[f]] = f.result()
-            if progress:
-                print(f"  {label}: {done}/{len(jobs)} done (dask)", file=sys.stderr, flush=True)
-        return results
-    with process_pool(max(1, min(workers, len(jobs)))) as pool:
-        futs = {pool.submit(fn, j): i for i, j in enumerate(jobs)}
-        for done, f in enumerate(as_completed(futs), 1):
-            results[futs[f]] = f.result()
-            if progress:
-                print(f"  {label}: {done}/{len(jobs)} done", file=sys.stderr, flush=True)
+    with Tracker(len(jobs), label, enabled=progress) as tracker:
+        if client is not None:                  # a Dask cluster
+            from distributed import as_completed as dask_completed
+            futs = {f: i for i, f in enumerate(client.map(fn, jobs, pure=False))}
+            for f in dask_completed(list(futs)):
+                results[futs[f]] = f.result()
+                tracker.advance("dask")
+            return results
+        with process_pool(max(1, min(workers, len(jobs)))) as pool:
+            futs = {pool.submit(fn, j): i for i, j in enumerate(jobs)}
+            for f in as_completed(futs):
+                results[futs[f]] = f.result()
+                tracker.advance()
     return results
 
 

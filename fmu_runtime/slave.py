@@ -660,6 +660,11 @@ class ArraySlave(Fmi2Slave):
         ``fmi2ExitInitializationMode`` validates them when the state is of an
         initialized instance.
         """
+        if set(state["ports"]) != set(self.ports):
+            raise ValueError(f"ports {sorted(state['ports'])}, this FMU has {sorted(self.ports)}")
+        for k, v in state["ports"].items():
+            if len(v) != self.ports[k].size:
+                raise ValueError(f"{k} has {len(v)} values, this FMU {self.ports[k].size}")
         params = state["params"]
         current = self.params.as_dict()
         if not trusted:
@@ -671,11 +676,6 @@ class ArraySlave(Fmi2Slave):
                     if not _same(v, current[k]):
                         raise ValueError(f"it was made with {k} = {v!r}, this instance has {k} = {current[k]!r}: "
                                          "parameters are fixed after initialization (reset first)")
-        if set(state["ports"]) != set(self.ports):
-            raise ValueError(f"ports {sorted(state['ports'])}, this FMU has {sorted(self.ports)}")
-        for k, v in state["ports"].items():
-            if len(v) != self.ports[k].size:
-                raise ValueError(f"{k} has {len(v)} values, this FMU {self.ports[k].size}")
         self.time = float(state["time"])
         self.error = state["error"]
         phase = [bool(b) for b in state["phase"]] + [False]     # states of before 0.2 have two entries

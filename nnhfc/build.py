@@ -89,7 +89,7 @@ def _copy_package(pkg, dest: Path) -> Path:
 
 
 def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
-               suffix: str = "", binary: str = "nnhfc") -> dict[str, Path]:
+               suffix: str = "", binary: str = "nnhfc", tracker=None) -> dict[str, Path]:
     """Build both FMUs into ``out_dir``; returns ``{model identifier: path}``.
 
     Files are named ``<model identifier><suffix>.fmu``. ``binary="nnhfc"``
@@ -114,14 +114,21 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
     built = {}
     with tempfile.TemporaryDirectory(prefix="nnhfc_build_") as tmp:
         tmp = Path(tmp)
+        step = tracker.start if tracker is not None else (lambda what: None)
+        done = tracker.advance if tracker is not None else (lambda what="": None)
+        step("the FMI binary")
         native = compile_binary(tmp / "fmi2_python.so", cache_dir=out / ".nnhfc-native") \
             if binary == "nnhfc" else None
+        done()
+        step("the kernel library (numba, the first time about 15 s)")
         kernels = compile_kernel_library(tmp / LIBRARY_NAME) if binary == "nnhfc" else None
+        done()
         pkgs = [_copy_package(pkg, tmp) for pkg in (fmu_runtime, plant_models, fmu_controller)]
         config = tmp / BUILD_CONFIG
         config.write_text(json.dumps({"n_joints": int(n_joints), "n_hidden": int(n_hidden),
                                       "start": scenario_start_values(int(n_joints))}))
         for ident, (pkg, script) in SLAVES.items():
+            step(f"{ident}{suffix}.fmu ({n_joints} joints)")
             script_path = tmp / Path(pkg.__file__).parent.name / script
             path = FmuBuilder.build_FMU(
                 script_path, dest=out / f"{ident}{suffix}.fmu", project_files=pkgs + [config],
@@ -131,6 +138,7 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
             if native is not None:
                 install(path, native, kernels)
             built[ident] = Path(path)
+            done()
     return built
 
 
@@ -167,7 +175,11 @@ def _slave_class(ident):
     return cls
 
 
-def build_all(out_dir="dist", n_joints: int = 2, binary: str = "nnhfc") -> list[Path]:
+#: the parts :func:`build_fmus` reports to a tracker: the binary, the kernels, two FMUs
+BUILD_FMUS_PARTS = 4
+
+
+def build_all(out_dir="dist", n_joints: int = 2, binary: str = "nnhfc", tracker=None) -> list[Path]:
     """``nnhfc build``: both FMUs for ``n_joints``, ``HybridForceControl.ssp`` and
     the closed loop as one FMU, ``HybridForceControlSystem.fmu`` (two joints).
 
@@ -179,11 +191,18 @@ def build_all(out_dir="dist", n_joints: int = 2, binary: str = "nnhfc") -> list[
     from .container import CONTAINER_NAME, build_container
 
     out = Path(out_dir)
-    top = build_fmus(out, n_joints, binary=binary)
+    top = build_fmus(out, n_joints, binary=binary, tracker=tracker)
     with tempfile.TemporaryDirectory(prefix="nnhfc_ssp_fmus_") as tmp:
-        two = top if int(n_joints) == 2 else build_fmus(tmp, 2, binary=binary)
-        three = build_fmus(tmp, 3, suffix="_3", binary=binary)
+        two = top if int(n_joints) == 2 else build_fmus(tmp, 2, binary=binary, tracker=tracker)
+        three = build_fmus(tmp, 3, suffix="_3", binary=binary, tracker=tracker)
         fmus = {p.name: p for p in list(two.values()) + list(three.values())}
+        if tracker is not None:
+            tracker.start(SSP_NAME)
         ssp = write_ssp(out / SSP_NAME, fmus)
+        if tracker is not None:
+            tracker.advance()
+            tracker.start(CONTAINER_NAME)
         container = build_container(two["NNHybridController"], two["ConstrainedArm"], out / CONTAINER_NAME)
+        if tracker is not None:
+            tracker.advance()
     return list(top.values()) + [ssp, container]

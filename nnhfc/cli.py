@@ -190,9 +190,14 @@ def cmd_build(args) -> int:
 
     if args.joints < 2:
         raise CommandError(f"--joints {args.joints}: the arm needs at least 2 joints")
+    from cosim.progress import Tracker
+
+    from .build import BUILD_FMUS_PARTS
     t0 = time.perf_counter()
+    parts = BUILD_FMUS_PARTS * (2 if args.joints == 2 else 3) + 2      # the FMU builds, the SSP, the container
     try:
-        built = build_all(args.out, args.joints, binary=args.binary)
+        with Tracker(parts, "build") as tracker:
+            built = build_all(args.out, args.joints, binary=args.binary, tracker=tracker)
     except NativeBuildError as exc:
         raise CommandError(f"{exc} (or build with --binary pythonfmu)") from None
     from .build import SCENARIO_OF_JOINTS
@@ -254,7 +259,7 @@ def cmd_compare(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    runs = compare(args.ssp, args.variant, settings, args.stop, args.step)
+    runs = compare(args.ssp, args.variant, settings, args.stop, args.step, progress=True)
     figs = table(runs)
     first = runs["nn"]
     stop = float(first.time[-1])

@@ -253,7 +253,10 @@ class ParameterSet:
     def no_effect(self, name: str) -> str | None:
         """Why setting ``name`` changes nothing under the current values (its
         declaration's ``active`` condition does not hold), or None."""
-        d = self._decl.get(self._split(name)[0])
+        try:
+            d = self._decl.get(self._split(name)[0])
+        except ParameterError:                 # not a parameter of this set: another check names it
+            return None
         if d is None or d.active is None:
             return None
         control, values = d.active

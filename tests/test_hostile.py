@@ -267,7 +267,14 @@ def test_a_weights_file_that_is_not_a_sane_regular_file_is_refused_at_once(dist,
     text = "\n".join(lines)
     assert "fmi2ExitInitializationMode failed with status 3" in text, text
     assert f"weights_file = {str(path)!r}: {why}" in text, text
-    assert maxrss_kib < 400 * 1024                                 # a fmpy process with numpy: ~100 MB
+    # memory: that of the same process reading a good weights file, within 64 MiB (reading the
+    # sparse file took 4.3 GB, /dev/zero all there was)
+    import fmu_controller.weights as weights
+    good = tmp_path / "good.json"
+    weights.save_weights(good, np.zeros((11, 2)), np.zeros((6, 10)))
+    ok_lines, _, baseline_kib = _read_weights_in_a_subprocess(dist, good)
+    assert "OK" in ok_lines, ok_lines
+    assert maxrss_kib < baseline_kib + 64 * 1024, (maxrss_kib, baseline_kib)
 
 
 def test_a_local_read_in_initialization_mode_does_not_read_the_weights_file(dist, capfd, tmp_path):
