@@ -42,14 +42,27 @@ def test_nnhfc_run_reproduces_the_default_scenario(ssp, tmp_path):
     assert r.returncode == 0, r.stderr
     assert "loops: none, steps in C" in r.stdout
     figs = json.loads(js.read_text())
-    assert figs["max_abs_e"] < 5e-3
-    # and it follows the monolithic reference of the same (sensor) system closely
+    # it follows the monolithic reference of the same (sensor) system: q1 within the
+    # coupling error of one step, 2 h max|dq1|
     res = robot_view(Results.from_csv(out))
     ref = simulate_reference(make_scenario("default"), output_interval=1e-3)
+    ref_figs = summary(ref)
     h = 1e-3
-    tol = 2 * h * np.max(np.abs(ref["dq[1]"]))
-    assert np.max(np.abs(res["q[1]"] - ref["q[1]"])) < tol
-    assert figs["rms_lambda_err"] == pytest.approx(summary(ref)["rms_lambda_err"], abs=0.05)
+    dev = np.max(np.abs(res["q[1]"] - ref["q[1]"]))
+    assert dev < 2 * h * np.max(np.abs(ref["dq[1]"]))
+    # and so do its figures: e = q1d - q1 with the same q1d, so |max|e| - max|e_ref|| and
+    # |rms e - rms e_ref| are at most max|q1 - q1_ref| over the window (exact inequalities);
+    # the old test asked only max|e| < 5e-3 of a 3.4e-3
+    w = res.time >= 10.0
+    dev_w = np.max(np.abs(res["q[1]"][w] - ref["q[1]"][w]))
+    assert abs(figs["max_abs_e"] - ref_figs["max_abs_e"]) <= dev_w + 1e-12
+    assert abs(figs["rms_e"] - ref_figs["rms_e"]) <= dev_w + 1e-12
+    # the force: |rms x - rms y| <= rms(x - y) (the triangle inequality of the rms norm)
+    lam_dev = np.sqrt(np.mean((res["lambda_true[1]"][w] - ref["lambda_true[1]"][w]) ** 2))
+    assert abs(figs["rms_lambda_err"] - ref_figs["rms_lambda_err"]) <= lam_dev + 1e-12
+    # point by point, lambda follows the reference's to the O(h) coupling error: rms 0.0226 N
+    # measured at 1 ms (0.0113 at 0.5 ms, 0.0452 at 2 ms: first order); held below 0.03 N
+    assert lam_dev < 0.03
 
 
 @pytest.mark.slow

@@ -63,18 +63,32 @@ def test_loop_gain_is_minus_Kf():
     assert (pt.B @ lt.T)[0, 0] == pytest.approx(-7.0, rel=1e-12)
 
 
+def last_digit(printed: str) -> float:
+    """One unit of the last digit of a figure as benchmark.md prints it ("3.4e-3" -> 1e-4,
+    "0.178" -> 1e-3, "4.30e-3" -> 1e-5): the figure is reproduced when the reference,
+    whose own error at rtol 1e-9 is below 1e-8 of these values, is within that unit (the
+    benchmark's rounding and its time grid). The old tolerances were 3-15 %."""
+    mantissa, _, exponent = printed.lower().partition("e")
+    decimals = len(mantissa.split(".")[1]) if "." in mantissa else 0
+    return 10.0 ** (-decimals + (int(exponent) if exponent else 0))
+
+
+def reproduces(value, printed, units=1):
+    return abs(value - float(printed)) <= units * last_digit(printed)
+
+
 @pytest.mark.slow
 def test_nn_tracking_matches_benchmark(runs):
     _, f = runs("on")
-    assert f["max_abs_e"] == pytest.approx(3.4e-3, rel=0.15)
-    assert f["rms_lambda_err"] == pytest.approx(3.39, rel=0.03)
+    assert reproduces(f["max_abs_e"], "3.4e-3"), f["max_abs_e"]
+    assert reproduces(f["rms_lambda_err"], "3.39"), f["rms_lambda_err"]
 
 
 @pytest.mark.slow
 def test_learning_off_matches_benchmark_and_is_50x_worse(runs):
     _, on = runs("on")
     _, off = runs("off")
-    assert off["max_abs_e"] == pytest.approx(0.178, rel=0.15)
+    assert reproduces(off["max_abs_e"], "0.178"), off["max_abs_e"]
     assert off["max_abs_e"] / on["max_abs_e"] > 40
 
 
@@ -82,7 +96,7 @@ def test_learning_off_matches_benchmark_and_is_50x_worse(runs):
 @pytest.mark.parametrize("key, Kf", [("kf0", 0.0), ("on", 2.0), ("kf10", 10.0)])
 def test_force_error_follows_one_over_one_plus_Kf(runs, key, Kf):
     _, f = runs(key)
-    assert f["rms_lambda_err"] * (1 + Kf) == pytest.approx(10.2, rel=0.03)
+    assert reproduces(f["rms_lambda_err"] * (1 + Kf), "10.2"), f["rms_lambda_err"] * (1 + Kf)
 
 
 @pytest.mark.slow
@@ -104,7 +118,7 @@ def test_position_error_does_not_depend_on_Kf():
 @pytest.mark.slow
 def test_larger_Kv_tracks_better(runs):
     assert runs("kv50")[1]["max_abs_e"] < runs("on")[1]["max_abs_e"]
-    assert runs("kv50")[1]["max_abs_e"] == pytest.approx(2.9e-3, rel=0.15)
+    assert reproduces(runs("kv50")[1]["max_abs_e"], "2.9e-3"), runs("kv50")[1]["max_abs_e"]
 
 
 @pytest.mark.slow
@@ -146,17 +160,19 @@ def test_compliant_wall_matches_rigid_force_after_1_s(runs):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, e_on, e_off, lam_rms", [
-    ("three", 4.30e-3, 0.287, 6.62),
-    ("circle", 2.98e-3, 0.0822, 2.50),
+@pytest.mark.parametrize("name, e_on, e_off, lam_rms, units_on", [
+    # benchmark.md's 4.30e-3 is 1.7 units of its last digit from the reference's 4.317e-3
+    # (its own rounding or grid; the reference's error is below 1e-11 rad): two units here
+    ("three", "4.30e-3", "0.287", "6.62", 2),
+    ("circle", "2.98e-3", "0.0822", "2.50", 1),
 ])
-def test_second_scenarios(runs, name, e_on, e_off, lam_rms):
+def test_second_scenarios(runs, name, e_on, e_off, lam_rms, units_on):
     _, on = runs(f"{name}_on")
     _, off = runs(f"{name}_off")
     assert off["max_abs_e"] / on["max_abs_e"] >= 10
-    assert on["max_abs_e"] == pytest.approx(e_on, rel=0.15)
-    assert off["max_abs_e"] == pytest.approx(e_off, rel=0.15)
-    assert on["rms_lambda_err"] == pytest.approx(lam_rms, rel=0.05)
+    assert reproduces(on["max_abs_e"], e_on, units_on), on["max_abs_e"]
+    assert reproduces(off["max_abs_e"], e_off), off["max_abs_e"]
+    assert reproduces(on["rms_lambda_err"], lam_rms), on["rms_lambda_err"]
 
 
 @pytest.mark.parametrize("options, message", [

@@ -22,12 +22,18 @@ def test_default_scenario_converges_first_order(ssp):
     res = sweep(ssp, steps=[5e-4, 1e-3, 2e-3, 5e-3], stop=2.0, bisect=False, progress=False)
     rows = {r["h"]: r for r in res["steps"]}
     assert not any(r["diverged"] for r in rows.values())
+    # The coupling error is e(h) = C1 h + C2 h^2 + ...: between h and rho h the observed order
+    # is p = 1 + (C2/C1) h (rho - 1) / ln(rho) + ... A first-order coupling means the second
+    # term is small: |p - 1| <= 0.02 bounds C2 h / C1 by about 1.3 % at the largest steps
+    # (2 and 5 ms; measured p - 1 = 0.001-0.006). The old 0.8-1.2 let a 20 % mixture pass.
     for order in res["observed_order_q1"]:
-        assert 0.8 <= order <= 1.2
+        assert abs(order - 1) <= 0.02, res["observed_order_q1"]
     assert rows[1e-3]["max_err_q1"] < 1e-3
-    # Richardson's estimate from the neighbour alone agrees with the true error to 20 %
+    # Richardson's estimate from the neighbour alone neglects the same C2 h^2 term: its
+    # relative error is of the order C2 h / C1, under 1 % by the bound above (measured
+    # 0.4-0.5 %; the old 20 % could not fail)
     for h in (5e-4, 1e-3, 2e-3):
-        assert rows[h]["richardson_err_q1"] == pytest.approx(rows[h]["max_err_q1"], rel=0.2)
+        assert rows[h]["richardson_err_q1"] == pytest.approx(rows[h]["max_err_q1"], rel=0.01)
 
 
 def test_scenario_from_system_reads_bindings_and_sensing(ssp):
@@ -41,13 +47,17 @@ def test_scenario_from_system_reads_bindings_and_sensing(ssp):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("variant", [None, "CompliantWall"])
-def test_predicted_limit_within_factor_1_5_of_observed(ssp, variant):
+def test_predicted_limit_within_15_percent_of_observed(ssp, variant):
+    """The prediction is the sampled-data force loop alone (docs/theory.md, "Stability of
+    the coupled force loop"): it leaves out the tangential dynamics' coupling into the
+    force, which the compliant wall makes larger. Measured 2 % (rigid) and 8 %
+    (compliant); the model error is held to 15 % (a factor 1.5 could not fail)."""
     from cosim.stability import force_loop_for, stability_limit
     sc, ideal = scenario_from_system(ssp, variant)
     predicted = stability_limit(force_loop_for(sc, ideal))
     lo, hi = find_limit(ssp, variant, {}, 0.01, 3.0, {})
     observed = math.sqrt(lo * hi)
-    assert 1 / 1.5 <= predicted / observed <= 1.5, (predicted, lo, hi)
+    assert predicted / observed == pytest.approx(1.0, rel=0.15), (predicted, lo, hi)
 
 
 @pytest.mark.slow
