@@ -80,6 +80,23 @@ def write_model_structure(fmu_path, output_dependencies: dict) -> None:
     tmp.replace(fmu_path)
 
 
+def _add_members(fmu_path, members: dict) -> None:
+    """Add (or replace) ``{archive name: bytes}`` in the FMU at ``fmu_path``."""
+    fmu_path = Path(fmu_path)
+    with zipfile.ZipFile(fmu_path) as z:
+        old = {i.filename: (i, z.read(i.filename)) for i in z.infolist()}
+    tmp = fmu_path.with_suffix(".tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, (info, data) in old.items():
+            if name not in members:
+                z.writestr(info, data)
+        for name, data in members.items():
+            info = zipfile.ZipInfo(name, date_time=(2026, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            z.writestr(info, data)
+    tmp.replace(fmu_path)
+
+
 def _copy_package(pkg, dest: Path) -> Path:
     src = Path(pkg.__file__).parent
     target = dest / src.name
@@ -135,6 +152,9 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
                 needsExecutionTool=False, canGetAndSetFMUstate=True, canSerializeFMUstate=True)
             cls = _slave_class(ident)
             write_model_structure(path, cls.output_dependencies)
+            # pythonfmu puts the slave script beside the packages and leaves it out of its own:
+            # an FMU loaded in a process then made "import plant_models.plant_fmu" fail there
+            _add_members(path, {f"resources/{script_path.parent.name}/{script}": script_path.read_bytes()})
             if native is not None:
                 install(path, native, kernels)
             built[ident] = Path(path)

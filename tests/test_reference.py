@@ -1,9 +1,9 @@
 """cosim.reference: the figures of benchmark.md from the monolithic reference.
 
-Tolerances: the issue's (15 % on max|e|, 3 % on the (I + K_f)^-1 law); the
-benchmark's figures come from an independent RK4 simulation at h = 1 ms, so
-agreement to a few 1e-3 relative is expected and the tolerances leave room
-for sampling (results every 10 ms here, to keep the suite fast).
+Tolerances: a figure of benchmark.md is reproduced when the reference is within one
+unit of the last digit benchmark.md prints (:func:`reproduces`); the reference's own
+error at rtol 1e-9 is far below that. The (I + K_f)^-1 law is held to 1 % (the README's
+"within a percent").
 """
 
 import re
@@ -21,6 +21,10 @@ CASES = {
     "off": ("default", {**IDEAL, "ctrl.learning": False}, 20.0),
     "kf0": ("default", {**IDEAL, "ctrl.Kf": 0}, 20.0),
     "kf10": ("default", {**IDEAL, "ctrl.Kf": 10}, 20.0),
+    "kf50": ("default", {**IDEAL, "ctrl.Kf": 50}, 20.0),
+    "ki20": ("default", {**IDEAL, "ctrl.KI": 20}, 20.0),
+    "three_kf10": ("three_link_wall", {**IDEAL, "ctrl.Kf": 10}, 20.0),
+    "circle_kf10": ("two_link_circle", {**IDEAL, "ctrl.Kf": 10}, 20.0),
     "kv50": ("default", {**IDEAL, "ctrl.Kv": 50}, 20.0),
     "sensor": ("default", {}, 20.0),
     "compliant": ("default", {**IDEAL, "plant.contact": "compliant"}, 20.0),
@@ -93,10 +97,36 @@ def test_learning_off_matches_benchmark_and_is_50x_worse(runs):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("key, Kf", [("kf0", 0.0), ("on", 2.0), ("kf10", 10.0)])
+@pytest.mark.parametrize("key, Kf", [("kf0", 0.0), ("on", 2.0), ("kf10", 10.0), ("kf50", 50.0)])
 def test_force_error_follows_one_over_one_plus_Kf(runs, key, Kf):
+    """rms lambda_err (1 + K_f) is the same for every K_f within a percent (the README's
+    claim: the force loop is (I + K_f)^-1 of the same disturbance), and each figure is
+    benchmark.md's (10.2 / 0.92 / 0.20 for K_f = 0 / 10 / 50)."""
     _, f = runs(key)
+    _, f0 = runs("kf0")
     assert reproduces(f["rms_lambda_err"] * (1 + Kf), "10.2"), f["rms_lambda_err"] * (1 + Kf)
+    assert f["rms_lambda_err"] * (1 + Kf) == pytest.approx(f0["rms_lambda_err"], rel=0.01)
+    printed = {0.0: "10.2", 2.0: "3.39", 10.0: "0.92", 50.0: "0.20"}[Kf]
+    assert reproduces(f["rms_lambda_err"], printed), f["rms_lambda_err"]
+
+
+@pytest.mark.slow
+def test_the_force_integral_brings_the_force_error_down_to_the_benchmarks(runs):
+    """K_f = 2 with K_I = 20: rms lambda_err 0.19 N in benchmark.md (0.190 here)."""
+    _, f = runs("ki20")
+    assert reproduces(f["rms_lambda_err"], "0.19"), f["rms_lambda_err"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key, base, printed", [("three_kf10", "three_on", "6.62"),
+                                                 ("circle_kf10", "circle_on", "2.50")])
+def test_the_second_scenarios_force_error_follows_the_same_law(runs, key, base, printed):
+    """The README's K_f = 10 figures of the three-link and circle scenarios: rms
+    lambda_err (1 + K_f) as at K_f = 2, within a percent."""
+    _, f = runs(key)
+    _, f2 = runs(base)
+    assert reproduces(f2["rms_lambda_err"], printed)
+    assert f["rms_lambda_err"] * 11 == pytest.approx(f2["rms_lambda_err"] * 3, rel=0.01)
 
 
 @pytest.mark.slow
