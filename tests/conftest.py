@@ -8,6 +8,13 @@ from pathlib import Path
 
 import pytest
 
+# The project's core packages, imported before any test loads an FMU in this process: an FMU
+# loaded in-process puts its resources/ first on sys.path, so whichever module is imported
+# first stays for the process, and an FMU's copy lives in a folder removed when the FMU is
+# freed (a later "import plant_models.plant_fmu" then failed: test_fmus.py run alone).
+import fmu_controller.controller_fmu  # noqa: E402,F401
+import plant_models.plant_fmu  # noqa: E402,F401
+
 ROOT = Path(__file__).resolve().parents[1]
 #: the third-party tools beside the project (``NNHFC_TOOLS`` overrides the location)
 TOOLS = Path(os.environ.get("NNHFC_TOOLS", ROOT.parent / "shared" / "tools"))
