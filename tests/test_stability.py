@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from cosim.scenarios import make_scenario
@@ -43,3 +44,72 @@ def test_compliant_wall_limit_shrinks_with_stiffness():
         assert 0.3 < loop.m_n < 3.0
         limits.append(stability_limit(loop))
     assert limits[0] > limits[1] > limits[2] > 0
+
+
+def _van_loan(A, B, h):
+    """``(Phi, Gamma)`` of the zero-order-hold discretization, from one matrix
+    exponential of ``[[A, B], [0, 0]] h`` (independent of python-control's c2d)."""
+    from scipy.linalg import expm
+    n, m = A.shape[0], B.shape[1]
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A, B
+    E = expm(M * h)
+    return E[:n, :n], E[:n, n:]
+
+
+@pytest.mark.parametrize("sensor_tau", [0.0, 0.02])
+@pytest.mark.parametrize("h", [1e-4, 1e-3, 1e-2, 3e-2])
+def test_compliant_loop_against_its_physics_discretized_independently(sensor_tau, h):
+    """The normal dynamics at a spring-damper wall, written here from the physics: the
+    tip's penetration delta with m_n delta'' = -(k delta + d delta') - u, the force
+    lambda = k delta + d delta', the sensor lambda_m' = (lambda - lambda_m) / T_s, the
+    feedback u = K_f lambda_m (or lambda without a sensor). Its sampled closed loop
+    (zero-order hold by Van Loan's matrix exponential) has the spectral radius that
+    cosim.stability computes, to 1e-9, at every step; and the limit it finds is where
+    this radius crosses 1."""
+    from cosim.stability import ForceLoop, spectral_radius, stability_limit
+    k, d, m, Kf = 1e4, 100.0, 0.8, 2.0
+    loop = ForceLoop(Kf=Kf, contact="compliant", sensor_tau=sensor_tau, k_env=k, d_env=d, m_n=m)
+    if sensor_tau > 0:
+        A = np.array([[0.0, 1.0, 0.0], [-k / m, -d / m, 0.0], [k / sensor_tau, d / sensor_tau, -1.0 / sensor_tau]])
+        B = np.array([[0.0], [-1.0 / m], [0.0]])
+        C = np.array([[0.0, 0.0, 1.0]])
+    else:
+        A = np.array([[0.0, 1.0], [-k / m, -d / m]])
+        B = np.array([[0.0], [-1.0 / m]])
+        C = np.array([[k, d]])
+    Phi, Gam = _van_loan(A, B, h)
+    rho = max(abs(np.linalg.eigvals(Phi + Gam @ (Kf * C))))
+    assert spectral_radius(loop, h) == pytest.approx(rho, rel=1e-9, abs=1e-12)
+    if h == 1e-4:
+        h_star = stability_limit(loop)
+        def radius(s):
+            return max(abs(np.linalg.eigvals(_phi_gam(A, B, C, Kf, s))))
+        assert radius(h_star * (1 - 1e-3)) < 1.0 < radius(h_star * (1 + 1e-3))
+
+
+def _phi_gam(A, B, C, Kf, h):
+    Phi, Gam = _van_loan(A, B, h)
+    return Phi + Gam @ (Kf * C)
+
+
+@pytest.mark.parametrize("contact, sensor_tau", [("rigid", 0.02), ("compliant", 0.0), ("compliant", 0.02)])
+@pytest.mark.parametrize("h", [1e-3, 1e-2])
+def test_the_delay_broken_loop_against_its_own_discretization(contact, sensor_tau, h):
+    """u_k = K_f y_(k-1) (a master breaking the loop by a one-step delay): one more state
+    holding the last output; its radius as above, from the physics and Van Loan."""
+    from cosim.stability import ForceLoop, spectral_radius
+    k, d, m, Kf, Ts = 1e4, 100.0, 0.8, 2.0, sensor_tau
+    loop = ForceLoop(Kf=Kf, contact=contact, sensor_tau=Ts, k_env=k, d_env=d, m_n=m, delay=True)
+    if contact == "rigid":                    # the reduced model: lambda = lambda_0 - u at once; sensor as above
+        A, B, C = np.array([[-1.0 / Ts]]), np.array([[-1.0 / Ts]]), np.array([[1.0]])
+    elif Ts > 0:
+        A = np.array([[0.0, 1.0, 0.0], [-k / m, -d / m, 0.0], [k / Ts, d / Ts, -1.0 / Ts]])
+        B, C = np.array([[0.0], [-1.0 / m], [0.0]]), np.array([[0.0, 0.0, 1.0]])
+    else:
+        A, B, C = np.array([[0.0, 1.0], [-k / m, -d / m]]), np.array([[0.0], [-1.0 / m]]), np.array([[k, d]])
+    Phi, Gam = _van_loan(A, B, h)
+    n = A.shape[0]
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n], M[:n, n:], M[n, :n] = Phi, Gam * Kf, C[0]
+    assert spectral_radius(loop, h) == pytest.approx(max(abs(np.linalg.eigvals(M))), rel=1e-9)
