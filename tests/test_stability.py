@@ -113,3 +113,28 @@ def test_the_delay_broken_loop_against_its_own_discretization(contact, sensor_ta
     M = np.zeros((n + 1, n + 1))
     M[:n, :n], M[:n, n:], M[n, :n] = Phi, Gam * Kf, C[0]
     assert spectral_radius(loop, h) == pytest.approx(max(abs(np.linalg.eigvals(M))), rel=1e-9)
+
+
+def test_the_normal_mass_is_the_arms_by_its_closed_form():
+    """m_n = 1 / (J M^-1 J^T) of the default two-link arm on the wall x = 1.2 m, the
+    worst (smallest) over the reference's period, computed here from the benchmark's
+    closed forms: point masses m1, m2 at the elbow and the tip, so M11 = (m1 + m2) a1^2
+    + m2 a2^2 + 2 m2 a1 a2 cos q2, M12 = m2 a2^2 + m2 a1 a2 cos q2, M22 = m2 a2^2; the
+    wall's J = dx_tip/dq; q2 from x_tip = 1.2 on the elbow branch of the start point."""
+    from cosim.stability import force_loop_for
+    sc = make_scenario("default", {"plant.contact": "compliant"})
+    a1, a2 = sc.plant.a
+    m1, m2 = sc.plant.m
+    C = sc.ctrl
+    t = np.linspace(0.0, 2 * math.pi / C.q1_omega[0], 25)
+    q1 = C.q1_offset[0] + C.q1_amplitude[0] * np.sin(C.q1_omega[0] * t)
+    s12 = -np.arccos((sc.plant.wall_x - a1 * np.cos(q1)) / a2)      # q1 + q2 (the start point's branch)
+    q2 = s12 - q1
+    worst = math.inf
+    for x, y, z in zip(q1, q2, s12):
+        M = np.array([[(m1 + m2) * a1**2 + m2 * a2**2 + 2 * m2 * a1 * a2 * math.cos(y),
+                       m2 * a2**2 + m2 * a1 * a2 * math.cos(y)],
+                      [m2 * a2**2 + m2 * a1 * a2 * math.cos(y), m2 * a2**2]])
+        J = np.array([-a1 * math.sin(x) - a2 * math.sin(z), -a2 * math.sin(z)])
+        worst = min(worst, 1.0 / float(J @ np.linalg.solve(M, J)))
+    assert force_loop_for(sc, ideal=True).m_n == pytest.approx(worst, rel=1e-9)
