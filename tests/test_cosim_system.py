@@ -250,6 +250,19 @@ def test_default_ssp_runs_in_omsimulators_command_line_with_nothing_preloaded(ss
     assert np.max(np.abs(q_oms - q)) < tol
 
 
+def test_the_c_and_python_loops_write_the_same_csv_over_the_whole_scenario(ssp, tmp_path):
+    """The README's claim: over the default 20 s, `nnhfc run`'s CSV is the same file, byte
+    for byte, whether the steps run in C or in Python."""
+    paths = []
+    for native in (True, False):
+        res, m = run_system(ssp, native=native)
+        assert (m.native_reason is None) == native and res.time[-1] == pytest.approx(20.0)
+        paths.append(tmp_path / f"run_{native}.csv")
+        res.to_csv(paths[-1])
+    assert paths[0].read_bytes() == paths[1].read_bytes()
+    assert paths[0].stat().st_size > 1_000_000
+
+
 def test_runs_leave_no_extracted_archive_behind(ssp):
     import glob
     import tempfile

@@ -82,3 +82,22 @@ def test_the_plant_fmus_sensor_follows_its_own_time_constant(dist):
     bound = (1 - np.exp(-h / T)) * np.max(np.abs(np.diff(lam_true[k[0]:])))
     assert miss(T) <= bound, (miss(T), bound)
     assert miss(0.02) > 20 * bound
+
+
+def test_an_unindexed_name_sets_every_element(dist):
+    """The README: `--set ctrl.q1_offset=0.8` sets every element (here of the three-link
+    controller's two free coordinates, and `plant.a` the plant's three link lengths). At
+    t = 0, e = q1d - q1 = 0.8 - q1_start for both, and the arm's start configuration is the
+    one the reference computes from the same settings (three equal links of 0.75 m)."""
+    from cosim.reference import simulate_reference
+    from cosim.scenarios import make_scenario
+    settings = {"ctrl.q1_offset": "0.8", "plant.a": "0.75"}
+    res, m = run_system(dist / SSP_NAME, "ThreeLinkWall", settings, stop=0.01)
+    sc = make_scenario("three_link_wall", settings)
+    assert list(sc.ctrl.q1_offset) == [0.8, 0.8] and list(sc.plant.a) == [0.75, 0.75, 0.75]
+    for i in (1, 2):
+        assert res[f"ctrl.e[{i}]"][0] == pytest.approx(0.8 - sc.plant.q1_start[i - 1], abs=1e-12)
+    sc.stop_time = 0.01
+    ref = simulate_reference(sc, output_interval=0.01)
+    for i in (1, 2, 3):
+        assert res[f"plant.q[{i}]"][0] == pytest.approx(ref[f"q[{i}]"][0], abs=1e-9)
