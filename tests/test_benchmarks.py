@@ -33,6 +33,6 @@ def test_running_the_benchmarks_leaves_git_status_as_it_was(dist, tmp_path):
                            capture_output=True, text=True, timeout=900)
         assert r.returncode == 0, (script, r.stderr[-2000:])
         written = ROOT / "out" / "benchmarks" / name
-        assert f"wrote {written.relative_to(ROOT)}" in r.stdout or f"wrote {written}" in r.stdout, r.stdout[-500:]
+        assert f"wrote {written.relative_to(ROOT)}" in r.stdout.splitlines(), r.stdout[-500:]
         assert json.loads(written.read_text())
     assert _git_status() == before

@@ -15,10 +15,24 @@ def run(*args):
 
 
 def test_help_lists_every_command_of_the_interface():
+    """The commands argparse offers are exactly the README's tour table's, and each
+    command's --help offers every option that row of the table names (the old test looked
+    for words the help text contains anyway)."""
+    import re
+
+    from tests.conftest import ROOT
     out = run("--help")
     assert out.returncode == 0
-    for cmd in ("build", "run", "reference", "sweep", "compare"):
-        assert cmd in out.stdout
+    # the command list: one indented word per line under "COMMAND"
+    listing = out.stdout.split("COMMAND\n", 1)[1].split("\noptions:", 1)[0]
+    offered = set(re.findall(r"^    (\w+)", listing, re.M))
+    readme = (ROOT / "README.md").read_text()
+    rows = re.findall(r"^\| `nnhfc (\w+)([^`]*)` \|", readme, re.M)
+    assert offered == {cmd for cmd, _ in rows} == {"build", "run", "reference", "sweep", "compare"}
+    for cmd, usage in rows:
+        helptext = run(cmd, "--help").stdout
+        for option in re.findall(r"--[a-z][a-z-]*", usage):
+            assert option in helptext, (cmd, option)
 
 
 @pytest.mark.parametrize("args, message", [

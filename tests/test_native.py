@@ -121,7 +121,8 @@ def test_a_returned_warning_and_logged_errors_reach_the_host(probe, capfd):
     step(inst, 3)                                # fmpy accepts a Warning
     step(inst, 5, t=0.5)
     out = capfd.readouterr().out
-    assert "[ERROR] probe: mode 5: logged error, step taken" in out or "mode 5: logged error" in out, out
+    # fmpy prints a logged message as "[STATUS] text": status Error, the slave's own words
+    assert "[ERROR] mode 5: logged error, step taken\n" in out, out
     assert inst["x"] == 1.0
     inst.close()
 
