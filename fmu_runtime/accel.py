@@ -47,7 +47,7 @@ from pathlib import Path
 
 __all__ = ["jit_enabled", "native_enabled", "compile_kernels", "jit", "native", "carray", "cache_root",
            "core_digest", "NativeKernel", "NATIVE_KERNELS", "native_signature", "LIBRARY_NAME",
-           "use_library", "library_state", "symbol_name"]
+           "use_library", "symbol_name"]
 
 #: the kernel library's file name in ``binaries/<platform>/`` of an FMU
 LIBRARY_NAME = "nnhfc_kernels.so"
@@ -175,8 +175,8 @@ def symbol_name(key: str) -> str:
 #: every native entry point defined so far: ``"module.function"`` -> :class:`NativeKernel`
 NATIVE_KERNELS: dict = {}
 
-#: the kernel library in use: {"path", "handle", "reason"} (see :func:`use_library`)
-_library = {"path": None, "handle": None, "reason": "no kernel library loaded"}
+#: the kernel library in use, {"handle": its ctypes handle} (see :func:`use_library`)
+_library = {"handle": None}
 
 
 class NativeKernel:
@@ -249,24 +249,16 @@ def use_library(path) -> str | None:
         return None
     path = Path(path)
     if not path.is_file():
-        _library["reason"] = f"no kernel library at {path}"
-        return _library["reason"]
+        return f"no kernel library at {path}"
     try:
         handle = ctypes.CDLL(str(path))
         digest = ctypes.c_char_p.in_dll(handle, "nnhfc_kernels_digest").value.decode()
     except (OSError, ValueError) as exc:
-        _library["reason"] = f"{path}: cannot be loaded ({exc})"
-        return _library["reason"]
+        return f"{path}: cannot be loaded ({exc})"
     if digest != core_digest():
-        _library["reason"] = f"{path} was built from core {digest}, this is core {core_digest()}"
-        return _library["reason"]
-    _library.update(path=str(path), handle=handle, reason=None)
+        return f"{path} was built from core {digest}, this is core {core_digest()}"
+    _library["handle"] = handle
     return None
-
-
-def library_state() -> dict:
-    """``{"path": .., "reason": ..}``: the kernel library in use, or why there is none."""
-    return {"path": _library["path"], "reason": _library["reason"]}
 
 
 if jit_enabled():

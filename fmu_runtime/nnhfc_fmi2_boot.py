@@ -8,7 +8,7 @@ class's ``__mro__``).
 ``started`` is true when the binary itself started the interpreter (a host
 without Python, such as a C or C++ simulation tool). The interpreter then
 knows only its own installation, so the site-packages directories of the
-Python that built the FMU, recorded in ``nnhfc_python.json``, are appended to
+Python that built the FMU, recorded in ``nnhfc_python.txt``, are appended to
 ``sys.path`` when the versions agree: the host needs libpython, not
 ``PYTHONPATH``. Directories already on the path (from ``PYTHONPATH``) keep
 their precedence. Later FMUs of this kind in the same process do the same
@@ -16,21 +16,20 @@ their precedence. Later FMUs of this kind in the same process do the same
 """
 
 import importlib
-import json
 import os
 import sys
 
 
 def _add_build_paths(resources):
-    path = os.path.join(resources, "nnhfc_python.json")
+    path = os.path.join(resources, "nnhfc_python.txt")
     if not os.path.exists(path):
         return
     with open(path) as fh:
-        info = json.load(fh)
-    if tuple(info.get("version", ())) != tuple(sys.version_info[:2]):
+        info = [line.rstrip("\n").partition("=") for line in fh]
+    if next((v for k, _, v in info if k == "version"), "") != "%d.%d" % sys.version_info[:2]:
         return
-    for p in info.get("paths", []):
-        if p not in sys.path and os.path.isdir(p):
+    for key, _, p in info:
+        if key == "path" and p not in sys.path and os.path.isdir(p):
             sys.path.append(p)
 
 

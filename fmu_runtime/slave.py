@@ -41,7 +41,7 @@ from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Intege
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from .accel import LIBRARY_NAME, jit_enabled, native_enabled, use_library
-from plant_models.integrators import MAX_SUBSTEPS, STEP_SIZE, STEP_WORK, all_finite, step_problem
+from plant_models.integrators import MAX_SUBSTEPS, STEP_SIZE, STEP_WORK, all_finite, step_problem, substeps
 
 __all__ = ["ArraySlave", "all_finite", "build_config", "BUILD_CONFIG", "jit_enabled"]
 
@@ -68,10 +68,11 @@ def build_config(resources):
     return cfg
 
 def _same(a, b):
-    """Equal values, NaN equal to NaN (a parameter restored from a state against the current one)."""
-    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
-        return True
-    return type(a) is type(b) and a == b if not isinstance(b, float) else float(a) == b
+    """A state's parameter value ``a`` equal to the current one ``b`` (NaN equal to NaN)."""
+    if isinstance(b, float):
+        return (isinstance(a, (int, float)) and not isinstance(a, bool)
+                and (float(a) == b or (math.isnan(a) and math.isnan(b))))
+    return type(a) is type(b) and a == b
 
 
 #: the longest one fmi2DoStep may take (s): a step predicted to take longer is fmi2Discard at once
@@ -241,7 +242,7 @@ class ArraySlave(Fmi2Slave):
         measured cost of one (``native`` or Python; the slowest measured here before
         the first step), against :data:`STEP_SECONDS`. nnhfc's binary checks the same
         numbers before a native step."""
-        n = math.ceil(h / self.max_substep - 1e-9)
+        n = substeps(h, self.max_substep)[0]
         per = self._budget[0 if native else 1]
         if n * per <= self._budget[3]:
             return None
@@ -251,7 +252,7 @@ class ArraySlave(Fmi2Slave):
 
     def _measured(self, h, seconds, native):
         """Update the cost of one sub-step from a step of ``h`` that took ``seconds``."""
-        n = max(1, math.ceil(h / self.max_substep - 1e-9))
+        n = substeps(h, self.max_substep)[0]
         k = 0 if native else 1
         self._budget[k] = _cost_update(self._budget[k], seconds / n)
 

@@ -28,6 +28,8 @@ import plant_models
 from fmu_runtime.accel import LIBRARY_NAME
 from fmu_runtime.slave import BUILD_CONFIG
 
+from .native import add_members
+
 __all__ = ["build_fmus", "build_all", "write_model_structure", "SLAVES"]
 
 #: model identifier -> (package holding the slave script, script name)
@@ -49,8 +51,7 @@ def write_model_structure(fmu_path, output_dependencies: dict) -> None:
     """
     fmu_path = Path(fmu_path)
     with zipfile.ZipFile(fmu_path) as z:
-        members = {i.filename: z.read(i.filename) for i in z.infolist()}
-    root = ET.fromstring(members["modelDescription.xml"])
+        root = ET.fromstring(z.read("modelDescription.xml"))
     variables = root.find("ModelVariables").findall("ScalarVariable")
     inputs: dict[str, list[int]] = {}
     outputs: list[tuple[int, str]] = []
@@ -71,30 +72,8 @@ def write_model_structure(fmu_path, output_dependencies: dict) -> None:
             deps = sorted(i for f in output_dependencies[fam] for i in inputs.get(f, []))
             ET.SubElement(node, "Unknown", index=str(k), dependencies=" ".join(map(str, deps)))
     ET.indent(root)
-    members["modelDescription.xml"] = (b'<?xml version="1.0" encoding="UTF-8"?>\n'
-                                       + ET.tostring(root, encoding="utf-8"))
-    tmp = fmu_path.with_suffix(".tmp")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-        for name, data in members.items():
-            z.writestr(name, data)
-    tmp.replace(fmu_path)
-
-
-def _add_members(fmu_path, members: dict) -> None:
-    """Add (or replace) ``{archive name: bytes}`` in the FMU at ``fmu_path``."""
-    fmu_path = Path(fmu_path)
-    with zipfile.ZipFile(fmu_path) as z:
-        old = {i.filename: (i, z.read(i.filename)) for i in z.infolist()}
-    tmp = fmu_path.with_suffix(".tmp")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-        for name, (info, data) in old.items():
-            if name not in members:
-                z.writestr(info, data)
-        for name, data in members.items():
-            info = zipfile.ZipInfo(name, date_time=(2026, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED
-            z.writestr(info, data)
-    tmp.replace(fmu_path)
+    add_members(fmu_path, {"modelDescription.xml": b'<?xml version="1.0" encoding="UTF-8"?>\n'
+                                                   + ET.tostring(root, encoding="utf-8")})
 
 
 def _copy_package(pkg, dest: Path) -> Path:
@@ -154,7 +133,7 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
             write_model_structure(path, cls.output_dependencies)
             # pythonfmu puts the slave script beside the packages and leaves it out of its own:
             # an FMU loaded in a process then made "import plant_models.plant_fmu" fail there
-            _add_members(path, {f"resources/{script_path.parent.name}/{script}": script_path.read_bytes()})
+            add_members(path, {f"resources/{script_path.parent.name}/{script}": script_path.read_bytes()})
             if native is not None:
                 install(path, native, kernels)
             built[ident] = Path(path)

@@ -7,8 +7,8 @@ once numpy has been imported. ``fmu_runtime/fmi2_python.c`` replaces it;
 its header comment gives the status mapping. :func:`compile_binary` builds it
 with the system's C compiler against Python's stable ABI; :func:`install`
 puts it into an FMU built by pythonfmu, with the loader module
-``nnhfc_fmi2_boot.py`` and ``nnhfc_python.json`` (where this Python's
-packages are, for hosts without Python).
+``nnhfc_fmi2_boot.py`` and ``nnhfc_python.txt`` (which Python built it and
+where its packages are, for hosts without Python).
 
 The C compiler is found and called by :mod:`cosim.ccompiler`, which also
 compiles the master's step loop.
@@ -19,7 +19,6 @@ two defects above (see the README's "Windows" section).
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import sys
@@ -31,14 +30,13 @@ import fmu_runtime
 from fmu_runtime.accel import LIBRARY_NAME
 from cosim.ccompiler import NativeBuildError, shared_library
 
-__all__ = ["SOURCE", "BOOT", "NativeBuildError", "compile_binary", "install", "python_info"]
+__all__ = ["SOURCE", "BOOT", "NativeBuildError", "compile_binary", "add_members", "install", "python_info"]
 
 HERE = Path(fmu_runtime.__file__).parent
 SOURCE = HERE / "fmi2_python.c"
 BOOT = HERE / "nnhfc_fmi2_boot.py"
-PY_INFO = "nnhfc_python.json"
-#: the Python that built the FMU, for the FMI binary's search in a host without Python (a hint only)
-PY_HINT = "nnhfc_python.txt"
+#: the Python that built the FMU (:func:`python_info`)
+PY_INFO = "nnhfc_python.txt"
 
 
 def _fmi_headers() -> Path:
@@ -72,16 +70,20 @@ def compile_binary(dest, cache_dir=None) -> Path:
     return dest
 
 
-def python_info() -> dict:
-    """Where this Python finds its packages: written into the FMU as ``nnhfc_python.json``."""
+def python_info() -> str:
+    """The Python that built the FMU, as ``key=value`` lines (``resources/nnhfc_python.txt``):
+    ``version``, ``executable`` and ``libpython`` (the FMI binary's search in a host without
+    Python, a hint only), and a ``path`` line per package folder (added by the boot module
+    to an interpreter the binary started, when the versions agree)."""
     import numpy
     paths = [str(Path(numpy.__file__).parent.parent)]
     for key in ("purelib", "platlib"):
         p = sysconfig.get_paths()[key]
         if p not in paths:
             paths.append(p)
-    return {"version": list(sys.version_info[:2]), "paths": paths,
-            "libpython": libpython()}
+    lines = [f"version={sys.version_info[0]}.{sys.version_info[1]}", f"executable={sys.executable}",
+             f"libpython={libpython()}"] + [f"path={p}" for p in paths]
+    return "\n".join(lines) + "\n"
 
 
 def libpython() -> str:
@@ -90,29 +92,37 @@ def libpython() -> str:
                         sysconfig.get_config_var("LDLIBRARY") or "")
 
 
-def install(fmu_path, binary, kernels=None) -> None:
-    """Put ``binary`` into ``fmu_path`` as ``binaries/linux64/<modelIdentifier>.so``,
-    with the loader module and ``nnhfc_python.json`` in ``resources/``, and the
-    kernel library ``kernels`` (:mod:`nnhfc.kernels_aot`) beside the binary."""
-    import xml.etree.ElementTree as ET
-
+def add_members(fmu_path, members: dict) -> None:
+    """Write ``{archive name: bytes}`` into the FMU at ``fmu_path``, replacing members of
+    the same names. Every member is written with one fixed time stamp (``.so`` files
+    executable), so that a build gives the same bytes each time."""
     fmu_path = Path(fmu_path)
     with zipfile.ZipFile(fmu_path) as z:
-        members = {i.filename: z.read(i.filename) for i in z.infolist()}
-    md = ET.fromstring(members["modelDescription.xml"])
-    ident = md.find("CoSimulation").get("modelIdentifier")
-    members[f"binaries/linux64/{ident}.so"] = Path(binary).read_bytes()
-    if kernels is not None:
-        members[f"binaries/linux64/{LIBRARY_NAME}"] = Path(kernels).read_bytes()
-    members[f"resources/{BOOT.name}"] = BOOT.read_bytes()
-    members[f"resources/{PY_INFO}"] = json.dumps(python_info(), indent=1).encode()
-    members[f"resources/{PY_HINT}"] = (f"executable={sys.executable}\nlibpython={libpython()}\n").encode()
+        out = {i.filename: z.read(i.filename) for i in z.infolist()}
+    out.update(members)
     tmp = fmu_path.with_suffix(".tmp")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-        for name, data in members.items():
+        for name, data in out.items():
             info = zipfile.ZipInfo(name, date_time=(2026, 1, 1, 0, 0, 0))
             info.compress_type = zipfile.ZIP_DEFLATED
             if name.endswith(".so"):
                 info.external_attr = 0o755 << 16
             z.writestr(info, data)
     tmp.replace(fmu_path)
+
+
+def install(fmu_path, binary, kernels=None) -> None:
+    """Put ``binary`` into ``fmu_path`` as ``binaries/linux64/<modelIdentifier>.so``,
+    with the loader module and ``nnhfc_python.txt`` in ``resources/``, and the
+    kernel library ``kernels`` (:mod:`nnhfc.kernels_aot`) beside the binary."""
+    import xml.etree.ElementTree as ET
+
+    with zipfile.ZipFile(fmu_path) as z:
+        md = ET.fromstring(z.read("modelDescription.xml"))
+    ident = md.find("CoSimulation").get("modelIdentifier")
+    members = {f"binaries/linux64/{ident}.so": Path(binary).read_bytes(),
+               f"resources/{BOOT.name}": BOOT.read_bytes(),
+               f"resources/{PY_INFO}": python_info().encode()}
+    if kernels is not None:
+        members[f"binaries/linux64/{LIBRARY_NAME}"] = Path(kernels).read_bytes()
+    add_members(fmu_path, members)
