@@ -75,7 +75,12 @@ class MasterError(RuntimeError):
 
 
 class DivergenceError(MasterError):
-    """Signals became non-finite or exploded."""
+    """Signals became non-finite or exploded: ``time`` (s), ``signal`` and ``value`` say
+    where it first showed (None where unknown)."""
+
+    def __init__(self, message, time=None, signal=None, value=None):
+        super().__init__(message)
+        self.time, self.signal, self.value = time, signal, value
 
 
 class SetupError(MasterError):
@@ -277,6 +282,76 @@ class _Extractions:
 EXTRACTIONS = _Extractions()
 
 
+class InstancePool:
+    """FMU instances kept between runs of one process: a :class:`Master` given a pool takes
+    its components from it (reset, not reloaded) and gives them back at the end.
+
+    A component given back is reset with ``fmi2Reset`` (the FMI 2.0 way back to the
+    state after ``fmi2Instantiate``: the project's binary makes a fresh slave object),
+    and kept only if that returns fmi2OK; anything else frees it, so a run that failed
+    never hands a broken instance to the next. Instances are keyed by component name and
+    FMU file (its resolved path, size and modification time). Thread-safe: an instance
+    is in one master at a time.
+    """
+
+    def __init__(self, limit=8):
+        import threading
+        self.limit = limit
+        self._idle = {}               # key -> [FMUComponent]
+        self._lock = threading.Lock()
+        self.loaded = 0               # instances created
+        self.reused = 0               # instances handed out again
+
+    @staticmethod
+    def _key(name, path):
+        p = Path(path).resolve()
+        st = p.stat()
+        return (name, str(p), st.st_size, st.st_mtime_ns)
+
+    def take(self, spec):
+        """A reset instance of ``spec`` (a :class:`ComponentSpec`), or a new one."""
+        key = self._key(spec.name, spec.path)
+        with self._lock:
+            idle = self._idle.get(key)
+            comp = idle.pop() if idle else None
+        if comp is not None:
+            self.reused += 1
+            return comp
+        comp = FMUComponent(spec.name, spec.path, spec.connectors)
+        comp.pool_key = key
+        self.loaded += 1
+        return comp
+
+    def give(self, comp):
+        """Reset ``comp`` and keep it, or free it when it cannot be reset (or the pool is full)."""
+        key = getattr(comp, "pool_key", None)
+        ok = key is not None and comp.fmu.component is not None and comp.fmu.component != 0
+        if ok:
+            try:
+                ok = comp.fmu.fmi2Reset(comp.fmu.component) == 0
+            except Exception:  # noqa: BLE001 - a failed reset: free it
+                ok = False
+        with self._lock:
+            idle = self._idle.setdefault(key, []) if ok else None
+            if ok and len(idle) < self.limit:
+                comp.messages.clear()
+                comp.version = 0
+                idle.append(comp)
+                return
+        comp.free()
+
+    def clear(self):
+        """Free every idle instance."""
+        with self._lock:
+            comps = [c for idle in self._idle.values() for c in idle]
+            self._idle.clear()
+        for c in comps:
+            try:
+                c.free()
+            except Exception:  # noqa: BLE001
+                pass
+
+
 class FMUComponent:
     """One FMU instance, addressed by variable name."""
 
@@ -453,7 +528,7 @@ class Master:
 
     def __init__(self, components, connections, step, start=0.0, stop=1.0, parameters=(),
                  algorithm="gauss-seidel", loops="solve", extrapolation="zoh", tol=1e-10,
-                 maxiter=20, observers=(), native=None):
+                 maxiter=20, observers=(), native=None, instances=None):
         if not (step > 0 and math.isfinite(step)):
             raise MasterError(f"step = {step!r}: must be > 0")
         if not (math.isfinite(start) and math.isfinite(stop)):
@@ -493,6 +568,7 @@ class Master:
         self._held = []                # the inputs extrapolated (set by initialize)
         self._program = None
         self._freed_calls = []
+        self.instances = instances     # an InstancePool, or None: load and free every FMU
 
     # -- time -------------------------------------------------------------
     @property
@@ -668,10 +744,12 @@ class Master:
     def setup(self):
         try:
             for spec in self.specs:
-                self.comps[spec.name] = FMUComponent(spec.name, spec.path, spec.connectors)
+                self.comps[spec.name] = (self.instances.take(spec) if self.instances is not None
+                                         else FMUComponent(spec.name, spec.path, spec.connectors))
             self._build_graph()
             for c in self.comps.values():
-                c.instantiate()
+                if not c.fmu.component:
+                    c.instantiate()
                 self._call(c, "fmi2SetupExperiment", c.fmu.setupExperiment, None, self.t0, self.stop)
         except Exception:
             self._free()             # what was loaded so far, extracted folders included
@@ -900,7 +978,10 @@ class Master:
         self._freed_calls, self._program = self.op_calls(), None     # the ops point into the FMUs
         for c in self.comps.values():
             try:
-                c.free()
+                if self.instances is not None:
+                    self.instances.give(c)
+                else:
+                    c.free()
             except Exception:  # noqa: BLE001 - freeing must not hide the real error
                 pass
         self.comps = {}

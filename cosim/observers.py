@@ -143,7 +143,8 @@ class DivergenceDetector:
         t = self.recorder.data[k0 + i, 0]
         raise DivergenceError(
             f"diverged at t = {t:.6g} s: {name} = {value:.6g}"
-            + ("" if not math.isfinite(value) else f" (|value| > {self.limit:g})"))
+            + ("" if not math.isfinite(value) else f" (|value| > {self.limit:g})"),
+            time=float(t), signal=name, value=float(value))
 
     def finished(self, master):
         self.check(master)

@@ -125,12 +125,7 @@ def run_step(args):
         out.update(diverged=True, message=lost)
         return out
     if every:
-        stride = int(round(every / h))
-        sel = slice(0, None, stride)
-        out["time"] = res.time[sel]
-        out["q1"] = np.column_stack([res[n] for n in res.names if n.startswith("plant.q[")])[sel]
-        out["lambda"] = np.column_stack([res[n] for n in res.names
-                                         if n.startswith("plant.lambda_true[")])[sel]
+        out.update(on_grid(res, h, every))
     return out
 
 
@@ -148,7 +143,7 @@ def worker_count(workers):
     return workers
 
 
-def process_pool(workers):
+def process_pool(workers, initializer=None):
     """A pool of fresh processes: every co-simulation loads its FMUs in a process
     of its own, never in the caller (pythonfmu FMUs loaded and freed many times in
     one process have corrupted its heap at exit here).
@@ -163,7 +158,8 @@ def process_pool(workers):
         ctx.set_forkserver_preload([m for m in _PRELOAD if importlib.util.find_spec(m.split(".")[0])])
     else:
         ctx = multiprocessing.get_context("spawn")
-    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_exit_cleanly_on_sigterm)
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                               initializer=initializer or _exit_cleanly_on_sigterm)
 
 
 def _exit_cleanly_on_sigterm():
@@ -174,7 +170,14 @@ def _exit_cleanly_on_sigterm():
 
 
 def contact_lost(res, factor=4.0):
-    """Why a finished run counts as unstable, or ``""``.
+    """Why a finished run counts as unstable, or ``""`` (the text of :func:`contact_loss`)."""
+    loss = contact_loss(res, factor)
+    return loss["message"] if loss else ""
+
+
+def contact_loss(res, factor=4.0):
+    """Where a finished run counts as unstable (``time``, ``signal``, ``value``, ``message``),
+    or None.
 
     Beyond the linear loop's limit the force oscillation grows until the tip
     leaves the surface; a compliant wall then bounces in a bounded limit
@@ -183,14 +186,39 @@ def contact_lost(res, factor=4.0):
     """
     names = [n for n in res.names if n.startswith("plant.lambda_true[")]
     if not names or "ctrl.lambda_d[1]" not in res:
-        return ""
+        return None
     half = res.time >= 0.5 * res.time[-1]
     lam, lam_d = res[names[0]][half], res["ctrl.lambda_d[1]"][half]
     k = int(np.argmax((lam <= 0) | (lam >= factor * lam_d)))
     if lam[k] <= 0 or lam[k] >= factor * lam_d[k]:
-        return (f"unstable: contact force {lam[k]:.4g} N at t = {res.time[half][k]:.6g} s "
-                f"outside (0, {factor:g} lambda_d) in the last half")
-    return ""
+        t = float(res.time[half][k])
+        return {"time": t, "signal": names[0], "value": float(lam[k]),
+                "message": (f"unstable: contact force {lam[k]:.4g} N at t = {t:.6g} s "
+                            f"outside (0, {factor:g} lambda_d) in the last half")}
+    return None
+
+
+def on_grid(res, h, every):
+    """A run's ``time``, free coordinates' ``q1`` (all of ``plant.q``; cut to ``p`` by
+    :func:`grid_errors`) and ``lambda`` (``plant.lambda_true``) every ``every`` seconds."""
+    stride = int(round(every / h))
+    sel = slice(0, None, stride)
+    return {"time": res.time[sel],
+            "q1": np.column_stack([res[n] for n in res.names if n.startswith("plant.q[")])[sel],
+            "lambda": np.column_stack([res[n] for n in res.names
+                                       if n.startswith("plant.lambda_true[")])[sel]}
+
+
+def grid_errors(run, ref):
+    """Max and rms over the common grid of ``q1 - q1_ref`` (the reference's ``p`` free
+    coordinates) and of ``lambda_true - lambda_ref``; ``run`` and ``ref`` as :func:`on_grid`."""
+    p = ref["q1"].shape[1]
+    k = min(len(run["time"]), len(ref["time"]))
+    dq = run["q1"][:k, :p] - ref["q1"][:k]
+    dl = run["lambda"][:k] - ref["lambda"][:k]
+    return {"max_err_q1": float(np.max(np.abs(dq))), "rms_err_q1": float(np.sqrt(np.mean(dq ** 2))),
+            "max_err_lambda": float(np.max(np.abs(dl))),
+            "rms_err_lambda": float(np.sqrt(np.mean(dl ** 2)))}
 
 
 def _pool_map(fn, jobs, workers, progress=True, label="runs", client=None):
@@ -210,6 +238,21 @@ def _pool_map(fn, jobs, workers, progress=True, label="runs", client=None):
                 results[futs[f]] = f.result()
                 tracker.advance()
     return results
+
+
+def common_grid(steps, T, what="--steps"):
+    """The grid errors against the reference are measured on: every least common multiple
+    of ``steps`` (whole nanoseconds), which must each divide ``T`` and not exceed it."""
+    ns = [int(round(h * 1e9)) for h in steps]
+    if any(abs(n - h * 1e9) > 1e-3 * h * 1e9 for n, h in zip(ns, steps)):
+        raise ValueError(f"{what} {list(steps)}: steps must be whole nanoseconds")
+    for h in steps:
+        if abs(T / h - round(T / h)) > 1e-6:
+            raise ValueError(f"{what}: step {h:g} s does not divide the stop time {T:g} s")
+    every = math.lcm(*ns) * 1e-9
+    if every > T:
+        raise ValueError(f"{what}: the steps' common multiple {every:g} s exceeds the stop time {T:g} s")
+    return every
 
 
 def _reference_task(args):
@@ -278,15 +321,7 @@ def sweep(path, variant=None, settings=None, steps=DEFAULT_STEPS, stop=None, wor
     settings = dict(settings or {})
     scenario, ideal = scenario_from_system(path, variant, settings)
     T = float(stop if stop is not None else scenario.stop_time)
-    ns = [int(round(h * 1e9)) for h in steps]
-    if any(abs(n - h * 1e9) > 1e-3 * h * 1e9 for n, h in zip(ns, steps)):
-        raise ValueError(f"--steps {steps}: steps must be whole nanoseconds")
-    every = math.lcm(*ns) * 1e-9          # the common grid the errors are measured on
-    for h in steps:
-        if abs(T / h - round(T / h)) > 1e-6:
-            raise ValueError(f"step {h:g} s does not divide the stop time {T:g} s")
-    if every > T:
-        raise ValueError(f"the steps' common multiple {every:g} s exceeds the stop time {T:g} s")
+    every = common_grid(steps, T, "--steps")
     scenario.stop_time = T
     workers = worker_count(workers)
     t0 = time.perf_counter()
@@ -308,12 +343,7 @@ def sweep(path, variant=None, settings=None, steps=DEFAULT_STEPS, stop=None, wor
         row = {"h": r["h"], "diverged": r["diverged"], "message": r["message"], "wall_s": r["wall_s"]}
         if not r["diverged"]:
             r["q1"] = r["q1"][:, :p]          # the free coordinates
-            k = min(len(r["time"]), len(ref["time"]))
-            dq = r["q1"][:k] - ref["q1"][:k]
-            dl = r["lambda"][:k] - ref["lambda"][:k]
-            row.update(max_err_q1=float(np.max(np.abs(dq))), rms_err_q1=float(np.sqrt(np.mean(dq ** 2))),
-                       max_err_lambda=float(np.max(np.abs(dl))),
-                       rms_err_lambda=float(np.sqrt(np.mean(dl ** 2))))
+            row.update(grid_errors(r, ref))
         rows.append(row)
     for a, b, ra, rb in zip(rows, rows[1:], runs, runs[1:]):
         if a["diverged"] or b["diverged"]:

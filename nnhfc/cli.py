@@ -24,6 +24,7 @@ COMMANDS = {
     "reference": "the monolithic high-accuracy reference of the same system (scipy)",
     "sweep": "communication-step sweep: errors against the reference, order, stability limit",
     "compare": "NN against learning-off and against computed torque with the exact model",
+    "study": "robustness study: Monte Carlo and grids over parameters x steps, local or on Dask, resumable",
 }
 
 NOT_BUILT = set()
@@ -177,6 +178,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop", type=float)
     p.add_argument("--step", type=float)
     p.add_argument("--out", default="compare", metavar="DIR")
+    p = sub.add_parser("study", help=helptext("study"),
+                       description="Run every parameter set of a study spec (TOML) at every step; "
+                                   "write runs.csv as runs finish, then summary.json, report.md and plots.")
+    p.add_argument("spec", metavar="SPEC.toml", help="the study (see examples/study.toml)")
+    p.add_argument("--system", metavar="SSP", help="the SSP (X.ssp:Variant) instead of the spec's")
+    p.add_argument("--out", default="study", metavar="DIR", help="results folder (default: %(default)s)")
+    p.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
+    p.add_argument("--dask", metavar="ADDRESS",
+                   help="run on the dask.distributed scheduler at ADDRESS (tcp://host:port); the SSP "
+                        "travels once per worker")
+    p.add_argument("--resume", action="store_true", help="finish the study in DIR: run only what is missing")
+    p.add_argument("--quiet", action="store_true", help="no progress")
     # "--step -1e-3" is a value, not an option: argparse before 3.13 reads only "-1", "-.5" as
     # negative numbers, and refused the rest with "expected one argument" instead of the check's line
     for parser_ in [parser, *sub.choices.values()]:
@@ -357,6 +370,42 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def cmd_study(args) -> int:
+    from cosim.study import StudyInterrupted, load_spec, run_study
+
+    _check_positive(args, "workers")
+    spec = load_spec(args.spec, args.system)
+    n = spec.n_runs()
+    print(f"study: {spec.system_arg()}, {spec.n_sets()} parameter sets x {len(spec.steps)} steps = "
+          f"{n} runs of {spec.stop:g} s" + (f", on dask {args.dask}" if args.dask else ""))
+    try:
+        s = run_study(spec, args.out, args.workers, args.dask, args.resume, not args.quiet,
+                      command=args.command_line)
+    except StudyInterrupted as exc:
+        resume = shlex.join(["nnhfc", "study", args.spec, "--out", args.out, "--resume"]
+                            + (["--system", args.system] if args.system else [])
+                            + (["--dask", args.dask] if args.dask else []))
+        print(f"nnhfc: {exc}; resume with: {resume}", file=sys.stderr)
+        return 130
+    print(f"{'h (ms)':>8} {'runs':>6} {'ok':>6} {'unstable':>9} {'failed':>7} {'max|e| p50':>11} "
+          f"{'p99':>10} {'rms dlam p50':>13} {'p99':>10}")
+    for e in s["per_step"]:
+        q = e["quantiles"]
+        e_q, l_q = q.get("max_abs_e", {}), q.get("rms_lambda_err", {})
+        c = e["counts"]
+        print(f"{e['h'] * 1e3:8g} {e['runs']:6d} {c['ok']:6d} {c['unstable']:9d} {c['failed']:7d} "
+              f"{e_q.get('p50', float('nan')):11.4g} {e_q.get('p99', float('nan')):10.4g} "
+              f"{l_q.get('p50', float('nan')):13.4g} {l_q.get('p99', float('nan')):10.4g}")
+    ex = s.get("execution", {})
+    if ex.get("runs_per_s"):
+        print(f"{ex['runs_this_session']} runs in {ex['wall_s']:.1f} s on {ex['ran_on']} "
+              f"({ex['runs_per_s']:.3g} runs/s)")
+    out = Path(args.out)
+    print(f"wrote {out / 'runs.csv'}, {out / 'summary.json'}, {out / 'report.md'} and "
+          f"{len(s['plots'])} plots")
+    return 0
+
+
 def cmd_reference(args) -> int:
     from cosim.reference import simulate_reference
     from cosim.results import format_summary, summary
@@ -405,7 +454,7 @@ def main(argv=None) -> int:
     previous = signal.signal(signal.SIGTERM, _terminated)
     try:
         return {"reference": cmd_reference, "build": cmd_build, "run": cmd_run,
-                "compare": cmd_compare, "sweep": cmd_sweep}[args.command](args)
+                "compare": cmd_compare, "sweep": cmd_sweep, "study": cmd_study}[args.command](args)
     except (CommandError, ParameterError, ConstraintError, RuntimeError, OSError, ValueError) as exc:
         print(f"nnhfc: error: {exc}", file=sys.stderr)
         return 1

@@ -1,0 +1,807 @@
+"""Robustness studies: Monte Carlo samples and grids of parameters, each at every step.
+
+``nnhfc study SPEC.toml`` answers whether the controller and its co-simulation stay
+good when the plant is not what was assumed. A study is
+
+* a **spec** (:class:`StudySpec`, a TOML file): the system, ``stop``, the communication
+  ``steps``, ``samples`` and ``seed``, fixed settings ``[set]`` and varied ones
+  ``[vary]`` (random axes ``uniform``, ``loguniform``, ``normal``, ``integers``; grid
+  axes ``values``);
+* its **parameter sets** (:meth:`StudySpec.parameter_sets`): for Monte Carlo sample
+  ``i`` the random axes are drawn, in the spec's order, from a stream of its own
+  (``numpy.random.SeedSequence(seed, spawn_key=(i,))``), so a value never depends on
+  how many workers there are or in which order runs finish; every sample is crossed
+  with every point of the grid axes (common random numbers: the grid points of one
+  sample share its draws);
+* its **runs**: every parameter set at every step, numbered ``run = set * len(steps) +
+  step index``. Each run gives one row (:data:`FIGURES`, the names ``nnhfc run --json``
+  writes, over the same window), its outcome (``ok``, ``unstable`` with the time and the
+  signal, ``failed`` with the FMU's message), the predicted stability limit of that
+  parameter set (:mod:`cosim.stability`) and, with ``reference = true``, the error
+  against the monolithic reference of that set on the steps' common grid.
+
+Only figures travel back from a worker, never time series. Rows are written to
+``DIR/runs.csv`` as they arrive; ``--resume`` runs only what is missing, and the table
+is sorted by run at the end, so an interrupted and resumed study ends with the table
+an uninterrupted one gives (the ``wall_time_s`` column aside, which is a measurement).
+
+Workers are local processes (:func:`cosim.sweep.process_pool`) or a dask.distributed
+cluster. Either way a worker opens the system once and keeps its FMU instances between
+runs (:class:`cosim.master.InstancePool`, ``fmi2Reset``): the same figures, to the
+last bit, as fresh instances (``tests/test_study.py``).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["SpecError", "Axis", "StudySpec", "load_spec", "check_spec", "run_study",
+           "StudyInterrupted", "FIGURES", "OUTCOMES", "read_table", "replay_command"]
+
+#: the figures of a run, as ``nnhfc run --json`` names them (:func:`cosim.results.summary`)
+FIGURES = ("t_from", "t_to", "max_abs_e", "rms_e", "rms_lambda_err", "rms_lambda_err_measured",
+           "rms_tau", "max_abs_tau", "W_norm_final", "W_norm_max", "V_norm_final", "V_norm_max",
+           "max_abs_phi", "steps")
+#: errors against the monolithic reference (``reference = true``), as ``nnhfc sweep`` names them
+REFERENCE_FIGURES = ("max_err_q1", "rms_err_q1", "max_err_lambda", "rms_err_lambda")
+OUTCOMES = ("ok", "unstable", "failed")
+DISTRIBUTIONS = ("uniform", "loguniform", "normal", "integers", "values")
+SPEC_KEYS = ("system", "variant", "stop", "steps", "samples", "seed", "reference", "set", "vary")
+DEFAULT_SYSTEM = "dist/HybridForceControl.ssp"
+
+
+class SpecError(ValueError):
+    """A study spec that cannot run: the message names the entry."""
+
+
+class StudyInterrupted(Exception):
+    """Ctrl-C (or SIGTERM) during a study: what finished is on disk."""
+
+    def __init__(self, done, total, out):
+        super().__init__(f"interrupted: {done} of {total} runs done, kept in {out}")
+        self.done, self.total, self.out = done, total, out
+
+
+# -- the spec ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Axis:
+    """One varied parameter: ``kind`` of :data:`DISTRIBUTIONS` with its ``args``."""
+
+    name: str
+    kind: str
+    args: tuple
+
+    @property
+    def random(self) -> bool:
+        return self.kind != "values"
+
+    def draw(self, rng):
+        """One value from ``rng`` (a random axis)."""
+        a, b = self.args[0], self.args[1] if len(self.args) > 1 else None
+        if self.kind == "uniform":
+            return float(rng.uniform(a, b))
+        if self.kind == "loguniform":
+            return float(math.exp(rng.uniform(math.log(a), math.log(b))))
+        if self.kind == "normal":
+            return float(rng.normal(a, b))
+        if self.kind == "integers":
+            return int(rng.integers(a, b, endpoint=True))
+        raise ValueError(f"{self.name}: a grid axis is not drawn")
+
+    def describe(self) -> str:
+        if self.kind == "values":
+            return f"values {list(self.args)}"
+        return f"{self.kind} {list(self.args)}"
+
+
+@dataclass
+class StudySpec:
+    """A study, as read from its TOML file (see the module docstring)."""
+
+    system: str = DEFAULT_SYSTEM
+    variant: str | None = None
+    stop: float = 5.0
+    steps: tuple = (1e-3,)
+    samples: int = 1
+    seed: int = 0
+    reference: bool = False
+    fixed: dict = field(default_factory=dict)
+    axes: tuple = ()
+    file: str = ""
+    every: float = 0.0         # the steps' common grid (errors against the reference)
+
+    @property
+    def random_axes(self):
+        return [a for a in self.axes if a.random]
+
+    @property
+    def grid_axes(self):
+        return [a for a in self.axes if not a.random]
+
+    @property
+    def varied(self):
+        return [a.name for a in self.axes]
+
+    def grid_points(self):
+        """Every combination of the grid axes' values (the last axis fastest)."""
+        return list(itertools.product(*[a.args for a in self.grid_axes]))
+
+    def n_sets(self) -> int:
+        return self.samples * len(self.grid_points())
+
+    def n_runs(self) -> int:
+        return self.n_sets() * len(self.steps)
+
+    def draws(self, sample: int) -> dict:
+        """The random axes' values of Monte Carlo sample ``sample`` (its own stream)."""
+        rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(sample,)))
+        return {a.name: a.draw(rng) for a in self.random_axes}
+
+    def parameter_sets(self) -> list[dict]:
+        """Every parameter set, in order: sample-major, grid points within a sample;
+        each maps the varied names (in the spec's order) to values."""
+        points = self.grid_points()
+        grid = self.grid_axes
+        out = []
+        for i in range(self.samples):
+            drawn = self.draws(i)
+            for point in points:
+                values = dict(drawn)
+                values.update(zip((a.name for a in grid), point))
+                out.append({a.name: values[a.name] for a in self.axes})
+        return out
+
+    def runs(self):
+        """``(run, set, step index, h)`` of every run, in order."""
+        n = len(self.steps)
+        return [(s * n + j, s, j, h) for s in range(self.n_sets()) for j, h in enumerate(self.steps)]
+
+    def system_arg(self) -> str:
+        """The system as ``nnhfc run`` takes it (``X.ssp:Variant``)."""
+        return self.system + (f":{self.variant}" if self.variant else "")
+
+    def settings(self, values: dict) -> dict:
+        """The ``--set`` dict of one parameter set: ``[set]``, then the varied values."""
+        out = dict(self.fixed)
+        out.update(values)
+        return out
+
+    def as_dict(self) -> dict:
+        """What identifies the study (``study.json``; ``--resume`` compares it)."""
+        return {"system": self.system, "variant": self.variant, "stop": self.stop,
+                "steps": list(self.steps), "samples": self.samples, "seed": self.seed,
+                "reference": self.reference, "set": dict(self.fixed),
+                "vary": {a.name: {a.kind: list(a.args)} for a in self.axes}}
+
+    def columns(self) -> list[str]:
+        """The table's columns."""
+        return (["run", "sample", "point", "h"] + self.varied
+                + ["outcome", "unstable_t", "unstable_signal", "message"] + list(FIGURES)
+                + ["predicted_limit_s"] + (list(REFERENCE_FIGURES) if self.reference else [])
+                + ["wall_time_s"])
+
+
+def _toml_load(path):
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover - Python 3.10
+        import tomli as tomllib
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise SpecError(f"{path}: no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"{path}: not TOML ({exc})") from None
+
+
+def _number(where, v, integer=False):
+    ok = isinstance(v, int) if integer else isinstance(v, (int, float))
+    if isinstance(v, bool) or not ok or (not integer and not math.isfinite(v)):
+        raise SpecError(f"{where} = {v!r}: must be {'an integer' if integer else 'a finite number'}")
+    return v if integer else float(v)
+
+
+def _axis(name, entry, where):
+    if not isinstance(entry, dict) or len(entry) != 1:
+        raise SpecError(f"{where} = {entry!r}: must be one of "
+                        + ", ".join(f"{{{k} = [...]}}" for k in DISTRIBUTIONS))
+    (kind, args), = entry.items()
+    if kind not in DISTRIBUTIONS:
+        raise SpecError(f"{where}: unknown distribution {kind!r} (known: {', '.join(DISTRIBUTIONS)})")
+    w = f"{where}.{kind}"
+    if not isinstance(args, list):
+        raise SpecError(f"{w} = {args!r}: must be a list")
+    if kind == "values":
+        if not args:
+            raise SpecError(f"{w} = []: an empty grid axis")
+        if len(set(map(repr, args))) != len(args):
+            raise SpecError(f"{w} = {args!r}: a value appears twice")
+        return Axis(name, kind, tuple(args))
+    if len(args) != 2:
+        raise SpecError(f"{w} = {args!r}: must be [{'mean, sd' if kind == 'normal' else 'lo, hi'}]")
+    a, b = (_number(w, v, integer=kind == "integers") for v in args)
+    if kind == "normal":
+        if not b > 0:
+            raise SpecError(f"{w} = {args!r}: the standard deviation must be > 0")
+    elif kind == "integers":
+        if a > b:
+            raise SpecError(f"{w} = {args!r}: an empty range (lo > hi)")
+    elif not a < b:
+        raise SpecError(f"{w} = {args!r}: an empty range (lo must be < hi)")
+    if kind == "loguniform" and not a > 0:
+        raise SpecError(f"{w} = {args!r}: lo must be > 0")
+    return Axis(name, kind, (a, b))
+
+
+def load_spec(path, system=None) -> StudySpec:
+    """Read and check a study spec's form (names and values against the system:
+    :func:`check_spec`). ``system`` overrides the spec's.
+
+    Raises
+    ------
+    SpecError
+        One line naming the entry: an unknown entry, a wrong type, an empty range, a step
+        that does not divide ``stop``, samples that would all be the same.
+    """
+    raw = _toml_load(path)
+    for key in raw:
+        if key not in SPEC_KEYS:
+            raise SpecError(f"{path}: unknown entry {key!r} (known: {', '.join(SPEC_KEYS)})")
+    spec = StudySpec(file=str(path))
+    sys_ = system or raw.get("system", DEFAULT_SYSTEM)
+    if not isinstance(sys_, str) or not sys_:
+        raise SpecError(f"system = {sys_!r}: must be the path of an SSP or SSD")
+    spec.system, sep, variant = sys_.partition(".ssp:")
+    if sep:
+        spec.system += ".ssp"
+    spec.variant = raw.get("variant", variant or None)
+    if spec.variant is not None and not isinstance(spec.variant, str):
+        raise SpecError(f"variant = {spec.variant!r}: must be a string")
+    spec.stop = _number("stop", raw.get("stop", spec.stop))
+    if not spec.stop > 0:
+        raise SpecError(f"stop = {spec.stop!r}: must be > 0")
+    steps = raw.get("steps", list(spec.steps))
+    if not isinstance(steps, list) or not steps:
+        raise SpecError(f"steps = {steps!r}: must be a non-empty list of steps in s")
+    spec.steps = tuple(_number("steps", h) for h in steps)
+    for h in spec.steps:
+        if not h > 0:
+            raise SpecError(f"steps: {h!r} must be > 0")
+    if len(set(spec.steps)) != len(spec.steps):
+        raise SpecError(f"steps = {steps!r}: a step appears twice")
+    from .sweep import common_grid
+    try:
+        spec.every = common_grid(sorted(spec.steps), spec.stop, "steps")
+    except ValueError as exc:
+        raise SpecError(str(exc)) from None
+    spec.samples = _number("samples", raw.get("samples", 1), integer=True)
+    if spec.samples < 1:
+        raise SpecError(f"samples = {spec.samples!r}: must be >= 1")
+    spec.seed = _number("seed", raw.get("seed", 0), integer=True)
+    if spec.seed < 0:
+        raise SpecError(f"seed = {spec.seed!r}: must be >= 0")
+    spec.reference = raw.get("reference", False)
+    if not isinstance(spec.reference, bool):
+        raise SpecError(f"reference = {spec.reference!r}: must be true or false")
+    fixed = raw.get("set", {})
+    vary = raw.get("vary", {})
+    for name, table in (("set", fixed), ("vary", vary)):
+        if not isinstance(table, dict):
+            raise SpecError(f"[{name}] must be a table")
+    for k, v in fixed.items():
+        if isinstance(v, dict) or isinstance(v, list):
+            raise SpecError(f"[set] {k} = {v!r}: must be one value (vary it under [vary])")
+    spec.fixed = dict(fixed)
+    spec.axes = tuple(_axis(k, v, f"[vary] {k}") for k, v in vary.items())
+    both = set(spec.fixed) & set(spec.varied)
+    if both:
+        raise SpecError(f"[set] and [vary] both name {sorted(both)[0]}")
+    if spec.samples > 1 and not spec.random_axes:
+        raise SpecError(f"samples = {spec.samples}: [vary] has no random entry, so every sample "
+                        "would be the same (use samples = 1 for a grid)")
+    return spec
+
+
+def _parameter_sets_of(ssd):
+    from fmu_controller.law import ControllerParameters
+    from plant_models.plant import PlantParameters
+
+    conns = ssd.system.connections
+    n = sum(1 for c in conns if c.endElement == "plant" and c.endConnector.startswith("tau["))
+    return {"plant": PlantParameters(n), "ctrl": ControllerParameters(n)} if n else {}
+
+
+def check_spec(spec: StudySpec, ssd) -> None:
+    """Check every name and every value of ``spec`` against the open system ``ssd``,
+    before anything runs: each name a parameter of a component, each value (every
+    parameter set's) one the component accepts (the rules its FMU applies at
+    ``fmi2ExitInitializationMode``, from the same :class:`ParameterSet`).
+
+    Raises
+    ------
+    SpecError
+        One line naming the entry (and the sample, for a drawn value).
+    """
+    from fmpy import read_model_description
+
+    from plant_models.parameters import ParameterError
+
+    mds = {}
+    for name in list(spec.fixed) + spec.varied:
+        where = "[set]" if name in spec.fixed else "[vary]"
+        comp, dot, var = name.partition(".")
+        if not dot or comp not in ssd.system.elements:
+            raise SpecError(f"{where} {name}: names are COMPONENT.NAME with a component of "
+                            f"{', '.join(ssd.system.elements)}")
+        if comp not in mds:
+            mds[comp] = {v.name: v for v in read_model_description(
+                ssd.system.elements[comp].path).modelVariables}
+        variables = mds[comp]
+        found = [variables[var]] if var in variables else [
+            v for n, v in variables.items() if n.startswith(var + "[")]
+        if not found:
+            raise SpecError(f"{where} {name}: {comp} has no variable {var!r}")
+        if any(v.causality != "parameter" or v.variability not in ("fixed", "tunable") for v in found):
+            v = found[0]
+            raise SpecError(f"{where} {name}: not a parameter ({v.causality}, {v.variability})")
+    base = _parameter_sets_of(ssd)
+    if not base:
+        return
+    for comp, var, p in ssd.parameter_values():
+        if comp in base:
+            try:
+                base[comp].set(var, p.value)
+            except ParameterError:
+                pass                              # an FMU-only variable (max_substep, ...)
+    for s, values in enumerate(spec.parameter_sets()):
+        sets = {k: v.copy() for k, v in base.items()}
+        for name, value in spec.settings(values).items():
+            comp, _, var = name.partition(".")
+            if comp not in sets:
+                continue
+            where = (f"[set] {name}" if name in spec.fixed
+                     else f"[vary] {name} (parameter set {s}: {value!r})")
+            try:
+                sets[comp].set(var, value)
+            except ParameterError as exc:
+                if "unknown" in str(exc) or "no parameter" in str(exc):
+                    continue                      # an FMU-only variable, checked by name above
+                raise SpecError(f"{where}: {exc}") from None
+        for comp, params in sets.items():
+            try:
+                params.validate()
+            except ParameterError as exc:
+                names = [n for n in spec.settings(values) if n.startswith(comp + ".")]
+                raise SpecError(f"parameter set {s} ({', '.join(f'{n} = {spec.settings(values)[n]!r}' for n in names)}): "
+                                f"{exc}") from None
+
+
+# -- a worker's runs ---------------------------------------------------------------------
+_WORKER = {}        # this process's open systems and its InstancePool
+
+
+def _worker_system(path, variant):
+    """The system, opened once per process (kept until the process ends)."""
+    from ssp.ssd import open_system
+    key = (str(path), variant)
+    systems = _WORKER.setdefault("systems", {})
+    if key not in systems:
+        ssd = open_system(path, variant)
+        import atexit
+        atexit.register(ssd.close)
+        systems[key] = ssd
+    return systems[key]
+
+
+def _worker_pool():
+    from .master import InstancePool
+    if "pool" not in _WORKER:
+        _WORKER["pool"] = InstancePool()
+    return _WORKER["pool"]
+
+
+class _StepTimer:
+    """An observer that times the stepping (``started`` to ``finished``)."""
+
+    stride = None
+
+    def started(self, master):
+        self.t0 = time.perf_counter()
+
+    def stepped(self, master):
+        pass
+
+    def finished(self, master):
+        self.seconds = time.perf_counter() - self.t0
+
+
+def run_one(ssd, settings, h, stop, every=None, ref=None, options=None, instances=None):
+    """One run of an open system: ``(row, stats)``. ``row`` has the outcome, the
+    figures and the predicted limit; ``stats`` how the run went (not part of the table:
+    ``step_s``, the stepping's seconds). Never raises for a run that fails."""
+    from .master import DivergenceError, MasterError
+    from .results import summary
+    from .stability import force_loop_for, stability_limit
+    from .sweep import _scenario, contact_loss, grid_errors, on_grid
+    from .system import _run, robot_view
+
+    row = {"outcome": "ok", "unstable_t": "", "unstable_signal": "", "message": ""}
+    try:
+        sc, ideal = _scenario(ssd, settings)
+        row["predicted_limit_s"] = float(stability_limit(force_loop_for(sc, ideal)))
+    except Exception:  # noqa: BLE001 - not the project's controller and plant
+        row["predicted_limit_s"] = ""
+    timer = _StepTimer()
+    t0 = time.perf_counter()
+    try:
+        res, master = _run(ssd, settings, h, stop, False, 1e6, None, [timer],
+                           instances=instances, **(options or {}))
+    except DivergenceError as exc:
+        row.update(outcome="unstable", unstable_t=exc.time if exc.time is not None else "",
+                   unstable_signal=exc.signal or "", message=str(exc))
+        res = None
+    except MasterError as exc:
+        row.update(outcome="failed", message=str(exc))
+        res = None
+    except Exception as exc:  # noqa: BLE001 - a bug must not stop the study: the row says it
+        row.update(outcome="failed", message=f"{type(exc).__name__}: {exc}")
+        res = None
+    wall = time.perf_counter() - t0
+    if res is not None:
+        loss = contact_loss(res)
+        if loss:
+            row.update(outcome="unstable", unstable_t=loss["time"], unstable_signal=loss["signal"],
+                       message=loss["message"])
+        view = robot_view(res)
+        if "e[1]" in view:
+            row.update(summary(view))
+        row["steps"] = master.n_steps
+        if ref is not None:
+            row.update(grid_errors(on_grid(res, h, every), ref))
+    row["wall_time_s"] = wall
+    return row, {"step_s": getattr(timer, "seconds", 0.0), "wall_s": wall}
+
+
+def run_task(system, task):
+    """A worker's task: the runs of one parameter set (all its steps when the reference
+    is wanted, else one), as ``[(run, row, stats)]``. ``system`` is a path or a
+    :class:`~cosim.sweep.Shipped` SSP (a Dask worker gets it once, not per task)."""
+    from .sweep import _local, _scenario, _reference_task
+    path = _local(system)
+    ssd = _worker_system(path, task["variant"])
+    pool = _worker_pool()
+    ref = None
+    if task["reference"]:
+        sc, _ = _scenario(ssd, task["settings"])
+        sc.stop_time = task["stop"]
+        try:
+            ref = _reference_task((sc, task["every"]))
+        except Exception as exc:  # noqa: BLE001
+            ref = exc
+    out = []
+    before = (pool.loaded, pool.reused)
+    for run, h in task["runs"]:
+        if isinstance(ref, Exception):
+            row, stats = {"outcome": "failed", "unstable_t": "", "unstable_signal": "",
+                          "message": f"the reference failed: {ref}", "wall_time_s": 0.0}, {}
+        else:
+            row, stats = run_one(ssd, task["settings"], h, task["stop"], task["every"], ref,
+                                 task["options"], pool)
+        out.append((run, row, stats))
+    if out:
+        out[-1][2].update(loaded=pool.loaded - before[0], reused=pool.reused - before[1],
+                          worker=f"{os.uname().nodename}:{os.getpid()}")
+    return out
+
+
+# -- the table on disk -------------------------------------------------------------------
+def _cell(v):
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, float):
+        return repr(v)
+    return "" if v is None else str(v)
+
+
+class RunTable:
+    """``DIR/runs.csv``: one row per finished run, appended and flushed as it arrives,
+    sorted by run at :meth:`finish`. ``DIR/study.json`` identifies the study."""
+
+    def __init__(self, out, spec: StudySpec, resume=False, system_digest=""):
+        self.out = Path(out)
+        self.path = self.out / "runs.csv"
+        self.columns = spec.columns()
+        self.meta = {"spec": spec.as_dict(), "system_sha256": system_digest, "columns": self.columns}
+        meta_path = self.out / "study.json"
+        self.done = {}
+        if self.path.exists() or meta_path.exists():
+            if not resume:
+                raise SpecError(f"{self.out} holds a study already: --resume finishes it, "
+                                "or choose another --out")
+            try:
+                old = json.loads(meta_path.read_text())
+            except (OSError, ValueError):
+                raise SpecError(f"--resume: {meta_path} is missing or unreadable") from None
+            for key in ("spec", "system_sha256", "columns"):
+                if old.get(key) != self.meta[key]:
+                    what = key if key != "spec" else next(
+                        (k for k in self.meta["spec"] if old["spec"].get(k) != self.meta["spec"][k]), "spec")
+                    raise SpecError(f"--resume: {self.out} is another study (its {what} differs); "
+                                    "choose another --out")
+            self._load()
+        self.out.mkdir(parents=True, exist_ok=True)
+        meta_path.write_text(json.dumps(self.meta, indent=2))
+        new = not self.path.exists()
+        self._fh = open(self.path, "a", newline="")
+        self._w = csv.writer(self._fh)
+        if new:
+            self._w.writerow(self.columns)
+            self._flush()
+
+    def _load(self):
+        """The finished rows; a last line cut short (a kill mid-write) is dropped."""
+        if not self.path.exists():
+            return
+        data = self.path.read_bytes()
+        if data and not data.endswith(b"\n"):
+            data = data[:data.rfind(b"\n") + 1]
+            self.path.write_bytes(data)
+        rows = list(csv.reader(data.decode().splitlines()))
+        if not rows or rows[0] != self.columns:
+            raise SpecError(f"--resume: {self.path} has other columns; choose another --out")
+        for r in rows[1:]:
+            if len(r) == len(self.columns):
+                self.done[int(r[0])] = r
+
+    def _flush(self):
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+
+    def append(self, run, values: dict):
+        cells = [_cell(values.get(c, "")) for c in self.columns]
+        cells[0] = str(run)
+        self._w.writerow(cells)
+        self._flush()
+        self.done[run] = cells
+
+    def finish(self):
+        """Rewrite ``runs.csv`` sorted by run (atomically)."""
+        self.close()
+        tmp = self.path.with_suffix(".csv.tmp")
+        with open(tmp, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(self.columns)
+            for run in sorted(self.done):
+                w.writerow(self.done[run])
+        os.replace(tmp, self.path)
+
+    def close(self):
+        if not self._fh.closed:
+            self._fh.close()
+
+
+def read_table(path) -> list[dict]:
+    """``runs.csv`` as dicts with numbers for numeric cells."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    out = []
+    for r in rows:
+        d = {}
+        for k, v in r.items():
+            if k in ("outcome", "unstable_signal", "message"):
+                d[k] = v
+            elif v == "":
+                d[k] = None
+            else:
+                try:
+                    d[k] = int(v) if k in ("run", "sample", "point", "steps") else float(v)
+                except ValueError:
+                    d[k] = v
+        out.append(d)
+    return out
+
+
+def replay_command(spec: StudySpec, row: dict, values: dict, json_out=None) -> str:
+    """The ``nnhfc run`` command that repeats one run exactly (the same settings, step and
+    stop; values printed so that they read back to the same bits)."""
+    import shlex
+    args = ["nnhfc", "run", spec.system_arg(), "--step", repr(float(row["h"])), "--stop", repr(spec.stop)]
+    for k, v in spec.settings(values).items():
+        args += ["--set", f"{k}={_cell(v)}"]
+    args += ["--quiet", "--out", f"run_{row['run']}.csv", "--json", json_out or f"run_{row['run']}.json"]
+    return shlex.join(args)
+
+
+# -- the driver ------------------------------------------------------------------------------
+def _tasks(spec, pending, sets):
+    """The tasks for the runs in ``pending``: one per run, or one per parameter set (all
+    its pending steps) when the reference is wanted."""
+    base = {"variant": spec.variant, "stop": spec.stop, "every": spec.every,
+            "reference": spec.reference, "options": {}}
+    by_set = {}
+    for run, s, j, h in spec.runs():
+        if run in pending:
+            by_set.setdefault(s, []).append((run, h))
+    tasks = []
+    for s, runs in by_set.items():
+        groups = [runs] if spec.reference else [[r] for r in runs]
+        for g in groups:
+            tasks.append(dict(base, runs=g, settings=spec.settings(sets[s]), set=s))
+    return tasks
+
+
+def _study_worker_init():
+    """A local worker: Ctrl-C is the driver's (it stops the workers itself); SIGTERM exits
+    through every ``finally``."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(143))
+
+
+def _run_local(system, tasks, workers, on_result, max_attempts=3):
+    """Run ``tasks`` on ``workers`` local processes; ``on_result(task, out)`` for each. A
+    worker that dies costs only its tasks in flight: the pool is rebuilt and they run
+    again (a task that kills its worker ``max_attempts`` times is given up as failed)."""
+    from concurrent.futures import FIRST_COMPLETED, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    from .sweep import process_pool
+
+    todo = list(range(len(tasks)))
+    attempts = [0] * len(tasks)
+    while todo:
+        pool = process_pool(max(1, min(workers, len(todo))), initializer=_study_worker_init)
+        try:
+            futs = {}
+            for i in todo:
+                futs[pool.submit(run_task, system, tasks[i])] = i
+            todo = []
+            pending = set(futs)
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in done:
+                    i = futs[f]
+                    try:
+                        out = f.result()
+                    except BrokenProcessPool:
+                        attempts[i] += 1
+                        if attempts[i] >= max_attempts:
+                            out = [(run, {"outcome": "failed", "unstable_t": "", "unstable_signal": "",
+                                          "message": f"its worker process died {attempts[i]} times"},
+                                    {}) for run, _ in tasks[i]["runs"]]
+                        else:
+                            todo.append(i)
+                            continue
+                    on_result(tasks[i], out)
+        except BaseException:
+            _stop_pool(pool)
+            raise
+        else:
+            pool.shutdown()
+
+
+def _stop_pool(pool):
+    """Stop a local pool now: pending tasks cancelled, running workers terminated."""
+    procs = list(getattr(pool, "_processes", {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        try:
+            p.terminate()
+        except Exception:  # noqa: BLE001
+            pass
+    for p in procs:
+        p.join(5)
+
+
+def _run_dask(client, system, tasks, on_result):
+    """Run ``tasks`` on a Dask cluster: the SSP is scattered once to every worker; a worker
+    that dies costs its tasks in flight, which the scheduler runs again elsewhere."""
+    from distributed import as_completed as dask_completed
+
+    from .sweep import Shipped
+    shipped = client.scatter(Shipped(system), broadcast=True, hash=False)
+    futs = {}
+    for i, t in enumerate(tasks):
+        key = f"nnhfc-study-{shipped.key[-8:]}-{t['runs'][0][0]}"
+        futs[client.submit(run_task, shipped, t, key=key, pure=False)] = i
+    try:
+        for f in dask_completed(list(futs)):
+            on_result(tasks[futs[f]], f.result())
+    except BaseException:
+        client.cancel(list(futs))
+        raise
+
+
+def _sha256(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def run_study(spec: StudySpec, out, workers=None, dask=None, resume=False, progress=True,
+              stream=None, command=""):
+    """Run (or finish, with ``resume``) a study into ``out``; returns the summary
+    (:func:`cosim.study_report.summarize`) after writing ``runs.csv``, ``summary.json``,
+    ``report.md`` and the plots.
+
+    Raises
+    ------
+    SpecError
+        Before anything runs.
+    StudyInterrupted
+        On Ctrl-C: the finished runs are in ``runs.csv``.
+    """
+    from ssp.ssd import SSPError, open_system
+
+    from .progress import Tracker
+    from .sweep import _dask_client, worker_count
+
+    try:
+        with open_system(spec.system, spec.variant) as ssd:
+            check_spec(spec, ssd)
+            system_name = ssd.system.name
+    except SSPError as exc:
+        raise SpecError(f"system {spec.system_arg()}: {exc}") from None
+    workers = worker_count(workers)
+    client = _dask_client(dask) if dask is not None else None
+    table = RunTable(out, spec, resume, _sha256(spec.system))
+    sets = spec.parameter_sets()
+    runs = spec.runs()
+    pending = {r[0] for r in runs} - set(table.done)
+    tasks = _tasks(spec, pending, sets)
+    run_info = {run: (s, h) for run, s, j, h in runs}
+    point_count = len(spec.grid_points())
+    execution = {"loaded": 0, "reused": 0, "step_s": 0.0, "run_wall_s": 0.0, "workers": set()}
+    t0 = time.perf_counter()
+    tracker = Tracker(len(runs), "runs", stream=stream, enabled=progress, every=10.0,
+                      outcomes=OUTCOMES, initial=len(table.done))
+    for cells in table.done.values():
+        tracker.counts[cells[table.columns.index("outcome")]] += 1
+
+    def on_result(task, results):
+        for run, row, stats in results:
+            s, h = run_info[run]
+            values = dict(row, run=run, sample=s // point_count, point=s % point_count, h=h, **sets[s])
+            table.append(run, values)
+            tracker.advance(outcome=row["outcome"])
+            execution["step_s"] += stats.get("step_s", 0.0)
+            execution["run_wall_s"] += stats.get("wall_s", 0.0)
+            execution["loaded"] += stats.get("loaded", 0)
+            execution["reused"] += stats.get("reused", 0)
+            if "worker" in stats:
+                execution["workers"].add(stats["worker"])
+
+    try:
+        with tracker:
+            if not tasks:
+                pass
+            elif client is not None:
+                _run_dask(client, spec.system, tasks, on_result)
+            else:
+                _run_local(spec.system, tasks, workers, on_result)
+    except KeyboardInterrupt:
+        table.close()
+        raise StudyInterrupted(len(table.done), len(runs), table.path) from None
+    finally:
+        table.close()
+    table.finish()
+    wall = time.perf_counter() - t0
+    execution.update(wall_s=wall, runs_this_session=len(pending), workers=sorted(execution["workers"]),
+                     ran_on=(f"dask {client.scheduler.address}" if client is not None
+                             else f"{workers} local processes"))
+    from .study_report import write_report
+    return write_report(spec, table.path, Path(out), system_name, execution, command)
