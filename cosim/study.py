@@ -327,7 +327,9 @@ def check_spec(spec: StudySpec, ssd) -> None:
     """Check every name and every value of ``spec`` against the open system ``ssd``,
     before anything runs: each name a parameter of a component, each value (every
     parameter set's) one the component accepts (the rules its FMU applies at
-    ``fmi2ExitInitializationMode``, from the same :class:`ParameterSet`).
+    ``fmi2ExitInitializationMode``, from the same :class:`ParameterSet`), and for the
+    plant an initial state on the surface (the arm reaches it from ``q1_start``), as
+    the plant FMU's initialization computes it (about 0.3 ms a set).
 
     Raises
     ------
@@ -337,6 +339,8 @@ def check_spec(spec: StudySpec, ssd) -> None:
     from fmpy import read_model_description
 
     from plant_models.parameters import ParameterError
+    from plant_models.plant import ConstrainedArmPlant
+    from plant_models.surfaces import ConstraintError
 
     mds = {}
     for name in list(spec.fixed) + spec.varied:
@@ -382,7 +386,9 @@ def check_spec(spec: StudySpec, ssd) -> None:
         for comp, params in sets.items():
             try:
                 params.validate()
-            except ParameterError as exc:
+                if comp == "plant":       # what the plant FMU's initialization computes first
+                    ConstrainedArmPlant(params).initial_state()
+            except (ParameterError, ConstraintError, ValueError, ArithmeticError) as exc:
                 names = [n for n in spec.settings(values) if n.startswith(comp + ".")]
                 raise SpecError(f"parameter set {s} ({', '.join(f'{n} = {spec.settings(values)[n]!r}' for n in names)}): "
                                 f"{exc}") from None
@@ -798,10 +804,13 @@ def run_study(spec: StudySpec, out, workers=None, dask=None, resume=False, progr
         raise StudyInterrupted(len(table.done), len(runs), table.path) from None
     finally:
         table.close()
+        ran_on = (f"dask {client.scheduler.address}" if client is not None
+                  else f"{workers} local processes")
+        if client is not None and client is not dask:      # ours: closed, not left reconnecting
+            client.close()
     table.finish()
     wall = time.perf_counter() - t0
     execution.update(wall_s=wall, runs_this_session=len(pending), workers=sorted(execution["workers"]),
-                     ran_on=(f"dask {client.scheduler.address}" if client is not None
-                             else f"{workers} local processes"))
+                     ran_on=ran_on)
     from .study_report import write_report
     return write_report(spec, table.path, Path(out), system_name, execution, command)

@@ -12,8 +12,9 @@ Per step:
 * the stability prediction against the outcome: runs whose step exceeds the predicted
   limit of their parameter set, and how many of those, and of the others, were unstable.
 
-And the worst runs (largest tracking and force errors, and every run that was not ``ok``,
-up to a few of each), each with the ``nnhfc run`` command that replays it exactly.
+And the worst runs (the three parameter sets of largest tracking error, of largest force
+error and, with the reference, of largest error against it; up to five unstable and five
+failed sets), each with the ``nnhfc run`` command that replays it exactly.
 """
 
 from __future__ import annotations
@@ -102,13 +103,22 @@ def summarize(spec, rows, system_name, execution=None) -> dict:
                       "values": values, "figures": {f: r.get(f) for f in figures},
                       "message": r["message"], "command": replay_command(spec, r, values)})
 
+    def distinct(ranked, n):
+        """The first run of each of the first ``n`` parameter sets in ``ranked``."""
+        sets, out = set(), []
+        for r in ranked:
+            if (r["sample"], r["point"]) not in sets and len(out) < n:
+                sets.add((r["sample"], r["point"]))
+                out.append(r)
+        return out
+
     for f in WORST_BY:
         ranked = sorted((r for r in rows if r["outcome"] == "ok" and r.get(f) is not None),
                         key=lambda r: (-r[f], r["run"]))
-        for r in ranked[:3]:
+        for r in distinct(ranked, 3):
             add(r, f"largest {f} ({r[f]:.4g})")
     for o in ("unstable", "failed"):
-        for r in [r for r in rows if r["outcome"] == o][:5]:
+        for r in distinct([r for r in rows if r["outcome"] == o], 5):
             add(r, o + (f" at t = {r['unstable_t']:.4g} s ({r['unstable_signal']})"
                         if o == "unstable" and r.get("unstable_t") is not None else ""))
     out = {"system": system_name, "spec": spec.as_dict(), "runs": len(rows),

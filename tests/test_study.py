@@ -1,0 +1,354 @@
+"""``nnhfc study`` (:mod:`cosim.study`, :mod:`cosim.study_report`): the same table wherever
+and however the runs ran, resumable, bad specs refused in one line, the worst runs
+replayable to the last bit."""
+
+import csv
+import json
+import math
+import os
+import pickle
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.study import SpecError, load_spec, read_table, run_study
+from cosim.study_report import spearman
+from nnhfc.cli import main
+
+#: a small study of the default (rigid) system: 4 samples x 2 grid points x 2 steps = 16 runs
+SPEC = """
+stop = 1.0
+steps = [1e-3, 2e-3]
+samples = 4
+seed = 11
+
+[set]
+"ctrl.Kf" = 2.0
+
+[vary]
+"plant.m[1]" = {{uniform = [0.8, 1.2]}}
+"plant.Fv" = {{loguniform = [0.1, 1.0]}}
+"ctrl.weight_seed" = {{integers = [0, 50]}}
+"plant.sensor_tau" = {{values = [0.01, 0.03]}}
+{extra}
+"""
+
+
+def write_spec(folder, ssp, extra="", **replace):
+    text = SPEC.format(extra=extra)
+    for k, v in replace.items():
+        text = "\n".join(f"{k} = {v}" if line.startswith(f"{k} =") else line for line in text.splitlines())
+    path = Path(folder) / "study.toml"
+    path.write_text(f'system = "{ssp}"\n' + text)
+    return path
+
+
+def table(out):
+    """``runs.csv`` without the measured wall time, as text cells (the bits)."""
+    with open(Path(out) / "runs.csv", newline="") as fh:
+        rows = list(csv.reader(fh))
+    drop = rows[0].index("wall_time_s")
+    return [r[:drop] + r[drop + 1:] for r in rows]
+
+
+@pytest.fixture(scope="module")
+def ssp(dist):
+    return str(dist / "HybridForceControl.ssp")
+
+
+@pytest.fixture(scope="module")
+def spec_file(ssp, tmp_path_factory):
+    return write_spec(tmp_path_factory.mktemp("spec"), ssp)
+
+
+@pytest.fixture(scope="module")
+def one_worker(spec_file, tmp_path_factory):
+    out = tmp_path_factory.mktemp("one") / "study"
+    summary = run_study(load_spec(spec_file), out, workers=1, progress=False)
+    return out, summary
+
+
+# -- the spec and its samples ------------------------------------------------------------
+def test_each_sample_has_its_own_stream(spec_file, tmp_path):
+    """A sample's values do not depend on how many samples there are (one stream per
+    sample from the seed), and the grid points of a sample share its draws."""
+    small = load_spec(spec_file)
+    big = load_spec(write_spec(tmp_path, small.system, samples=9))
+    a, b = small.parameter_sets(), big.parameter_sets()
+    assert a == b[:len(a)]
+    assert len(a) == 4 * 2 and len(b) == 9 * 2
+    for s in range(0, len(a), 2):            # the two sensor_tau points of one sample
+        pair = a[s], a[s + 1]
+        assert [p["plant.sensor_tau"] for p in pair] == [0.01, 0.03]
+        assert all(pair[0][k] == pair[1][k] for k in ("plant.m[1]", "plant.Fv", "ctrl.weight_seed"))
+    other = load_spec(write_spec(tmp_path, small.system, seed=12)).parameter_sets()
+    assert all(x["plant.m[1]"] != y["plant.m[1]"] for x, y in zip(a, other))
+
+
+def test_distributions_draw_what_they_say(tmp_path, ssp):
+    """2000 samples: uniform mean within 4 standard errors of the midpoint (sd of U(a, b)
+    is (b - a)/sqrt(12)); log-uniform's log mean likewise; integers inclusive of both ends."""
+    path = tmp_path / "s.toml"
+    path.write_text(f'system = "{ssp}"\nsamples = 2000\n[vary]\n"plant.m[1]" = {{uniform = [0.8, 1.2]}}\n'
+                    '"plant.k_env" = {loguniform = [1e3, 1e5]}\n"ctrl.weight_seed" = {integers = [3, 5]}\n'
+                    '"plant.g" = {normal = [9.8, 0.1]}\n')
+    sets = load_spec(path).parameter_sets()
+    m = np.array([s["plant.m[1]"] for s in sets])
+    k = np.log10([s["plant.k_env"] for s in sets])
+    g = np.array([s["plant.g"] for s in sets])
+    seeds = {s["ctrl.weight_seed"] for s in sets}
+    n = len(sets)
+    assert m.min() >= 0.8 and m.max() < 1.2
+    assert abs(m.mean() - 1.0) < 4 * (0.4 / math.sqrt(12)) / math.sqrt(n)
+    assert k.min() >= 3 and k.max() < 5 and abs(k.mean() - 4.0) < 4 * (2 / math.sqrt(12)) / math.sqrt(n)
+    assert abs(g.mean() - 9.8) < 4 * 0.1 / math.sqrt(n) and abs(g.std() - 0.1) < 0.01
+    assert seeds == {3, 4, 5}
+    assert all(isinstance(s["ctrl.weight_seed"], int) for s in sets)
+
+
+BAD = [
+    ("stpo = 1.0\n", "unknown entry 'stpo'"),
+    ("stop = 1.0\nsteps = [3e-3]\n", "steps: step 0.003 s does not divide the stop time 1 s"),
+    ("stop = 1.0\nsteps = []\n", "steps = []: must be a non-empty list"),
+    ("stop = -1.0\n", "stop = -1.0: must be > 0"),
+    ("samples = 3\n[vary]\n\"plant.m[1]\" = {uniform = [1.2, 0.8]}\n",
+     "[vary] plant.m[1].uniform = [1.2, 0.8]: an empty range (lo must be < hi)"),
+    ("[vary]\n\"plant.m[1]\" = {values = []}\n", "[vary] plant.m[1].values = []: an empty grid axis"),
+    ("[vary]\n\"plant.m[1]\" = {gauss = [1, 2]}\n", "[vary] plant.m[1]: unknown distribution 'gauss'"),
+    ("samples = 3\n[vary]\n\"plant.m[1]\" = {values = [1.0, 2.0]}\n",
+     "samples = 3: [vary] has no random entry"),
+    ("[vary]\n\"plant.mass\" = {values = [1.0, 2.0]}\n", "[vary] plant.mass: plant has no variable 'mass'"),
+    ("[vary]\n\"arm.m[1]\" = {values = [1.0, 2.0]}\n", "[vary] arm.m[1]: names are COMPONENT.NAME"),
+    ("[vary]\n\"plant.q[1]\" = {values = [1.0, 2.0]}\n", "[vary] plant.q[1]: not a parameter (output"),
+    ("[vary]\n\"plant.m[1]\" = {values = [1.0, -2.0]}\n", "parameter set 1 (plant.m[1] = -2.0): "),
+    ("[set]\n\"plant.Fv\" = -1\n", "parameter set 0 (plant.Fv = -1): "),
+    ("[vary]\n\"plant.a[2]\" = {values = [1.0, 0.5]}\n", "the surface is out of reach of the last link"),
+    ("[set]\n\"plant.m[1]\" = 1.0\n[vary]\n\"plant.m[1]\" = {values = [1.0, 2.0]}\n",
+     "[set] and [vary] both name plant.m[1]"),
+]
+
+
+@pytest.mark.parametrize("text, message", BAD, ids=[b[1][:40] for b in BAD])
+def test_a_bad_spec_is_one_line_before_anything_runs(ssp, tmp_path, capsys, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(f'system = "{ssp}"\n' + text)
+    out = tmp_path / "out"
+    rc = main(["study", str(path), "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1
+    assert len(err) == 1 and err[0].startswith("nnhfc: error: ") and message in err[0], err
+    assert not out.exists()                   # nothing ran, nothing written
+
+
+def test_a_study_folder_is_not_overwritten(one_worker, spec_file, capsys):
+    out, _ = one_worker
+    before = (out / "runs.csv").read_bytes()
+    assert main(["study", str(spec_file), "--out", str(out), "--quiet"]) == 1
+    assert "holds a study already: --resume finishes it" in capsys.readouterr().err
+    assert (out / "runs.csv").read_bytes() == before
+    other = write_spec(out.parent, load_spec(spec_file).system, seed=99)
+    assert main(["study", str(other), "--out", str(out), "--quiet", "--resume"]) == 1
+    assert "is another study (its seed differs); choose another --out" in capsys.readouterr().err
+    assert (out / "runs.csv").read_bytes() == before
+
+
+# -- the same table wherever it ran ---------------------------------------------------------
+def test_one_worker_table_and_reuse(one_worker):
+    """Every run is there, in order; one worker loaded each FMU once and reset it for
+    the other 15 runs."""
+    out, summary = one_worker
+    rows = read_table(out / "runs.csv")
+    assert [r["run"] for r in rows] == list(range(16))
+    assert {r["outcome"] for r in rows} == {"ok"}
+    assert [r["h"] for r in rows[:2]] == [1e-3, 2e-3] and [r["steps"] for r in rows[:2]] == [1000, 500]
+    ex = summary["execution"]
+    assert (ex["loaded"], ex["reused"]) == (2, 2 * 15)
+
+
+def test_two_workers_same_table(one_worker, spec_file, tmp_path):
+    out1, _ = one_worker
+    run_study(load_spec(spec_file), tmp_path / "two", workers=2, progress=False)
+    assert table(tmp_path / "two") == table(out1)
+
+
+def test_summary_is_computed_from_the_table(one_worker):
+    """Quantiles against numpy on the table's column, rank correlations against scipy's
+    spearmanr, shares against counts."""
+    from scipy.stats import spearmanr
+    out, summary = one_worker
+    rows = read_table(out / "runs.csv")
+    assert json.loads((out / "summary.json").read_text())["per_step"] == summary["per_step"]
+    for e in summary["per_step"]:
+        sel = [r for r in rows if r["h"] == e["h"]]
+        x = np.array([r["max_abs_e"] for r in sel])
+        assert e["quantiles"]["max_abs_e"]["p90"] == np.percentile(x, 90)
+        assert e["quantiles"]["max_abs_e"]["max"] == x.max()
+        assert e["counts"]["ok"] == len(sel) and e["shares"]["ok"] == 1.0
+        for d in e["sensitivity"]["max_abs_e"]:
+            ref = spearmanr([r[d["parameter"]] for r in sel], x).statistic
+            assert d["rho"] == pytest.approx(ref, abs=1e-12)
+        rhos = [abs(d["rho"]) for d in e["sensitivity"]["max_abs_e"]]
+        assert rhos == sorted(rhos, reverse=True)
+        # the tip mass moves the tracking error most: the network has to learn more of it
+        assert e["sensitivity"]["max_abs_e"][0]["parameter"] == "plant.m[1]"
+    report = (out / "report.md").read_text()
+    first = summary["per_step"][0]["quantiles"]["max_abs_e"]
+    assert f"| max_abs_e | {first['p50']:.4g} | {first['p90']:.4g} |" in report
+
+
+def test_spearman_matches_scipy_with_ties():
+    from scipy.stats import spearmanr
+    rng = np.random.default_rng(3)
+    x = rng.integers(0, 5, 40)
+    y = x + rng.normal(0, 2, 40)
+    assert spearman(x, y) == pytest.approx(spearmanr(x, y).statistic, abs=1e-12)
+    assert math.isnan(spearman([1, 1, 1], [1, 2, 3]))
+
+
+def test_the_worst_run_replays_to_the_last_bit(one_worker, tmp_path, monkeypatch):
+    """The report's command for the worst run, run by ``nnhfc run`` with fresh FMU
+    instances, writes the row's figures exactly (the study's instances were reset ones)."""
+    out, summary = one_worker
+    worst = summary["worst"][0]
+    assert worst["why"].startswith("largest max_abs_e")
+    row = next(r for r in read_table(out / "runs.csv") if r["run"] == worst["run"])
+    monkeypatch.chdir(tmp_path)
+    argv = shlex.split(worst["command"])
+    assert argv[:2] == ["nnhfc", "run"]
+    assert main(argv[1:]) == 0
+    figs = json.loads((tmp_path / f"run_{worst['run']}.json").read_text())
+    for name in ("max_abs_e", "rms_e", "rms_lambda_err", "rms_lambda_err_measured", "max_abs_tau",
+                 "rms_tau", "W_norm_final", "W_norm_max", "V_norm_final", "V_norm_max", "steps"):
+        assert figs[name] == row[name], name
+
+
+# -- interrupted and resumed ---------------------------------------------------------------
+def _rows_in(path):
+    try:
+        return max(0, len(path.read_text().splitlines()) - 1)
+    except FileNotFoundError:
+        return 0
+
+
+def test_interrupted_and_resumed_gives_the_same_table(one_worker, spec_file, tmp_path):
+    out1, _ = one_worker
+    out = tmp_path / "int"
+    cmd = [sys.executable, "-m", "nnhfc.cli", "study", str(spec_file), "--out", str(out), "--workers", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while _rows_in(out / "runs.csv") < 3 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    kept = _rows_in(out / "runs.csv")
+    assert 3 <= kept < 16, err
+    line = [x for x in err.splitlines() if "resume with:" in x]
+    assert line and f"runs done, kept in {out / 'runs.csv'}" in line[0]
+    resume = shlex.split(line[0].split("resume with: ", 1)[1])
+    assert resume[-1] == "--resume"
+    assert main(resume[1:] + ["--quiet"]) == 0
+    assert table(out) == table(out1)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["execution"]["runs_this_session"] == 16 - kept
+
+
+def test_a_row_cut_short_is_run_again(one_worker, spec_file, tmp_path):
+    """A kill mid-write leaves a partial last line: --resume drops it and runs that run again."""
+    out1, _ = one_worker
+    out = tmp_path / "cut"
+    out.mkdir()
+    (out / "study.json").write_text((out1 / "study.json").read_text())
+    lines = (out1 / "runs.csv").read_text().splitlines(keepends=True)
+    (out / "runs.csv").write_text("".join(lines[:6]) + lines[6][:25])
+    summary = run_study(load_spec(spec_file), out, workers=1, resume=True, progress=False)
+    assert summary["execution"]["runs_this_session"] == 16 - 5
+    assert table(out) == table(out1)
+
+
+# -- on a Dask cluster of separate processes -------------------------------------------------
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    pytest.importorskip("distributed")
+    folder = tmp_path_factory.mktemp("dask")
+    sched_file = folder / "scheduler.json"
+    env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                               "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
+    deadline = time.monotonic() + 60
+    while not sched_file.exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    address = json.loads(sched_file.read_text())["address"]
+
+    def worker():
+        p = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
+                              "--no-nanny", "--no-dashboard", "--host", "127.0.0.1"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        procs.append(p)
+        return p
+
+    workers = [worker(), worker()]
+    from distributed import Client
+    client = Client(address, timeout=60)
+    client.wait_for_workers(2, timeout=60)
+    yield {"address": address, "client": client, "workers": workers, "add_worker": worker}
+    client.close()
+    for p in reversed(procs):
+        p.terminate()
+    for p in procs:
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def test_on_dask_the_same_table_and_the_ssp_sent_once(cluster, one_worker, spec_file, tmp_path):
+    out1, _ = one_worker
+    out = tmp_path / "dask"
+    assert main(["study", str(spec_file), "--out", str(out), "--dask", cluster["address"], "--quiet"]) == 0
+    assert table(out) == table(out1)
+    summary = json.loads((out / "summary.json").read_text())
+    ex = summary["execution"]
+    assert ex["ran_on"] == f"dask {cluster['address']}"
+    assert len(ex["workers"]) == 2                       # both worker processes ran runs
+    assert ex["loaded"] <= 2 * 2 and ex["reused"] == 2 * 16 - ex["loaded"]
+    # the tasks carry the SSP as a reference to the data scattered once per worker, not its bytes
+    from cosim.study import _tasks
+    spec = load_spec(spec_file)
+    task = _tasks(spec, {0}, spec.parameter_sets())[0]
+    assert len(pickle.dumps(task)) < 2000 < os.path.getsize(spec.system)
+
+
+def test_a_worker_killed_mid_study_costs_only_its_runs(cluster, one_worker, spec_file, tmp_path):
+    """SIGKILL to one of the two worker processes while runs are in flight: the scheduler
+    runs them again on the other, and the table is the same."""
+    import threading
+    out1, _ = one_worker
+    out = tmp_path / "killed"
+    victim = cluster["workers"][0]
+    killed = {}
+
+    def kill_when_started():
+        deadline = time.monotonic() + 120
+        while _rows_in(out / "runs.csv") < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        victim.send_signal(signal.SIGKILL)
+        killed["at_rows"] = _rows_in(out / "runs.csv")
+
+    t = threading.Thread(target=kill_when_started)
+    t.start()
+    try:
+        run_study(load_spec(spec_file), out, dask=cluster["client"], progress=False)
+    finally:
+        t.join()
+    assert victim.wait(10) == -signal.SIGKILL
+    assert killed["at_rows"] < 16                # it died mid-study
+    assert table(out) == table(out1)
+    cluster["workers"][0] = cluster["add_worker"]()  # for any later test
