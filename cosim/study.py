@@ -413,7 +413,9 @@ def _worker_system(path, variant):
 
 def _worker_pool():
     from .master import InstancePool
-    if "pool" not in _WORKER:
+    if "pool" not in _WORKER:              # the first task of this process (a Dask worker's too)
+        from .sweep import one_blas_thread
+        one_blas_thread()
         _WORKER["pool"] = InstancePool()
     return _WORKER["pool"]
 
@@ -652,8 +654,10 @@ def _study_worker_init():
     """A local worker: Ctrl-C is the driver's (it stops the workers itself); SIGTERM exits
     through every ``finally``."""
     import signal
+    from .sweep import one_blas_thread
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(143))
+    one_blas_thread()
 
 
 def _run_local(system, tasks, workers, on_result, max_attempts=3):
@@ -761,7 +765,7 @@ def run_study(spec: StudySpec, out, workers=None, dask=None, resume=False, progr
             check_spec(spec, ssd)
             system_name = ssd.system.name
     except SSPError as exc:
-        raise SpecError(f"system {spec.system_arg()}: {exc}") from None
+        raise SpecError(f"system: {exc}") from None
     workers = worker_count(workers)
     client = _dask_client(dask) if dask is not None else None
     table = RunTable(out, spec, resume, _sha256(spec.system))

@@ -164,9 +164,30 @@ def process_pool(workers, initializer=None):
 
 def _exit_cleanly_on_sigterm():
     """In a worker: SIGTERM (the pool shutting down, the user's kill) exits through every
-    ``with`` and ``finally``, so that the extracted archives and FMUs are removed."""
+    ``with`` and ``finally``, so that the extracted archives and FMUs are removed; BLAS on
+    one thread (:func:`one_blas_thread`)."""
     import signal
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(143))
+    one_blas_thread()
+
+
+def one_blas_thread():
+    """numpy's BLAS on one thread in this (worker) process.
+
+    OpenBLAS starts a thread per core and keeps them spinning after each call; with one
+    worker per core, the spinning threads of each worker took the other's core: two
+    workers of a 200-run study ran at 0.6 times the rate of one (stepping 50 -> 110 ms a
+    run; ``benchmarks/bench_study.py``). The matrices here are far below OpenBLAS's
+    threading threshold, so no result changes (tests/test_study.py replays a worker's
+    run in the main process, bit for bit). Dask's nanny sets ``OPENBLAS_NUM_THREADS=1``
+    for its workers itself; this covers workers started without one."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - a dependency; a worker without it runs as before
+        return
+    import numpy  # noqa: F401 - numpy and scipy carry a BLAS each: both loaded, then both limited
+    import scipy.linalg  # noqa: F401
+    threadpool_limits(1)
 
 
 def contact_lost(res, factor=4.0):
