@@ -569,9 +569,10 @@ class RunTable:
         rows = list(csv.reader(data.decode().splitlines()))
         if not rows or rows[0] != self.columns:
             raise SpecError(f"--resume: {self.path} has other columns; choose another --out")
+        outcome = self.columns.index("outcome")
         for r in rows[1:]:
             if len(r) == len(self.columns):
-                self.done[int(r[0])] = r
+                self.done[int(r[0])] = r[outcome]
 
     def _flush(self):
         self._fh.flush()
@@ -582,17 +583,23 @@ class RunTable:
         cells[0] = str(run)
         self._w.writerow(cells)
         self._flush()
-        self.done[run] = cells
+        self.done[run] = cells[self.columns.index("outcome")]
 
     def finish(self):
-        """Rewrite ``runs.csv`` sorted by run (atomically)."""
+        """Rewrite ``runs.csv`` sorted by run, one row per run (atomically). The rows are
+        read back from the file: the driver keeps only each run's outcome in memory."""
         self.close()
+        with open(self.path, newline="") as fh:
+            rows = {}
+            for r in itertools.islice(csv.reader(fh), 1, None):
+                if len(r) == len(self.columns):
+                    rows[int(r[0])] = r
         tmp = self.path.with_suffix(".csv.tmp")
         with open(tmp, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(self.columns)
-            for run in sorted(self.done):
-                w.writerow(self.done[run])
+            for run in sorted(rows):
+                w.writerow(rows[run])
         os.replace(tmp, self.path)
 
     def close(self):
@@ -779,8 +786,8 @@ def run_study(spec: StudySpec, out, workers=None, dask=None, resume=False, progr
     t0 = time.perf_counter()
     tracker = Tracker(len(runs), "runs", stream=stream, enabled=progress, every=10.0,
                       outcomes=OUTCOMES, initial=len(table.done))
-    for cells in table.done.values():
-        tracker.counts[cells[table.columns.index("outcome")]] += 1
+    for outcome in table.done.values():
+        tracker.counts[outcome] += 1
 
     def on_result(task, results):
         for run, row, stats in results:

@@ -378,6 +378,13 @@ def cmd_study(args) -> int:
     n = spec.n_runs()
     print(f"study: {spec.system_arg()}, {spec.n_sets()} parameter sets x {len(spec.steps)} steps = "
           f"{n} runs of {spec.stop:g} s" + (f", on dask {args.dask}" if args.dask else ""))
+    terminated = []
+
+    def stop(signum, frame):               # SIGTERM stops a study as Ctrl-C does: resumable
+        terminated.append(signum)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, stop)
     try:
         s = run_study(spec, args.out, args.workers, args.dask, args.resume, not args.quiet,
                       command=args.command_line)
@@ -386,7 +393,9 @@ def cmd_study(args) -> int:
                             + (["--system", args.system] if args.system else [])
                             + (["--dask", args.dask] if args.dask else []))
         print(f"nnhfc: {exc}; resume with: {resume}", file=sys.stderr)
-        return 130
+        return 143 if terminated else 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     print(f"{'h (ms)':>8} {'runs':>6} {'ok':>6} {'unstable':>9} {'failed':>7} {'max|e| p50':>11} "
           f"{'p99':>10} {'rms dlam p50':>13} {'p99':>10}")
     for e in s["per_step"]:

@@ -28,7 +28,7 @@ def test_help_lists_every_command_of_the_interface():
     offered = set(re.findall(r"^    (\w+)", listing, re.M))
     readme = (ROOT / "README.md").read_text()
     rows = re.findall(r"^\| `nnhfc (\w+)([^`]*)` \|", readme, re.M)
-    assert offered == {cmd for cmd, _ in rows} == {"build", "run", "reference", "sweep", "compare"}
+    assert offered == {cmd for cmd, _ in rows} == {"build", "run", "reference", "sweep", "compare", "study"}
     for cmd, usage in rows:
         helptext = run(cmd, "--help").stdout
         for option in re.findall(r"--[a-z][a-z-]*", usage):

@@ -28,3 +28,23 @@ def test_a_disabled_tracker_prints_nothing_and_still_counts():
         t.start("a")
         t.advance()
     assert out.getvalue() == "" and t.done == 1
+
+
+def test_outcomes_are_counted_and_plain_lines_come_at_most_every_so_often(monkeypatch):
+    """With ``every``, a line only when ``every`` seconds have passed since the last one,
+    and at the end; each with the counts by outcome and, before the end, the ETA from
+    the mean rate of the parts done here (a resumed job's earlier parts excluded)."""
+    import cosim.progress as progress
+    clock = [100.0]
+    monkeypatch.setattr(progress.time, "monotonic", lambda: clock[0])
+    out = io.StringIO()
+    with Tracker(6, "runs", stream=out, every=10.0, outcomes=("ok", "unstable", "failed"),
+                 initial=2) as t:
+        for dt, outcome in [(3, "ok"), (8, "unstable"), (4, "ok"), (5, "ok")]:
+            clock[0] += dt
+            t.advance(outcome=outcome)
+    # 11 s after the start, 2 parts done here (4/6): 5.5 s a part, 2 parts left, ETA 11 s
+    assert out.getvalue().splitlines() == [
+        "  runs: 4/6 done (ok 1, unstable 1, failed 0), ETA 11s",
+        "  runs: 6/6 done (ok 3, unstable 1, failed 0)"]
+    assert t.counts == {"ok": 3, "unstable": 1, "failed": 0}

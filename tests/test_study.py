@@ -236,7 +236,8 @@ def _rows_in(path):
         return 0
 
 
-def test_interrupted_and_resumed_gives_the_same_table(one_worker, spec_file, tmp_path):
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_interrupted_and_resumed_gives_the_same_table(one_worker, spec_file, tmp_path, sig, code):
     out1, _ = one_worker
     out = tmp_path / "int"
     cmd = [sys.executable, "-m", "nnhfc.cli", "study", str(spec_file), "--out", str(out), "--workers", "1"]
@@ -244,9 +245,9 @@ def test_interrupted_and_resumed_gives_the_same_table(one_worker, spec_file, tmp
     deadline = time.monotonic() + 120
     while _rows_in(out / "runs.csv") < 3 and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
+    assert proc.returncode == code, err
     kept = _rows_in(out / "runs.csv")
     assert 3 <= kept < 16, err
     line = [x for x in err.splitlines() if "resume with:" in x]
@@ -352,3 +353,41 @@ def test_a_worker_killed_mid_study_costs_only_its_runs(cluster, one_worker, spec
     assert killed["at_rows"] < 16                # it died mid-study
     assert table(out) == table(out1)
     cluster["workers"][0] = cluster["add_worker"]()  # for any later test
+
+
+def test_reference_errors_are_the_sweeps(ssp, tmp_path):
+    """``reference = true``: each run's error against its parameter set's monolithic
+    reference, on the steps' common grid, is what ``nnhfc sweep`` computes for the same
+    settings (the same reference, grid and difference: to the last bit)."""
+    from cosim.sweep import sweep
+    path = tmp_path / "ref.toml"
+    path.write_text(f'system = "{ssp}"\nstop = 0.5\nsteps = [1e-3, 2e-3]\nreference = true\n'
+                    '[vary]\n"ctrl.Kf" = {values = [2.0, 5.0]}\n')
+    run_study(load_spec(path), tmp_path / "out", workers=2, progress=False)
+    rows = read_table(tmp_path / "out" / "runs.csv")
+    assert len(rows) == 4
+    for kf in (2.0, 5.0):
+        swept = sweep(ssp, settings={"ctrl.Kf": kf}, steps=[1e-3, 2e-3], stop=0.5, bisect=False,
+                      progress=False, workers=2)
+        for s in swept["steps"]:
+            row = next(r for r in rows if r["ctrl.Kf"] == kf and r["h"] == s["h"])
+            for key in ("max_err_q1", "rms_err_q1", "max_err_lambda", "rms_err_lambda"):
+                assert row[key] == s[key], (kf, s["h"], key)
+    # first order in h: the 2 ms error about twice the 1 ms one (the sweep's order test holds
+    # it to 0.8-1.2 over longer runs; here 0.5 s)
+    r1, r2 = (next(r for r in rows if r["ctrl.Kf"] == 2.0 and r["h"] == h) for h in (1e-3, 2e-3))
+    assert 1.5 < r2["max_err_q1"] / r1["max_err_q1"] < 2.5
+
+
+def test_the_example_spec_is_valid_for_the_built_system(ssp):
+    """examples/study.toml (the README's): 16 samples x 3 steps; every one of its parameter
+    sets passes the check the FMUs' initialization applies (the wall at x = 1.0 is in
+    reach of every arm of its ranges)."""
+    from cosim.study import check_spec
+    from ssp.ssd import open_system
+    from tests.conftest import ROOT
+    spec = load_spec(ROOT / "examples" / "study.toml", system=ssp)
+    assert (spec.n_sets(), len(spec.steps), spec.n_runs()) == (16, 3, 48)
+    assert len(spec.axes) == 10 and all(a.random for a in spec.axes)
+    with open_system(spec.system) as ssd:
+        check_spec(spec, ssd)
