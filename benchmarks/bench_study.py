@@ -8,7 +8,8 @@ One study of ``--runs`` runs (that many Monte Carlo samples of the tip masses, f
 sensor time constant and weight seed of the default rigid-wall system, at h = 1 ms, each
 ``--stop`` seconds), run three times into fresh folders: on 1 local worker, on 2 local
 workers, and on a Dask cluster of a scheduler and two single-thread worker processes
-started here on 127.0.0.1. For each:
+started here on 127.0.0.1 (without the workers' sampling profiler, as ``docs/studies.md``
+advises). For each:
 
 * runs per second (runs / the study's wall time, spec check and report excluded);
 * parallel efficiency against 1 worker: ``rate / (workers * rate_1)`` (goal >= 85 % on 2 cores);
@@ -75,10 +76,13 @@ def start_cluster(folder):
     while not sched_file.exists() and time.monotonic() < deadline:
         time.sleep(0.1)
     address = json.loads(sched_file.read_text())["address"]
+    # the workers as docs/studies.md advises: one thread, the sampling profiler off (it takes
+    # the GIL every 10 ms; the stepping ran about 25 % slower with it)
+    env = dict(os.environ, DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED="False")
     for _ in range(2):
         procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address,
                                        "--nthreads", "1", "--no-nanny", "--no-dashboard", "--host", "127.0.0.1"],
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env))
     return address, procs
 
 
