@@ -338,6 +338,7 @@ def check_spec(spec: StudySpec, ssd) -> None:
     """
     from fmpy import read_model_description
 
+    from fmu_runtime.slave import ADAPTER_CHECKS
     from plant_models.parameters import ParameterError
     from plant_models.plant import ConstrainedArmPlant
     from plant_models.surfaces import ConstraintError
@@ -377,11 +378,15 @@ def check_spec(spec: StudySpec, ssd) -> None:
                 continue
             where = (f"[set] {name}" if name in spec.fixed
                      else f"[vary] {name} (parameter set {s}: {value!r})")
+            check = ADAPTER_CHECKS.get(var)
+            if check is not None:                 # the adapter's own parameter (max_substep)
+                error = check(value) if isinstance(value, (int, float)) else f"{var} = {value!r}: not a number"
+                if error:
+                    raise SpecError(f"{where}: {error}")
+                continue
             try:
                 sets[comp].set(var, value)
             except ParameterError as exc:
-                if "unknown" in str(exc) or "no parameter" in str(exc):
-                    continue                      # an FMU-only variable, checked by name above
                 raise SpecError(f"{where}: {exc}") from None
         for comp, params in sets.items():
             try:

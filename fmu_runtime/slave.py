@@ -43,7 +43,7 @@ from pythonfmu.enums import Fmi2Initial, Fmi2Status
 from .accel import LIBRARY_NAME, jit_enabled, native_enabled, use_library
 from plant_models.integrators import MAX_SUBSTEPS, STEP_SIZE, STEP_WORK, all_finite, step_problem, substeps
 
-__all__ = ["ArraySlave", "all_finite", "build_config", "BUILD_CONFIG", "jit_enabled"]
+__all__ = ["ArraySlave", "all_finite", "build_config", "BUILD_CONFIG", "jit_enabled", "ADAPTER_CHECKS"]
 
 #: written into ``resources/`` by ``nnhfc build``: the structural sizes of this FMU
 BUILD_CONFIG = "nnhfc_build.json"
@@ -66,6 +66,18 @@ def build_config(resources):
             with open(path) as fh:
                 cfg.update(json.load(fh))
     return cfg
+
+def max_substep_error(value):
+    """Why ``max_substep = value`` is refused at ``fmi2ExitInitializationMode``, or None."""
+    if not (value > 0 and math.isfinite(value)):
+        return f"max_substep = {value!r}: must be > 0"
+    return None
+
+
+#: the checks of the adapter's own parameters (those no ParameterSet declares), by name:
+#: the FMU applies them at initialization, ``nnhfc study`` before anything runs
+ADAPTER_CHECKS = {"max_substep": max_substep_error}
+
 
 def _same(a, b):
     """A state's parameter value ``a`` equal to the current one ``b`` (NaN equal to NaN)."""
@@ -191,8 +203,9 @@ class ArraySlave(Fmi2Slave):
 
     def _validate(self):
         self.params.validate()
-        if not (self.max_substep > 0 and math.isfinite(self.max_substep)):
-            raise ValueError(f"max_substep = {self.max_substep!r}: must be > 0")
+        error = max_substep_error(self.max_substep)
+        if error:
+            raise ValueError(error)
 
     def has_core(self):
         raise NotImplementedError

@@ -128,6 +128,8 @@ BAD = [
     ("[vary]\n\"plant.q[1]\" = {values = [1.0, 2.0]}\n", "[vary] plant.q[1]: not a parameter (output"),
     ("[vary]\n\"plant.m[1]\" = {values = [1.0, -2.0]}\n", "parameter set 1 (plant.m[1] = -2.0): "),
     ("[set]\n\"plant.Fv\" = -1\n", "parameter set 0 (plant.Fv = -1): "),
+    ("[vary]\n\"plant.max_substep\" = {values = [1e-3, 0.0]}\n",
+     "[vary] plant.max_substep (parameter set 1: 0.0): max_substep = 0.0: must be > 0"),
     ("[vary]\n\"plant.a[2]\" = {values = [1.0, 0.5]}\n", "the surface is out of reach of the last link"),
     ("[set]\n\"plant.m[1]\" = 1.0\n[vary]\n\"plant.m[1]\" = {values = [1.0, 2.0]}\n",
      "[set] and [vary] both name plant.m[1]"),
@@ -391,3 +393,44 @@ def test_the_example_spec_is_valid_for_the_built_system(ssp):
     assert len(spec.axes) == 10 and all(a.random for a in spec.axes)
     with open_system(spec.system) as ssd:
         check_spec(spec, ssd)
+
+
+def test_outcomes_unstable_and_failed_and_their_replays(ssp, tmp_path, monkeypatch, capsys):
+    """K_f = 30 has a predicted limit of 1.33 ms (cosim.stability): ok at 1 ms, unstable at
+    2 ms, with the time and the signal; a weights file that does not exist fails every run
+    of its parameter set with the controller FMU's message. The prediction table counts
+    them; the unstable run's replay stops with the same message."""
+    path = tmp_path / "o.toml"
+    path.write_text(f'system = "{ssp}"\nstop = 1.0\nsteps = [1e-3, 2e-3]\n[vary]\n'
+                    '"ctrl.Kf" = {values = [2.0, 30.0]}\n'
+                    '"ctrl.weights_file" = {values = ["", "/nonexistent/w.npz"]}\n')
+    summary = run_study(load_spec(path), tmp_path / "out", workers=2, progress=False)
+    rows = read_table(tmp_path / "out" / "runs.csv")
+    by = {(r["ctrl.Kf"], r["ctrl.weights_file"] or "", r["h"]): r for r in rows}
+    assert {k: r["outcome"] for k, r in by.items()} == {
+        (2.0, "", 1e-3): "ok", (2.0, "", 2e-3): "ok", (30.0, "", 1e-3): "ok", (30.0, "", 2e-3): "unstable",
+        **{(kf, "/nonexistent/w.npz", h): "failed" for kf in (2.0, 30.0) for h in (1e-3, 2e-3)}}
+    bad = by[(30.0, "", 2e-3)]
+    assert 0 < bad["unstable_t"] <= 1.0 and bad["unstable_signal"]
+    assert f"{bad['unstable_t']:.6g} s" in bad["message"]
+    assert by[(30.0, "", 1e-3)]["predicted_limit_s"] == pytest.approx(1.3338e-3, rel=1e-3)
+    failed = by[(2.0, "/nonexistent/w.npz", 1e-3)]
+    assert "/nonexistent/w.npz" in failed["message"] and failed["max_abs_e"] is None
+    step2 = next(e for e in summary["per_step"] if e["h"] == 2e-3)
+    assert step2["counts"] == {"ok": 1, "unstable": 1, "failed": 2}
+    assert step2["prediction"] == {"predicted_unstable": 2, "unstable_of_predicted_unstable": 1,
+                                   "predicted_stable": 2, "unstable_of_predicted_stable": 0}
+    worst = next(w for w in summary["worst"] if w["outcome"] == "unstable")
+    assert worst["run"] == bad["run"]
+    monkeypatch.chdir(tmp_path)
+    capsys.readouterr()
+    rc = main(shlex.split(worst["command"])[1:])
+    if bad["message"].startswith("diverged"):
+        assert rc == 1 and capsys.readouterr().err.strip() == f"nnhfc: error: {bad['message']}"
+    else:                     # contact lost: nnhfc run finishes, with the row's figures
+        assert rc == 0
+        figs = json.loads((tmp_path / f"run_{bad['run']}.json").read_text())
+        assert figs["max_abs_e"] == bad["max_abs_e"]
+    for name in ("distributions", "sensitivity", "outcome_map"):
+        assert name not in summary["plots"] or (tmp_path / "out" / summary["plots"][name]).stat().st_size > 1000
+    assert (tmp_path / "out" / "outcome_map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
