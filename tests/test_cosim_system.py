@@ -238,6 +238,7 @@ def test_default_ssp_runs_in_omsimulators_command_line_with_nothing_preloaded(ss
                         "--resultFile=oms.csv", str(ssp)], capture_output=True, text=True,
                        env=bare_env(), cwd=tmp_path, timeout=900)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "warning:" not in r.stdout + r.stderr           # "Wrong/deprecated content" no more
     rows = (tmp_path / "oms.csv").read_text().splitlines()
     header = [h.strip('"') for h in rows[0].split(",")]
     data = np.array([[float(v) for v in row.split(",")] for row in rows[1:]])

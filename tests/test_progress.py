@@ -48,3 +48,18 @@ def test_outcomes_are_counted_and_plain_lines_come_at_most_every_so_often(monkey
         "  runs: 4/6 done (ok 1, unstable 1, failed 0), ETA 11s",
         "  runs: 6/6 done (ok 3, unstable 1, failed 0)"]
     assert t.counts == {"ok": 3, "unstable": 1, "failed": 0}
+
+
+def test_on_a_terminal_one_bar_with_the_counts():
+    """A stream that is a terminal gets tqdm's bar: done/total and the outcome counts."""
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    out = Terminal()
+    with Tracker(3, "runs", stream=out, every=10.0, outcomes=("ok", "unstable", "failed")) as t:
+        assert t.bar is not None
+        t.advance(outcome="ok")
+        t.advance(outcome="unstable")
+        shown = out.getvalue()
+    assert "runs: 2/3" in shown and "ok 1, unstable 1, failed 0" in shown

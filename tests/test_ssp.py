@@ -1,5 +1,6 @@
 """ssp: the packaged archive, its validity, safe extraction and the SSD reader."""
 
+import subprocess
 import zipfile
 
 import pytest
@@ -301,3 +302,54 @@ def test_sigterm_during_extraction_leaves_nothing_in_tmpdir(dist, tmp_path):
     assert proc.returncode == 143, err
     assert err.strip() == "nnhfc: terminated (what was extracted is removed)"
     assert list(scratch.iterdir()) == []
+
+
+def test_every_ssd_and_ssv_validates_against_omsimulators_schema(dist, tools):
+    """The SSP 1.0 schema installed beside OMSimulator (its bin/schema/ssp) accepts every
+    variant and parameter file, the OMSimulator annotations included."""
+    folder = tools / "omsimulator" / "bin" / "schema" / "ssp"
+    ssd = etree.XMLSchema(etree.parse(str(folder / "SystemStructureDescription.xsd")))
+    ssv = etree.XMLSchema(etree.parse(str(folder / "SystemStructureParameterValues.xsd")))
+    with zipfile.ZipFile(dist / SSP_NAME) as z:
+        for n in z.namelist():
+            schema = ssd if n.endswith(".ssd") else ssv if n.endswith(".ssv") else None
+            if schema is not None:
+                assert schema.validate(etree.fromstring(z.read(n))), (n, str(schema.error_log))
+
+
+@pytest.mark.slow
+def test_omsimulator_loads_every_variant_without_a_warning(dist, tools, tmp_path):
+    """OMSimulator 3.0 warned "Wrong/deprecated content detected but successfully loaded"
+    on every load: it looks for its result-file settings under ``ssd:DefaultExperiment``
+    and warns where there is no ``ssc:Annotation`` (Model::importFromSnapshot). Each
+    variant's DefaultExperiment now carries one; each variant, as the archive's
+    SystemStructure.ssd (its command line runs that one), loads and runs clean."""
+    from tests.conftest import bare_env
+    with zipfile.ZipFile(dist / SSP_NAME) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    for variant in sorted(VARIANTS):
+        ssp = tmp_path / f"{variant}.ssp"
+        with zipfile.ZipFile(ssp, "w") as z:
+            z.writestr("SystemStructure.ssd", members[f"{variant}.ssd"])
+            for n, data in members.items():
+                if not n.endswith(".ssd"):
+                    z.writestr(n, data)
+        r = subprocess.run([str(tools / "omsimulator" / "bin" / "OMSimulator"), "--stopTime=0.01", str(ssp)],
+                           capture_output=True, text=True, env=bare_env(), cwd=tmp_path, timeout=600)
+        out = r.stdout + r.stderr
+        assert r.returncode == 0, (variant, out[-2000:])
+        assert "warning:" not in out, (variant, out[-2000:])
+        errors = [line for line in out.splitlines() if line.startswith("error:")]
+        # OMSimulator imports no ssv:String (its importStartValuesHelper): the variants that bind
+        # one (contact = "compliant", surface = "circle") lose it there, with this one line each
+        strings = [n for n, data in members.items() if n.endswith(".ssv") and b"<ssv:String" in data
+                   and n.split("/")[-1].encode() in members[f"{variant}.ssd"]]
+        if strings:                 # and then run another system (TwoLinkCircle's arm on the wall)
+            assert errors[0] == ("error:   [importStartValuesHelper] Failed to import ssv:Parameter:"
+                                 "Unknown ParameterBinding-type"), (variant, errors)
+        else:
+            assert errors == [], (variant, errors)
+    assert {v for v in VARIANTS if b"<ssv:String" not in b"".join(
+        data for n, data in members.items() if n.endswith(".ssv")
+        and n.split("/")[-1].encode() in members[f"{v}.ssd"])} == {"SystemStructure", "IdealSensing",
+                                                                    "ThreeLinkWall"}
