@@ -137,3 +137,55 @@ def test_a_system_that_cannot_start_is_an_error_not_an_instability(ssp):
     from cosim.master import SetupError
     with pytest.raises(SetupError, match=r"ctrl\.Kf = -1\.0: must be >= 0"):
         find_limit(ssp, None, {"ctrl.Kf": "-1"}, 1e-3, 0.05, {})
+
+
+@pytest.mark.parametrize("variant, settings, printed_ms", [
+    (None, {"ctrl.Kf": "2"}, 22.0),
+    (None, {"ctrl.Kf": "10"}, 4.01),
+    ("CompliantWall", {}, 27.3),
+    ("CompliantWall", {"plant.k_env": "3e3", "plant.d_env": repr(100 * math.sqrt(0.3))}, 40.7),
+    ("CompliantWall", {"plant.k_env": "3e4", "plant.d_env": repr(100 * math.sqrt(3.0))}, 19.5),
+    ("CompliantWall", {"plant.k_env": "1e5", "plant.d_env": repr(100 * math.sqrt(10.0))}, 20.5),
+])
+def test_the_predicted_limits_docs_sweeps_prints(ssp, variant, settings, printed_ms):
+    """docs/sweeps.md's predicted stability limits (d_e keeping the damping ratio of
+    k_e = 1e4, d_e = 100: d_e proportional to sqrt(k_e)), to the digits it prints: the
+    prediction is a deterministic computation, so the tolerance is half a unit of the
+    last printed digit."""
+    from cosim.stability import force_loop_for, stability_limit
+    sc, ideal = scenario_from_system(ssp, variant, settings)
+    predicted_ms = stability_limit(force_loop_for(sc, ideal)) * 1e3
+    digits = len(repr(printed_ms).split(".")[1])
+    assert abs(predicted_ms - printed_ms) <= 0.5 * 10 ** -digits, predicted_ms
+
+
+@pytest.mark.slow
+def test_sweep_maps_from_the_command_line(ssp, tmp_path, capsys):
+    """The README's ``sweep --map-kf`` and ``--map-ke``: one row per value in each map's CSV,
+    its prediction that of cosim.stability for that value (to the bit), its observed
+    bracket narrowed by the bisection to 3 %, the prediction within the model's 15 % of it
+    (k_e with d_e = 100 sqrt(k_e / 1e4), the damping ratio of the benchmark's wall)
+    (test_predicted_limit_within_15_percent_of_observed), and the printed line from the CSV."""
+    import csv
+
+    from cosim.stability import force_loop_for, stability_limit
+    from nnhfc.cli import main
+    out = tmp_path / "maps"
+    assert main(["sweep", f"{ssp}:CompliantWall", "--steps", "1e-3", "2e-3", "--stop", "0.5", "--no-bisect",
+                 "--map-kf", "5", "--map-ke", "3e4", "--stability-stop", "1", "--workers", "2",
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    for name, value, fname in (("ctrl.Kf", 5.0, "stability_map_ctrl_Kf.csv"),
+                               ("plant.k_env", 3e4, "stability_map_plant_k_env.csv")):
+        rows = list(csv.DictReader(open(out / fname)))
+        assert len(rows) == 1 and float(rows[0][name]) == value
+        lo, hi, pred = (float(rows[0][k]) for k in ("observed_stable_s", "observed_unstable_s", "predicted_s"))
+        point = {name: repr(value)}
+        if name == "plant.k_env":        # the map keeps the wall's damping ratio (docs/sweeps.md)
+            point["plant.d_env"] = repr(100.0 * math.sqrt(value / 1e4))
+        sc, ideal = scenario_from_system(ssp, "CompliantWall", point)
+        assert pred == stability_limit(force_loop_for(sc, ideal))
+        assert 1 < hi / lo <= 1.03
+        assert pred / math.sqrt(lo * hi) == pytest.approx(1.0, rel=0.15)
+        assert (f"  {name} = {value:g}: stable up to {lo * 1e3:.4g} ms (observed), "
+                f"{pred * 1e3:.4g} ms (predicted)") in printed.splitlines()
