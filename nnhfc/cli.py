@@ -315,6 +315,7 @@ def cmd_sweep(args) -> int:
             raise CommandError(f"--steps {h!r}: every step must be > 0")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
     opts = {"loops": args.loops}
     result = sweep(args.ssp, args.variant, settings, steps, args.stop, args.workers,
                    args.stability_stop, not args.no_bisect, dask=args.dask, **opts)
@@ -366,7 +367,8 @@ def cmd_sweep(args) -> int:
         for r in m["rows"]:
             print(f"  {m['parameter']} = {r['value']:g}: stable up to {r['observed_stable'] * 1e3:.4g} ms "
                   f"(observed), {r['predicted'] * 1e3:.4g} ms (predicted)")
-    print(f"wrote {out / 'sweep.json'}, {out / 'sweep.csv'} and {len(images)} plots in {result['wall_s']:.1f} s")
+    print(f"wrote {out / 'sweep.json'}, {out / 'sweep.csv'} and {len(images)} plots in "
+          f"{time.perf_counter() - t0:.1f} s")      # the whole command: maps and history included
     return 0
 
 

@@ -46,16 +46,19 @@ def test_scenario_from_system_reads_bindings_and_sensing(ssp):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("variant", [None, "CompliantWall"])
-def test_predicted_limit_within_15_percent_of_observed(ssp, variant):
+@pytest.mark.parametrize("variant, settings", [
+    (None, {}), ("CompliantWall", {}),
+    ("CompliantWall", {"plant.k_env": "1e5", "plant.d_env": repr(100 * math.sqrt(10.0))}),   # docs/sweeps.md
+])
+def test_predicted_limit_within_15_percent_of_observed(ssp, variant, settings):
     """The prediction is the sampled-data force loop alone (docs/theory.md, "Stability of
     the coupled force loop"): it leaves out the tangential dynamics' coupling into the
     force, which the compliant wall makes larger. Measured 2 % (rigid) and 8 %
     (compliant); the model error is held to 15 % (a factor 1.5 could not fail)."""
     from cosim.stability import force_loop_for, stability_limit
-    sc, ideal = scenario_from_system(ssp, variant)
+    sc, ideal = scenario_from_system(ssp, variant, settings)
     predicted = stability_limit(force_loop_for(sc, ideal))
-    lo, hi = find_limit(ssp, variant, {}, 0.01, 3.0, {})
+    lo, hi = find_limit(ssp, variant, settings, 0.01, 3.0, {})
     observed = math.sqrt(lo * hi)
     assert predicted / observed == pytest.approx(1.0, rel=0.15), (predicted, lo, hi)
 
