@@ -303,13 +303,13 @@ def cluster(tmp_path_factory):
     client.wait_for_workers(2, timeout=60)
     yield {"address": address, "client": client, "workers": workers, "add_worker": worker}
     client.close()
-    for p in reversed(procs):
-        p.terminate()
-    for p in procs:
+    for p in reversed(procs):           # the workers first, each gone before the scheduler goes
+        p.terminate()                    # (a worker whose scheduler went first hung in its shutdown)
         try:
-            p.wait(10)
+            p.wait(20)
         except subprocess.TimeoutExpired:
             p.kill()
+            p.wait()
 
 
 def test_on_dask_the_same_table_and_the_ssp_sent_once(cluster, one_worker, spec_file, tmp_path):
