@@ -108,7 +108,7 @@ def solve_small(A, b):
 def converged(r, u, tol):
     """Newton's test: ``max|r| <= tol (1 + max|u|)``, False for a non-finite ``r``."""
     return bool(np.all(np.isfinite(r))) and \
-        np.max(np.abs(r), initial=0.0) <= tol * (1.0 + np.max(np.abs(u), initial=0.0))
+        bool(np.max(np.abs(r), initial=0.0) <= tol * (1.0 + np.max(np.abs(u), initial=0.0)))
 
 
 #: relative step of the forward-difference Jacobian (of a variable's magnitude, at least 1)

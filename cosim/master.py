@@ -83,6 +83,13 @@ class DivergenceError(MasterError):
         self.time, self.signal, self.value = time, signal, value
 
 
+class StepRefused(MasterError):
+    """An FMI 3.0 step that asked to terminate or returned early (the message says which)."""
+
+    def __init__(self, comp, text):
+        super().__init__(f"{comp.name}: {text}")
+
+
 class SetupError(MasterError):
     """The system cannot start: an FMU that cannot be loaded, a setting it refuses, an
     initialization that fails. Raised before the first step, so it says nothing about
@@ -126,7 +133,7 @@ def _settable(v):
                                             or v.initial in ("exact", "approx"))
 
 
-def _integer(value):
+def _integer(value, bits=32):
     """``value`` (a number or its text) as an int; a ValueError for a fraction or
     a value outside fmi2Integer's 32 bits (ctypes would wrap it silently)."""
     if isinstance(value, (bool, int)):
@@ -136,7 +143,7 @@ def _integer(value):
         if not x.is_integer():
             raise ValueError(f"not an integer: {value!r}")
         i = int(x)
-    if not -2**31 <= i < 2**31:
+    if bits is not None and not -2**31 <= i < 2**31:
         raise ValueError(f"outside fmi2Integer's range [-2^31, 2^31): {value!r}")
     return i
 
@@ -150,10 +157,50 @@ def _boolean(value):
 _SETTERS = {"Real": ("Real", float), "Integer": ("Integer", _integer), "Enumeration": ("Integer", _integer),
             "Boolean": ("Boolean", _boolean)}
 
-
 #: fmi2GetReal with the value array as a plain address (see RealPort.read_to)
 _GET_TO = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
                            ctypes.c_void_p)
+#: fmi3GetFloat64 likewise (its fifth argument: the number of values)
+_GET3_TO = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
+                            ctypes.c_void_p, ctypes.c_size_t)
+
+#: the variable types a connection may join (FMI 2.0's Real, FMI 3.0's Float64)
+REAL_TYPES = ("Real", "Float64")
+
+
+def _scalar_values(fn):
+    """An FMI 3.0 ``fmi3Get/SetFloat64`` called as FMI 2.0's ``fmi2Get/SetReal`` (instance,
+    value references, their number, values): scalar variables, one value each."""
+    def call(c, vr, n, values):
+        return fn(c, vr, n, values, n)
+    return call
+
+
+def _unsigned(bits):
+    def convert(value):
+        i = _integer(value, bits=None)
+        if not 0 <= i < 2 ** bits:
+            raise ValueError(f"outside UInt{bits}'s range [0, 2^{bits}): {value!r}")
+        return i
+    return convert
+
+
+def _signed(bits):
+    def convert(value):
+        i = _integer(value, bits=None)
+        if not -2 ** (bits - 1) <= i < 2 ** (bits - 1):
+            raise ValueError(f"outside Int{bits}'s range [-2^{bits - 1}, 2^{bits - 1}): {value!r}")
+        return i
+    return convert
+
+
+#: the same for FMI 3.0 (its enumerations are Int64)
+_SETTERS3 = {"Float64": ("Float64", float), "Float32": ("Float32", float),
+             "Int8": ("Int8", _signed(8)), "Int16": ("Int16", _signed(16)), "Int32": ("Int32", _signed(32)),
+             "Int64": ("Int64", _signed(64)), "UInt8": ("UInt8", _unsigned(8)),
+             "UInt16": ("UInt16", _unsigned(16)), "UInt32": ("UInt32", _unsigned(32)),
+             "UInt64": ("UInt64", _unsigned(64)), "Enumeration": ("Int64", _signed(64)),
+             "Boolean": ("Boolean", _boolean), "String": ("String", str)}
 
 
 class RealPort:
@@ -170,17 +217,22 @@ class RealPort:
         self.vr = (fmi2ValueReference * n)(*vrs)
         self.buf = (fmi2Real * n)()
         self.values = np.frombuffer(self.buf, dtype=np.float64)
-        self._get = _raw(fmu, "fmi2GetReal")
-        self._get_to = _GET_TO(ctypes.cast(self._get, ctypes.c_void_p).value)
+        self._get = comp.raw("GetReal")
+        self._name = comp.function("GetReal")
+        if comp.fmi3:
+            to = _GET3_TO(ctypes.cast(_raw(fmu, "fmi3GetFloat64"), ctypes.c_void_p).value)
+            self._get_to = _scalar_values(to)
+        else:
+            self._get_to = _GET_TO(ctypes.cast(self._get, ctypes.c_void_p).value)
         self._c = fmu.component
 
     def read(self):
-        _ok(self._get(self._c, self.vr, self._n, self.buf), self.comp, "fmi2GetReal")
+        _ok(self._get(self._c, self.vr, self._n, self.buf), self.comp, self._name)
         return self.values
 
     def read_to(self, address):
         """Read into ``n`` doubles at ``address`` (a numpy array's memory: no copy)."""
-        _ok(self._get_to(self._c, self.vr, self._n, address), self.comp, "fmi2GetReal")
+        _ok(self._get_to(self._c, self.vr, self._n, address), self.comp, self._name)
 
 
 class Transfer:
@@ -197,7 +249,8 @@ class Transfer:
         self.src, self.dst = src, dst
         self.port = RealPort(src, svr)
         self._dvr = (fmi2ValueReference * len(dvr))(*dvr)
-        self._set = _raw(dst.fmu, "fmi2SetReal")
+        self._set = dst.raw("SetReal")
+        self._set_name = dst.function("SetReal")
         self._dc = dst.fmu.component
         self._last = ctypes.c_int64(-1)   # the source's version at the last copy
 
@@ -207,7 +260,7 @@ class Transfer:
             return
         p = self.port
         p.read()
-        _ok(self._set(self._dc, self._dvr, p._n, p.buf), self.dst, "fmi2SetReal")
+        _ok(self._set(self._dc, self._dvr, p._n, p.buf), self.dst, self._set_name)
         last.value = src._version.value
         self.dst._version.value += 1
 
@@ -221,8 +274,8 @@ class _TearInput:
         self.vr = (fmi2ValueReference * 1)(vr)
         self.svr = (fmi2ValueReference * 1)(svr)
         self.val = (fmi2Real * 1)()
-        self.set, self.get = _raw(comp.fmu, "fmi2SetReal"), _raw(comp.fmu, "fmi2GetReal")
-        self.src_get = _raw(src.fmu, "fmi2GetReal")
+        self.set, self.get = comp.raw("SetReal"), comp.raw("GetReal")
+        self.src_get = src.raw("GetReal")
 
 
 class _HeldInputs:
@@ -240,7 +293,7 @@ class _HeldInputs:
         a = np.frombuffer(self.buf, dtype=np.float64)
         self.arrays = (a[:n], a[n:2 * n], a[2 * n:])
         self.has_prev = ctypes.c_int64(0)
-        self.get, self.set = _raw(comp.fmu, "fmi2GetReal"), _raw(comp.fmu, "fmi2SetReal")
+        self.get, self.set = comp.raw("GetReal"), comp.raw("SetReal")
 
 
 class _Extractions:
@@ -328,7 +381,7 @@ class InstancePool:
         ok = key is not None and comp.fmu.component is not None and comp.fmu.component != 0
         if ok:
             try:
-                ok = comp.fmu.fmi2Reset(comp.fmu.component) == 0
+                ok = comp.fmu.reset() in (0, None)
             except Exception:  # noqa: BLE001 - a failed reset: free it
                 ok = False
         with self._lock:
@@ -386,12 +439,17 @@ class FMUComponent:
                                   f" has it {v.causality}")
         self.messages = []            # (status, text) of the FMU's last 50 log calls
         self._version = ctypes.c_int64(0)
+        self.fmi3 = str(self.md.fmiVersion).startswith("3")
         self._logger = fmi2CallbackLoggerTYPE(self._log)
         self.unzip = EXTRACTIONS.acquire(self.path)
         try:
-            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
-                                 modelIdentifier=self.md.coSimulation.modelIdentifier,
-                                 instanceName=name)
+            if self.fmi3:
+                from fmpy.fmi3 import FMU3Slave
+                cls = FMU3Slave
+            else:
+                cls = FMU2Slave
+            self.fmu = cls(guid=self.md.guid, unzipDirectory=self.unzip,
+                           modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
         except Exception as exc:  # noqa: BLE001 - no binary for this platform, a missing symbol
             EXTRACTIONS.release(self.path)
             raise MasterError(f"{name}: cannot load {Path(self.path).name}'s binary ({exc})") from None
@@ -411,6 +469,21 @@ class FMUComponent:
         self.messages.append((status, text))
         del self.messages[:-50]
 
+    def _log3(self, env, status, category, message):
+        self._log(env, None, status, category, message)
+
+    def function(self, what):
+        """The FMI function's name for ``what`` (``GetReal`` -> ``fmi3GetFloat64`` in FMI 3.0)."""
+        if self.fmi3:
+            return {"GetReal": "fmi3GetFloat64", "SetReal": "fmi3SetFloat64"}.get(what, "fmi3" + what)
+        return "fmi2" + what
+
+    def raw(self, what):
+        """``GetReal``/``SetReal`` as a raw call of FMI 2.0's signature (instance, value
+        references, their number, values) for this FMU's version."""
+        fn = _raw(self.fmu, self.function(what))
+        return _scalar_values(fn) if self.fmi3 else fn
+
     def last_message(self):
         for status, text in reversed(self.messages):
             if status >= 2:
@@ -424,6 +497,19 @@ class FMUComponent:
             raise MasterError(f"{self.name} has no variable {name!r}") from None
 
     def instantiate(self):
+        if self.fmi3:
+            try:
+                self.fmu.instantiate(loggingOn=True, logMessage=self._log3)
+            except Exception:  # noqa: BLE001 - fmpy: "Failed to instantiate FMU"
+                msg = self.last_message()
+                raise MasterError(f"{self.name}: fmi3InstantiateCoSimulation failed"
+                                  + (f": {msg}" if msg else "")) from None
+            self._do_step3 = _raw(self.fmu, "fmi3DoStep")
+            self._flags3 = [ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool()]
+            self._last3 = ctypes.c_double()
+            self._step_args3 = [ctypes.c_bool(True)] + [ctypes.byref(f) for f in self._flags3] + [
+                ctypes.byref(self._last3)]
+            return
         self._callbacks = fmi2CallbackFunctions()
         self._callbacks.logger = self._logger
         from fmpy.fmi2 import defaultCallbacks
@@ -437,9 +523,35 @@ class FMUComponent:
         self._do_step = _raw(self.fmu, "fmi2DoStep")
 
     def do_step(self, t, h):
-        """``fmi2DoStep`` through the raw function (fmpy's wrapper costs more than the call)."""
+        """``fmi2DoStep`` through the raw function (fmpy's wrapper costs more than the call).
+
+        FMI 3.0: ``fmi3DoStep`` with ``noSetFMUStatePriorToCurrentPoint``; an FMU that
+        asks to terminate, or returns early (the master does not allow it), fails the step
+        with the reason."""
         self._version.value += 1
-        _ok(self._do_step(self.fmu.component, t, h, 1), self, "fmi2DoStep")
+        if not self.fmi3:
+            _ok(self._do_step(self.fmu.component, t, h, 1), self, "fmi2DoStep")
+            return
+        _ok(self._do_step3(self.fmu.component, t, h, *self._step_args3), self, "fmi3DoStep")
+        event, terminate, early = (f.value for f in self._flags3)
+        if terminate:
+            raise StepRefused(self, f"fmi3DoStep at t = {t:.6g}: the FMU asks to terminate the "
+                                    f"simulation (lastSuccessfulTime = {self._last3.value:.6g})")
+        if early:
+            raise StepRefused(self, f"fmi3DoStep at t = {t:.6g}: returned early at "
+                                    f"{self._last3.value:.6g} (earlyReturnAllowed is false)")
+
+    def setup_experiment(self, t0, stop):
+        """FMI 2.0's ``fmi2SetupExperiment``; FMI 3.0 takes the times at initialization."""
+        self._times = (t0, stop)
+        if not self.fmi3:
+            return self.fmu.setupExperiment(None, t0, stop)
+
+    def enter_initialization_mode(self):
+        if self.fmi3:
+            t0, stop = self._times
+            return self.fmu.enterInitializationMode(None, t0, stop)
+        return self.fmu.enterInitializationMode()
 
     def set_value(self, name, value):
         """Set a variable from a number or text, by its declared type.
@@ -468,7 +580,10 @@ class FMUComponent:
                     else f"{'an' if v.causality[0] in 'aeiou' else 'a'} {v.causality} variable"
                          f" (initial {v.initial or 'calculated'})")
             raise MasterError(f"{where}: cannot be set, it is {what}")
-        kind, convert = _SETTERS.get(v.type, ("String", str))
+        if self.fmi3 and getattr(v, "dimensions", None):
+            raise MasterError(f"{where}: an array variable (set its elements by value reference "
+                              "with fmpy; the master sets scalars)")
+        kind, convert = (_SETTERS3 if self.fmi3 else _SETTERS).get(v.type, ("String", str))
         self.version += 1
         try:
             x = convert(value)
@@ -478,7 +593,7 @@ class FMUComponent:
             getattr(self.fmu, f"set{kind}")([v.valueReference], [x])
         except FMICallException as exc:
             msg = self.last_message()
-            raise MasterError(f"{where}: fmi2Set{kind} failed ({_label(exc.status)})"
+            raise MasterError(f"{where}: {'fmi3' if self.fmi3 else 'fmi2'}Set{kind} failed ({_label(exc.status)})"
                               + (f": {msg}" if msg else "")) from None
 
     def free(self):
@@ -588,9 +703,11 @@ class Master:
             if (d, di) in self.source_of:
                 raise MasterError(f"input {d}.{di} is connected twice")
             for c, v in ((s, so), (d, di)):
-                if comps[c].vars[v].type != "Real":
+                if comps[c].vars[v].type not in REAL_TYPES or getattr(comps[c].vars[v], "dimensions", None):
                     raise MasterError(f"connection {s}.{so} -> {d}.{di}: {c}.{v} is "
-                                      f"{comps[c].vars[v].type}; only Real connections are supported")
+                                      f"{comps[c].vars[v].type}"
+                                      f"{' (an array)' if getattr(comps[c].vars[v], 'dimensions', None) else ''}; "
+                                      "only scalar Real (Float64) connections are supported")
             self.source_of[(d, di)] = (s, so)
         succ = defaultdict(list)
         nodes = set()
@@ -703,20 +820,20 @@ class Master:
         inputs = loop["inputs"]
         for ti, val in zip(inputs, u):
             ti.val[0] = val
-            _ok(ti.set(ti.comp.fmu.component, ti.vr, 1, ti.val), ti.comp, "fmi2SetReal")
+            _ok(ti.set(ti.comp.fmu.component, ti.vr, 1, ti.val), ti.comp, ti.comp.function("SetReal"))
         for c in loop["tear_comps"]:
             self.comps[c]._version.value += 1
         self._run_transfers(loop["chain"])
         g = np.empty(len(inputs))
         for j, ti in enumerate(inputs):
-            _ok(ti.src_get(ti.src.fmu.component, ti.svr, 1, ti.val), ti.src, "fmi2GetReal")
+            _ok(ti.src_get(ti.src.fmu.component, ti.svr, 1, ti.val), ti.src, ti.src.function("GetReal"))
             g[j] = ti.val[0]
         return g
 
     def _solve_loop(self, loop):
         current = np.empty(len(loop["inputs"]))
         for j, ti in enumerate(loop["inputs"]):
-            _ok(ti.get(ti.comp.fmu.component, ti.vr, 1, ti.val), ti.comp, "fmi2GetReal")
+            _ok(ti.get(ti.comp.fmu.component, ti.vr, 1, ti.val), ti.comp, ti.comp.function("GetReal"))
             current[j] = ti.val[0]
         if self.loop_mode == "delay":
             u = current if loop["previous"] is None else loop["previous"]
@@ -750,7 +867,7 @@ class Master:
             for c in self.comps.values():
                 if not c.fmu.component:
                     c.instantiate()
-                self._call(c, "fmi2SetupExperiment", c.fmu.setupExperiment, None, self.t0, self.stop)
+                self._call(c, "fmi2SetupExperiment", c.setup_experiment, self.t0, self.stop)
         except Exception:
             self._free()             # what was loaded so far, extracted folders included
             raise
@@ -789,13 +906,13 @@ class Master:
 
     def initialize(self):
         for c in self.comps.values():
-            self._call(c, "fmi2EnterInitializationMode", c.fmu.enterInitializationMode)
+            self._call(c, c.function("EnterInitializationMode"), c.enter_initialization_mode)
         for comp, name, value in self.parameters:
             if comp not in self.comps:
                 raise MasterError(f"parameter {comp}.{name}: no component {comp!r}")
             self.comps[comp].set_value(name, value)
         for c in self.comps.values():
-            self._call(c, "fmi2ExitInitializationMode", c.fmu.exitInitializationMode)
+            self._call(c, c.function("ExitInitializationMode"), c.fmu.exitInitializationMode)
             errors = [t for s, t in c.messages if s >= 3]
             if errors:
                 raise MasterError(f"{c.name}: initialization failed: {errors[0]}")
@@ -816,13 +933,14 @@ class Master:
         the linear extrapolation over the step); ``OP_READ`` (into one place) and
         ``OP_HOLD_SET`` in ``cosim_step.c`` do the same on the same buffers."""
         for held in self._held:
-            _ok(held.get(held.comp.fmu.component, held.vr, held._n, held.now), held.comp, "fmi2GetReal")
+            _ok(held.get(held.comp.fmu.component, held.vr, held._n, held.now), held.comp,
+                held.comp.function("GetReal"))
         for held in self._held:
             now, prev, value = held.arrays
             if held.has_prev.value:
                 np.add(now, 0.5 * (now - prev), out=value)
                 _ok(held.set(held.comp.fmu.component, held.vr, held._n, held.value), held.comp,
-                    "fmi2SetReal")
+                    held.comp.function("SetReal"))
                 held.comp._version.value += 1
             prev[:] = now
             held.has_prev.value = 1
@@ -967,7 +1085,7 @@ class Master:
             while self.k < self.n_steps:
                 self.advance(block)
             for c in self.comps.values():
-                self._call(c, "fmi2Terminate", c.fmu.terminate)
+                self._call(c, c.function("Terminate"), c.fmu.terminate)
             for obs in self.observers:
                 obs.finished(self)
         finally:
@@ -989,4 +1107,5 @@ class Master:
     # -- values -------------------------------------------------------------
     def get(self, comp, names):
         c = self.comps[comp]
-        return c.fmu.getReal([c.vr(n) for n in names])
+        vrs = [c.vr(n) for n in names]
+        return c.fmu.getFloat64(vrs) if c.fmi3 else c.fmu.getReal(vrs)

@@ -242,4 +242,7 @@ def unavailable(master):
         return "native=False"
     if os.environ.get("NNHFC_MASTER_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
         return "NNHFC_MASTER_NATIVE=0"
+    fmi3 = [c.name for c in master.comps.values() if getattr(c, "fmi3", False)]
+    if fmi3:
+        return f"FMI 3.0 components ({', '.join(fmi3)}) step in Python: the C loop calls FMI 2.0 functions"
     return None

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from .master import DivergenceError, RealPort
+from .master import REAL_TYPES, DivergenceError, RealPort
 from .results import Results
 
 __all__ = ["Recorder", "Progress", "DivergenceDetector"]
@@ -46,7 +46,8 @@ class Recorder:
         names = ["time"]
         for cname, c in master.comps.items():
             wanted = (self.variables.get(cname, []) if self.variables is not None
-                      else [o for o in c.outputs if c.vars[o].type == "Real"])
+                      else [o for o in c.outputs if c.vars[o].type in REAL_TYPES
+                            and not getattr(c.vars[o], "dimensions", None)])
             wanted += [n for n in self.extra.get(cname, []) if n in c.vars and n not in wanted]
             for is_fixed in (False, True):
                 part = [n for n in wanted if (c.vars[n].variability in ("constant", "fixed")) == is_fixed]

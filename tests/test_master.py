@@ -10,8 +10,8 @@ from cosim.master import ComponentSpec, Master, MasterError
 from cosim.observers import Recorder
 
 
-def ref(tools, name):
-    return ComponentSpec(name.lower(), str(tools / "reference-fmus" / "fmi2" / f"{name}.fmu"))
+def ref(tools, name, fmi="fmi2", as_name=None):
+    return ComponentSpec(as_name or name.lower(), str(tools / "reference-fmus" / fmi / f"{name}.fmu"))
 
 
 def run(components, connections, h, T, parameters=(), **kw):
@@ -269,3 +269,54 @@ def test_c_loop_newton_is_the_python_newton_to_the_last_bit():
     out, spec, state, _, version = _fake_loop(A, b, u0, mode=1)
     assert list(out) == [1, -1, 0, 0] and state["u"] == u0 and state["sets"] == 2 and version == 1
     assert spec.has_previous == 1 and spec.iterations == 0
+
+
+# -- FMI 3.0 components ---------------------------------------------------------------------
+def test_fmi3_dahlquist_is_forward_euler_and_the_same_as_fmi2(tools):
+    """The FMI 3.0 Dahlquist (x' = -k x, internal Euler steps of 0.1 s) in the master: each
+    value Euler's (1 - k dt)^n, the error at kT = 1 against exp(-1) halving with the step
+    (first order), and every value the FMI 2.0 Dahlquist's, bit for bit (the same C code
+    behind another API)."""
+    errors = []
+    for k in (1.0, 0.5, 0.25):
+        T = 1.0 / k
+        res3, m = run([ref(tools, "Dahlquist", "fmi3")], [], 0.1, T, [("dahlquist", "k", k)])
+        assert m.native_reason.startswith("FMI 3.0 components (dahlquist) step in Python")
+        x, t = res3["dahlquist.x"], res3.time
+        np.testing.assert_allclose(x, (1 - k * 0.1) ** np.arange(len(t)), rtol=1e-12)
+        res2, _ = run([ref(tools, "Dahlquist")], [], 0.1, T, [("dahlquist", "k", k)])
+        np.testing.assert_array_equal(res3.data, res2.data)
+        errors.append(abs(x[-1] - math.exp(-1.0)))
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all((orders > 0.9) & (orders < 1.1)), orders
+
+
+def test_fmi3_feedthrough_between_fmi2_components(tools):
+    """An FMI 2.0 VanDerPol -> FMI 3.0 Feedthrough -> FMI 2.0 Feedthrough: outputs follow
+    inputs at the same communication point across the versions (ModelStructure of both)."""
+    comps = [ref(tools, "VanDerPol"), ref(tools, "Feedthrough", "fmi3", "a"), ref(tools, "Feedthrough", "fmi2", "b")]
+    conns = [("vanderpol", "x0", "a", "Float64_continuous_input"),
+             ("a", "Float64_continuous_output", "b", "Float64_continuous_input")]
+    for algorithm in ("gauss-seidel", "jacobi"):
+        res, m = run(comps, conns, 0.01, 1.0, algorithm=algorithm)
+        assert m.loops == [] and "(a)" in m.native_reason
+        np.testing.assert_array_equal(res["b.Float64_continuous_output"], res["vanderpol.x0"])
+        np.testing.assert_array_equal(res["a.Float64_continuous_output"], res["vanderpol.x0"])
+        assert np.ptp(res["vanderpol.x0"]) > 0.1
+
+
+def test_fmi3_parameters_of_every_type_and_refusals(tools):
+    """FMI 3.0 types set by name with their ranges (Int8 refuses 200, UInt8 refuses -1, Int32
+    a fraction) and a Float32 connection refused, each in one line naming the variable."""
+    ft = ref(tools, "Feedthrough", "fmi3", "ft")
+    res, _ = run([ft], [], 0.1, 0.2, [("ft", "Float64_fixed_parameter", 2.5), ("ft", "Int32_input", "7"),
+                                      ("ft", "Boolean_input", "true"), ("ft", "UInt64_input", 2 ** 63)])
+    assert res["ft.Float64_continuous_output"][0] == 0.0
+    for name, value, message in [("Int8_input", 200, "outside Int8's range"),
+                                 ("UInt8_input", -1, "outside UInt8's range"),
+                                 ("Int32_input", 1.5, "not an integer")]:
+        with pytest.raises(MasterError, match=f"ft.{name} = {value!r}: {message}"):
+            run([ft], [], 0.1, 0.2, [("ft", name, value)])
+    with pytest.raises(MasterError, match="ft.Float32_continuous_output is Float32; only scalar Real"):
+        Master([ft, ref(tools, "Feedthrough", "fmi3", "b")],
+               [("ft", "Float32_continuous_output", "b", "Float32_continuous_input")], 0.1, 0.0, 1.0).run()
