@@ -94,3 +94,58 @@ def test_runs_in_omsimulator_as_a_single_fmu(dist, tools, tmp_path):
     col = [n for n in names if n.endswith("q[1]")][0]
     assert data[-1, 0] == pytest.approx(0.5)
     assert all(math.isfinite(v) for v in data[:, names.index(col)])
+
+
+#: each container parameter, a value its nested FMU refuses, and the line naming the nested variable
+REFUSED = {
+    "Lambda": ("-1", "ctrl.Lambda = -1.0: must be > 0"), "Kv": ("0", "ctrl.Kv = 0.0: must be > 0"),
+    "Kf": ("-1", "ctrl.Kf = -1.0: must be >= 0"), "KI": ("-2", "ctrl.KI = -2.0: must be >= 0"),
+    "F_gain": ("0", "ctrl.F_gain = 0.0: must be > 0"), "G_gain": ("-3", "ctrl.G_gain = -3.0: must be > 0"),
+    "kappa": ("0", "ctrl.kappa = 0.0: must be > 0"), "Kz": ("-1", "ctrl.Kz = -1.0: must be >= 0"),
+    "ZB": ("-1", "ctrl.ZB = -1.0: must be >= 0"), "weight_seed": ("-1", "ctrl.weight_seed = -1: must be >= 0"),
+    "q1_offset[1]": ("nan", "ctrl.q1_offset[1] = nan: must be finite"),
+    "q1_amplitude[1]": ("inf", "ctrl.q1_amplitude[1] = inf: must be finite"),
+    "q1_omega[1]": ("nan", "ctrl.q1_omega[1] = nan: must be finite"),
+    "lambda_d[1]": ("nan", "ctrl.lambda_d[1] = nan: must be finite"),
+    "plant_sensor_tau": ("0", "sensor_tau = 0.0: must be > 0 in the FMU"),
+    "plant_k_env": ("0", "plant.k_env = 0.0: must be > 0"),
+    "plant_d_env": ("-1", "plant.d_env = -1.0: must be >= 0"),
+    "plant_q1_start[1]": ("nan", "plant.q1_start[1] = nan: must be finite"),
+}
+
+
+def test_every_container_parameter_reaches_its_own_nested_variable(dist):
+    """Each of the container's parameters, set to a value its FMU refuses, is refused by
+    the nested FMU under that variable's own name (a mapping off by one, as fmpy's
+    container's value references once were, names another variable or none); and
+    learning = false, the one that cannot be refused, keeps W at zero."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from fmpy import read_model_description
+    params = [v.name for v in read_model_description(str(dist / CONTAINER_NAME)).modelVariables
+              if v.causality == "parameter"]
+    assert len(params) == 19 and set(params) == set(REFUSED) | {"learning"}
+    fmpy_cli = Path(sys.executable).parent / "fmpy"
+
+    def simulate(*start):
+        return subprocess.run([str(fmpy_cli), "simulate", str(dist / CONTAINER_NAME), "--stop-time", "0.05",
+                               "--output-interval", "0.001", "--start-values", *start],
+                              capture_output=True, text=True, timeout=600)
+
+    with ThreadPoolExecutor(2) as pool:
+        runs = dict(zip(REFUSED, pool.map(lambda n: simulate(n, REFUSED[n][0]), REFUSED)))
+    wrong = {n: r.stdout[-300:] for n, r in runs.items()
+             if r.returncode != 1 or "[ERROR] " not in r.stdout or REFUSED[n][1] not in r.stdout}
+    assert wrong == {}
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        w = {}
+        for learning in ("true", "false"):
+            out = Path(tmp) / f"{learning}.csv"
+            r = subprocess.run([str(fmpy_cli), "simulate", str(dist / CONTAINER_NAME), "--stop-time", "0.05",
+                                "--output-interval", "0.001", "--start-values", "learning", learning,
+                                "--output-file", str(out)], capture_output=True, text=True, timeout=600)
+            assert r.returncode == 0, r.stderr[-1000:]
+            names, data = read_csv(out)
+            w[learning] = data[:, names.index("W_norm")]
+    assert np.all(w["false"] == 0.0) and w["true"][-1] > 0.0
