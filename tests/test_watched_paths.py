@@ -101,3 +101,24 @@ def test_an_unindexed_name_sets_every_element(dist):
     ref = simulate_reference(sc, output_interval=0.01)
     for i in (1, 2, 3):
         assert res[f"plant.q[{i}]"][0] == pytest.approx(ref[f"q[{i}]"][0], abs=1e-9)
+
+
+@pytest.mark.parametrize("tol", [1e-10, 1e-4])
+def test_the_loop_solver_meets_the_tolerance_it_is_given(dist, tol):
+    """IdealSensing closes tau <-> lambda algebraically. At every communication point the
+    controller's lambda input and the plant's lambda_true output (the loop's two ends) agree
+    to Newton's test, |difference| <= tol (1 + |lambda|); and a looser tolerance takes fewer
+    iterations (a master that ignored tol would not)."""
+    from cosim.observers import Recorder
+    rec = Recorder({"ctrl": ["lambda[1]", "tau[1]"], "plant": ["lambda_true[1]"]})
+    res, m = run_system(dist / SSP_NAME, "IdealSensing", stop=0.5, tol=tol, observers=[rec])
+    assert m.loops and m.loop_mode == "solve"
+    got = rec.result()
+    lam_in, lam_out = got["ctrl.lambda[1]"], got["plant.lambda_true[1]"]
+    gap = np.abs(lam_in - lam_out)
+    assert np.all(gap <= tol * (1 + np.abs(lam_in))), np.max(gap / (1 + np.abs(lam_in)))
+    iterations = m.newton_iterations
+    if tol == 1e-4:
+        _, tight = run_system(dist / SSP_NAME, "IdealSensing", stop=0.5, tol=1e-10)
+        assert iterations < tight.newton_iterations
+        assert np.max(gap) > 1e-10 * (1 + np.max(np.abs(lam_in)))   # the loose solve is looser
