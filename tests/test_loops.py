@@ -188,3 +188,31 @@ def test_newton_does_not_change_its_start():
     u0 = np.array([1.0])
     newton(lambda x: x ** 2 - 2.0, u0)
     assert u0.tolist() == [1.0]
+
+
+def test_solve_small_keeps_the_first_of_equal_pivots():
+    """|-2.325| = |2.325| in column 0: the first row stays the pivot (``>``, as ``nnhfc_solve``
+    in cosim_step.c: the two loops must solve to the same doubles). Taking the later row
+    solves the same system to other last bits: x = [..., 0.3719625078065443, -0.6304784849272685]."""
+    A = [[-2.325, -0.219, -1.246], [2.325, -0.544, -0.316], [0.412, 1.043, -0.129]]
+    b = [1.366, -0.665, 0.352]
+    assert solve_small(A, b).tolist() == [-0.28468111698505666, 0.3719625078065442, -0.6304784849272684]
+    with pytest.raises(ZeroDivisionError, match="^zero pivot$"):
+        solve_small([[0.0, 0.0], [0.0, 1.0]], [1.0, 1.0])
+
+
+def test_components_of_roots_without_successor_lists():
+    """Nodes with no entry in ``successors`` at all (not even an empty list)."""
+    comps = strongly_connected_components(["x", "y", "z"], {"z": ["x"]})
+    assert sorted(map(sorted, comps)) == [["x"], ["y"], ["z"]]
+    where = {c[0]: k for k, c in enumerate(comps)}
+    assert where["z"] < where["x"]
+
+
+def test_newton_from_an_integer_start_and_an_infinite_residual():
+    """An integer start is made float (an int array would round the difference steps to
+    zero: a singular Jacobian); an infinite residual is reported as nan, as a NaN one."""
+    u, _ = newton(lambda x: x ** 2 - 2.0, [1])
+    assert abs(u[0] - math.sqrt(2.0)) < 1e-9
+    with pytest.raises(AlgebraicLoopError, match=r"after 0 Newton iterations \(residual nan, tol"):
+        newton(lambda x: np.array([np.inf]), [0.0])
