@@ -138,3 +138,20 @@ def test_the_normal_mass_is_the_arms_by_its_closed_form():
         J = np.array([-a1 * math.sin(x) - a2 * math.sin(z), -a2 * math.sin(z)])
         worst = min(worst, 1.0 / float(J @ np.linalg.solve(M, J)))
     assert force_loop_for(sc, ideal=True).m_n == pytest.approx(worst, rel=1e-9)
+
+
+def test_force_loop_for_carries_the_contact_the_delay_and_the_wall():
+    """The loop of a scenario: its contact (rigid or compliant), the delay asked for, the
+    wall's stiffness and damping, the sensor (none with ideal sensing), K_f. These killed
+    the three mutants docs/mutation.md listed open (contact=None, delay=None, d_env dropped)."""
+    sc = make_scenario("default")
+    loop = force_loop_for(sc, ideal=False)
+    assert (loop.contact, loop.delay, loop.Kf, loop.sensor_tau) == ("rigid", False, sc.ctrl.Kf, 0.02)
+    assert force_loop_for(sc, ideal=True, delay=True).delay is True
+    assert force_loop_for(sc, ideal=True).sensor_tau == 0.0
+    sc = make_scenario("default", {"plant.contact": "compliant", "plant.k_env": "2e4", "plant.d_env": "123"})
+    loop = force_loop_for(sc, ideal=False)
+    assert (loop.contact, loop.k_env, loop.d_env) == ("compliant", 2e4, 123.0)
+    # and they matter: the damping moves the predicted limit
+    other = make_scenario("default", {"plant.contact": "compliant", "plant.k_env": "2e4", "plant.d_env": "10"})
+    assert stability_limit(force_loop_for(other, False)) != stability_limit(loop)
