@@ -23,7 +23,8 @@
  * turns). Time is on the exact grid t_k = t0 + k h.
  *
  * Nothing here knows Python: it calls the FMU's own exported functions, so
- * any FMI 2.0 co-simulation FMU goes. A status above fmi2Warning stops the
+ * any FMI 2.0 or FMI 3.0 co-simulation FMU goes (an op's ``fmi3`` bits say
+ * which signature its functions have; FMI 3.0's scalars take nValues = nvr). A status above fmi2Warning stops the
  * loop; the caller learns how many steps completed, which operation failed,
  * in which of its calls, and the status, and reports it with the FMU's log.
  * A read or a time past the last row of its table fails the same way (status
@@ -38,11 +39,28 @@
 typedef int (*do_step_fn)(void *c, double t, double h, int no_prior);
 typedef int (*get_real_fn)(void *c, const unsigned int *vr, size_t n, double *v);
 typedef int (*set_real_fn)(void *c, const unsigned int *vr, size_t n, const double *v);
+/* FMI 3.0: fmi3DoStep, fmi3GetFloat64, fmi3SetFloat64 (scalar variables: nValues = nvr) */
+typedef int (*do_step3_fn)(void *c, double t, double h, _Bool no_prior, _Bool *event,
+                           _Bool *terminate, _Bool *early, double *last);
+typedef int (*get_real3_fn)(void *c, const unsigned int *vr, size_t n, double *v, size_t nv);
+typedef int (*set_real3_fn)(void *c, const unsigned int *vr, size_t n, const double *v, size_t nv);
+
+/* The getReal and setReal of either version: ``fmi3`` says which signature ``fn`` has. */
+static int get_real(void *fn, int64_t fmi3, void *c, const unsigned int *vr, size_t n, double *v)
+{
+    return fmi3 ? ((get_real3_fn)fn)(c, vr, n, v, n) : ((get_real_fn)fn)(c, vr, n, v);
+}
+
+static int set_real(void *fn, int64_t fmi3, void *c, const unsigned int *vr, size_t n, const double *v)
+{
+    return fmi3 ? ((set_real3_fn)fn)(c, vr, n, v, n) : ((set_real_fn)fn)(c, vr, n, v);
+}
 
 enum { OP_STEP = 0, OP_COPY = 1, OP_READ = 2, OP_TIME = 3, OP_LOOP = 4, OP_HOLD_SET = 5 };
 
-/* Statuses of an algebraic loop that are not an FMU's. */
-enum { LOOP_NO_CONVERGENCE = 1000, LOOP_SINGULAR = 1001 };
+/* Statuses of an algebraic loop, and of an FMI 3.0 step, that are not an FMU's: fmi3DoStep
+ * returned OK but asked to terminate, or returned early (lastSuccessfulTime in the op's buf). */
+enum { LOOP_NO_CONVERGENCE = 1000, LOOP_SINGULAR = 1001, STEP_TERMINATE = 1002, STEP_EARLY = 1003 };
 
 /* Every field is 8 bytes wide: cosim.master.StepOp mirrors this layout. */
 typedef struct {
@@ -63,6 +81,8 @@ typedef struct {
     int64_t *last;           /* OP_COPY: the source's version at the last copy;
                                 OP_HOLD_SET: 1 once there is a previous step */
     int64_t calls;           /* FMI calls made by this operation (OP_LOOP: its solves) */
+    int64_t fmi3;            /* bit 0: fn_a is FMI 3.0's (fmi3DoStep, fmi3GetFloat64);
+                                bit 1: fn_b is (fmi3SetFloat64) */
 } nnhfc_op;
 
 /*
@@ -93,6 +113,8 @@ typedef struct {
     int64_t last_it;                         /* at a failure: the iterations done */
     double residual;                         /* at a failure: max |r| (NaN if not finite) */
     int64_t failed_call;                     /* at an FMU's failure: which call (see loop_calls) */
+    const int64_t *in_fmi3, *src_fmi3;       /* per tear input: 1 where its FMU is FMI 3.0
+                                                (NULL: FMI 2.0 throughout) */
 } nnhfc_loop;
 
 /* Gaussian elimination with partial pivoting: cosim/loops.py's solve_small,
@@ -144,7 +166,7 @@ static int64_t loop_map(nnhfc_loop *lp, const double *u, double *g)
 {
     int64_t j, n = lp->n, status, which;
     for (j = 0; j < n; j++) {
-        status = ((set_real_fn)lp->in_set[j])(lp->in_comp[j], &lp->in_vr[j], 1, &u[j]);
+        status = set_real(lp->in_set[j], lp->in_fmi3 ? lp->in_fmi3[j] : 0, lp->in_comp[j], &lp->in_vr[j], 1, &u[j]);
         if (status > 1) { lp->failed_call = j; return status; }
     }
     for (j = 0; j < lp->n_bump; j++) *lp->bump[j] += 1;
@@ -153,7 +175,7 @@ static int64_t loop_map(nnhfc_loop *lp, const double *u, double *g)
         if (status > 1) { lp->failed_call = 3 * n + 2 * j + which; return status; }
     }
     for (j = 0; j < n; j++) {
-        status = ((get_real_fn)lp->src_get[j])(lp->src_comp[j], &lp->src_vr[j], 1, &g[j]);
+        status = get_real(lp->src_get[j], lp->src_fmi3 ? lp->src_fmi3[j] : 0, lp->src_comp[j], &lp->src_vr[j], 1, &g[j]);
         if (status > 1) { lp->failed_call = n + j; return status; }
     }
     return 0;
@@ -192,7 +214,7 @@ static int64_t run_loop(nnhfc_loop *lp)
     int64_t j, c, it, status, n = lp->n;
     double *u = lp->work, *r = u + n, *up = r + n, *rp = up + n, *step = rp + n, *J = step + n;
     for (j = 0; j < n; j++) {
-        status = ((get_real_fn)lp->in_get[j])(lp->in_comp[j], &lp->in_vr[j], 1, &u[j]);
+        status = get_real(lp->in_get[j], lp->in_fmi3 ? lp->in_fmi3[j] : 0, lp->in_comp[j], &lp->in_vr[j], 1, &u[j]);
         if (status > 1) { lp->failed_call = 2 * n + j; return status; }
     }
     if (lp->mode == 1) {
@@ -241,11 +263,11 @@ static int64_t run_copy(nnhfc_op *op, int64_t *which)
     *which = 0;
     if (*op->last == *op->version_a) return 0;
     op->calls++;
-    status = ((get_real_fn)op->fn_a)(op->comp_a, op->vr_a, (size_t)op->n, op->buf);
+    status = get_real(op->fn_a, op->fmi3 & 1, op->comp_a, op->vr_a, (size_t)op->n, op->buf);
     if (status > 1) return status;
     op->calls++;
     *which = 1;
-    status = ((set_real_fn)op->fn_b)(op->comp_b, op->vr_b, (size_t)op->n, op->buf);
+    status = set_real(op->fn_b, op->fmi3 & 2, op->comp_b, op->vr_b, (size_t)op->n, op->buf);
     if (status > 1) return status;
     *which = 0;
     *op->last = *op->version_a;
@@ -272,6 +294,15 @@ void nnhfc_run(nnhfc_op *ops, int64_t n_ops, int64_t n_before, double t0, double
             case OP_STEP:
                 *op->version_a += 1;
                 op->calls++;
+                if (op->fmi3 & 1) {
+                    _Bool event = 0, terminate = 0, early = 0;
+                    status = ((do_step3_fn)op->fn_a)(op->comp_a, t0 + (double)k * h, h, 1, &event,
+                                                     &terminate, &early, op->buf);
+                    if (status > 1) goto failed_a;
+                    if (terminate) { status = STEP_TERMINATE; goto failed_a; }
+                    if (early) { status = STEP_EARLY; goto failed_a; }
+                    break;
+                }
                 status = ((do_step_fn)op->fn_a)(op->comp_a, t0 + (double)k * h, h, 1);
                 if (status > 1) goto failed_a;
                 break;
@@ -298,7 +329,7 @@ void nnhfc_run(nnhfc_op *ops, int64_t n_ops, int64_t n_before, double t0, double
                 if (*op->last) {
                     for (j = 0; j < op->n; j++) value[j] = now[j] + 0.5 * (now[j] - prev[j]);
                     op->calls++;
-                    status = ((set_real_fn)op->fn_b)(op->comp_b, op->vr_b, (size_t)op->n, value);
+                    status = set_real(op->fn_b, op->fmi3 & 2, op->comp_b, op->vr_b, (size_t)op->n, value);
                     if (status > 1) goto failed_a;
                     *op->version_b += 1;
                 }
@@ -319,7 +350,7 @@ void nnhfc_run(nnhfc_op *ops, int64_t n_ops, int64_t n_before, double t0, double
                     break;
                 }
                 op->calls++;
-                status = ((get_real_fn)op->fn_a)(op->comp_a, op->vr_a, (size_t)op->n, dst);
+                status = get_real(op->fn_a, op->fmi3 & 1, op->comp_a, op->vr_a, (size_t)op->n, dst);
                 if (status > 1) goto failed_a;
                 break;
             }

@@ -218,6 +218,7 @@ class RealPort:
         self.buf = (fmi2Real * n)()
         self.values = np.frombuffer(self.buf, dtype=np.float64)
         self._get = comp.raw("GetReal")
+        self._get_c = comp.raw_c("GetReal")           # for the C loop
         self._name = comp.function("GetReal")
         if comp.fmi3:
             to = _GET3_TO(ctypes.cast(_raw(fmu, "fmi3GetFloat64"), ctypes.c_void_p).value)
@@ -250,6 +251,7 @@ class Transfer:
         self.port = RealPort(src, svr)
         self._dvr = (fmi2ValueReference * len(dvr))(*dvr)
         self._set = dst.raw("SetReal")
+        self._set_c = dst.raw_c("SetReal")
         self._set_name = dst.function("SetReal")
         self._dc = dst.fmu.component
         self._last = ctypes.c_int64(-1)   # the source's version at the last copy
@@ -276,6 +278,7 @@ class _TearInput:
         self.val = (fmi2Real * 1)()
         self.set, self.get = comp.raw("SetReal"), comp.raw("GetReal")
         self.src_get = src.raw("GetReal")
+        self.set_c, self.get_c, self.src_get_c = comp.raw_c("SetReal"), comp.raw_c("GetReal"), src.raw_c("GetReal")
 
 
 class _HeldInputs:
@@ -294,6 +297,7 @@ class _HeldInputs:
         self.arrays = (a[:n], a[n:2 * n], a[2 * n:])
         self.has_prev = ctypes.c_int64(0)
         self.get, self.set = comp.raw("GetReal"), comp.raw("SetReal")
+        self.get_c, self.set_c = comp.raw_c("GetReal"), comp.raw_c("SetReal")
 
 
 class _Extractions:
@@ -484,6 +488,11 @@ class FMUComponent:
         fn = _raw(self.fmu, self.function(what))
         return _scalar_values(fn) if self.fmi3 else fn
 
+    def raw_c(self, what):
+        """The FMU's own function for ``what`` (``DoStep``, ``GetReal``, ``SetReal``), with its
+        version's signature: what the C loop calls (``fmi3`` bits of its ops say which)."""
+        return _raw(self.fmu, self.function(what))
+
     def last_message(self):
         for status, text in reversed(self.messages):
             if status >= 2:
@@ -504,7 +513,7 @@ class FMUComponent:
                 msg = self.last_message()
                 raise MasterError(f"{self.name}: fmi3InstantiateCoSimulation failed"
                                   + (f": {msg}" if msg else "")) from None
-            self._do_step3 = _raw(self.fmu, "fmi3DoStep")
+            self._do_step3 = self._do_step = _raw(self.fmu, "fmi3DoStep")
             self._flags3 = [ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool()]
             self._last3 = ctypes.c_double()
             self._step_args3 = [ctypes.c_bool(True)] + [ctypes.byref(f) for f in self._flags3] + [
@@ -1037,6 +1046,13 @@ class Master:
         done, iterations, failure = self._program.run(self.t0, self.h, self.k, n)
         self.k += done
         self.newton_iterations += iterations
+        if failure is not None and failure.refused:
+            c, t = failure.comp, self.time
+            raise (StepRefused(c, f"fmi3DoStep at t = {t:.6g}: the FMU asks to terminate the simulation "
+                                  f"(lastSuccessfulTime = {c._last3.value:.6g})")
+                   if failure.refused == "terminate" else
+                   StepRefused(c, f"fmi3DoStep at t = {t:.6g}: returned early at {c._last3.value:.6g} "
+                                  "(earlyReturnAllowed is false)"))
         if failure is not None:
             self.k += failure.after_exchange_began
             if failure.loop is not None:

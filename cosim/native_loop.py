@@ -31,6 +31,8 @@ OP_NAMES = ["step", "copy", "read", "time", "loop", "hold set"]
 _ONE_PLACE = 2 ** 63 - 1
 #: statuses of an algebraic loop that are not an FMU's
 LOOP_NO_CONVERGENCE, LOOP_SINGULAR = 1000, 1001
+#: an FMI 3.0 step that returned OK but asked to terminate, or returned early
+STEP_TERMINATE, STEP_EARLY = 1002, 1003
 
 
 class StepOp(ctypes.Structure):
@@ -41,7 +43,7 @@ class StepOp(ctypes.Structure):
                 ("vr_a", ctypes.c_void_p), ("vr_b", ctypes.c_void_p), ("n", ctypes.c_int64),
                 ("buf", ctypes.c_void_p), ("stride", ctypes.c_int64), ("rows", ctypes.c_int64),
                 ("version_a", ctypes.c_void_p), ("version_b", ctypes.c_void_p),
-                ("last", ctypes.c_void_p), ("calls", ctypes.c_int64)]
+                ("last", ctypes.c_void_p), ("calls", ctypes.c_int64), ("fmi3", ctypes.c_int64)]
 
 
 class LoopSpec(ctypes.Structure):
@@ -55,7 +57,8 @@ class LoopSpec(ctypes.Structure):
                 ("chain", ctypes.c_void_p), ("n_chain", ctypes.c_int64), ("work", ctypes.c_void_p),
                 ("previous", ctypes.c_void_p), ("has_previous", ctypes.c_int64),
                 ("iterations", ctypes.c_int64), ("last_it", ctypes.c_int64),
-                ("residual", ctypes.c_double), ("failed_call", ctypes.c_int64)]
+                ("residual", ctypes.c_double), ("failed_call", ctypes.c_int64),
+                ("in_fmi3", ctypes.c_void_p), ("src_fmi3", ctypes.c_void_p)]
 
 
 @dataclass
@@ -75,6 +78,7 @@ class Failure:
     loop: dict | None = None
     iterations: int = 0
     residual: float | None = None
+    refused: str = ""         # an FMI 3.0 step's "terminate" or "early" (its status was OK)
 
 
 def address(fn):
@@ -82,13 +86,19 @@ def address(fn):
     return ctypes.cast(fn, ctypes.c_void_p).value
 
 
+def _bits(a=None, b=None):
+    """The ``fmi3`` bits of an op whose fn_a belongs to component ``a`` and fn_b to ``b``."""
+    return (1 if a is not None and a.fmi3 else 0) | (2 if b is not None and b.fmi3 else 0)
+
+
 def copy_op(t):
     """The :class:`StepOp` of a :class:`~cosim.master.Transfer`: its buffers and version words."""
     p = t.port
-    return StepOp(kind=OP_COPY, fn_a=address(p._get), comp_a=p._c, fn_b=address(t._set),
+    return StepOp(kind=OP_COPY, fn_a=address(p._get_c), comp_a=p._c, fn_b=address(t._set_c),
                   comp_b=t._dc, vr_a=ctypes.addressof(p.vr), vr_b=ctypes.addressof(t._dvr),
                   n=p.n, buf=ctypes.addressof(p.buf), version_a=ctypes.addressof(t.src._version),
-                  version_b=ctypes.addressof(t.dst._version), last=ctypes.addressof(t._last))
+                  version_b=ctypes.addressof(t.dst._version), last=ctypes.addressof(t._last),
+                  fmi3=_bits(t.src, t.dst))
 
 
 def loop_op(master, loop):
@@ -101,11 +111,11 @@ def loop_op(master, loop):
     spec = LoopSpec(n=n, mode=1 if master.loop_mode == "delay" else 0, maxiter=master.maxiter,
                     tol=master.tol, fd_rel=FD_REL)
     spec.keep = keep = {
-        "in_set": ptrs(*[address(t.set) for t in inputs]),
-        "in_get": ptrs(*[address(t.get) for t in inputs]),
+        "in_set": ptrs(*[address(t.set_c) for t in inputs]),
+        "in_get": ptrs(*[address(t.get_c) for t in inputs]),
         "in_comp": ptrs(*[t.comp.fmu.component for t in inputs]),
         "in_vr": (fmi2ValueReference * n)(*[t.vr[0] for t in inputs]),
-        "src_get": ptrs(*[address(t.src_get) for t in inputs]),
+        "src_get": ptrs(*[address(t.src_get_c) for t in inputs]),
         "src_comp": ptrs(*[t.src.fmu.component for t in inputs]),
         "src_vr": (fmi2ValueReference * n)(*[t.svr[0] for t in inputs]),
         "bump": (ctypes.c_void_p * len(loop["tear_comps"]))(
@@ -113,14 +123,18 @@ def loop_op(master, loop):
         "chain": (StepOp * max(1, len(loop["chain"])))(*[copy_op(t) for t in loop["chain"]]),
         "work": (ctypes.c_double * (5 * n + n * n))(),
         "previous": (ctypes.c_double * n)(*(loop["previous"] if loop["previous"] is not None else [])),
+        "in_fmi3": (ctypes.c_int64 * n)(*[int(t.comp.fmi3) for t in inputs]),
+        "src_fmi3": (ctypes.c_int64 * n)(*[int(t.src.fmi3) for t in inputs]),
     }
     for name, arr in keep.items():
         setattr(spec, name, ctypes.addressof(arr))
     spec.n_bump, spec.n_chain = len(loop["tear_comps"]), len(loop["chain"])
     spec.has_previous = loop["previous"] is not None
-    calls = ([(t.comp, "fmi2SetReal") for t in inputs] + [(t.src, "fmi2GetReal") for t in inputs]
-             + [(t.comp, "fmi2GetReal") for t in inputs]
-             + [w for t in loop["chain"] for w in ((t.src, "fmi2GetReal"), (t.dst, "fmi2SetReal"))])
+    calls = ([(t.comp, t.comp.function("SetReal")) for t in inputs]
+             + [(t.src, t.src.function("GetReal")) for t in inputs]
+             + [(t.comp, t.comp.function("GetReal")) for t in inputs]
+             + [w for t in loop["chain"] for w in ((t.src, t.src.function("GetReal")),
+                                                   (t.dst, t.dst.function("SetReal")))])
     return StepOp(kind=OP_LOOP, buf=ctypes.addressof(spec)), spec, calls
 
 
@@ -141,24 +155,26 @@ class Program:
             calls.append(who)
 
         def copy(t):
-            add(copy_op(t), (t.src, "fmi2GetReal"), (t.dst, "fmi2SetReal"))
+            add(copy_op(t), (t.src, t.src.function("GetReal")), (t.dst, t.dst.function("SetReal")))
 
         for held in master._held:                    # extrapolation="linear": at t_k, first
-            add(StepOp(kind=OP_READ, fn_a=address(held.get), comp_a=held.comp.fmu.component,
+            add(StepOp(kind=OP_READ, fn_a=address(held.get_c), comp_a=held.comp.fmu.component,
                        vr_a=ctypes.addressof(held.vr), n=held.n, buf=ctypes.addressof(held.buf),
-                       stride=0, rows=_ONE_PLACE),
-                (held.comp, "fmi2GetReal"))
+                       stride=0, rows=_ONE_PLACE, fmi3=_bits(held.comp)),
+                (held.comp, held.comp.function("GetReal")))
         for held in master._held:
-            add(StepOp(kind=OP_HOLD_SET, fn_b=address(held.set), comp_b=held.comp.fmu.component,
+            add(StepOp(kind=OP_HOLD_SET, fn_b=address(held.set_c), comp_b=held.comp.fmu.component,
                        vr_b=ctypes.addressof(held.vr), n=held.n, buf=ctypes.addressof(held.buf),
                        version_b=ctypes.addressof(held.comp._version),
-                       last=ctypes.addressof(held.has_prev)),
-                (held.comp, "fmi2SetReal"))
+                       last=ctypes.addressof(held.has_prev), fmi3=_bits(b=held.comp)),
+                (held.comp, held.comp.function("SetReal")))
         steps = [(master.comps[name], []) for name in master.order] if master.algorithm == "jacobi" \
             else master._gs_plan
         for c, forward in steps:                     # Jacobi: no forward copies
             add(StepOp(kind=OP_STEP, fn_a=address(c._do_step), comp_a=c.fmu.component,
-                       version_a=ctypes.addressof(c._version)), (c, "fmi2DoStep"))
+                       version_a=ctypes.addressof(c._version), fmi3=_bits(c),
+                       buf=ctypes.addressof(c._last3) if c.fmi3 else None),   # lastSuccessfulTime
+                (c, c.function("DoStep")))
             for t in forward:
                 copy(t)
         self.n_before = len(ops)
@@ -175,10 +191,10 @@ class Program:
             add(StepOp(kind=OP_TIME, buf=column.ctypes.data, stride=column.strides[0],
                        rows=len(column)), (None, "time"))
         for port, rows, base, stride in master._taps:
-            add(StepOp(kind=OP_READ, fn_a=address(port._get), comp_a=port._c,
+            add(StepOp(kind=OP_READ, fn_a=address(port._get_c), comp_a=port._c,
                        vr_a=ctypes.addressof(port.vr), n=port.n, buf=base, stride=stride,
-                       rows=len(rows)),
-                (port.comp, "fmi2GetReal"))
+                       rows=len(rows), fmi3=_bits(port.comp)),
+                (port.comp, port.comp.function("GetReal")))
         self.ops = (StepOp * len(ops))(*ops)
         self.n_ops = len(ops)
         self.calls = calls
@@ -198,6 +214,10 @@ class Program:
             return int(out[0]), iterations, None
         i, status = int(out[1]), int(out[3])
         after = int(i >= self.n_before)
+        if status in (STEP_TERMINATE, STEP_EARLY):
+            comp, _ = self.calls[i][0]
+            return int(out[0]), iterations, Failure(after, comp, "fmi3DoStep", 0,
+                                                    refused="terminate" if status == STEP_TERMINATE else "early")
         if status >= LOOP_NO_CONVERGENCE:
             spec, loop = next((sp, lp) for sp, lp in self.loops if ctypes.addressof(sp) == self.ops[i].buf)
             failure = Failure(after, loop=loop, iterations=int(spec.last_it),
@@ -242,7 +262,4 @@ def unavailable(master):
         return "native=False"
     if os.environ.get("NNHFC_MASTER_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
         return "NNHFC_MASTER_NATIVE=0"
-    fmi3 = [c.name for c in master.comps.values() if getattr(c, "fmi3", False)]
-    if fmi3:
-        return f"FMI 3.0 components ({', '.join(fmi3)}) step in Python: the C loop calls FMI 2.0 functions"
     return None

@@ -275,13 +275,15 @@ def test_c_loop_newton_is_the_python_newton_to_the_last_bit():
 def test_fmi3_dahlquist_is_forward_euler_and_the_same_as_fmi2(tools):
     """The FMI 3.0 Dahlquist (x' = -k x, internal Euler steps of 0.1 s) in the master: each
     value Euler's (1 - k dt)^n, the error at kT = 1 against exp(-1) halving with the step
-    (first order), and every value the FMI 2.0 Dahlquist's, bit for bit (the same C code
-    behind another API)."""
+    (first order), every value the FMI 2.0 Dahlquist's, bit for bit (the same C code
+    behind another API), and the C loop's the Python loop's."""
     errors = []
     for k in (1.0, 0.5, 0.25):
         T = 1.0 / k
         res3, m = run([ref(tools, "Dahlquist", "fmi3")], [], 0.1, T, [("dahlquist", "k", k)])
-        assert m.native_reason.startswith("FMI 3.0 components (dahlquist) step in Python")
+        assert m.native_reason is None                 # the C loop, with FMI 3.0's signatures
+        res_py, m_py = run([ref(tools, "Dahlquist", "fmi3")], [], 0.1, T, [("dahlquist", "k", k)], native=False)
+        np.testing.assert_array_equal(res_py.data, res3.data)
         x, t = res3["dahlquist.x"], res3.time
         np.testing.assert_allclose(x, (1 - k * 0.1) ** np.arange(len(t)), rtol=1e-12)
         res2, _ = run([ref(tools, "Dahlquist")], [], 0.1, T, [("dahlquist", "k", k)])
@@ -293,16 +295,19 @@ def test_fmi3_dahlquist_is_forward_euler_and_the_same_as_fmi2(tools):
 
 def test_fmi3_feedthrough_between_fmi2_components(tools):
     """An FMI 2.0 VanDerPol -> FMI 3.0 Feedthrough -> FMI 2.0 Feedthrough: outputs follow
-    inputs at the same communication point across the versions (ModelStructure of both)."""
+    inputs at the same communication point across the versions (ModelStructure of both),
+    in the C loop and in the Python loop, to the bit."""
     comps = [ref(tools, "VanDerPol"), ref(tools, "Feedthrough", "fmi3", "a"), ref(tools, "Feedthrough", "fmi2", "b")]
     conns = [("vanderpol", "x0", "a", "Float64_continuous_input"),
              ("a", "Float64_continuous_output", "b", "Float64_continuous_input")]
     for algorithm in ("gauss-seidel", "jacobi"):
         res, m = run(comps, conns, 0.01, 1.0, algorithm=algorithm)
-        assert m.loops == [] and "(a)" in m.native_reason
+        assert m.loops == [] and m.native_reason is None
         np.testing.assert_array_equal(res["b.Float64_continuous_output"], res["vanderpol.x0"])
         np.testing.assert_array_equal(res["a.Float64_continuous_output"], res["vanderpol.x0"])
         assert np.ptp(res["vanderpol.x0"]) > 0.1
+        res_py, _ = run(comps, conns, 0.01, 1.0, algorithm=algorithm, native=False)
+        np.testing.assert_array_equal(res_py.data, res.data)     # the C loop's calls are the Python loop's
 
 
 def test_fmi3_parameters_of_every_type_and_refusals(tools):
@@ -320,3 +325,16 @@ def test_fmi3_parameters_of_every_type_and_refusals(tools):
     with pytest.raises(MasterError, match="ft.Float32_continuous_output is Float32; only scalar Real"):
         Master([ft, ref(tools, "Feedthrough", "fmi3", "b")],
                [("ft", "Float32_continuous_output", "b", "Float32_continuous_input")], 0.1, 0.0, 1.0).run()
+
+
+def test_an_fmi3_fmu_that_asks_to_terminate_stops_the_run_in_either_loop(tools):
+    """The FMI 3.0 Stair counts the seconds and sets terminateSimulation when its counter
+    reaches 10 (its model.c): fmi3DoStep returns fmi3OK with the flag, and the master stops
+    there with one line, in the C loop and in the Python loop alike, after the same steps."""
+    stair = ref(tools, "Stair", "fmi3")
+    for native in (None, False):
+        with pytest.raises(MasterError) as exc:
+            run([stair], [], 0.5, 20.0, native=native)
+        # counter = 1 + t reaches 10 at t = 9: in the step from 8.5 s
+        assert str(exc.value) == ("stair: fmi3DoStep at t = 8.5: the FMU asks to terminate the "
+                                  "simulation (lastSuccessfulTime = 9)"), native
