@@ -80,6 +80,8 @@ class _Toy(ParameterSet):
         Param("tag", "ok", kind="string", check=lambda v: None if v.islower() else "must be lower case"),
         Param("br", -1.0, check=branch_check),
         Param("nh", 2, kind="integer", check=positive_int),
+        Param("iv", 1, "n", kind="integer"),
+        Param("gain", 1.0, active=("word", ("b c", "a"))),
     )
 
 
@@ -200,3 +202,37 @@ def test_copy_is_independent_and_declaration_by_element_name():
     assert t.v[0] == 0.0 and t.x == 1.0 and c.v[0] == 5.0 and c.x == 9.0
     assert type(c) is _Toy and c.sizes == {"n": 3}
     assert t.declaration("v[2]").name == "v" and t.declaration("k").kind == "integer"
+
+
+def test_vectors_are_float_arrays_and_strings_are_kept_as_given():
+    t = _Toy({"n": 3})
+    assert t.iv.dtype == np.float64 and t.iv.tolist() == [1.0, 1.0, 1.0]    # even of integers
+    t.set("tag", " padded ")                      # a string parameter's text is not stripped
+    assert t.tag == " padded "
+
+
+def test_get_update_repr_and_deepcopy():
+    import copy
+    t = _Toy({"n": 2})
+    assert t.update({"x": 2.0, "v[2]": 4.0}) is t
+    assert t.get("x") == 2.0 and t.get("v[2]") == 4.0 and type(t.get("v[2]")) is float
+    assert t.get("v").tolist() == [0.0, 4.0]
+    with pytest.raises(ParameterError, match="^unknown parameter toy.y$"):
+        t.get("y")
+    assert repr(t).startswith("_Toy(x=2.0, v[1]=0.0, v[2]=4.0, k=3, d=0.0, flag=False, word='a', ")
+    back = copy.deepcopy(t)        # made without __init__: its lookups of "_..." must not recurse
+    assert back.as_dict() == t.as_dict() and back.sizes == t.sizes
+
+
+def test_no_effect_names_the_controlling_parameter():
+    t = _Toy({"n": 2})
+    assert t.no_effect("gain") is None            # word = 'a' is one of its values
+    assert t.no_effect("x") is None and t.no_effect("nope") is None
+    t.set("word", "b c")
+    assert t.no_effect("gain") is None
+    t._values["word"] = "zz"                      # past validation: only the rule is tested here
+    assert t.no_effect("gain") == ("toy.gain has no effect: it acts only when toy.word = 'b c' or 'a' "
+                                   "(it is 'zz')")
+    b = _Bare({"n": 2})
+    b._values["word"] = "zz"
+    assert b.no_effect("gain") == "gain has no effect: it acts only when word = 'b c' or 'a' (it is 'zz')"
