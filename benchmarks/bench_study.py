@@ -63,8 +63,8 @@ seed = 1
 def _table(folder):
     with open(Path(folder) / "runs.csv", newline="") as fh:
         rows = list(csv.reader(fh))
-    drop = rows[0].index("wall_time_s")
-    return [r[:drop] + r[drop + 1:] for r in rows]
+    keep = [i for i, c in enumerate(rows[0]) if c not in ("wall_time_s", "real_time_factor")]
+    return [[r[i] for i in keep] for r in rows]
 
 
 def start_cluster(folder):

@@ -23,7 +23,7 @@ good when the plant is not what was assumed. A study is
 Only figures travel back from a worker, never time series. Rows are written to
 ``DIR/runs.csv`` as they arrive; ``--resume`` runs only what is missing, and the table
 is sorted by run at the end, so an interrupted and resumed study ends with the table
-an uninterrupted one gives (the ``wall_time_s`` column aside, which is a measurement).
+an uninterrupted one gives (the :data:`MEASURED` columns aside: wall time and real-time factor).
 
 Workers are local processes (:func:`cosim.sweep.process_pool`) or a dask.distributed
 cluster. Either way a worker opens the system once and keeps its FMU instances between
@@ -56,6 +56,8 @@ FIGURES = ("t_from", "t_to", "max_abs_e", "rms_e", "rms_lambda_err", "rms_lambda
 #: errors against the monolithic reference (``reference = true``), as ``nnhfc sweep`` names them
 REFERENCE_FIGURES = ("max_err_q1", "rms_err_q1", "max_err_lambda", "rms_err_lambda")
 OUTCOMES = ("ok", "unstable", "failed")
+#: the columns that are measurements (they differ between repeats; every other cell does not)
+MEASURED = ("wall_time_s", "real_time_factor")
 DISTRIBUTIONS = ("uniform", "loguniform", "normal", "integers", "values")
 SPEC_KEYS = ("system", "variant", "stop", "steps", "samples", "seed", "reference", "set", "vary")
 DEFAULT_SYSTEM = "dist/HybridForceControl.ssp"
@@ -189,7 +191,7 @@ class StudySpec:
         return (["run", "sample", "point", "h"] + self.varied
                 + ["outcome", "unstable_t", "unstable_signal", "message"] + list(FIGURES)
                 + ["predicted_limit_s"] + (list(REFERENCE_FIGURES) if self.reference else [])
-                + ["wall_time_s"])
+                + list(MEASURED))
 
 
 def _toml_load(path):
@@ -484,6 +486,8 @@ def run_one(ssd, settings, h, stop, every=None, ref=None, options=None, instance
         if ref is not None:
             row.update(grid_errors(on_grid(res, h, every), ref))
     row["wall_time_s"] = wall
+    if res is not None:
+        row["real_time_factor"] = stop / wall          # as nnhfc run --json: simulated s per wall s
     return row, {"step_s": getattr(timer, "seconds", 0.0), "wall_s": wall}
 
 

@@ -50,11 +50,12 @@ def write_spec(folder, ssp, extra="", **replace):
 
 
 def table(out):
-    """``runs.csv`` without the measured wall time, as text cells (the bits)."""
+    """``runs.csv`` without the measured columns (wall time, real-time factor), as text cells
+    (the bits)."""
     with open(Path(out) / "runs.csv", newline="") as fh:
         rows = list(csv.reader(fh))
-    drop = rows[0].index("wall_time_s")
-    return [r[:drop] + r[drop + 1:] for r in rows]
+    keep = [i for i, c in enumerate(rows[0]) if c not in ("wall_time_s", "real_time_factor")]
+    return [[r[i] for i in keep] for r in rows]
 
 
 @pytest.fixture(scope="module")
