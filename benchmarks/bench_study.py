@@ -61,9 +61,10 @@ seed = 1
 
 
 def _table(folder):
+    from cosim.study import MEASURED
     with open(Path(folder) / "runs.csv", newline="") as fh:
         rows = list(csv.reader(fh))
-    keep = [i for i, c in enumerate(rows[0]) if c not in ("wall_time_s", "real_time_factor")]
+    keep = [i for i, c in enumerate(rows[0]) if c not in MEASURED]
     return [[r[i] for i in keep] for r in rows]
 
 

@@ -133,17 +133,21 @@ def _settable(v):
                                             or v.initial in ("exact", "approx"))
 
 
-def _integer(value, bits=32):
+def _whole(value):
+    """``value`` (a number or its text) as an int; a ValueError for a fraction."""
+    if isinstance(value, (bool, int)):
+        return int(value)
+    x = float(value)
+    if not x.is_integer():
+        raise ValueError(f"not an integer: {value!r}")
+    return int(x)
+
+
+def _integer(value):
     """``value`` (a number or its text) as an int; a ValueError for a fraction or
     a value outside fmi2Integer's 32 bits (ctypes would wrap it silently)."""
-    if isinstance(value, (bool, int)):
-        i = int(value)
-    else:
-        x = float(value)
-        if not x.is_integer():
-            raise ValueError(f"not an integer: {value!r}")
-        i = int(x)
-    if bits is not None and not -2**31 <= i < 2**31:
+    i = _whole(value)
+    if not -2**31 <= i < 2**31:
         raise ValueError(f"outside fmi2Integer's range [-2^31, 2^31): {value!r}")
     return i
 
@@ -178,7 +182,7 @@ def _scalar_values(fn):
 
 def _unsigned(bits):
     def convert(value):
-        i = _integer(value, bits=None)
+        i = _whole(value)
         if not 0 <= i < 2 ** bits:
             raise ValueError(f"outside UInt{bits}'s range [0, 2^{bits}): {value!r}")
         return i
@@ -187,7 +191,7 @@ def _unsigned(bits):
 
 def _signed(bits):
     def convert(value):
-        i = _integer(value, bits=None)
+        i = _whole(value)
         if not -2 ** (bits - 1) <= i < 2 ** (bits - 1):
             raise ValueError(f"outside Int{bits}'s range [-2^{bits - 1}, 2^{bits - 1}): {value!r}")
         return i
@@ -221,7 +225,7 @@ class RealPort:
         self._get_c = comp.raw_c("GetReal")           # for the C loop
         self._name = comp.function("GetReal")
         if comp.fmi3:
-            to = _GET3_TO(ctypes.cast(_raw(fmu, "fmi3GetFloat64"), ctypes.c_void_p).value)
+            to = _GET3_TO(ctypes.cast(self._get_c, ctypes.c_void_p).value)
             self._get_to = _scalar_values(to)
         else:
             self._get_to = _GET_TO(ctypes.cast(self._get, ctypes.c_void_p).value)
@@ -397,17 +401,6 @@ class InstancePool:
                 return
         comp.free()
 
-    def clear(self):
-        """Free every idle instance."""
-        with self._lock:
-            comps = [c for idle in self._idle.values() for c in idle]
-            self._idle.clear()
-        for c in comps:
-            try:
-                c.free()
-            except Exception:  # noqa: BLE001
-                pass
-
 
 class FMUComponent:
     """One FMU instance, addressed by variable name."""
@@ -513,7 +506,7 @@ class FMUComponent:
                 msg = self.last_message()
                 raise MasterError(f"{self.name}: fmi3InstantiateCoSimulation failed"
                                   + (f": {msg}" if msg else "")) from None
-            self._do_step3 = self._do_step = _raw(self.fmu, "fmi3DoStep")
+            self._do_step = _raw(self.fmu, "fmi3DoStep")
             self._flags3 = [ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool()]
             self._last3 = ctypes.c_double()
             self._step_args3 = [ctypes.c_bool(True)] + [ctypes.byref(f) for f in self._flags3] + [
@@ -541,14 +534,20 @@ class FMUComponent:
         if not self.fmi3:
             _ok(self._do_step(self.fmu.component, t, h, 1), self, "fmi2DoStep")
             return
-        _ok(self._do_step3(self.fmu.component, t, h, *self._step_args3), self, "fmi3DoStep")
-        event, terminate, early = (f.value for f in self._flags3)
-        if terminate:
-            raise StepRefused(self, f"fmi3DoStep at t = {t:.6g}: the FMU asks to terminate the "
-                                    f"simulation (lastSuccessfulTime = {self._last3.value:.6g})")
-        if early:
-            raise StepRefused(self, f"fmi3DoStep at t = {t:.6g}: returned early at "
-                                    f"{self._last3.value:.6g} (earlyReturnAllowed is false)")
+        _ok(self._do_step(self.fmu.component, t, h, *self._step_args3), self, "fmi3DoStep")
+        _, terminate, early = (f.value for f in self._flags3)
+        if terminate or early:
+            raise self.refusal("terminate" if terminate else "early", t)
+
+    def refusal(self, kind, t):
+        """The :class:`StepRefused` of an FMI 3.0 step from ``t`` that asked to ``terminate``
+        or returned ``early`` (either loop)."""
+        last = self._last3.value
+        if kind == "terminate":
+            return StepRefused(self, f"fmi3DoStep at t = {t:.6g}: the FMU asks to terminate the "
+                                     f"simulation (lastSuccessfulTime = {last:.6g})")
+        return StepRefused(self, f"fmi3DoStep at t = {t:.6g}: returned early at {last:.6g} "
+                                 "(earlyReturnAllowed is false)")
 
     def setup_experiment(self, t0, stop):
         """FMI 2.0's ``fmi2SetupExperiment``; FMI 3.0 takes the times at initialization."""
@@ -712,10 +711,11 @@ class Master:
             if (d, di) in self.source_of:
                 raise MasterError(f"input {d}.{di} is connected twice")
             for c, v in ((s, so), (d, di)):
-                if comps[c].vars[v].type not in REAL_TYPES or getattr(comps[c].vars[v], "dimensions", None):
-                    raise MasterError(f"connection {s}.{so} -> {d}.{di}: {c}.{v} is "
-                                      f"{comps[c].vars[v].type}"
-                                      f"{' (an array)' if getattr(comps[c].vars[v], 'dimensions', None) else ''}; "
+                var = comps[c].vars[v]
+                array = bool(getattr(var, "dimensions", None))
+                if var.type not in REAL_TYPES or array:
+                    raise MasterError(f"connection {s}.{so} -> {d}.{di}: {c}.{v} is {var.type}"
+                                      f"{' (an array)' if array else ''}; "
                                       "only scalar Real (Float64) connections are supported")
             self.source_of[(d, di)] = (s, so)
         succ = defaultdict(list)
@@ -1047,12 +1047,7 @@ class Master:
         self.k += done
         self.newton_iterations += iterations
         if failure is not None and failure.refused:
-            c, t = failure.comp, self.time
-            raise (StepRefused(c, f"fmi3DoStep at t = {t:.6g}: the FMU asks to terminate the simulation "
-                                  f"(lastSuccessfulTime = {c._last3.value:.6g})")
-                   if failure.refused == "terminate" else
-                   StepRefused(c, f"fmi3DoStep at t = {t:.6g}: returned early at {c._last3.value:.6g} "
-                                  "(earlyReturnAllowed is false)"))
+            raise failure.comp.refusal(failure.refused, self.time)
         if failure is not None:
             self.k += failure.after_exchange_began
             if failure.loop is not None:

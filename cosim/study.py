@@ -316,15 +316,6 @@ def load_spec(path, system=None) -> StudySpec:
     return spec
 
 
-def _parameter_sets_of(ssd):
-    from fmu_controller.law import ControllerParameters
-    from plant_models.plant import PlantParameters
-
-    conns = ssd.system.connections
-    n = sum(1 for c in conns if c.endElement == "plant" and c.endConnector.startswith("tau["))
-    return {"plant": PlantParameters(n), "ctrl": ControllerParameters(n)} if n else {}
-
-
 def check_spec(spec: StudySpec, ssd) -> None:
     """Check every name and every value of ``spec`` against the open system ``ssd``,
     before anything runs: each name a parameter of a component, each value (every
@@ -342,6 +333,8 @@ def check_spec(spec: StudySpec, ssd) -> None:
 
     from fmu_runtime.slave import ADAPTER_CHECKS
     from plant_models.parameters import ParameterError
+
+    from .sweep import bound_parameters
     from plant_models.plant import ConstrainedArmPlant
     from plant_models.surfaces import ConstraintError
 
@@ -363,15 +356,10 @@ def check_spec(spec: StudySpec, ssd) -> None:
         if any(v.causality != "parameter" or v.variability not in ("fixed", "tunable") for v in found):
             v = found[0]
             raise SpecError(f"{where} {name}: not a parameter ({v.causality}, {v.variability})")
-    base = _parameter_sets_of(ssd)
-    if not base:
+    try:
+        base, _ = bound_parameters(ssd)
+    except ParameterError:          # not the project's arm (no joints): its names are checked above
         return
-    for comp, var, p in ssd.parameter_values():
-        if comp in base:
-            try:
-                base[comp].set(var, p.value)
-            except ParameterError:
-                pass                              # an FMU-only variable (max_substep, ...)
     for s, values in enumerate(spec.parameter_sets()):
         sets = {k: v.copy() for k, v in base.items()}
         for name, value in spec.settings(values).items():
@@ -427,6 +415,11 @@ def _worker_pool():
     return _WORKER["pool"]
 
 
+def _row(outcome="ok", message=""):
+    """A row's outcome cells (the figures come with a run that finished)."""
+    return {"outcome": outcome, "unstable_t": "", "unstable_signal": "", "message": message}
+
+
 class _StepTimer:
     """An observer that times the stepping (``started`` to ``finished``)."""
 
@@ -452,7 +445,7 @@ def run_one(ssd, settings, h, stop, every=None, ref=None, options=None, instance
     from .sweep import _scenario, contact_loss, grid_errors, on_grid
     from .system import _run, robot_view
 
-    row = {"outcome": "ok", "unstable_t": "", "unstable_signal": "", "message": ""}
+    row = _row()
     try:
         sc, ideal = _scenario(ssd, settings)
         row["predicted_limit_s"] = float(stability_limit(force_loop_for(sc, ideal)))
@@ -511,11 +504,10 @@ def run_task(system, task):
     before = (pool.loaded, pool.reused)
     for run, h in task["runs"]:
         if isinstance(ref, Exception):
-            row, stats = {"outcome": "failed", "unstable_t": "", "unstable_signal": "",
-                          "message": f"the reference failed: {ref}", "wall_time_s": 0.0}, {}
+            row, stats = dict(_row("failed", f"the reference failed: {ref}"), wall_time_s=0.0), {}
         else:
             row, stats = run_one(ssd, task["settings"], h, task["stop"], task["every"], ref,
-                                 task["options"], pool)
+                                 instances=pool)
         out.append((run, row, stats))
     if out:
         out[-1][2].update(loaded=pool.loaded - before[0], reused=pool.reused - before[1],
@@ -653,7 +645,7 @@ def _tasks(spec, pending, sets):
     """The tasks for the runs in ``pending``: one per run, or one per parameter set (all
     its pending steps) when the reference is wanted."""
     base = {"variant": spec.variant, "stop": spec.stop, "every": spec.every,
-            "reference": spec.reference, "options": {}}
+            "reference": spec.reference}
     by_set = {}
     for run, s, j, h in spec.runs():
         if run in pending:
@@ -667,13 +659,12 @@ def _tasks(spec, pending, sets):
 
 
 def _study_worker_init():
-    """A local worker: Ctrl-C is the driver's (it stops the workers itself); SIGTERM exits
-    through every ``finally``."""
+    """A local worker as the sweep's (SIGTERM exits through every ``finally``, BLAS on one
+    thread), and Ctrl-C is the driver's: it stops the workers itself."""
     import signal
-    from .sweep import one_blas_thread
+    from .sweep import _exit_cleanly_on_sigterm
+    _exit_cleanly_on_sigterm()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(143))
-    one_blas_thread()
 
 
 def _run_local(system, tasks, workers, on_result, max_attempts=3):
@@ -704,9 +695,8 @@ def _run_local(system, tasks, workers, on_result, max_attempts=3):
                     except BrokenProcessPool:
                         attempts[i] += 1
                         if attempts[i] >= max_attempts:
-                            out = [(run, {"outcome": "failed", "unstable_t": "", "unstable_signal": "",
-                                          "message": f"its worker process died {attempts[i]} times"},
-                                    {}) for run, _ in tasks[i]["runs"]]
+                            out = [(run, _row("failed", f"its worker process died {attempts[i]} times"), {})
+                                   for run, _ in tasks[i]["runs"]]
                         else:
                             todo.append(i)
                             continue
@@ -813,14 +803,11 @@ def run_study(spec: StudySpec, out, workers=None, dask=None, resume=False, progr
 
     try:
         with tracker:
-            if not tasks:
-                pass
-            elif client is not None:
+            if tasks and client is not None:
                 _run_dask(client, spec.system, tasks, on_result)
-            else:
+            elif tasks:
                 _run_local(spec.system, tasks, workers, on_result)
     except KeyboardInterrupt:
-        table.close()
         raise StudyInterrupted(len(table.done), len(runs), table.path) from None
     finally:
         table.close()

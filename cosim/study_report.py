@@ -52,7 +52,7 @@ def _numeric(values):
 
 def summarize(spec, rows, system_name, execution=None) -> dict:
     """The summary of a study's rows (``read_table``) as a JSON-ready dict."""
-    from .study import replay_command
+    from .study import OUTCOMES, replay_command
 
     figures = [f for f in KEY_FIGURES if any(r.get(f) is not None for r in rows)]
     params = [name for name in spec.varied if _numeric([r[name] for r in rows if r.get(name) is not None])]
@@ -60,7 +60,7 @@ def summarize(spec, rows, system_name, execution=None) -> dict:
     for h in sorted({r["h"] for r in rows}):
         sel = [r for r in rows if r["h"] == h]
         ok = [r for r in sel if r["outcome"] == "ok"]
-        counts = {o: sum(r["outcome"] == o for r in sel) for o in ("ok", "unstable", "failed")}
+        counts = {o: sum(r["outcome"] == o for r in sel) for o in OUTCOMES}
         entry = {"h": h, "runs": len(sel), "counts": counts,
                  "shares": {o: c / len(sel) for o, c in counts.items()}, "quantiles": {},
                  "sensitivity": {}}

@@ -74,26 +74,39 @@ def scenario_from_system(path, variant=None, settings=None):
         return _scenario(ssd, settings)
 
 
-def _scenario(ssd, settings):
+def bound_parameters(ssd):
+    """The core's parameter sets of an open system's ``plant`` and ``ctrl`` with the SSD's
+    bindings applied, and whether its sensing is ideal (``plant.lambda_true`` feeds
+    ``ctrl.lambda``). A :class:`ParameterError` for a system without the arm's joints."""
     from fmu_controller.law import ControllerParameters
-    from plant_models.parameters import ParameterError
     from plant_models.plant import PlantParameters
-
-    from .scenarios import Scenario
 
     conns = ssd.system.connections
     n = sum(1 for c in conns if c.endElement == "plant" and c.endConnector.startswith("tau["))
     ideal = any(c.startElement == "plant" and c.startConnector.startswith("lambda_true")
                 and c.endElement == "ctrl" for c in conns)
     sets = {"plant": PlantParameters(n), "ctrl": ControllerParameters(n)}
-    values = [(c, v, p.value) for c, v, p in ssd.parameter_values()]
-    values += [tuple(k.split(".", 1)) + (v,) for k, v in (settings or {}).items()]
+    _apply(sets, [(c, v, p.value) for c, v, p in ssd.parameter_values()])
+    return sets, ideal
+
+
+def _apply(sets, values):
+    """Set ``(component, name, value)``s on ``sets``, skipping the adapters' own variables
+    (``max_substep``, which no parameter set declares) and other components."""
+    from plant_models.parameters import ParameterError
     for comp, var, value in values:
         if comp in sets:
             try:
                 sets[comp].set(var, value)
             except ParameterError:
                 pass                       # an FMU-only variable (max_substep, ...)
+
+
+def _scenario(ssd, settings):
+    from .scenarios import Scenario
+
+    sets, ideal = bound_parameters(ssd)
+    _apply(sets, [tuple(k.split(".", 1)) + (v,) for k, v in (settings or {}).items()])
     if ideal:
         sets["plant"].set("sensor_tau", 0.0)
     sc = Scenario(ssd.system.name, sets["plant"], sets["ctrl"],

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.study import SpecError, load_spec, read_table, run_study
+from cosim.study import MEASURED, load_spec, read_table, run_study
 from cosim.study_report import spearman
 from nnhfc.cli import main
 
@@ -54,7 +54,7 @@ def table(out):
     (the bits)."""
     with open(Path(out) / "runs.csv", newline="") as fh:
         rows = list(csv.reader(fh))
-    keep = [i for i, c in enumerate(rows[0]) if c not in ("wall_time_s", "real_time_factor")]
+    keep = [i for i, c in enumerate(rows[0]) if c not in MEASURED]
     return [[r[i] for i in keep] for r in rows]
 
 
