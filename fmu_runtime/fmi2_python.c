@@ -968,71 +968,45 @@ static PyObject *vrList(const fmi2ValueReference vr[], size_t nvr)
     return l;
 }
 
-/* ------------------------------------------------------- FMI 2.0 functions */
+/* ------------------------------------------------------- the calls
+ *
+ * Each FMI call is implemented once here, on a Component and the name of the
+ * function the host called (for its messages); the FMI 2.0 functions at the
+ * end of this file and the FMI 3.0 ones of fmi3_python.c (which includes this
+ * file) are thin wrappers over them. */
 
-const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
-
-const char *fmi2GetVersion(void) { return fmi2Version; }
-
-fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
-                              fmi2String fmuResourceLocation,
-                              const fmi2CallbackFunctions *functions, fmi2Boolean visible,
-                              fmi2Boolean loggingOn)
+/* The part of instantiation after the host's logger is in c: the interpreter,
+ * the slave class and its instance. 0, or -1 with the reason logged. */
+static int instantiate(Component *c, const char *fn, const char *resourceLocation)
 {
-    (void)fmuGUID;
-    Component *c = (Component *)calloc(1, sizeof(Component));
-    if (!c) return NULL;
-    c->instanceName = dupstr(instanceName);
-    if (functions) c->functions = *functions;
-    c->visible = visible;
-    c->loggingOn = loggingOn;
-    if (fmuType != fmi2CoSimulation) {
-        emit(c, fmi2Error, "logStatusError", "fmi2Instantiate: only co-simulation is supported");
-        goto fail;
-    }
-    c->resources = resourcePath(fmuResourceLocation);
+    c->resources = resourcePath(resourceLocation);
     if (!c->resources || !*c->resources) {
-        emitf(c, fmi2Error, "logStatusError", "fmi2Instantiate: bad resource location %s",
-              fmuResourceLocation ? fmuResourceLocation : "(null)");
-        goto fail;
+        emitf(c, fmi2Error, "logStatusError", "%s: bad resource location %s", fn,
+              resourceLocation ? resourceLocation : "(null)");
+        return -1;
     }
     char searchedFor[4096];
     int started = ensurePython(c->resources, searchedFor, sizeof searchedFor);
     if (started < 0) {
-        emitf(c, fmi2Error, "logStatusError", "fmi2Instantiate: no Python to run the FMU: %s. Set "
+        emitf(c, fmi2Error, "logStatusError", "%s: no Python to run the FMU: %s. Set "
               "NNHFC_PYTHON to a Python 3.10 or newer with numpy (its executable or libpython)",
-              searchedFor);
-        goto fail;
+              fn, searchedFor);
+        return -1;
     }
     PyGILState_STATE g = PyGILState_Ensure();
     c->cls = loadClass(c, started);
     int ok = c->cls && newInstance(c) == 0;
     c->state = S_INSTANTIATED;
-    if (!ok) exceptionStatus(c, "fmi2Instantiate");
+    if (!ok) exceptionStatus(c, fn);
     PyGILState_Release(g);
-    if (!ok) goto fail;
-    return c;
-fail:
-    if (c->cls || c->inst) {
-        PyGILState_STATE g2 = PyGILState_Ensure();
-        clearFast(c);
-        Py_CLEAR(c->doStep);
-        Py_CLEAR(c->queue);
-        Py_CLEAR(c->inst);
-        Py_CLEAR(c->cls);
-        PyGILState_Release(g2);
-    }
-    free(c->resources);
-    free(c->instanceName);
-    free(c);
-    return NULL;
+    return ok ? 0 : -1;
 }
 
-void fmi2FreeInstance(fmi2Component comp)
+/* Everything the component holds, and the component. */
+static void freeComponent(Component *c)
 {
-    Component *c = (Component *)comp;
     if (!c) return;
-    if (apiReady && Py_IsInitialized()) {
+    if (apiReady && Py_IsInitialized() && (c->cls || c->inst)) {
         PyGILState_STATE g = PyGILState_Ensure();
         flushLog(c);
         Py_CLEAR(c->stateBytes);
@@ -1050,11 +1024,10 @@ void fmi2FreeInstance(fmi2Component comp)
     free(c);
 }
 
-fmi2Status fmi2SetDebugLogging(fmi2Component comp, fmi2Boolean loggingOn, size_t nCategories,
-                               const fmi2String categories[])
+static fmi2Status setDebugLogging(Component *c, const char *fn, int loggingOn, size_t nCategories,
+                                  const char *const categories[])
 {
-    COMPONENT(comp);
-    ALLOW("fmi2SetDebugLogging", ANY_BUT_FATAL);
+    ALLOW(fn, ANY_BUT_FATAL);
     freeCategories(c);
     c->loggingOn = loggingOn;
     if (nCategories > 0 && categories) {
@@ -1077,38 +1050,35 @@ static fmi2Status callMethod(Component *c, const char *fn, const char *method, i
     return s;
 }
 
-fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toleranceDefined,
-                               fmi2Real tolerance, fmi2Real startTime,
-                               fmi2Boolean stopTimeDefined, fmi2Real stopTime)
+static fmi2Status setupExperiment(Component *c, const char *fn, int toleranceDefined,
+                                  double tolerance, double startTime, int stopTimeDefined,
+                                  double stopTime)
 {
-    COMPONENT(comp);
-    ALLOW("fmi2SetupExperiment", S_INSTANTIATED);
+    ALLOW(fn, S_INSTANTIATED);
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *stop = stopTimeDefined ? PyFloat_FromDouble(stopTime) : (Py_INCREF(Py_None), Py_None);
     PyObject *tol = toleranceDefined ? PyFloat_FromDouble(tolerance) : (Py_INCREF(Py_None), Py_None);
     PyObject *r = PyObject_CallMethod(c->inst, "setup_experiment", "(dOO)", startTime, stop, tol);
     Py_XDECREF(stop);
     Py_XDECREF(tol);
-    fmi2Status s = resultStatus(c, r, "fmi2SetupExperiment", 0);
+    fmi2Status s = resultStatus(c, r, fn, 0);
     PyGILState_Release(g);
     return s;
 }
 
-fmi2Status fmi2EnterInitializationMode(fmi2Component comp)
+static fmi2Status enterInitializationMode(Component *c, const char *fn)
 {
-    COMPONENT(comp);
-    fmi2Status s = callMethod(c, "fmi2EnterInitializationMode", "enter_initialization_mode", S_INSTANTIATED);
+    fmi2Status s = callMethod(c, fn, "enter_initialization_mode", S_INSTANTIATED);
     if (s <= fmi2Warning) c->state = S_INIT;
     return s;
 }
 
-fmi2Status fmi2ExitInitializationMode(fmi2Component comp)
+static fmi2Status exitInitializationMode(Component *c, const char *fn)
 {
-    COMPONENT(comp);
     if (!(c->state & S_INIT)) {
-        ALLOW("fmi2ExitInitializationMode", S_INIT);
+        ALLOW(fn, S_INIT);
     }
-    fmi2Status s = callMethod(c, "fmi2ExitInitializationMode", "exit_initialization_mode", S_INIT);
+    fmi2Status s = callMethod(c, fn, "exit_initialization_mode", S_INIT);
     if (s <= fmi2Warning) c->state = S_STEP_COMPLETE, c->initialized = 1;
     PyGILState_STATE g = PyGILState_Ensure();
     setupFast(c);                        /* the core (and its arrays) is built now */
@@ -1116,24 +1086,22 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp)
     return s;
 }
 
-fmi2Status fmi2Terminate(fmi2Component comp)
+static fmi2Status terminate(Component *c, const char *fn)
 {
-    COMPONENT(comp);
-    fmi2Status s = callMethod(c, "fmi2Terminate", "terminate", S_STEP_COMPLETE | S_STEP_FAILED);
+    fmi2Status s = callMethod(c, fn, "terminate", S_STEP_COMPLETE | S_STEP_FAILED);
     if (s <= fmi2Warning) c->state = S_TERMINATED;
     return s;
 }
 
-fmi2Status fmi2Reset(fmi2Component comp)
+static fmi2Status reset(Component *c, const char *fn)
 {
-    COMPONENT(comp);
-    ALLOW("fmi2Reset", ANY_BUT_FATAL);
+    ALLOW(fn, ANY_BUT_FATAL);
     PyGILState_STATE g = PyGILState_Ensure();
     Py_CLEAR(c->stateBytes);
     Py_CLEAR(c->stateFor);
     fmi2Status s = fmi2OK;
     if (newInstance(c) != 0) {
-        exceptionStatus(c, "fmi2Reset");
+        exceptionStatus(c, fn);
         c->state = S_FATAL;   /* no instance left */
         s = fmi2Fatal;
     } else {
@@ -1146,6 +1114,7 @@ fmi2Status fmi2Reset(fmi2Component comp)
 
 /* ---------------------------------------------------------- get and set */
 
+/* kind: 'r' double, 'i' int (fmi2Integer, fmi3Int32), 'b' fmi2Boolean (int), 'B' bool (fmi3Boolean) */
 static fmi2Status getValues(Component *c, const char *fn, const char *method,
                             const fmi2ValueReference vr[], size_t nvr, void *out, char kind)
 {
@@ -1174,9 +1143,10 @@ static fmi2Status getValues(Component *c, const char *fn, const char *method,
             PyObject *v = PySequence_GetItem(r, (Py_ssize_t)i);
             if (!v) { s = fmi2Error; break; }
             switch (kind) {
-            case 'r': ((fmi2Real *)out)[i] = PyFloat_AsDouble(v); break;
-            case 'i': ((fmi2Integer *)out)[i] = (fmi2Integer)PyLong_AsLong(v); break;
-            case 'b': ((fmi2Boolean *)out)[i] = PyObject_IsTrue(v) == 1 ? fmi2True : fmi2False; break;
+            case 'r': ((double *)out)[i] = PyFloat_AsDouble(v); break;
+            case 'i': ((int *)out)[i] = (int)PyLong_AsLong(v); break;
+            case 'b': ((int *)out)[i] = PyObject_IsTrue(v) == 1; break;
+            case 'B': ((unsigned char *)out)[i] = PyObject_IsTrue(v) == 1; break;
             default: break;
             }
             Py_DECREF(v);
@@ -1212,10 +1182,9 @@ static int allFast(const Component *c, const fmi2ValueReference vr[], size_t nvr
     return 1;
 }
 
-fmi2Status fmi2GetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
-                       fmi2Real value[])
+static fmi2Status getReal(Component *c, const char *fn, const fmi2ValueReference vr[], size_t nvr,
+                          double value[])
 {
-    COMPONENT(comp);
     int outputs = 0;
     if (c->nFast && (c->state & GET_STATES) && nvr && vr && value
         && allFast(c, vr, nvr, 0, &outputs)) {
@@ -1227,37 +1196,26 @@ fmi2Status fmi2GetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
             /* outputs stale: one Python call computes all of them */
             PyGILState_STATE g = PyGILState_Ensure();
             PyObject *r = PyObject_CallMethod(c->inst, "_nnhfc_refresh", NULL);
-            fmi2Status s = resultStatus(c, r, "fmi2GetReal", 0);
+            fmi2Status s = resultStatus(c, r, fn, 0);
             PyGILState_Release(g);
             if (s > fmi2Warning) return s;
         }
         for (size_t i = 0; i < nvr; i++) value[i] = *c->fastPtr[vr[i]];
         return fmi2OK;
     }
-    return getValues(c, "fmi2GetReal", "get_real", vr, nvr, value, 'r');
-}
-
-fmi2Status fmi2GetInteger(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
-                          fmi2Integer value[])
-{
-    COMPONENT(comp);
-    return getValues(c, "fmi2GetInteger", "get_integer", vr, nvr, value, 'i');
-}
-
-fmi2Status fmi2GetBoolean(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
-                          fmi2Boolean value[])
-{
-    COMPONENT(comp);
-    return getValues(c, "fmi2GetBoolean", "get_boolean", vr, nvr, value, 'b');
+    return getValues(c, fn, "get_real", vr, nvr, value, 'r');
 }
 
 /* Strings stay valid until the next call on this instance: kept in inst. */
-fmi2Status fmi2GetString(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
-                         fmi2String value[])
+static fmi2Status getString(Component *c, const char *fn, const fmi2ValueReference vr[], size_t nvr,
+                            const char *value[])
 {
-    COMPONENT(comp);
-    ALLOW("fmi2GetString", GET_STATES);
+    ALLOW(fn, GET_STATES);
     if (nvr == 0) return fmi2OK;
+    if (!vr || !value) {
+        emitf(c, fmi2Error, "logStatusError", "%s: NULL value reference or value array", fn);
+        return fmi2Error;
+    }
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *vrs = vrList(vr, nvr);
     PyObject *r = vrs ? PyObject_CallMethod(c->inst, "get_string", "(O)", vrs) : NULL;
@@ -1266,7 +1224,7 @@ fmi2Status fmi2GetString(fmi2Component comp, const fmi2ValueReference vr[], size
     PyObject *keep = r ? PyList_New((Py_ssize_t)nvr) : NULL;
     if (!keep) {
         Py_XDECREF(r);
-        s = resultStatus(c, NULL, "fmi2GetString", 0);
+        s = resultStatus(c, NULL, fn, 0);
     } else {
         for (size_t i = 0; i < nvr; i++) {
             PyObject *v = PySequence_GetItem(r, (Py_ssize_t)i);
@@ -1278,17 +1236,18 @@ fmi2Status fmi2GetString(fmi2Component comp, const fmi2ValueReference vr[], size
         }
         Py_DECREF(r);
         if (s == fmi2OK) {
-            /* the bytes live on the instance until the next fmi2GetString */
+            /* the bytes live on the instance until the next get of strings */
             if (PyObject_SetAttrString(c->inst, "_nnhfc_strings", keep) != 0) s = fmi2Error;
         }
         Py_DECREF(keep);
-        if (s != fmi2OK) s = resultStatus(c, NULL, "fmi2GetString", 0);
+        if (s != fmi2OK) s = resultStatus(c, NULL, fn, 0);
         else flushLog(c);
     }
     PyGILState_Release(g);
     return s;
 }
 
+/* kind as getValues', and 's' for strings */
 static fmi2Status setValues(Component *c, const char *fn, const char *method,
                             const fmi2ValueReference vr[], size_t nvr, const void *in, char kind)
 {
@@ -1305,11 +1264,12 @@ static fmi2Status setValues(Component *c, const char *fn, const char *method,
     for (size_t i = 0; ok && i < nvr; i++) {
         PyObject *v = NULL;
         switch (kind) {
-        case 'r': v = PyFloat_FromDouble(((const fmi2Real *)in)[i]); break;
-        case 'i': v = PyLong_FromLong(((const fmi2Integer *)in)[i]); break;
-        case 'b': v = PyBool_FromLong(((const fmi2Boolean *)in)[i]); break;
+        case 'r': v = PyFloat_FromDouble(((const double *)in)[i]); break;
+        case 'i': v = PyLong_FromLong(((const int *)in)[i]); break;
+        case 'b': v = PyBool_FromLong(((const int *)in)[i]); break;
+        case 'B': v = PyBool_FromLong(((const unsigned char *)in)[i]); break;
         case 's': {
-            const char *s = ((const fmi2String *)in)[i];
+            const char *s = ((const char *const *)in)[i];
             v = PyUnicode_FromString(s ? s : "");
             break;
         }
@@ -1326,10 +1286,9 @@ static fmi2Status setValues(Component *c, const char *fn, const char *method,
     return s;
 }
 
-fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
-                       const fmi2Real value[])
+static fmi2Status setReal(Component *c, const char *fn, const fmi2ValueReference vr[], size_t nvr,
+                          const double value[])
 {
-    COMPONENT(comp);
     if (c->nFast && (c->state & SET_STATES) && nvr && vr && value
         && allFast(c, vr, nvr, FAST_INPUT, NULL)) {
         long long changed = 0, nonfinite = 0;
@@ -1348,45 +1307,23 @@ fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
         if (nonfinite) c->fastFlags[2] |= nonfinite;
         return fmi2OK;
     }
-    return setValues(c, "fmi2SetReal", "set_real", vr, nvr, value, 'r');
-}
-
-fmi2Status fmi2SetInteger(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
-                          const fmi2Integer value[])
-{
-    COMPONENT(comp);
-    return setValues(c, "fmi2SetInteger", "set_integer", vr, nvr, value, 'i');
-}
-
-fmi2Status fmi2SetBoolean(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
-                          const fmi2Boolean value[])
-{
-    COMPONENT(comp);
-    return setValues(c, "fmi2SetBoolean", "set_boolean", vr, nvr, value, 'b');
-}
-
-fmi2Status fmi2SetString(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
-                         const fmi2String value[])
-{
-    COMPONENT(comp);
-    return setValues(c, "fmi2SetString", "set_string", vr, nvr, value, 's');
+    return setValues(c, fn, "set_real", vr, nvr, value, 'r');
 }
 
 /* ------------------------------------------------------------ FMU state */
 
-fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *state)
+static fmi2Status getFMUstate(Component *c, const char *fn, void **state)
 {
-    COMPONENT(comp);
-    ALLOW("fmi2GetFMUstate", ANY_BUT_FATAL);
+    ALLOW(fn, ANY_BUT_FATAL);
     if (!state) return fmi2Error;
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *r = PyObject_CallMethod(c->inst, "_get_fmu_state", NULL);
     fmi2Status s;
     if (!r) {
-        s = resultStatus(c, NULL, "fmi2GetFMUstate", 0);
+        s = resultStatus(c, NULL, fn, 0);
     } else {
         Py_XDECREF((PyObject *)*state);   /* a state passed in again is overwritten */
-        *state = (fmi2FMUstate)r;
+        *state = r;
         flushLog(c);
         s = fmi2OK;
     }
@@ -1394,18 +1331,17 @@ fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *state)
     return s;
 }
 
-fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate state)
+static fmi2Status setFMUstate(Component *c, const char *fn, void *state)
 {
-    COMPONENT(comp);
-    ALLOW("fmi2SetFMUstate", ANY_BUT_FATAL);
+    ALLOW(fn, ANY_BUT_FATAL);
     if (!state) {
-        emit(c, fmi2Error, "logStatusError", "fmi2SetFMUstate: NULL state");
+        emitf(c, fmi2Error, "logStatusError", "%s: NULL state", fn);
         return fmi2Error;
     }
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *r = PyObject_CallMethod(c->inst, "_set_fmu_state", "(O)", (PyObject *)state);
     int before = c->state;
-    fmi2Status s = resultStatus(c, r, "fmi2SetFMUstate", 0);
+    fmi2Status s = resultStatus(c, r, fn, 0);
     /* restored: the state of its phase; refused (nothing applied): as before, but Error */
     c->state = s <= fmi2Warning ? restoredState(c) : (s == fmi2Fatal ? S_FATAL : (before == S_FATAL ? S_FATAL : S_ERROR));
     setupFast(c);                        /* the restored state may live in new arrays */
@@ -1413,10 +1349,9 @@ fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate state)
     return s;
 }
 
-fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *state)
+static fmi2Status freeFMUstate(Component *c, const char *fn, void **state)
 {
-    COMPONENT(comp);
-    ALLOW("fmi2FreeFMUstate", ANY_BUT_FATAL);
+    ALLOW(fn, ANY_BUT_FATAL);
     if (!state || !*state) return fmi2OK;
     PyGILState_STATE g = PyGILState_Ensure();
     if (c->stateFor == (PyObject *)*state) {
@@ -1448,35 +1383,32 @@ static PyObject *stateBytes(Component *c, PyObject *state)
     return b;
 }
 
-fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate state, size_t *size)
+static fmi2Status serializedFMUstateSize(Component *c, const char *fn, void *state, size_t *size)
 {
-    COMPONENT(comp);
-    ALLOW("fmi2SerializedFMUstateSize", ANY_BUT_FATAL);
+    ALLOW(fn, ANY_BUT_FATAL);
     if (!state || !size) return fmi2Error;
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *b = stateBytes(c, (PyObject *)state);
     fmi2Status s = fmi2OK;
-    if (!b) s = resultStatus(c, NULL, "fmi2SerializedFMUstateSize", 0);
+    if (!b) s = resultStatus(c, NULL, fn, 0);
     else *size = (size_t)PyBytes_Size(b);
     PyGILState_Release(g);
     return s;
 }
 
-fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate state, fmi2Byte bytes[],
-                                 size_t size)
+static fmi2Status serializeFMUstate(Component *c, const char *fn, void *state, char bytes[],
+                                    size_t size)
 {
-    COMPONENT(comp);
-    ALLOW("fmi2SerializeFMUstate", ANY_BUT_FATAL);
+    ALLOW(fn, ANY_BUT_FATAL);
     if (!state || !bytes) return fmi2Error;
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *b = stateBytes(c, (PyObject *)state);
     fmi2Status s = fmi2OK;
     if (!b) {
-        s = resultStatus(c, NULL, "fmi2SerializeFMUstate", 0);
+        s = resultStatus(c, NULL, fn, 0);
     } else if ((size_t)PyBytes_Size(b) > size) {
-        emitf(c, fmi2Error, "logStatusError",
-              "fmi2SerializeFMUstate: buffer of %zu bytes, the state needs %zd", size,
-              PyBytes_Size(b));
+        emitf(c, fmi2Error, "logStatusError", "%s: buffer of %zu bytes, the state needs %zd", fn,
+              size, PyBytes_Size(b));
         s = fmi2Error;
     } else {
         memcpy(bytes, PyBytes_AsString(b), (size_t)PyBytes_Size(b));
@@ -1485,11 +1417,10 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate state, fmi2Byt
     return s;
 }
 
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte serializedState[],
-                                   size_t size, fmi2FMUstate *state)
+static fmi2Status deserializeFMUstate(Component *c, const char *fn, const char serializedState[],
+                                      size_t size, void **state)
 {
-    COMPONENT(comp);
-    ALLOW("fmi2DeSerializeFMUstate", ANY_BUT_FATAL);
+    ALLOW(fn, ANY_BUT_FATAL);
     if (!serializedState || !state) return fmi2Error;
     PyGILState_STATE g = PyGILState_Ensure();
     PyObject *b = PyBytes_FromStringAndSize(serializedState, (Py_ssize_t)size);
@@ -1497,10 +1428,10 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte serialized
     Py_XDECREF(b);
     fmi2Status s;
     if (!r) {
-        s = resultStatus(c, NULL, "fmi2DeSerializeFMUstate", 0);
+        s = resultStatus(c, NULL, fn, 0);
     } else {
         Py_XDECREF((PyObject *)*state);
-        *state = (fmi2FMUstate)r;
+        *state = r;
         s = fmi2OK;
     }
     PyGILState_Release(g);
@@ -1529,12 +1460,13 @@ static void measured(double *b, double h, double seconds)
     b[0] = 0.9 * b[0] + 0.1 * per;
 }
 
-fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint,
-                      fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
+/* One communication step; *native tells whether the native kernels took it (the FMU's
+ * time is then t + h). */
+static fmi2Status doStep(Component *c, const char *fn, double currentCommunicationPoint,
+                         double communicationStepSize, int *native)
 {
-    (void)noSetFMUStatePriorToCurrentPoint;
-    COMPONENT(comp);
-    ALLOW("fmi2DoStep", S_STEP_COMPLETE);
+    *native = 0;
+    ALLOW(fn, S_STEP_COMPLETE);
     if (c->nativeStep && c->fastFlags[3] && c->fastFlags[2]) {
         /* an input was set to a non-finite value, or a state was restored: the slave
          * checks the inputs (and clears the mark) so that the step can still be native */
@@ -1556,6 +1488,7 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint,
                      (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec));
             c->fastFlags[0] = 0;
             c->fastFlags[1] |= STATE_BIT;
+            *native = 1;
             return fmi2OK;
         }
     }
@@ -1565,11 +1498,209 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint,
     PyObject *r = (t && h) ? PyObject_CallFunctionObjArgs(c->doStep, t, h, NULL) : NULL;
     Py_XDECREF(t);
     Py_XDECREF(h);
-    fmi2Status s = resultStatus(c, r, "fmi2DoStep", 1);
+    fmi2Status s = resultStatus(c, r, fn, 1);
     PyGILState_Release(g);
     if (s <= fmi2Warning) c->state = S_STEP_COMPLETE;
     else if (s == fmi2Discard) c->state = S_STEP_FAILED;
     return s;
+}
+
+/* The slave's time (its attribute ``time``): 0 and *value set, or -1. */
+static int slaveTime(Component *c, double *value)
+{
+    if (!c->inst || !value) return -1;
+    PyGILState_STATE g = PyGILState_Ensure();
+    PyObject *t = PyObject_GetAttrString(c->inst, "time");
+    int ok = -1;
+    if (t && PyFloat_Check(t)) { *value = PyFloat_AsDouble(t); ok = 0; }
+    Py_XDECREF(t);
+    PyErr_Clear();
+    PyGILState_Release(g);
+    return ok;
+}
+
+/* A function the FMU does not provide: logged, and the instance is left as it was. */
+static fmi2Status notProvided(Component *c, const char *fn, const char *why)
+{
+    emitf(c, fmi2Error, "logStatusError", "%s is not provided%s%s", fn, why ? ": " : "",
+          why ? why : "");
+    return fmi2Error;
+}
+
+#ifndef NNHFC_FMI3
+/* ------------------------------------------------------- FMI 2.0 functions */
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation,
+                              const fmi2CallbackFunctions *functions, fmi2Boolean visible,
+                              fmi2Boolean loggingOn)
+{
+    (void)fmuGUID;
+    Component *c = (Component *)calloc(1, sizeof(Component));
+    if (!c) return NULL;
+    c->instanceName = dupstr(instanceName);
+    if (functions) c->functions = *functions;
+    c->visible = visible;
+    c->loggingOn = loggingOn;
+    if (fmuType != fmi2CoSimulation) {
+        emit(c, fmi2Error, "logStatusError", "fmi2Instantiate: only co-simulation is supported");
+        freeComponent(c);
+        return NULL;
+    }
+    if (instantiate(c, "fmi2Instantiate", fmuResourceLocation) != 0) {
+        freeComponent(c);
+        return NULL;
+    }
+    return c;
+}
+
+void fmi2FreeInstance(fmi2Component comp) { freeComponent((Component *)comp); }
+
+fmi2Status fmi2SetDebugLogging(fmi2Component comp, fmi2Boolean loggingOn, size_t nCategories,
+                               const fmi2String categories[])
+{
+    COMPONENT(comp);
+    return setDebugLogging(c, "fmi2SetDebugLogging", loggingOn, nCategories, categories);
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toleranceDefined,
+                               fmi2Real tolerance, fmi2Real startTime,
+                               fmi2Boolean stopTimeDefined, fmi2Real stopTime)
+{
+    COMPONENT(comp);
+    return setupExperiment(c, "fmi2SetupExperiment", toleranceDefined, tolerance, startTime,
+                           stopTimeDefined, stopTime);
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component comp)
+{
+    COMPONENT(comp);
+    return enterInitializationMode(c, "fmi2EnterInitializationMode");
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component comp)
+{
+    COMPONENT(comp);
+    return exitInitializationMode(c, "fmi2ExitInitializationMode");
+}
+
+fmi2Status fmi2Terminate(fmi2Component comp)
+{
+    COMPONENT(comp);
+    return terminate(c, "fmi2Terminate");
+}
+
+fmi2Status fmi2Reset(fmi2Component comp)
+{
+    COMPONENT(comp);
+    return reset(c, "fmi2Reset");
+}
+
+fmi2Status fmi2GetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
+                       fmi2Real value[])
+{
+    COMPONENT(comp);
+    return getReal(c, "fmi2GetReal", vr, nvr, value);
+}
+
+fmi2Status fmi2GetInteger(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Integer value[])
+{
+    COMPONENT(comp);
+    return getValues(c, "fmi2GetInteger", "get_integer", vr, nvr, value, 'i');
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Boolean value[])
+{
+    COMPONENT(comp);
+    return getValues(c, "fmi2GetBoolean", "get_boolean", vr, nvr, value, 'b');
+}
+
+fmi2Status fmi2GetString(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
+                         fmi2String value[])
+{
+    COMPONENT(comp);
+    return getString(c, "fmi2GetString", vr, nvr, value);
+}
+
+fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
+                       const fmi2Real value[])
+{
+    COMPONENT(comp);
+    return setReal(c, "fmi2SetReal", vr, nvr, value);
+}
+
+fmi2Status fmi2SetInteger(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Integer value[])
+{
+    COMPONENT(comp);
+    return setValues(c, "fmi2SetInteger", "set_integer", vr, nvr, value, 'i');
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Boolean value[])
+{
+    COMPONENT(comp);
+    return setValues(c, "fmi2SetBoolean", "set_boolean", vr, nvr, value, 'b');
+}
+
+fmi2Status fmi2SetString(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
+                         const fmi2String value[])
+{
+    COMPONENT(comp);
+    return setValues(c, "fmi2SetString", "set_string", vr, nvr, value, 's');
+}
+
+fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *state)
+{
+    COMPONENT(comp);
+    return getFMUstate(c, "fmi2GetFMUstate", state);
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate state)
+{
+    COMPONENT(comp);
+    return setFMUstate(c, "fmi2SetFMUstate", state);
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *state)
+{
+    COMPONENT(comp);
+    return freeFMUstate(c, "fmi2FreeFMUstate", state);
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate state, size_t *size)
+{
+    COMPONENT(comp);
+    return serializedFMUstateSize(c, "fmi2SerializedFMUstateSize", state, size);
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate state, fmi2Byte bytes[],
+                                 size_t size)
+{
+    COMPONENT(comp);
+    return serializeFMUstate(c, "fmi2SerializeFMUstate", state, bytes, size);
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte serializedState[],
+                                   size_t size, fmi2FMUstate *state)
+{
+    COMPONENT(comp);
+    return deserializeFMUstate(c, "fmi2DeSerializeFMUstate", serializedState, size, state);
+}
+
+fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint,
+                      fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
+{
+    (void)noSetFMUStatePriorToCurrentPoint;
+    COMPONENT(comp);
+    int native;
+    return doStep(c, "fmi2DoStep", currentCommunicationPoint, communicationStepSize, &native);
 }
 
 fmi2Status fmi2CancelStep(fmi2Component comp)
@@ -1600,16 +1731,7 @@ fmi2Status fmi2GetRealStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Rea
 {
     COMPONENT(comp);
     ALLOW("fmi2GetRealStatus", STATUS_STATES);
-    if (s == fmi2LastSuccessfulTime && value && c->inst) {
-        PyGILState_STATE g = PyGILState_Ensure();
-        PyObject *t = PyObject_GetAttrString(c->inst, "time");
-        fmi2Status st = fmi2Discard;
-        if (t && PyFloat_Check(t)) { *value = PyFloat_AsDouble(t); st = fmi2OK; }
-        Py_XDECREF(t);
-        PyErr_Clear();
-        PyGILState_Release(g);
-        if (st == fmi2OK) return st;
-    }
+    if (s == fmi2LastSuccessfulTime && slaveTime(c, value) == 0) return fmi2OK;
     return noStatus(c, "fmi2GetRealStatus");
 }
 
@@ -1650,8 +1772,7 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component comp, const fmi2ValueRefer
     (void)vUnknown_ref; (void)nUnknown; (void)vKnown_ref; (void)nKnown; (void)dvKnown;
     (void)dvUnknown;
     COMPONENT(comp);
-    emit(c, fmi2Error, "logStatusError", "fmi2GetDirectionalDerivative is not provided");
-    return fmi2Error;
+    return notProvided(c, "fmi2GetDirectionalDerivative", NULL);
 }
 
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component comp, const fmi2ValueReference vr[],
@@ -1660,8 +1781,7 @@ fmi2Status fmi2SetRealInputDerivatives(fmi2Component comp, const fmi2ValueRefere
 {
     (void)vr; (void)nvr; (void)order; (void)value;
     COMPONENT(comp);
-    emit(c, fmi2Error, "logStatusError", "fmi2SetRealInputDerivatives is not provided");
-    return fmi2Error;
+    return notProvided(c, "fmi2SetRealInputDerivatives", NULL);
 }
 
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component comp, const fmi2ValueReference vr[],
@@ -1669,6 +1789,6 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component comp, const fmi2ValueRefer
 {
     (void)vr; (void)nvr; (void)order; (void)value;
     COMPONENT(comp);
-    emit(c, fmi2Error, "logStatusError", "fmi2GetRealOutputDerivatives is not provided");
-    return fmi2Error;
+    return notProvided(c, "fmi2GetRealOutputDerivatives", NULL);
 }
+#endif /* NNHFC_FMI3 */
