@@ -368,3 +368,100 @@ void nnhfc_run(nnhfc_op *ops, int64_t n_ops, int64_t n_before, double t0, double
     }
     out[0] = n_steps;
 }
+
+/* ------------------------------------------------ FMI 3.0 arrays, element by element
+ *
+ * The master addresses variables one scalar at a time (q[1], q[2]); an FMI 3.0 FMU's
+ * Float64 arrays are one value reference each. An nnhfc_elements stands between the
+ * two: element e of the master is value `index[e]` of the array `vr[e]`, which holds
+ * `size[e]` values, and the elements of one array are numbered consecutively from its
+ * first. nnhfc_elements_get and _set have fmi2GetReal's and fmi2SetReal's signature,
+ * with the nnhfc_elements as the instance, so every path of the master (and of this
+ * loop) calls them as it calls an FMI 2.0 FMU. Elements that make up whole arrays, in
+ * order, are read or set in one fmi3GetFloat64 / fmi3SetFloat64 call; any other
+ * element is read through its whole array, and set by reading its array, changing
+ * it and setting it back. The status is the worst of the calls made. */
+
+typedef struct {
+    void *instance;          /* the FMI 3.0 instance */
+    void *get, *set;         /* its fmi3GetFloat64 and fmi3SetFloat64 */
+    int64_t n;               /* elements */
+    const unsigned int *vr;  /* per element: its array's value reference */
+    const int64_t *index;    /* per element: its place in the array */
+    const int64_t *size;     /* per element: its array's number of values */
+    double *scratch;         /* as many doubles as the largest array */
+    unsigned int *vrs;       /* n value references */
+    int64_t calls;           /* FMI calls made, for tests */
+} nnhfc_elements;
+
+/* The arrays of elements ev[0..n) into e->vrs when they are whole arrays in order:
+ * their number, or -1. */
+static long whole_arrays(nnhfc_elements *e, const unsigned int *ev, size_t n)
+{
+    size_t k = 0;
+    long m = 0;
+    while (k < n) {
+        unsigned int first = ev[k];
+        if ((int64_t)first >= e->n || e->index[first] != 0) return -1;
+        size_t size = (size_t)e->size[first];
+        if (k + size > n) return -1;
+        for (size_t j = 1; j < size; j++)
+            if (ev[k + j] != first + j) return -1;
+        e->vrs[m++] = e->vr[first];
+        k += size;
+    }
+    return m;
+}
+
+int nnhfc_elements_get(void *p, const unsigned int *ev, size_t n, double *out)
+{
+    nnhfc_elements *e = (nnhfc_elements *)p;
+    get_real3_fn get = (get_real3_fn)e->get;
+    long m = whole_arrays(e, ev, n);
+    if (m >= 0) {
+        e->calls++;
+        return get(e->instance, e->vrs, (size_t)m, out, n);
+    }
+    int worst = 0;
+    for (size_t k = 0; k < n; k++) {
+        unsigned int el = ev[k];
+        if ((int64_t)el >= e->n) return 3;                    /* fmi2Error: no such element */
+        e->calls++;
+        int status = get(e->instance, &e->vr[el], 1, e->scratch, (size_t)e->size[el]);
+        if (status > worst) worst = status;
+        if (status > 1) return status;
+        out[k] = e->scratch[e->index[el]];
+    }
+    return worst;
+}
+
+int nnhfc_elements_set(void *p, const unsigned int *ev, size_t n, const double *in)
+{
+    nnhfc_elements *e = (nnhfc_elements *)p;
+    get_real3_fn get = (get_real3_fn)e->get;
+    set_real3_fn set = (set_real3_fn)e->set;
+    long m = whole_arrays(e, ev, n);
+    if (m >= 0) {
+        e->calls++;
+        return set(e->instance, e->vrs, (size_t)m, in, n);
+    }
+    int worst = 0;
+    for (size_t k = 0; k < n; k++) {
+        unsigned int el = ev[k];
+        if ((int64_t)el >= e->n) return 3;
+        size_t size = (size_t)e->size[el];
+        int status = 0;
+        if (size > 1) {
+            e->calls++;
+            status = get(e->instance, &e->vr[el], 1, e->scratch, size);
+            if (status > worst) worst = status;
+            if (status > 1) return status;
+        }
+        e->scratch[e->index[el]] = in[k];
+        e->calls++;
+        status = set(e->instance, &e->vr[el], 1, e->scratch, size);
+        if (status > worst) worst = status;
+        if (status > 1) return status;
+    }
+    return worst;
+}

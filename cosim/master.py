@@ -207,6 +207,117 @@ _SETTERS3 = {"Float64": ("Float64", float), "Float32": ("Float32", float),
              "Boolean": ("Boolean", _boolean), "String": ("String", str)}
 
 
+def _dimension(d) -> int:
+    """The size a ``Dimension`` gives: its ``start``, or its structural parameter's."""
+    value = d.start if d.start is not None else (d.variable.start if d.variable is not None else None)
+    if value is None:
+        raise MasterError(f"a Dimension without start or structural parameter ({d})")
+    return int(value)
+
+
+def _element_table(variables):
+    """The :class:`_Elements` of an FMI 3.0 FMU's variables, or None if no Float64
+    variable of it is an array."""
+    if not any(v.type == "Float64" and v.dimensions for v in variables):
+        return None
+    return _Elements(variables)
+
+
+class _ElementsStruct(ctypes.Structure):
+    """The layout of ``nnhfc_elements`` in ``cosim_step.c``."""
+    _fields_ = [("instance", ctypes.c_void_p), ("get", ctypes.c_void_p), ("set", ctypes.c_void_p),
+                ("n", ctypes.c_int64), ("vr", ctypes.c_void_p), ("index", ctypes.c_void_p),
+                ("size", ctypes.c_void_p), ("scratch", ctypes.c_void_p), ("vrs", ctypes.c_void_p),
+                ("calls", ctypes.c_int64)]
+
+
+class _Elements:
+    """An FMI 3.0 FMU's Float64 variables one element at a time: element ``e`` (the
+    master's value reference) is value ``index[e]`` of the array ``vr[e]``. The elements
+    are named ``x[i]`` and ``x[i,j]`` (1-based, row-major: FMI 3.0's serialization order),
+    as the FMI 2.0 FMUs name their scalars, so one SSD serves both versions.
+
+    ``nnhfc_elements_get``/``_set`` of ``cosim_step.c`` do the calls, in both of the
+    master's loops: whole arrays in one ``fmi3GetFloat64``/``fmi3SetFloat64``, a single
+    element through its array (see there)."""
+
+    def __init__(self, variables):
+        import copy
+        self.variables, self.of = [], {}
+        vr, index, size = [], [], []
+        for v in variables:
+            if v.type != "Float64" or v.causality == "independent":
+                self.variables.append(v)
+                continue
+            shape = [_dimension(d) for d in v.dimensions]
+            n = int(np.prod(shape)) if shape else 1
+            starts = str(v.start).split() if v.start is not None else None
+            if starts is not None and len(starts) != n:
+                raise MasterError(f"{v.name}: {len(starts)} start values for {n} elements")
+            names = ([f"{v.name}[{','.join(str(k + 1) for k in i)}]" for i in np.ndindex(*shape)]
+                     if shape else [v.name])
+            self.of[v.name] = names
+            for k, name in enumerate(names):
+                e = copy.copy(v)
+                e.name, e.valueReference, e.dimensions = name, len(vr), []
+                e.start = starts[k] if starts is not None else None
+                self.variables.append(e)
+                vr.append(v.valueReference)
+                index.append(k)
+                size.append(n)
+        self.n = len(vr)
+        self._vr = (ctypes.c_uint * self.n)(*vr)
+        self._index = (ctypes.c_int64 * self.n)(*index)
+        self._size = (ctypes.c_int64 * self.n)(*size)
+        self._scratch = (ctypes.c_double * max(size))()
+        self._vrs = (ctypes.c_uint * self.n)()
+        self.struct = _ElementsStruct(n=self.n, vr=ctypes.addressof(self._vr),
+                                      index=ctypes.addressof(self._index),
+                                      size=ctypes.addressof(self._size),
+                                      scratch=ctypes.addressof(self._scratch),
+                                      vrs=ctypes.addressof(self._vrs))
+        self.address = ctypes.addressof(self.struct)
+        self._functions = None
+
+    def attach(self, instance, get, set_):
+        """Address the instance ``instance`` through its raw ``fmi3GetFloat64``/``fmi3SetFloat64``."""
+        self.struct.instance = instance
+        self.struct.get = ctypes.cast(get, ctypes.c_void_p).value
+        self.struct.set = ctypes.cast(set_, ctypes.c_void_p).value
+        self._keep = (get, set_)
+
+    def function(self, what):
+        """``nnhfc_elements_get`` (``GetReal``) or ``_set`` (``SetReal``), with fmi2GetReal's
+        signature (the instance: :attr:`address`)."""
+        if self._functions is None:
+            from .ccompiler import NativeBuildError
+            from .native_loop import step_library
+            try:
+                lib = step_library()
+            except NativeBuildError as exc:
+                raise MasterError(f"FMI 3.0 arrays need the master's C library: {exc}") from None
+            self._functions = {"GetReal": lib.nnhfc_elements_get, "SetReal": lib.nnhfc_elements_set}
+            for fn, buf in ((lib.nnhfc_elements_get, ctypes.POINTER(ctypes.c_double)),
+                            (lib.nnhfc_elements_set, ctypes.POINTER(ctypes.c_double))):
+                fn.restype = ctypes.c_int
+                fn.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t, buf]
+        return self._functions[what]
+
+    def get(self, vrs, comp):
+        """The values of elements ``vrs`` (a list), or MasterError with the FMU's message."""
+        n = len(vrs)
+        out = (ctypes.c_double * n)()
+        _ok(self.function("GetReal")(self.address, (ctypes.c_uint * n)(*vrs), n, out), comp,
+            "fmi3GetFloat64")
+        return list(out)
+
+    def set(self, vrs, values):
+        """Set elements ``vrs`` to ``values``; the status of the FMU's calls."""
+        n = len(vrs)
+        return self.function("SetReal")(self.address, (ctypes.c_uint * n)(*vrs), n,
+                                        (ctypes.c_double * n)(*values))
+
+
 class RealPort:
     """A fixed list of Real variables of one instantiated component, read with one
     raw ``fmi2GetReal`` into a buffer built once; :attr:`values` is a numpy view
@@ -224,12 +335,12 @@ class RealPort:
         self._get = comp.raw("GetReal")
         self._get_c = comp.raw_c("GetReal")           # for the C loop
         self._name = comp.function("GetReal")
-        if comp.fmi3:
+        if comp.fmi3_values:
             to = _GET3_TO(ctypes.cast(self._get_c, ctypes.c_void_p).value)
             self._get_to = _scalar_values(to)
         else:
-            self._get_to = _GET_TO(ctypes.cast(self._get, ctypes.c_void_p).value)
-        self._c = fmu.component
+            self._get_to = _GET_TO(ctypes.cast(self._get_c, ctypes.c_void_p).value)
+        self._c = comp.handle
 
     def read(self):
         _ok(self._get(self._c, self.vr, self._n, self.buf), self.comp, self._name)
@@ -257,7 +368,7 @@ class Transfer:
         self._set = dst.raw("SetReal")
         self._set_c = dst.raw_c("SetReal")
         self._set_name = dst.function("SetReal")
-        self._dc = dst.fmu.component
+        self._dc = dst.handle
         self._last = ctypes.c_int64(-1)   # the source's version at the last copy
 
     def __call__(self):
@@ -415,15 +526,24 @@ class FMUComponent:
                               f"({type(exc).__name__}: {exc})") from None
         if self.md.coSimulation is None:
             raise MasterError(f"{name}: {path} is not a co-simulation FMU")
-        self.vars = {v.name: v for v in self.md.modelVariables}
-        self.inputs = [v.name for v in self.md.modelVariables if v.causality == "input"]
-        self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output"]
+        self.fmi3 = str(self.md.fmiVersion).startswith("3")
+        variables = list(self.md.modelVariables)
+        # FMI 3.0 Float64 arrays: one variable per element (q[1], W[2,1]; see _Elements)
+        self.elements = _element_table(variables) if self.fmi3 else None
+        of = {}                       # variable name -> the names of its elements
+        if self.elements is not None:
+            variables, of = self.elements.variables, self.elements.of
+        self.vars = {v.name: v for v in variables}
+        self.inputs = [v.name for v in variables if v.causality == "input"]
+        self.outputs = [v.name for v in variables if v.causality == "output"]
         all_inputs = set(self.inputs)
         self.depends = {}
         for u in self.md.outputs:
             deps = u.dependencies
-            self.depends[u.variable.name] = (all_inputs if deps is None
-                                             else {d.name for d in deps if d.causality == "input"})
+            depends = (all_inputs if deps is None
+                       else {e for d in deps if d.causality == "input" for e in of.get(d.name, [d.name])})
+            for e in of.get(u.variable.name, [u.variable.name]):
+                self.depends[e] = depends
         for o in self.outputs:
             self.depends.setdefault(o, all_inputs)
         for connector, kind in (connectors or {}).items():
@@ -436,7 +556,9 @@ class FMUComponent:
                                   f" has it {v.causality}")
         self.messages = []            # (status, text) of the FMU's last 50 log calls
         self._version = ctypes.c_int64(0)
-        self.fmi3 = str(self.md.fmiVersion).startswith("3")
+        #: True if fmi3GetFloat64/fmi3SetFloat64 are called directly (scalar variables);
+        #: an FMU with arrays is reached through its _Elements, with FMI 2.0's signature
+        self.fmi3_values = self.fmi3 and self.elements is None
         self._logger = fmi2CallbackLoggerTYPE(self._log)
         self.unzip = EXTRACTIONS.acquire(self.path)
         try:
@@ -475,15 +597,26 @@ class FMUComponent:
             return {"GetReal": "fmi3GetFloat64", "SetReal": "fmi3SetFloat64"}.get(what, "fmi3" + what)
         return "fmi2" + what
 
+    @property
+    def handle(self):
+        """The instance argument of :meth:`raw` and :meth:`raw_c`'s ``GetReal``/``SetReal``:
+        the FMU's instance, or the address of its :class:`_Elements`."""
+        return self.elements.address if self.elements is not None else self.fmu.component
+
     def raw(self, what):
-        """``GetReal``/``SetReal`` as a raw call of FMI 2.0's signature (instance, value
-        references, their number, values) for this FMU's version."""
+        """``GetReal``/``SetReal`` as a raw call of FMI 2.0's signature (instance
+        :attr:`handle`, value references, their number, values) for this FMU's version."""
+        if self.elements is not None and what in ("GetReal", "SetReal"):
+            return self.elements.function(what)
         fn = _raw(self.fmu, self.function(what))
-        return _scalar_values(fn) if self.fmi3 else fn
+        return _scalar_values(fn) if self.fmi3_values else fn
 
     def raw_c(self, what):
-        """The FMU's own function for ``what`` (``DoStep``, ``GetReal``, ``SetReal``), with its
-        version's signature: what the C loop calls (``fmi3`` bits of its ops say which)."""
+        """The function the C loop calls for ``what`` (``DoStep``, ``GetReal``, ``SetReal``):
+        the FMU's own, with its version's signature (``fmi3`` bits of the ops say which; see
+        :attr:`fmi3_values`), or for an FMU with arrays its :class:`_Elements`' (FMI 2.0's)."""
+        if self.elements is not None and what in ("GetReal", "SetReal"):
+            return self.elements.function(what)
         return _raw(self.fmu, self.function(what))
 
     def last_message(self):
@@ -507,6 +640,9 @@ class FMUComponent:
                 raise MasterError(f"{self.name}: fmi3InstantiateCoSimulation failed"
                                   + (f": {msg}" if msg else "")) from None
             self._do_step = _raw(self.fmu, "fmi3DoStep")
+            if self.elements is not None:
+                self.elements.attach(self.fmu.component, _raw(self.fmu, "fmi3GetFloat64"),
+                                     _raw(self.fmu, "fmi3SetFloat64"))
             self._flags3 = [ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool()]
             self._last3 = ctypes.c_double()
             self._step_args3 = [ctypes.c_bool(True)] + [ctypes.byref(f) for f in self._flags3] + [
@@ -589,8 +725,8 @@ class FMUComponent:
                          f" (initial {v.initial or 'calculated'})")
             raise MasterError(f"{where}: cannot be set, it is {what}")
         if self.fmi3 and getattr(v, "dimensions", None):
-            raise MasterError(f"{where}: an array variable (set its elements by value reference "
-                              "with fmpy; the master sets scalars)")
+            raise MasterError(f"{where}: an array variable of {v.type} (the master sets Float64 "
+                              "arrays element by element, others not)")
         kind, convert = (_SETTERS3 if self.fmi3 else _SETTERS).get(v.type, ("String", str))
         self.version += 1
         try:
@@ -598,6 +734,11 @@ class FMUComponent:
         except (TypeError, ValueError) as exc:
             raise MasterError(f"{where}: {exc}") from None
         try:
+            if self.elements is not None and v.type == "Float64":
+                status = self.elements.set([v.valueReference], [x])
+                if status > 1:
+                    raise FMICallException("fmi3SetFloat64", status)
+                return
             getattr(self.fmu, f"set{kind}")([v.valueReference], [x])
         except FMICallException as exc:
             msg = self.last_message()
@@ -829,20 +970,20 @@ class Master:
         inputs = loop["inputs"]
         for ti, val in zip(inputs, u):
             ti.val[0] = val
-            _ok(ti.set(ti.comp.fmu.component, ti.vr, 1, ti.val), ti.comp, ti.comp.function("SetReal"))
+            _ok(ti.set(ti.comp.handle, ti.vr, 1, ti.val), ti.comp, ti.comp.function("SetReal"))
         for c in loop["tear_comps"]:
             self.comps[c]._version.value += 1
         self._run_transfers(loop["chain"])
         g = np.empty(len(inputs))
         for j, ti in enumerate(inputs):
-            _ok(ti.src_get(ti.src.fmu.component, ti.svr, 1, ti.val), ti.src, ti.src.function("GetReal"))
+            _ok(ti.src_get(ti.src.handle, ti.svr, 1, ti.val), ti.src, ti.src.function("GetReal"))
             g[j] = ti.val[0]
         return g
 
     def _solve_loop(self, loop):
         current = np.empty(len(loop["inputs"]))
         for j, ti in enumerate(loop["inputs"]):
-            _ok(ti.get(ti.comp.fmu.component, ti.vr, 1, ti.val), ti.comp, ti.comp.function("GetReal"))
+            _ok(ti.get(ti.comp.handle, ti.vr, 1, ti.val), ti.comp, ti.comp.function("GetReal"))
             current[j] = ti.val[0]
         if self.loop_mode == "delay":
             u = current if loop["previous"] is None else loop["previous"]
@@ -942,13 +1083,13 @@ class Master:
         the linear extrapolation over the step); ``OP_READ`` (into one place) and
         ``OP_HOLD_SET`` in ``cosim_step.c`` do the same on the same buffers."""
         for held in self._held:
-            _ok(held.get(held.comp.fmu.component, held.vr, held._n, held.now), held.comp,
+            _ok(held.get(held.comp.handle, held.vr, held._n, held.now), held.comp,
                 held.comp.function("GetReal"))
         for held in self._held:
             now, prev, value = held.arrays
             if held.has_prev.value:
                 np.add(now, 0.5 * (now - prev), out=value)
-                _ok(held.set(held.comp.fmu.component, held.vr, held._n, held.value), held.comp,
+                _ok(held.set(held.comp.handle, held.vr, held._n, held.value), held.comp,
                     held.comp.function("SetReal"))
                 held.comp._version.value += 1
             prev[:] = now
@@ -1119,4 +1260,6 @@ class Master:
     def get(self, comp, names):
         c = self.comps[comp]
         vrs = [c.vr(n) for n in names]
+        if c.elements is not None:
+            return c.elements.get(vrs, c)
         return c.fmu.getFloat64(vrs) if c.fmi3 else c.fmu.getReal(vrs)

@@ -87,8 +87,10 @@ def address(fn):
 
 
 def _bits(a=None, b=None):
-    """The ``fmi3`` bits of an op whose fn_a belongs to component ``a`` and fn_b to ``b``."""
-    return (1 if a is not None and a.fmi3 else 0) | (2 if b is not None and b.fmi3 else 0)
+    """The ``fmi3`` bits of an op whose get (fn_a) belongs to component ``a`` and set (fn_b)
+    to ``b``: set where the function is fmi3GetFloat64/fmi3SetFloat64 itself (an FMU with
+    arrays is reached through its elements, with FMI 2.0's signature)."""
+    return (1 if a is not None and a.fmi3_values else 0) | (2 if b is not None and b.fmi3_values else 0)
 
 
 def copy_op(t):
@@ -113,18 +115,18 @@ def loop_op(master, loop):
     spec.keep = keep = {
         "in_set": ptrs(*[address(t.set_c) for t in inputs]),
         "in_get": ptrs(*[address(t.get_c) for t in inputs]),
-        "in_comp": ptrs(*[t.comp.fmu.component for t in inputs]),
+        "in_comp": ptrs(*[t.comp.handle for t in inputs]),
         "in_vr": (fmi2ValueReference * n)(*[t.vr[0] for t in inputs]),
         "src_get": ptrs(*[address(t.src_get_c) for t in inputs]),
-        "src_comp": ptrs(*[t.src.fmu.component for t in inputs]),
+        "src_comp": ptrs(*[t.src.handle for t in inputs]),
         "src_vr": (fmi2ValueReference * n)(*[t.svr[0] for t in inputs]),
         "bump": (ctypes.c_void_p * len(loop["tear_comps"]))(
             *[ctypes.addressof(master.comps[c]._version) for c in loop["tear_comps"]]),
         "chain": (StepOp * max(1, len(loop["chain"])))(*[copy_op(t) for t in loop["chain"]]),
         "work": (ctypes.c_double * (5 * n + n * n))(),
         "previous": (ctypes.c_double * n)(*(loop["previous"] if loop["previous"] is not None else [])),
-        "in_fmi3": (ctypes.c_int64 * n)(*[int(t.comp.fmi3) for t in inputs]),
-        "src_fmi3": (ctypes.c_int64 * n)(*[int(t.src.fmi3) for t in inputs]),
+        "in_fmi3": (ctypes.c_int64 * n)(*[int(t.comp.fmi3_values) for t in inputs]),
+        "src_fmi3": (ctypes.c_int64 * n)(*[int(t.src.fmi3_values) for t in inputs]),
     }
     for name, arr in keep.items():
         setattr(spec, name, ctypes.addressof(arr))
@@ -158,12 +160,12 @@ class Program:
             add(copy_op(t), (t.src, t.src.function("GetReal")), (t.dst, t.dst.function("SetReal")))
 
         for held in master._held:                    # extrapolation="linear": at t_k, first
-            add(StepOp(kind=OP_READ, fn_a=address(held.get_c), comp_a=held.comp.fmu.component,
+            add(StepOp(kind=OP_READ, fn_a=address(held.get_c), comp_a=held.comp.handle,
                        vr_a=ctypes.addressof(held.vr), n=held.n, buf=ctypes.addressof(held.buf),
                        stride=0, rows=_ONE_PLACE, fmi3=_bits(held.comp)),
                 (held.comp, held.comp.function("GetReal")))
         for held in master._held:
-            add(StepOp(kind=OP_HOLD_SET, fn_b=address(held.set_c), comp_b=held.comp.fmu.component,
+            add(StepOp(kind=OP_HOLD_SET, fn_b=address(held.set_c), comp_b=held.comp.handle,
                        vr_b=ctypes.addressof(held.vr), n=held.n, buf=ctypes.addressof(held.buf),
                        version_b=ctypes.addressof(held.comp._version),
                        last=ctypes.addressof(held.has_prev), fmi3=_bits(b=held.comp)),
@@ -172,7 +174,7 @@ class Program:
             else master._gs_plan
         for c, forward in steps:                     # Jacobi: no forward copies
             add(StepOp(kind=OP_STEP, fn_a=address(c._do_step), comp_a=c.fmu.component,
-                       version_a=ctypes.addressof(c._version), fmi3=_bits(c),
+                       version_a=ctypes.addressof(c._version), fmi3=int(c.fmi3),   # fmi3DoStep
                        buf=ctypes.addressof(c._last3) if c.fmi3 else None),   # lastSuccessfulTime
                 (c, c.function("DoStep")))
             for t in forward:
@@ -235,6 +237,18 @@ class Program:
 _library = None
 
 
+_cdll = None
+
+
+def step_library():
+    """The compiled ``cosim_step.c`` (a ``ctypes.CDLL``; compiled on first use, cached)."""
+    global _cdll
+    if _cdll is None:
+        from .ccompiler import step_library as compiled
+        _cdll = ctypes.CDLL(str(compiled()))
+    return _cdll
+
+
 def library():
     """``nnhfc_run`` of the compiled ``cosim_step.c`` (compiled on first use, cached).
 
@@ -245,8 +259,7 @@ def library():
     """
     global _library
     if _library is None:
-        from .ccompiler import step_library
-        lib = ctypes.CDLL(str(step_library()))
+        lib = step_library()
         fn = lib.nnhfc_run
         fn.restype = None
         fn.argtypes = [ctypes.POINTER(StepOp), ctypes.c_int64, ctypes.c_int64, ctypes.c_double,

@@ -47,7 +47,7 @@ from pathlib import Path
 
 __all__ = ["jit_enabled", "native_enabled", "compile_kernels", "jit", "native", "carray", "cache_root",
            "core_digest", "NativeKernel", "NATIVE_KERNELS", "native_signature", "LIBRARY_NAME",
-           "use_library", "symbol_name"]
+           "use_library", "symbol_name", "kernel_library", "PLATFORM_FOLDERS"]
 
 #: the kernel library's file name in ``binaries/<platform>/`` of an FMU
 LIBRARY_NAME = "nnhfc_kernels.so"
@@ -63,11 +63,26 @@ def _off(variable):
     return os.environ.get(variable, "1").strip().lower() in ("0", "false", "no", "off")
 
 
+#: the FMU's folders of Linux x86-64 binaries: FMI 2.0's name, then FMI 3.0's
+PLATFORM_FOLDERS = ("linux64", "x86_64-linux")
+
+
+def kernel_library(resources) -> Path | None:
+    """The kernel library an FMU with this ``resources/`` folder carries
+    (``binaries/linux64/`` in an FMI 2.0 FMU, ``binaries/x86_64-linux/`` in an FMI 3.0
+    one), or None."""
+    binaries = Path(resources).parent / "binaries"
+    for folder in PLATFORM_FOLDERS:
+        if (binaries / folder / LIBRARY_NAME).is_file():
+            return binaries / folder / LIBRARY_NAME
+    return None
+
+
 def _beside_a_library() -> bool:
     """True if these modules are an FMU's (``resources/fmu_runtime``) and the FMU carries
     its kernel library for this platform."""
     resources = Path(__file__).resolve().parent.parent
-    return resources.name == "resources" and (resources.parent / "binaries" / "linux64" / LIBRARY_NAME).is_file()
+    return resources.name == "resources" and kernel_library(resources) is not None
 
 
 def jit_enabled() -> bool:

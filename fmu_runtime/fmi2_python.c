@@ -268,9 +268,10 @@ static const char *resolveApi(void *handle)
 /* The FMI 2.0 co-simulation states (section 4.2.4), one bit each */
 enum {
     S_INSTANTIATED = 1, S_INIT = 2, S_STEP_COMPLETE = 4, S_STEP_FAILED = 8, S_TERMINATED = 16,
-    S_ERROR = 32, S_FATAL = 64
+    S_ERROR = 32, S_FATAL = 64,
+    S_CONFIG = 128                      /* FMI 3.0's ConfigurationMode (fmi3_python.c) */
 };
-#define ANY_BUT_FATAL (S_INSTANTIATED | S_INIT | S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED | S_ERROR)
+#define ANY_BUT_FATAL (S_INSTANTIATED | S_INIT | S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED | S_ERROR | S_CONFIG)
 /* fmi2Get{Real,Integer,Boolean,String} */
 #define GET_STATES (S_INIT | S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED | S_ERROR)
 /* fmi2Set{Real,Integer,Boolean,String}: not after a Discard, until a state is restored */
@@ -280,6 +281,19 @@ enum {
 
 static const char *stateName(int state)
 {
+#ifdef NNHFC_FMI3
+    /* FMI 3.0's names of the same states (section 4.2 of the FMI 3.0 standard) */
+    switch (state) {
+    case S_INSTANTIATED: return "Instantiated";
+    case S_CONFIG: return "ConfigurationMode";
+    case S_INIT: return "InitializationMode";
+    case S_STEP_COMPLETE: return "StepMode";
+    case S_STEP_FAILED: return "StepMode after fmi3Discard";
+    case S_TERMINATED: return "Terminated";
+    case S_ERROR: return "Error";
+    default: return "Fatal";
+    }
+#endif
     switch (state) {
     case S_INSTANTIATED: return "Instantiated";
     case S_INIT: return "InitializationMode";
@@ -322,7 +336,19 @@ typedef struct {
     double **nativePtrs;
     double *budget;      /* [s per native sub-step, s per Python sub-step, max_substep, s per call] */
     PyObject *nativeKeep;
+#ifdef NNHFC_FMI3
+    fmi3LogMessageCallback logMessage;  /* the FMI 3.0 host's logger (emit calls it) */
+    void *instanceEnvironment;
+    struct Var3 *vars3;  /* per FMI 3.0 value reference: its type and element value references */
+    size_t nVars3;
+    unsigned int *scratch;               /* expanded value references of one call */
+    size_t nScratch;
+#endif
 } Component;
+
+#ifdef NNHFC_FMI3
+static void freeVars3(Component *c);    /* fmi3_python.c */
+#endif
 
 /* in the changed-input mask: the state changed in a native step */
 #define STATE_BIT (1LL << 62)
@@ -341,6 +367,13 @@ static int categoryEnabled(const Component *c, const char *category)
 /* The FMI 2 logger takes a printf format: '%' in a message is doubled. */
 static void emit(const Component *c, fmi2Status status, const char *category, const char *msg)
 {
+#ifdef NNHFC_FMI3
+    /* FMI 3.0's logger takes the message as it is (same status numbers) */
+    if (!c || !c->logMessage) return;
+    if (status == fmi2OK && !categoryEnabled(c, category)) return;
+    c->logMessage(c->instanceEnvironment, (fmi3Status)status, category ? category : "", msg);
+    return;
+#endif
     if (!c || !c->functions.logger) return;
     if (status == fmi2OK && !categoryEnabled(c, category)) return;
     size_t n = strlen(msg), extra = 0;
@@ -853,6 +886,12 @@ static int newInstance(Component *c)
     if (!c->doStep) return -1;
     /* tells the slave that a status it returns reaches the host (1. above) */
     if (PyObject_SetAttrString(c->inst, "nnhfc_statuses", Py_True) < 0) PyErr_Clear();
+#ifdef NNHFC_FMI3
+    /* and that it speaks FMI 3.0 (the slave writes FMI 3.0's names in its messages) */
+    PyObject *three = PyLong_FromLong(3);
+    if (!three || PyObject_SetAttrString(c->inst, "nnhfc_fmi", three) < 0) PyErr_Clear();
+    Py_XDECREF(three);
+#endif
     setupFast(c);
     return 0;
 }
@@ -920,13 +959,17 @@ static int allowed(Component *c, const char *fn, int states)
 {
     if (c->state & states) return 1;
     char list[256] = "";
-    for (int bit = S_INSTANTIATED; bit <= S_ERROR; bit <<= 1)
-        if (states & bit) {
+    for (int bit = S_INSTANTIATED; bit <= S_CONFIG; bit <<= 1)
+        if ((states & bit) && bit != S_FATAL) {
             if (*list) strncat(list, ", ", sizeof list - strlen(list) - 1);
             strncat(list, stateName(bit), sizeof list - strlen(list) - 1);
         }
     if (c->state == S_FATAL)
+#ifdef NNHFC_FMI3
+        emitf(c, fmi2Error, "logStatusError", "%s: not allowed after fmi3Fatal (only fmi3FreeInstance)", fn);
+#else
         emitf(c, fmi2Error, "logStatusError", "%s: not allowed after fmi2Fatal (only fmi2FreeInstance)", fn);
+#endif
     else
         emitf(c, fmi2Error, "logStatusError", "%s: not allowed in state %s (only in %s)", fn,
               stateName(c->state), *list ? list : "no state: it is not provided");
@@ -1019,6 +1062,9 @@ static void freeComponent(Component *c)
         PyGILState_Release(g);
     }
     freeCategories(c);
+#ifdef NNHFC_FMI3
+    freeVars3(c);
+#endif
     free(c->resources);
     free(c->instanceName);
     free(c);
@@ -1310,7 +1356,72 @@ static fmi2Status setReal(Component *c, const char *fn, const fmi2ValueReference
     return setValues(c, fn, "set_real", vr, nvr, value, 'r');
 }
 
-/* ------------------------------------------------------------ FMU state */
+/* ------------------------------------------------------------ FMU state
+ *
+ * Every state handed to a host is recorded (GIL held), so that a pointer that is no
+ * state of this binary is refused with a message instead of being dereferenced: a
+ * garbage or stale pointer, or the state itself where its address is due. fmusim
+ * 0.0.39 passes the state itself to fmi3FreeFMUState; that one is recognized and
+ * freed. */
+
+/* The record is a Python set of addresses, sys._nnhfc_fmu_states, shared by every
+ * copy of this binary in the process (an FMU extracted twice is two copies, and a state
+ * of one may go to an instance of the other). */
+static PyObject *stateRecord = NULL;
+
+static PyObject *liveStates(void)
+{
+    if (stateRecord) return stateRecord;
+    PyObject *sys = PyImport_ImportModule("sys");
+    if (!sys) return NULL;
+    PyObject *rec = PyObject_GetAttrString(sys, "_nnhfc_fmu_states");
+    if (!rec) {
+        PyErr_Clear();
+        PyObject *builtins = PyImport_ImportModule("builtins");
+        rec = builtins ? PyObject_CallMethod(builtins, "set", NULL) : NULL;
+        Py_XDECREF(builtins);
+        if (rec && PyObject_SetAttrString(sys, "_nnhfc_fmu_states", rec) != 0) Py_CLEAR(rec);
+    }
+    Py_DECREF(sys);
+    if (!rec) PyErr_Clear();
+    stateRecord = rec;                   /* kept for the life of the process */
+    return rec;
+}
+
+/* "add", "discard" or the test of a state's address in the record: 1/0, or -1 */
+static int recordState(const char *what, const void *p)
+{
+    PyObject *rec = liveStates();
+    PyObject *key = rec ? PyLong_FromUnsignedLong((unsigned long)(size_t)p) : NULL;
+    int r = -1;
+    if (key && !what) {
+        r = PySequence_Contains(rec, key);
+    } else if (key) {
+        PyObject *done = PyObject_CallMethod(rec, what, "(O)", key);
+        r = done ? 0 : -1;
+        Py_XDECREF(done);
+    }
+    Py_XDECREF(key);
+    if (r < 0) PyErr_Clear();
+    return r;
+}
+
+static int isLiveState(const void *p) { return p && recordState(NULL, p) == 1; }
+static int addLiveState(void *p) { return recordState("add", p); }
+static void dropLiveState(const void *p) { recordState("discard", p); }
+
+/* A state argument of a host: 0 if it is a live state, else -1 with the refusal logged. */
+static int knownState(Component *c, const char *fn, const void *state)
+{
+    if (!state) {
+        emitf(c, fmi2Error, "logStatusError", "%s: NULL state", fn);
+        return -1;
+    }
+    if (isLiveState(state)) return 0;
+    emitf(c, fmi2Error, "logStatusError", "%s: %p is no FMU state of this FMU (freed already, "
+          "or never made by it)", fn, state);
+    return -1;
+}
 
 static fmi2Status getFMUstate(Component *c, const char *fn, void **state)
 {
@@ -1321,8 +1432,15 @@ static fmi2Status getFMUstate(Component *c, const char *fn, void **state)
     fmi2Status s;
     if (!r) {
         s = resultStatus(c, NULL, fn, 0);
+    } else if (addLiveState(r) != 0) {
+        Py_DECREF(r);
+        emitf(c, fmi2Error, "logStatusError", "%s: out of memory", fn);
+        s = fmi2Error;
     } else {
-        Py_XDECREF((PyObject *)*state);   /* a state passed in again is overwritten */
+        if (isLiveState(*state)) {        /* a state passed in again is overwritten */
+            dropLiveState(*state);
+            Py_DECREF((PyObject *)*state);
+        }
         *state = r;
         flushLog(c);
         s = fmi2OK;
@@ -1334,11 +1452,11 @@ static fmi2Status getFMUstate(Component *c, const char *fn, void **state)
 static fmi2Status setFMUstate(Component *c, const char *fn, void *state)
 {
     ALLOW(fn, ANY_BUT_FATAL);
-    if (!state) {
-        emitf(c, fmi2Error, "logStatusError", "%s: NULL state", fn);
+    PyGILState_STATE g = PyGILState_Ensure();
+    if (knownState(c, fn, state) != 0) {
+        PyGILState_Release(g);
         return fmi2Error;
     }
-    PyGILState_STATE g = PyGILState_Ensure();
     PyObject *r = PyObject_CallMethod(c->inst, "_set_fmu_state", "(O)", (PyObject *)state);
     int before = c->state;
     fmi2Status s = resultStatus(c, r, fn, 0);
@@ -1352,14 +1470,27 @@ static fmi2Status setFMUstate(Component *c, const char *fn, void *state)
 static fmi2Status freeFMUstate(Component *c, const char *fn, void **state)
 {
     ALLOW(fn, ANY_BUT_FATAL);
-    if (!state || !*state) return fmi2OK;
+    if (!state) return fmi2OK;
     PyGILState_STATE g = PyGILState_Ensure();
-    if (c->stateFor == (PyObject *)*state) {
+    /* the state itself where its address is due (fmusim 0.0.39): freed all the same */
+    int itself = !isLiveState(*state) && isLiveState(state);
+    PyObject *p = itself ? (PyObject *)state : (PyObject *)*state;
+    if (!itself && !p) {
+        PyGILState_Release(g);
+        return fmi2OK;
+    }
+    if (!itself && !isLiveState(p)) {
+        knownState(c, fn, p);
+        PyGILState_Release(g);
+        return fmi2Error;
+    }
+    if (c->stateFor == p) {
         Py_CLEAR(c->stateBytes);
         Py_CLEAR(c->stateFor);
     }
-    Py_DECREF((PyObject *)*state);
-    *state = NULL;
+    dropLiveState(p);
+    Py_DECREF(p);
+    if (!itself) *state = NULL;
     PyGILState_Release(g);
     return fmi2OK;
 }
@@ -1386,9 +1517,13 @@ static PyObject *stateBytes(Component *c, PyObject *state)
 static fmi2Status serializedFMUstateSize(Component *c, const char *fn, void *state, size_t *size)
 {
     ALLOW(fn, ANY_BUT_FATAL);
-    if (!state || !size) return fmi2Error;
+    if (!size) return fmi2Error;
     PyGILState_STATE g = PyGILState_Ensure();
-    PyObject *b = stateBytes(c, (PyObject *)state);
+    PyObject *b = knownState(c, fn, state) == 0 ? stateBytes(c, (PyObject *)state) : NULL;
+    if (!b && !PyErr_Occurred()) {
+        PyGILState_Release(g);
+        return fmi2Error;
+    }
     fmi2Status s = fmi2OK;
     if (!b) s = resultStatus(c, NULL, fn, 0);
     else *size = (size_t)PyBytes_Size(b);
@@ -1400,9 +1535,13 @@ static fmi2Status serializeFMUstate(Component *c, const char *fn, void *state, c
                                     size_t size)
 {
     ALLOW(fn, ANY_BUT_FATAL);
-    if (!state || !bytes) return fmi2Error;
+    if (!bytes) return fmi2Error;
     PyGILState_STATE g = PyGILState_Ensure();
-    PyObject *b = stateBytes(c, (PyObject *)state);
+    PyObject *b = knownState(c, fn, state) == 0 ? stateBytes(c, (PyObject *)state) : NULL;
+    if (!b && !PyErr_Occurred()) {
+        PyGILState_Release(g);
+        return fmi2Error;
+    }
     fmi2Status s = fmi2OK;
     if (!b) {
         s = resultStatus(c, NULL, fn, 0);
@@ -1429,8 +1568,15 @@ static fmi2Status deserializeFMUstate(Component *c, const char *fn, const char s
     fmi2Status s;
     if (!r) {
         s = resultStatus(c, NULL, fn, 0);
+    } else if (addLiveState(r) != 0) {
+        Py_DECREF(r);
+        emitf(c, fmi2Error, "logStatusError", "%s: out of memory", fn);
+        s = fmi2Error;
     } else {
-        Py_XDECREF((PyObject *)*state);
+        if (isLiveState(*state)) {        /* a state passed in again is overwritten */
+            dropLiveState(*state);
+            Py_DECREF((PyObject *)*state);
+        }
         *state = r;
         s = fmi2OK;
     }

@@ -33,6 +33,7 @@ error is only logged and ``do_step`` returns fmi2Discard with the same message.
 
 import json
 import math
+import re
 import time
 from pathlib import Path
 
@@ -40,7 +41,7 @@ import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
-from .accel import LIBRARY_NAME, jit_enabled, native_enabled, use_library
+from .accel import jit_enabled, kernel_library, native_enabled, use_library
 from plant_models.integrators import MAX_SUBSTEPS, STEP_SIZE, STEP_WORK, all_finite, step_problem, substeps
 
 __all__ = ["ArraySlave", "all_finite", "build_config", "BUILD_CONFIG", "jit_enabled", "ADAPTER_CHECKS"]
@@ -77,6 +78,20 @@ def max_substep_error(value):
 #: the checks of the adapter's own parameters (those no ParameterSet declares), by name:
 #: the FMU applies them at initialization, ``nnhfc study`` before anything runs
 ADAPTER_CHECKS = {"max_substep": max_substep_error}
+
+
+#: FMI 2.0's function and status names that FMI 3.0 spells otherwise (fmi2 + key -> fmi3 + value)
+FMI3_NAMES = {"GetReal": "GetFloat64", "SetReal": "SetFloat64", "GetInteger": "GetInt32",
+              "SetInteger": "SetInt32", "GetFMUstate": "GetFMUState", "SetFMUstate": "SetFMUState",
+              "FreeFMUstate": "FreeFMUState", "SerializeFMUstate": "SerializeFMUState",
+              "DeSerializeFMUstate": "DeserializeFMUState", "SetupExperiment": "EnterInitializationMode",
+              "Instantiate": "InstantiateCoSimulation"}
+_FMI2_NAME = re.compile(r"\bfmi2([A-Z][A-Za-z]*)")
+
+
+def fmi3_names(msg: str) -> str:
+    """``msg`` with FMI 2.0's names (``fmi2DoStep``, ``fmi2SetFMUstate``) in FMI 3.0's."""
+    return _FMI2_NAME.sub(lambda m: "fmi3" + FMI3_NAMES.get(m.group(1), m.group(1)), msg)
 
 
 def _same(a, b):
@@ -137,8 +152,9 @@ class ArraySlave(Fmi2Slave):
     def __init__(self, params, **kwargs):
         super().__init__(**kwargs)
         resources = kwargs.get("resources")
-        if resources:                # the kernel library this FMU carries (fmu_runtime.accel)
-            use_library(Path(resources).parent / "binaries" / "linux64" / LIBRARY_NAME)
+        library = kernel_library(resources) if resources else None
+        if library is not None:      # the kernel library this FMU carries (fmu_runtime.accel)
+            use_library(library)
         self.params = params
         self.initialized = False     # fmi2ExitInitializationMode done: fixed parameters are fixed
         self.terminated = False      # fmi2Terminate done: no more steps
@@ -522,6 +538,15 @@ class ArraySlave(Fmi2Slave):
 
     #: True on an instance nnhfc's FMI binary created: a status do_step returns reaches the host
     nnhfc_statuses = False
+    #: the FMI version of the binary that created the instance (3: fmu_runtime/fmi3_python.c)
+    nnhfc_fmi = 2
+
+    def log(self, msg, status=Fmi2Status.ok, category=None, debug=None):
+        """pythonfmu's ``log``; in an FMI 3.0 FMU, the FMI 2.0 names in ``msg`` become FMI
+        3.0's (:func:`fmi3_names`): the messages are written once, for both versions."""
+        if self.nnhfc_fmi == 3:
+            msg = fmi3_names(msg)
+        super().log(msg, status, category, debug)
 
     def do_step(self, current_time, step_size):
         if not self.initialized or self.terminated:

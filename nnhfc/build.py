@@ -85,8 +85,11 @@ def _copy_package(pkg, dest: Path) -> Path:
 
 
 def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
-               suffix: str = "", binary: str = "nnhfc", tracker=None) -> dict[str, Path]:
+               suffix: str = "", binary: str = "nnhfc", tracker=None, fmi: int = 2) -> dict[str, Path]:
     """Build both FMUs into ``out_dir``; returns ``{model identifier: path}``.
+
+    ``fmi=3``: FMI 3.0 FMUs (:mod:`nnhfc.fmi3`), the FMI 2.0 ones' slaves and kernels
+    behind nnhfc's FMI 3.0 binary (``binary`` must be ``"nnhfc"``).
 
     Files are named ``<model identifier><suffix>.fmu``. ``binary="nnhfc"``
     (the default) replaces pythonfmu's Linux binary by the project's own
@@ -105,6 +108,10 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
         raise ValueError(f"binary = {binary!r}: must be 'nnhfc' or 'pythonfmu'")
     if int(n_joints) < 2:
         raise ValueError(f"--joints {n_joints}: the arm needs at least 2 joints")
+    if fmi not in (2, 3):
+        raise ValueError(f"--fmi {fmi}: must be 2 or 3")
+    if fmi == 3:
+        return _build_fmus3(out_dir, n_joints, n_hidden, suffix, binary, tracker)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     built = {}
@@ -138,6 +145,29 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
                 install(path, native, kernels)
             built[ident] = Path(path)
             done()
+    return built
+
+
+def _build_fmus3(out_dir, n_joints, n_hidden, suffix, binary, tracker) -> dict[str, Path]:
+    """:func:`build_fmus` for FMI 3.0: the FMI 2.0 FMUs, then each in FMI 3.0 (:func:`nnhfc.fmi3.to_fmi3`)."""
+    from .fmi3 import structural_parameters, to_fmi3
+    from .native import compile_binary
+
+    if binary != "nnhfc":
+        raise ValueError(f"--binary {binary}: the FMI 3.0 FMUs need nnhfc's binary (pythonfmu has none)")
+    out = Path(out_dir)
+    built = {}
+    with tempfile.TemporaryDirectory(prefix="nnhfc_build3_") as tmp:
+        tmp = Path(tmp)
+        fmus2 = build_fmus(tmp / "fmi2", n_joints, n_hidden, suffix, binary, tracker)
+        binary3 = compile_binary(tmp / "fmi3_python.so", cache_dir=out / ".nnhfc-native", fmi=3)
+        sizes = structural_parameters(int(n_joints), int(n_hidden))
+        for ident, path2 in fmus2.items():
+            with zipfile.ZipFile(path2) as z:
+                kernels = tmp / f"{ident}_{LIBRARY_NAME}"
+                kernels.write_bytes(z.read(f"binaries/linux64/{LIBRARY_NAME}"))
+            built[ident] = to_fmi3(path2, out / path2.name, binary3, kernels, sizes,
+                                   _slave_class(ident).output_dependencies)
     return built
 
 
@@ -178,28 +208,36 @@ def _slave_class(ident):
 BUILD_FMUS_PARTS = 4
 
 
-def build_all(out_dir="dist", n_joints: int = 2, binary: str = "nnhfc", tracker=None) -> list[Path]:
+def build_all(out_dir="dist", n_joints: int = 2, binary: str = "nnhfc", tracker=None,
+              fmi: int = 2) -> list[Path]:
     """``nnhfc build``: both FMUs for ``n_joints``, ``HybridForceControl.ssp`` and
     the closed loop as one FMU, ``HybridForceControlSystem.fmu`` (two joints).
 
     The SSP always holds the two-joint FMUs of its default system and the
     three-joint ones of its ``ThreeLinkWall`` variant.
+
+    ``fmi=3``: the FMI 3.0 FMUs and an SSP of the same systems over them (the SSDs and
+    SSVs are the same files: the master names an FMI 3.0 array's elements as the FMI 2.0
+    FMUs name their scalars); no container (docs/fmi3.md says why).
     """
     from ssp.package import SSP_NAME, write_ssp
 
     from .container import CONTAINER_NAME, build_container
 
     out = Path(out_dir)
-    top = build_fmus(out, n_joints, binary=binary, tracker=tracker)
+    top = build_fmus(out, n_joints, binary=binary, tracker=tracker, fmi=fmi)
     with tempfile.TemporaryDirectory(prefix="nnhfc_ssp_fmus_") as tmp:
-        two = top if int(n_joints) == 2 else build_fmus(tmp, 2, binary=binary, tracker=tracker)
-        three = build_fmus(tmp, 3, suffix="_3", binary=binary, tracker=tracker)
+        two = top if int(n_joints) == 2 else build_fmus(tmp, 2, binary=binary, tracker=tracker, fmi=fmi)
+        three = build_fmus(tmp, 3, suffix="_3", binary=binary, tracker=tracker, fmi=fmi)
         fmus = {p.name: p for p in list(two.values()) + list(three.values())}
         if tracker is not None:
             tracker.start(SSP_NAME)
         ssp = write_ssp(out / SSP_NAME, fmus)
         if tracker is not None:
             tracker.advance()
+        if fmi == 3:
+            return list(top.values()) + [ssp]
+        if tracker is not None:
             tracker.start(CONTAINER_NAME)
         container = build_container(two["NNHybridController"], two["ConstrainedArm"], out / CONTAINER_NAME)
         if tracker is not None:

@@ -112,7 +112,9 @@ def build_parser() -> argparse.ArgumentParser:
         return COMMANDS[name] + (" (not built yet)" if name in NOT_BUILT else "")
 
     p = sub.add_parser("build", help=helptext("build"))
-    p.add_argument("--out", default="dist", metavar="DIR")
+    p.add_argument("--out", metavar="DIR", help="where to write (default: dist, with --fmi 3 dist/fmi3)")
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=2,
+                   help="FMI version of the FMUs and the SSP (default: %(default)s)")
     p.add_argument("--joints", type=int, default=2, metavar="N")
     p.add_argument("--binary", choices=("nnhfc", "pythonfmu"), default="nnhfc",
                    help="Linux FMI binary in the FMUs: the project's own (default; errors as "
@@ -206,13 +208,18 @@ def cmd_build(args) -> int:
     from cosim.progress import Tracker
 
     from .build import BUILD_FMUS_PARTS
+    if args.fmi == 3 and args.binary != "nnhfc":
+        raise CommandError(f"--binary {args.binary}: the FMI 3.0 FMUs need nnhfc's binary "
+                           "(pythonfmu 0.7 has no FMI 3.0 one)")
+    out = args.out or ("dist/fmi3" if args.fmi == 3 else "dist")
     t0 = time.perf_counter()
-    parts = BUILD_FMUS_PARTS * (2 if args.joints == 2 else 3) + 2      # the FMU builds, the SSP, the container
+    # the FMU builds, the SSP, the container (FMI 2.0 only)
+    parts = BUILD_FMUS_PARTS * (2 if args.joints == 2 else 3) + (2 if args.fmi == 2 else 1)
     try:
         with Tracker(parts, "build") as tracker:
-            built = build_all(args.out, args.joints, binary=args.binary, tracker=tracker)
+            built = build_all(out, args.joints, binary=args.binary, tracker=tracker, fmi=args.fmi)
     except NativeBuildError as exc:
-        raise CommandError(f"{exc} (or build with --binary pythonfmu)") from None
+        raise CommandError(f"{exc}" + (" (or build with --binary pythonfmu)" if args.fmi == 2 else "")) from None
     from .build import SCENARIO_OF_JOINTS
     for path in built:
         note = ""

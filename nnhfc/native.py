@@ -30,10 +30,12 @@ import fmu_runtime
 from fmu_runtime.accel import LIBRARY_NAME
 from cosim.ccompiler import NativeBuildError, shared_library
 
-__all__ = ["SOURCE", "BOOT", "NativeBuildError", "compile_binary", "add_members", "install", "python_info"]
+__all__ = ["SOURCE", "SOURCE3", "BOOT", "NativeBuildError", "compile_binary", "add_members", "install", "python_info"]
 
 HERE = Path(fmu_runtime.__file__).parent
 SOURCE = HERE / "fmi2_python.c"
+#: the FMI 3.0 binary: FMI 3.0's functions over SOURCE's calls (it includes SOURCE)
+SOURCE3 = HERE / "fmi3_python.c"
 BOOT = HERE / "nnhfc_fmi2_boot.py"
 #: the Python that built the FMU (:func:`python_info`)
 PY_INFO = "nnhfc_python.txt"
@@ -47,8 +49,9 @@ def _fmi_headers() -> Path:
     return path
 
 
-def compile_binary(dest, cache_dir=None) -> Path:
-    """Compile ``fmi2_python.c`` into the shared library ``dest``.
+def compile_binary(dest, cache_dir=None, fmi: int = 2) -> Path:
+    """Compile ``fmi2_python.c`` (``fmi=3``: ``fmi3_python.c``, which includes it) into the
+    shared library ``dest``.
 
     The result is cached under ``cache_dir`` (default: beside ``dest``'s
     folder, ``.nnhfc-native``) by a hash of the source, the compiler command
@@ -63,8 +66,11 @@ def compile_binary(dest, cache_dir=None) -> Path:
             f"Python's headers are missing ({include}/Python.h): install them "
             "(Debian: apt install python3-dev)")
     cache = Path(cache_dir) if cache_dir else dest.parent / ".nnhfc-native"
-    cached = shared_library(SOURCE, [f"-I{include}", f"-I{_fmi_headers()}", "-pthread"], cache,
-                            (Path(include) / "patchlevel.h").read_bytes(), libs=["-ldl"])
+    source = SOURCE3 if fmi == 3 else SOURCE
+    # the FMI 3.0 source includes the FMI 2.0 one: both are in its cache key
+    cached = shared_library(source, [f"-I{include}", f"-I{_fmi_headers()}", "-pthread"], cache,
+                            (Path(include) / "patchlevel.h").read_bytes() + SOURCE.read_bytes(),
+                            libs=["-ldl"])
     dest.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(cached, dest)
     return dest
