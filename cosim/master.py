@@ -324,7 +324,6 @@ class RealPort:
     of that buffer (valid until the next :meth:`read`)."""
 
     def __init__(self, comp, vrs):
-        fmu = comp.fmu
         self.comp = comp
         n = len(vrs)
         self.n = n

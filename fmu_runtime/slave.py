@@ -35,7 +35,6 @@ import json
 import math
 import re
 import time
-from pathlib import Path
 
 import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String

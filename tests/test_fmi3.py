@@ -1,0 +1,370 @@
+"""The FMI 3.0 FMUs (``nnhfc build --fmi 3``): their model description, the same
+numbers as the FMI 2.0 FMUs to the bit in the project's master, FMU state across
+instances, the statuses of bad input, and outside importers (fmpy, fmusim)."""
+
+import json
+import shutil
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi3 import FMU3Slave
+from fmpy.validation import validate_fmu
+
+from cosim.system import run_system
+from nnhfc.fmi3 import DIMENSIONS, structural_parameters
+from ssp.package import SSP_NAME
+
+CTRL, PLANT = "NNHybridController.fmu", "ConstrainedArm.fmu"
+
+
+@pytest.fixture(scope="session")
+def dist3(tmp_path_factory):
+    """``nnhfc build --fmi 3`` into a temporary folder (a subprocess, as ``dist``)."""
+    out = tmp_path_factory.mktemp("dist3")
+    r = subprocess.run([sys.executable, "-m", "nnhfc.cli", "build", "--fmi", "3", "--out", str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+class Instance3:
+    """One FMI 3.0 instance by variable name; every logged message kept in ``log``."""
+
+    def __init__(self, path, name="inst", unzip=None, **instantiate):
+        self.md = read_model_description(str(path))
+        self.unzip = unzip or extract(str(path))
+        self.fmu = FMU3Slave(guid=self.md.guid, unzipDirectory=self.unzip,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.log = []
+        self.fmu.instantiate(loggingOn=True, logMessage=self._log, **instantiate)
+
+    def _log(self, env, status, category, message):
+        self.log.append((status, message.decode()))
+
+    def vr(self, name):
+        return self.vars[name].valueReference
+
+    def size(self, name):
+        v = self.vars[name]
+        return int(np.prod([int(d.start if d.start is not None else d.variable.start)
+                            for d in v.dimensions])) if v.dimensions else 1
+
+    def setup(self, **params):
+        self.fmu.enterInitializationMode(startTime=0.0)
+        for name, value in params.items():
+            self.set(name, value)
+        self.fmu.exitInitializationMode()
+        return self
+
+    def set(self, name, value):
+        t = self.vars[name].type
+        values = list(np.ravel(value)) if t == "Float64" else [value]
+        getattr(self.fmu, f"set{t}")([self.vr(name)], values)
+
+    def get(self, name):
+        return np.array(self.fmu.getFloat64([self.vr(name)], nValues=self.size(name)))
+
+    def messages(self):
+        return " | ".join(m for _, m in self.log)
+
+    def close(self):
+        self.fmu.freeInstance()
+        shutil.rmtree(self.unzip, ignore_errors=True)
+
+
+# -- the model description -------------------------------------------------
+
+@pytest.mark.parametrize("fmu", [CTRL, PLANT])
+def test_fmpy_validate_finds_no_problem(dist3, fmu):
+    assert validate_fmu(str(dist3 / fmu)) == []
+
+
+def test_array_shapes_are_the_weights_shapes(dist3):
+    """W is (N_h + 1) x n and V (5p + 1) x N_h (theory N2, interface.md), from the
+    Dimensions' structural parameters; V read in one fmi3GetFloat64 after initialization
+    is V(0) ~ U[-1, 1] of numpy's default_rng(weight_seed) (benchmark.md) in row-major
+    order, drawn here independently of the FMU."""
+    md = read_model_description(str(dist3 / CTRL))
+    v = {x.name: x for x in md.modelVariables}
+
+    def shape(name):
+        return tuple(int(d.variable.start) for d in v[name].dimensions)
+
+    sizes = structural_parameters(2, 10)
+    assert shape("W") == (sizes["N_h"] + 1, 2) == (11, 2)
+    assert shape("V") == (5 * 1 + 1, sizes["N_h"]) == (6, 10)
+    for name in ("q", "dq", "tau"):
+        assert shape(name) == (2,)
+    for d in v["W"].dimensions:
+        assert d.variable.causality == "structuralParameter" and d.variable.type == "UInt64"
+    assert {v["q"].unit, v["tau"].unit, v["lambda"].unit, v["a"].unit} == {"rad", "N.m", "N", "m"}
+    assert v["time"].causality == "independent"
+    a = Instance3(dist3 / CTRL, "a").setup(weight_seed=7)
+    V0 = np.random.default_rng(7).uniform(-1.0, 1.0, shape("V"))
+    assert np.array_equal(a.get("V").reshape(shape("V")), V0)
+    assert np.array_equal(a.get("W"), np.zeros(22))
+    a.close()
+
+
+def test_model_structure_is_the_fmi2_dependencies(dist3):
+    """tau depends on the controller's inputs, lambda_true on tau and tau_d, q, dq and
+    lambda on nothing (interface.md), by FMI 3.0 value reference."""
+    deps = {}
+    for fmu in (CTRL, PLANT):
+        md = read_model_description(str(dist3 / fmu))
+        deps[fmu] = {u.variable.name: sorted(d.name for d in u.dependencies) for u in md.outputs}
+    assert deps[PLANT]["lambda_true"] == ["tau", "tau_d"]
+    assert deps[PLANT]["q"] == deps[PLANT]["dq"] == deps[PLANT]["lambda"] == []
+    assert deps[CTRL]["tau"] == sorted(["q", "dq", "lambda", "q1_ref", "dq1_ref", "ddq1_ref", "lambda_ref"])
+
+
+def test_every_indexed_family_has_dimensions(dist3):
+    md = read_model_description(str(dist3 / CTRL))
+    arrays = {v.name for v in md.modelVariables if v.dimensions}
+    assert arrays <= set(DIMENSIONS) and {"W", "V", "q", "tau", "lambda"} <= arrays
+
+
+def test_fmu_carries_its_binary_and_kernels_only_for_fmi3(dist3):
+    with zipfile.ZipFile(dist3 / CTRL) as z:
+        names = set(z.namelist())
+    assert {"binaries/x86_64-linux/NNHybridController.so",
+            "binaries/x86_64-linux/nnhfc_kernels.so"} <= names
+    assert not any(n.startswith(("binaries/linux64", "binaries/win64")) for n in names)
+
+
+# -- the same numbers as FMI 2.0 --------------------------------------------
+
+@pytest.mark.parametrize("variant", [None, "IdealSensing"])
+def test_fmi3_pair_gives_the_fmi2_pair_results_bit_for_bit(dist, dist3, variant):
+    """Same slaves, same kernels, same order of operations: every recorded signal equal."""
+    two, _ = run_system(dist / SSP_NAME, variant, stop=4.0)
+    three, _ = run_system(dist3 / SSP_NAME, variant, stop=4.0)
+    assert two.names == three.names
+    assert np.array_equal(two.data, three.data)
+
+
+def test_python_and_c_loops_agree_on_fmi3(dist3):
+    native, _ = run_system(dist3 / SSP_NAME, stop=2.0)
+    python, _ = run_system(dist3 / SSP_NAME, stop=2.0, native=False)
+    assert np.array_equal(native.data, python.data)
+
+
+def test_fmi3_controller_with_fmi2_plant(dist, dist3, tmp_path):
+    """An SSP whose controller is FMI 3.0 and plant FMI 2.0 runs, with the same results."""
+    mixed = tmp_path / "mixed.ssp"
+    with zipfile.ZipFile(dist / SSP_NAME) as src, zipfile.ZipFile(mixed, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info.filename)
+            if info.filename == f"resources/{CTRL}":
+                data = (dist3 / CTRL).read_bytes()
+            dst.writestr(info, data)
+    two, _ = run_system(dist / SSP_NAME, stop=2.0)
+    both, _ = run_system(mixed, stop=2.0)
+    assert np.array_equal(two.data, both.data)
+
+
+def test_weights_read_as_2d_arrays_are_the_fmi2_elements(dist, dist3):
+    """W read in one fmi3GetFloat64 (row-major) is the FMI 2.0 FMU's W[i,j] after the same steps."""
+    from fmu_helpers import Instance
+    i2 = Instance(dist / CTRL, "two").setup()
+    i3 = Instance3(dist3 / CTRL, "three").setup()
+    for k in range(50):
+        i2.fmu.doStep(k * 1e-3, 1e-3)
+        i3.fmu.doStep(k * 1e-3, 1e-3)
+    W3 = i3.get("W").reshape(11, 2)
+    W2 = np.array([[i2[f"W[{i},{j}]"] for j in (1, 2)] for i in range(1, 12)])
+    assert np.abs(W2).max() > 0
+    assert np.array_equal(W2, W3)
+    i2.close()
+    i3.close()
+
+
+# -- FMU state ---------------------------------------------------------------
+
+def _drive(inst, k0, n, h=1e-3):
+    """n steps from t = k0 h with a varying force input; tau and W after each."""
+    out = []
+    for k in range(k0, k0 + n):
+        inst.set("lambda", [10.0 + np.sin(0.01 * k)])
+        inst.fmu.doStep(k * h, h)
+        out.append(np.concatenate([inst.get("tau"), inst.get("W")]))
+    return np.array(out)
+
+
+def test_state_serialized_restored_in_a_fresh_instance_replays_bit_for_bit(dist3):
+    """K_I = 20 (the force integral is state too): serialize at step 100, go on 100 steps;
+    a fresh instance that deserializes and restores that state replays them exactly."""
+    a = Instance3(dist3 / CTRL, "a").setup(KI=20.0)
+    _drive(a, 0, 100)
+    blob = a.fmu.serializeFMUState(a.fmu.getFMUState())
+    assert json.loads(blob)                                  # the slave's JSON state
+    expected = _drive(a, 100, 100)
+    b = Instance3(dist3 / CTRL, "b")
+    b.fmu.setFMUState(b.fmu.deserializeFMUState(blob))
+    assert b.fmu.getFloat64([b.vr("KI")])[0] == 20.0
+    replay = _drive(b, 100, 100)
+    assert np.array_equal(expected, replay)
+    a.close()
+    b.close()
+
+
+def test_a_pointer_that_is_no_state_is_refused_not_dereferenced(dist3):
+    import ctypes
+    a = Instance3(dist3 / PLANT, "a").setup()
+    assert _status(a.fmu.fmi3SetFMUState, a.fmu.component, ctypes.c_void_p(0x10)) == 3
+    assert "is no FMU state of this FMU" in a.messages()
+    a.fmu.reset()                                   # from Error, as the state machine allows
+    a.setup()
+    a.close()
+
+
+# -- statuses of bad input -------------------------------------------------
+
+def _status(call, *args, **kwargs):
+    try:
+        call(*args, **kwargs)
+    except FMICallException as exc:
+        return exc.status
+    return 0
+
+
+def test_bad_parameter_is_fmi3error_at_exit_initialization_naming_it(dist3):
+    a = Instance3(dist3 / CTRL, "a")
+    a.fmu.enterInitializationMode(startTime=0.0)
+    a.set("Kf", -1.0)
+    assert _status(a.fmu.exitInitializationMode) == 3
+    assert "Kf = -1.0: must be >= 0" in a.messages()
+    a.close()
+
+
+def test_non_finite_input_is_fmi3discard_and_the_state_stays(dist3):
+    a = Instance3(dist3 / CTRL, "a").setup()
+    a.fmu.doStep(0.0, 1e-3)
+    before = a.get("W")
+    a.set("q", [np.nan, 0.0])
+    assert _status(a.fmu.doStep, 1e-3, 1e-3) == 2
+    assert "q" in a.messages() and "nan" in a.messages().lower()
+    assert np.array_equal(before, a.get("W"))
+    a.close()
+
+
+def test_do_step_reports_no_event_no_termination_and_its_end(dist3):
+    import ctypes
+    a = Instance3(dist3 / CTRL, "a").setup()
+    flags = [ctypes.c_bool(True) for _ in range(3)]
+    last = ctypes.c_double(-1.0)
+    status = a.fmu.fmi3DoStep(a.fmu.component, 0.0, 2e-3, True, *[ctypes.byref(f) for f in flags],
+                              ctypes.byref(last))
+    assert status == 0
+    assert [f.value for f in flags] == [False, False, False]
+    assert last.value == 2e-3
+    # a refused step leaves the FMU where it was
+    a.set("q", [np.inf, 0.0])
+    status = _status(a.fmu.fmi3DoStep, a.fmu.component, 2e-3, 1e-3, True,
+                     *[ctypes.byref(f) for f in flags], ctypes.byref(last))
+    assert status == 2 and last.value == 2e-3
+    a.close()
+
+
+def test_calls_out_of_order_are_fmi3error_never_fatal(dist3):
+    a = Instance3(dist3 / CTRL, "a")
+    assert _status(a.fmu.doStep, 0.0, 1e-3) == 3
+    assert "fmi3DoStep: not allowed in state Instantiated" in a.messages()
+    a.fmu.reset()
+    a.setup()
+    assert _status(a.fmu.enterInitializationMode, startTime=0.0) == 3
+    assert "not allowed in state StepMode" in a.messages()
+    a.close()
+
+
+def test_structural_parameters_are_fixed_at_build_time(dist3):
+    a = Instance3(dist3 / CTRL, "a")
+    a.fmu.enterConfigurationMode()
+    a.fmu.setUInt64([a.vr("N_h")], [10])                     # the built value: fine
+    assert _status(a.fmu.setUInt64, [a.vr("N_h")], [12]) == 3
+    assert "N_h = 12" in a.messages() and "(N_h = 10)" in a.messages()
+    a.close()
+    b = Instance3(dist3 / CTRL, "b")
+    assert list(b.fmu.getUInt64([b.vr("N_h"), b.vr("n_joints")])) == [10, 2]
+    b.close()
+
+
+def test_wrong_value_counts_and_types_are_refused_by_name(dist3):
+    a = Instance3(dist3 / CTRL, "a").setup()
+    assert _status(a.fmu.getFloat64, [a.vr("q")], nValues=3) == 3
+    assert "nValues = 3, but the 1 value references have 2 elements" in a.messages()
+    a.fmu.reset()
+    a.setup()
+    assert _status(a.fmu.getFloat64, [a.vr("weight_seed")]) == 3
+    assert "weight_seed, a Int32 variable" in a.messages()
+    a.close()
+
+
+def test_instantiation_refuses_event_mode_and_a_foreign_token(dist3):
+    md = read_model_description(str(dist3 / PLANT))
+    unzip = extract(str(dist3 / PLANT))
+    logged = []
+    fmu = FMU3Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="ConstrainedArm")
+    with pytest.raises(Exception):
+        fmu.instantiate(eventModeUsed=True, logMessage=lambda e, s, c, m: logged.append(m.decode()))
+    assert any("eventModeUsed = true" in m for m in logged)
+    fmu = FMU3Slave(guid="{0000}", unzipDirectory=unzip, modelIdentifier="ConstrainedArm")
+    with pytest.raises(Exception):
+        fmu.instantiate(logMessage=lambda e, s, c, m: logged.append(m.decode()))
+    assert any("instantiationToken {0000} is not this FMU's" in m for m in logged)
+    shutil.rmtree(unzip, ignore_errors=True)
+
+
+# -- outside importers -------------------------------------------------------
+
+def test_fmpy_simulate_runs_the_controller_as_the_master_does(dist3):
+    """fmpy's own simulate_fmu (inputs at their start values) gives the outputs of our
+    single-FMU instance stepped on fmpy's grid (t_k = k h, steps t_(k+1) - t_k)."""
+    res = simulate_fmu(str(dist3 / CTRL), stop_time=0.2, output_interval=1e-3, output=["tau", "W_norm"])
+    a = Instance3(dist3 / CTRL, "a").setup()
+    norms = []
+    for k in range(200):
+        a.fmu.doStep(k * 1e-3, (k + 1) * 1e-3 - k * 1e-3)
+        norms.append(a.fmu.getFloat64([a.vr("W_norm")])[0])
+    assert np.array_equal(res["W_norm"][1:], norms)
+    a.close()
+
+
+def test_fmusim_runs_the_controller_and_continues_from_a_state_file(dist3, tools, tmp_path):
+    """fmusim (the Reference FMUs' importer): 0.5 s, a final state file, then 0.5 s more from
+    it, give the rows of one uninterrupted 1 s run."""
+    fmusim = tools / "fmusim"
+    if not fmusim.exists():
+        pytest.skip(f"no fmusim in {tools}")
+
+    def run(*args, out):
+        r = subprocess.run([str(fmusim), "--interface-type", "cs", "--output-interval", "0.001",
+                            "--output-file", str(out), *args, str(dist3 / CTRL)],
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stdout + r.stderr
+        return out.read_text().splitlines()
+
+    whole = run("--stop-time", "1", out=tmp_path / "whole.csv")
+    first = run("--stop-time", "0.5", "--final-fmu-state-file", str(tmp_path / "s.bin"),
+                out=tmp_path / "a.csv")
+    second = run("--start-time", "0.5", "--stop-time", "1", "--initial-fmu-state-file",
+                 str(tmp_path / "s.bin"), out=tmp_path / "b.csv")
+    def table(lines):
+        return np.array([[float(x) for x in line.replace(" ", ",").split(",")] for line in lines[1:]])
+
+    assert len(whole) == 1002
+    assert first == whole[:502]                              # the same calls: the same text
+    a, b = table(whole)[500:], table(second)
+    # fmusim's communication points of the second run are 0.5 + k h, not (500 + k) h: they
+    # differ by an ulp (1.1e-16 s at 0.5 s), and the reference q1d(t) = 0.9 + 0.3 sin(t) with
+    # it. An ulp of time moves an output by its rate (|tau'| < 1e3 N.m/s here) times 1.1e-16:
+    # far below 1e-12 relative. The state itself carries over exactly (the rows at 0.5 agree).
+    assert np.array_equal(a[0], b[0])
+    assert np.allclose(a[:, 0], b[:, 0], rtol=0, atol=1e-15)
+    assert np.allclose(a[:, 1:], b[:, 1:], rtol=1e-12, atol=1e-12)
