@@ -4,13 +4,19 @@ Usage::
 
     python fmpy_timing.py first DIST FMU          # instantiate .. first doStep of one FMU
     python fmpy_timing.py loop DIST [--stop T]    # the lean fmpy loop over both FMUs
+    python fmpy_timing.py loop3 DIST [--stop T]   # the same over FMI 3.0 FMUs (arrays)
+    python fmpy_timing.py raw DIST | raw3 DIST    # both with the FMUs' C functions called directly
 
 Prints one line of JSON. ``first``: seconds from ``fmi2Instantiate`` to the
 return of the first ``fmi2DoStep`` (setupExperiment and initialization
 included), and where the FMU's native entry points came from. ``loop``: the
 lean loop of ``tests/plain_fmpy_loop.py`` (one getReal, one setReal and one
 doStep per FMU per step, h = 1 ms), its stepping time alone (loading and
-initialization apart), microseconds per step and the real-time factor.
+initialization apart), microseconds per step and the real-time factor. ``loop3``:
+that loop over the FMI 3.0 FMUs (``nnhfc build --fmi 3``), one fmi3GetFloat64 and one
+fmi3SetFloat64 per FMU per step over the arrays ``q``, ``dq``, ``lambda`` and ``tau``
+(one value reference each). ``raw`` and ``raw3``: the same calls, to the FMUs' own C
+functions through ctypes with arguments built once (what fmpy's wrappers add, left out).
 """
 
 import argparse
@@ -85,14 +91,130 @@ def loop(dist, stop, h=1e-3):
     return out
 
 
+def loop3(dist, stop, h=1e-3):
+    from fmpy.fmi3 import FMU3Slave
+
+    def load3(path, name):
+        md = read_model_description(path)
+        unzip = extract(path)
+        fmu = FMU3Slave(guid=md.guid, unzipDirectory=unzip,
+                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        return fmu, {v.name: v.valueReference for v in md.modelVariables}, unzip
+
+    ctrl, cvr, cdir = load3(os.path.join(dist, "NNHybridController.fmu"), "ctrl")
+    plant, pvr, pdir = load3(os.path.join(dist, "ConstrainedArm.fmu"), "plant")
+    t0 = time.perf_counter()
+    for fmu in (ctrl, plant):
+        fmu.instantiate()
+        fmu.enterInitializationMode(startTime=0.0)
+        fmu.exitInitializationMode()
+    load_s = time.perf_counter() - t0
+    meas = ["q", "dq", "lambda"]                       # 2 + 2 + 1 values
+    p_out, c_in = [pvr[n] for n in meas], [cvr[n] for n in meas]
+    c_out, p_in = [cvr["tau"]], [pvr["tau"]]
+    steps = int(round(stop / h))
+    t0 = time.perf_counter()
+    for k in range(steps):
+        t = k * h
+        ctrl.setFloat64(c_in, plant.getFloat64(p_out, nValues=5))
+        plant.setFloat64(p_in, ctrl.getFloat64(c_out, nValues=2))
+        ctrl.doStep(t, h)
+        plant.doStep(t, h)
+    wall = time.perf_counter() - t0
+    out = {"load_s": load_s, "wall_s": wall, "steps": steps, "us_per_step": wall / steps * 1e6,
+           "real_time_factor": stop / wall, "kernels": kernels()}
+    for fmu in (ctrl, plant):
+        fmu.terminate()
+        fmu.freeInstance()
+    shutil.rmtree(cdir, ignore_errors=True)
+    shutil.rmtree(pdir, ignore_errors=True)
+    return out
+
+
+def raw_loop(dist, stop, fmi3, h=1e-3):
+    """``loop``/``loop3`` with each FMU's C functions called directly (status checked)."""
+    import ctypes
+    from fmpy.fmi3 import FMU3Slave
+    fmus, vrs, dirs = [], [], []
+    for path, name in (("NNHybridController.fmu", "ctrl"), ("ConstrainedArm.fmu", "plant")):
+        md = read_model_description(os.path.join(dist, path))
+        unzip = extract(os.path.join(dist, path))
+        cls = FMU3Slave if fmi3 else FMU2Slave
+        fmu = cls(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName=name)
+        fmu.instantiate()
+        if fmi3:
+            fmu.enterInitializationMode(startTime=0.0)
+        else:
+            fmu.setupExperiment(startTime=0.0)
+            fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmus.append(fmu)
+        vrs.append({v.name: v.valueReference for v in md.modelVariables})
+        dirs.append(unzip)
+    (ctrl, plant), (cvr, pvr) = fmus, vrs
+    meas = ["q", "dq", "lambda"] if fmi3 else ["q[1]", "q[2]", "dq[1]", "dq[2]", "lambda[1]"]
+    taus = ["tau"] if fmi3 else ["tau[1]", "tau[2]"]
+
+    def refs(names, table):
+        return (ctypes.c_uint * len(names))(*[table[n] for n in names]), len(names)
+
+    p_out, n_po = refs(meas, pvr)
+    c_in, n_ci = refs(meas, cvr)
+    c_out, n_co = refs(taus, cvr)
+    p_in, n_pi = refs(taus, pvr)
+    buf5, buf2 = (ctypes.c_double * 5)(), (ctypes.c_double * 2)()
+    cc, pc = ctrl.component, plant.component
+    if fmi3:
+        get, set_, step = (getattr(plant.dll, n) for n in ("fmi3GetFloat64", "fmi3SetFloat64", "fmi3DoStep"))
+        flags = [ctypes.c_bool() for _ in range(3)]
+        last = ctypes.c_double()
+        extra = [ctypes.byref(f) for f in flags] + [ctypes.byref(last)]
+        cget, cset, cstep = (getattr(ctrl.dll, n) for n in ("fmi3GetFloat64", "fmi3SetFloat64", "fmi3DoStep"))
+        calls = [lambda: get(pc, p_out, n_po, buf5, 5), lambda: cset(cc, c_in, n_ci, buf5, 5),
+                 lambda: cget(cc, c_out, n_co, buf2, 2), lambda: set_(pc, p_in, n_pi, buf2, 2)]
+        steps_ = [lambda t: cstep(cc, ctypes.c_double(t), ctypes.c_double(h), True, *extra),
+                  lambda t: step(pc, ctypes.c_double(t), ctypes.c_double(h), True, *extra)]
+    else:
+        get, set_, step = (getattr(plant.dll, n) for n in ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep"))
+        cget, cset, cstep = (getattr(ctrl.dll, n) for n in ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep"))
+        calls = [lambda: get(pc, p_out, n_po, buf5), lambda: cset(cc, c_in, n_ci, buf5),
+                 lambda: cget(cc, c_out, n_co, buf2), lambda: set_(pc, p_in, n_pi, buf2)]
+        steps_ = [lambda t: cstep(cc, ctypes.c_double(t), ctypes.c_double(h), 1),
+                  lambda t: step(pc, ctypes.c_double(t), ctypes.c_double(h), 1)]
+    for f in (get, set_, step, cget, cset, cstep):
+        f.restype = ctypes.c_int
+    n = int(round(stop / h))
+    t0 = time.perf_counter()
+    for k in range(n):
+        for c in calls:
+            if c() > 1:
+                raise SystemExit("a call failed")
+        for s_ in steps_:
+            if s_(k * h) > 1:
+                raise SystemExit("a step failed")
+    wall = time.perf_counter() - t0
+    for fmu, d in zip(fmus, dirs):
+        fmu.terminate()
+        fmu.freeInstance()
+        shutil.rmtree(d, ignore_errors=True)
+    return {"wall_s": wall, "steps": n, "us_per_step": wall / n * 1e6, "real_time_factor": stop / wall,
+            "kernels": kernels()}
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("what", choices=["first", "loop"])
+    ap.add_argument("what", choices=["first", "loop", "loop3", "raw", "raw3"])
     ap.add_argument("dist")
     ap.add_argument("fmu", nargs="?")
     ap.add_argument("--stop", type=float, default=20.0)
     a = ap.parse_args()
-    print(json.dumps(first(a.dist, a.fmu) if a.what == "first" else loop(a.dist, a.stop)))
+    if a.what == "first":
+        print(json.dumps(first(a.dist, a.fmu)))
+    elif a.what in ("raw", "raw3"):
+        print(json.dumps(raw_loop(a.dist, a.stop, fmi3=a.what == "raw3")))
+    else:
+        print(json.dumps((loop3 if a.what == "loop3" else loop)(a.dist, a.stop)))
 
 
 if __name__ == "__main__":
