@@ -85,11 +85,13 @@ def _copy_package(pkg, dest: Path) -> Path:
 
 
 def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
-               suffix: str = "", binary: str = "nnhfc", tracker=None, fmi: int = 2) -> dict[str, Path]:
+               suffix: str = "", binary: str = "nnhfc", tracker=None, fmi: int = 2,
+               arrays: bool = True) -> dict[str, Path]:
     """Build both FMUs into ``out_dir``; returns ``{model identifier: path}``.
 
     ``fmi=3``: FMI 3.0 FMUs (:mod:`nnhfc.fmi3`), the FMI 2.0 ones' slaves and kernels
-    behind nnhfc's FMI 3.0 binary (``binary`` must be ``"nnhfc"``).
+    behind nnhfc's FMI 3.0 binary (``binary`` must be ``"nnhfc"``); ``arrays=False``, every
+    scalar its own variable (:func:`nnhfc.fmi3.model_description3`).
 
     Files are named ``<model identifier><suffix>.fmu``. ``binary="nnhfc"``
     (the default) replaces pythonfmu's Linux binary by the project's own
@@ -111,7 +113,7 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
     if fmi not in (2, 3):
         raise ValueError(f"--fmi {fmi}: must be 2 or 3")
     if fmi == 3:
-        return _build_fmus3(out_dir, n_joints, n_hidden, suffix, binary, tracker)
+        return _build_fmus3(out_dir, n_joints, n_hidden, suffix, binary, tracker, arrays)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     built = {}
@@ -148,7 +150,7 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
     return built
 
 
-def _build_fmus3(out_dir, n_joints, n_hidden, suffix, binary, tracker) -> dict[str, Path]:
+def _build_fmus3(out_dir, n_joints, n_hidden, suffix, binary, tracker, arrays) -> dict[str, Path]:
     """:func:`build_fmus` for FMI 3.0: the FMI 2.0 FMUs, then each in FMI 3.0 (:func:`nnhfc.fmi3.to_fmi3`)."""
     from .fmi3 import structural_parameters, to_fmi3
     from .native import compile_binary
@@ -167,7 +169,7 @@ def _build_fmus3(out_dir, n_joints, n_hidden, suffix, binary, tracker) -> dict[s
                 kernels = tmp / f"{ident}_{LIBRARY_NAME}"
                 kernels.write_bytes(z.read(f"binaries/linux64/{LIBRARY_NAME}"))
             built[ident] = to_fmi3(path2, out / path2.name, binary3, kernels, sizes,
-                                   _slave_class(ident).output_dependencies)
+                                   _slave_class(ident).output_dependencies, arrays)
     return built
 
 
@@ -209,7 +211,7 @@ BUILD_FMUS_PARTS = 4
 
 
 def build_all(out_dir="dist", n_joints: int = 2, binary: str = "nnhfc", tracker=None,
-              fmi: int = 2) -> list[Path]:
+              fmi: int = 2, arrays: bool = True) -> list[Path]:
     """``nnhfc build``: both FMUs for ``n_joints``, ``HybridForceControl.ssp`` and
     the closed loop as one FMU, ``HybridForceControlSystem.fmu`` (two joints).
 
@@ -225,10 +227,11 @@ def build_all(out_dir="dist", n_joints: int = 2, binary: str = "nnhfc", tracker=
     from .container import CONTAINER_NAME, build_container
 
     out = Path(out_dir)
-    top = build_fmus(out, n_joints, binary=binary, tracker=tracker, fmi=fmi)
+    top = build_fmus(out, n_joints, binary=binary, tracker=tracker, fmi=fmi, arrays=arrays)
     with tempfile.TemporaryDirectory(prefix="nnhfc_ssp_fmus_") as tmp:
-        two = top if int(n_joints) == 2 else build_fmus(tmp, 2, binary=binary, tracker=tracker, fmi=fmi)
-        three = build_fmus(tmp, 3, suffix="_3", binary=binary, tracker=tracker, fmi=fmi)
+        two = top if int(n_joints) == 2 else build_fmus(tmp, 2, binary=binary, tracker=tracker, fmi=fmi,
+                                                        arrays=arrays)
+        three = build_fmus(tmp, 3, suffix="_3", binary=binary, tracker=tracker, fmi=fmi, arrays=arrays)
         fmus = {p.name: p for p in list(two.values()) + list(three.values())}
         if tracker is not None:
             tracker.start(SSP_NAME)

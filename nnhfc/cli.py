@@ -115,6 +115,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="where to write (default: dist, with --fmi 3 dist/fmi3)")
     p.add_argument("--fmi", type=int, choices=(2, 3), default=2,
                    help="FMI version of the FMUs and the SSP (default: %(default)s)")
+    p.add_argument("--scalars", action="store_true",
+                   help="with --fmi 3: every element a scalar variable of its FMI 2.0 name (q[1]), "
+                        "no arrays, for importers without FMI 3.0 arrays such as OMSimulator 3.0 "
+                        "(default folder dist/fmi3-scalars)")
     p.add_argument("--joints", type=int, default=2, metavar="N")
     p.add_argument("--binary", choices=("nnhfc", "pythonfmu"), default="nnhfc",
                    help="Linux FMI binary in the FMUs: the project's own (default; errors as "
@@ -211,13 +215,16 @@ def cmd_build(args) -> int:
     if args.fmi == 3 and args.binary != "nnhfc":
         raise CommandError(f"--binary {args.binary}: the FMI 3.0 FMUs need nnhfc's binary "
                            "(pythonfmu 0.7 has no FMI 3.0 one)")
-    out = args.out or ("dist/fmi3" if args.fmi == 3 else "dist")
+    if args.scalars and args.fmi != 3:
+        raise CommandError("--scalars: only with --fmi 3 (the FMI 2.0 FMUs are all scalars)")
+    out = args.out or ("dist/fmi3-scalars" if args.scalars else "dist/fmi3" if args.fmi == 3 else "dist")
     t0 = time.perf_counter()
     # the FMU builds, the SSP, the container (FMI 2.0 only)
     parts = BUILD_FMUS_PARTS * (2 if args.joints == 2 else 3) + (2 if args.fmi == 2 else 1)
     try:
         with Tracker(parts, "build") as tracker:
-            built = build_all(out, args.joints, binary=args.binary, tracker=tracker, fmi=args.fmi)
+            built = build_all(out, args.joints, binary=args.binary, tracker=tracker, fmi=args.fmi,
+                              arrays=not args.scalars)
     except NativeBuildError as exc:
         raise CommandError(f"{exc}" + (" (or build with --binary pythonfmu)" if args.fmi == 2 else "")) from None
     from .build import SCENARIO_OF_JOINTS

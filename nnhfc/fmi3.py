@@ -117,21 +117,26 @@ def _type_of(v):
     raise ValueError(f"{v.get('name')}: no type element")
 
 
-def model_description3(md2_xml: bytes, sizes: dict[str, int], output_dependencies: dict):
+def model_description3(md2_xml: bytes, sizes: dict[str, int], output_dependencies: dict,
+                       arrays: bool = True):
     """The FMI 3.0 ``modelDescription.xml`` (bytes) and the value-reference table
     (:data:`VARS3_FILE`, text) of the FMI 2.0 model description ``md2_xml``.
 
     ``sizes`` gives the structural parameters (:func:`structural_parameters`); a family
     whose elements do not fill its :data:`DIMENSIONS` exactly is an error, as is an
     indexed family that has none.
+
+    ``arrays=False``: every FMI 2.0 scalar stays a scalar of its own name (``q[1]``,
+    ``W[2,1]``) under the ``flat`` naming convention, for importers that cannot handle
+    FMI 3.0 arrays (OMSimulator 3.0 reads an array as one value); no structural parameters.
     """
     md2 = ET.fromstring(md2_xml)
-    token = "{" + hashlib.sha256(md2_xml).hexdigest()[:32] + "}"
+    token = "{" + hashlib.sha256(md2_xml + (b"" if arrays else b"scalars")).hexdigest()[:32] + "}"
     root = ET.Element("fmiModelDescription", {
         "fmiVersion": "3.0", "modelName": md2.get("modelName"), "instantiationToken": token,
         "description": md2.get("description", ""), "author": md2.get("author", ""),
         "generationTool": f"nnhfc (slaves of {md2.get('generationTool')})",
-        "variableNamingConvention": "structured"})
+        "variableNamingConvention": "structured" if arrays else "flat"})
     cs2 = md2.find("CoSimulation")
     ident = cs2.get("modelIdentifier")
     ET.SubElement(root, "CoSimulation", {
@@ -154,51 +159,54 @@ def model_description3(md2_xml: bytes, sizes: dict[str, int], output_dependencie
     ET.SubElement(mv, "Float64", name="time", valueReference="0", causality="independent",
                   variability="continuous", description="simulation time", unit="s")
     table.append("0 time T 0")
-    vr3 = {}
+    vr3 = {}                          # structural parameter or family -> its value references
     nxt = 1
-    used = [s for s in STRUCTURAL if any(s in DIMENSIONS.get(f, ()) for f, _ in families)]
+    used = [s for s in STRUCTURAL if arrays and any(s in DIMENSIONS.get(f, ()) for f, _ in families)]
     for s in used:
         ET.SubElement(mv, "UInt64", name=s, valueReference=str(nxt), causality="structuralParameter",
                       variability="fixed", start=str(sizes[s]), description=STRUCTURAL[s])
         table.append(f"{nxt} {s} U 1 {sizes[s]}")
-        vr3[s] = nxt
+        vr3[s] = [nxt]
         nxt += 1
     causality = {}
     for family, elements in families:
         first = elements[0][1]
         kind2, type2 = _type_of(first)
-        if family == "N_h" and kind2 == "Integer" and first.get("variability") == "constant":
+        if arrays and family == "N_h" and kind2 == "Integer" and first.get("variability") == "constant":
             continue                 # FMI 2.0's constant: the structural parameter N_h here
         kind3, code = _TYPES[kind2]
         indexed = elements[0][0] != ()
         dims = DIMENSIONS.get(family, ()) if indexed else ()
-        if indexed:
+        if indexed and arrays:
             if not dims:
                 raise ValueError(f"{ident}: {family}[...] has no dimensions in nnhfc.fmi3.DIMENSIONS")
             shape = tuple(sizes[d] for d in dims)
-            expected = _all_indices(shape)
-            if [i for i, _ in elements] != expected:
+            if [i for i, _ in elements] != _all_indices(shape):
                 raise ValueError(f"{ident}: the elements of {family} are not those of a "
                                  f"{' x '.join(map(str, shape))} array ({', '.join(dims)})")
-        attrs = {"name": family, "valueReference": str(nxt)}
-        for a in ("description", "causality", "variability", "initial"):
-            if first.get(a):
-                attrs[a] = first.get(a)
-        if kind3 == "Float64" and family in UNITS:
-            attrs["unit"] = UNITS[family]
-        starts = [_type_of(v)[1].get("start") for _, v in elements]
-        if kind3 != "String" and all(s is not None for s in starts):
-            attrs["start"] = " ".join(starts)
-        var = ET.SubElement(mv, kind3, attrs)
-        if kind3 == "String" and starts[0] is not None:
-            ET.SubElement(var, "Start", value=starts[0])
-        for d in dims:
-            ET.SubElement(var, "Dimension", valueReference=str(vr3[d]))
-        table.append(f"{nxt} {family} {code} {len(elements)} "
-                     + " ".join(v.get("valueReference") for _, v in elements))
-        vr3[family] = nxt
+        groups = [elements] if arrays else [[e] for e in elements]
+        vr3[family] = []
+        for group in groups:
+            v0 = group[0][1]
+            attrs = {"name": family if arrays else v0.get("name"), "valueReference": str(nxt)}
+            for a in ("description", "causality", "variability", "initial"):
+                if first.get(a):
+                    attrs[a] = first.get(a)
+            if kind3 == "Float64" and family in UNITS:
+                attrs["unit"] = UNITS[family]
+            starts = [_type_of(v)[1].get("start") for _, v in group]
+            if kind3 != "String" and all(x is not None for x in starts):
+                attrs["start"] = " ".join(starts)
+            var = ET.SubElement(mv, kind3, attrs)
+            if kind3 == "String" and starts[0] is not None:
+                ET.SubElement(var, "Start", value=starts[0])
+            for d in dims if arrays else ():
+                ET.SubElement(var, "Dimension", valueReference=str(vr3[d][0]))
+            table.append(f"{nxt} {attrs['name']} {code} {len(group)} "
+                         + " ".join(v.get("valueReference") for _, v in group))
+            vr3[family].append(nxt)
+            nxt += 1
         causality[family] = first.get("causality")
-        nxt += 1
     for u in sorted({v.get("unit") for v in mv if v.get("unit")}):
         ET.SubElement(ET.SubElement(units, "Unit", name=u), "BaseUnit",
                       {k: str(x) for k, x in _BASE[u].items()})
@@ -208,8 +216,9 @@ def model_description3(md2_xml: bytes, sizes: dict[str, int], output_dependencie
         for f in outputs:
             if f not in output_dependencies:
                 raise ValueError(f"{ident}: output {f!r} has no declared dependencies")
-            deps = sorted(vr3[d] for d in output_dependencies[f] if d in vr3)
-            ET.SubElement(ms, tag, valueReference=str(vr3[f]), dependencies=" ".join(map(str, deps)))
+            deps = sorted(r for d in output_dependencies[f] for r in vr3.get(d, []))
+            for r in vr3[f]:
+                ET.SubElement(ms, tag, valueReference=str(r), dependencies=" ".join(map(str, deps)))
     ET.indent(root)
     xml = b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8") + b"\n"
     return xml, "\n".join(table) + "\n"
@@ -223,17 +232,19 @@ def _all_indices(shape):
     return out
 
 
-def to_fmi3(fmu2, dest, binary3, kernels, sizes: dict[str, int], output_dependencies: dict) -> Path:
+def to_fmi3(fmu2, dest, binary3, kernels, sizes: dict[str, int], output_dependencies: dict,
+            arrays: bool = True) -> Path:
     """Write the FMI 3.0 FMU ``dest`` from the FMI 2.0 FMU ``fmu2`` (see the module's text):
-    its resources, the model description and table of :func:`model_description3`, the FMI
-    3.0 binary ``binary3`` and the kernel library ``kernels`` in ``binaries/x86_64-linux/``."""
+    its resources, the model description and table of :func:`model_description3` (with
+    ``arrays``), the FMI 3.0 binary ``binary3`` and the kernel library ``kernels`` in
+    ``binaries/x86_64-linux/``."""
     fmu2, dest = Path(fmu2), Path(dest)
     with zipfile.ZipFile(fmu2) as z:
         md2_xml = z.read("modelDescription.xml")
         members = {i.filename: z.read(i.filename) for i in z.infolist()
                    if i.filename.startswith("resources/")}
     ident = ET.fromstring(md2_xml).find("CoSimulation").get("modelIdentifier")
-    xml, table = model_description3(md2_xml, sizes, output_dependencies)
+    xml, table = model_description3(md2_xml, sizes, output_dependencies, arrays)
     members["modelDescription.xml"] = xml
     members[f"resources/{VARS3_FILE}"] = table.encode()
     members[f"resources/{BOOT.name}"] = BOOT.read_bytes()

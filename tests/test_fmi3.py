@@ -368,3 +368,93 @@ def test_fmusim_runs_the_controller_and_continues_from_a_state_file(dist3, tools
     assert np.array_equal(a[0], b[0])
     assert np.allclose(a[:, 0], b[:, 0], rtol=0, atol=1e-15)
     assert np.allclose(a[:, 1:], b[:, 1:], rtol=1e-12, atol=1e-12)
+
+
+# -- the scalar-port variant and OMSimulator ---------------------------------
+
+@pytest.fixture(scope="session")
+def dist3s(tmp_path_factory):
+    """``nnhfc build --fmi 3 --scalars``: FMI 3.0 FMUs without arrays."""
+    out = tmp_path_factory.mktemp("dist3s")
+    r = subprocess.run([sys.executable, "-m", "nnhfc.cli", "build", "--fmi", "3", "--scalars", "--out",
+                        str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def test_scalar_variant_validates_and_gives_the_same_results(dist, dist3s):
+    for fmu in (CTRL, PLANT):
+        assert validate_fmu(str(dist3s / fmu)) == []
+    md = read_model_description(str(dist3s / CTRL))
+    assert not any(v.dimensions for v in md.modelVariables)
+    assert {"q[1]", "q[2]", "W[11,2]"} <= {v.name for v in md.modelVariables}
+    two, _ = run_system(dist / SSP_NAME, stop=2.0)
+    three, _ = run_system(dist3s / SSP_NAME, stop=2.0)
+    assert np.array_equal(two.data, three.data)
+
+
+def _oms_q1(csv):
+    rows = csv.read_text().splitlines()
+    header = [h.strip('"') for h in rows[0].split(",")]
+    data = np.array([[float(v) for v in row.split(",")] for row in rows[1:]])
+    column = next(i for i, h in enumerate(header) if h.endswith("default.plant.q[1]"))
+    return data[:, 0], data[:, column]
+
+
+@pytest.mark.slow
+def test_omsimulator_command_line_runs_the_fmi3_ssp_20_s(dist3, dist3s, tools, tmp_path):
+    """OMSimulator's command line (a C++ host, no Python in it: the binary starts one) on the
+    scalar FMI 3.0 SSP over 20 s: q1 within 2 h max|dq1| of the project's master on the array
+    FMUs (the masters' coupling differs by at most one step of the fastest signal)."""
+    from tests.conftest import bare_env
+    T = 20.0
+    r = subprocess.run([str(tools / "omsimulator" / "bin" / "OMSimulator"), f"--stopTime={T}",
+                        "--resultFile=oms.csv", str(dist3s / SSP_NAME)], capture_output=True, text=True,
+                       env=bare_env(), cwd=tmp_path, timeout=900)
+    out = r.stdout + r.stderr
+    assert r.returncode == 0, out[-2000:]
+    assert "warning:" not in out and "error:" not in out, out[-2000:]
+    t, q_oms = _oms_q1(tmp_path / "oms.csv")
+    ours, m = run_system(dist3 / SSP_NAME, stop=T)
+    tol = 2 * m.h * np.max(np.abs(ours["plant.dq[1]"]))
+    assert t[-1] == pytest.approx(T)
+    assert np.max(np.abs(q_oms - np.interp(t, ours.time, ours["plant.q[1]"]))) < tol
+
+
+@pytest.mark.slow
+def test_omsimulator_python_api_runs_the_fmi3_ssp_20_s(dist3, dist3s, tools, tmp_path):
+    pytest.importorskip("lxml")
+    from tests.conftest import bare_env
+    T = 20.0
+    script = f"""
+import sys
+sys.path.insert(0, {str(tools / 'omsimulator' / 'lib' / 'x86_64-linux-gnu')!r})
+from OMSimulator import SSP, CRef
+model = SSP({str(dist3s / SSP_NAME)!r})
+sim = model.instantiate()
+sim.setResultFile({str(tmp_path / 'oms.csv')!r}); sim.setStopTime({T}); sim.setFixedStepSize(1e-3)
+sim.initialize(); sim.simulate()
+sim.terminate(); sim.delete()
+"""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=bare_env(),
+                       cwd=tmp_path, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    t, q_oms = _oms_q1(tmp_path / "oms.csv")
+    ours, m = run_system(dist3 / SSP_NAME, stop=T)
+    tol = 2 * m.h * np.max(np.abs(ours["plant.dq[1]"]))
+    assert t[-1] == pytest.approx(T)
+    assert np.max(np.abs(q_oms - np.interp(t, ours.time, ours["plant.q[1]"]))) < tol
+
+
+def test_omsimulator_cannot_address_fmi3_array_elements_and_stops_cleanly(dist3, tools, tmp_path):
+    """OMSimulator 3.0 (v3.0.0.post114) knows no element of an FMI 3.0 array: the SSD's
+    connector plant.lambda[1] is an "Unknown signal" to it (and with whole-array connectors it
+    reads each array as one value, which the FMU refuses with fmi3Error: docs/fmi3.md). It
+    stops with its errors, and the FMUs with it: no crash, no hang."""
+    from tests.conftest import bare_env
+    r = subprocess.run([str(tools / "omsimulator" / "bin" / "OMSimulator"), "--stopTime=0.01",
+                        str(dist3 / SSP_NAME)], capture_output=True, text=True, env=bare_env(),
+                       cwd=tmp_path, timeout=600)
+    out = r.stdout + r.stderr
+    assert r.returncode in (0, 1), out[-2000:]                 # no signal: no crash
+    assert 'Unknown signal "HybridForceControl.default.plant.lambda[1]"' in out, out[-2000:]
