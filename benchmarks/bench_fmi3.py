@@ -15,6 +15,8 @@ and measures, alternating the versions ``--repeat`` times (the median is reporte
   getFloat64/setFloat64 over the arrays and one doStep), in a subprocess each;
 * **the same loop with the FMUs' C functions called directly** (``raw``/``raw3``: ctypes,
   arguments built once), which leaves fmpy's wrappers out;
+* **each kind of call apart** (``calls``/``calls3``): microseconds per get, set and doStep of
+  each FMU in the raw loop, medians over the rounds;
 * **fmpy's own cost per call** of each version's doStep/get/set wrappers, on the Reference
   FMUs' Dahlquist (FMI 2.0 and 3.0, compiled C: nothing of this project), if
   ``../shared/tools`` has them: what the lean loop pays in fmpy apart from the FMUs.
@@ -121,12 +123,14 @@ def main():
             subprocess.run([sys.executable, "-m", "nnhfc.cli", "build", "--fmi", version, "--out",
                             str(tmp / f"fmi{version}")], check=True, capture_output=True, cwd=ROOT)
         runs = {f"{kind}_fmi{v}": [] for kind in KINDS for v in (2, 3)}
+        calls = {2: [], 3: []}
         for i in range(a.repeat):
             print(f"round {i + 1} of {a.repeat} ...", flush=True)
             for v in (2, 3) if i % 2 == 0 else (3, 2):        # alternating which goes first
                 runs[f"master_fmi{v}"].append(master_run(tmp / f"fmi{v}" / SSP_NAME, a.stop))
                 runs[f"lean_fmi{v}"].append(lean_run("loop" if v == 2 else "loop3", tmp / f"fmi{v}", a.stop))
                 runs[f"raw_fmi{v}"].append(lean_run("raw" if v == 2 else "raw3", tmp / f"fmi{v}", a.stop))
+                calls[v].append(lean_run("calls" if v == 2 else "calls3", tmp / f"fmi{v}", a.stop)["us_per_call"])
     for key, rows in runs.items():
         med = statistics.median(r["us_per_step"] for r in rows)
         results[key] = {"us_per_step": med, "real_time_factor": a.stop / (med * 1e-6 * rows[0]["steps"]),
@@ -135,6 +139,8 @@ def main():
     for kind in KINDS:
         results[f"{kind}_ratio_fmi3_to_fmi2"] = (results[f"{kind}_fmi3"]["us_per_step"]
                                                  / results[f"{kind}_fmi2"]["us_per_step"])
+    results["us_per_call"] = {f"fmi{v}": {k: statistics.median(c[k] for c in calls[v]) for k in calls[v][0]}
+                              for v in (2, 3)}
     results["fmpy_wrappers_us_per_step"] = fmpy_call_cost()
     print()
     print(f"{'loop':8s} {'FMI 2.0 us/step':>16s} {'FMI 3.0 us/step':>16s} {'3.0 / 2.0':>10s}"
@@ -144,6 +150,9 @@ def main():
         print(f"{kind:8s} {two['us_per_step']:16.1f} {three['us_per_step']:16.1f} "
               f"{results[f'{kind}_ratio_fmi3_to_fmi2']:10.3f} {two['us_per_step_min']:13.1f} "
               f"{three['us_per_step_min']:6.1f}")
+    print(f"{'raw call':14s} {'FMI 2.0 us':>11s} {'FMI 3.0 us':>11s}")
+    for k in results["us_per_call"]["fmi2"]:
+        print(f"{k:14s} {results['us_per_call']['fmi2'][k]:11.2f} {results['us_per_call']['fmi3'][k]:11.2f}")
     w = results["fmpy_wrappers_us_per_step"]
     if w:
         print(f"fmpy's wrappers alone (Dahlquist, get + set + doStep): FMI 2.0 {w['fmi2']:.1f} us, "

@@ -6,6 +6,7 @@ Usage::
     python fmpy_timing.py loop DIST [--stop T]    # the lean fmpy loop over both FMUs
     python fmpy_timing.py loop3 DIST [--stop T]   # the same over FMI 3.0 FMUs (arrays)
     python fmpy_timing.py raw DIST | raw3 DIST    # both with the FMUs' C functions called directly
+    python fmpy_timing.py calls DIST | calls3 DIST  # raw, each kind of call timed apart
 
 Prints one line of JSON. ``first``: seconds from ``fmi2Instantiate`` to the
 return of the first ``fmi2DoStep`` (setupExperiment and initialization
@@ -17,6 +18,9 @@ that loop over the FMI 3.0 FMUs (``nnhfc build --fmi 3``), one fmi3GetFloat64 an
 fmi3SetFloat64 per FMU per step over the arrays ``q``, ``dq``, ``lambda`` and ``tau``
 (one value reference each). ``raw`` and ``raw3``: the same calls, to the FMUs' own C
 functions through ctypes with arguments built once (what fmpy's wrappers add, left out).
+``calls``/``calls3``: the raw loop with each of its six calls timed on its own
+(microseconds per call: the plant's get, the controller's set, the controller's get, the
+plant's set, the controller's and the plant's doStep).
 """
 
 import argparse
@@ -131,7 +135,7 @@ def loop3(dist, stop, h=1e-3):
     return out
 
 
-def raw_loop(dist, stop, fmi3, h=1e-3):
+def raw_loop(dist, stop, fmi3, h=1e-3, per_call=False):
     """``loop``/``loop3`` with each FMU's C functions called directly (status checked)."""
     import ctypes
     from fmpy.fmi3 import FMU3Slave
@@ -185,34 +189,48 @@ def raw_loop(dist, stop, fmi3, h=1e-3):
     for f in (get, set_, step, cget, cset, cstep):
         f.restype = ctypes.c_int
     n = int(round(stop / h))
+    each = [0.0] * 6
+    clock = time.perf_counter
     t0 = time.perf_counter()
     for k in range(n):
-        for c in calls:
+        for i, c in enumerate(calls):
+            if per_call:
+                a = clock()
             if c() > 1:
                 raise SystemExit("a call failed")
-        for s_ in steps_:
+            if per_call:
+                each[i] += clock() - a
+        for i, s_ in enumerate(steps_):
+            if per_call:
+                a = clock()
             if s_(k * h) > 1:
                 raise SystemExit("a step failed")
+            if per_call:
+                each[4 + i] += clock() - a
     wall = time.perf_counter() - t0
     for fmu, d in zip(fmus, dirs):
         fmu.terminate()
         fmu.freeInstance()
         shutil.rmtree(d, ignore_errors=True)
-    return {"wall_s": wall, "steps": n, "us_per_step": wall / n * 1e6, "real_time_factor": stop / wall,
-            "kernels": kernels()}
+    out = {"wall_s": wall, "steps": n, "us_per_step": wall / n * 1e6, "real_time_factor": stop / wall,
+           "kernels": kernels()}
+    if per_call:
+        names = ("plant_get", "ctrl_set", "ctrl_get", "plant_set", "ctrl_doStep", "plant_doStep")
+        out["us_per_call"] = {k: e / n * 1e6 for k, e in zip(names, each)}
+    return out
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("what", choices=["first", "loop", "loop3", "raw", "raw3"])
+    ap.add_argument("what", choices=["first", "loop", "loop3", "raw", "raw3", "calls", "calls3"])
     ap.add_argument("dist")
     ap.add_argument("fmu", nargs="?")
     ap.add_argument("--stop", type=float, default=20.0)
     a = ap.parse_args()
     if a.what == "first":
         print(json.dumps(first(a.dist, a.fmu)))
-    elif a.what in ("raw", "raw3"):
-        print(json.dumps(raw_loop(a.dist, a.stop, fmi3=a.what == "raw3")))
+    elif a.what in ("raw", "raw3", "calls", "calls3"):
+        print(json.dumps(raw_loop(a.dist, a.stop, fmi3=a.what.endswith("3"), per_call=a.what.startswith("calls"))))
     else:
         print(json.dumps((loop3 if a.what == "loop3" else loop)(a.dist, a.stop)))
 

@@ -220,7 +220,8 @@ def build_all(out_dir="dist", n_joints: int = 2, binary: str = "nnhfc", tracker=
 
     ``fmi=3``: the FMI 3.0 FMUs and an SSP of the same systems over them (the SSDs and
     SSVs are the same files: the master names an FMI 3.0 array's elements as the FMI 2.0
-    FMUs name their scalars); no container (docs/fmi3.md says why).
+    FMUs name their scalars), and the container in FMI 3.0, of the scalar-port FMI 3.0
+    FMUs (``arrays=False``: fmpy's container connects scalars only).
     """
     from ssp.package import SSP_NAME, write_ssp
 
@@ -238,11 +239,13 @@ def build_all(out_dir="dist", n_joints: int = 2, binary: str = "nnhfc", tracker=
         ssp = write_ssp(out / SSP_NAME, fmus)
         if tracker is not None:
             tracker.advance()
-        if fmi == 3:
-            return list(top.values()) + [ssp]
-        if tracker is not None:
             tracker.start(CONTAINER_NAME)
-        container = build_container(two["NNHybridController"], two["ConstrainedArm"], out / CONTAINER_NAME)
+        inner = two
+        if fmi == 3 and arrays:
+            # fmpy's container connects scalars only: its FMI 3.0 one holds the scalar-port FMUs
+            inner = build_fmus(Path(tmp) / "scalars", 2, binary=binary, tracker=tracker, fmi=3, arrays=False)
+        container = build_container(inner["NNHybridController"], inner["ConstrainedArm"], out / CONTAINER_NAME,
+                                    fmi_version=f"{fmi}.0")
         if tracker is not None:
             tracker.advance()
     return list(top.values()) + [ssp, container]

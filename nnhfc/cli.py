@@ -219,8 +219,8 @@ def cmd_build(args) -> int:
         raise CommandError("--scalars: only with --fmi 3 (the FMI 2.0 FMUs are all scalars)")
     out = args.out or ("dist/fmi3-scalars" if args.scalars else "dist/fmi3" if args.fmi == 3 else "dist")
     t0 = time.perf_counter()
-    # the FMU builds, the SSP, the container (FMI 2.0 only)
-    parts = BUILD_FMUS_PARTS * (2 if args.joints == 2 else 3) + (2 if args.fmi == 2 else 1)
+    # the FMU builds (FMI 3.0 with arrays: the container's scalar ones too), the SSP, the container
+    parts = BUILD_FMUS_PARTS * ((2 if args.joints == 2 else 3) + (args.fmi == 3 and not args.scalars)) + 2
     try:
         with Tracker(parts, "build") as tracker:
             built = build_all(out, args.joints, binary=args.binary, tracker=tracker, fmi=args.fmi,

@@ -43,8 +43,10 @@ def _copy(v: ModelVariable, **changes) -> ModelVariable:
     return ModelVariable(**fields)
 
 
-def build_container(ctrl_fmu, plant_fmu, out_path, step=1e-3) -> Path:
-    """Write the container FMU of the default connection (plant sensor -> controller)."""
+def build_container(ctrl_fmu, plant_fmu, out_path, step=1e-3, fmi_version="2.0") -> Path:
+    """Write the container FMU of the default connection (plant sensor -> controller), in
+    FMI ``fmi_version`` ("2.0", or "3.0" over FMI 3.0 FMUs with scalar ports: the
+    container's configuration connects scalars)."""
     ctrl_md = read_model_description(str(ctrl_fmu))
     plant_md = read_model_description(str(plant_fmu))
     ctrl = Component(name="ctrl", filename=Path(ctrl_fmu), modelDescription=ctrl_md)
@@ -70,7 +72,7 @@ def build_container(ctrl_fmu, plant_fmu, out_path, step=1e-3) -> Path:
                 variables.append(var)
                 mappings[var] = [(component, src)]
                 outputs.append(var)
-    md = ModelDescription(fmiVersion="2.0", modelName="HybridForceControlSystem",
+    md = ModelDescription(fmiVersion=fmi_version, modelName="HybridForceControlSystem",
                           instantiationToken="{" + str(uuid.uuid4()) + "}", description=(
                               "NN hybrid force/position controller and constrained arm, "
                               "closed loop (nnhfc)"))
@@ -93,11 +95,11 @@ def build_container(ctrl_fmu, plant_fmu, out_path, step=1e-3) -> Path:
     out_path = Path(out_path)
     with tempfile.TemporaryDirectory(prefix="nnhfc_container_") as tmp:
         create_container_fmu(config, Path(tmp), out_path.resolve())
-    _repair(out_path)
+    _repair(out_path, fmi3=fmi_version.startswith("3"))
     return out_path
 
 
-def _repair(path: Path) -> None:
+def _repair(path: Path, fmi3: bool = False) -> None:
     """Work around two defects of fmpy 0.3.32's container writer, in our copy.
 
     * Connections keep the FMI 2 type name ``Real``, which the container
@@ -108,6 +110,9 @@ def _repair(path: Path) -> None:
       numbers them from 0: every output came out one variable early. The
       value references are shifted by one to match.
     * ``shutil.make_archive`` packs a stray empty ``Container.zip`` into the FMU.
+    * FMI 3.0 (``fmi3``): the model description lacks the independent variable ``time``
+      that FMI 3.0 requires (fmpy validate: "Exactly one independent variable must be
+      defined"); the binary keeps value reference 0 for it (above), so it is added there.
     """
     with zipfile.ZipFile(path) as z:
         members = [(i, z.read(i.filename)) for i in z.infolist() if i.filename != "Container.zip"]
@@ -121,6 +126,9 @@ def _repair(path: Path) -> None:
             data = json.dumps(doc, indent=4).encode()
         elif info.filename == "modelDescription.xml":
             data = re.sub(rb'valueReference="(\d+)"', lambda m: b'valueReference="%d"' % (int(m.group(1)) + 1), data)
+            if fmi3:        # value reference 0, which the binary keeps for it, is FMI 3.0's time
+                data = data.replace(b"<ModelVariables>", b'<ModelVariables>\n    <Float64 name="time" '
+                                    b'valueReference="0" causality="independent" variability="continuous"/>', 1)
         out.append((info.filename, data))
     tmp = path.with_suffix(".tmp")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:

@@ -458,3 +458,22 @@ def test_omsimulator_cannot_address_fmi3_array_elements_and_stops_cleanly(dist3,
     out = r.stdout + r.stderr
     assert r.returncode in (0, 1), out[-2000:]                 # no signal: no crash
     assert 'Unknown signal "HybridForceControl.default.plant.lambda[1]"' in out, out[-2000:]
+
+
+def test_fmi3_container_validates_and_gives_the_fmi2_container_csv(dist, dist3, tmp_path):
+    """fmpy's container in FMI 3.0 (over the scalar-port FMI 3.0 FMUs; two repairs of ours,
+    nnhfc/container.py) from fmpy's command line: the CSV of the FMI 2.0 container, byte for
+    byte, over 2 s."""
+    from nnhfc.container import CONTAINER_NAME
+    fmu3 = dist3 / CONTAINER_NAME
+    assert validate_fmu(str(fmu3)) == []
+    assert read_model_description(str(fmu3)).fmiVersion == "3.0"
+    out = {}
+    for tag, fmu in (("2", dist / CONTAINER_NAME), ("3", fmu3)):
+        csv = tmp_path / f"c{tag}.csv"
+        r = subprocess.run([sys.executable, "-m", "fmpy.cli", "simulate", str(fmu), "--stop-time", "2",
+                            "--output-interval", "0.001", "--output-file", str(csv)], capture_output=True,
+                           text=True, cwd=tmp_path, timeout=600)
+        assert r.returncode == 0, r.stderr[-2000:]
+        out[tag] = csv.read_bytes()
+    assert out["2"] == out["3"] and len(out["3"].splitlines()) == 2002
