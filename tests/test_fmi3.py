@@ -140,11 +140,13 @@ def test_fmu_carries_its_binary_and_kernels_only_for_fmi3(dist3):
 
 # -- the same numbers as FMI 2.0 --------------------------------------------
 
-@pytest.mark.parametrize("variant", [None, "IdealSensing"])
-def test_fmi3_pair_gives_the_fmi2_pair_results_bit_for_bit(dist, dist3, variant):
-    """Same slaves, same kernels, same order of operations: every recorded signal equal."""
-    two, _ = run_system(dist / SSP_NAME, variant, stop=4.0)
-    three, _ = run_system(dist3 / SSP_NAME, variant, stop=4.0)
+@pytest.mark.parametrize("variant, stop", [(None, 4.0), ("IdealSensing", 4.0), ("ThreeLinkWall", 0.5),
+                                           ("TwoLinkCircle", 0.5), ("CompliantWall", 0.3)])
+def test_fmi3_pair_gives_the_fmi2_pair_results_bit_for_bit(dist, dist3, variant, stop):
+    """Same slaves, same kernels, same order of operations: every recorded signal equal, in
+    every variant of the SSP (the three-joint FMUs of ThreeLinkWall included)."""
+    two, _ = run_system(dist / SSP_NAME, variant, stop=stop)
+    three, _ = run_system(dist3 / SSP_NAME, variant, stop=stop)
     assert two.names == three.names
     assert np.array_equal(two.data, three.data)
 
