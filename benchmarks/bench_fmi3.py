@@ -8,8 +8,9 @@ Builds both versions into a temporary folder (``nnhfc build`` and ``nnhfc build 
 and measures, alternating the versions ``--repeat`` times (the median is reported):
 
 * **the project's master** (``cosim.system.run_system`` on each version's
-  ``HybridForceControl.ssp``, the default system, h = 1 ms, its C step loop): the wall
-  time of run_system (loading, initialization and stepping: nnhfc run's wall_time_s);
+  ``HybridForceControl.ssp``, the default system, h = 1 ms, its C step loop), over
+  ``--stop`` and over a fifth of it: the stepping's cost per step, and apart from it the
+  fixed cost of a run (loading the FMUs, initialization, the results);
 * **the lean fmpy loop** (``benchmarks/fmpy_timing.py``: ``loop`` over the FMI 2.0 FMUs,
   one getReal/setReal/doStep per FMU per step; ``loop3`` over the FMI 3.0 ones, one
   getFloat64/setFloat64 over the arrays and one doStep), in a subprocess each;
@@ -24,9 +25,10 @@ and measures, alternating the versions ``--repeat`` times (the median is reporte
 The goal: the FMI 3.0 pair no slower than the FMI 2.0 pair. Prints a table (medians, and
 the fastest of the rounds) and writes JSON.
 
-Every process runs with ``OPENBLAS_NUM_THREADS=1``: the kernels call scipy's BLAS (dot
-products), whose idle threads spin on the second core and made the timings of one and the
-same loop bimodal (15 or 31 us a step) on this 2-core machine.
+Every process runs with ``OPENBLAS_NUM_THREADS=1`` and on one CPU (the last; children
+inherit the affinity): the kernels call scipy's BLAS (dot products), whose idle threads spin
+on the other core, and unpinned the timings of one and the same loop varied by a factor of
+two between rounds on this 2-core machine (15 or 31 us a step).
 """
 
 from __future__ import annotations
@@ -43,6 +45,8 @@ import time
 from pathlib import Path
 
 os.environ["OPENBLAS_NUM_THREADS"] = "1"       # before numpy or scipy is imported (see above)
+if hasattr(os, "sched_setaffinity"):
+    os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -53,12 +57,19 @@ TOOLS = Path(os.environ.get("NNHFC_TOOLS", ROOT.parent / "shared" / "tools"))
 
 
 def master_run(ssp, stop):
+    """``run_system`` over ``stop`` and over ``stop / 5``: the stepping's cost per step (the
+    difference of the two over the difference of their steps) apart from the fixed cost of
+    a run (loading the FMUs, initialization, the results)."""
     from cosim.system import run_system
-    t0 = time.perf_counter()
-    res, master = run_system(ssp, stop=stop)
-    total = time.perf_counter() - t0
-    return {"wall_s": total, "us_per_step": total / master.n_steps * 1e6, "steps": master.n_steps,
-            "real_time_factor": stop / total}
+    walls, steps = [], []
+    for t_end in (stop / 5, stop):
+        t0 = time.perf_counter()
+        _, master = run_system(ssp, stop=t_end)
+        walls.append(time.perf_counter() - t0)
+        steps.append(master.n_steps)
+    per_step = (walls[1] - walls[0]) / (steps[1] - steps[0])
+    return {"wall_s": walls[1], "us_per_step": per_step * 1e6, "steps": steps[1],
+            "fixed_s": walls[1] - steps[1] * per_step, "real_time_factor": stop / walls[1]}
 
 
 def lean_run(mode, dist, stop):
@@ -134,11 +145,13 @@ def main():
     for key, rows in runs.items():
         med = statistics.median(r["us_per_step"] for r in rows)
         results[key] = {"us_per_step": med, "real_time_factor": a.stop / (med * 1e-6 * rows[0]["steps"]),
+                        **({"fixed_s": statistics.median(r["fixed_s"] for r in rows)} if "fixed_s" in rows[0] else {}),
                         "us_per_step_min": min(r["us_per_step"] for r in rows),
                         "us_per_step_all": [r["us_per_step"] for r in rows]}
     for kind in KINDS:
         results[f"{kind}_ratio_fmi3_to_fmi2"] = (results[f"{kind}_fmi3"]["us_per_step"]
                                                  / results[f"{kind}_fmi2"]["us_per_step"])
+    results["cpu"] = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
     results["us_per_call"] = {f"fmi{v}": {k: statistics.median(c[k] for c in calls[v]) for k in calls[v][0]}
                               for v in (2, 3)}
     results["fmpy_wrappers_us_per_step"] = fmpy_call_cost()
@@ -150,6 +163,8 @@ def main():
         print(f"{kind:8s} {two['us_per_step']:16.1f} {three['us_per_step']:16.1f} "
               f"{results[f'{kind}_ratio_fmi3_to_fmi2']:10.3f} {two['us_per_step_min']:13.1f} "
               f"{three['us_per_step_min']:6.1f}")
+    print(f"master, fixed cost of a run (loading, initialization, results): FMI 2.0 "
+          f"{results['master_fmi2']['fixed_s'] * 1e3:.1f} ms, FMI 3.0 {results['master_fmi3']['fixed_s'] * 1e3:.1f} ms")
     print(f"{'raw call':14s} {'FMI 2.0 us':>11s} {'FMI 3.0 us':>11s}")
     for k in results["us_per_call"]["fmi2"]:
         print(f"{k:14s} {results['us_per_call']['fmi2'][k]:11.2f} {results['us_per_call']['fmi3'][k]:11.2f}")

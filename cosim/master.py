@@ -215,6 +215,14 @@ def _dimension(d) -> int:
     return int(value)
 
 
+def named_variables(md) -> dict:
+    """The variables of the model description ``md`` by the names the master uses: an FMI
+    3.0 Float64 array element by element (``q[1]``, ``W[2,1]``; see :class:`_Elements`)."""
+    variables = list(md.modelVariables)
+    table = _element_table(variables) if str(md.fmiVersion).startswith("3") else None
+    return {v.name: v for v in (table.variables if table is not None else variables)}
+
+
 def _element_table(variables):
     """The :class:`_Elements` of an FMI 3.0 FMU's variables, or None if no Float64
     variable of it is an array."""

@@ -334,6 +334,7 @@ def check_spec(spec: StudySpec, ssd) -> None:
     from fmu_runtime.slave import ADAPTER_CHECKS
     from plant_models.parameters import ParameterError
 
+    from .master import named_variables
     from .sweep import bound_parameters
     from plant_models.plant import ConstrainedArmPlant
     from plant_models.surfaces import ConstraintError
@@ -346,8 +347,7 @@ def check_spec(spec: StudySpec, ssd) -> None:
             raise SpecError(f"{where} {name}: names are COMPONENT.NAME with a component of "
                             f"{', '.join(ssd.system.elements)}")
         if comp not in mds:
-            mds[comp] = {v.name: v for v in read_model_description(
-                ssd.system.elements[comp].path).modelVariables}
+            mds[comp] = named_variables(read_model_description(ssd.system.elements[comp].path))
         variables = mds[comp]
         found = [variables[var]] if var in variables else [
             v for n, v in variables.items() if n.startswith(var + "[")]

@@ -1,4 +1,4 @@
-"""Building the FMUs' native part: nnhfc's FMI 2.0 binary for the pythonfmu
+"""Building the FMUs' native part: nnhfc's FMI 2.0 and 3.0 binaries for the pythonfmu
 slaves (Linux) and its installation into an FMU.
 
 pythonfmu 0.7's binary turns every Python exception into fmi2Fatal and

@@ -479,3 +479,16 @@ def test_fmi3_container_validates_and_gives_the_fmi2_container_csv(dist, dist3, 
         assert r.returncode == 0, r.stderr[-2000:]
         out[tag] = csv.read_bytes()
     assert out["2"] == out["3"] and len(out["3"].splitlines()) == 2002
+
+
+@pytest.mark.parametrize("args, message", [
+    (["build", "--scalars"], "--scalars: only with --fmi 3"),
+    (["build", "--fmi", "3", "--binary", "pythonfmu"], "--binary pythonfmu: the FMI 3.0 FMUs need nnhfc's binary"),
+])
+def test_build_refuses_what_fmi3_cannot_have_in_one_line(args, message, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "nnhfc.cli", *args, "--out", str(tmp_path / "x")],
+                       capture_output=True, text=True)
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], r.stderr
+    assert not (tmp_path / "x").exists()
