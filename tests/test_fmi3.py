@@ -492,3 +492,24 @@ def test_build_refuses_what_fmi3_cannot_have_in_one_line(args, message, tmp_path
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], r.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_a_study_over_the_fmi3_system_gives_the_fmi2_table(dist, dist3, tmp_path):
+    """``nnhfc study --system`` of either version: the same runs.csv, measured columns aside
+    (element names such as plant.m[1] resolve in both)."""
+    import csv
+    spec = tmp_path / "tiny.toml"
+    spec.write_text('stop = 0.2\nsteps = [0.001]\nsamples = 2\nseed = 1\n[vary]\n'
+                    '"plant.m[1]" = {uniform = [0.9, 1.1]}\n"ctrl.Kf" = {uniform = [1.0, 3.0]}\n')
+    tables = []
+    for tag, d in (("2", dist), ("3", dist3)):
+        out = tmp_path / f"study{tag}"
+        r = subprocess.run([sys.executable, "-m", "nnhfc.cli", "study", str(spec), "--out", str(out),
+                            "--workers", "1", "--system", str(d / SSP_NAME)], capture_output=True,
+                           text=True, timeout=900)
+        assert r.returncode == 0, r.stderr[-2000:]
+        with open(out / "runs.csv") as fh:
+            tables.append([{k: v for k, v in row.items() if k not in ("wall_time_s", "real_time_factor")}
+                           for row in csv.DictReader(fh)])
+    assert len(tables[0]) == 2 and all(row["outcome"] == "ok" for row in tables[0])
+    assert tables[0] == tables[1]
