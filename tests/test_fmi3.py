@@ -513,3 +513,40 @@ def test_a_study_over_the_fmi3_system_gives_the_fmi2_table(dist, dist3, tmp_path
                            for row in csv.DictReader(fh)])
     assert len(tables[0]) == 2 and all(row["outcome"] == "ok" for row in tables[0])
     assert tables[0] == tables[1]
+
+
+def test_weights_saved_at_terminate_and_loaded_at_initialization(dist3, tmp_path):
+    """weights_out at fmi3Terminate, weights_file at fmi3ExitInitializationMode, as in FMI 2.0:
+    the loaded W and V are those saved, to the bit."""
+    saved = tmp_path / "w.json"
+    a = Instance3(dist3 / CTRL, "a").setup(weights_out=str(saved))
+    for k in range(100):
+        a.fmu.doStep(k * 1e-3, 1e-3)
+    W, V = a.get("W"), a.get("V")
+    a.fmu.terminate()
+    a.close()
+    assert saved.exists()
+    b = Instance3(dist3 / CTRL, "b").setup(weights_file=str(saved))
+    assert np.array_equal(b.get("W"), W) and np.array_equal(b.get("V"), V)
+    assert np.abs(W).max() > 0
+    b.close()
+
+
+def test_sweep_over_the_fmi3_system_gives_the_fmi2_figures(dist, dist3, tmp_path):
+    figures = []
+    for tag, d in (("2", dist), ("3", dist3)):
+        out = tmp_path / f"sweep{tag}"
+        r = subprocess.run([sys.executable, "-m", "nnhfc.cli", "sweep", str(d / SSP_NAME), "--steps",
+                            "0.001", "0.002", "--stop", "1", "--workers", "1", "--out", str(out)],
+                           capture_output=True, text=True, timeout=900)
+        assert r.returncode == 0, r.stderr[-2000:]
+        doc = json.loads((out / "sweep.json").read_text())
+
+        def figures_of(x):
+            """everything but the measured times and where it ran"""
+            if isinstance(x, dict):
+                return {k: figures_of(v) for k, v in x.items() if k not in ("wall_s", "ran_on")}
+            return [figures_of(v) for v in x] if isinstance(x, list) else x
+        figures.append(figures_of(doc))
+    assert figures[0]["steps"][0]["max_err_q1"] > 0
+    assert figures[0] == figures[1]
