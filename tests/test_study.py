@@ -239,9 +239,21 @@ def _rows_in(path):
         return 0
 
 
+@pytest.fixture(scope="module")
+def slow_study(ssp, tmp_path_factory):
+    """The spec with runs of 5 s instead of 1 s (about 0.15 s a run, 2.5 s in all), and its
+    uninterrupted table: with 1 s runs a loaded machine finished all 16 between the third row
+    and the signal (the run then has nothing to resume)."""
+    folder = tmp_path_factory.mktemp("slow")
+    spec = write_spec(folder, ssp, stop="5.0")
+    out = folder / "study"
+    run_study(load_spec(spec), out, workers=1, progress=False)
+    return spec, out
+
+
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_interrupted_and_resumed_gives_the_same_table(one_worker, spec_file, tmp_path, sig, code):
-    out1, _ = one_worker
+def test_interrupted_and_resumed_gives_the_same_table(slow_study, tmp_path, sig, code):
+    spec_file, out1 = slow_study
     out = tmp_path / "int"
     cmd = [sys.executable, "-m", "nnhfc.cli", "study", str(spec_file), "--out", str(out), "--workers", "1"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
