@@ -5,6 +5,7 @@ import struct
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from ssp.package import SSP_NAME
@@ -107,3 +108,40 @@ def test_a_short_comparison_reports_what_its_figures_show_and_its_exact_command(
     assert f"The force error differs with learning: {nn:.3g} N against {off:.3g} N" in report
     assert "tuned by L r alone" not in report
     assert f"Made by `nnhfc compare {dist / SSP_NAME} --stop 5 --out {out}`." in report
+
+
+@pytest.mark.slow
+def test_learning_off_against_the_monolithic_reference(dist):
+    """The comparison's figures held to the reference computed independently (one ODE, scipy,
+    rtol 1e-9) for the same controllers, within bounds that follow from the trajectories:
+
+    * ``|max|e|_cosim - max|e|_ref| <= max_t |q1_cosim - q1_ref|`` (e = q1d - q1, the triangle
+      inequality), over the figures' window 10-20 s;
+    * ``|rms λ̃_cosim - rms λ̃_ref| <= rms(λ_true,cosim - λ_true,ref)`` (Minkowski);
+    * the ratio learning off / NN then lies in the interval those bounds give.
+
+    The old test asked for a ratio >= 20 and force errors within 20 % of each other, where the
+    figures are a ratio of 51.5 and 3.37 N against 3.25 N."""
+    from cosim.reference import simulate_reference
+    from cosim.results import summary
+    from cosim.scenarios import make_scenario
+    from cosim.system import robot_view, run_system
+
+    bounds = {}
+    for case, settings in (("nn", {}), ("learning_off", {"ctrl.learning": "false"})):
+        cos, _ = run_system(dist / SSP_NAME, settings=dict(settings))
+        cos = robot_view(cos)
+        ref = simulate_reference(make_scenario("default", dict(settings)), output_interval=1e-3)
+        assert np.array_equal(cos.time, ref.time) or np.allclose(cos.time, ref.time, rtol=0, atol=1e-12)
+        w = cos.time >= 10.0 - 1e-9
+        d_q1 = np.max(np.abs(cos["q[1]"][w] - ref["q[1]"][w]))
+        d_lam = np.sqrt(np.mean((cos["lambda_true[1]"][w] - ref["lambda_true[1]"][w]) ** 2))
+        fc, fr = summary(cos), summary(ref)
+        assert abs(fc["max_abs_e"] - fr["max_abs_e"]) <= d_q1, (case, fc["max_abs_e"], fr["max_abs_e"], d_q1)
+        assert abs(fc["rms_lambda_err"] - fr["rms_lambda_err"]) <= d_lam, case
+        bounds[case] = (fc["max_abs_e"], fr["max_abs_e"], d_q1)
+    (nn_c, nn_r, nn_d), (off_c, off_r, off_d) = bounds["nn"], bounds["learning_off"]
+    lo, hi = (off_r - off_d) / (nn_r + nn_d), (off_r + off_d) / (nn_r - nn_d)
+    assert lo <= off_c / nn_c <= hi, (lo, off_c / nn_c, hi)
+    # the coupling error stays well below what it is compared with: the bounds are not vacuous
+    assert nn_d < 0.5 * nn_r and off_d < 0.05 * off_r, (nn_d, nn_r, off_d, off_r)
