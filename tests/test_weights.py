@@ -44,3 +44,103 @@ def test_a_file_of_another_format_or_size_is_refused_by_name(tmp_path, W, V, edi
     with pytest.raises(WeightsError) as err:
         load_weights(path, SHAPE_W, SHAPE_V)
     assert str(err.value) == f"weights_file = {str(path)!r}: {message}"
+
+
+def test_the_saved_document_records_sizes_time_and_parameters(tmp_path):
+    """n and N_h from the shapes, p from V's 5p + 1 rows (theory N1), the time, and the
+    parameters as plain JSON (bools, ints and strings kept, numbers as floats)."""
+    path = tmp_path / "w.json"
+    save_weights(path, np.ones((11, 3)), np.ones((11, 7)), time=20.0,
+                 parameters={"learning": True, "weight_seed": 3, "mode": "nn", "Kv": np.float32(20.5)})
+    doc = json.loads(path.read_text())
+    assert (doc["n"], doc["p"], doc["N_h"]) == (3, 2, 7)
+    assert doc["shape_W"] == [11, 3] and doc["shape_V"] == [11, 7]
+    assert doc["time"] == 20.0
+    assert doc["parameters"] == {"learning": True, "weight_seed": 3, "mode": "nn", "Kv": 20.5}
+    assert type(doc["parameters"]["weight_seed"]) is int
+    assert json.loads(path.read_text())["W"] == np.ones((11, 3)).tolist()
+    save_weights(path, np.zeros(SHAPE_W), np.zeros(SHAPE_V))
+    doc = json.loads(path.read_text())
+    assert doc["time"] is None and doc["parameters"] == {}
+
+
+def test_a_failed_save_names_the_path_keeps_the_old_file_and_leaves_no_temporary(tmp_path, monkeypatch):
+    import os
+    good = tmp_path / "w.json"
+    save_weights(good, np.ones(SHAPE_W), np.ones(SHAPE_V))
+    before = good.read_bytes()
+
+    def full_disk(src, dst):
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr(os, "replace", full_disk)
+    with pytest.raises(WeightsError) as err:
+        save_weights(good, np.zeros(SHAPE_W), np.zeros(SHAPE_V))
+    assert str(err.value) == f"weights_out = {str(good)!r}: cannot be written (No space left on device)"
+    monkeypatch.undo()
+    assert good.read_bytes() == before                      # the good file is still there
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["w.json"]   # and no temporary
+
+
+@pytest.mark.parametrize("make, what", [
+    (lambda p: p.mkdir(), "it is a directory"),
+    (lambda p: __import__("os").mkfifo(p), "it is not a regular file"),
+])
+def test_a_save_onto_something_that_is_no_file_is_refused(tmp_path, make, what):
+    target = tmp_path / "w.json"
+    make(target)
+    with pytest.raises(WeightsError) as err:
+        save_weights(target, np.zeros(SHAPE_W), np.zeros(SHAPE_V))
+    assert str(err.value) == f"weights_out = {str(target)!r}: cannot be written ({what})"
+
+
+def test_a_save_into_a_missing_folder_is_refused(tmp_path):
+    target = tmp_path / "nope" / "w.json"
+    with pytest.raises(WeightsError, match=r"weights_out = .*: cannot be written \(No such file or directory\)"):
+        save_weights(target, np.zeros(SHAPE_W), np.zeros(SHAPE_V))
+
+
+def _load_error(path):
+    with pytest.raises(WeightsError) as err:
+        load_weights(path, SHAPE_W, SHAPE_V)
+    return str(err.value)
+
+
+def test_what_is_not_a_readable_regular_file_is_refused_at_once(tmp_path):
+    """No such file, a directory, a FIFO (a read would block: opened non-blocking and refused
+    by its type), a device: each named, in one line."""
+    import os
+    missing = tmp_path / "none.json"
+    assert _load_error(missing) == f"weights_file = {str(missing)!r}: no such file"
+    assert _load_error(tmp_path) == f"weights_file = {str(tmp_path)!r}: is a directory, not a regular file"
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    assert _load_error(fifo) == f"weights_file = {str(fifo)!r}: is a FIFO, not a regular file"
+    assert _load_error("/dev/null") == "weights_file = '/dev/null': is a device, not a regular file"
+
+
+def test_the_size_limit_is_exactly_max_bytes(tmp_path):
+    """A sparse file of MAX_BYTES is read (and is no JSON); one byte more is refused by its size
+    before anything is read."""
+    from fmu_controller.weights import MAX_BYTES
+    at, over = tmp_path / "at.json", tmp_path / "over.json"
+    for path, size in ((at, MAX_BYTES), (over, MAX_BYTES + 1)):
+        with open(path, "wb") as fh:
+            fh.truncate(size)
+    assert _load_error(at).startswith(f"weights_file = {str(at)!r}: not a JSON weights file (")
+    assert _load_error(over) == (f"weights_file = {str(over)!r}: is {MAX_BYTES + 1} bytes, more than a "
+                                 f"weights file's {MAX_BYTES} at most")
+
+
+@pytest.mark.parametrize("data, message", [
+    (b"{not json", "not a JSON weights file (Expecting property name enclosed in double quotes: "
+                   "line 1 column 2 (char 1))"),
+    (b"[" * 100000 + b"]" * 100000, "not a JSON weights file (nested too deeply)"),
+    (b"\xff\xfe{}", "not a JSON weights file ('utf-8' codec can't decode byte 0xff in position 0: "
+                    "invalid start byte)"),
+    (b'["nnhfc-weights/1"]', "format is not 'nnhfc-weights/1'"),
+    (b'{"format": "nnhfc-weights/1", "V": [[0]]}', "W is missing or not numeric"),
+])
+def test_malformed_documents_are_refused_by_name(tmp_path, data, message):
+    path = tmp_path / "w.json"
+    path.write_bytes(data)
+    assert _load_error(path) == f"weights_file = {str(path)!r}: {message}"
