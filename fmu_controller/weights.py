@@ -83,9 +83,10 @@ def load_weights(path, shape_W, shape_V):
     try:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
+            # (a socket never gets here: opening one fails, "No such device or address")
             kind = ("a directory" if stat.S_ISDIR(info.st_mode) else "a FIFO" if stat.S_ISFIFO(info.st_mode)
                     else "a device" if stat.S_ISCHR(info.st_mode) or stat.S_ISBLK(info.st_mode)
-                    else "a socket" if stat.S_ISSOCK(info.st_mode) else "not a regular file")
+                    else "of another kind")
             raise WeightsError(f"{name}: is {kind}, not a regular file")
         if info.st_size > MAX_BYTES:
             raise WeightsError(f"{name}: is {info.st_size} bytes, more than a weights file's "

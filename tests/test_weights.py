@@ -1,6 +1,7 @@
 """fmu_controller.weights: the JSON weights files, written and refused."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -54,14 +55,17 @@ def test_the_saved_document_records_sizes_time_and_parameters(tmp_path):
                  parameters={"learning": True, "weight_seed": 3, "mode": "nn", "Kv": np.float32(20.5)})
     doc = json.loads(path.read_text())
     assert (doc["n"], doc["p"], doc["N_h"]) == (3, 2, 7)
+    assert all(type(doc[k]) is int for k in ("n", "p", "N_h"))
     assert doc["shape_W"] == [11, 3] and doc["shape_V"] == [11, 7]
     assert doc["time"] == 20.0
     assert doc["parameters"] == {"learning": True, "weight_seed": 3, "mode": "nn", "Kv": 20.5}
     assert type(doc["parameters"]["weight_seed"]) is int
     assert json.loads(path.read_text())["W"] == np.ones((11, 3)).tolist()
-    save_weights(path, np.zeros(SHAPE_W), np.zeros(SHAPE_V))
+    save_weights(path, np.zeros(SHAPE_W, dtype=int), np.zeros(SHAPE_V, dtype=int))
     doc = json.loads(path.read_text())
     assert doc["time"] is None and doc["parameters"] == {}
+    # integer arrays are written as the floats a controller's weights are
+    assert type(doc["W"][0][0]) is float and type(doc["V"][0][0]) is float
 
 
 def test_a_failed_save_names_the_path_keeps_the_old_file_and_leaves_no_temporary(tmp_path, monkeypatch):
@@ -70,12 +74,19 @@ def test_a_failed_save_names_the_path_keeps_the_old_file_and_leaves_no_temporary
     save_weights(good, np.ones(SHAPE_W), np.ones(SHAPE_V))
     before = good.read_bytes()
 
+    renamed = []
+
     def full_disk(src, dst):
+        renamed.append((Path(src), Path(dst)))
         raise OSError(28, "No space left on device")
     monkeypatch.setattr(os, "replace", full_disk)
     with pytest.raises(WeightsError) as err:
         save_weights(good, np.zeros(SHAPE_W), np.zeros(SHAPE_V))
     assert str(err.value) == f"weights_out = {str(good)!r}: cannot be written (No space left on device)"
+    # the temporary was beside the target (a rename within one folder is atomic), hidden, *.tmp
+    (src, dst), = renamed
+    assert dst == good and src.parent == good.parent
+    assert src.name.startswith(".w.json.") and src.name.endswith(".tmp")
     monkeypatch.undo()
     assert good.read_bytes() == before                      # the good file is still there
     assert sorted(p.name for p in tmp_path.iterdir()) == ["w.json"]   # and no temporary
@@ -144,3 +155,56 @@ def test_malformed_documents_are_refused_by_name(tmp_path, data, message):
     path = tmp_path / "w.json"
     path.write_bytes(data)
     assert _load_error(path) == f"weights_file = {str(path)!r}: {message}"
+
+
+def test_a_socket_and_an_unopenable_name_are_refused_by_name(tmp_path):
+    """A socket cannot even be opened (ENXIO); a name longer than a file name may be neither."""
+    import socket
+    sock_path = tmp_path / "s.sock"
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
+        sock.bind(str(sock_path))
+        assert _load_error(sock_path) == (f"weights_file = {str(sock_path)!r}: cannot be opened "
+                                          "(No such device or address)")
+    long_name = tmp_path / ("w" * 300)                      # longer than a file name may be
+    assert _load_error(long_name) == f"weights_file = {str(long_name)!r}: cannot be opened (File name too long)"
+
+
+def test_a_valid_file_of_exactly_max_bytes_loads(tmp_path):
+    """The whole of a MAX_BYTES file is read: a valid document padded to that size loads."""
+    from fmu_controller.weights import MAX_BYTES
+    W, V = np.full(SHAPE_W, 0.5), np.full(SHAPE_V, -0.25)
+    path = tmp_path / "w.json"
+    save_weights(path, W, V)
+    text = path.read_bytes()
+    path.write_bytes(b" " * (MAX_BYTES - len(text)) + text)
+    assert path.stat().st_size == MAX_BYTES
+    W2, V2 = load_weights(path, SHAPE_W, SHAPE_V)
+    np.testing.assert_array_equal(W2, W)
+    np.testing.assert_array_equal(V2, V)
+
+
+def test_a_file_that_grows_past_the_limit_after_its_size_was_read_is_refused(tmp_path, monkeypatch):
+    """The size is checked again on what was read (a file can grow between fstat and read)."""
+    import os
+    from fmu_controller.weights import MAX_BYTES
+    path = tmp_path / "w.json"
+    with open(path, "wb") as fh:
+        fh.truncate(MAX_BYTES + 10)
+    real = os.fstat
+
+    def small(fd):
+        st = real(fd)
+        return os.stat_result((st.st_mode, st.st_ino, st.st_dev, st.st_nlink, st.st_uid, st.st_gid,
+                               100, st.st_atime, st.st_mtime, st.st_ctime))
+    monkeypatch.setattr(os, "fstat", small)
+    assert _load_error(path) == f"weights_file = {str(path)!r}: has more than {MAX_BYTES} bytes"
+
+
+def test_a_read_error_is_refused_by_name(tmp_path, monkeypatch):
+    import os
+    path = _saved(tmp_path, np.zeros(SHAPE_W), np.zeros(SHAPE_V))
+
+    def failing(fd, n):
+        raise OSError(5, "Input/output error")
+    monkeypatch.setattr(os, "read", failing)
+    assert _load_error(path) == f"weights_file = {str(path)!r}: cannot be read (Input/output error)"
