@@ -208,3 +208,13 @@ def test_a_read_error_is_refused_by_name(tmp_path, monkeypatch):
         raise OSError(5, "Input/output error")
     monkeypatch.setattr(os, "read", failing)
     assert _load_error(path) == f"weights_file = {str(path)!r}: cannot be read (Input/output error)"
+
+
+def test_a_block_device_is_refused_as_a_device():
+    import glob
+    import os
+    import stat as st
+    blocks = [p for p in sorted(glob.glob("/dev/*")) if st.S_ISBLK(os.stat(p).st_mode) and os.access(p, os.R_OK)]
+    if not blocks:
+        pytest.skip("no readable block device on this machine")
+    assert _load_error(blocks[0]) == f"weights_file = {blocks[0]!r}: is a device, not a regular file"
