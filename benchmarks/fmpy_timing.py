@@ -34,12 +34,51 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
 
-def load(path, name):
+def load(path, name, fmi3=False):
+    """An FMU of ``path`` loaded by fmpy (FMI 2.0, or 3.0 with ``fmi3``): the slave, its value
+    references by name, the folder it was extracted to."""
+    from fmpy.fmi3 import FMU3Slave
     md = read_model_description(path)
     unzip = extract(path)
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName=name)
+    fmu = (FMU3Slave if fmi3 else FMU2Slave)(guid=md.guid, unzipDirectory=unzip,
+                                             modelIdentifier=md.coSimulation.modelIdentifier,
+                                             instanceName=name)
     return fmu, {v.name: v.valueReference for v in md.modelVariables}, unzip
+
+
+def initialize(fmu, fmi3=False):
+    """Instantiate and initialize at t = 0 (FMI 3.0 takes the time at initialization)."""
+    fmu.instantiate()
+    if fmi3:
+        fmu.enterInitializationMode(startTime=0.0)
+    else:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+
+
+def pair(dist, fmi3=False):
+    """Both FMUs of ``dist`` loaded and initialized: ``(ctrl, its value references), (plant,
+    its), [folders], seconds the initialization took``."""
+    (ctrl, cvr, cdir), (plant, pvr, pdir) = (load(os.path.join(dist, f), n, fmi3) for f, n in (
+        ("NNHybridController.fmu", "ctrl"), ("ConstrainedArm.fmu", "plant")))
+    t0 = time.perf_counter()
+    for fmu in (ctrl, plant):
+        initialize(fmu, fmi3)
+    return (ctrl, cvr), (plant, pvr), [cdir, pdir], time.perf_counter() - t0
+
+
+def close(fmus, dirs):
+    for fmu in fmus:
+        fmu.terminate()
+        fmu.freeInstance()
+    for d in dirs:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+def figures(stop, wall, steps):
+    return {"wall_s": wall, "steps": steps, "us_per_step": wall / steps * 1e6,
+            "real_time_factor": stop / wall, "kernels": kernels()}
 
 
 def kernels():
@@ -50,29 +89,16 @@ def kernels():
 def first(dist, name):
     fmu, _, unzip = load(os.path.join(dist, name), "x")
     t0 = time.perf_counter()
-    fmu.instantiate()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
+    initialize(fmu)
     fmu.doStep(0.0, 1e-3)
     seconds = time.perf_counter() - t0
     out = {"first_step_s": seconds, "kernels": kernels()}
-    fmu.terminate()
-    fmu.freeInstance()
-    shutil.rmtree(unzip, ignore_errors=True)
+    close([fmu], [unzip])
     return out
 
 
 def loop(dist, stop, h=1e-3):
-    ctrl, cvr, cdir = load(os.path.join(dist, "NNHybridController.fmu"), "ctrl")
-    plant, pvr, pdir = load(os.path.join(dist, "ConstrainedArm.fmu"), "plant")
-    t0 = time.perf_counter()
-    for fmu in (ctrl, plant):
-        fmu.instantiate()
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-    load_s = time.perf_counter() - t0
+    (ctrl, cvr), (plant, pvr), dirs, load_s = pair(dist)
     meas = ["q[1]", "q[2]", "dq[1]", "dq[2]", "lambda[1]"]
     p_out, c_in = [pvr[n] for n in meas], [cvr[n] for n in meas]
     c_out, p_in = [cvr["tau[1]"], cvr["tau[2]"]], [pvr["tau[1]"], pvr["tau[2]"]]
@@ -85,34 +111,12 @@ def loop(dist, stop, h=1e-3):
         ctrl.doStep(t, h)
         plant.doStep(t, h)
     wall = time.perf_counter() - t0
-    out = {"load_s": load_s, "wall_s": wall, "steps": steps, "us_per_step": wall / steps * 1e6,
-           "real_time_factor": stop / wall, "kernels": kernels()}
-    for fmu in (ctrl, plant):
-        fmu.terminate()
-        fmu.freeInstance()
-    shutil.rmtree(cdir, ignore_errors=True)
-    shutil.rmtree(pdir, ignore_errors=True)
-    return out
+    close([ctrl, plant], dirs)
+    return {"load_s": load_s, **figures(stop, wall, steps)}
 
 
 def loop3(dist, stop, h=1e-3):
-    from fmpy.fmi3 import FMU3Slave
-
-    def load3(path, name):
-        md = read_model_description(path)
-        unzip = extract(path)
-        fmu = FMU3Slave(guid=md.guid, unzipDirectory=unzip,
-                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-        return fmu, {v.name: v.valueReference for v in md.modelVariables}, unzip
-
-    ctrl, cvr, cdir = load3(os.path.join(dist, "NNHybridController.fmu"), "ctrl")
-    plant, pvr, pdir = load3(os.path.join(dist, "ConstrainedArm.fmu"), "plant")
-    t0 = time.perf_counter()
-    for fmu in (ctrl, plant):
-        fmu.instantiate()
-        fmu.enterInitializationMode(startTime=0.0)
-        fmu.exitInitializationMode()
-    load_s = time.perf_counter() - t0
+    (ctrl, cvr), (plant, pvr), dirs, load_s = pair(dist, fmi3=True)
     meas = ["q", "dq", "lambda"]                       # 2 + 2 + 1 values
     p_out, c_in = [pvr[n] for n in meas], [cvr[n] for n in meas]
     c_out, p_in = [cvr["tau"]], [pvr["tau"]]
@@ -125,38 +129,19 @@ def loop3(dist, stop, h=1e-3):
         ctrl.doStep(t, h)
         plant.doStep(t, h)
     wall = time.perf_counter() - t0
-    out = {"load_s": load_s, "wall_s": wall, "steps": steps, "us_per_step": wall / steps * 1e6,
-           "real_time_factor": stop / wall, "kernels": kernels()}
-    for fmu in (ctrl, plant):
-        fmu.terminate()
-        fmu.freeInstance()
-    shutil.rmtree(cdir, ignore_errors=True)
-    shutil.rmtree(pdir, ignore_errors=True)
-    return out
+    close([ctrl, plant], dirs)
+    return {"load_s": load_s, **figures(stop, wall, steps)}
+
+
+#: the C functions the raw loop calls: get, set, doStep
+RAW_FUNCTIONS = {False: ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep"),
+                 True: ("fmi3GetFloat64", "fmi3SetFloat64", "fmi3DoStep")}
 
 
 def raw_loop(dist, stop, fmi3, h=1e-3, per_call=False):
     """``loop``/``loop3`` with each FMU's C functions called directly (status checked)."""
     import ctypes
-    from fmpy.fmi3 import FMU3Slave
-    fmus, vrs, dirs = [], [], []
-    for path, name in (("NNHybridController.fmu", "ctrl"), ("ConstrainedArm.fmu", "plant")):
-        md = read_model_description(os.path.join(dist, path))
-        unzip = extract(os.path.join(dist, path))
-        cls = FMU3Slave if fmi3 else FMU2Slave
-        fmu = cls(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
-                  instanceName=name)
-        fmu.instantiate()
-        if fmi3:
-            fmu.enterInitializationMode(startTime=0.0)
-        else:
-            fmu.setupExperiment(startTime=0.0)
-            fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-        fmus.append(fmu)
-        vrs.append({v.name: v.valueReference for v in md.modelVariables})
-        dirs.append(unzip)
-    (ctrl, plant), (cvr, pvr) = fmus, vrs
+    (ctrl, cvr), (plant, pvr), dirs, _ = pair(dist, fmi3)
     meas = ["q", "dq", "lambda"] if fmi3 else ["q[1]", "q[2]", "dq[1]", "dq[2]", "lambda[1]"]
     taus = ["tau"] if fmi3 else ["tau[1]", "tau[2]"]
 
@@ -169,19 +154,17 @@ def raw_loop(dist, stop, fmi3, h=1e-3, per_call=False):
     p_in, n_pi = refs(taus, pvr)
     buf5, buf2 = (ctypes.c_double * 5)(), (ctypes.c_double * 2)()
     cc, pc = ctrl.component, plant.component
+    get, set_, step = (getattr(plant.dll, n) for n in RAW_FUNCTIONS[fmi3])
+    cget, cset, cstep = (getattr(ctrl.dll, n) for n in RAW_FUNCTIONS[fmi3])
     if fmi3:
-        get, set_, step = (getattr(plant.dll, n) for n in ("fmi3GetFloat64", "fmi3SetFloat64", "fmi3DoStep"))
         flags = [ctypes.c_bool() for _ in range(3)]
         last = ctypes.c_double()
         extra = [ctypes.byref(f) for f in flags] + [ctypes.byref(last)]
-        cget, cset, cstep = (getattr(ctrl.dll, n) for n in ("fmi3GetFloat64", "fmi3SetFloat64", "fmi3DoStep"))
         calls = [lambda: get(pc, p_out, n_po, buf5, 5), lambda: cset(cc, c_in, n_ci, buf5, 5),
                  lambda: cget(cc, c_out, n_co, buf2, 2), lambda: set_(pc, p_in, n_pi, buf2, 2)]
         steps_ = [lambda t: cstep(cc, ctypes.c_double(t), ctypes.c_double(h), True, *extra),
                   lambda t: step(pc, ctypes.c_double(t), ctypes.c_double(h), True, *extra)]
     else:
-        get, set_, step = (getattr(plant.dll, n) for n in ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep"))
-        cget, cset, cstep = (getattr(ctrl.dll, n) for n in ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep"))
         calls = [lambda: get(pc, p_out, n_po, buf5), lambda: cset(cc, c_in, n_ci, buf5),
                  lambda: cget(cc, c_out, n_co, buf2), lambda: set_(pc, p_in, n_pi, buf2)]
         steps_ = [lambda t: cstep(cc, ctypes.c_double(t), ctypes.c_double(h), 1),
@@ -208,12 +191,8 @@ def raw_loop(dist, stop, fmi3, h=1e-3, per_call=False):
             if per_call:
                 each[4 + i] += clock() - a
     wall = time.perf_counter() - t0
-    for fmu, d in zip(fmus, dirs):
-        fmu.terminate()
-        fmu.freeInstance()
-        shutil.rmtree(d, ignore_errors=True)
-    out = {"wall_s": wall, "steps": n, "us_per_step": wall / n * 1e6, "real_time_factor": stop / wall,
-           "kernels": kernels()}
+    close([ctrl, plant], dirs)
+    out = figures(stop, wall, n)
     if per_call:
         names = ("plant_get", "ctrl_set", "ctrl_get", "plant_set", "ctrl_doStep", "plant_doStep")
         out["us_per_call"] = {k: e / n * 1e6 for k, e in zip(names, each)}

@@ -41,6 +41,7 @@ Python (:attr:`Master.native_reason` says why).
 from __future__ import annotations
 
 import ctypes
+import functools
 import math
 import numbers
 import shutil
@@ -285,7 +286,6 @@ class _Elements:
                                       scratch=ctypes.addressof(self._scratch),
                                       vrs=ctypes.addressof(self._vrs))
         self.address = ctypes.addressof(self.struct)
-        self._functions = None
 
     def attach(self, instance, get, set_):
         """Address the instance ``instance`` through its raw ``fmi3GetFloat64``/``fmi3SetFloat64``."""
@@ -294,22 +294,11 @@ class _Elements:
         self.struct.set = ctypes.cast(set_, ctypes.c_void_p).value
         self._keep = (get, set_)
 
-    def function(self, what):
+    @staticmethod
+    def function(what):
         """``nnhfc_elements_get`` (``GetReal``) or ``_set`` (``SetReal``), with fmi2GetReal's
         signature (the instance: :attr:`address`)."""
-        if self._functions is None:
-            from .ccompiler import NativeBuildError
-            from .native_loop import step_library
-            try:
-                lib = step_library()
-            except NativeBuildError as exc:
-                raise MasterError(f"FMI 3.0 arrays need the master's C library: {exc}") from None
-            self._functions = {"GetReal": lib.nnhfc_elements_get, "SetReal": lib.nnhfc_elements_set}
-            for fn, buf in ((lib.nnhfc_elements_get, ctypes.POINTER(ctypes.c_double)),
-                            (lib.nnhfc_elements_set, ctypes.POINTER(ctypes.c_double))):
-                fn.restype = ctypes.c_int
-                fn.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t, buf]
-        return self._functions[what]
+        return _elements_functions()[what]
 
     def get(self, vrs, comp):
         """The values of elements ``vrs`` (a list), or MasterError with the FMU's message."""
@@ -324,6 +313,24 @@ class _Elements:
         n = len(vrs)
         return self.function("SetReal")(self.address, (ctypes.c_uint * n)(*vrs), n,
                                         (ctypes.c_double * n)(*values))
+
+
+@functools.lru_cache(maxsize=None)
+def _elements_functions():
+    """``{"GetReal": nnhfc_elements_get, "SetReal": nnhfc_elements_set}`` of the compiled
+    ``cosim_step.c``, their signatures set once."""
+    from .ccompiler import NativeBuildError
+    from .native_loop import step_library
+    try:
+        lib = step_library()
+    except NativeBuildError as exc:
+        raise MasterError(f"FMI 3.0 arrays need the master's C library: {exc}") from None
+    out = {"GetReal": lib.nnhfc_elements_get, "SetReal": lib.nnhfc_elements_set}
+    for fn in out.values():
+        fn.restype = ctypes.c_int
+        fn.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t,
+                       ctypes.POINTER(ctypes.c_double)]
+    return out
 
 
 class RealPort:

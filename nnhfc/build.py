@@ -165,10 +165,7 @@ def _build_fmus3(out_dir, n_joints, n_hidden, suffix, binary, tracker, arrays) -
         binary3 = compile_binary(tmp / "fmi3_python.so", cache_dir=out / ".nnhfc-native", fmi=3)
         sizes = structural_parameters(int(n_joints), int(n_hidden))
         for ident, path2 in fmus2.items():
-            with zipfile.ZipFile(path2) as z:
-                kernels = tmp / f"{ident}_{LIBRARY_NAME}"
-                kernels.write_bytes(z.read(f"binaries/linux64/{LIBRARY_NAME}"))
-            built[ident] = to_fmi3(path2, out / path2.name, binary3, kernels, sizes,
+            built[ident] = to_fmi3(path2, out / path2.name, binary3, sizes,
                                    _slave_class(ident).output_dependencies, arrays)
     return built
 

@@ -27,7 +27,7 @@ from pathlib import Path
 
 from fmu_runtime.accel import LIBRARY_NAME
 
-from .native import BOOT, PY_INFO, add_members, python_info
+from .native import add_members
 
 __all__ = ["DIMENSIONS", "UNITS", "VARS3_FILE", "PLATFORM", "structural_parameters",
            "model_description3", "to_fmi3"]
@@ -171,7 +171,7 @@ def model_description3(md2_xml: bytes, sizes: dict[str, int], output_dependencie
     causality = {}
     for family, elements in families:
         first = elements[0][1]
-        kind2, type2 = _type_of(first)
+        kind2, _ = _type_of(first)
         if arrays and family == "N_h" and kind2 == "Integer" and first.get("variability") == "constant":
             continue                 # FMI 2.0's constant: the structural parameter N_h here
         kind3, code = _TYPES[kind2]
@@ -232,25 +232,24 @@ def _all_indices(shape):
     return out
 
 
-def to_fmi3(fmu2, dest, binary3, kernels, sizes: dict[str, int], output_dependencies: dict,
+def to_fmi3(fmu2, dest, binary3, sizes: dict[str, int], output_dependencies: dict,
             arrays: bool = True) -> Path:
     """Write the FMI 3.0 FMU ``dest`` from the FMI 2.0 FMU ``fmu2`` (see the module's text):
-    its resources, the model description and table of :func:`model_description3` (with
-    ``arrays``), the FMI 3.0 binary ``binary3`` and the kernel library ``kernels`` in
-    ``binaries/x86_64-linux/``."""
+    its resources (the boot module and ``nnhfc_python.txt`` included), the model description
+    and table of :func:`model_description3` (with ``arrays``), and in
+    ``binaries/x86_64-linux/`` the FMI 3.0 binary ``binary3`` and ``fmu2``'s kernel library."""
     fmu2, dest = Path(fmu2), Path(dest)
     with zipfile.ZipFile(fmu2) as z:
         md2_xml = z.read("modelDescription.xml")
         members = {i.filename: z.read(i.filename) for i in z.infolist()
                    if i.filename.startswith("resources/")}
+        kernels = z.read(f"binaries/linux64/{LIBRARY_NAME}")
     ident = ET.fromstring(md2_xml).find("CoSimulation").get("modelIdentifier")
     xml, table = model_description3(md2_xml, sizes, output_dependencies, arrays)
     members["modelDescription.xml"] = xml
     members[f"resources/{VARS3_FILE}"] = table.encode()
-    members[f"resources/{BOOT.name}"] = BOOT.read_bytes()
-    members[f"resources/{PY_INFO}"] = python_info().encode()
     members[f"binaries/{PLATFORM}/{ident}.so"] = Path(binary3).read_bytes()
-    members[f"binaries/{PLATFORM}/{LIBRARY_NAME}"] = Path(kernels).read_bytes()
+    members[f"binaries/{PLATFORM}/{LIBRARY_NAME}"] = kernels
     dest.parent.mkdir(parents=True, exist_ok=True)
     dest.unlink(missing_ok=True)
     with zipfile.ZipFile(dest, "w"):
