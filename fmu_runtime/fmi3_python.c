@@ -144,10 +144,15 @@ static const char *typeName(char kind)
     if (!c) return fmi3Error
 
 /* The slave's value references of the FMI 3.0 ones (all of type `kind`), in
- * c->scratch; their number in *n, which must be nValues. 0, or -1 logged. */
+ * c->scratch; their number in *n, which must be nValues. 0, or -1 logged (NULL arrays
+ * too: every get and set of every type comes through here first). */
 static int expand(Component *c, const char *fn, char kind, const fmi3ValueReference vr[],
-                  size_t nvr, size_t nValues, size_t *n)
+                  size_t nvr, const void *values, size_t nValues, size_t *n)
 {
+    if (nvr && (!vr || !values)) {
+        emitf(c, fmi2Error, "logStatusError", "%s: NULL value reference or value array", fn);
+        return -1;
+    }
     size_t total = 0;
     for (size_t i = 0; i < nvr; i++) {
         const struct Var3 *v = vr[i] < c->nVars3 ? &c->vars3[vr[i]] : NULL;
@@ -180,6 +185,14 @@ static int expand(Component *c, const char *fn, char kind, const fmi3ValueRefere
         k += v->n;
     }
     *n = total;
+    return 0;
+}
+
+/* 1 if one of the value references is time (none of NULL arrays: expand refuses those). */
+static int hasTime(const Component *c, const fmi3ValueReference vr[], size_t nvr, const void *values)
+{
+    for (size_t i = 0; vr && values && i < nvr; i++)
+        if (vr[i] < c->nVars3 && c->vars3[vr[i]].kind == 'T') return 1;
     return 0;
 }
 
@@ -318,34 +331,29 @@ fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], 
 {
     INSTANCE(instance);
     const char *fn = "fmi3GetFloat64";
-    if (nvr && (!vr || !values)) {
-        emitf(c, fmi2Error, "logStatusError", "%s: NULL value reference or value array", fn);
-        return refused(c);
-    }
-    /* time, the independent variable, read on its own */
-    for (size_t i = 0; i < nvr; i++)
-        if (vr[i] < c->nVars3 && c->vars3[vr[i]].kind == 'T') {
-            ALLOW3(fn, GET_STATES);
-            size_t k = 0;
-            for (size_t j = 0; j < nvr; j++) {
-                const struct Var3 *v = vr[j] < c->nVars3 ? &c->vars3[vr[j]] : NULL;
-                size_t n = v && v->kind ? v->n : 0;
-                if (k + (n ? n : 1) > nValues) break;
-                fmi3Status s = v && v->kind == 'T'
-                    ? (slaveTime(c, &values[k]) == 0 ? fmi3OK : fmi3Error)
-                    : fmi3GetFloat64(instance, &vr[j], 1, &values[k], n);
-                if (s > fmi3Warning) return s;
-                k += n;
-            }
-            if (k != nValues) {
-                emitf(c, fmi2Error, "logStatusError", "%s: nValues = %zu, but the %zu value "
-                      "references have %zu elements", fn, nValues, nvr, k);
-                return refused(c);
-            }
-            return fmi3OK;
+    if (hasTime(c, vr, nvr, values)) {
+        /* time, the independent variable, read on its own */
+        ALLOW3(fn, GET_STATES);
+        size_t k = 0;
+        for (size_t j = 0; j < nvr; j++) {
+            const struct Var3 *v = vr[j] < c->nVars3 ? &c->vars3[vr[j]] : NULL;
+            size_t n = v && v->kind ? v->n : 0;
+            if (k + (n ? n : 1) > nValues) break;
+            fmi3Status s = v && v->kind == 'T'
+                ? (slaveTime(c, &values[k]) == 0 ? fmi3OK : fmi3Error)
+                : fmi3GetFloat64(instance, &vr[j], 1, &values[k], n);
+            if (s > fmi3Warning) return s;
+            k += n;
         }
+        if (k != nValues) {
+            emitf(c, fmi2Error, "logStatusError", "%s: nValues = %zu, but the %zu value "
+                  "references have %zu elements", fn, nValues, nvr, k);
+            return refused(c);
+        }
+        return fmi3OK;
+    }
     size_t n;
-    if (expand(c, fn, 'F', vr, nvr, nValues, &n) != 0) return refused(c);
+    if (expand(c, fn, 'F', vr, nvr, values, nValues, &n) != 0) return refused(c);
     return (fmi3Status)getReal(c, fn, c->scratch, n, values);
 }
 
@@ -354,18 +362,13 @@ fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], 
 {
     INSTANCE(instance);
     const char *fn = "fmi3SetFloat64";
-    if (nvr && (!vr || !values)) {
-        emitf(c, fmi2Error, "logStatusError", "%s: NULL value reference or value array", fn);
+    if (hasTime(c, vr, nvr, values)) {
+        emitf(c, fmi2Error, "logStatusError", "%s: time is the independent variable: it is set by "
+              "fmi3EnterInitializationMode and fmi3DoStep", fn);
         return refused(c);
     }
-    for (size_t i = 0; i < nvr; i++)
-        if (vr[i] < c->nVars3 && c->vars3[vr[i]].kind == 'T') {
-            emitf(c, fmi2Error, "logStatusError", "%s: value reference %u is time, the independent "
-                  "variable: it is set by fmi3EnterInitializationMode and fmi3DoStep", fn, vr[i]);
-            return refused(c);
-        }
     size_t n;
-    if (expand(c, fn, 'F', vr, nvr, nValues, &n) != 0) return refused(c);
+    if (expand(c, fn, 'F', vr, nvr, values, nValues, &n) != 0) return refused(c);
     return (fmi3Status)setReal(c, fn, c->scratch, n, values);
 }
 
@@ -375,7 +378,7 @@ fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], 
     {                                                                                       \
         INSTANCE(instance);                                                                 \
         size_t n;                                                                           \
-        if (expand(c, "fmi3Get" #Type, kind, vr, nvr, nValues, &n) != 0) return refused(c); \
+        if (expand(c, "fmi3Get" #Type, kind, vr, nvr, values, nValues, &n) != 0) return refused(c); \
         return (fmi3Status)getValues(c, "fmi3Get" #Type, method, c->scratch, n, values, ckind); \
     }
 
@@ -385,7 +388,7 @@ fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], 
     {                                                                                       \
         INSTANCE(instance);                                                                 \
         size_t n;                                                                           \
-        if (expand(c, "fmi3Set" #Type, kind, vr, nvr, nValues, &n) != 0) return refused(c); \
+        if (expand(c, "fmi3Set" #Type, kind, vr, nvr, values, nValues, &n) != 0) return refused(c); \
         return (fmi3Status)setValues(c, "fmi3Set" #Type, method, c->scratch, n, values, ckind); \
     }
 
@@ -400,7 +403,7 @@ fmi3Status fmi3GetString(fmi3Instance instance, const fmi3ValueReference vr[], s
 {
     INSTANCE(instance);
     size_t n;
-    if (expand(c, "fmi3GetString", 'S', vr, nvr, nValues, &n) != 0) return refused(c);
+    if (expand(c, "fmi3GetString", 'S', vr, nvr, values, nValues, &n) != 0) return refused(c);
     return (fmi3Status)getString(c, "fmi3GetString", c->scratch, n, values);
 }
 
@@ -412,7 +415,7 @@ fmi3Status fmi3GetUInt64(fmi3Instance instance, const fmi3ValueReference vr[], s
     const char *fn = "fmi3GetUInt64";
     ALLOW3(fn, ANY_BUT_FATAL);
     size_t n;
-    if (expand(c, fn, 'U', vr, nvr, nValues, &n) != 0) return refused(c);
+    if (expand(c, fn, 'U', vr, nvr, values, nValues, &n) != 0) return refused(c);
     for (size_t i = 0; i < nvr; i++) values[i] = c->vars3[vr[i]].value;
     return fmi3OK;
 }
@@ -424,7 +427,7 @@ fmi3Status fmi3SetUInt64(fmi3Instance instance, const fmi3ValueReference vr[], s
     const char *fn = "fmi3SetUInt64";
     ALLOW3(fn, S_INSTANTIATED | S_CONFIG);
     size_t n;
-    if (expand(c, fn, 'U', vr, nvr, nValues, &n) != 0) return refused(c);
+    if (expand(c, fn, 'U', vr, nvr, values, nValues, &n) != 0) return refused(c);
     for (size_t i = 0; i < nvr; i++) {
         const struct Var3 *v = &c->vars3[vr[i]];
         if (values[i] != v->value) {
@@ -442,19 +445,17 @@ fmi3Status fmi3SetUInt64(fmi3Instance instance, const fmi3ValueReference vr[], s
     fmi3Status fmi3Get##Type(fmi3Instance instance, const fmi3ValueReference vr[],          \
                              size_t nvr, fmi3##Type values[], size_t nValues)               \
     {                                                                                       \
-        (void)values;                                                                       \
         INSTANCE(instance);                                                                 \
         size_t n;                                                                           \
-        if (expand(c, "fmi3Get" #Type, 'x', vr, nvr, nValues, &n) != 0) return refused(c);  \
+        if (expand(c, "fmi3Get" #Type, 'x', vr, nvr, values, nValues, &n) != 0) return refused(c);  \
         return fmi3OK;                                                                      \
     }                                                                                       \
     fmi3Status fmi3Set##Type(fmi3Instance instance, const fmi3ValueReference vr[],          \
                              size_t nvr, const fmi3##Type values[], size_t nValues)         \
     {                                                                                       \
-        (void)values;                                                                       \
         INSTANCE(instance);                                                                 \
         size_t n;                                                                           \
-        if (expand(c, "fmi3Set" #Type, 'x', vr, nvr, nValues, &n) != 0) return refused(c);  \
+        if (expand(c, "fmi3Set" #Type, 'x', vr, nvr, values, nValues, &n) != 0) return refused(c);  \
         return fmi3OK;                                                                      \
     }
 
@@ -469,40 +470,38 @@ NONE3(Int64)
 fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
                          size_t valueSizes[], fmi3Binary values[], size_t nValues)
 {
-    (void)valueSizes; (void)values;
+    (void)valueSizes;
     INSTANCE(instance);
     size_t n;
-    if (expand(c, "fmi3GetBinary", 'x', vr, nvr, nValues, &n) != 0) return refused(c);
+    if (expand(c, "fmi3GetBinary", 'x', vr, nvr, values, nValues, &n) != 0) return refused(c);
     return fmi3OK;
 }
 
 fmi3Status fmi3SetBinary(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
                          const size_t valueSizes[], const fmi3Binary values[], size_t nValues)
 {
-    (void)valueSizes; (void)values;
+    (void)valueSizes;
     INSTANCE(instance);
     size_t n;
-    if (expand(c, "fmi3SetBinary", 'x', vr, nvr, nValues, &n) != 0) return refused(c);
+    if (expand(c, "fmi3SetBinary", 'x', vr, nvr, values, nValues, &n) != 0) return refused(c);
     return fmi3OK;
 }
 
 fmi3Status fmi3GetClock(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
                         fmi3Clock values[])
 {
-    (void)values;
     INSTANCE(instance);
     size_t n;
-    if (expand(c, "fmi3GetClock", 'x', vr, nvr, nvr, &n) != 0) return refused(c);
+    if (expand(c, "fmi3GetClock", 'x', vr, nvr, values, nvr, &n) != 0) return refused(c);
     return fmi3OK;
 }
 
 fmi3Status fmi3SetClock(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
                         const fmi3Clock values[])
 {
-    (void)values;
     INSTANCE(instance);
     size_t n;
-    if (expand(c, "fmi3SetClock", 'x', vr, nvr, nvr, &n) != 0) return refused(c);
+    if (expand(c, "fmi3SetClock", 'x', vr, nvr, values, nvr, &n) != 0) return refused(c);
     return fmi3OK;
 }
 

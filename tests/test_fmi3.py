@@ -308,6 +308,23 @@ def test_wrong_value_counts_and_types_are_refused_by_name(dist3):
     a.close()
 
 
+def test_null_arrays_are_refused_for_every_type(dist3):
+    """A NULL value-reference or value array is fmi3Error with a message for every type
+    (fmi3GetUInt64 wrote through a NULL array before expand() checked them for all)."""
+    import ctypes
+    a = Instance3(dist3 / CTRL, "a")
+    lib = ctypes.CDLL(f"{a.unzip}/binaries/x86_64-linux/NNHybridController.so")
+    vr = (ctypes.c_uint * 1)(a.vr("N_h"))
+    for name, args in (("fmi3GetUInt64", (vr, 1, None, 1)), ("fmi3SetInt32", (None, 1, None, 1)),
+                       ("fmi3GetFloat64", (None, 1, None, 1)), ("fmi3SetFloat64", (vr, 1, None, 1))):
+        fn = getattr(lib, name)
+        fn.restype = ctypes.c_int
+        a.fmu.reset()
+        assert fn(ctypes.c_void_p(a.fmu.component), *args) == 3, name
+        assert f"{name}: NULL value reference or value array" in a.messages(), name
+    a.close()
+
+
 def test_instantiation_refuses_event_mode_and_a_foreign_token(dist3):
     md = read_model_description(str(dist3 / PLANT))
     unzip = extract(str(dist3 / PLANT))
