@@ -16,6 +16,7 @@ import shutil
 import subprocess
 import sys
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -96,7 +97,13 @@ def test_fmus_built_in_a_venv_run_the_same_after_it_is_removed(dist, tmp_path, b
     build = tmp_path / "build-venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(build)], check=True)
     site = next((build / "lib").glob("python*/site-packages"))
-    (site / "this_env.pth").write_text("\n".join(p for p in sys.path if p and os.path.isdir(p)) + "\n")
+    # this environment's package folders, not the resources/ of FMUs that earlier tests loaded
+    # in-process (their folder is on sys.path, and their fmu_runtime has no C sources: the
+    # build failed there when such a test ran first)
+    def extracted_fmu(p):
+        return Path(p).name == "resources" and (Path(p).parent / "modelDescription.xml").exists()
+    paths = [p for p in sys.path if p and os.path.isdir(p) and not extracted_fmu(p)]
+    (site / "this_env.pth").write_text("\n".join(paths) + "\n")
     out = tmp_path / "dist"
     r = subprocess.run([str(build / "bin" / "python"), "-m", "nnhfc.cli", "build", "--out", str(out)],
                        cwd=tmp_path, capture_output=True, text=True, timeout=900)
