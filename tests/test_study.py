@@ -256,7 +256,11 @@ def test_interrupted_and_resumed_gives_the_same_table(slow_study, tmp_path, sig,
     spec_file, out1 = slow_study
     out = tmp_path / "int"
     cmd = [sys.executable, "-m", "nnhfc.cli", "study", str(spec_file), "--out", str(out), "--workers", "1"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Ctrl-C as a terminal delivers it, whatever this process inherited: a shell starts a
+    # background job (`pytest ... &`, `nohup`) with SIGINT ignored, its children inherit that,
+    # and Python then installs no KeyboardInterrupt handler (the study ran to its end, rc 0)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while _rows_in(out / "runs.csv") < 3 and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
