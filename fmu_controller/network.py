@@ -15,7 +15,7 @@ import numpy as np
 
 from fmu_runtime.accel import compile_kernels
 
-__all__ = ["sigmoid", "nn_input", "hidden", "sigma_prime", "forward"]
+__all__ = ["sigmoid", "nn_input", "hidden", "sigma_prime"]
 
 
 def sigmoid(z):
@@ -58,9 +58,4 @@ def sigma_prime(s):
     return np.vstack([np.diag(s * (1.0 - s)), np.zeros((1, s.size))])
 
 
-def forward(W, V, x):
-    """Network output ``W^T sigma_hat(V^T x)`` (N2)."""
-    return W.T @ hidden(V, x)[2]
-
-
-compile_kernels(globals(), ["sigmoid", "nn_input", "hidden", "forward"])
+compile_kernels(globals(), ["sigmoid", "nn_input", "hidden"])

@@ -109,7 +109,6 @@ class PlanarArm(PlanarKinematics):
         self.eps = float(eps)
         # mu_k: mass at or beyond the tip of link k
         mu = np.cumsum(m[::-1])[::-1]
-        self.mu = mu
         idx = np.arange(self.n)
         self._c = np.outer(self.a, self.a) * mu[np.maximum.outer(idx, idx)]
         self._mga = mu * self.g * self.a

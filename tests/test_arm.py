@@ -129,3 +129,57 @@ def test_tip_jacobian_and_its_derivative_by_finite_differences():
     np.testing.assert_allclose(Jtd, Jtd_fd, atol=1e-8)
     np.testing.assert_allclose(xd, Jt @ dq, atol=1e-15)
     np.testing.assert_allclose(arm.joint_positions(q)[-1], x, atol=1e-15)
+
+
+def test_tip_kinematics_agrees_with_the_separate_functions_and_finite_differences():
+    """x, x' = J q', J and J' of tip_kinematics, each against its own definition: J the
+    function tip_jacobian (checked above by finite differences), x' the central difference
+    of x along q' (error O(eps^2) ~ 1e-12 times the third derivative, below 1e-9)."""
+    arm = random_arm(3)
+    for _ in range(5):
+        q, dq = RNG.uniform(-2, 2, 3), RNG.uniform(-2, 2, 3)
+        x, xd, Jt, Jtd = arm.tip_kinematics(q, dq)
+        np.testing.assert_array_equal(x, arm.forward_kinematics(q))
+        np.testing.assert_allclose(Jt, arm.tip_jacobian(q), rtol=0, atol=1e-15)
+        eps = 1e-6
+        xd_fd = (arm.forward_kinematics(q + eps * dq) - arm.forward_kinematics(q - eps * dq)) / (2 * eps)
+        np.testing.assert_allclose(xd, xd_fd, atol=1e-9)
+
+
+def test_forward_dynamics_solves_the_equation_of_motion_with_every_term():
+    """q'' of (P1) with friction, a disturbance and a contact force J^T lambda: the residual
+    M q'' + V_m q' + F(q') + G + tau_d - tau - J^T lambda, with F written here from
+    benchmark.md, vanishes to rounding (M, V_m and G are held to sympy's Lagrangian above)."""
+    arm = PlanarArm([1.2, 0.8, 0.5], [1.0, 0.9, 0.7], g=9.8, Fv=0.4, Fc=0.3, eps=0.07)
+    for _ in range(10):
+        q, dq = RNG.uniform(-2, 2, 3), RNG.uniform(-2, 2, 3)
+        tau, tau_d = RNG.uniform(-20, 20, 3), RNG.uniform(-5, 5, 3)
+        J, lam = RNG.uniform(-1, 1, (1, 3)), RNG.uniform(-30, 30, 1)
+        F = 0.4 * dq + 0.3 * np.tanh(dq / 0.07)
+        for Jl in ((J, lam), (None, lam), (J, None)):
+            ddq = arm.forward_dynamics(q, dq, tau, tau_d, *Jl)
+            load = J.T @ lam if Jl[0] is not None and Jl[1] is not None else 0.0
+            res = arm.M(q) @ ddq + arm.V_m(q, dq) @ dq + F + arm.G(q) + tau_d - tau - load
+            np.testing.assert_allclose(res, 0.0, atol=1e-11)
+
+
+def test_defaults_are_the_benchmark_arm():
+    """benchmark.md: g = 9.8 m/s^2, F = 0.5 q' + 0.5 tanh(q'/0.05)."""
+    arm = PlanarArm([1.0, 1.0], [1.0, 1.0])
+    assert (arm.g, arm.Fv, arm.Fc, arm.eps) == (9.8, 0.5, 0.5, 0.05)
+    dq = np.array([0.03, -2.0])
+    np.testing.assert_allclose(arm.friction(dq), 0.5 * dq + 0.5 * np.tanh(dq / 0.05), rtol=1e-15)
+
+
+@pytest.mark.parametrize("a, text", [([1.0], "a = array([1.]): need at least two link lengths"),
+                                     ([[1.0, 1.0], [1.0, 1.0]], "need at least two link lengths"),
+                                     (2.0, "a = array(2.): need at least two link lengths")])
+def test_link_lengths_refused(a, text):
+    with pytest.raises(ValueError) as info:
+        PlanarArm([1.0, 1.0], a)
+    assert text in str(info.value)
+
+
+def test_masses_and_lengths_must_match():
+    with pytest.raises(ValueError, match=r"^m has 3 entries, a has 2$"):
+        PlanarArm([1.0, 1.0, 1.0], [1.0, 1.0])

@@ -28,6 +28,19 @@ def test_nn_input_has_5p_plus_1_entries_bias_first(p):
     np.testing.assert_array_equal(x[1:], np.concatenate(parts))
 
 
+def test_hidden_layer_against_numpy():
+    """(N2) read directly: z = V^T x, s = 1/(1 + e^-z), sigma_hat = [s; 1] of N_h + 1 entries;
+    the compiled loops sum in another order than BLAS, so to a few ulps."""
+    V = RNG.uniform(-1, 1, (11, 10))
+    x = RNG.standard_normal(11)
+    z, s, sh = network.hidden(V, x)
+    assert (z.shape, s.shape, sh.shape) == ((10,), (10,), (11,))
+    np.testing.assert_allclose(z, V.T @ x, rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(s, 1.0 / (1.0 + np.exp(-(V.T @ x))), rtol=1e-14)
+    np.testing.assert_array_equal(sh[:10], s)
+    assert sh[10] == 1.0
+
+
 def test_sigma_prime_matches_finite_differences():
     V = RNG.uniform(-1, 1, (6, 10))
     x = RNG.standard_normal(6)
