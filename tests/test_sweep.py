@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from cosim.sweep import find_limit, scenario_from_system, sweep
@@ -192,3 +193,126 @@ def test_sweep_maps_from_the_command_line(ssp, tmp_path, capsys):
         assert pred / math.sqrt(lo * hi) == pytest.approx(1.0, rel=0.15)
         assert (f"  {name} = {value:g}: stable up to {lo * 1e3:.4g} ms (observed), "
                 f"{pred * 1e3:.4g} ms (predicted)") in printed.splitlines()
+
+
+# -- the analysis of finished runs, on tables made here ---------------------------------------
+def _table(t, **columns):
+    from cosim.results import Results
+    names = ["time"] + list(columns)
+    return Results(names, np.column_stack([t] + [np.broadcast_to(v, t.shape) for v in columns.values()]))
+
+
+def test_contact_loss_looks_at_the_last_half_only():
+    """(0, 4 lambda_d) in the last half: a first-half excursion is the transient, not a loss;
+    the first sample outside the band in the last half is the one reported."""
+    from cosim.sweep import contact_loss, contact_lost
+    t = np.linspace(0.0, 2.0, 201)                                      # last half: t >= 1
+    lam = np.full_like(t, 10.0)
+    lam[50] = -1.0                                                      # t = 0.5: ignored
+    res = _table(t, **{"plant.lambda_true[1]": lam, "ctrl.lambda_d[1]": 10.0})
+    assert contact_loss(res) is None and contact_lost(res) == ""
+    lam[150], lam[170] = 40.0, 0.0                                      # 40 = 4 lambda_d: outside
+    res = _table(t, **{"plant.lambda_true[1]": lam, "ctrl.lambda_d[1]": 10.0})
+    loss = contact_loss(res)
+    assert loss == {"time": 1.5, "signal": "plant.lambda_true[1]", "value": 40.0,
+                    "message": "unstable: contact force 40 N at t = 1.5 s outside (0, 4 lambda_d) in the last half"}
+    assert contact_lost(res) == loss["message"]
+    lam[150] = 39.999                                                   # just inside: the zero is next
+    res = _table(t, **{"plant.lambda_true[1]": lam, "ctrl.lambda_d[1]": 10.0})
+    assert (contact_loss(res)["time"], contact_loss(res)["value"]) == (1.7, 0.0)
+    assert contact_loss(res, factor=2.0)["time"] == 1.5               # the band follows the factor
+    assert "outside (0, 2 lambda_d)" in contact_lost(res, factor=2.0)
+
+
+def test_contact_loss_at_the_first_sample_of_the_last_half_and_without_a_force():
+    from cosim.sweep import contact_loss
+    t = np.linspace(0.0, 2.0, 201)
+    lam = np.full_like(t, 10.0)
+    lam[100] = 0.0                                                      # t = 1.0 = half the run
+    res = _table(t, **{"plant.lambda_true[1]": lam, "ctrl.lambda_d[1]": 10.0})
+    assert contact_loss(res)["time"] == 1.0
+    lam[100] = 10.0
+    lam[99] = 0.0                                                       # just before the half
+    assert contact_loss(_table(t, **{"plant.lambda_true[1]": lam, "ctrl.lambda_d[1]": 10.0})) is None
+    # no force to judge (a free arm's system, no lambda_d): never a loss
+    assert contact_loss(_table(t, **{"plant.q[1]": 0.0, "ctrl.lambda_d[1]": 10.0})) is None
+    assert contact_loss(_table(t, **{"plant.lambda_true[1]": -5.0})) is None
+
+
+def test_on_grid_and_grid_errors_against_direct_sums():
+    from cosim.sweep import grid_errors, on_grid
+    h = 1e-3
+    t = np.arange(0, 1001) * h
+    rng = np.random.default_rng(3)
+    cols = {"plant.q[1]": rng.standard_normal(t.size), "plant.q[2]": rng.standard_normal(t.size),
+            "plant.lambda_true[1]": rng.standard_normal(t.size), "ctrl.x": rng.standard_normal(t.size)}
+    g = on_grid(_table(t, **cols), h, 0.01)
+    np.testing.assert_array_equal(g["time"], t[::10])
+    np.testing.assert_array_equal(g["q1"], np.column_stack([cols["plant.q[1]"], cols["plant.q[2]"]])[::10])
+    np.testing.assert_array_equal(g["lambda"], cols["plant.lambda_true[1]"][::10, None])
+    # a reference of one free coordinate and fewer samples: errors of q[1] over the common samples
+    ref = {"time": g["time"][:80], "q1": rng.standard_normal((80, 1)), "lambda": rng.standard_normal((80, 1))}
+    e = grid_errors(g, ref)
+    dq = g["q1"][:80, 0] - ref["q1"][:, 0]
+    dl = g["lambda"][:80, 0] - ref["lambda"][:, 0]
+    assert e == {"max_err_q1": np.abs(dq).max(), "rms_err_q1": math.sqrt(np.mean(dq ** 2)),
+                 "max_err_lambda": np.abs(dl).max(), "rms_err_lambda": math.sqrt(np.mean(dl ** 2))}
+    assert grid_errors(ref, g)["max_err_q1"] == e["max_err_q1"]          # the shorter one sets the grid
+
+
+def test_common_grid_is_the_least_common_multiple():
+    from cosim.sweep import common_grid
+    assert common_grid([1e-3, 2e-3, 5e-3], 1.0) == 0.01
+    assert common_grid([0.004, 0.006], 0.024) == 0.012
+    assert common_grid([0.004, 0.006], 0.012) == 0.012                  # the multiple may equal T
+    with pytest.raises(ValueError, match=r"^--steps \[1.5e-10\]: steps must be whole nanoseconds$"):
+        common_grid([1.5e-10], 1.0)
+    with pytest.raises(ValueError, match=r"^--steps: step 0.003 s does not divide the stop time 1 s$"):
+        common_grid([0.003], 1.0)
+    # steps that divide T but are whole nanoseconds only to the 0.1 % allowed: 2000.4 and
+    # 3000.6 ns round to 2000 and 3001, whose multiple (6.002 ms) is beyond T = 6.0012 us
+    with pytest.raises(ValueError, match=r"^--x: the steps' common multiple 0.006002 s exceeds the stop time 6.0012e-06 s$"):
+        common_grid([2.0004e-6, 3.0006e-6], 6.0012e-6, what="--x")
+    assert common_grid([0.1 * 3], 0.9) == pytest.approx(0.3, rel=1e-15)  # 0.30000000000000004: whole ns
+
+
+def test_bisect_narrows_to_the_ratio_in_log_h():
+    """A predicate unstable above 0.0221 s: the bracket after bisection in log h holds it and
+    is within rel; every point asked for is the geometric mean of the bracket then."""
+    from cosim.sweep import _bisect
+    asked = []
+
+    def unstable(h):
+        asked.append(h)
+        return h > 0.0221
+
+    lo, hi = _bisect(unstable, 0.01, 0.04, 0.03, 5)
+    assert lo <= 0.0221 < hi and hi / lo <= 1.03
+    brackets = [(0.01, 0.04)]
+    for h in asked:
+        a, b = brackets[-1]
+        assert h == math.sqrt(a * b)
+        brackets.append((a, h) if h > 0.0221 else (h, b))
+    assert brackets[-1] == (lo, hi) and brackets[-2][1] / brackets[-2][0] > 1.03
+    # no unstable step known: doubling from the stable one, then bisection
+    asked.clear()
+    lo, hi = _bisect(unstable, 0.003, None, 0.03, 5)
+    assert asked[:3] == [0.006, 0.012, 0.024] and lo <= 0.0221 < hi and hi / lo <= 1.03
+    asked.clear()
+    assert _bisect(unstable, 0.003, math.inf, 0.5, 5)[1] < math.inf
+    # none up to 2^max_doublings times the start: (the last stable, inf)
+    asked.clear()
+    assert _bisect(unstable, 1e-4, None, 0.03, 3) == (8e-4, math.inf)
+    assert asked == [2e-4, 4e-4, 8e-4]
+    asked.clear()
+    lo, hi = _bisect(unstable, 1e-4, None, 0.03, 8)                     # found at the eighth doubling
+    assert asked[7] == 1e-4 * 2 ** 8 and lo <= 0.0221 < hi and hi / lo <= 1.03
+
+
+def test_a_worker_count_is_an_int_of_at_least_one():
+    from cosim.sweep import worker_count
+    assert worker_count(1) == 1
+    with pytest.raises(ValueError, match=r"^workers = 0: must be an integer >= 1$"):
+        worker_count(0)
+    with pytest.raises(ValueError, match=r"^workers = '2': must be an integer >= 1$"):
+        worker_count("2")
