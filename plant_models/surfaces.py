@@ -194,10 +194,6 @@ class Wall:
         """``d/dt (d phi/dx) = (Hess phi  x')^T``: zero for a plane."""
         return self._zero
 
-    def closing_angle(self, P, a_n):
-        """``(psi, c)`` with the tip on the wall iff ``cos(theta_n - psi) = c``."""
-        return surface_closing_angle(WALL, self.sp, float(P[0]), float(P[1]), a_n)
-
 
 class Circle:
     """Circle of ``radius`` about ``centre``; ``phi = |x - centre| - radius`` (S2)."""
@@ -228,10 +224,6 @@ class Circle:
         """``d/dt (d phi/dx)`` along ``x'`` (1 x 2) (S2)."""
         return np.array([surface_grad_dot(CIRCLE, self.sp, float(x[0]), float(x[1]),
                                           float(xdot[0]), float(xdot[1]))])
-
-    def closing_angle(self, P, a_n):
-        """``(psi, c)`` with the tip on the circle iff ``cos(theta_n - psi) = c`` (law of cosines)."""
-        return surface_closing_angle(CIRCLE, self.sp, float(P[0]), float(P[1]), a_n)
 
 
 def make_surface(params):
