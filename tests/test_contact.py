@@ -140,3 +140,147 @@ def test_two_joint_plant_derivative_equals_the_general_one():
     fast = plant.derivative(x, plant.contact.terms_two_joint(x[:1], x[1:2]), tau)
     general = plant.derivative(x, plant.contact.terms_general(x[:1], x[1:2]), tau)
     np.testing.assert_allclose(fast, general, rtol=1e-12, atol=1e-12)
+
+
+# -- the two-joint kernels (the plant FMU's native path) against the general matrix path -------
+from scipy.integrate import solve_ivp                                           # noqa: E402
+
+from plant_models import contact as C                                           # noqa: E402
+from plant_models.surfaces import SingularContactError, UnreachableError        # noqa: E402
+
+#: unequal masses and links, friction and a tilted wall or a circle: every constant of
+#: RigidContact.k counts (with the benchmark's ones, a1 a2 m2 = a2^2 m2 and the like)
+TWO_JOINT = {
+    "tilted": dict(m=[1.3, 0.7], a=[1.1, 0.9], wall_x=1.3, wall_y=0.2, wall_nx=-1.0, wall_ny=-0.3,
+                   Fv=0.4, Fc=0.3, Fc_eps=0.07, g=9.7, q1_start=0.8),
+    "circle": dict(m=[0.9, 1.4], a=[1.0, 0.8], surface="circle", circle_x=1.0, circle_y=0.3,
+                   circle_R=0.45, Fv=0.2, Fc=0.6, q1_start=1.3),
+}
+
+
+@pytest.fixture(params=sorted(TWO_JOINT))
+def two_joint(request):
+    plant = ConstrainedArmPlant(PlantParameters(2, **TWO_JOINT[request.param]))
+    assert plant.contact.two_joint
+    return plant, float(PlantParameters(2, **TWO_JOINT[request.param]).q1_start[0])
+
+
+def test_two_joint_floats_equal_the_general_path(two_joint):
+    """RigidContact.terms for n = 2 (the float kernel rigid_two_joint) against terms_general
+    (matrices, solves): the same equations evaluated apart, equal to round-off."""
+    plant, q1s = two_joint
+    rc = plant.contact
+    for _ in range(5):
+        q1, dq1 = np.array([q1s + RNG.uniform(-0.05, 0.05)]), RNG.uniform(-1, 1, 1)
+        td = RNG.uniform(-0.5, 0.5, 2)
+        a, b = rc.terms(q1, dq1, td), rc.terms_general(q1, dq1, td)
+        assert isinstance(a, C.RigidTerms2)
+        for name in ("q", "dq", "J", "J_dot", "L", "L_dot", "M", "V_m", "h", "B"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-11, atol=1e-12, err_msg=name)
+        tau = RNG.uniform(-20, 20, 2)
+        np.testing.assert_allclose(a.ddq1(tau), b.ddq1(tau), rtol=1e-11, atol=1e-12)
+        np.testing.assert_allclose(a.lambda_true(tau), b.lambda_true(tau), rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(a.tip_and_phi(), b.tip_and_phi(), atol=1e-14)
+        for ta, tb in zip(a.lambda_affine(), b.lambda_affine()):
+            np.testing.assert_allclose(ta, tb, rtol=1e-11, atol=1e-11)
+        # the disturbance reaches h, and a scalar one means both joints
+        assert rc.terms(q1, dq1).h.tolist() == rc.terms(q1, dq1, 0.0).h.tolist()
+        np.testing.assert_allclose(rc.terms(q1, dq1, 0.3).h, rc.terms_general(q1, dq1, 0.3).h, rtol=1e-12)
+
+
+def test_a_guess_takes_the_general_path_on_its_own_branch(two_joint):
+    """With q2_guess, terms follows Newton from the guess: the mirror branch's solution stays
+    the mirror branch (the closed form would give the default one)."""
+    plant, q1s = two_joint
+    rc, kin = plant.contact, plant.kin
+    q1 = np.array([q1s])
+    down = kin.Omega(q1)
+    from plant_models.surfaces import ConstrainedKinematics
+    up = ConstrainedKinematics(kin.kin, kin.surface, branch=+1).Omega(q1)
+    assert abs(up[0] - down[0]) > 0.1
+    t = rc.terms(q1, np.zeros(1), q2_guess=up)
+    np.testing.assert_allclose(t.q[1:], up, atol=1e-12)
+    assert isinstance(t, C.RigidTerms)
+
+
+def test_two_joint_failures_are_named():
+    plant = ConstrainedArmPlant(PlantParameters(2))
+    rc = plant.contact
+    with pytest.raises(UnreachableError, match=r"^q1 = \[1\.5\]: the surface is out of reach"):
+        rc.terms(np.array([1.5]), np.zeros(1))
+    th1 = np.arccos(0.2)                       # the last link tangent to x = 1.2: J2 = 0
+    q2 = plant.kin.Omega(np.array([th1]))[0]
+    with pytest.raises(SingularContactError) as info:
+        rc.terms(np.array([th1]), np.zeros(1))
+    assert f"at q = {np.array2string(np.array([th1, q2]), precision=6)} " in str(info.value)
+    f = np.empty(C.N_FIELDS)
+    assert C.rigid_two_joint(rc.k, 1.5, 0.0, 0.0, 0.0, f) == C.OUT_OF_REACH
+    assert C.rigid_two_joint(rc.k, th1, 0.0, 0.0, 0.0, f) == C.SINGULAR
+
+
+def test_two_joint_rates_and_outputs(two_joint):
+    plant, q1s = two_joint
+    rc = plant.contact
+    x = np.array([q1s, 0.4, 6.0])
+    tau, td = np.array([3.0, -2.0]), np.array([0.1, -0.2])
+    g = rc.terms_general(x[:1], x[1:2], td)
+    lam = g.lambda_true(tau)[0]
+    r = C.two_joint_rates(0.0, x, tau, td, rc.k, 0.02)
+    np.testing.assert_allclose(r, [0.4, g.ddq1(tau)[0], (lam - 6.0) / 0.02], rtol=1e-11)
+    out = np.empty(9)
+    assert C.two_joint_outputs(x, tau, td, rc.k, out) == C.OK
+    np.testing.assert_allclose(out, [*g.q, *g.dq, 6.0, lam, g.tip_and_phi()[2], *g.tip_and_phi()[:2]],
+                               rtol=1e-11, atol=1e-12)
+    # q1 = 1.5 on the benchmark's wall x = 1.2: out of reach; the rates are NaN, no output
+    k0, far = ConstrainedArmPlant(PlantParameters(2)).contact.k, np.array([1.5, 0.0, 0.0])
+    assert np.isnan(C.two_joint_rates(0.0, far, tau, td, k0, 0.02)).all()
+    out[:] = -1.0
+    assert C.two_joint_outputs(far, tau, td, k0, out) == C.OUT_OF_REACH
+
+
+def test_advance_two_joint_is_fourth_order_in_its_substep(two_joint):
+    """advance_two_joint over 10 ms against DOP853 at rtol 1e-13: RK4's global error falls by
+    2^4 = 16 per halving of the substep (the sensor state, the fastest mode at 1/T_s = 50/s,
+    carries it); within 15 % of 16 once (substep / T_s) <= 1/8."""
+    plant, q1s = two_joint
+    k = plant.contact.k
+    x = np.array([q1s, 0.3, 5.0])
+    tau, td = np.array([3.0, -2.0]), np.array([0.1, -0.2])
+    exact = solve_ivp(lambda t, y: C.two_joint_rates(t, y, tau, td, k, 0.02), (0.0, 1e-2), x,
+                      method="DOP853", rtol=1e-13, atol=1e-13).y[:, -1]
+    err = [abs(C.advance_two_joint(0.0, x, 1e-2, s, tau, td, k, 0.02) - exact)[2] for s in (2.5e-3, 1.25e-3)]
+    assert 16 * 0.85 < err[0] / err[1] < 16 * 1.15
+    # one step of the whole 10 ms when max_substep allows it: a larger error than four substeps
+    one = abs(C.advance_two_joint(0.0, x, 1e-2, 1e-2, tau, td, k, 0.02) - exact)[2]
+    assert one > 100 * err[0]
+
+
+def test_compliant_terms_solve_the_equation_of_motion():
+    """C1 with P1: q'' = M^-1 (tau + J^T lambda - V_m q' - F - G - tau_d), lambda the wall's
+    spring-damper force at the penetration; the defaults are benchmark.md's wall."""
+    plant = ConstrainedArmPlant(PlantParameters(2, contact="compliant", m=[1.3, 0.7], a=[1.1, 0.9]))
+    cc, arm, kin = plant.contact, plant.arm, plant.kin
+    assert (C.CompliantContact(arm, kin).k_env, C.CompliantContact(arm, kin).d_env) == (1e4, 100.0)
+    q1 = np.array([0.8])
+    q = np.concatenate([q1, kin.Omega(q1)]) + np.array([0.0, 0.002])    # pushed into the wall
+    dq, tau, td = np.array([0.2, -0.3]), np.array([3.0, -2.0]), np.array([0.1, -0.2])
+    t = cc.terms(q, dq, td)
+    phi = kin.phi(q)[0]
+    J = kin.J(q)
+    assert phi < 0
+    lam = max(0.0, 1e4 * -phi - 100.0 * (J @ dq)[0])
+    np.testing.assert_allclose(t.lambda_true(), [lam], rtol=1e-12)
+    np.testing.assert_allclose(t.lambda_true(tau), [lam], rtol=1e-12)
+    ddq = t.ddq(tau)
+    res = arm.M(q) @ ddq + arm.V_m(q, dq) @ dq + arm.friction(dq) + arm.G(q) + td - tau - J[0] * lam
+    np.testing.assert_allclose(res, 0.0, atol=1e-10)
+    np.testing.assert_allclose(t.tip_and_phi(), [*arm.forward_kinematics(q), phi], atol=1e-15)
+    # on the surface exactly (delta = 0): no force, whatever the velocity
+    assert cc.contact_force(np.array([0.0]), np.array([-5.0]))[0] == 0.0
+
+
+def test_sensor_default_and_ideal_derivative():
+    """benchmark.md: T_s = 20 ms; an ideal sensor's state does not move (zeros of its shape)."""
+    assert ForceSensor().T_s == 0.02
+    d = ForceSensor(0.0).derivative(np.array([2.0, 3.0]), np.array([10.0, 1.0]))
+    assert d.tolist() == [0.0, 0.0]
