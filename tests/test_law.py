@@ -1,5 +1,7 @@
 """fmu_controller.network and fmu_controller.law against a direct reading of equations.md."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -133,3 +135,97 @@ def test_computed_torque_f_equals_inverse_dynamics_on_the_desired_motion():
     ddq = ct.L @ ddq1d + ct.L_dot @ dq1d
     inv = arm.M(q) @ ddq + arm.V_m(q, ct.dq) @ ct.dq + arm.friction(ct.dq) + arm.G(q)
     np.testing.assert_allclose(f, inv, rtol=1e-12, atol=1e-12)
+
+
+# -- the compiled law (the controller FMU's path) against equations.md in matrix form -----------
+from fmu_controller import kernels as K                                         # noqa: E402
+
+
+def _law_case(n, p, m, N_h, external=False, learning=True, seed=5):
+    rng = np.random.default_rng(seed)
+    W, V, z = rng.normal(0, 0.3, (N_h + 1, n)), rng.normal(0, 0.5, (5 * p + 1, N_h)), rng.normal(0, 0.2, m)
+    meas = dict(q1=rng.uniform(-1, 1, p), dq1=rng.uniform(-1, 1, p), L=rng.uniform(-1, 1, (n, p)),
+                J=rng.uniform(-1, 1, (m, n)), lam_m=rng.uniform(5, 15, m), lam_d=rng.uniform(5, 15, m))
+    ref = np.vstack([rng.uniform(-1, 1, p), rng.uniform(0.2, 1.0, p), rng.uniform(0.5, 3.0, p)])
+    # Lambda, F, G, kappa, Kv, Kf, KI, Kz, ZB, N_h, learning, external (kernels.CONSTANTS)
+    c = np.array([4.0, 9.0, 7.0, 0.03, 11.0, 2.5, 1.7, 0.4, 3.0, N_h, float(learning), float(external)])
+    return W, V, z, meas, ref, c
+
+
+def _direct(t, W, V, z, meas, ref, c):
+    """tau and the weight rates read off equations.md with dense matrices (numpy, no loops)."""
+    Lam, F, G, kappa, Kv, Kf, KI, Kz, ZB = c[:9]
+    if c[11]:
+        q1d, dq1d, ddq1d = ref
+    else:
+        off, A, w = ref
+        q1d, dq1d, ddq1d = off + A * np.sin(w * t), A * w * np.cos(w * t), -A * w ** 2 * np.sin(w * t)
+    e, de = q1d - meas["q1"], dq1d - meas["dq1"]
+    r = de + Lam * e
+    Lr = meas["L"] @ r
+    x = np.concatenate([[1.0], e, de, q1d, dq1d, ddq1d])
+    s = 1.0 / (1.0 + np.exp(-(V.T @ x)))
+    sh = np.append(s, 1.0)
+    shp = np.vstack([np.diag(s * (1 - s)), np.zeros((1, s.size))])
+    nLr = np.linalg.norm(Lr)
+    Zn = math.sqrt(np.sum(W ** 2) + np.sum(V ** 2))
+    J, lam_m, lam_d = meas["J"], meas["lam_m"], meas["lam_d"]
+    tau = (W.T @ sh + Kv * Lr - J.T @ (lam_d + Kf * (lam_d - lam_m)) + Kz * (Zn + ZB) * Lr
+           - J.T @ (KI * z))
+    if c[10]:
+        Wd = F * np.outer(sh, Lr) - F * np.outer(shp @ (V.T @ x), Lr) - kappa * F * nLr * W
+        Vd = G * np.outer(x, shp.T @ W @ Lr) - kappa * G * nLr * V
+    else:
+        Wd, Vd = np.zeros_like(W), np.zeros_like(V)
+    return tau, e, r, np.concatenate([Wd.ravel(), Vd.ravel(), lam_d - lam_m])
+
+
+@pytest.mark.parametrize("n, p, m, external, learning", [(2, 1, 1, False, True), (3, 2, 1, False, True),
+                                                         (3, 1, 2, False, True), (3, 2, 1, True, True),
+                                                         (2, 1, 1, False, False)])
+def test_law_rates_and_outputs_against_the_equations(n, p, m, external, learning):
+    """K0-K7, N1-N2 through law_rates and law_outputs against _direct: the loops sum in
+    another order than BLAS, so to 1e-12 relative. m = 2 puts two forces on each joint."""
+    W, V, z, meas, ref, c = _law_case(n, p, m, 4, external, learning)
+    t = 0.37
+    xc = np.concatenate([W.ravel(), V.ravel(), z])
+    tau, e, r, rates = _direct(t, W, V, z, meas, ref, c)
+    got = K.law_rates(t, xc, meas["q1"], meas["dq1"], meas["L"], meas["lam_m"], meas["lam_d"], ref, c)
+    np.testing.assert_allclose(got, rates, rtol=1e-12, atol=1e-13)
+    out = np.empty(n + 2 * p + m + 2)
+    K.law_outputs(t, xc, meas["q1"], meas["dq1"], meas["J"], meas["L"], meas["lam_m"], meas["lam_d"], ref, c, out)
+    expected = np.concatenate([tau, e, r, meas["lam_d"] - meas["lam_m"],
+                               [np.linalg.norm(W), np.linalg.norm(V)]])
+    np.testing.assert_allclose(out, expected, rtol=1e-12, atol=1e-13)
+
+
+def test_reference_kernel_is_the_sine_and_its_derivatives():
+    off, A, w = np.array([0.3, -0.2]), np.array([0.7, 1.3]), np.array([1.9, 0.6])
+    for t in (0.0, 0.41, 2.3):
+        q, dq, ddq = K.reference(t, off, A, w)
+        np.testing.assert_allclose(q, off + A * np.sin(w * t), rtol=1e-15, atol=1e-16)
+        np.testing.assert_allclose(dq, A * w * np.cos(w * t), rtol=1e-15)
+        np.testing.assert_allclose(ddq, -A * w * w * np.sin(w * t), rtol=1e-15, atol=1e-16)
+        got = K.reference_at(t, np.vstack([off, A, w]), False)
+        np.testing.assert_array_equal(np.array(got), np.array([q, dq, ddq]))
+    rows = np.arange(6.0).reshape(3, 2)
+    np.testing.assert_array_equal(np.array(K.reference_at(5.0, rows, True)), rows)
+
+
+def test_advance_weights_is_rk4_of_the_rates_with_the_measurements_held():
+    """One communication step of 10 ms in substeps of 1 ms against DOP853 of the directly
+    written rates (rtol 1e-12): RK4's error at (rate * substep)^5 is below 1e-9 here."""
+    from scipy.integrate import solve_ivp
+    W, V, z, meas, ref, c = _law_case(2, 1, 1, 4)
+    xc = np.concatenate([W.ravel(), V.ravel(), z])
+    nW = W.size
+
+    def rhs(t, y):
+        Wt, Vt = y[:nW].reshape(W.shape), y[nW:nW + V.size].reshape(V.shape)
+        return _direct(t, Wt, Vt, y[nW + V.size:], meas, ref, c)[3]
+
+    exact = solve_ivp(rhs, (0.2, 0.21), xc, method="DOP853", rtol=1e-12, atol=1e-14).y[:, -1]
+    got = K.advance_weights(0.2, xc, 0.01, 1e-3, meas["q1"], meas["dq1"], meas["L"], meas["lam_m"],
+                            meas["lam_d"], ref, c)
+    np.testing.assert_allclose(got, exact, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(got[-1], z[0] + 0.01 * (meas["lam_d"] - meas["lam_m"])[0], rtol=1e-12)
