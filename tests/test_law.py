@@ -229,3 +229,93 @@ def test_advance_weights_is_rk4_of_the_rates_with_the_measurements_held():
                             meas["lam_d"], ref, c)
     np.testing.assert_allclose(got, exact, rtol=1e-9, atol=1e-11)
     np.testing.assert_allclose(got[-1], z[0] + 0.01 * (meas["lam_d"] - meas["lam_m"])[0], rtol=1e-12)
+
+
+# -- NNHybridLaw (the monolithic reference's and computed torque's path) ------------------------
+#: an arm and a wall unlike the benchmark's, so that every parameter the law passes on counts
+ARM = dict(m=[1.3, 0.7], a=[1.1, 0.9], g=9.7, Fv=0.4, Fc=0.3, Fc_eps=0.07, wall_x=1.3, wall_y=0.2,
+           wall_nx=-1.0, wall_ny=-0.3)
+
+
+def test_nn_law_equals_the_equations():
+    """NNHybridLaw.terms(...).tau and .derivative against _direct (equations.md with matrices),
+    at a measured q off the surface (the law takes J and L where it is measured)."""
+    params = ControllerParameters(2, Lambda=4.0, Kv=11.0, Kf=2.5, KI=1.7, F_gain=9.0, G_gain=7.0, kappa=0.03,
+                                  Kz=0.4, ZB=3.0, N_h=4, q1_offset=0.7, q1_amplitude=0.4, q1_omega=1.9,
+                                  lambda_d=12.0, **ARM)
+    law = NNHybridLaw(params)
+    c = law.constants()
+    assert dict(zip(K.CONSTANTS, c)) == {"Lambda": 4.0, "F": 9.0, "G": 7.0, "kappa": 0.03, "Kv": 11.0, "Kf": 2.5,
+                                         "KI": 1.7, "Kz": 0.4, "ZB": 3.0, "N_h": 4, "learning": 1.0, "external": 0.0}
+    rng = np.random.default_rng(9)
+    W, V = rng.normal(0, 0.3, law.shape_W), rng.normal(0, 0.5, law.shape_V)
+    xc = law.pack(W, V, np.array([0.25]))
+    q, dq, lam_m = np.array([0.8, -1.9]), np.array([0.3, -0.4]), np.array([9.0])
+    ct = law.kin.terms(q)
+    meas = dict(q1=q[:1], dq1=dq[:1], L=ct.L, J=ct.J, lam_m=lam_m, lam_d=np.array([12.0]))
+    t = 0.37
+    ref = np.vstack(law.reference.coefficients)
+    tau, e, r, rates = _direct(t, W, V, np.array([0.25]), meas, ref, c)
+    terms = law.terms(law.reference(t), q, dq, xc)
+    np.testing.assert_allclose(terms.tau(lam_m), tau, rtol=1e-12)
+    np.testing.assert_allclose(terms.e, e, rtol=1e-14)
+    np.testing.assert_allclose(terms.r, r, rtol=1e-14)
+    np.testing.assert_allclose(law.derivative(terms, lam_m), rates, rtol=1e-12, atol=1e-14)
+    assert not hasattr(law.terms(law.reference(t), q, dq, xc, torque=False), "tau0")
+    # the arm and the wall it was given
+    assert (law.arm.g, law.arm.Fv, law.arm.Fc, law.arm.eps) == (9.7, 0.4, 0.3, 0.07)
+    np.testing.assert_array_equal(law.arm.m, [1.3, 0.7])
+    np.testing.assert_allclose(law.kin.surface.sp, plant_models_wall().sp)
+    assert NNHybridLaw(ControllerParameters(2, branch=1, **ARM)).kin.branch == 1.0
+    assert law.kin.branch == -1.0
+
+
+def plant_models_wall():
+    from plant_models.surfaces import Wall
+    return Wall((1.3, 0.2), (-1.0, -0.3))
+
+
+def test_computed_torque_gives_the_plant_the_acceleration_it_aims_at():
+    """mode = computed_torque, tau = f(x) + K_v L r - J^T(...) + K_f J^T lambda_m with the exact
+    f of (K2). At q1 = q1d - e, q1' = q1d' + Lambda e (so e' = -Lambda e and r = 0) the plant
+    (the rigid reduced model, tested on its own) answers q1'' = q1d'' + Lambda e' =
+    q1d'' - Lambda^2 e: the force terms act along J^T, which L^T removes."""
+    ctrl = NNHybridLaw(ControllerParameters(2, mode="computed_torque", Lambda=4.0, Kf=2.5, KI=1.7, **ARM))
+    plant = ConstrainedArmPlant(PlantParameters(2, **ARM))
+    assert ctrl.computed_torque and not ctrl.learning
+    xc = ctrl.initial_state()
+    xc[-1] = 0.3                                            # a force integral
+    for t, e in ((0.4, 0.02), (1.3, -0.05), (2.2, 0.0)):
+        q1d, dq1d, ddq1d, lam_d = ctrl.reference(t)
+        q1, dq1 = q1d - e, dq1d + 4.0 * e
+        q, dq = plant.kin.full_state(q1, dq1)
+        tau = ctrl.terms((q1d, dq1d, ddq1d, lam_d), q, dq, xc).tau(np.array([7.0]))
+        got = plant.contact.terms(q1, dq1).ddq1(tau)
+        np.testing.assert_allclose(got, ddq1d - 16.0 * e, rtol=1e-10, atol=1e-10)
+    # a second velocity at the same q: the cached constraint terms follow q' too
+    tau1 = ctrl.terms((q1d, dq1d, ddq1d, lam_d), q, dq, xc).tau(np.array([7.0]))
+    tau2 = ctrl.terms((q1d, dq1d, ddq1d, lam_d), q, 2 * dq, xc).tau(np.array([7.0]))
+    fresh = NNHybridLaw(ctrl.params).terms((q1d, dq1d, ddq1d, lam_d), q, 2 * dq, xc).tau(np.array([7.0]))
+    np.testing.assert_array_equal(tau2, fresh)
+    assert np.max(np.abs(tau2 - tau1)) > 1e-3
+
+
+def test_reference_trajectory_and_initial_state():
+    params = ControllerParameters(2, q1_offset=0.7, q1_amplitude=0.4, q1_omega=1.9, lambda_d=12.0)
+    ref = NNHybridLaw(params).reference
+    for t in (0.0, 0.37, 0.37, 1.1):                       # the same t twice: the remembered value
+        q, dq, ddq, lam_d = ref(t)
+        np.testing.assert_allclose(q, 0.7 + 0.4 * np.sin(1.9 * t), rtol=1e-15)
+        np.testing.assert_allclose(dq, 0.4 * 1.9 * np.cos(1.9 * t), rtol=1e-15)
+        np.testing.assert_allclose(ddq, -0.4 * 1.9 ** 2 * np.sin(1.9 * t), rtol=1e-15, atol=1e-17)
+        np.testing.assert_array_equal(lam_d, [12.0])
+    from fmu_controller.law import reference_trajectory
+    np.testing.assert_array_equal(reference_trajectory(params, 0.37)[0], ref(0.37)[0])
+    law = NNHybridLaw(ControllerParameters(2, N_h=3))
+    W, V = np.full(law.shape_W, 0.5), np.full(law.shape_V, -0.25)
+    W0, V0 = law.initial_weights()
+    np.testing.assert_array_equal(law.unpack(law.initial_state(W, V))[0], W)
+    np.testing.assert_array_equal(law.unpack(law.initial_state(W, V))[1], V)
+    np.testing.assert_array_equal(law.unpack(law.initial_state(W=W))[1], V0)
+    np.testing.assert_array_equal(law.unpack(law.initial_state(V=V))[0], W0)
+    assert ControllerParameters().sizes["n"] == 2 and len(ControllerParameters().m) == 2
