@@ -421,3 +421,50 @@ def test_two_constraints_by_newton():
         par.L(par.J(np.array([0.3, 0.6, 0.4])), np.array([0.3, 0.6, 0.4]))
     with pytest.raises(ValueError, match=r"^n = 2 joints leave no free coordinate for m = 2$"):
         ConstrainedKinematics(PlanarKinematics([1.0, 1.0]), ck.surface)
+
+
+def test_J_L_kernel_writes_both_entries_and_takes_the_reach_of_both_links():
+    """two_joint_J_L into arrays full of NaN: both entries of J written. The reach is
+    a1 + a2 = 1.5: J2 = a2 sin(theta2) = 1.2e-9 is singular (below 1.5e-9), and would not be
+    with a reach of 1.0."""
+    w = Wall((1.2, 0.0), (-1.0, 0.0))
+    a = np.array([1.0, 0.5])
+    J, L = np.full((1, 2), np.nan), np.full((2, 1), np.nan)
+    assert S.two_joint_J_L(a, S.WALL, w.sp, np.array([0.4, 0.3]), J, L)
+    assert np.isfinite(J).all() and np.isfinite(L).all()
+    q = np.array([0.4, -0.4 + 2.4e-9])
+    assert not S.two_joint_J_L(a, S.WALL, w.sp, q, J, L)
+    assert J[0, 1] == pytest.approx(1.2e-9, rel=1e-6)
+    assert S.regular_J2(J[0, 1], 1.0)
+
+
+def test_messages_carry_six_decimals_and_the_configuration():
+    ck = ConstrainedKinematics(PlanarKinematics([1.0, 1.0]), Wall((1.2, 0), (-1, 0)))
+    with pytest.raises(UnreachableError, match=r"^q1 = \[1\.534568\]: the surface is out of reach"):
+        ck.Omega([1.5345678])
+    with pytest.raises(UnreachableError, match=r"^q1 = \[0\.123457\]: Newton found no point"):
+        ConstrainedKinematics(PlanarKinematics([1.0, 1.0]), Wall((5.0, 0), (-1, 0))).Omega([0.1234567], guess=[0.1])
+    # Newton meets the singular J2 of theta2 = 0 on its way (phi != 0 there): named with q
+    with pytest.raises(SingularContactError, match=r"singular at q = \[ 0\.4 -0\.4\] "):
+        ck.Omega([0.4], guess=[-0.4])
+    # full_state at the tangent point: L is singular, named with the whole q
+    q1 = np.array([math.acos(0.2)])
+    q = np.concatenate([q1, ck.Omega(q1)])
+    with pytest.raises(SingularContactError) as info:
+        ck.full_state(q1, [0.1])
+    assert f"at q = {np.array2string(q, precision=6)} " in str(info.value)
+    # a position-only evaluation needs no L: no error at the tangent point
+    t = ck.terms(q, with_L=False)
+    assert abs(t.J[0, 1]) < 1e-9 and not hasattr(t, "L")
+
+
+def test_full_state_follows_the_guess_onto_its_branch():
+    kin = PlanarKinematics([1.0, 1.0])
+    down = ConstrainedKinematics(kin, Wall((1.2, 0), (-1, 0)), branch=-1)
+    up = ConstrainedKinematics(kin, Wall((1.2, 0), (-1, 0)), branch=+1)
+    q1 = np.array([1.1])
+    q_up, _ = up.full_state(q1, [0.2])
+    q_g, dq_g = down.full_state(q1, [0.2], guess=q_up[1:] + 0.01)
+    np.testing.assert_allclose(q_g, q_up, atol=1e-12)
+    assert abs(q_g[1] - down.full_state(q1, [0.2])[0][1]) > 0.1
+    np.testing.assert_allclose(dq_g, up.full_state(q1, [0.2])[1], atol=1e-12)
