@@ -284,3 +284,24 @@ def test_sensor_default_and_ideal_derivative():
     assert ForceSensor().T_s == 0.02
     d = ForceSensor(0.0).derivative(np.array([2.0, 3.0]), np.array([10.0, 1.0]))
     assert d.tolist() == [0.0, 0.0]
+
+
+def test_rigid_two_joint_writes_every_field():
+    """Into a buffer of NaN: all 23 fields written, phi the surface's at the tip."""
+    plant = ConstrainedArmPlant(PlantParameters(2, **TWO_JOINT["tilted"]))
+    f = np.full(C.N_FIELDS, np.nan)
+    assert C.rigid_two_joint(plant.contact.k, 0.8, 0.3, 0.1, -0.2, f) == C.OK
+    assert np.isfinite(f).all()
+    assert f[4] == plant.kin.surface.phi_xy(f[2], f[3])
+
+
+def test_compliant_terms_need_no_L_and_default_to_no_disturbance():
+    """The compliant wall holds at the tangent point (J2 = 0, where the rigid model's L is
+    singular): it uses J only. No tau_d given is tau_d = 0."""
+    plant = ConstrainedArmPlant(PlantParameters(2, contact="compliant"))
+    q = np.array([0.4, -0.4])                        # theta2 = 0 on the wall x = 1.2: J2 = 0
+    dq = np.array([0.1, 0.2])
+    t = plant.contact.terms(q, dq)
+    assert t.J[0, 1] == 0.0
+    np.testing.assert_array_equal(t.ddq(np.zeros(2)), plant.contact.terms(q, dq, 0.0).ddq(np.zeros(2)))
+    assert not np.array_equal(t.ddq(np.zeros(2)), plant.contact.terms(q, dq, 1.0).ddq(np.zeros(2)))
