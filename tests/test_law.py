@@ -319,3 +319,40 @@ def test_reference_trajectory_and_initial_state():
     np.testing.assert_array_equal(law.unpack(law.initial_state(W=W))[1], V0)
     np.testing.assert_array_equal(law.unpack(law.initial_state(V=V))[0], W0)
     assert ControllerParameters().sizes["n"] == 2 and len(ControllerParameters().m) == 2
+
+
+def test_computed_torque_closed_loop_is_the_error_dynamics_of_equations_md():
+    """Anywhere (r != 0): L^T M L r' = -(L^T V1 + K_v L^T L) r (equations.md's error dynamics
+    with f exact, the force terms removed by L^T), so the plant answers
+    q1'' = q1d'' + Lambda e' + (L^T M L)^-1 (L^T V1 + K_v L^T L) r; and its contact force moves
+    by B (tau - f - K_v L r) = (1 + K_f) lambda_d + K_I z - K_f lambda_m (B J^T = -I)."""
+    ctrl = NNHybridLaw(ControllerParameters(2, mode="computed_torque", Lambda=4.0, Kv=11.0, Kf=2.5, KI=1.7, **ARM))
+    plant = ConstrainedArmPlant(PlantParameters(2, **ARM))
+    xc = ctrl.initial_state()
+    xc[-1] = 0.3
+    lam_m = np.array([7.0])
+    for t, e, dq1 in ((0.4, 0.02, 0.5), (1.3, -0.05, -0.3)):
+        q1d, dq1d, ddq1d, lam_d = ctrl.reference(t)
+        q1, dq1 = q1d - e, np.array([dq1])
+        de, r = dq1d - dq1, dq1d - dq1 + 4.0 * (q1d - q1)
+        g = plant.contact.terms_general(q1, dq1)
+        L, M, V1 = g.L, g.M, g.M @ g.L_dot + g.V_m @ g.L
+        tau = ctrl.terms((q1d, dq1d, ddq1d, lam_d), g.q, g.dq, xc).tau(lam_m)
+        expected = ddq1d + 4.0 * de + np.linalg.solve(L.T @ M @ L, (L.T @ V1 + 11.0 * L.T @ L) @ r)
+        np.testing.assert_allclose(plant.contact.terms(q1, dq1).ddq1(tau), expected, rtol=1e-9, atol=1e-9)
+        f = ctrl.f_exact(g.q, g.dq, ctrl._constraint_terms(g.q, g.dq), q1d - q1, de, dq1d, ddq1d)
+        lam = g.lambda_true(tau) - g.lambda_true(f + 11.0 * (L @ r))
+        np.testing.assert_allclose(lam, 3.5 * lam_d + 1.7 * 0.3 - 2.5 * lam_m, rtol=1e-9)
+
+
+def test_learning_off_still_integrates_the_force_error_and_the_constants_say_external():
+    law = NNHybridLaw(ControllerParameters(2, learning=False, KI=1.7, lambda_d=12.0))
+    assert not law.learning
+    q, dq = np.array([0.8, -1.9]), np.array([0.3, -0.4])
+    terms = law.terms(law.reference(0.2), q, dq, law.initial_state())
+    d = law.derivative(terms, np.array([9.0]))
+    np.testing.assert_array_equal(d[:-1], 0.0)
+    assert d[-1] == 3.0                                    # z' = lambda_d - lambda_m
+    assert law.constants()[11] == 0.0 and law.constants()[10] == 0.0
+    ext = NNHybridLaw(ControllerParameters(2, use_external_reference=True))
+    assert ext.constants()[11] == 1.0
