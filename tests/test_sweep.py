@@ -316,3 +316,23 @@ def test_a_worker_count_is_an_int_of_at_least_one():
         worker_count(0)
     with pytest.raises(ValueError, match=r"^workers = '2': must be an integer >= 1$"):
         worker_count("2")
+
+
+def test_contact_loss_band_edges_and_the_half_of_an_uneven_grid():
+    """The band is (0, 4 lambda_d) open at 0: 0.5 N is contact, 0 N is not. The last half is
+    t >= t_end / 2 of the run's own time, on an uneven grid too (samples at 0.9 and 0.96 s of a
+    2 s run are the first half)."""
+    from cosim.sweep import contact_loss
+    t = np.array([0.0, 0.9, 0.96, 1.5, 2.0])
+    ok = {"plant.lambda_true[1]": np.array([10.0, 0.0, -3.0, 0.5, 10.0]), "ctrl.lambda_d[1]": 10.0}
+    assert contact_loss(_table(t, **ok)) is None
+    ok["plant.lambda_true[1]"][3] = 0.0
+    assert contact_loss(_table(t, **ok))["time"] == 1.5
+
+
+def test_common_grid_of_whole_seconds_and_bisection_at_exactly_the_ratio():
+    from cosim.sweep import _bisect, common_grid
+    assert common_grid([0.5, 1.0], 2.0) == 1.0          # 1e9 ns exactly
+    asked = []
+    assert _bisect(lambda h: asked.append(h) or True, 1.0, 1.5, 0.5, 5) == (1.0, 1.5)
+    assert asked == []                                  # 1.5 / 1.0 = 1 + rel: narrow enough
