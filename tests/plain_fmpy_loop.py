@@ -4,7 +4,9 @@ Usage: python plain_fmpy_loop.py DIST_DIR [--set plant|ctrl.NAME=VALUE ...] [--s
 Prints JSON: max |e[1]| over the last half, the final time, and where each native
 entry point came from (``kernels``: "library", "numba" or null, read from the FMUs'
 own ``fmu_runtime.accel`` in this process).
-It stands for a user with only fmpy and numpy: Gauss-Seidel, controller first.
+It stands for a user with only fmpy and numpy: every input set from the outputs at t, then
+the controller and the plant step, which is the project master's Jacobi (``nnhfc run
+--algorithm jacobi`` gives the same e[1] to the last bit: tests/test_fmus.py).
 """
 import argparse
 import json

@@ -244,9 +244,11 @@ def test_fmpy_simulate_command_line_runs_each_fmu(dist, tmp_path, fmu):
 def test_plain_fmpy_loop_in_a_venv_without_the_project(dist, tmp_path, bare_venv):
     """Only fmpy and numpy installed; the FMUs carry the project's modules.
 
-    Benchmark (ideal sensing, exact loop): max|e| 3.4e-3 rad; this Gauss-Seidel
-    loop at h = 1 ms with the 20 ms sensor must stay below 5e-3, and 20x below
-    learning off (0.178 rad in benchmark.md).
+    Benchmark (ideal sensing, exact loop): max|e| 3.4e-3 rad; this loop at h = 1 ms with the
+    20 ms sensor must stay below 5e-3, and 20x below learning off (0.178 rad in benchmark.md).
+    Tighter: it sets every input from the outputs at t, then steps both FMUs, which is the
+    project master's Jacobi; the same FMUs called in the same order give the same doubles, so
+    e[1] at all 20001 points equals `nnhfc run --algorithm jacobi`'s, with and without learning.
     """
     py = bare_venv
     probe = subprocess.run([str(py), "-c", "import plant_models"], capture_output=True, cwd=tmp_path)
@@ -254,7 +256,8 @@ def test_plain_fmpy_loop_in_a_venv_without_the_project(dist, tmp_path, bare_venv
     script = ROOT / "tests" / "plain_fmpy_loop.py"
     procs = [subprocess.Popen([str(py), str(script), str(dist), *extra], stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True, cwd=tmp_path)
-             for extra in ([], ["--set", "ctrl.learning=false"])]
+             for extra in (["--save", str(tmp_path / "on.npy")],
+                           ["--set", "ctrl.learning=false", "--save", str(tmp_path / "off.npy")])]
     results = []
     for p in procs:
         out, err = p.communicate(timeout=1200)
@@ -265,6 +268,16 @@ def test_plain_fmpy_loop_in_a_venv_without_the_project(dist, tmp_path, bare_venv
     assert on["max_abs_e"] < 5e-3
     assert off["max_abs_e"] / on["max_abs_e"] >= 20
     assert off["max_abs_e"] == pytest.approx(0.178, rel=0.15)
+    from cosim.results import Results
+    for name, extra, figs in (("on", [], on), ("off", ["--set", "ctrl.learning=false"], off)):
+        csv_path = tmp_path / f"{name}.csv"
+        r = subprocess.run([sys.executable, "-m", "nnhfc.cli", "run", str(dist / "HybridForceControl.ssp"), "--algorithm", "jacobi",
+                            "--quiet", "--out", str(csv_path), *extra], capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+        e_master = Results.from_csv(csv_path)["ctrl.e[1]"]
+        e_plain = np.load(tmp_path / f"{name}.npy")
+        np.testing.assert_array_equal(e_plain, e_master)
+        assert figs["max_abs_e"] == float(np.max(np.abs(e_master[len(e_master) // 2:])))
 
 
 def test_build_works_from_the_installed_project(tmp_path):
