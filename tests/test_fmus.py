@@ -3,7 +3,6 @@
 import ctypes
 import json
 import math
-import os
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
