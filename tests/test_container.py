@@ -7,7 +7,6 @@ trajectories then differ by about h max|dq|, and the test allows 2 h max|dq|.
 """
 
 import math
-import os
 import subprocess
 import sys
 from pathlib import Path
