@@ -468,3 +468,11 @@ def test_full_state_follows_the_guess_onto_its_branch():
     np.testing.assert_allclose(q_g, q_up, atol=1e-12)
     assert abs(q_g[1] - down.full_state(q1, [0.2])[0][1]) > 0.1
     np.testing.assert_allclose(dq_g, up.full_state(q1, [0.2])[1], atol=1e-12)
+
+
+def test_surfaces_hold_their_points_as_floats():
+    """Integer coordinates (a user's Wall((1, 0))) are kept as floats: the kernels' five-float
+    array and the attributes agree."""
+    w, c = Wall((1, 0), (-1, 0)), Circle((1, 0), 1)
+    assert w.point.dtype == float and c.centre.dtype == float and w.normal.dtype == float
+    assert w.sp.dtype == float and c.sp.dtype == float and isinstance(c.radius, float)
