@@ -356,3 +356,22 @@ def test_learning_off_still_integrates_the_force_error_and_the_constants_say_ext
     assert law.constants()[11] == 0.0 and law.constants()[10] == 0.0
     ext = NNHybridLaw(ControllerParameters(2, use_external_reference=True))
     assert ext.constants()[11] == 1.0
+
+
+def test_the_law_reuses_its_constraint_terms_and_reference_within_a_step():
+    """Inside a communication step the inputs are held: every Runge-Kutta stage sees the same
+    measured q, so J and L are computed once per q (and per q' with computed torque, whose L'
+    needs it); the reference is computed once per time (two stages share each midpoint)."""
+    for mode, calls in (("nn", 1), ("computed_torque", 2)):
+        law = NNHybridLaw(ControllerParameters(2, mode=mode))
+        count = []
+        terms = law.kin.terms
+        law.kin.terms = lambda *a, **k: count.append(1) or terms(*a, **k)
+        q, xc = np.array([0.8, -1.9]), law.initial_state()
+        for dq in (np.array([0.3, -0.4]), np.array([0.3, -0.4]), np.array([0.1, 0.2])):
+            law.terms(law.reference(0.2), q, dq, xc)
+        assert len(count) == calls, mode
+        law.terms(law.reference(0.2), q + 1e-3, dq, xc)
+        assert len(count) == calls + 1
+    ref = NNHybridLaw(ControllerParameters(2)).reference
+    assert ref(0.25) is ref(0.25) and ref(0.5) is not ref(0.25)
