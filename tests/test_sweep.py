@@ -328,6 +328,8 @@ def test_contact_loss_band_edges_and_the_half_of_an_uneven_grid():
     assert contact_loss(_table(t, **ok)) is None
     ok["plant.lambda_true[1]"][3] = 0.0
     assert contact_loss(_table(t, **ok))["time"] == 1.5
+    ok["plant.lambda_true[1]"][3:] = [0.5, 0.0]                # 0.5 N still in contact, then lost
+    assert contact_loss(_table(t, **ok))["time"] == 2.0
 
 
 def test_common_grid_of_whole_seconds_and_bisection_at_exactly_the_ratio():
