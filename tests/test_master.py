@@ -338,3 +338,94 @@ def test_an_fmi3_fmu_that_asks_to_terminate_stops_the_run_in_either_loop(tools):
         # counter = 1 + t reaches 10 at t = 9: in the step from 8.5 s
         assert str(exc.value) == ("stair: fmi3DoStep at t = 8.5: the FMU asks to terminate the "
                                   "simulation (lastSuccessfulTime = 9)"), native
+
+
+def test_fmi3_state_space_through_the_array_elements(tools):
+    """The FMI 3.0 StateSpace (x' = A x + B u, y = C x + D u, 3 x 3 arrays) with every element
+    of A, B, C, D and u set by its name (``A[2,1]``, ``u[3]``) and y read element by element:
+    y(t_k) = C x_k + D u with x_k forward Euler from 0 at the FMU's internal step of 1 ms (10 ms
+    would be off by 1.5e-3 at t = 0.1 s), in the C loop and in the Python loop, equal to the bit."""
+    A = np.array([[-1.0, 0.5, 0.0], [-0.25, -2.0, 0.1], [0.0, 0.3, -0.5]])
+    B = np.array([[1.0, 0.0, 0.2], [0.0, 0.5, 0.0], [0.1, 0.0, 1.0]])
+    C = np.array([[1.0, 2.0, 0.0], [0.0, 1.0, 0.0], [0.5, 0.0, 3.0]])
+    D = np.array([[0.0, 0.1, 0.0], [0.0, 0.0, 0.0], [0.2, 0.0, 0.4]])
+    u = np.array([0.3, 2.0, -1.0])
+    pars = [("ss", f"{n}[{i + 1},{j + 1}]", float(M[i, j])) for n, M in zip("ABCD", (A, B, C, D))
+            for i in range(3) for j in range(3)] + [("ss", f"u[{i + 1}]", float(u[i])) for i in range(3)]
+    x, expected = np.zeros(3), []
+    for k in range(6):
+        expected.append(C @ x + D @ u)
+        for _ in range(100):
+            x = x + 1e-3 * (A @ x + B @ u)
+    results = []
+    for native in (True, False):
+        res, m = run([ref(tools, "StateSpace", "fmi3", "ss")], [], 0.1, 0.5, pars, native=native)
+        assert (m.native_reason is None) == native
+        y = np.column_stack([res[f"ss.y[{i}]"] for i in (1, 2, 3)])
+        np.testing.assert_allclose(y, np.array(expected), rtol=1e-12, atol=1e-14)
+        results.append(res.data)
+    np.testing.assert_array_equal(results[0], results[1])
+
+
+def test_the_master_helpers_convert_and_refuse_by_the_standard():
+    """Statuses by name, the fmi2 status check, what FMI 2.0 lets a master set, and the
+    conversions of a value for each type with their ranges (32-bit fmi2Integer, FMI 3.0's
+    Int8..UInt64) at the boundaries."""
+    from types import SimpleNamespace as NS
+
+    from cosim import master as M
+    assert [M._label(s) for s in range(6)] == ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
+    assert M._label(6) == 6 and M._label(-1) == -1
+    comp = NS(name="plant")
+    M._ok(0, comp, "fmi2DoStep")
+    M._ok(1, comp, "fmi2DoStep")
+    with pytest.raises(M.CallFailed, match=r"^plant: fmi2DoStep returned 2$") as info:
+        M._ok(2, comp, "fmi2DoStep")
+    assert (info.value.comp, info.value.function, info.value.status) == (comp, "fmi2DoStep", 2)
+    v = lambda var, cau, ini=None: M._settable(NS(variability=var, causality=cau, initial=ini))  # noqa: E731
+    assert v("fixed", "parameter") and v("tunable", "parameter") and v("continuous", "input")
+    assert v("continuous", "local", "exact") and v("continuous", "output", "approx")
+    assert not v("constant", "parameter") and not v("constant", "output", "exact")
+    assert not v("continuous", "output", "calculated") and not v("continuous", "local")
+    assert [M._integer(x) for x in (3, True, "4", "5.0", 6.0, -2 ** 31, 2 ** 31 - 1)] == \
+        [3, 1, 4, 5, 6, -2 ** 31, 2 ** 31 - 1]
+    with pytest.raises(ValueError, match=r"^not an integer: 2\.5$"):
+        M._integer(2.5)
+    with pytest.raises(ValueError, match=r"^not an integer: '1e-3'$"):
+        M._integer("1e-3")
+    for bad in (2 ** 31, -2 ** 31 - 1):
+        with pytest.raises(ValueError, match=rf"^outside fmi2Integer's range \[-2\^31, 2\^31\): {bad}$"):
+            M._integer(bad)
+    assert [M._boolean(x) for x in (True, False, "yes", "off", 1, "0")] == [True, False, True, False, True, False]
+    assert type(M._boolean(1)) is bool
+    assert M._signed(8)(-128) == -128 and M._signed(8)(127) == 127 and M._unsigned(8)(255) == 255
+    assert M._signed(64)(-2 ** 63) == -2 ** 63 and M._unsigned(64)(2 ** 64 - 1) == 2 ** 64 - 1
+    assert M._unsigned(16)(0) == 0
+    for conv, bad, text in ((M._signed(8), 128, r"outside Int8's range \[-2\^7, 2\^7\): 128"),
+                            (M._signed(8), -129, r"outside Int8's range \[-2\^7, 2\^7\): -129"),
+                            (M._unsigned(8), 256, r"outside UInt8's range \[0, 2\^8\): 256"),
+                            (M._unsigned(32), -1, r"outside UInt32's range \[0, 2\^32\): -1")):
+        with pytest.raises(ValueError, match=rf"^{text}$"):
+            conv(bad)
+    assert M._SETTERS3["Enumeration"][0] == "Int64" and M._SETTERS["Enumeration"][0] == "Integer"
+    # Dimensions: a start, or the structural parameter's start
+    assert M._dimension(NS(start=4, variable=None)) == 4
+    assert M._dimension(NS(start=None, variable=NS(start="3"))) == 3
+    with pytest.raises(M.MasterError, match=r"^a Dimension without start or structural parameter"):
+        M._dimension(NS(start=None, variable=None))
+
+
+def test_named_variables_name_fmi3_elements_and_leave_fmi2_alone(tools):
+    from fmpy import read_model_description
+
+    from cosim.master import named_variables
+    md3 = read_model_description(str(tools / "reference-fmus" / "fmi3" / "StateSpace.fmu"))
+    names = list(named_variables(md3))
+    assert names[:4] == ["time", "m", "n", "r"]
+    assert names[4:7] == ["A[1,1]", "A[1,2]", "A[1,3]"] and "A[3,3]" in names and "A" not in names
+    assert [n for n in names if n.startswith("u[")] == ["u[1]", "u[2]", "u[3]"]
+    assert len([n for n in names if "[" in n]) == 4 * 9 + 5 * 3      # A..D, then x0, u, y, x, der(x)
+    md2 = read_model_description(str(tools / "reference-fmus" / "fmi2" / "Dahlquist.fmu"))
+    assert list(named_variables(md2)) == [v.name for v in md2.modelVariables]
+    md3s = read_model_description(str(tools / "reference-fmus" / "fmi3" / "Dahlquist.fmu"))
+    assert list(named_variables(md3s)) == [v.name for v in md3s.modelVariables]   # no arrays
