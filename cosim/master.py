@@ -447,7 +447,9 @@ class _Extractions:
             except BaseException:            # an interrupt or a bad archive leaves nothing behind
                 shutil.rmtree(folder, ignore_errors=True)
                 raise
-            entry = self._dirs[key] = [folder, 0]
+            # a folder removed behind our back: extracted again, and the instances that
+            # still hold the old one keep counting (each releases once)
+            entry = self._dirs[key] = [folder, entry[1] if entry is not None else 0]
         entry[1] += 1
         return entry[0]
 

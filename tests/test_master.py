@@ -429,3 +429,124 @@ def test_named_variables_name_fmi3_elements_and_leave_fmi2_alone(tools):
     assert list(named_variables(md2)) == [v.name for v in md2.modelVariables]
     md3s = read_model_description(str(tools / "reference-fmus" / "fmi3" / "Dahlquist.fmu"))
     assert list(named_variables(md3s)) == [v.name for v in md3s.modelVariables]   # no arrays
+
+
+def test_a_component_knows_its_inputs_outputs_and_their_dependencies(tools):
+    """FMUComponent's inputs, outputs and output -> input dependencies against the
+    ModelStructure read here with ElementTree (FMI 2.0: 1-based indices of the variables)."""
+    import xml.etree.ElementTree as ET
+    import zipfile
+
+    from cosim.master import EXTRACTIONS, FMUComponent
+    path = tools / "reference-fmus" / "fmi2" / "Feedthrough.fmu"
+    with zipfile.ZipFile(path) as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    svs = root.find("ModelVariables").findall("ScalarVariable")
+    names = [sv.get("name") for sv in svs]
+    expected = {names[int(u.get("index")) - 1]: {names[int(i) - 1] for i in u.get("dependencies").split()}
+                for u in root.find("ModelStructure").find("Outputs")}
+    comp = FMUComponent("ft", str(path))
+    try:
+        assert comp.inputs == [sv.get("name") for sv in svs if sv.get("causality") == "input"]
+        assert comp.outputs == [sv.get("name") for sv in svs if sv.get("causality") == "output"]
+        assert comp.depends == expected and len(expected) == 6
+        assert not comp.fmi3 and comp.elements is None and not comp.fmi3_values
+        assert comp.function("GetReal") == "fmi2GetReal"
+    finally:
+        comp.free()
+    comp3 = FMUComponent("ft3", str(tools / "reference-fmus" / "fmi3" / "Feedthrough.fmu"))
+    try:
+        assert comp3.fmi3 and comp3.elements is None and comp3.fmi3_values     # scalars only
+        assert comp3.function("GetReal") == "fmi3GetFloat64" and comp3.function("DoStep") == "fmi3DoStep"
+        assert comp3.depends["Int8_output"] == {"Int8_input"}
+    finally:
+        comp3.free()
+    comp_ss = FMUComponent("ss", str(tools / "reference-fmus" / "fmi3" / "StateSpace.fmu"))
+    try:      # arrays: reached through the element table, with FMI 2.0's signature
+        assert comp_ss.elements is not None and not comp_ss.fmi3_values
+        assert comp_ss.depends["y[2]"] == {"u[1]", "u[2]", "u[3]"}
+    finally:
+        comp_ss.free()
+    assert EXTRACTIONS.folders() == []
+
+
+def test_component_refusals_name_the_fmu_and_the_connector(tools, tmp_path):
+    import zipfile
+
+    from cosim.master import EXTRACTIONS, FMUComponent
+    bad = tmp_path / "notes.fmu"
+    bad.write_text("not a zip")
+    with pytest.raises(MasterError, match=r"^c: notes\.fmu is not a readable FMU \(BadZipFile: "):
+        FMUComponent("c", str(bad))
+    dq = str(tools / "reference-fmus" / "fmi2" / "Dahlquist.fmu")
+    with pytest.raises(MasterError, match=r"^d: the SSD's connector 'q' \(input\) is no variable of Dahlquist\.fmu$"):
+        FMUComponent("d", dq, {"q": "input"})
+    for kind, has in (("input", "output"), ("parameter", "output"), ("calculatedParameter", "output"),
+                      ("output", "parameter")):
+        name = "x" if has == "output" else "k"
+        with pytest.raises(MasterError, match=rf"^d: the SSD declares '{name}' {kind}, but Dahlquist\.fmu has it {has}$"):
+            FMUComponent("d", dq, {name: kind})
+    FMUComponent("d", dq, {"x": "output", "k": "parameter", "der(x)": "inout"}).free()   # other kinds: unchecked
+    nobin = tmp_path / "Dahlquist.fmu"          # the model description without its binaries
+    with zipfile.ZipFile(dq) as src, zipfile.ZipFile(nobin, "w") as dst:
+        for item in src.infolist():
+            if not item.filename.startswith("binaries/"):
+                dst.writestr(item, src.read(item))
+    with pytest.raises(MasterError, match=r"^d: cannot load Dahlquist\.fmu's binary \("):
+        FMUComponent("d", str(nobin))
+    assert EXTRACTIONS.folders() == []               # nothing left extracted by the refusals
+
+
+def test_one_extraction_per_fmu_for_all_its_instances(tools):
+    """Two instances of one FMU share its extracted folder; it goes with the last instance;
+    a folder removed behind the master's back is extracted again."""
+    import os
+    import shutil
+
+    from cosim.master import EXTRACTIONS, FMUComponent
+    dq = str(tools / "reference-fmus" / "fmi2" / "Dahlquist.fmu")
+    a, b = FMUComponent("a", dq), FMUComponent("b", dq)
+    assert a.unzip == b.unzip and os.path.isdir(a.unzip)
+    assert os.path.basename(a.unzip).startswith("nnhfc_fmu_") and EXTRACTIONS.folders() == [a.unzip]
+    a.free()
+    assert os.path.isdir(b.unzip)
+    b.free()
+    assert not os.path.exists(b.unzip) and EXTRACTIONS.folders() == []
+    EXTRACTIONS.release(dq)                           # a release too many: nothing happens
+    folder = EXTRACTIONS.acquire(dq)
+    shutil.rmtree(folder)
+    again = EXTRACTIONS.acquire(dq)
+    assert os.path.isfile(os.path.join(again, "modelDescription.xml"))
+    EXTRACTIONS.release(dq)
+    assert os.path.isdir(again)                       # still held by the second acquire
+    EXTRACTIONS.release(dq)
+    assert not os.path.exists(again) and EXTRACTIONS.folders() == []
+
+
+def test_set_value_refuses_in_one_line_naming_the_value(tools):
+    from cosim.master import FMUComponent
+    ft = FMUComponent("ft", str(tools / "reference-fmus" / "fmi2" / "Feedthrough.fmu"))
+    try:
+        ft.instantiate()
+        ft.setup_experiment(0.0, 1.0)
+        ft.enter_initialization_mode()
+        for name, value, text in (
+                ("nothing", 1.0, "ft has no variable 'nothing'"),
+                ("Float64_continuous_output", 1.0, "ft.Float64_continuous_output = 1.0: cannot be set, "
+                                                   "it is an output variable (initial calculated)"),
+                ("Int32_input", 2.5, "ft.Int32_input = 2.5: not an integer: 2.5"),
+                ("Int32_input", 2 ** 31, "ft.Int32_input = 2147483648: outside fmi2Integer's range"),
+                ("Boolean_input", "maybe", "ft.Boolean_input = 'maybe': ")):
+            with pytest.raises(MasterError) as info:
+                ft.set_value(name, value)
+            assert str(info.value).startswith(text), str(info.value)
+        v0 = ft.version
+        ft.set_value("Int32_input", "7")
+        ft.set_value("Boolean_input", "yes")
+        ft.set_value("Enumeration_input", 2.0)
+        assert ft.version == v0 + 3
+        assert ft.fmu.getInteger([ft.vr("Int32_input")]) == [7]
+        assert ft.fmu.getBoolean([ft.vr("Boolean_input")]) == [True]
+        assert ft.fmu.getInteger([ft.vr("Enumeration_input")]) == [2]
+    finally:
+        ft.free()
