@@ -550,3 +550,11 @@ def test_set_value_refuses_in_one_line_naming_the_value(tools):
         assert ft.fmu.getInteger([ft.vr("Enumeration_input")]) == [2]
     finally:
         ft.free()
+
+
+def test_an_unindexed_name_sets_every_element(tools):
+    """``u`` for the FMI 3.0 StateSpace's u[1..3]: y(0) = D u with x(0) = 0, D its default I."""
+    res, _ = run([ref(tools, "StateSpace", "fmi3", "ss")], [], 0.1, 0.1, [("ss", "u", 2.5)])
+    np.testing.assert_array_equal([res[f"ss.y[{i}]"][0] for i in (1, 2, 3)], [2.5, 2.5, 2.5])
+    with pytest.raises(MasterError, match=r"^ss has no variable 'v'$"):
+        run([ref(tools, "StateSpace", "fmi3", "ss")], [], 0.1, 0.1, [("ss", "v", 2.5)])
