@@ -305,3 +305,53 @@ def test_compliant_terms_need_no_L_and_default_to_no_disturbance():
     assert t.J[0, 1] == 0.0
     np.testing.assert_array_equal(t.ddq(np.zeros(2)), plant.contact.terms(q, dq, 0.0).ddq(np.zeros(2)))
     assert not np.array_equal(t.ddq(np.zeros(2)), plant.contact.terms(q, dq, 1.0).ddq(np.zeros(2)))
+
+
+# -- ConstrainedArmPlant: what it builds from its parameters ------------------------------------
+def test_the_plant_builds_the_arm_surface_and_contact_it_is_given():
+    from plant_models.plant import make_kinematics
+    P = PlantParameters(2, branch=1, k_env=2e4, d_env=150.0, contact="compliant", **TWO_JOINT["tilted"])
+    plant = ConstrainedArmPlant(P)
+    assert (plant.arm.g, plant.arm.Fv, plant.arm.Fc, plant.arm.eps) == (9.7, 0.4, 0.3, 0.07)
+    assert plant.kin.branch == 1.0 and (plant.contact.k_env, plant.contact.d_env) == (2e4, 150.0)
+    kin = make_kinematics(P)                         # the controller FMU's copy of the geometry
+    np.testing.assert_array_equal(kin.surface.sp, plant.kin.surface.sp)
+    np.testing.assert_array_equal(kin.a, plant.kin.a)
+    assert kin.branch == 1.0
+    assert PlantParameters().sizes["n"] == 2
+    sizes = [(ConstrainedArmPlant(PlantParameters(2)).nx, 3),
+             (ConstrainedArmPlant(PlantParameters(2, contact="compliant")).nx, 5),
+             (ConstrainedArmPlant(PlantParameters(3, a=0.8, wall_x=1.6, q1_start=[0.9, -0.9])).nx, 5)]
+    assert [a for a, _ in sizes] == [b for _, b in sizes]         # 2 n_c + m, n_c = p or n
+
+
+def test_the_plant_starts_where_its_parameters_say():
+    """x0 = [q1, q1', lambda_m] (rigid) or [q, L q1', lambda_m] with q on the surface (compliant)."""
+    kw = dict(q1_start=0.8, dq1_start=0.3, lambda_start=4.0, **{k: v for k, v in TWO_JOINT["tilted"].items()
+                                                                   if k != "q1_start"})
+    rigid = ConstrainedArmPlant(PlantParameters(2, **kw))
+    np.testing.assert_array_equal(rigid.initial_state(), [0.8, 0.3, 4.0])
+    comp = ConstrainedArmPlant(PlantParameters(2, contact="compliant", **kw))
+    x0 = comp.initial_state()
+    q, dq = comp.kin.full_state(np.array([0.8]), np.array([0.3]))
+    np.testing.assert_array_equal(x0, np.concatenate([q, dq, [4.0]]))
+    assert abs(comp.kin.phi(x0[:2])[0]) < 1e-13 and dq[0] == 0.3
+
+
+def test_plant_terms_take_the_closed_form_branch_and_no_disturbance_by_default():
+    plant = ConstrainedArmPlant(PlantParameters(2, **TWO_JOINT["tilted"]))
+    x = plant.initial_state()
+    t0 = plant.terms(x)
+    from plant_models.surfaces import ConstrainedKinematics
+    mirror = ConstrainedKinematics(plant.kin.kin, plant.kin.surface, branch=+1).Omega(x[:1])
+    plant._q2 = mirror                      # a remembered solution of the other branch: not followed
+    np.testing.assert_array_equal(plant.terms(x).q, t0.q)
+    np.testing.assert_array_equal(plant.terms(x).h, plant.terms(x, 0.0).h)
+    assert not np.array_equal(plant.terms(x).h, plant.terms(x, 1.0).h)
+
+
+def test_measured_force_is_the_sensor_state_or_the_true_force():
+    x = np.array([0.8, 0.3, 4.0])
+    assert ConstrainedArmPlant(PlantParameters(2)).measured_force(x, np.array([9.0])).tolist() == [4.0]
+    ideal = ConstrainedArmPlant(PlantParameters(2, sensor_tau=0.0))
+    assert ideal.measured_force(x, np.array([9.0])).tolist() == [9.0]
