@@ -112,7 +112,7 @@ def rk4_of(rhs, name=None, compile=True):
     g = dict(globals())
     g["RHS"] = rhs
     name = name or f"rk4_{getattr(rhs, '__name__', 'rhs')}"
-    fn = types.FunctionType(_rk4.__code__, g, name)
+    fn = types.FunctionType(_rk4.__code__, g, name, _rk4.__defaults__, _rk4.__closure__)
     fn.__qualname__ = name
     fn.__doc__ = _rk4.__doc__
     return jit(fn) if compile else fn
