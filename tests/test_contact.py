@@ -355,3 +355,29 @@ def test_measured_force_is_the_sensor_state_or_the_true_force():
     assert ConstrainedArmPlant(PlantParameters(2)).measured_force(x, np.array([9.0])).tolist() == [4.0]
     ideal = ConstrainedArmPlant(PlantParameters(2, sensor_tau=0.0))
     assert ideal.measured_force(x, np.array([9.0])).tolist() == [9.0]
+
+
+def test_plant_derivative_in_each_model():
+    """x' = [q1', q1'', lambda_m'] (rigid) or [q', q'', lambda_m'] (compliant), lambda_m' =
+    (lambda - lambda_m) / T_s, 0 for an ideal sensor; the rigid two-joint float path equals the
+    terms' own q1'' and lambda; a disturbance reaches the compliant terms too."""
+    tau = np.array([3.0, -2.0])
+    for sensor_tau in (0.02, 0.0):
+        plant = ConstrainedArmPlant(PlantParameters(2, sensor_tau=sensor_tau, **TWO_JOINT["tilted"]))
+        x = plant.initial_state()
+        x[1:] = [0.3, 4.0]
+        t = plant.terms(x)
+        acc, lam = t.ddq1(tau)[0], t.lambda_true(tau)[0]
+        rate = (lam - 4.0) / 0.02 if sensor_tau else 0.0
+        np.testing.assert_allclose(plant.derivative(x, t, tau), [0.3, acc, rate], rtol=1e-14)
+        np.testing.assert_allclose(plant.derivative(x, t, tau, lam_true=np.array([lam])), [0.3, acc, rate], rtol=1e-14)
+    plant = ConstrainedArmPlant(PlantParameters(2, contact="compliant", **TWO_JOINT["tilted"]))
+    x = plant.initial_state()
+    x[1] += 0.002                                     # into the wall
+    x[2:4] = [0.2, -0.1]
+    t = plant.terms(x)
+    d = plant.derivative(x, t, tau)
+    np.testing.assert_array_equal(d[:2], [0.2, -0.1])
+    np.testing.assert_array_equal(d[2:4], t.ddq(tau))
+    assert d[4] == (t.lambda_true()[0] - x[4]) / 0.02
+    assert not np.array_equal(plant.terms(x, 0.5).ddq(tau), t.ddq(tau))
