@@ -371,6 +371,8 @@ def test_plant_derivative_in_each_model():
         rate = (lam - 4.0) / 0.02 if sensor_tau else 0.0
         np.testing.assert_allclose(plant.derivative(x, t, tau), [0.3, acc, rate], rtol=1e-14)
         np.testing.assert_allclose(plant.derivative(x, t, tau, lam_true=np.array([lam])), [0.3, acc, rate], rtol=1e-14)
+        given = plant.derivative(x, t, tau, lam_true=np.array([lam + 1.0]))     # a given force is the one used
+        assert given[2] == pytest.approx((lam + 1.0 - 4.0) / 0.02 if sensor_tau else 0.0, rel=1e-14)
     plant = ConstrainedArmPlant(PlantParameters(2, contact="compliant", **TWO_JOINT["tilted"]))
     x = plant.initial_state()
     x[1] += 0.002                                     # into the wall
