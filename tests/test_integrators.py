@@ -26,6 +26,8 @@ def test_step_problem_names_the_first_check_that_fails():
     assert I.step_problem(0.7, math.nan, 0.5, 1e-12) == I.STEP_SIZE          # size before time
     # the time tolerance is TIME_TOL relative to max(1, |time|)
     assert I.step_problem(0.5 + 5e-10, 1e-3, 0.5, 1e-4) == 0
+    assert I.step_problem(1e-9, 1e-3, 0.0, 1e-4) == 0                          # exactly TIME_TOL: allowed
+    assert I.step_problem(np.nextafter(1e-9, 1), 1e-3, 0.0, 1e-4) == I.STEP_TIME
     assert I.step_problem(0.5 + 2e-9, 1e-3, 0.5, 1e-4) == I.STEP_TIME
     assert I.step_problem(0.5 - 2e-9, 1e-3, 0.5, 1e-4) == I.STEP_TIME
     assert I.step_problem(1000.0 + 5e-7, 1e-3, 1000.0, 1e-4) == 0
