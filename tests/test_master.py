@@ -558,3 +558,33 @@ def test_an_unindexed_name_sets_every_element(tools):
     np.testing.assert_array_equal([res[f"ss.y[{i}]"][0] for i in (1, 2, 3)], [2.5, 2.5, 2.5])
     with pytest.raises(MasterError, match=r"^ss has no variable 'v'$"):
         run([ref(tools, "StateSpace", "fmi3", "ss")], [], 0.1, 0.1, [("ss", "v", 2.5)])
+
+
+def test_an_algebraic_loop_through_fmi3_array_elements_is_solved_at_each_point(tools):
+    """VanDerPol.x0 -> ss.u[1] and ss.y[2] -> ss.u[2], with D[2,1] = 1, D[2,2] = 1/2 (C = A =
+    B = I): y2 = x2 + u1 + u2/2 = u2 is the loop u2 = 2 (x2 + u1), solved at every
+    communication point. x is forward Euler at the FMU's 1 ms with u held over each step,
+    written here. To 1e-9 relative: ten times the master's Newton tolerance (1e-10; measured
+    7.6e-11). One Newton iteration a point (the loop is affine), in both loops, equal to the bit."""
+    comps = [ref(tools, "VanDerPol", as_name="vdp"), ref(tools, "StateSpace", "fmi3", "ss")]
+    conns = [("vdp", "x0", "ss", "u[1]"), ("ss", "y[2]", "ss", "u[2]")]
+    D = np.array([[0.0, 0.0, 0.0], [1.0, 0.5, 0.0], [0.0, 0.0, 1.0]])
+    pars = [("ss", f"D[{i + 1},{j + 1}]", float(D[i, j])) for i in range(3) for j in range(3)]
+    data = []
+    for native in (True, False):
+        res, m = run(comps, conns, 0.1, 0.5, pars, native=native)
+        assert [(loop["name"], loop["tear_comps"]) for loop in m.loops] == [("ss.u[2]", ["ss"])]
+        assert m.newton_iterations == len(res.time)
+        x, expected = np.zeros(3), []
+        for u1 in res["vdp.x0"]:
+            u = np.array([u1, 2 * (x[1] + u1), 0.0])
+            expected.append(u[1])
+            for _ in range(100):
+                x = x + 1e-3 * (x + u)
+        np.testing.assert_allclose(res["ss.y[2]"], expected, rtol=1e-9)
+        assert res["ss.y[2]"][0] == pytest.approx(2 * res["vdp.x0"][0], rel=1e-10)
+        data.append(res.data)
+    np.testing.assert_array_equal(data[0], data[1])
+    # broken by a one-step delay instead: u2 lags, and the answer is another one
+    res_d, m_d = run(comps, conns, 0.1, 0.5, pars, loops="delay")
+    assert np.max(np.abs(res_d["ss.y[2]"] - np.array(expected))) > 0.1
