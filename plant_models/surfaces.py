@@ -359,12 +359,14 @@ class ConstrainedKinematics:
     def _check_J2(self, J2, q):
         if self.m == 1:
             bad = not regular_J2(float(J2[0, 0]), self._scale)
+            why = "the last link is tangent to the surface"
         else:
-            bad = np.linalg.cond(J2) > 1e12
+            cond = np.linalg.cond(J2)
+            bad = cond > 1e12
+            why = f"cond(J2) = {cond:.3g} > 1e12: the constraints do not fix the last {self.m} joints"
         if bad:
             raise SingularContactError(
-                f"J2 = dphi/dq2 is singular at q = {np.array2string(np.asarray(q), precision=6)}"
-                " (the last link is tangent to the surface)")
+                f"J2 = dphi/dq2 is singular at q = {np.array2string(np.asarray(q), precision=6)} ({why})")
 
     def L(self, J, q=None):
         """Extended Jacobian ``L = [I_p; -J2^-1 J1]`` (n x p), ``J L = 0`` (R3)."""

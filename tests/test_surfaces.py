@@ -417,7 +417,8 @@ def test_two_constraints_by_newton():
     np.testing.assert_allclose(t.J @ t.L, 0.0, atol=1e-12)
     # parallel walls: J2's rows parallel, cond(J2) > 1e12: singular
     par = ConstrainedKinematics(kin, Corner(Wall((1.3, 0.0), (-1.0, 0.0)), Wall((1.0, 0.0), (-1.0, 0.0))))
-    with pytest.raises(SingularContactError, match=r"singular at q = \[0\.3 0\.6 0\.4\] "):
+    with pytest.raises(SingularContactError, match=r"singular at q = \[0\.3 0\.6 0\.4\] \(cond\(J2\) = "
+                                                   r"\S+ > 1e12: the constraints do not fix the last 2 joints\)$"):
         par.L(par.J(np.array([0.3, 0.6, 0.4])), np.array([0.3, 0.6, 0.4]))
     with pytest.raises(ValueError, match=r"^n = 2 joints leave no free coordinate for m = 2$"):
         ConstrainedKinematics(PlanarKinematics([1.0, 1.0]), ck.surface)
