@@ -358,15 +358,16 @@ class ConstrainedKinematics:
     # -- reduced coordinates ---------------------------------------------
     def _check_J2(self, J2, q):
         if self.m == 1:
-            bad = not regular_J2(float(J2[0, 0]), self._scale)
+            if regular_J2(float(J2[0, 0]), self._scale):
+                return
             why = "the last link is tangent to the surface"
         else:
             cond = np.linalg.cond(J2)
-            bad = cond > 1e12
+            if not cond > 1e12:
+                return
             why = f"cond(J2) = {cond:.3g} > 1e12: the constraints do not fix the last {self.m} joints"
-        if bad:
-            raise SingularContactError(
-                f"J2 = dphi/dq2 is singular at q = {np.array2string(np.asarray(q), precision=6)} ({why})")
+        raise SingularContactError(
+            f"J2 = dphi/dq2 is singular at q = {np.array2string(np.asarray(q), precision=6)} ({why})")
 
     def L(self, J, q=None):
         """Extended Jacobian ``L = [I_p; -J2^-1 J1]`` (n x p), ``J L = 0`` (R3)."""

@@ -16,6 +16,11 @@ import fmu_controller.controller_fmu  # noqa: E402,F401
 import plant_models.plant_fmu  # noqa: E402,F401
 
 ROOT = Path(__file__).resolve().parents[1]
+#: an arm and a tilted wall unlike the benchmark's (unequal masses and links, its own gravity,
+#: friction and smoothing), so that every parameter the core passes on counts: with the
+#: benchmark's unit values a1 a2 m2 equals a2^2 m2, and g, F_v, F_c could swap places unseen
+UNEQUAL_ARM = dict(m=[1.3, 0.7], a=[1.1, 0.9], g=9.7, Fv=0.4, Fc=0.3, Fc_eps=0.07,
+                   wall_x=1.3, wall_y=0.2, wall_nx=-1.0, wall_ny=-0.3)
 #: the third-party tools beside the project (``NNHFC_TOOLS`` overrides the location)
 TOOLS = Path(os.environ.get("NNHFC_TOOLS", ROOT.parent / "shared" / "tools"))
 

@@ -145,14 +145,14 @@ def test_two_joint_plant_derivative_equals_the_general_one():
 # -- the two-joint kernels (the plant FMU's native path) against the general matrix path -------
 from scipy.integrate import solve_ivp                                           # noqa: E402
 
+from conftest import UNEQUAL_ARM                                                 # noqa: E402
 from plant_models import contact as C                                           # noqa: E402
 from plant_models.surfaces import SingularContactError, UnreachableError        # noqa: E402
 
 #: unequal masses and links, friction and a tilted wall or a circle: every constant of
 #: RigidContact.k counts (with the benchmark's ones, a1 a2 m2 = a2^2 m2 and the like)
 TWO_JOINT = {
-    "tilted": dict(m=[1.3, 0.7], a=[1.1, 0.9], wall_x=1.3, wall_y=0.2, wall_nx=-1.0, wall_ny=-0.3,
-                   Fv=0.4, Fc=0.3, Fc_eps=0.07, g=9.7, q1_start=0.8),
+    "tilted": dict(UNEQUAL_ARM, q1_start=0.8),
     "circle": dict(m=[0.9, 1.4], a=[1.0, 0.8], surface="circle", circle_x=1.0, circle_y=0.3,
                    circle_R=0.45, Fv=0.2, Fc=0.6, q1_start=1.3),
 }

@@ -166,7 +166,7 @@ def _direct(t, W, V, z, meas, ref, c):
     x = np.concatenate([[1.0], e, de, q1d, dq1d, ddq1d])
     s = 1.0 / (1.0 + np.exp(-(V.T @ x)))
     sh = np.append(s, 1.0)
-    shp = np.vstack([np.diag(s * (1 - s)), np.zeros((1, s.size))])
+    shp = sigma_hat_prime_matrix(s)
     nLr = np.linalg.norm(Lr)
     Zn = math.sqrt(np.sum(W ** 2) + np.sum(V ** 2))
     J, lam_m, lam_d = meas["J"], meas["lam_m"], meas["lam_d"]
@@ -232,9 +232,7 @@ def test_advance_weights_is_rk4_of_the_rates_with_the_measurements_held():
 
 
 # -- NNHybridLaw (the monolithic reference's and computed torque's path) ------------------------
-#: an arm and a wall unlike the benchmark's, so that every parameter the law passes on counts
-ARM = dict(m=[1.3, 0.7], a=[1.1, 0.9], g=9.7, Fv=0.4, Fc=0.3, Fc_eps=0.07, wall_x=1.3, wall_y=0.2,
-           wall_nx=-1.0, wall_ny=-0.3)
+from conftest import UNEQUAL_ARM as ARM                                          # noqa: E402
 
 
 def test_nn_law_equals_the_equations():
