@@ -340,6 +340,21 @@ def test_an_fmi3_fmu_that_asks_to_terminate_stops_the_run_in_either_loop(tools):
                                   "simulation (lastSuccessfulTime = 9)"), native
 
 
+def _elements(comp, **matrices):
+    """``(comp, "A[i,j]", value)`` for every element of each named matrix (1-based, as the
+    master names FMI 3.0 array elements)."""
+    return [(comp, f"{name}[{i + 1},{j + 1}]", float(M[i, j])) for name, M in matrices.items()
+            for i in range(M.shape[0]) for j in range(M.shape[1])]
+
+
+def _euler_1ms(x, rate, h=0.1):
+    """``x`` after one communication step ``h`` of the StateSpace FMU: forward Euler at its
+    internal step of 1 ms, with ``rate(x)`` (the inputs held)."""
+    for _ in range(int(round(h / 1e-3))):
+        x = x + 1e-3 * rate(x)
+    return x
+
+
 def test_fmi3_state_space_through_the_array_elements(tools):
     """The FMI 3.0 StateSpace (x' = A x + B u, y = C x + D u, 3 x 3 arrays) with every element
     of A, B, C, D and u set by its name (``A[2,1]``, ``u[3]``) and y read element by element:
@@ -350,13 +365,11 @@ def test_fmi3_state_space_through_the_array_elements(tools):
     C = np.array([[1.0, 2.0, 0.0], [0.0, 1.0, 0.0], [0.5, 0.0, 3.0]])
     D = np.array([[0.0, 0.1, 0.0], [0.0, 0.0, 0.0], [0.2, 0.0, 0.4]])
     u = np.array([0.3, 2.0, -1.0])
-    pars = [("ss", f"{n}[{i + 1},{j + 1}]", float(M[i, j])) for n, M in zip("ABCD", (A, B, C, D))
-            for i in range(3) for j in range(3)] + [("ss", f"u[{i + 1}]", float(u[i])) for i in range(3)]
+    pars = _elements("ss", A=A, B=B, C=C, D=D) + [("ss", f"u[{i + 1}]", float(u[i])) for i in range(3)]
     x, expected = np.zeros(3), []
     for k in range(6):
         expected.append(C @ x + D @ u)
-        for _ in range(100):
-            x = x + 1e-3 * (A @ x + B @ u)
+        x = _euler_1ms(x, lambda x: A @ x + B @ u)
     results = []
     for native in (True, False):
         res, m = run([ref(tools, "StateSpace", "fmi3", "ss")], [], 0.1, 0.5, pars, native=native)
@@ -569,7 +582,7 @@ def test_an_algebraic_loop_through_fmi3_array_elements_is_solved_at_each_point(t
     comps = [ref(tools, "VanDerPol", as_name="vdp"), ref(tools, "StateSpace", "fmi3", "ss")]
     conns = [("vdp", "x0", "ss", "u[1]"), ("ss", "y[2]", "ss", "u[2]")]
     D = np.array([[0.0, 0.0, 0.0], [1.0, 0.5, 0.0], [0.0, 0.0, 1.0]])
-    pars = [("ss", f"D[{i + 1},{j + 1}]", float(D[i, j])) for i in range(3) for j in range(3)]
+    pars = _elements("ss", D=D)
     data = []
     for native in (True, False):
         res, m = run(comps, conns, 0.1, 0.5, pars, native=native)
@@ -579,8 +592,7 @@ def test_an_algebraic_loop_through_fmi3_array_elements_is_solved_at_each_point(t
         for u1 in res["vdp.x0"]:
             u = np.array([u1, 2 * (x[1] + u1), 0.0])
             expected.append(u[1])
-            for _ in range(100):
-                x = x + 1e-3 * (x + u)
+            x = _euler_1ms(x, lambda x: x + u)
         np.testing.assert_allclose(res["ss.y[2]"], expected, rtol=1e-9)
         assert res["ss.y[2]"][0] == pytest.approx(2 * res["vdp.x0"][0], rel=1e-10)
         data.append(res.data)
