@@ -14,7 +14,7 @@ Reference FMUs as well as this project's), and follows a fixed call order:
     one communication step from ``t_k = t0 + k h`` to ``t_{k+1}`` (the grid is
     exact: ``t_k`` is computed, never accumulated): Gauss-Seidel (default:
     components whose outputs depend on no input step first, and their new
-    outputs feed the later ones) or Jacobi (all step from the values at
+    outputs feed the later ones; components whose outputs feed nothing last) or Jacobi (all step from the values at
     ``t_k``), then an exchange at ``t_{k+1}``.
 
 An *exchange* resolves every connection in dependency order, so direct
@@ -898,13 +898,15 @@ class Master:
             elif scc[0] in self.source_of:
                 self.plan.append(("copy", [scc[0]]))
         self.plan = self._batch(self.plan)
-        # Gauss-Seidel order: components by the position of their first output in the plan
+        # Gauss-Seidel order: components by the position of their first connected output in
+        # the plan; one whose outputs feed nothing (a sink) last, so that it steps from the
+        # new outputs of all the others
         first = {}
         for pos, node in enumerate(n for scc in order for n in scc):
             c, v = node
             if comps[c].vars[v].causality == "output":
                 first.setdefault(c, pos)
-        self.order = sorted(comps, key=lambda c: first.get(c, -1))
+        self.order = sorted(comps, key=lambda c: first.get(c, math.inf))
         # Gauss-Seidel: after order[i] steps, its outputs feed the components after it
         self._gs = []
         for i, name in enumerate(self.order):

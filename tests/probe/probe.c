@@ -1,0 +1,271 @@
+/* Probe: an FMI 2.0 co-simulation FMU whose answers the tests know in closed form and whose
+ * failures they set, for the master's engine (tests/probe_fmu.py builds it; see its docstring).
+ *
+ *   state      x' = u2                       (forward Euler over each doStep, exact for a
+ *                                             held input: x_{k+1} = x_k + h u2)
+ *   outputs    y1 = a u1 + p u1^3 + x + c    (direct feedthrough of u1: an algebraic loop
+ *                                             when y1 feeds u1, nonlinear for p != 0)
+ *              y2 = x                        (no feedthrough)
+ *              steps, sets                   (fmi2DoStep and fmi2SetReal calls since
+ *                                             instantiation or reset), time
+ *
+ * Failures on command (Integer parameters, -1 = never): fail_step (the n-th doStep, from 0,
+ * returns fail_status), fail_get / fail_set (the n-th fmi2GetReal / fmi2SetReal call, from 0,
+ * returns fail_status), exit_status (returned by fmi2ExitInitializationMode), reset_status
+ * (returned by fmi2Reset), init_error (1: log an error during initialization but return OK).
+ * A doStep from another time than the FMU's own returns fmi2Error. Every refusal is logged.
+ */
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef void *fmi2Component;
+typedef void *fmi2ComponentEnvironment;
+typedef void *fmi2FMUstate;
+typedef unsigned int fmi2ValueReference;
+typedef double fmi2Real;
+typedef int fmi2Integer;
+typedef int fmi2Boolean;
+typedef char fmi2Char;
+typedef const fmi2Char *fmi2String;
+typedef char fmi2Byte;
+typedef enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Pending } fmi2Status;
+typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
+typedef enum { fmi2DoStepStatus, fmi2PendingStatus, fmi2LastSuccessfulTime, fmi2Terminated } fmi2StatusKind;
+typedef void (*fmi2CallbackLogger)(fmi2ComponentEnvironment, fmi2String, fmi2Status, fmi2String,
+                                   fmi2String, ...);
+typedef struct {
+    fmi2CallbackLogger logger;
+    void *(*allocateMemory)(size_t, size_t);
+    void (*freeMemory)(void *);
+    void (*stepFinished)(fmi2ComponentEnvironment, fmi2Status);
+    fmi2ComponentEnvironment componentEnvironment;
+} fmi2CallbackFunctions;
+
+#define EXPORT __attribute__((visibility("default")))
+
+enum { U1, U2, Y1, Y2, STEPS, SETS, TIME, NREAL_OUT };
+enum { A = 10, P, C, X0 };
+enum { FAIL_STEP = 20, FAIL_STATUS, FAIL_GET, FAIL_SET, EXIT_STATUS, RESET_STATUS, INIT_ERROR };
+
+typedef struct {
+    fmi2CallbackFunctions cb;
+    char name[128];
+    double u1, u2, x, a, p, c, x0, time;
+    long steps, sets, gets;
+    int ints[7];                          /* FAIL_STEP .. INIT_ERROR */
+} Probe;
+
+static void defaults(Probe *m) {
+    m->u1 = m->u2 = m->a = m->p = m->c = m->x0 = m->x = m->time = 0.0;
+    m->steps = m->sets = m->gets = 0;
+    int d[7] = {-1, fmi2Error, -1, -1, fmi2OK, fmi2OK, 0};
+    memcpy(m->ints, d, sizeof d);
+}
+
+static fmi2Status say(Probe *m, fmi2Status status, const char *fmt, ...) {
+    char text[256];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(text, sizeof text, fmt, ap);
+    va_end(ap);
+    if (m->cb.logger)
+        /* the text as the format, no arguments: a host's logger need not format (fmpy's
+         * does not), and the text holds no '%' */
+        m->cb.logger(m->cb.componentEnvironment, m->name, status, status > fmi2Warning ? "logError" : "logInfo",
+                     text);
+    return status;
+}
+
+static double y1(Probe *m) { return m->a * m->u1 + m->p * m->u1 * m->u1 * m->u1 + m->x + m->c; }
+
+EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
+EXPORT const char *fmi2GetVersion(void) { return "2.0"; }
+EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]) {
+    return fmi2OK;
+}
+
+EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String location,
+                                     const fmi2CallbackFunctions *cb, fmi2Boolean visible, fmi2Boolean logging) {
+    if (type != fmi2CoSimulation || !guid || strcmp(guid, "{probe-0001}") != 0)
+        return NULL;
+    Probe *m = calloc(1, sizeof *m);
+    if (!m)
+        return NULL;
+    m->cb = *cb;
+    snprintf(m->name, sizeof m->name, "%s", name ? name : "probe");
+    defaults(m);
+    return m;
+}
+
+EXPORT void fmi2FreeInstance(fmi2Component c) { free(c); }
+
+EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDefined, fmi2Real tol, fmi2Real t0,
+                                      fmi2Boolean stopDefined, fmi2Real stop) {
+    ((Probe *)c)->time = t0;
+    return fmi2OK;
+}
+
+EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c) { return fmi2OK; }
+
+EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    Probe *m = c;
+    m->x = m->x0;
+    if (m->ints[INIT_ERROR - FAIL_STEP])
+        say(m, fmi2Error, "init_error: an error logged during initialization");
+    if (m->ints[EXIT_STATUS - FAIL_STEP] != fmi2OK)
+        return say(m, (fmi2Status)m->ints[EXIT_STATUS - FAIL_STEP], "exit_status: initialization refused");
+    return fmi2OK;
+}
+
+EXPORT fmi2Status fmi2Terminate(fmi2Component c) { return fmi2OK; }
+
+EXPORT fmi2Status fmi2Reset(fmi2Component c) {
+    Probe *m = c;
+    int status = m->ints[RESET_STATUS - FAIL_STEP];
+    if (status != fmi2OK)
+        return say(m, (fmi2Status)status, "reset_status: reset refused");
+    defaults(m);
+    return fmi2OK;
+}
+
+EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
+    Probe *m = c;
+    if (m->gets++ == m->ints[FAIL_GET - FAIL_STEP])
+        return say(m, (fmi2Status)m->ints[FAIL_STATUS - FAIL_STEP], "fail_get: GetReal call %ld refused",
+                   m->gets - 1);
+    for (size_t i = 0; i < n; i++) {
+        switch (vr[i]) {
+        case U1: v[i] = m->u1; break;
+        case U2: v[i] = m->u2; break;
+        case Y1: v[i] = y1(m); break;
+        case Y2: v[i] = m->x; break;
+        case STEPS: v[i] = (double)m->steps; break;
+        case SETS: v[i] = (double)m->sets; break;
+        case TIME: v[i] = m->time; break;
+        case A: v[i] = m->a; break;
+        case P: v[i] = m->p; break;
+        case C: v[i] = m->c; break;
+        case X0: v[i] = m->x0; break;
+        default: return say(m, fmi2Error, "GetReal: no Real variable %u", vr[i]);
+        }
+    }
+    return fmi2OK;
+}
+
+EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
+    Probe *m = c;
+    if (m->sets++ == m->ints[FAIL_SET - FAIL_STEP])
+        return say(m, (fmi2Status)m->ints[FAIL_STATUS - FAIL_STEP], "fail_set: SetReal call %ld refused",
+                   m->sets - 1);
+    for (size_t i = 0; i < n; i++) {
+        switch (vr[i]) {
+        case U1: m->u1 = v[i]; break;
+        case U2: m->u2 = v[i]; break;
+        case A: m->a = v[i]; break;
+        case P: m->p = v[i]; break;
+        case C: m->c = v[i]; break;
+        case X0: m->x0 = v[i]; break;
+        default: return say(m, fmi2Error, "SetReal: variable %u cannot be set", vr[i]);
+        }
+    }
+    return fmi2OK;
+}
+
+EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]) {
+    Probe *m = c;
+    for (size_t i = 0; i < n; i++) {
+        if (vr[i] < FAIL_STEP || vr[i] > INIT_ERROR)
+            return say(m, fmi2Error, "GetInteger: no Integer variable %u", vr[i]);
+        v[i] = m->ints[vr[i] - FAIL_STEP];
+    }
+    return fmi2OK;
+}
+
+EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) {
+    Probe *m = c;
+    for (size_t i = 0; i < n; i++) {
+        if (vr[i] < FAIL_STEP || vr[i] > INIT_ERROR)
+            return say(m, fmi2Error, "SetInteger: no Integer variable %u", vr[i]);
+        m->ints[vr[i] - FAIL_STEP] = v[i];
+    }
+    return fmi2OK;
+}
+
+EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior) {
+    Probe *m = c;
+    if (fabs(t - m->time) > 1e-12 * (1.0 + fabs(t)))
+        return say(m, fmi2Error, "doStep from t = %.17g, but the FMU is at %.17g", t, m->time);
+    if (m->steps == m->ints[FAIL_STEP - FAIL_STEP]) {
+        fmi2Status status = (fmi2Status)m->ints[FAIL_STATUS - FAIL_STEP];
+        if (status > fmi2Warning) {
+            m->steps++;
+            return say(m, status, "fail_step: doStep %ld at t = %g refused", m->steps - 1, t);
+        }
+        say(m, status, "fail_step: doStep %ld at t = %g with a warning", m->steps, t);   /* and done */
+    }
+    m->steps++;
+    m->x += h * m->u2;
+    m->time = t + h;
+    return fmi2OK;
+}
+
+static fmi2Status unsupported(fmi2Component c, const char *what) {
+    return say(c, fmi2Error, "%s is not supported", what);
+}
+
+EXPORT fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]) {
+    return unsupported(c, "fmi2GetBoolean");
+}
+EXPORT fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]) {
+    return unsupported(c, "fmi2SetBoolean");
+}
+EXPORT fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]) {
+    return unsupported(c, "fmi2GetString");
+}
+EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]) {
+    return unsupported(c, "fmi2SetString");
+}
+EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) { return unsupported(c, "fmi2GetFMUstate"); }
+EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) { return unsupported(c, "fmi2SetFMUstate"); }
+EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) { return unsupported(c, "fmi2FreeFMUstate"); }
+EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n) {
+    return unsupported(c, "fmi2SerializedFMUstateSize");
+}
+EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n) {
+    return unsupported(c, "fmi2SerializeFMUstate");
+}
+EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s) {
+    return unsupported(c, "fmi2DeSerializeFMUstate");
+}
+EXPORT fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu,
+                                               const fmi2ValueReference z[], size_t nz, const fmi2Real dv[],
+                                               fmi2Real dz[]) {
+    return unsupported(c, "fmi2GetDirectionalDerivative");
+}
+EXPORT fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                              const fmi2Integer order[], const fmi2Real v[]) {
+    return unsupported(c, "fmi2SetRealInputDerivatives");
+}
+EXPORT fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                               const fmi2Integer order[], fmi2Real v[]) {
+    return unsupported(c, "fmi2GetRealOutputDerivatives");
+}
+EXPORT fmi2Status fmi2CancelStep(fmi2Component c) { return unsupported(c, "fmi2CancelStep"); }
+EXPORT fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *v) {
+    return unsupported(c, "fmi2GetStatus");
+}
+EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *v) {
+    return unsupported(c, "fmi2GetRealStatus");
+}
+EXPORT fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *v) {
+    return unsupported(c, "fmi2GetIntegerStatus");
+}
+EXPORT fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v) {
+    return unsupported(c, "fmi2GetBooleanStatus");
+}
+EXPORT fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *v) {
+    return unsupported(c, "fmi2GetStringStatus");
+}

@@ -1,0 +1,94 @@
+"""The Probe FMU (``tests/probe/probe.c``): a C co-simulation FMU of known answers and
+failures on command, built in a second for the master's engine tests (loops, orders,
+extrapolation, the instance pool, failures), which the Reference FMUs cannot fail.
+
+Its model (FMI 2.0, one instance = one copy of)::
+
+    x' = u2                        forward Euler: x_{k+1} = x_k + h u2 (u2 held over the step)
+    y1 = a u1 + p u1^3 + x + c     depends on u1 (direct feedthrough)
+    y2 = x                         depends on nothing
+    steps, sets, time              doStep and SetReal calls so far, the FMU's own time
+
+and its failures, Integer parameters with -1 for never: ``fail_step``, ``fail_get``,
+``fail_set`` (the n-th call from 0 returns ``fail_status``, default 3 = fmi2Error),
+``exit_status`` (of fmi2ExitInitializationMode), ``reset_status`` (of fmi2Reset) and
+``init_error`` (1: an error logged during initialization, the call returning fmi2OK).
+A doStep from another time than the FMU's own is refused (fmi2Error).
+"""
+
+import zipfile
+from pathlib import Path
+
+from fmpy import platform, sharedLibraryExtension
+
+from cosim.ccompiler import shared_library
+
+SOURCE = Path(__file__).parent / "probe" / "probe.c"
+GUID = "{probe-0001}"
+
+REALS = [  # name, vr, causality, variability, initial, start
+    ("u1", 0, "input", "continuous", None, "0"),
+    ("u2", 1, "input", "continuous", None, "0"),
+    ("y1", 2, "output", "continuous", None, None),
+    ("y2", 3, "output", "continuous", None, None),
+    ("steps", 4, "output", "discrete", None, None),
+    ("sets", 5, "output", "discrete", None, None),
+    ("time", 6, "output", "continuous", None, None),
+    ("a", 10, "parameter", "fixed", "exact", "0"),
+    ("p", 11, "parameter", "fixed", "exact", "0"),
+    ("c", 12, "parameter", "fixed", "exact", "0"),
+    ("x0", 13, "parameter", "fixed", "exact", "0"),
+]
+INTEGERS = [("fail_step", 20, "-1"), ("fail_status", 21, "3"), ("fail_get", 22, "-1"),
+            ("fail_set", 23, "-1"), ("exit_status", 24, "0"), ("reset_status", 25, "0"),
+            ("init_error", 26, "0")]
+
+
+def model_description():
+    rows = []
+    for name, vr, causality, variability, initial, start in REALS:
+        attrs = f'name="{name}" valueReference="{vr}" causality="{causality}" variability="{variability}"'
+        if initial:
+            attrs += f' initial="{initial}"'
+        real = f'<Real start="{start}"/>' if start else "<Real/>"
+        rows.append(f"    <ScalarVariable {attrs}>{real}</ScalarVariable>")
+    for name, vr, start in INTEGERS:
+        rows.append(f'    <ScalarVariable name="{name}" valueReference="{vr}" causality="parameter" '
+                    f'variability="fixed" initial="exact"><Integer start="{start}"/></ScalarVariable>')
+    index = {name: i + 1 for i, name in enumerate(r[0] for r in REALS + INTEGERS)}
+    outputs = (f'      <Unknown index="{index["y1"]}" dependencies="{index["u1"]}"/>\n'
+               f'      <Unknown index="{index["y2"]}" dependencies=""/>\n'
+               f'      <Unknown index="{index["steps"]}" dependencies=""/>\n'
+               f'      <Unknown index="{index["sets"]}" dependencies=""/>\n'
+               f'      <Unknown index="{index["time"]}" dependencies=""/>')
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="Probe" guid="{GUID}" generationTool="nnhfc tests"
+    variableNamingConvention="flat" numberOfEventIndicators="0">
+  <CoSimulation modelIdentifier="probe" canHandleVariableCommunicationStepSize="true"/>
+  <ModelVariables>
+{chr(10).join(rows)}
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs>
+{outputs}
+    </Outputs>
+    <InitialUnknowns>
+{outputs}
+    </InitialUnknowns>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+
+
+def build(folder):
+    """``probe.fmu`` in ``folder`` (the binary compiled for this platform, cached by source)."""
+    folder = Path(folder)
+    so = shared_library(SOURCE, [], folder / "cache", prune=False, libs=("-lm",))
+    fmu = folder / "probe.fmu"
+    with zipfile.ZipFile(fmu, "w") as z:
+        z.writestr("modelDescription.xml", model_description())
+        z.write(so, f"binaries/{platform}/probe{sharedLibraryExtension}")
+    return fmu
+
+
+__all__ = ["build", "GUID", "model_description"]

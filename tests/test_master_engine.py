@@ -1,0 +1,428 @@
+"""cosim.master's engine on the Probe FMU (tests/probe_fmu.py): algebraic loops solved,
+delayed and refused, the Gauss-Seidel and Jacobi orders, linear extrapolation, the version
+rule of copies, the instance pool and every failure's message, each against the Probe's
+closed form (x' = u2 by forward Euler, y1 = a u1 + p u1^3 + x + c, y2 = x), in both the C
+and the Python step loop. The Probe is C and loads in milliseconds: these tests run the
+engine's every path at the speed mutation testing needs (docs/mutation.md)."""
+
+import re
+
+import numpy as np
+import pytest
+
+import probe_fmu
+from cosim.ccompiler import NativeBuildError
+from cosim.master import EXTRACTIONS, ComponentSpec, DivergenceError, InstancePool, Master, MasterError, SetupError
+from cosim.observers import Recorder
+
+LOOPS = [None, False]          # the C loop (where it builds) and the Python loop
+
+
+@pytest.fixture(scope="module")
+def probe(tmp_path_factory):
+    try:
+        return str(probe_fmu.build(tmp_path_factory.mktemp("probe")))
+    except NativeBuildError as exc:
+        pytest.skip(f"no C compiler for the Probe FMU: {exc}")
+
+
+def specs(probe, *names):
+    return [ComponentSpec(n, probe) for n in names]
+
+
+def run(components, connections, h, T, parameters=(), extra=None, **kw):
+    rec = Recorder(extra=extra)
+    m = Master(components, connections, h, 0.0, T, parameters, observers=[rec], **kw).run()
+    return rec.result(), m
+
+
+def both(components, connections, h, T, parameters=(), extra=None, **kw):
+    """The run in the C loop and in the Python loop, which must agree to the bit."""
+    res, m = run(components, connections, h, T, parameters, extra, **kw)
+    assert m.native_reason is None, m.native_reason
+    res_py, m_py = run(components, connections, h, T, parameters, extra, native=False, **kw)
+    np.testing.assert_array_equal(res_py.data, res.data)
+    assert m_py.newton_iterations == m.newton_iterations
+    return res, m
+
+
+def fails(components, connections, h, T, parameters=(), error=MasterError, **kw):
+    """The one-line message of a failing run, the same from both loops."""
+    messages = []
+    for native in LOOPS:
+        with pytest.raises(error) as info:
+            run(components, connections, h, T, parameters, native=native, **kw)
+        messages.append(str(info.value))
+    assert messages[0] == messages[1]
+    assert EXTRACTIONS.folders() == []            # nothing left behind
+    return messages[0]
+
+
+def test_the_probe_is_a_valid_fmu_with_its_documented_structure(probe):
+    from fmpy.validation import validate_fmu
+    assert validate_fmu(probe) == []
+    from cosim.master import FMUComponent
+    c = FMUComponent("p", probe)
+    try:
+        assert c.inputs == ["u1", "u2"] and c.outputs == ["y1", "y2", "steps", "sets", "time"]
+        assert c.depends["y1"] == {"u1"} and c.depends["y2"] == set()
+    finally:
+        c.free()
+
+
+def test_the_grid_is_exact_and_x_is_forward_euler(probe):
+    """x' = u2 = 3 from x0 = 1: x_k = x_{k-1} + h 3, the same doubles; the Probe refuses a
+    doStep from any other time than its own t_k (to 1e-12), so 1000 steps of h = 0.1 show
+    the master's t_k = t0 + k h (never accumulated: the Probe's own time is)."""
+    res, m = both(specs(probe, "p"), [], 0.1, 100.0, [("p", "x0", 1.0), ("p", "u2", 3.0)])
+    x = [1.0]
+    for _ in range(1000):
+        x.append(x[-1] + 0.1 * 3.0)
+    np.testing.assert_array_equal(res["p.y2"], x)
+    np.testing.assert_array_equal(res.time, 0.1 * np.arange(1001))
+    np.testing.assert_array_equal(res["p.steps"], np.arange(1001))
+    assert m.k == m.n_steps == 1000 and m.time == 100.0
+
+
+def _cubic_root(x, a, p):
+    """u = a u + p u^3 + x: the real root of p u^3 + (a - 1) u + x = 0 (one for p <= 0, a < 1)."""
+    roots = np.roots([p, 0.0, a - 1.0, x])
+    real = roots[np.abs(roots.imag) < 1e-9].real
+    assert len(real) == 1
+    return real[0]
+
+
+def test_a_nonlinear_self_loop_is_solved_at_every_point_to_newtons_tolerance(probe):
+    """y1 -> u1 with a = 1/2, p = -1/10: at each point u = g(u) = u/2 - u^3/10 + x_k. The
+    residual |g(u) - u| is below Newton's bound tol (1 + |u|) (the FMU holds the last map's
+    u, so the recorded y1 - u1 is that residual), and the root is within that bound over
+    min|1 - g'| = 1/2 of numpy's (1 - g'(u) = 1/2 + 3 u^2 / 10)."""
+    params = [("p", "a", 0.5), ("p", "p", -0.1), ("p", "x0", 1.0), ("p", "u2", 2.0)]
+    conns = [("p", "y1", "p", "u1")]
+    for tol in (1e-10, 1e-3):
+        res, m = both(specs(probe, "p"), conns, 0.1, 2.0, params, extra={"p": ["u1"]}, tol=tol)
+        assert [lp["name"] for lp in m.loops] == ["p.u1"] and m.loops[0]["tear"] == [("p", "u1")]
+        y1, u1, x = res["p.y1"], res["p.u1"], res["p.y2"]
+        bound = tol * (1 + np.abs(u1))
+        assert np.all(np.abs(y1 - u1) <= bound)
+        exact = np.array([_cubic_root(xk, 0.5, -0.1) for xk in x])
+        assert np.all(np.abs(u1 - exact) <= 2 * bound)
+        if tol == 1e-10:
+            tight = m.newton_iterations
+    # nonlinear: more than one iteration a point at 1e-10, and fewer at 1e-3
+    assert tight > 21 and m.newton_iterations < tight
+
+
+def test_an_affine_loop_through_two_components_is_solved_in_one_iteration_a_point(probe):
+    """a.y1 -> b.u1, b.y1 -> a.u1: u_a = a_b u_b + x_b + c_b, u_b = a_a u_a + x_a + c_a,
+    a 2x2 linear system at each point; one tear (a.u1: both components have one loop input,
+    the first name wins). Affine, so each point takes one Newton step (two where round-off
+    leaves the residual above tol)."""
+    params = [("a", "a", 0.5), ("a", "c", 1.0), ("a", "u2", 1.0), ("b", "a", -0.25), ("b", "x0", 2.0),
+              ("b", "u2", -1.0)]
+    conns = [("a", "y1", "b", "u1"), ("b", "y1", "a", "u1")]
+    res, m = both(specs(probe, "a", "b"), conns, 0.05, 1.0, params, extra={"a": ["u1"], "b": ["u1"]})
+    assert [lp["name"] for lp in m.loops] == ["a.u1, b.u1"] and m.loops[0]["tear"] == [("a", "u1")]
+    xa, xb = res["a.y2"], res["b.y2"]
+    np.testing.assert_allclose(xa, res.time, rtol=1e-12)             # x' = 1 from 0
+    np.testing.assert_allclose(xb, 2.0 - res.time, rtol=1e-12)
+    for k in range(len(res.time)):
+        M = np.array([[1.0, 0.25], [-0.5, 1.0]])                     # [u_a, u_b]
+        u = np.linalg.solve(M, [xb[k], xa[k] + 1.0])
+        np.testing.assert_allclose([res["a.u1"][k], res["b.u1"][k]], u, rtol=1e-9, atol=1e-10)
+    assert 21 <= m.newton_iterations <= 2 * 21
+
+
+def test_a_delayed_loop_feeds_the_previous_points_map(probe):
+    """loops="delay": the tear input at point k is g at point k-1 (the first point: its own
+    value, here u1's start 0), as a naive master breaks the loop; no Newton iteration."""
+    params = [("p", "a", 0.5), ("p", "x0", 1.0), ("p", "u2", 2.0)]
+    res, m = both(specs(probe, "p"), [("p", "y1", "p", "u1")], 0.1, 1.0, params, extra={"p": ["u1"]},
+                  loops="delay")
+    u1, y1, x = res["p.u1"], res["p.y1"], res["p.y2"]
+    assert u1[0] == 0.0
+    np.testing.assert_array_equal(u1[1:], y1[:-1])
+    np.testing.assert_array_equal(y1, 0.5 * u1 + x)
+    assert m.newton_iterations == 0
+
+
+def test_loop_failures_name_the_loop_the_time_and_the_reason(probe):
+    conns = [("p", "y1", "p", "u1")]
+    # g(u) = u + x: the residual does not depend on u
+    msg = fails(specs(probe, "p"), conns, 0.1, 1.0, [("p", "a", 1.0), ("p", "x0", 1.0)], error=SetupError)
+    assert msg.startswith("algebraic loop [p.u1] at t = 0: ") and "singular Jacobian" in msg
+    # nonlinear, one iteration allowed: no convergence, the residual and tol in the message
+    msg = fails(specs(probe, "p"), conns, 0.1, 1.0, [("p", "a", 0.5), ("p", "p", -0.1), ("p", "x0", 1.0)],
+                maxiter=1, error=SetupError)
+    assert msg.startswith("algebraic loop [p.u1] at t = 0: no convergence after 1 Newton iterations")
+    assert "tol 1e-10" in msg
+    # x grows to 4 at t = 1.5: the first point whose loop needs a second iteration at tol 1e-4
+    msg = fails(specs(probe, "p"), conns, 0.5, 2.0, [("p", "a", 0.5), ("p", "p", -0.1), ("p", "u2", 2.0)],
+                maxiter=1, tol=1e-4)
+    assert msg.startswith("algebraic loop [p.u1] at t = 0.5: no convergence after 1 Newton iterations")
+
+
+def _order_expected(order, h, n, algorithm, xa0, xb0):
+    """a.y2 -> b.u2, b.y2 -> a.u2: x_a' = x_b, x_b' = x_a, stepped in ``order``."""
+    x = {"a": xa0, "b": xb0}
+    other = {"a": "b", "b": "a"}
+    out = [dict(x)]
+    for _ in range(n):
+        if algorithm == "jacobi":
+            x = {c: x[c] + h * x[other[c]] for c in x}
+        else:
+            for c in order:
+                x[c] = x[c] + h * x[other[c]]
+        out.append(dict(x))
+    return out
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+def test_each_algorithm_steps_in_its_order_with_the_values_it_promises(probe, algorithm):
+    """Two states fed to each other: Jacobi steps both from t_k's values; Gauss-Seidel the
+    first of ``order`` from t_k's, the second from the first's new output. Each is its
+    recurrence to the bit."""
+    conns = [("a", "y2", "b", "u2"), ("b", "y2", "a", "u2")]
+    params = [("a", "x0", 1.0), ("b", "x0", -0.5)]
+    res, m = both(specs(probe, "a", "b"), conns, 0.1, 2.0, params, algorithm=algorithm)
+    assert sorted(m.order) == ["a", "b"]
+    expected = _order_expected(m.order, 0.1, 20, algorithm, 1.0, -0.5)
+    np.testing.assert_array_equal(res["a.y2"], [e["a"] for e in expected])
+    np.testing.assert_array_equal(res["b.y2"], [e["b"] for e in expected])
+    other = _order_expected(m.order, 0.1, 20, "jacobi" if algorithm != "jacobi" else "gauss-seidel", 1.0, -0.5)
+    assert res["a.y2"][-1] != other[-1]["a"]                # the algorithms differ here
+
+
+def test_gauss_seidel_steps_a_sink_after_its_source(probe):
+    """src.y2 -> sink.u2, nothing connected to the sink's outputs: the sink steps last and
+    integrates the source's new output (x_sink' = x_src, x_src' = 1: x_src = t, and the
+    sink's step from t_k uses x_src(t_{k+1}))."""
+    conns = [("src", "y2", "sink", "u2")]
+    res, m = both(specs(probe, "sink", "src"), conns, 0.1, 1.0, [("src", "u2", 1.0)])
+    assert m.order == ["src", "sink"]
+    xs, xk = res["src.y2"], res["sink.y2"]
+    expected = [0.0]
+    for k in range(10):
+        expected.append(expected[-1] + 0.1 * xs[k + 1])
+    np.testing.assert_array_equal(xk, expected)
+
+
+def test_linear_extrapolation_holds_the_midpoint_of_the_last_two_points(probe):
+    """Jacobi, src.y2 = t -> sink.u2: from the second step on the sink holds
+    u(t_k) + (u(t_k) - u(t_{k-1})) / 2 over the step (the first step: u(t_0)); zoh holds
+    u(t_k). Each the recurrence to the bit."""
+    conns = [("src", "y2", "sink", "u2")]
+    for extrapolation in ("linear", "zoh"):
+        res, m = both(specs(probe, "src", "sink"), conns, 0.1, 1.0, [("src", "u2", 1.0)],
+                      algorithm="jacobi", extrapolation=extrapolation)
+        u = res["src.y2"]
+        x = [0.0]
+        for k in range(10):
+            held = u[k] + 0.5 * (u[k] - u[k - 1]) if (k and extrapolation == "linear") else u[k]
+            x.append(x[-1] + 0.1 * held)
+        np.testing.assert_array_equal(res["sink.y2"], x)
+        assert (len(m._held) == 1) == (extrapolation == "linear")
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+def test_a_copy_is_skipped_when_its_source_has_not_changed(probe, algorithm):
+    """src.y2 -> sink.u2: one fmi2SetReal on the sink a step. Gauss-Seidel copies after
+    the source's step, and the exchange's copy of the same outputs is skipped; Jacobi
+    copies at the exchange. Before the first step: the parameter and the first exchange."""
+    conns = [("src", "y2", "sink", "u2")]
+    res, _ = both(specs(probe, "src", "sink"), conns, 0.1, 1.0, [("src", "u2", 1.0), ("sink", "c", 2.0)],
+                  algorithm=algorithm)
+    np.testing.assert_array_equal(res["sink.sets"], 2 + np.arange(11))
+    np.testing.assert_array_equal(res["src.sets"], np.ones(11))
+
+
+def test_later_parameters_win_and_reach_the_fmu(probe):
+    res, _ = run(specs(probe, "p"), [], 0.5, 1.0, [("p", "c", 1.0), ("p", "x0", 0.25), ("p", "c", -2.0)])
+    np.testing.assert_array_equal(res["p.y1"], [0.25 - 2.0] * 3)
+    with pytest.raises(SetupError, match=r"^parameter q\.c: no component 'q'$"):
+        run(specs(probe, "p"), [], 0.5, 1.0, [("q", "c", 1.0)])
+
+
+@pytest.mark.parametrize("status, label", [(3, "ERROR"), (2, "DISCARD"), (4, "FATAL")])
+def test_a_refused_step_names_the_fmu_the_call_the_time_and_its_message(probe, status, label):
+    params = [("p", "fail_step", 3), ("p", "fail_status", status)]
+    msg = fails(specs(probe, "p"), [], 0.1, 1.0, params)
+    assert msg == f"p: fmi2DoStep at t = 0.3 failed ({label}): fail_step: doStep 3 at t = 0.3 refused"
+
+
+def test_a_warning_is_not_a_failure(probe):
+    res, _ = both(specs(probe, "p"), [], 0.1, 1.0, [("p", "fail_step", 3), ("p", "fail_status", 1)])
+    assert res["p.steps"][-1] == 10 and res.time[-1] == 1.0
+
+
+def test_failed_reads_and_sets_are_reported_where_they_happen(probe):
+    conns = [("src", "y2", "sink", "u2")]
+    # the sink's fmi2SetReal calls: 0 the parameter, 1 the first exchange, 2 + k the copy of step k
+    msg = fails(specs(probe, "src", "sink"), conns, 0.1, 1.0, [("src", "u2", 1.0), ("sink", "c", 1.0),
+                                                                ("sink", "fail_set", 5)])
+    assert msg == "sink: fmi2SetReal at t = 0.3 failed (ERROR): fail_set: SetReal call 5 refused"
+    # in the first exchange: a setup error
+    msg = fails(specs(probe, "src", "sink"), conns, 0.1, 1.0, [("sink", "fail_set", 0)], error=SetupError)
+    assert msg == "sink: fmi2SetReal at t = 0 failed (ERROR): fail_set: SetReal call 0 refused"
+    # a read of the source: after the exchange at t_4 began, so it is reported at t_4
+    msg = fails(specs(probe, "src", "sink"), conns, 0.1, 1.0, [("src", "fail_get", 9)], algorithm="jacobi")
+    assert msg.startswith("src: fmi2GetReal at t = ") and msg.endswith("fail_get: GetReal call 9 refused")
+
+
+def test_initialization_failures_are_setup_errors_with_the_fmus_message(probe):
+    msg = fails(specs(probe, "p"), [], 0.1, 1.0, [("p", "exit_status", 3)], error=SetupError)
+    assert msg == "p: fmi2ExitInitializationMode at t = 0 failed (ERROR): exit_status: initialization refused"
+    msg = fails(specs(probe, "p"), [], 0.1, 1.0, [("p", "init_error", 1)], error=SetupError)
+    assert msg == "p: initialization failed: init_error: an error logged during initialization"
+
+
+def test_an_observer_may_explain_a_failure_better(probe):
+    class Explains:
+        stride = None
+        calls = 0
+
+        def started(self, m): pass
+        def stepped(self, m): pass
+        def finished(self, m): pass
+
+        def failing(self, m):
+            Explains.calls += 1
+            raise DivergenceError(f"diverged before t = {m.time:.6g}", time=m.time)
+
+    for native in LOOPS:
+        with pytest.raises(DivergenceError, match=r"^diverged before t = 0.3$"):
+            Master(specs(probe, "p"), [], 0.1, 0.0, 1.0, [("p", "fail_step", 3)], observers=[Explains()],
+                   native=native).run()
+    assert Explains.calls == 2
+
+
+def test_observers_are_called_at_their_stride(probe):
+    class Counts:
+        def __init__(self, stride):
+            self.stride, self.points = stride, []
+
+        def started(self, m): self.points.append(m.k)
+        def stepped(self, m): self.points.append(m.k)
+        def finished(self, m): self.points.append(("end", m.k))
+
+    for native in LOOPS:
+        obs = [Counts(7), Counts(None)]
+        Master(specs(probe, "p"), [], 0.1, 0.0, 2.0, observers=obs, native=native).run()
+        assert obs[0].points == [0, 7, 14, 20, ("end", 20)]
+        assert obs[1].points == [0, 7, 14, 20, ("end", 20)]        # the master's smallest stride
+        obs = [Counts(None)]
+        m = Master(specs(probe, "p"), [], 0.1, 0.0, 2.0, observers=obs, native=native)
+        m.max_block = 6
+        m.run()
+        assert obs[0].points == [0, 6, 12, 18, 20, ("end", 20)]
+
+
+def test_stepping_by_hand_and_after_the_end(probe):
+    m = Master(specs(probe, "p"), [], 0.25, 0.0, 1.0, [("p", "u2", 1.0)])
+    m.setup()
+    m.initialize()
+    m.advance(3)
+    assert m.k == 3 and m.get("p", ["y2", "steps"]) == [0.75, 3.0]
+    m.advance(5)                                  # clipped at the end
+    assert m.k == 4 and m.get("p", ["steps"]) == [4.0]
+    m.advance(1)
+    assert m.k == 4
+    m._free()
+    m = Master(specs(probe, "p"), [], 0.25, 0.0, 1.0)
+    m.setup()
+    m.initialize()
+    m._free()
+    with pytest.raises(MasterError, match=r"^advance: no FMU is instantiated"):
+        m.advance(1)
+
+
+def test_the_pool_resets_and_hands_out_an_instance_again(probe):
+    """A run from a pooled instance gives the same numbers as from a new one (fmi2Reset:
+    the Probe's counters and parameters back to their start); an instance whose reset
+    fails is freed, a full pool frees, and a run that failed hands on nothing broken."""
+    pool = InstancePool(limit=1)
+    params = [("p", "x0", 1.0), ("p", "u2", 2.0)]
+    first, _ = run(specs(probe, "p"), [], 0.1, 1.0, params, instances=pool)
+    second, _ = run(specs(probe, "p"), [], 0.1, 1.0, [("p", "u2", 2.0)], instances=pool)
+    assert (pool.loaded, pool.reused) == (1, 1)
+    fresh, _ = run(specs(probe, "p"), [], 0.1, 1.0, [("p", "u2", 2.0)])
+    np.testing.assert_array_equal(second.data, fresh.data)           # x0 back to 0, counters too
+    assert first["p.y2"][0] == 1.0 and second["p.y2"][0] == 0.0
+    assert EXTRACTIONS.folders() != []                  # the pooled instance keeps its folder
+    # a reset that fails: freed, the next run loads again
+    run(specs(probe, "p"), [], 0.1, 1.0, [("p", "reset_status", 3)], instances=pool)
+    assert (pool.loaded, pool.reused) == (1, 2)
+    run(specs(probe, "p"), [], 0.1, 1.0, instances=pool)
+    assert (pool.loaded, pool.reused) == (2, 2)
+    # two instances of one name at once: the second is new, and only one is kept (limit 1)
+    a = pool.take(ComponentSpec("p", probe))
+    b = pool.take(ComponentSpec("p", probe))
+    assert (pool.loaded, pool.reused) == (3, 3) and a is not b
+    for c in (a, b):
+        c.instantiate()
+        pool.give(c)
+    assert len(pool._idle[a.pool_key]) == 1
+    for c in pool._idle.pop(a.pool_key):
+        c.free()
+    assert EXTRACTIONS.folders() == []
+
+
+def test_a_pooled_instance_of_a_failed_run_is_reset_before_it_is_used_again(probe):
+    pool = InstancePool()
+    with pytest.raises(MasterError):
+        run(specs(probe, "p"), [], 0.1, 1.0, [("p", "fail_step", 2)], instances=pool)
+    res, _ = run(specs(probe, "p"), [], 0.1, 1.0, [("p", "u2", 1.0)], instances=pool)
+    assert pool.reused == 1
+    np.testing.assert_allclose(res["p.y2"], res.time, rtol=1e-12)
+    np.testing.assert_array_equal(res["p.steps"], np.arange(11))
+    for comps in pool._idle.values():
+        for c in comps:
+            assert c.messages == [] and c.version == 0
+            c.free()
+
+
+def test_taps_refuse_what_they_cannot_fill(probe):
+    from cosim.master import RealPort
+    m = Master(specs(probe, "p"), [], 0.5, 0.0, 1.0)
+    m.setup()
+    m.initialize()
+    try:
+        port = RealPort(m.comps["p"], [3, 4])
+        for rows, what in ((np.zeros((3, 3)), "float64 (3, 3)"), (np.zeros((3, 2), np.float32), "float32 (3, 2)"),
+                           ([[0.0, 0.0]] * 3, "list")):
+            with pytest.raises(MasterError, match=rf"^tap: need a writeable float64 array of shape \(3, 2\), "
+                                                  rf"got {re.escape(what)}"):
+                m.tap(port, rows)
+        with pytest.raises(MasterError, match="contiguous"):
+            m.tap(port, np.zeros((3, 4))[:, ::2])
+        frozen = np.zeros((3, 2))
+        frozen.flags.writeable = False
+        with pytest.raises(MasterError, match="writeable"):
+            m.tap(port, frozen)
+        rows, column = np.full((3, 2), np.nan), np.full(3, np.nan)
+        m.tap(port, rows)
+        m.tap_time(column)
+        m.advance(2)
+        np.testing.assert_array_equal(rows, [[0.0, 0.0], [0.0, 1.0], [0.0, 2.0]])
+        np.testing.assert_array_equal(column, [0.0, 0.5, 1.0])
+    finally:
+        m._free()
+
+
+def test_a_failed_setup_frees_what_it_loaded(probe, tmp_path):
+    assert EXTRACTIONS.folders() == []
+    bad = tmp_path / "bad.fmu"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(SetupError, match=r"^q: bad\.fmu is not a readable FMU"):
+        Master([ComponentSpec("p", probe), ComponentSpec("q", str(bad))], [], 0.1, 0.0, 1.0).run()
+    assert EXTRACTIONS.folders() == []
+    with pytest.raises(SetupError, match=r"^connection p\.y1 -> p\.nope: p has no variable 'nope'$"):
+        Master(specs(probe, "p"), [("p", "y1", "p", "nope")], 0.1, 0.0, 1.0).run()
+    with pytest.raises(SetupError, match=r"^connection p\.y1 -> r\.u1: no component 'r'$"):
+        Master(specs(probe, "p"), [("p", "y1", "r", "u1")], 0.1, 0.0, 1.0).run()
+    with pytest.raises(SetupError, match=r"^input p\.u1 is connected twice$"):
+        Master(specs(probe, "p"), [("p", "y1", "p", "u1"), ("p", "y2", "p", "u1")], 0.1, 0.0, 1.0).run()
+    with pytest.raises(SetupError, match=r"^connection p\.fail_step -> p\.u1: p\.fail_step is Integer; "
+                                         r"only scalar Real \(Float64\) connections are supported$"):
+        Master(specs(probe, "p"), [("p", "fail_step", "p", "u1")], 0.1, 0.0, 1.0).run()
+    assert EXTRACTIONS.folders() == []
