@@ -58,10 +58,12 @@ class NNHybridController(ArraySlave):
         self.q[:] = q0
         self.dq = self.add_inputs("dq", n, description="measured joint velocities (rad/s)")
         self.lam = self.add_inputs("lambda", m, description="measured normal contact force (N)")
-        self.q1_ref = self.add_inputs("q1_ref", p)
-        self.dq1_ref = self.add_inputs("dq1_ref", p)
-        self.ddq1_ref = self.add_inputs("ddq1_ref", p)
-        self.lambda_ref = self.add_inputs("lambda_ref", m)
+        external = " (external reference: used when use_external_reference = true)"
+        self.q1_ref = self.add_inputs("q1_ref", p, description="free-joint reference q1d (rad)" + external)
+        self.dq1_ref = self.add_inputs("dq1_ref", p, description="reference velocity q1d' (rad/s)" + external)
+        self.ddq1_ref = self.add_inputs("ddq1_ref", p,
+                                        description="reference acceleration q1d'' (rad/s2)" + external)
+        self.lambda_ref = self.add_inputs("lambda_ref", m, description="desired contact force lambda_d (N)" + external)
         self.add_outputs("tau", n, "joint torques (N.m)")
         self.add_outputs("e", p, "tracking error q1d - q1 (rad)")
         self.add_outputs("r", p, "filtered error (rad/s)")

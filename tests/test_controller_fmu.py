@@ -226,3 +226,146 @@ def test_the_controllers_build_start_values_are_its_parameters(tmp_path):
     assert c.get("Kf") == [10.0]
     c.setup(0.0)
     np.testing.assert_allclose(c.array("lambda_err", 1), 20.0 - c.array("lambda", 1), rtol=0)
+
+
+@pytest.mark.parametrize("mode", ["nn", "computed_torque"])
+def test_inputs_changed_alone_between_steps_are_seen(mode):
+    """Outputs read, then q (and J, L with it), dq or lambda changed without a step: the
+    outputs are the law's at the new inputs (the adapter's caches of J, L and of the law's
+    terms follow each input family)."""
+    c = InProcess(NNHybridController)
+    c.setup(0.0, mode=mode, Kf=3.0)
+    law = law_of(mode=mode, Kf=3.0)
+    xc = law.initial_state()
+    q, dq = on_surface(2, 0.9, 0.2)
+    lam = np.array([6.0])
+    set_inputs(c, q, dq, lam)
+    assert c.slave.do_step(0.0, 0.01)
+    xc = c.slave.xc.copy()
+    outputs(c, 2, 1, 1)
+    for change in ("q", "dq", "lambda"):
+        if change == "q":
+            q, _ = on_surface(2, 1.2, 0.0)
+            c.set_array("q", q)
+        elif change == "dq":
+            dq = dq + [0.3, -0.2]
+            c.set_array("dq", dq)
+        else:
+            lam = lam + 2.5
+            c.set_array("lambda", lam)
+        assert_outputs(outputs(c, 2, 1, 1), expected_outputs(law, 0.01, q, dq, lam, xc))
+
+
+def test_the_native_kernels_are_offered_only_where_they_apply(tmp_path, monkeypatch):
+    """nnhfc's binary steps natively (fmu_controller.kernels.native_step) in mode nn with two
+    joints and the built-in reference; computed torque, three joints, an external reference
+    or kernels without a native address (numba absent) take the Python step."""
+    import fmu_controller.controller_fmu as adapter
+
+    class Native:
+        address = 12345
+    monkeypatch.setattr(adapter, "native_step", Native())
+    monkeypatch.setattr(adapter, "native_outputs", Native())
+    c = InProcess(NNHybridController)
+    c.setup(0.0)
+    step, out, args = c.slave.native_kernels()
+    assert step is adapter.native_step and out is adapter.native_outputs
+    s = c.slave
+    assert args[2] is s.xc and args[3] is s.q and args[4] is s.dq and args[5] is s.lam
+    assert args[1] is s._time and args[8] is s.output_buffer
+    np.testing.assert_array_equal(args[7], s.law.reference.coefficients)
+    np.testing.assert_array_equal(args[6], [10.0])
+    for values, res in (({"mode": "computed_torque"}, None), ({"use_external_reference": True}, None),
+                        ({}, resources(tmp_path, 3, 4))):
+        c = InProcess(NNHybridController, res or "/nonexistent")
+        c.setup(0.0, **values)
+        assert c.slave.native_kernels() is None, values
+    for missing in ("native_step", "native_outputs"):
+        monkeypatch.setattr(adapter, missing, type("NoAddress", (), {"address": None})())
+        c = InProcess(NNHybridController)
+        c.setup(0.0)
+        assert c.slave.native_kernels() is None
+        monkeypatch.setattr(adapter, missing, Native())
+
+
+def test_a_singular_or_non_finite_measurement_is_named_in_the_outputs_error():
+    """q with the last link normal to the wall's normal (J2 = a2 sin(q1 + q2) = 0 on the wall
+    x = 1.2): the outputs are refused with the singular-contact message the law's
+    kinematics give for that q; a NaN in q is named as the input it is."""
+    from plant_models.surfaces import SingularContactError
+    c = InProcess(NNHybridController)
+    c.setup(0.0)
+    law = c.slave.law
+    for q, reason in (([0.5, -0.5], None), ([np.nan, 0.3], "input q[1] = nan is not finite")):
+        c.set_array("q", q)
+        if reason is None:
+            with pytest.raises(SingularContactError) as info:
+                law.kin.terms(np.array(q))
+            reason = str(info.value)
+        assert np.isnan(c.slave._nnhfc_refresh() and c.slave.output_buffer[0])
+        assert c.messages()[-1] == (int(Fmi2Status.error), f"cannot compute the outputs at t = 0.0: {reason}")
+        assert c.slave.error is None                       # recoverable: other inputs may follow
+
+
+def test_weights_read_before_initialization_with_bad_parameters_fail_recoverably():
+    c = InProcess(NNHybridController)
+    c.slave.setup_experiment(0.0)
+    c.slave.enter_initialization_mode()
+    c.set(Kv=-1.0)
+    assert np.isnan(c.get("V[2,3]")[0])
+    status, text = c.messages()[-1]
+    assert status == int(Fmi2Status.error) and text.startswith("cannot read V[2,3]: ") and "Kv" in text
+    assert c.slave.error is None
+    c.set(Kv=20.0)
+    assert c.slave.exit_initialization_mode() == Fmi2Status.ok
+
+
+def test_terminate_saves_only_what_there_is(tmp_path):
+    """No weights_out: nothing written, no message; weights_out before any initialization:
+    nothing to save, fmi2OK; the file holds the parameters and the time of the save."""
+    c = InProcess(NNHybridController)
+    c.setup(0.0)
+    assert c.slave.terminate() is None and c.messages() == []
+    out = tmp_path / "w.json"
+    c = InProcess(NNHybridController)
+    c.slave.setup_experiment(0.0)
+    c.set(weights_out=str(out))
+    assert c.slave.terminate() is None and not out.exists()
+    c = InProcess(NNHybridController)
+    c.setup(0.5, weights_out=str(out), Kf=4.0)
+    set_inputs(c, *on_surface(2, 1.0, 0.0), [3.0])
+    assert c.slave.do_step(0.5, 0.25)
+    assert c.slave.terminate() is None
+    doc = json.loads(out.read_text())
+    assert doc["time"] == 0.75 and doc["parameters"]["Kf"] == 4.0 and doc["parameters"]["weights_out"] == str(out)
+
+
+def test_states_before_initialization_and_into_a_fresh_instance():
+    """A state saved before initialization (no weights yet) restores into a fresh instance
+    as uninitialized; one saved after a step restores into a fresh instance, which builds
+    its law, and steps on as the original does, to the bit."""
+    c = InProcess(NNHybridController)
+    early = c.slave._get_fmu_state()
+    fresh = InProcess(NNHybridController)
+    assert fresh.slave._set_fmu_state(early) is None
+    assert fresh.slave.xc is None and not fresh.slave.initialized
+    c.setup(0.0, KI=2.0)
+    set_inputs(c, *on_surface(2, 0.9, 0.1), [4.0])
+    assert c.slave.do_step(0.0, 0.01)
+    state = c.slave._get_fmu_state()
+    fresh = InProcess(NNHybridController)
+    assert fresh.slave._set_fmu_state(state) is None and fresh.slave.law is not None
+    assert fresh.slave.do_step(0.01, 0.01) and c.slave.do_step(0.01, 0.01)
+    np.testing.assert_array_equal(fresh.slave.xc, c.slave.xc)
+    np.testing.assert_array_equal(fresh.array("tau", 2), c.array("tau", 2))
+
+
+def test_every_port_says_what_it_is():
+    """Each input, output and local has a description in the modelDescription (interface.md),
+    the N_h constant its value."""
+    c = InProcess(NNHybridController)
+    for var in c.slave.vars.values():
+        if var.causality.name in ("input", "output") or var.name[:2] in ("W[", "V["):
+            assert var.description, var.name
+    n_h = c.slave.vars[c.vr["N_h"]]
+    assert (n_h.causality.name, n_h.variability.name, n_h.start) == ("local", "constant", 10)
