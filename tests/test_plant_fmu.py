@@ -145,3 +145,68 @@ def test_the_builds_start_values_are_the_plants_parameters(tmp_path):
     c.setup(0.0)
     np.testing.assert_allclose(c.array("q", 2)[0], 0.7, rtol=0)
     np.testing.assert_allclose(c.get("x_tip")[0], 1.5, rtol=1e-12)       # the tip on the wall x = 1.5
+
+
+def test_a_state_out_of_reach_is_named_by_the_general_path(tmp_path):
+    """Two joints, rigid: the kernels return a status where the wall is out of the last
+    link's reach; the outputs and the step then go through the plant's methods, which name
+    the reason (the plant's own UnreachableError for that q1), and the state is kept."""
+    from plant_models.surfaces import UnreachableError
+    c = slave(tmp_path, 2)
+    c.setup(0.0)
+    state = c.slave._get_fmu_state()
+    state["state"]["x"] = [2.6, 0.0, 0.0]              # q1 = 2.6 rad: the tip cannot reach x = 1.2
+    assert c.slave._set_fmu_state(state) is None
+    with pytest.raises(UnreachableError) as info:
+        c.slave.plant.terms(np.array([2.6, 0.0, 0.0]))
+    assert np.isnan(c.slave._nnhfc_refresh() and c.slave.output_buffer[0])
+    assert c.messages()[-1] == (int(Fmi2Status.error), f"cannot compute the outputs at t = 0.0: {info.value}")
+    assert c.slave.do_step(0.0, 1e-3) is False
+    assert c.messages()[-1] == (int(Fmi2Status.discard), f"step at t = 0.0 failed: {info.value}")
+    np.testing.assert_array_equal(c.slave.x, [2.6, 0.0, 0.0])
+
+
+def test_the_native_kernels_are_offered_only_where_they_apply(tmp_path, monkeypatch):
+    """nnhfc's binary steps natively (plant_models.contact.native_step) with two joints in
+    rigid contact; a compliant wall, three joints or kernels without a native address
+    (numba absent) take the Python step."""
+    import plant_models.plant_fmu as adapter
+
+    class Native:
+        address = 12345
+    monkeypatch.setattr(adapter, "native_step", Native())
+    monkeypatch.setattr(adapter, "native_outputs", Native())
+    c = slave(tmp_path, 2)
+    c.setup(0.0, sensor_tau=0.03, max_substep=5e-4)
+    step, out, args = c.slave.native_kernels()
+    s = c.slave
+    assert step is adapter.native_step and out is adapter.native_outputs
+    assert args[1] is s._time and args[2] is s.x and args[3] is s.tau and args[4] is s.tau_d
+    assert args[5] is s.output_buffer
+    np.testing.assert_array_equal(args[0][-2:], [0.03, 5e-4])          # T_s and max_substep after k
+    np.testing.assert_array_equal(args[0][:-2], s.plant.contact.k)
+    for n, values in ((2, {"contact": "compliant"}), (3, CASES["three links"][1])):
+        c = slave(tmp_path, n)
+        c.setup(0.0, **values)
+        assert c.slave.native_kernels() is None
+    for missing in ("native_step", "native_outputs"):
+        monkeypatch.setattr(adapter, missing, type("NoAddress", (), {"address": None})())
+        c = slave(tmp_path, 2)
+        c.setup(0.0)
+        assert c.slave.native_kernels() is None
+        monkeypatch.setattr(adapter, missing, Native())
+
+
+def test_a_state_saved_before_initialization_restores_as_uninitialized():
+    c = InProcess(ConstrainedArm)
+    early = c.slave._get_fmu_state()
+    fresh = InProcess(ConstrainedArm)
+    assert fresh.slave._set_fmu_state(early) is None
+    assert fresh.slave.x is None and not fresh.slave.initialized and fresh.slave.plant is None
+
+
+def test_every_port_says_what_it_is():
+    c = InProcess(ConstrainedArm)
+    for var in c.slave.vars.values():
+        if var.causality.name in ("input", "output", "parameter"):
+            assert var.description, var.name
