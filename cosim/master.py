@@ -860,7 +860,7 @@ class Master:
         comps = self.comps
         self.source_of = {}
         for s, so, d, di in self.connections:
-            for c, v, kind in ((s, so, "output"), (d, di, "input")):
+            for c, v in ((s, so), (d, di)):
                 if c not in comps:
                     raise MasterError(f"connection {s}.{so} -> {d}.{di}: no component {c!r}")
                 if v not in comps[c].vars:
@@ -891,8 +891,9 @@ class Master:
         self.plan = []          # actions of an exchange, in dependency order
         self.loops = []
         for scc in order:
-            loop = len(scc) > 1 or scc[0] in succ.get(scc[0], ())
-            if loop:
+            # a loop has two nodes at least (an input and the output it feeds): the graph
+            # has no edge from a node to itself
+            if len(scc) > 1:
                 self.loops.append(self._make_loop(scc))
                 self.plan.append(("loop", self.loops[-1]))
             elif scc[0] in self.source_of:

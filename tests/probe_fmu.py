@@ -5,15 +5,22 @@ extrapolation, the instance pool, failures), which the Reference FMUs cannot fai
 Its model (FMI 2.0, one instance = one copy of)::
 
     x' = u2                        forward Euler: x_{k+1} = x_k + h u2 (u2 held over the step)
-    y1 = a u1 + p u1^3 + x + c     depends on u1 (direct feedthrough)
+    y1 = a u1 + p u1^3 + u3 + x + c   depends on u1 and u3 (direct feedthrough); from
+                                      fail_after on, a + late_a is the gain of u1
     y2 = x                         depends on nothing
-    steps, sets, time              doStep and SetReal calls so far, the FMU's own time
+    steps, sets, time, stop        doStep and SetReal calls so far, the FMU's own time,
+                                   the stop time it was set up with (-1: none)
 
 and its failures, Integer parameters with -1 for never: ``fail_step``, ``fail_get``,
 ``fail_set`` (the n-th call from 0 returns ``fail_status``, default 3 = fmi2Error),
 ``exit_status`` (of fmi2ExitInitializationMode), ``reset_status`` (of fmi2Reset) and
-``init_error`` (1: an error logged during initialization, the call returning fmi2OK).
-A doStep from another time than the FMU's own is refused (fmi2Error).
+``init_error`` (1: an error logged during initialization, the call returning fmi2OK),
+``fail_get_vr`` / ``fail_set_vr`` (any GetReal / SetReal of that value reference from the
+FMU's time ``fail_after`` on), ``terminate_status``; ``quiet`` = 1 logs nothing, ``log_steps``
+= 1 logs every step (in bytes that are not UTF-8). Instances named ``no_instance...``,
+``no_setup...`` or ``no_enter...`` refuse that call. A doStep from another time than the
+FMU's own, or with a noSetFMUStatePriorToCurrentPoint other than 0 or 1, is refused
+(fmi2Error). Messages are logged only with loggingOn, as the standard has it.
 """
 
 import zipfile
@@ -34,17 +41,25 @@ REALS = [  # name, vr, causality, variability, initial, start
     ("steps", 4, "output", "discrete", None, None),
     ("sets", 5, "output", "discrete", None, None),
     ("time", 6, "output", "continuous", None, None),
+    ("u3", 8, "input", "continuous", None, "0"),
+    ("stop", 9, "output", "discrete", None, None),
     ("a", 10, "parameter", "fixed", "exact", "0"),
     ("p", 11, "parameter", "fixed", "exact", "0"),
     ("c", 12, "parameter", "fixed", "exact", "0"),
     ("x0", 13, "parameter", "fixed", "exact", "0"),
+    ("late_a", 14, "parameter", "fixed", "exact", "0"),
+    ("fail_after", 15, "parameter", "fixed", "exact", "0"),
 ]
 INTEGERS = [("fail_step", 20, "-1"), ("fail_status", 21, "3"), ("fail_get", 22, "-1"),
             ("fail_set", 23, "-1"), ("exit_status", 24, "0"), ("reset_status", 25, "0"),
-            ("init_error", 26, "0")]
+            ("init_error", 26, "0"), ("fail_get_vr", 27, "-1"), ("fail_set_vr", 28, "-1"), ("quiet", 29, "0"),
+            ("terminate_status", 30, "0"), ("log_steps", 31, "0")]
 
 
-def model_description():
+def model_description(cosimulation=True, structure=True):
+    """The Probe's modelDescription.xml; ``cosimulation=False`` declares Model Exchange
+    instead, ``structure=False`` leaves the outputs out of ModelStructure (so a master must
+    take each output to depend on every input)."""
     rows = []
     for name, vr, causality, variability, initial, start in REALS:
         attrs = f'name="{name}" valueReference="{vr}" causality="{causality}" variability="{variability}"'
@@ -56,37 +71,39 @@ def model_description():
         rows.append(f'    <ScalarVariable name="{name}" valueReference="{vr}" causality="parameter" '
                     f'variability="fixed" initial="exact"><Integer start="{start}"/></ScalarVariable>')
     index = {name: i + 1 for i, name in enumerate(r[0] for r in REALS + INTEGERS)}
-    outputs = (f'      <Unknown index="{index["y1"]}" dependencies="{index["u1"]}"/>\n'
-               f'      <Unknown index="{index["y2"]}" dependencies=""/>\n'
-               f'      <Unknown index="{index["steps"]}" dependencies=""/>\n'
-               f'      <Unknown index="{index["sets"]}" dependencies=""/>\n'
-               f'      <Unknown index="{index["time"]}" dependencies=""/>')
-    return f"""<?xml version="1.0" encoding="UTF-8"?>
-<fmiModelDescription fmiVersion="2.0" modelName="Probe" guid="{GUID}" generationTool="nnhfc tests"
-    variableNamingConvention="flat" numberOfEventIndicators="0">
-  <CoSimulation modelIdentifier="probe" canHandleVariableCommunicationStepSize="true"/>
-  <ModelVariables>
-{chr(10).join(rows)}
-  </ModelVariables>
-  <ModelStructure>
-    <Outputs>
+    deps = {"y1": f'{index["u1"]} {index["u3"]}'}
+    outputs = "\n".join(f'      <Unknown index="{index[name]}" dependencies="{deps.get(name, "")}"/>'
+                         for name, _, causality, *_ in REALS if causality == "output")
+    kind = ('<CoSimulation modelIdentifier="probe" canHandleVariableCommunicationStepSize="true"/>'
+            if cosimulation else '<ModelExchange modelIdentifier="probe"/>')
+    structure_xml = f"""    <Outputs>
 {outputs}
     </Outputs>
     <InitialUnknowns>
 {outputs}
     </InitialUnknowns>
-  </ModelStructure>
+""" if structure else ""
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="Probe" guid="{GUID}" generationTool="nnhfc tests"
+    variableNamingConvention="flat" numberOfEventIndicators="0">
+  {kind}
+  <ModelVariables>
+{chr(10).join(rows)}
+  </ModelVariables>
+  <ModelStructure>
+{structure_xml}  </ModelStructure>
 </fmiModelDescription>
 """
 
 
-def build(folder):
-    """``probe.fmu`` in ``folder`` (the binary compiled for this platform, cached by source)."""
+def build(folder, name="probe", **variant):
+    """``name.fmu`` in ``folder`` (the binary compiled for this platform, cached by source;
+    ``variant``: see :func:`model_description`)."""
     folder = Path(folder)
     so = shared_library(SOURCE, [], folder / "cache", prune=False, libs=("-lm",))
-    fmu = folder / "probe.fmu"
+    fmu = folder / f"{name}.fmu"
     with zipfile.ZipFile(fmu, "w") as z:
-        z.writestr("modelDescription.xml", model_description())
+        z.writestr("modelDescription.xml", model_description(**variant))
         z.write(so, f"binaries/{platform}/probe{sharedLibraryExtension}")
     return fmu
 

@@ -104,12 +104,32 @@ def test_master_rejects_bad_setups(tools):
     ({"maxiter": 2.5}, "maxiter = 2.5: must be an integer >= 0"),
     ({"maxiter": -1}, "maxiter = -1: must be an integer >= 0"),
     ({"algorithm": "euler"}, "algorithm = 'euler': must be gauss-seidel or jacobi"),
+    ({"step": 0.0}, "step = 0.0: must be > 0"),
+    ({"tol": 0.0}, "tol = 0.0: must be > 0"),
+    ({"loops": "ignore"}, "loops = 'ignore': must be solve or delay"),
+    ({"extrapolation": "cubic"}, "extrapolation = 'cubic': must be zoh or linear"),
+    ({"start": 0.5, "stop": 1.55}, "stop - start = 1.05 is not a whole number of steps h = 0.1"),
 ])
 def test_master_options_are_checked_before_any_fmu_is_loaded(options, message):
     kw = {"step": 0.1, "start": 0.0, "stop": 1.0, **options}
     with pytest.raises(MasterError) as err:
         Master([], [], kw.pop("step"), kw.pop("start"), kw.pop("stop"), **kw)
     assert str(err.value) == message
+
+
+def test_master_defaults_and_the_grid_tolerance():
+    """Start 0, stop 1, tol 1e-10, 20 iterations by default; maxiter 0 is allowed (the first
+    residual only). A grid is a whole number of steps to 1e-9 relative to max(1, |stop|):
+    10^5 steps of 0.1 to 10^4 (+ 10^-8 within it) and 1 + 10^-10 are; 1 + 1.5e-9 is not."""
+    m = Master([], [], 0.1)
+    assert (m.t0, m.stop, m.tol, m.maxiter, m.n_steps) == (0.0, 1.0, 1e-10, 20, 10)
+    assert Master([], [], 0.1, maxiter=0).maxiter == 0
+    assert Master([], [], 0.1, 0.0, 1e4).n_steps == 100000
+    assert Master([], [], 0.1, 1e4, 2e4).n_steps == 100000
+    assert Master([], [], 0.1, 0.0, 1e4 + 1e-8).n_steps == 100000
+    assert Master([], [], 0.1, 0.0, 1.0 + 1e-10).n_steps == 10
+    with pytest.raises(MasterError, match="not a whole number"):
+        Master([], [], 0.1, 0.0, 1.0 + 1.5e-9)
 
 
 def test_c_step_loop_makes_its_calls_in_order_skips_unchanged_copies_and_reports_failures():

@@ -32,7 +32,8 @@ def specs(probe, *names):
 
 def run(components, connections, h, T, parameters=(), extra=None, **kw):
     rec = Recorder(extra=extra)
-    m = Master(components, connections, h, 0.0, T, parameters, observers=[rec], **kw).run()
+    start = kw.pop("start", 0.0)
+    m = Master(components, connections, h, start, start + T, parameters, observers=[rec], **kw).run()
     return rec.result(), m
 
 
@@ -46,12 +47,18 @@ def both(components, connections, h, T, parameters=(), extra=None, **kw):
     return res, m
 
 
-def fails(components, connections, h, T, parameters=(), error=MasterError, **kw):
-    """The one-line message of a failing run, the same from both loops."""
+def run_quietly(components, connections, h, T, parameters=(), **kw):
+    """A run with no observer: the only fmi2GetReal calls are the master's own."""
+    return Master(components, connections, h, 0.0, T, parameters, **kw).run()
+
+
+def fails(components, connections, h, T, parameters=(), error=MasterError, quiet=False, **kw):
+    """The one-line message of a failing run, the same from both loops (``quiet``: with no
+    observer, so that the only fmi2GetReal calls are the master's own)."""
     messages = []
     for native in LOOPS:
         with pytest.raises(error) as info:
-            run(components, connections, h, T, parameters, native=native, **kw)
+            (run_quietly if quiet else run)(components, connections, h, T, parameters, native=native, **kw)
         messages.append(str(info.value))
     assert messages[0] == messages[1]
     assert EXTRACTIONS.folders() == []            # nothing left behind
@@ -64,8 +71,8 @@ def test_the_probe_is_a_valid_fmu_with_its_documented_structure(probe):
     from cosim.master import FMUComponent
     c = FMUComponent("p", probe)
     try:
-        assert c.inputs == ["u1", "u2"] and c.outputs == ["y1", "y2", "steps", "sets", "time"]
-        assert c.depends["y1"] == {"u1"} and c.depends["y2"] == set()
+        assert c.inputs == ["u1", "u2", "u3"] and c.outputs == ["y1", "y2", "steps", "sets", "time", "stop"]
+        assert c.depends["y1"] == {"u1", "u3"} and c.depends["y2"] == set()
     finally:
         c.free()
 
@@ -426,3 +433,204 @@ def test_a_failed_setup_frees_what_it_loaded(probe, tmp_path):
                                          r"only scalar Real \(Float64\) connections are supported$"):
         Master(specs(probe, "p"), [("p", "fail_step", "p", "u1")], 0.1, 0.0, 1.0).run()
     assert EXTRACTIONS.folders() == []
+
+
+def test_an_fmu_without_co_simulation_or_output_dependencies(tmp_path):
+    """Model Exchange only: refused by name. No ModelStructure outputs: each output is taken
+    to depend on every input (the safe assumption), so y2 -> u2 becomes a loop."""
+    from cosim.master import FMUComponent
+    me = probe_fmu.build(tmp_path, "probe_me", cosimulation=False)
+    with pytest.raises(MasterError, match=rf"^p: {re.escape(str(me))} is not a co-simulation FMU$"):
+        FMUComponent("p", str(me))
+    bare = str(probe_fmu.build(tmp_path, "probe_bare", structure=False))
+    c = FMUComponent("p", bare)
+    try:
+        assert all(c.depends[o] == {"u1", "u2", "u3"} for o in c.outputs)
+    finally:
+        c.free()
+    _, m = run(specs(bare, "p"), [("p", "y2", "p", "u2")], 0.1, 0.2)
+    assert [lp["name"] for lp in m.loops] == ["p.u2"]
+
+
+def test_a_run_from_a_later_start_keeps_the_grid_and_tells_the_fmu_its_stop(probe):
+    res, m = both(specs(probe, "p"), [], 0.1, 1.0, [("p", "u2", 1.0)], start=0.5)
+    np.testing.assert_array_equal(res.time, 0.5 + 0.1 * np.arange(11))
+    np.testing.assert_allclose(res["p.time"], res.time, rtol=1e-15)     # the FMU accumulates its own
+    assert res["p.stop"][0] == 1.5 and m.k == 10
+
+
+@pytest.mark.parametrize("what, params, message", [
+    # the tear input's value read before Newton (the only read of u1)
+    ("the loop's first read", [("fail_get_vr", 0)],
+     "p: fmi2GetReal at t = 0.3 failed (ERROR): fail_get_vr: GetReal of 0 at t = 0.3 refused"),
+    # the loop map's read of the source (the only read of y1)
+    ("the loop map's read", [("fail_get_vr", 2)],
+     "p: fmi2GetReal at t = 0.3 failed (ERROR): fail_get_vr: GetReal of 2 at t = 0.3 refused"),
+    # the loop map's set of the tear input
+    ("the loop map's set", [("fail_set_vr", 0)],
+     "p: fmi2SetReal at t = 0.3 failed (ERROR): fail_set_vr: SetReal of 0 at t = 0.3 refused"),
+    # the loop turns singular at t = 0.3: g(u) = u + x
+    ("a singular loop", [("late_a", 0.5)], "algebraic loop [p.u1] at t = 0.3: singular Jacobian"),
+])
+def test_a_loop_that_fails_later_says_where_in_either_loop(probe, what, params, message):
+    base = [("p", "a", 0.5), ("p", "x0", 1.0), ("p", "u2", 1.0), ("p", "fail_after", 0.3)]
+    msg = fails(specs(probe, "p"), [("p", "y1", "p", "u1")], 0.1, 1.0,
+                base + [("p", k, v) for k, v in params], quiet=True)
+    assert msg == message, what
+
+
+def test_failed_extrapolation_calls_are_reported_at_their_step(probe):
+    """Jacobi, src.y2 -> sink.u2, linear: the sink's fmi2GetReal calls are the
+    extrapolation's alone (0 at the first step); its fmi2SetReal calls: 0 the first
+    exchange, then per step k the extrapolation's (from k = 1) and the exchange's."""
+    conns = [("src", "y2", "sink", "u2")]
+    kw = dict(algorithm="jacobi", extrapolation="linear")
+    msg = fails(specs(probe, "src", "sink"), conns, 0.1, 1.0, [("sink", "fail_get", 2)], quiet=True, **kw)
+    assert msg == "sink: fmi2GetReal at t = 0.2 failed (ERROR): fail_get: GetReal call 2 refused"
+    msg = fails(specs(probe, "src", "sink"), conns, 0.1, 1.0, [("sink", "fail_set", 4)], quiet=True, **kw)
+    assert msg == "sink: fmi2SetReal at t = 0.2 failed (ERROR): fail_set: SetReal call 4 refused"
+    msg = fails(specs(probe, "src", "sink"), conns, 0.1, 1.0, [("sink", "fail_set", 5)], quiet=True, **kw)
+    assert msg == "sink: fmi2SetReal at t = 0.3 failed (ERROR): fail_set: SetReal call 5 refused"
+
+
+def test_linear_extrapolation_of_several_inputs_from_a_start_that_is_not_zero(probe):
+    """Two inputs held at once (u2 and u3, from two sources), their first values not 0:
+    each its own now + (now - previous) / 2."""
+    conns = [("s1", "y2", "sink", "u2"), ("s2", "y2", "sink", "u3")]
+    params = [("s1", "u2", 1.0), ("s1", "x0", 2.0), ("s2", "u2", -3.0), ("s2", "x0", 0.5)]
+    res, m = both(specs(probe, "s1", "s2", "sink"), conns, 0.1, 1.0, params, algorithm="jacobi",
+                  extrapolation="linear", extra={"sink": ["u3"]})
+    u2, u3 = res["s1.y2"], res["s2.y2"]
+    x = [0.0]
+    held3 = []
+    for k in range(10):
+        h2 = u2[k] + 0.5 * (u2[k] - u2[k - 1]) if k else u2[k]
+        held3.append(u3[k] + 0.5 * (u3[k] - u3[k - 1]) if k else u3[k])
+        x.append(x[-1] + 0.1 * h2)
+    np.testing.assert_array_equal(res["sink.y2"], x)
+    # y1 = u3 + x at the points: u3 is the exchange's value there, not the held one
+    np.testing.assert_array_equal(res["sink.y1"], np.array(x) + u3)
+    assert len(m._held) == 1 and m._held[0].n == 2
+
+
+def test_setup_and_end_failures_name_the_call(probe):
+    for name, call in (("no_instance", "fmi2Instantiate failed: instance name no_instance refused"),
+                       ("no_setup", "fmi2SetupExperiment at t = 0 failed (ERROR): fmi2SetupExperiment "
+                                    "refused for no_setup"),
+                       ("no_enter", "fmi2EnterInitializationMode at t = 0 failed (ERROR): "
+                                    "fmi2EnterInitializationMode refused for no_enter")):
+        msg = fails(specs(probe, name), [], 0.1, 1.0, error=SetupError)
+        assert msg == f"{name}: {call}"
+    msg = fails(specs(probe, "p"), [], 0.1, 1.0, [("p", "terminate_status", 3)])
+    assert msg == "p: fmi2Terminate at t = 1 failed (ERROR): terminate_status: fmi2Terminate refused"
+
+
+def test_the_message_is_the_fmus_last_error_or_none(probe):
+    """The FMU's last message of status >= fmi2Discard names the failure, even with info
+    messages after it; a quiet FMU leaves the master's own line."""
+    params = [("p", "fail_step", 3), ("p", "log_steps", 1)]
+    assert fails(specs(probe, "p"), [], 0.1, 1.0, params + [("p", "fail_status", 2)]) == (
+        "p: fmi2DoStep at t = 0.3 failed (DISCARD): fail_step: doStep 3 at t = 0.3 refused")
+    assert fails(specs(probe, "p"), [], 0.1, 1.0, params + [("p", "quiet", 1)]) == (
+        "p: fmi2DoStep at t = 0.3 failed (ERROR)")
+
+
+def test_the_fmus_messages_are_kept_decoded_the_last_50(probe):
+    m = Master(specs(probe, "p"), [], 0.1, 0.0, 6.0, [("p", "log_steps", 1)])
+    m.setup()
+    m.initialize()
+    m.advance(60)
+    msgs = m.comps["p"].messages
+    assert len(msgs) == 50
+    assert msgs[-1] == (0, "doStep 59 done \ufffd") and msgs[0] == (0, "doStep 10 done \ufffd")
+    assert m.comps["p"].last_message() == "doStep 59 done \ufffd"
+    m._free()
+
+
+def test_the_pool_keys_instances_by_name_and_file(probe, tmp_path):
+    """A copy of the FMU of the same size and time is another file: not handed out for it;
+    another component name is another key; connectors are checked for a new instance; an
+    instance that was never instantiated or that came from outside the pool is freed."""
+    import os
+    import shutil
+    copy = tmp_path / "copy.fmu"
+    shutil.copy(probe, copy)
+    st = os.stat(probe)
+    os.utime(copy, ns=(st.st_atime_ns, st.st_mtime_ns))
+    pool = InstancePool()
+    run_quietly(specs(probe, "p"), [], 0.5, 1.0, instances=pool)
+    run_quietly(specs(str(copy), "p"), [], 0.5, 1.0, instances=pool)
+    run_quietly(specs(probe, "q"), [], 0.5, 1.0, instances=pool)
+    assert (pool.loaded, pool.reused) == (3, 0)
+    with pytest.raises(MasterError) as info:
+        run_quietly(specs(probe, "p"), [], 0.5, 1.0, [("p", "fail_step", 0)], instances=pool)
+    assert str(info.value).startswith("p: fmi2DoStep at t = 0 failed") and pool.reused == 1
+    with pytest.raises(MasterError, match="the SSD's connector 'nope'"):
+        pool.take(ComponentSpec("r", probe, {"nope": "input"}))
+    fresh = pool.take(ComponentSpec("r", probe))             # not instantiated: freed, not kept
+    pool.give(fresh)
+    from cosim.master import FMUComponent
+    outside = FMUComponent("s", probe)                       # no pool key: freed
+    outside.instantiate()
+    pool.give(outside)
+    assert set(k[0] for k in pool._idle) == {"p", "q"} and all(len(v) == 1 for v in pool._idle.values())
+    for comps in pool._idle.values():
+        for c in comps:
+            c.free()
+    assert EXTRACTIONS.folders() == []
+
+
+def test_the_pool_keeps_eight_by_default():
+    assert InstancePool().limit == 8
+
+
+def test_plans_batch_copies_and_tear_the_component_with_fewest_loop_inputs(probe):
+    """A chain a -> b -> c of direct feedthrough is one batch of transfers, a copy per pair; a
+    loop b.y1 -> a.u1 and a.u3, a.y1 -> b.u1 tears b (one loop input against a's two), and
+    its solution is the linear system's."""
+    res, m = both(specs(probe, "a", "b", "c"), [("a", "y1", "b", "u1"), ("b", "y1", "c", "u1")], 0.5, 1.0,
+                  [("a", "c", 1.0), ("b", "a", 2.0), ("c", "a", -1.0)])
+    assert [kind for kind, _ in m.plan] == ["transfer"] and len(m.plan[0][1]) == 2
+    np.testing.assert_array_equal(res["c.y1"], [-2.0] * 3)
+    conns = [("b", "y1", "a", "u1"), ("b", "y1", "a", "u3"), ("a", "y1", "b", "u1")]
+    params = [("a", "a", 0.5), ("a", "c", 1.0), ("b", "a", 0.25), ("b", "c", 2.0)]
+    res, m = both(specs(probe, "a", "b"), conns, 0.5, 1.0, params, extra={"a": ["u1"], "b": ["u1"]})
+    assert m.loops[0]["tear"] == [("b", "u1")]
+    # u_a = y_b = 0.25 u_b + 2, u_b = y_a = 0.5 u_a + u_a + 1
+    u = np.linalg.solve([[1.0, -0.25], [-1.5, 1.0]], [2.0, 1.0])
+    np.testing.assert_allclose(res["a.u1"], u[0], rtol=1e-9)
+    np.testing.assert_allclose(res["b.u1"], u[1], rtol=1e-9)
+
+
+def test_a_loop_through_three_components_runs_its_chain_in_order(probe):
+    """a.y1 -> b.u1 -> b.y1 -> c.u1 -> c.y1 -> a.u1: one tear, the other two inputs set in
+    the loop's order; u_b = a_a u_a + c_a, u_c = a_b u_b + c_b, u_a = a_c u_c + c_c."""
+    conns = [("a", "y1", "b", "u1"), ("b", "y1", "c", "u1"), ("c", "y1", "a", "u1")]
+    gains, offsets = {"a": 0.5, "b": -2.0, "c": 0.75}, {"a": 1.0, "b": 0.5, "c": -1.0}
+    params = [(n, "a", g) for n, g in gains.items()] + [(n, "c", c) for n, c in offsets.items()]
+    res, m = both(specs(probe, "a", "b", "c"), conns, 0.5, 1.0, params,
+                  extra={n: ["u1"] for n in "abc"})
+    M = np.array([[1.0, 0.0, -0.75], [-0.5, 1.0, 0.0], [0.0, 2.0, 1.0]])
+    u = np.linalg.solve(M, [-1.0, 1.0, 0.5])
+    for i, n in enumerate("abc"):
+        np.testing.assert_allclose(res[f"{n}.u1"], u[i], rtol=1e-9)
+    assert len(m.loops) == 1 and len(m.loops[0]["chain"]) == 2
+    assert m.newton_iterations <= 2 * 3
+
+
+def test_advancing_by_nothing_calls_no_observer(probe):
+    class Counts:
+        stride, calls = None, 0
+
+        def started(self, m): pass
+        def stepped(self, m): Counts.calls += 1
+        def finished(self, m): pass
+    m = Master(specs(probe, "p"), [], 0.25, 0.0, 1.0, observers=[Counts()])
+    m.setup()
+    m.initialize()
+    m.advance(0)
+    assert Counts.calls == 0 and m.op_calls() == []
+    m.advance(1)
+    assert Counts.calls == 1 and dict(m.op_calls())["step"] == 1
+    m._free()
+    assert dict(m.op_calls())["step"] == 1                   # kept when the FMUs are freed

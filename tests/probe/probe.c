@@ -3,17 +3,24 @@
  *
  *   state      x' = u2                       (forward Euler over each doStep, exact for a
  *                                             held input: x_{k+1} = x_k + h u2)
- *   outputs    y1 = a u1 + p u1^3 + x + c    (direct feedthrough of u1: an algebraic loop
+ *   outputs    y1 = a u1 + p u1^3 + u3 + x + c   (direct feedthrough of u1, u3: an algebraic loop
  *                                             when y1 feeds u1, nonlinear for p != 0)
  *              y2 = x                        (no feedthrough)
  *              steps, sets                   (fmi2DoStep and fmi2SetReal calls since
- *                                             instantiation or reset), time
+ *                                             instantiation or reset), time, stop (the
+ *                                             stop time set up, -1 for none)
  *
  * Failures on command (Integer parameters, -1 = never): fail_step (the n-th doStep, from 0,
  * returns fail_status), fail_get / fail_set (the n-th fmi2GetReal / fmi2SetReal call, from 0,
- * returns fail_status), exit_status (returned by fmi2ExitInitializationMode), reset_status
- * (returned by fmi2Reset), init_error (1: log an error during initialization but return OK).
- * A doStep from another time than the FMU's own returns fmi2Error. Every refusal is logged.
+ * returns fail_status), fail_get_vr / fail_set_vr (any fmi2GetReal / fmi2SetReal of that value
+ * reference once the FMU's time is >= fail_after), exit_status (returned by
+ * fmi2ExitInitializationMode), reset_status (fmi2Reset), terminate_status (fmi2Terminate),
+ * init_error (1: log an error during initialization but return OK). From fail_after on, y1's
+ * gain is a + late_a. An instance named no_instance..., no_setup... or no_enter... refuses
+ * fmi2Instantiate, fmi2SetupExperiment or fmi2EnterInitializationMode. A doStep from another
+ * time than the FMU's own, or with a noSetFMUStatePriorToCurrentPoint that is no fmi2Boolean,
+ * returns fmi2Error. Every refusal is logged (with loggingOn, unless quiet = 1); log_steps = 1
+ * logs each step, in bytes that are not UTF-8. y1 also adds a third input: + u3 (feedthrough).
  */
 #include <math.h>
 #include <stdarg.h>
@@ -46,22 +53,26 @@ typedef struct {
 
 #define EXPORT __attribute__((visibility("default")))
 
-enum { U1, U2, Y1, Y2, STEPS, SETS, TIME, NREAL_OUT };
-enum { A = 10, P, C, X0 };
-enum { FAIL_STEP = 20, FAIL_STATUS, FAIL_GET, FAIL_SET, EXIT_STATUS, RESET_STATUS, INIT_ERROR };
+enum { U1, U2, Y1, Y2, STEPS, SETS, TIME, U3 = 8, STOP };
+enum { A = 10, P, C, X0, LATE_A, FAIL_AFTER };
+enum { FAIL_STEP = 20, FAIL_STATUS, FAIL_GET, FAIL_SET, EXIT_STATUS, RESET_STATUS, INIT_ERROR,
+       FAIL_GET_VR, FAIL_SET_VR, QUIET, TERMINATE_STATUS, LOG_STEPS, N_INTS = LOG_STEPS - FAIL_STEP + 1 };
+#define INT(m, vr) ((m)->ints[(vr) - FAIL_STEP])
 
 typedef struct {
     fmi2CallbackFunctions cb;
     char name[128];
-    double u1, u2, x, a, p, c, x0, time;
+    double u1, u2, u3, x, a, p, c, x0, late_a, fail_after, time, stop;
     long steps, sets, gets;
-    int ints[7];                          /* FAIL_STEP .. INIT_ERROR */
+    int logging;
+    int ints[N_INTS];                     /* FAIL_STEP .. LOG_STEPS */
 } Probe;
 
 static void defaults(Probe *m) {
-    m->u1 = m->u2 = m->a = m->p = m->c = m->x0 = m->x = m->time = 0.0;
+    m->u1 = m->u2 = m->u3 = m->a = m->p = m->c = m->x0 = m->x = m->time = m->late_a = m->fail_after = 0.0;
+    m->stop = -1.0;
     m->steps = m->sets = m->gets = 0;
-    int d[7] = {-1, fmi2Error, -1, -1, fmi2OK, fmi2OK, 0};
+    int d[N_INTS] = {-1, fmi2Error, -1, -1, fmi2OK, fmi2OK, 0, -1, -1, 0, fmi2OK, 0};
     memcpy(m->ints, d, sizeof d);
 }
 
@@ -71,7 +82,7 @@ static fmi2Status say(Probe *m, fmi2Status status, const char *fmt, ...) {
     va_start(ap, fmt);
     vsnprintf(text, sizeof text, fmt, ap);
     va_end(ap);
-    if (m->cb.logger)
+    if (m->cb.logger && m->logging && !INT(m, QUIET))
         /* the text as the format, no arguments: a host's logger need not format (fmpy's
          * does not), and the text holds no '%' */
         m->cb.logger(m->cb.componentEnvironment, m->name, status, status > fmi2Warning ? "logError" : "logInfo",
@@ -79,7 +90,12 @@ static fmi2Status say(Probe *m, fmi2Status status, const char *fmt, ...) {
     return status;
 }
 
-static double y1(Probe *m) { return m->a * m->u1 + m->p * m->u1 * m->u1 * m->u1 + m->x + m->c; }
+static int late(Probe *m) { return m->time >= m->fail_after; }
+
+static double y1(Probe *m) {
+    double a = m->a + (late(m) ? m->late_a : 0.0);
+    return a * m->u1 + m->p * m->u1 * m->u1 * m->u1 + m->u3 + m->x + m->c;
+}
 
 EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
 EXPORT const char *fmi2GetVersion(void) { return "2.0"; }
@@ -95,8 +111,14 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
     if (!m)
         return NULL;
     m->cb = *cb;
+    m->logging = logging;
     snprintf(m->name, sizeof m->name, "%s", name ? name : "probe");
     defaults(m);
+    if (strncmp(m->name, "no_instance", 11) == 0) {
+        say(m, fmi2Error, "instance name %s refused", m->name);
+        free(m);
+        return NULL;
+    }
     return m;
 }
 
@@ -104,27 +126,41 @@ EXPORT void fmi2FreeInstance(fmi2Component c) { free(c); }
 
 EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDefined, fmi2Real tol, fmi2Real t0,
                                       fmi2Boolean stopDefined, fmi2Real stop) {
-    ((Probe *)c)->time = t0;
+    Probe *m = c;
+    if (strncmp(m->name, "no_setup", 8) == 0)
+        return say(m, fmi2Error, "fmi2SetupExperiment refused for %s", m->name);
+    m->time = t0;
+    m->stop = stopDefined ? stop : -1.0;
     return fmi2OK;
 }
 
-EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c) { return fmi2OK; }
+EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    Probe *m = c;
+    if (strncmp(m->name, "no_enter", 8) == 0)
+        return say(m, fmi2Error, "fmi2EnterInitializationMode refused for %s", m->name);
+    return fmi2OK;
+}
 
 EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     Probe *m = c;
     m->x = m->x0;
-    if (m->ints[INIT_ERROR - FAIL_STEP])
+    if (INT(m, INIT_ERROR))
         say(m, fmi2Error, "init_error: an error logged during initialization");
-    if (m->ints[EXIT_STATUS - FAIL_STEP] != fmi2OK)
-        return say(m, (fmi2Status)m->ints[EXIT_STATUS - FAIL_STEP], "exit_status: initialization refused");
+    if (INT(m, EXIT_STATUS) != fmi2OK)
+        return say(m, (fmi2Status)INT(m, EXIT_STATUS), "exit_status: initialization refused");
     return fmi2OK;
 }
 
-EXPORT fmi2Status fmi2Terminate(fmi2Component c) { return fmi2OK; }
+EXPORT fmi2Status fmi2Terminate(fmi2Component c) {
+    Probe *m = c;
+    if (INT(m, TERMINATE_STATUS) != fmi2OK)
+        return say(m, (fmi2Status)INT(m, TERMINATE_STATUS), "terminate_status: fmi2Terminate refused");
+    return fmi2OK;
+}
 
 EXPORT fmi2Status fmi2Reset(fmi2Component c) {
     Probe *m = c;
-    int status = m->ints[RESET_STATUS - FAIL_STEP];
+    int status = INT(m, RESET_STATUS);
     if (status != fmi2OK)
         return say(m, (fmi2Status)status, "reset_status: reset refused");
     defaults(m);
@@ -133,12 +169,20 @@ EXPORT fmi2Status fmi2Reset(fmi2Component c) {
 
 EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
     Probe *m = c;
-    if (m->gets++ == m->ints[FAIL_GET - FAIL_STEP])
-        return say(m, (fmi2Status)m->ints[FAIL_STATUS - FAIL_STEP], "fail_get: GetReal call %ld refused",
+    if (m->gets++ == INT(m, FAIL_GET))
+        return say(m, (fmi2Status)INT(m, FAIL_STATUS), "fail_get: GetReal call %ld refused",
                    m->gets - 1);
+    for (size_t i = 0; i < n; i++)
+        if ((int)vr[i] == INT(m, FAIL_GET_VR) && late(m))
+            return say(m, (fmi2Status)INT(m, FAIL_STATUS), "fail_get_vr: GetReal of %u at t = %g refused", vr[i],
+                       m->time);
     for (size_t i = 0; i < n; i++) {
         switch (vr[i]) {
         case U1: v[i] = m->u1; break;
+        case U3: v[i] = m->u3; break;
+        case STOP: v[i] = m->stop; break;
+        case LATE_A: v[i] = m->late_a; break;
+        case FAIL_AFTER: v[i] = m->fail_after; break;
         case U2: v[i] = m->u2; break;
         case Y1: v[i] = y1(m); break;
         case Y2: v[i] = m->x; break;
@@ -157,12 +201,19 @@ EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], si
 
 EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
     Probe *m = c;
-    if (m->sets++ == m->ints[FAIL_SET - FAIL_STEP])
-        return say(m, (fmi2Status)m->ints[FAIL_STATUS - FAIL_STEP], "fail_set: SetReal call %ld refused",
+    if (m->sets++ == INT(m, FAIL_SET))
+        return say(m, (fmi2Status)INT(m, FAIL_STATUS), "fail_set: SetReal call %ld refused",
                    m->sets - 1);
+    for (size_t i = 0; i < n; i++)
+        if ((int)vr[i] == INT(m, FAIL_SET_VR) && late(m))
+            return say(m, (fmi2Status)INT(m, FAIL_STATUS), "fail_set_vr: SetReal of %u at t = %g refused", vr[i],
+                       m->time);
     for (size_t i = 0; i < n; i++) {
         switch (vr[i]) {
         case U1: m->u1 = v[i]; break;
+        case U3: m->u3 = v[i]; break;
+        case LATE_A: m->late_a = v[i]; break;
+        case FAIL_AFTER: m->fail_after = v[i]; break;
         case U2: m->u2 = v[i]; break;
         case A: m->a = v[i]; break;
         case P: m->p = v[i]; break;
@@ -177,7 +228,7 @@ EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], si
 EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]) {
     Probe *m = c;
     for (size_t i = 0; i < n; i++) {
-        if (vr[i] < FAIL_STEP || vr[i] > INIT_ERROR)
+        if (vr[i] < FAIL_STEP || vr[i] > LOG_STEPS)
             return say(m, fmi2Error, "GetInteger: no Integer variable %u", vr[i]);
         v[i] = m->ints[vr[i] - FAIL_STEP];
     }
@@ -187,7 +238,7 @@ EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[],
 EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) {
     Probe *m = c;
     for (size_t i = 0; i < n; i++) {
-        if (vr[i] < FAIL_STEP || vr[i] > INIT_ERROR)
+        if (vr[i] < FAIL_STEP || vr[i] > LOG_STEPS)
             return say(m, fmi2Error, "SetInteger: no Integer variable %u", vr[i]);
         m->ints[vr[i] - FAIL_STEP] = v[i];
     }
@@ -196,10 +247,12 @@ EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[],
 
 EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior) {
     Probe *m = c;
+    if (noSetPrior != 0 && noSetPrior != 1)
+        return say(m, fmi2Error, "noSetFMUStatePriorToCurrentPoint = %d is not an fmi2Boolean", noSetPrior);
     if (fabs(t - m->time) > 1e-12 * (1.0 + fabs(t)))
         return say(m, fmi2Error, "doStep from t = %.17g, but the FMU is at %.17g", t, m->time);
-    if (m->steps == m->ints[FAIL_STEP - FAIL_STEP]) {
-        fmi2Status status = (fmi2Status)m->ints[FAIL_STATUS - FAIL_STEP];
+    if (m->steps == INT(m, FAIL_STEP)) {
+        fmi2Status status = (fmi2Status)INT(m, FAIL_STATUS);
         if (status > fmi2Warning) {
             m->steps++;
             return say(m, status, "fail_step: doStep %ld at t = %g refused", m->steps - 1, t);
@@ -209,6 +262,8 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolea
     m->steps++;
     m->x += h * m->u2;
     m->time = t + h;
+    if (INT(m, LOG_STEPS))
+        say(m, fmi2OK, "doStep %ld done \xff", m->steps - 1);     /* not UTF-8: a host decodes it */
     return fmi2OK;
 }
 
