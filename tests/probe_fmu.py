@@ -49,6 +49,8 @@ REALS = [  # name, vr, causality, variability, initial, start
     ("x0", 13, "parameter", "fixed", "exact", "0"),
     ("late_a", 14, "parameter", "fixed", "exact", "0"),
     ("fail_after", 15, "parameter", "fixed", "exact", "0"),
+    ("version", 16, "local", "constant", "exact", "1"),
+    ("x", 17, "local", "continuous", "calculated", None),
 ]
 INTEGERS = [("fail_step", 20, "-1"), ("fail_status", 21, "3"), ("fail_get", 22, "-1"),
             ("fail_set", 23, "-1"), ("exit_status", 24, "0"), ("reset_status", 25, "0"),
@@ -70,6 +72,8 @@ def model_description(cosimulation=True, structure=True):
     for name, vr, start in INTEGERS:
         rows.append(f'    <ScalarVariable name="{name}" valueReference="{vr}" causality="parameter" '
                     f'variability="fixed" initial="exact"><Integer start="{start}"/></ScalarVariable>')
+    rows.append('    <ScalarVariable name="label" valueReference="40" causality="parameter" variability="fixed" '
+                'initial="exact"><String start=""/></ScalarVariable>')        # fmi2SetString refuses
     index = {name: i + 1 for i, name in enumerate(r[0] for r in REALS + INTEGERS)}
     deps = {"y1": f'{index["u1"]} {index["u3"]}'}
     outputs = "\n".join(f'      <Unknown index="{index[name]}" dependencies="{deps.get(name, "")}"/>'

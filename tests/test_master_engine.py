@@ -634,3 +634,19 @@ def test_advancing_by_nothing_calls_no_observer(probe):
     assert Counts.calls == 1 and dict(m.op_calls())["step"] == 1
     m._free()
     assert dict(m.op_calls())["step"] == 1                   # kept when the FMUs are freed
+
+
+@pytest.mark.parametrize("name, value, message", [
+    ("version", 2, "p.version = 2: cannot be set, it is a constant (1)"),
+    ("y1", 1.0, "p.y1 = 1.0: cannot be set, it is an output variable (initial calculated)"),
+    ("x", 1.0, "p.x = 1.0: cannot be set, it is a local variable (initial calculated)"),
+    ("label", "x", "p.label = 'x': fmi2SetString failed (ERROR): fmi2SetString is not supported"),
+    ("c", 1.0, "p.c = 1.0: fmi2SetReal failed (ERROR): fail_set: SetReal call 0 refused"),
+    ("c", "1.5e0", "p.c = '1.5e0': fmi2SetReal failed (ERROR): fail_set: SetReal call 0 refused"),
+])
+def test_a_parameter_the_fmu_refuses_is_a_setup_error_in_one_line(probe, name, value, message):
+    msg = fails(specs(probe, "p"), [], 0.5, 1.0, [("p", "fail_set", 0), ("p", name, value)], error=SetupError)
+    assert msg == message
+    quiet = fails(specs(probe, "p"), [], 0.5, 1.0, [("p", "quiet", 1), ("p", "fail_set", 0), ("p", name, value)],
+                  error=SetupError)
+    assert quiet == message.split(": fail_set")[0].split(": fmi2SetString is")[0]

@@ -54,7 +54,7 @@ typedef struct {
 #define EXPORT __attribute__((visibility("default")))
 
 enum { U1, U2, Y1, Y2, STEPS, SETS, TIME, U3 = 8, STOP };
-enum { A = 10, P, C, X0, LATE_A, FAIL_AFTER };
+enum { A = 10, P, C, X0, LATE_A, FAIL_AFTER, VERSION, X };
 enum { FAIL_STEP = 20, FAIL_STATUS, FAIL_GET, FAIL_SET, EXIT_STATUS, RESET_STATUS, INIT_ERROR,
        FAIL_GET_VR, FAIL_SET_VR, QUIET, TERMINATE_STATUS, LOG_STEPS, N_INTS = LOG_STEPS - FAIL_STEP + 1 };
 #define INT(m, vr) ((m)->ints[(vr) - FAIL_STEP])
@@ -181,6 +181,8 @@ EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], si
         case U1: v[i] = m->u1; break;
         case U3: v[i] = m->u3; break;
         case STOP: v[i] = m->stop; break;
+        case VERSION: v[i] = 1.0; break;
+        case X: v[i] = m->x; break;
         case LATE_A: v[i] = m->late_a; break;
         case FAIL_AFTER: v[i] = m->fail_after; break;
         case U2: v[i] = m->u2; break;
