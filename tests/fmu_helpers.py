@@ -133,3 +133,16 @@ class InProcess:
                                        f"({state_name} has {n - 1} values, this FMU {n})")
         np.testing.assert_array_equal(getattr(s, state_name), kept)
         assert s.time == t + h
+
+
+def described_with_units(inst, units):
+    """Every element of each port family of ``units`` (an :class:`InProcess`) has a
+    description that ends with its unit in parentheses, or with it followed by a remark in
+    parentheses (``... (rad) (external reference: ...)``)."""
+    for vr, var in inst.slave.vars.items():
+        family = var.name.split("[")[0]
+        if family in units:
+            text = var.description or ""
+            unit = f"({units[family]})"
+            assert text.endswith(unit) or f"{unit} (" in text, (var.name, text)
+            assert text[0].islower(), (var.name, text)            # a phrase, as the others

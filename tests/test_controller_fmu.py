@@ -16,7 +16,8 @@ from pythonfmu.enums import Fmi2Status
 from fmu_controller.controller_fmu import NNHybridController
 from fmu_controller.law import ControllerParameters, NNHybridLaw
 from fmu_controller.weights import load_weights, save_weights
-from fmu_helpers import InProcess
+from fmu_helpers import InProcess, described_with_units
+from fmu_runtime.accel import jit_enabled
 from plant_models.integrators import rk4
 from plant_models.plant import PlantParameters, make_kinematics
 
@@ -96,6 +97,7 @@ def test_outputs_and_a_step_are_the_laws(tmp_path, n, N_h, mode):
     np.testing.assert_allclose(c.slave.xc, xc1, rtol=RTOL_STEP, atol=1e-14)
     W, V, z = law.unpack(xc1)
     np.testing.assert_allclose(z, 0.02 * (law.reference(0.41)[3] - lam), rtol=1e-12)   # z' = lambda_d - lambda
+    assert c.slave.compiled == (mode == "nn" and jit_enabled())    # the step runs compiled kernels only
     if mode == "nn":
         assert np.max(np.abs(W)) > 1e-4                         # it learned in the step
     else:
@@ -361,11 +363,24 @@ def test_states_before_initialization_and_into_a_fresh_instance():
 
 
 def test_every_port_says_what_it_is():
-    """Each input, output and local has a description in the modelDescription (interface.md),
-    the N_h constant its value."""
+    """Each input, output and local has a description in the modelDescription, with the unit
+    interface.md gives; the N_h constant its value."""
     c = InProcess(NNHybridController)
     for var in c.slave.vars.values():
         if var.causality.name in ("input", "output") or var.name[:2] in ("W[", "V["):
             assert var.description, var.name
+    described_with_units(c, {"q": "rad", "dq": "rad/s", "lambda": "N", "tau": "N.m", "e": "rad", "r": "rad/s",
+                             "lambda_err": "N", "q1_ref": "rad", "dq1_ref": "rad/s", "ddq1_ref": "rad/s2",
+                             "lambda_ref": "N"})
+
+
+def test_parameters_set_in_initialization_mode_reach_outputs_read_there():
+    c = InProcess(NNHybridController)
+    c.slave.setup_experiment(0.0)
+    c.slave.enter_initialization_mode()
+    c.set_array("lambda", [4.0])
+    assert c.array("lambda_err", 1) == [6.0]                     # lambda_d 10 by default
+    c.set(lambda_d=12.5)
+    assert c.array("lambda_err", 1) == [8.5]
     n_h = c.slave.vars[c.vr["N_h"]]
     assert (n_h.causality.name, n_h.variability.name, n_h.start) == ("local", "constant", 10)

@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 from pythonfmu.enums import Fmi2Status
 
-from fmu_helpers import InProcess
+from fmu_helpers import InProcess, described_with_units
+from fmu_runtime.accel import jit_enabled
+from plant_models.contact import advance_two_joint
 from plant_models.integrators import rk4
 from plant_models.plant import ConstrainedArmPlant, PlantParameters
 from plant_models.plant_fmu import ConstrainedArm
@@ -69,7 +71,8 @@ def test_outputs_and_a_step_are_the_plants(tmp_path, case):
     x0 = plant.initial_state()
     np.testing.assert_array_equal(c.slave.x, x0)
     kernels = n == 2 and values.get("contact", "rigid") == "rigid"     # wall or circle
-    assert (c.slave._k is not None) == kernels and (kernels or not c.slave.compiled)
+    assert (c.slave._k is not None) == kernels
+    assert c.slave.compiled == (kernels and jit_enabled())    # the step runs compiled kernels only
     tau, tau_d = np.linspace(3.0, -2.0, n), np.linspace(0.5, 0.2, n)
     c.set_array("tau", tau)
     c.set_array("tau_d", tau_d)
@@ -80,6 +83,9 @@ def test_outputs_and_a_step_are_the_plants(tmp_path, case):
     assert c.slave.do_step(0.3, 0.01) is True
     x1 = rk4(f, 0.3, x0, 0.01, 0.0025)
     np.testing.assert_allclose(c.slave.x, x1, rtol=1e-10, atol=1e-13)
+    if kernels:                                  # the kernel's step, to the bit (as the binary's)
+        np.testing.assert_array_equal(c.slave.x, advance_two_joint(0.3, x0, 0.01, 0.0025, tau, tau_d,
+                                                                   plant.contact.k, plant.sensor.T_s))
     assert np.max(np.abs(x1 - x0)) > 1e-3 and c.slave.time == 0.31
     assert_outputs(outputs(c, n, plant.m), expected(plant, c.slave.x, tau, tau_d))
     tau_d2 = tau_d + 1.0
@@ -205,8 +211,21 @@ def test_a_state_saved_before_initialization_restores_as_uninitialized():
     assert fresh.slave.x is None and not fresh.slave.initialized and fresh.slave.plant is None
 
 
-def test_every_port_says_what_it_is():
+def test_every_port_says_what_it_is_in_the_units_of_the_interface():
     c = InProcess(ConstrainedArm)
     for var in c.slave.vars.values():
         if var.causality.name in ("input", "output", "parameter"):
             assert var.description, var.name
+    described_with_units(c, {"tau": "N.m", "tau_d": "N.m", "q": "rad", "dq": "rad/s", "lambda": "N",
+                             "lambda_true": "N", "phi": "m", "x_tip": "m", "y_tip": "m"})
+
+
+def test_parameters_set_in_initialization_mode_reach_outputs_read_there():
+    """A master may read outputs between fmi2Enter- and fmi2ExitInitializationMode
+    (libcosim does): a parameter set after such a read is in the next one."""
+    c = InProcess(ConstrainedArm)
+    c.slave.setup_experiment(0.0)
+    c.slave.enter_initialization_mode()
+    assert c.get("q[1]") == [1.1]
+    c.set(q1_start=0.7)
+    assert c.get("q[1]") == [0.7]
