@@ -56,6 +56,11 @@ INTEGERS = [("fail_step", 20, "-1"), ("fail_status", 21, "3"), ("fail_get", 22, 
             ("fail_set", 23, "-1"), ("exit_status", 24, "0"), ("reset_status", 25, "0"),
             ("init_error", 26, "0"), ("fail_get_vr", 27, "-1"), ("fail_set_vr", 28, "-1"), ("quiet", 29, "0"),
             ("terminate_status", 30, "0"), ("log_steps", 31, "0")]
+#: FMI 3.0 only: the n-th doStep (from 0) returns early at t + h/2, or asks to terminate
+INTEGERS3 = INTEGERS + [("early_at", 32, "-1"), ("terminate_at", 33, "-1")]
+#: FMI 3.0's name of this platform's binaries folder
+FMI3_PLATFORM = {"linux64": "x86_64-linux", "darwin64": "x86_64-darwin", "win64": "x86_64-windows"}.get(
+    platform, platform)
 
 
 def model_description(cosimulation=True, structure=True):
@@ -100,6 +105,56 @@ def model_description(cosimulation=True, structure=True):
 """
 
 
+def model_description3(arrays=True):
+    """The Probe's FMI 3.0 modelDescription.xml: its variables as Float64 and Int32 (the
+    output ``time`` is the independent variable here), with ``arrays`` the parameter
+    ``w[3]`` (start 1 2 3) and the output ``v[2] = [x, y1]`` besides."""
+    rows = ['    <Float64 name="time" valueReference="1000" causality="independent" variability="continuous"/>']
+    for name, vr, causality, variability, initial, start in REALS:
+        if name == "time":
+            continue
+        attrs = f'name="{name}" valueReference="{vr}" causality="{causality}" variability="{variability}"'
+        attrs += f' initial="{initial}"' if initial else ""
+        attrs += f' start="{start}"' if start else ""
+        rows.append(f"    <Float64 {attrs}/>")
+    for name, vr, start in INTEGERS3:
+        rows.append(f'    <Int32 name="{name}" valueReference="{vr}" causality="parameter" variability="fixed" '
+                    f'start="{start}"/>')
+    if arrays:
+        rows.append('    <Float64 name="w" valueReference="50" causality="parameter" variability="fixed" '
+                    'start="1 2 3"><Dimension start="3"/></Float64>')
+        rows.append('    <Float64 name="v" valueReference="51" causality="output" variability="continuous">'
+                    '<Dimension start="2"/></Float64>')
+    deps = {"y1": "0 8", "v": "0 8"}
+    outputs = [(name, vr) for name, vr, causality, *_ in REALS if causality == "output" and name != "time"]
+    outputs += [("v", 51)] if arrays else []
+    structure = "\n".join(f'    <{tag} valueReference="{vr}" dependencies="{deps.get(name, "")}"/>'
+                           for tag in ("Output", "InitialUnknown") for name, vr in outputs)
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="3.0" modelName="Probe" instantiationToken="{GUID}" generationTool="nnhfc tests"
+    variableNamingConvention="structured">
+  <CoSimulation modelIdentifier="probe" canHandleVariableCommunicationStepSize="true"/>
+  <ModelVariables>
+{chr(10).join(rows)}
+  </ModelVariables>
+  <ModelStructure>
+{structure}
+  </ModelStructure>
+</fmiModelDescription>
+"""
+
+
+def build3(folder, name="probe3", arrays=True):
+    """``name.fmu``: the Probe as an FMI 3.0 co-simulation FMU (the same binary)."""
+    folder = Path(folder)
+    so = shared_library(SOURCE, [], folder / "cache", prune=False, libs=("-lm",))
+    fmu = folder / f"{name}.fmu"
+    with zipfile.ZipFile(fmu, "w") as z:
+        z.writestr("modelDescription.xml", model_description3(arrays))
+        z.write(so, f"binaries/{FMI3_PLATFORM}/probe{sharedLibraryExtension}")
+    return fmu
+
+
 def build(folder, name="probe", **variant):
     """``name.fmu`` in ``folder`` (the binary compiled for this platform, cached by source;
     ``variant``: see :func:`model_description`)."""
@@ -112,4 +167,4 @@ def build(folder, name="probe", **variant):
     return fmu
 
 
-__all__ = ["build", "GUID", "model_description"]
+__all__ = ["build", "build3", "GUID", "model_description", "model_description3"]

@@ -650,3 +650,92 @@ def test_a_parameter_the_fmu_refuses_is_a_setup_error_in_one_line(probe, name, v
     quiet = fails(specs(probe, "p"), [], 0.5, 1.0, [("p", "quiet", 1), ("p", "fail_set", 0), ("p", name, value)],
                   error=SetupError)
     assert quiet == message.split(": fail_set")[0].split(": fmi2SetString is")[0]
+
+
+# -- FMI 3.0: the same Probe, through fmi3 calls (scalars) and through the array elements ------
+
+@pytest.fixture(scope="module")
+def probe3(probe, tmp_path_factory):
+    """The Probe as FMI 3.0: ``arrays`` with w[3] and v[2] (reached through the master's
+    elements), ``scalars`` without (fmi3GetFloat64/fmi3SetFloat64 called directly)."""
+    folder = tmp_path_factory.mktemp("probe3")
+    return {"arrays": str(probe_fmu.build3(folder, "probe3", arrays=True)),
+            "scalars": str(probe_fmu.build3(folder, "probe3s", arrays=False))}
+
+
+@pytest.mark.parametrize("kind", ["arrays", "scalars"])
+def test_fmi3_runs_give_the_fmi2_numbers_to_the_bit(probe, probe3, kind):
+    """A nonlinear self-loop and a Gauss-Seidel pair, in FMI 3.0 alone and mixed with
+    FMI 2.0: the same doubles as the FMI 2.0 Probe's (one model, one binary)."""
+    params = [("p", "a", 0.5), ("p", "p", -0.1), ("p", "x0", 1.0), ("p", "u2", 2.0), ("p", "fail_step", -1)]
+    ref, m2 = both(specs(probe, "p"), [("p", "y1", "p", "u1")], 0.1, 1.0, params)
+    res, m = both(specs(probe3[kind], "p"), [("p", "y1", "p", "u1")], 0.1, 1.0, params)
+    assert m.newton_iterations == m2.newton_iterations > 10
+    for name in ("p.y1", "p.y2", "p.steps", "p.stop"):
+        np.testing.assert_array_equal(res[name], ref[name])
+    if kind == "arrays":
+        np.testing.assert_array_equal(res["p.v[1]"], ref["p.y2"])
+        np.testing.assert_array_equal(res["p.v[2]"], ref["p.y1"])
+    conns = [("a", "y2", "b", "u2"), ("b", "y2", "a", "u2")]
+    pair = [("a", "x0", 1.0), ("b", "x0", -0.5)]
+    ref, m2 = both(specs(probe, "a", "b"), conns, 0.1, 1.0, pair)
+    mixed, m3 = both([ComponentSpec("a", probe3[kind]), ComponentSpec("b", probe)], conns, 0.1, 1.0, pair)
+    assert m2.order == m3.order
+    np.testing.assert_array_equal(mixed["a.y2"], ref["a.y2"])
+    np.testing.assert_array_equal(mixed["b.y2"], ref["b.y2"])
+
+
+@pytest.mark.parametrize("kind", ["arrays", "scalars"])
+def test_fmi3_refusals_name_the_fmi3_call(probe3, kind):
+    p3 = probe3[kind]
+    assert fails(specs(p3, "p"), [], 0.1, 1.0, [("p", "early_at", 3)]) == (
+        "p: fmi3DoStep at t = 0.3: returned early at 0.35 (earlyReturnAllowed is false)")
+    assert fails(specs(p3, "p"), [], 0.1, 1.0, [("p", "terminate_at", 3)]) == (
+        "p: fmi3DoStep at t = 0.3: the FMU asks to terminate the simulation (lastSuccessfulTime = 0.3)")
+    assert fails(specs(p3, "p"), [], 0.1, 1.0, [("p", "fail_step", 3)]) == (
+        "p: fmi3DoStep at t = 0.3 failed (ERROR): fail_step: doStep 3 at t = 0.3 refused")
+    assert fails(specs(p3, "no_instance"), [], 0.1, 1.0, error=SetupError) == (
+        "no_instance: fmi3InstantiateCoSimulation failed: instance name no_instance refused")
+    assert fails(specs(p3, "p"), [], 0.1, 1.0, [("p", "exit_status", 3)], error=SetupError) == (
+        "p: fmi3ExitInitializationMode at t = 0 failed (ERROR): exit_status: initialization refused")
+    assert fails(specs(p3, "p"), [], 0.1, 1.0, [("p", "fail_set", 0), ("p", "c", 1.0)], error=SetupError) == (
+        "p.c = 1.0: fmi3SetFloat64 failed (ERROR): fail_set: SetReal call 0 refused")
+    assert fails(specs(p3, "p"), [], 0.1, 1.0, [("p", "quiet", 1), ("p", "fail_set", 0), ("p", "c", 1.0)],
+                 error=SetupError) == "p.c = 1.0: fmi3SetFloat64 failed (ERROR)"
+    msg = fails(specs(p3, "src", "sink"), [("src", "y2", "sink", "u2")], 0.1, 1.0,
+                [("sink", "fail_set_vr", 1), ("sink", "fail_after", 0.25)], quiet=True)
+    assert msg == "sink: fmi3SetFloat64 at t = 0.3 failed (ERROR): fail_set_vr: SetReal of 1 at t = 0.3 refused"
+
+
+def test_fmi3_array_elements_by_name_with_their_start_values(probe3, tmp_path):
+    """w[1..3] start at the array's "1 2 3"; set by element and by the unindexed name; read
+    with get. A start of another count than the array's is refused by name."""
+    from cosim.master import FMUComponent
+    c = FMUComponent("p", probe3["arrays"])
+    try:
+        assert [c.vars[f"w[{k}]"].start for k in (1, 2, 3)] == ["1", "2", "3"]
+        assert c.vars["x0"].start == "0" and c.vars["time"].causality == "independent"
+        assert c.outputs[-2:] == ["v[1]", "v[2]"] and c.depends["v[2]"] == {"u1", "u3"}
+    finally:
+        c.free()
+    for params, expected in (([], [1.0, 2.0, 3.0]), ([("p", "w[2]", 7.0)], [1.0, 7.0, 3.0]),
+                             ([("p", "w", -1.5)], [-1.5, -1.5, -1.5])):
+        m = Master(specs(probe3["arrays"], "p"), [], 0.5, 0.0, 1.0, params)
+        m.setup()
+        m.initialize()
+        assert m.get("p", ["w[1]", "w[2]", "w[3]"]) == expected
+        assert m.get("p", ["x0"]) == [0.0]
+        m._free()
+    m = Master(specs(probe3["scalars"], "p"), [], 0.5, 0.0, 1.0, [("p", "x0", 2.5)])
+    m.setup()
+    m.initialize()
+    assert m.get("p", ["x0", "y2"]) == [2.5, 2.5]
+    m._free()
+    bad = tmp_path / "bad3.fmu"
+    text = probe_fmu.model_description3().replace('start="1 2 3"', 'start="1 2"')
+    import zipfile
+    with zipfile.ZipFile(probe3["arrays"]) as src, zipfile.ZipFile(bad, "w") as dst:
+        for item in src.infolist():
+            dst.writestr(item, text if item.filename == "modelDescription.xml" else src.read(item))
+    with pytest.raises(MasterError, match=r"^w: 2 start values for 3 elements$"):
+        FMUComponent("p", str(bad))

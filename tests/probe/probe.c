@@ -24,6 +24,8 @@
  */
 #include <math.h>
 #include <stdarg.h>
+#include <stdbool.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -56,7 +58,10 @@ typedef struct {
 enum { U1, U2, Y1, Y2, STEPS, SETS, TIME, U3 = 8, STOP };
 enum { A = 10, P, C, X0, LATE_A, FAIL_AFTER, VERSION, X };
 enum { FAIL_STEP = 20, FAIL_STATUS, FAIL_GET, FAIL_SET, EXIT_STATUS, RESET_STATUS, INIT_ERROR,
-       FAIL_GET_VR, FAIL_SET_VR, QUIET, TERMINATE_STATUS, LOG_STEPS, N_INTS = LOG_STEPS - FAIL_STEP + 1 };
+       FAIL_GET_VR, FAIL_SET_VR, QUIET, TERMINATE_STATUS, LOG_STEPS, EARLY_AT, TERMINATE_AT,
+       N_INTS = TERMINATE_AT - FAIL_STEP + 1 };
+enum { W = 50, V };                       /* FMI 3.0 only: the arrays w[3] (parameter), v[2] = [x, y1] */
+typedef void (*fmi3LogMessage)(void *env, int status, const char *category, const char *message);
 #define INT(m, vr) ((m)->ints[(vr) - FAIL_STEP])
 
 typedef struct {
@@ -65,15 +70,19 @@ typedef struct {
     double u1, u2, u3, x, a, p, c, x0, late_a, fail_after, time, stop;
     long steps, sets, gets;
     int logging;
-    int ints[N_INTS];                     /* FAIL_STEP .. LOG_STEPS */
+    int ints[N_INTS];                     /* FAIL_STEP .. TERMINATE_AT */
+    double w[3];
+    fmi3LogMessage log3;                  /* FMI 3.0's logger, or NULL: FMI 2.0's (cb.logger) */
+    void *env3;
 } Probe;
 
 static void defaults(Probe *m) {
     m->u1 = m->u2 = m->u3 = m->a = m->p = m->c = m->x0 = m->x = m->time = m->late_a = m->fail_after = 0.0;
     m->stop = -1.0;
     m->steps = m->sets = m->gets = 0;
-    int d[N_INTS] = {-1, fmi2Error, -1, -1, fmi2OK, fmi2OK, 0, -1, -1, 0, fmi2OK, 0};
+    int d[N_INTS] = {-1, fmi2Error, -1, -1, fmi2OK, fmi2OK, 0, -1, -1, 0, fmi2OK, 0, -1, -1};
     memcpy(m->ints, d, sizeof d);
+    m->w[0] = 1.0, m->w[1] = 2.0, m->w[2] = 3.0;
 }
 
 static fmi2Status say(Probe *m, fmi2Status status, const char *fmt, ...) {
@@ -82,7 +91,11 @@ static fmi2Status say(Probe *m, fmi2Status status, const char *fmt, ...) {
     va_start(ap, fmt);
     vsnprintf(text, sizeof text, fmt, ap);
     va_end(ap);
-    if (m->cb.logger && m->logging && !INT(m, QUIET))
+    if (!m->logging || INT(m, QUIET))
+        return status;
+    if (m->log3)
+        m->log3(m->env3, status, status > fmi2Warning ? "logStatusError" : "logEvents", text);
+    else if (m->cb.logger)
         /* the text as the format, no arguments: a host's logger need not format (fmpy's
          * does not), and the text holds no '%' */
         m->cb.logger(m->cb.componentEnvironment, m->name, status, status > fmi2Warning ? "logError" : "logInfo",
@@ -97,6 +110,27 @@ static double y1(Probe *m) {
     return a * m->u1 + m->p * m->u1 * m->u1 * m->u1 + m->u3 + m->x + m->c;
 }
 
+/* A new instance (FMI 2.0's logger cb, or FMI 3.0's log3), or NULL for one named no_instance... */
+static Probe *new_probe(const char *name, int logging, const fmi2CallbackFunctions *cb, fmi3LogMessage log3,
+                        void *env3) {
+    Probe *m = calloc(1, sizeof *m);
+    if (!m)
+        return NULL;
+    if (cb)
+        m->cb = *cb;
+    m->env3 = env3;
+    m->log3 = log3;
+    m->logging = logging;
+    snprintf(m->name, sizeof m->name, "%s", name ? name : "probe");
+    defaults(m);
+    if (strncmp(m->name, "no_instance", 11) == 0) {
+        say(m, fmi2Error, "instance name %s refused", m->name);
+        free(m);
+        return NULL;
+    }
+    return m;
+}
+
 EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
 EXPORT const char *fmi2GetVersion(void) { return "2.0"; }
 EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]) {
@@ -107,19 +141,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
                                      const fmi2CallbackFunctions *cb, fmi2Boolean visible, fmi2Boolean logging) {
     if (type != fmi2CoSimulation || !guid || strcmp(guid, "{probe-0001}") != 0)
         return NULL;
-    Probe *m = calloc(1, sizeof *m);
-    if (!m)
-        return NULL;
-    m->cb = *cb;
-    m->logging = logging;
-    snprintf(m->name, sizeof m->name, "%s", name ? name : "probe");
-    defaults(m);
-    if (strncmp(m->name, "no_instance", 11) == 0) {
-        say(m, fmi2Error, "instance name %s refused", m->name);
-        free(m);
-        return NULL;
-    }
-    return m;
+    return new_probe(name, logging, cb, NULL, NULL);
 }
 
 EXPORT void fmi2FreeInstance(fmi2Component c) { free(c); }
@@ -230,7 +252,7 @@ EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], si
 EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]) {
     Probe *m = c;
     for (size_t i = 0; i < n; i++) {
-        if (vr[i] < FAIL_STEP || vr[i] > LOG_STEPS)
+        if (vr[i] < FAIL_STEP || vr[i] > TERMINATE_AT)
             return say(m, fmi2Error, "GetInteger: no Integer variable %u", vr[i]);
         v[i] = m->ints[vr[i] - FAIL_STEP];
     }
@@ -240,7 +262,7 @@ EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[],
 EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) {
     Probe *m = c;
     for (size_t i = 0; i < n; i++) {
-        if (vr[i] < FAIL_STEP || vr[i] > LOG_STEPS)
+        if (vr[i] < FAIL_STEP || vr[i] > TERMINATE_AT)
             return say(m, fmi2Error, "SetInteger: no Integer variable %u", vr[i]);
         m->ints[vr[i] - FAIL_STEP] = v[i];
     }
@@ -326,3 +348,131 @@ EXPORT fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, 
 EXPORT fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *v) {
     return unsupported(c, "fmi2GetStringStatus");
 }
+
+/* -- FMI 3.0 co-simulation: the same model (the arrays w and v besides), the same refusals;
+ * early_at / terminate_at: the n-th doStep returns early at t + h/2 / asks to terminate -- */
+
+typedef void *fmi3Instance;
+
+static size_t elements3(fmi2ValueReference vr) { return vr == W ? 3 : vr == V ? 2 : 1; }
+
+EXPORT const char *fmi3GetVersion(void) { return "3.0"; }
+EXPORT int fmi3SetDebugLogging(fmi3Instance c, bool on, size_t n, const char *const cat[]) { return fmi2OK; }
+
+EXPORT fmi3Instance fmi3InstantiateCoSimulation(const char *name, const char *token, const char *resources,
+                                                bool visible, bool logging, bool eventModeUsed,
+                                                bool earlyReturnAllowed, const uint32_t required[], size_t nRequired,
+                                                void *env, fmi3LogMessage log, void *intermediateUpdate) {
+    if (!token || strcmp(token, "{probe-0001}") != 0)
+        return NULL;
+    return new_probe(name, logging, NULL, log, env);
+}
+
+EXPORT void fmi3FreeInstance(fmi3Instance c) { fmi2FreeInstance(c); }
+
+EXPORT int fmi3EnterInitializationMode(fmi3Instance c, bool tolDefined, double tol, double t0, bool stopDefined,
+                                       double stop) {
+    int status = fmi2SetupExperiment(c, tolDefined, tol, t0, stopDefined, stop);
+    return status != fmi2OK ? status : (int)fmi2EnterInitializationMode(c);
+}
+
+EXPORT int fmi3ExitInitializationMode(fmi3Instance c) { return fmi2ExitInitializationMode(c); }
+EXPORT int fmi3Terminate(fmi3Instance c) { return fmi2Terminate(c); }
+EXPORT int fmi3Reset(fmi3Instance c) { return fmi2Reset(c); }
+
+EXPORT int fmi3GetFloat64(fmi3Instance c, const uint32_t vr[], size_t n, double v[], size_t nValues) {
+    Probe *m = c;
+    size_t k = 0;
+    for (size_t i = 0; i < n; i++) {
+        if (k + elements3(vr[i]) > nValues)
+            return say(m, fmi2Error, "fmi3GetFloat64: nValues = %zu is too few", nValues);
+        if (vr[i] == W) {
+            memcpy(v + k, m->w, sizeof m->w);
+            k += 3;
+        } else if (vr[i] == V) {
+            v[k++] = m->x;
+            v[k++] = y1(m);
+        } else if (vr[i] == 1000) {             /* the independent variable */
+            v[k++] = m->time;
+        } else {
+            int status = fmi2GetReal(c, &vr[i], 1, v + k++);
+            if (status > fmi2Warning)
+                return status;
+        }
+    }
+    return k == nValues ? fmi2OK : say(m, fmi2Error, "fmi3GetFloat64: nValues = %zu, the variables have %zu",
+                                       nValues, k);
+}
+
+EXPORT int fmi3SetFloat64(fmi3Instance c, const uint32_t vr[], size_t n, const double v[], size_t nValues) {
+    Probe *m = c;
+    size_t k = 0;
+    for (size_t i = 0; i < n; i++) {
+        if (k + elements3(vr[i]) > nValues)
+            return say(m, fmi2Error, "fmi3SetFloat64: nValues = %zu is too few", nValues);
+        if (vr[i] == W) {
+            memcpy(m->w, v + k, sizeof m->w);
+            k += 3;
+        } else if (vr[i] == V) {
+            return say(m, fmi2Error, "fmi3SetFloat64: v is an output");
+        } else {
+            int status = fmi2SetReal(c, &vr[i], 1, v + k++);
+            if (status > fmi2Warning)
+                return status;
+        }
+    }
+    return fmi2OK;
+}
+
+EXPORT int fmi3GetInt32(fmi3Instance c, const uint32_t vr[], size_t n, int32_t v[], size_t nValues) {
+    return fmi2GetInteger(c, vr, n, v);
+}
+
+EXPORT int fmi3SetInt32(fmi3Instance c, const uint32_t vr[], size_t n, const int32_t v[], size_t nValues) {
+    return fmi2SetInteger(c, vr, n, v);
+}
+
+EXPORT int fmi3DoStep(fmi3Instance c, double t, double h, bool noSetPrior, bool *eventHandlingNeeded,
+                      bool *terminateSimulation, bool *earlyReturn, double *lastSuccessfulTime) {
+    Probe *m = c;
+    long n = m->steps;
+    *eventHandlingNeeded = *terminateSimulation = *earlyReturn = false;
+    *lastSuccessfulTime = t;
+    if (n == INT(m, TERMINATE_AT)) {
+        m->steps++;
+        *terminateSimulation = true;
+        return fmi2OK;
+    }
+    int status = fmi2DoStep(c, t, n == INT(m, EARLY_AT) ? h / 2 : h, noSetPrior ? 1 : 0);
+    if (status <= fmi2Warning) {
+        *lastSuccessfulTime = m->time;
+        *earlyReturn = n == INT(m, EARLY_AT);
+    }
+    return status;
+}
+
+/* fmpy binds every function of the FMI 3.0 API when it loads a binary: the rest are here for
+ * that alone (the master never calls them on a co-simulation FMU) and return fmi3Error. */
+#define UNSUPPORTED3(name) EXPORT int name(void) { return fmi2Error; }
+UNSUPPORTED3(fmi3ActivateModelPartition) UNSUPPORTED3(fmi3CompletedIntegratorStep)
+UNSUPPORTED3(fmi3DeserializeFMUState) UNSUPPORTED3(fmi3EnterConfigurationMode)
+UNSUPPORTED3(fmi3EnterContinuousTimeMode) UNSUPPORTED3(fmi3EnterEventMode) UNSUPPORTED3(fmi3EnterStepMode)
+UNSUPPORTED3(fmi3EvaluateDiscreteStates) UNSUPPORTED3(fmi3ExitConfigurationMode) UNSUPPORTED3(fmi3FreeFMUState)
+UNSUPPORTED3(fmi3GetAdjointDerivative) UNSUPPORTED3(fmi3GetBinary) UNSUPPORTED3(fmi3GetBoolean)
+UNSUPPORTED3(fmi3GetClock) UNSUPPORTED3(fmi3GetContinuousStateDerivatives) UNSUPPORTED3(fmi3GetContinuousStates)
+UNSUPPORTED3(fmi3GetDirectionalDerivative) UNSUPPORTED3(fmi3GetEventIndicators) UNSUPPORTED3(fmi3GetFMUState)
+UNSUPPORTED3(fmi3GetFloat32) UNSUPPORTED3(fmi3GetInt16) UNSUPPORTED3(fmi3GetInt64) UNSUPPORTED3(fmi3GetInt8)
+UNSUPPORTED3(fmi3GetIntervalDecimal) UNSUPPORTED3(fmi3GetIntervalFraction)
+UNSUPPORTED3(fmi3GetNominalsOfContinuousStates) UNSUPPORTED3(fmi3GetNumberOfContinuousStates)
+UNSUPPORTED3(fmi3GetNumberOfEventIndicators) UNSUPPORTED3(fmi3GetNumberOfVariableDependencies)
+UNSUPPORTED3(fmi3GetOutputDerivatives) UNSUPPORTED3(fmi3GetShiftDecimal) UNSUPPORTED3(fmi3GetShiftFraction)
+UNSUPPORTED3(fmi3GetString) UNSUPPORTED3(fmi3GetUInt16) UNSUPPORTED3(fmi3GetUInt32) UNSUPPORTED3(fmi3GetUInt64)
+UNSUPPORTED3(fmi3GetUInt8) UNSUPPORTED3(fmi3GetVariableDependencies) UNSUPPORTED3(fmi3SerializeFMUState)
+UNSUPPORTED3(fmi3SerializedFMUStateSize) UNSUPPORTED3(fmi3SetBinary) UNSUPPORTED3(fmi3SetBoolean)
+UNSUPPORTED3(fmi3SetClock) UNSUPPORTED3(fmi3SetContinuousStates) UNSUPPORTED3(fmi3SetFMUState)
+UNSUPPORTED3(fmi3SetFloat32) UNSUPPORTED3(fmi3SetInt16) UNSUPPORTED3(fmi3SetInt64) UNSUPPORTED3(fmi3SetInt8)
+UNSUPPORTED3(fmi3SetIntervalDecimal) UNSUPPORTED3(fmi3SetIntervalFraction) UNSUPPORTED3(fmi3SetShiftDecimal)
+UNSUPPORTED3(fmi3SetShiftFraction) UNSUPPORTED3(fmi3SetString) UNSUPPORTED3(fmi3SetTime)
+UNSUPPORTED3(fmi3SetUInt16) UNSUPPORTED3(fmi3SetUInt32) UNSUPPORTED3(fmi3SetUInt64) UNSUPPORTED3(fmi3SetUInt8)
+UNSUPPORTED3(fmi3UpdateDiscreteStates) UNSUPPORTED3(fmi3InstantiateModelExchange)
+UNSUPPORTED3(fmi3InstantiateScheduledExecution)
