@@ -88,6 +88,9 @@ def test_outputs_and_a_step_are_the_laws(tmp_path, n, N_h, mode):
     law = law_of(n, N_h, **params)
     p, m = law.p, law.m
     xc = law.initial_state()
+    if n == 2:         # the outputs before any input is set: at the start configuration, at rest
+        q0 = c.array("q", n)
+        assert_outputs(outputs(c, n, p, m), expected_outputs(law, 0.4, q0, np.zeros(n), np.zeros(m), xc))
     q, dq = on_surface(n, [0.8] + [0.3] * (p - 1), [0.2] * p)
     lam = np.array([7.5])
     set_inputs(c, q, dq, lam)
