@@ -1050,12 +1050,12 @@ class Master:
         self._gs_plan = [(self.comps[name], forward) for name, forward in zip(self.order, self._gs)]
 
     def _call(self, comp, what, fn, *args):
+        """``fn(*args)``, one of fmpy's calls of ``comp`` (``what``, the FMI function): a
+        failed status raises its :meth:`_failure`."""
         try:
             return fn(*args)
         except FMICallException as exc:
             raise self._failure(comp, what, exc.status) from None
-        except CallFailed as exc:
-            raise self._failure(exc.comp, exc.function, exc.status) from None
 
     def _failure(self, comp, what, status):
         """The :class:`MasterError` of a failed FMI call, with the FMU's last message.
@@ -1146,9 +1146,9 @@ class Master:
     def _check_rows(rows, shape):
         if not isinstance(rows, np.ndarray) or rows.dtype != np.float64 or rows.shape != shape \
                 or not rows.flags.writeable:
-            raise MasterError(f"tap: need a writeable float64 array of shape {shape}, got "
-                              f"{getattr(rows, 'dtype', type(rows).__name__)} "
-                              f"{getattr(rows, 'shape', '')}")
+            got = (f"{rows.dtype} {rows.shape}" + ("" if rows.flags.writeable else " (read-only)")
+                   if isinstance(rows, np.ndarray) else type(rows).__name__)
+            raise MasterError(f"tap: need a writeable float64 array of shape {shape}, got {got}")
         return rows
 
     def _read_taps(self):

@@ -51,6 +51,7 @@ REALS = [  # name, vr, causality, variability, initial, start
     ("fail_after", 15, "parameter", "fixed", "exact", "0"),
     ("version", 16, "local", "constant", "exact", "1"),
     ("x", 17, "local", "continuous", "calculated", None),
+    ("no_set_prior", 18, "output", "discrete", None, None),
 ]
 INTEGERS = [("fail_step", 20, "-1"), ("fail_status", 21, "3"), ("fail_get", 22, "-1"),
             ("fail_set", 23, "-1"), ("exit_status", 24, "0"), ("reset_status", 25, "0"),
@@ -108,7 +109,8 @@ def model_description(cosimulation=True, structure=True):
 def model_description3(arrays=True):
     """The Probe's FMI 3.0 modelDescription.xml: its variables as Float64 and Int32 (the
     output ``time`` is the independent variable here), with ``arrays`` the parameter
-    ``w[3]`` (start 1 2 3) and the output ``v[2] = [x, y1]`` besides."""
+    ``w[3]`` (start 1 2 3), the output ``v[2] = [x, y1]`` and the Int32 array ``iw[2]``
+    besides."""
     rows = ['    <Float64 name="time" valueReference="1000" causality="independent" variability="continuous"/>']
     for name, vr, causality, variability, initial, start in REALS:
         if name == "time":
@@ -125,6 +127,8 @@ def model_description3(arrays=True):
                     'start="1 2 3"><Dimension start="3"/></Float64>')
         rows.append('    <Float64 name="v" valueReference="51" causality="output" variability="continuous">'
                     '<Dimension start="2"/></Float64>')
+        rows.append('    <Int32 name="iw" valueReference="52" causality="parameter" variability="fixed" '
+                    'start="0 0"><Dimension start="2"/></Int32>')     # an array the master does not set
     deps = {"y1": "0 8", "v": "0 8"}
     outputs = [(name, vr) for name, vr, causality, *_ in REALS if causality == "output" and name != "time"]
     outputs += [("v", 51)] if arrays else []

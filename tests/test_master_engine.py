@@ -71,7 +71,8 @@ def test_the_probe_is_a_valid_fmu_with_its_documented_structure(probe):
     from cosim.master import FMUComponent
     c = FMUComponent("p", probe)
     try:
-        assert c.inputs == ["u1", "u2", "u3"] and c.outputs == ["y1", "y2", "steps", "sets", "time", "stop"]
+        assert c.inputs == ["u1", "u2", "u3"]
+        assert c.outputs == ["y1", "y2", "steps", "sets", "time", "stop", "no_set_prior"]
         assert c.depends["y1"] == {"u1", "u3"} and c.depends["y2"] == set()
     finally:
         c.free()
@@ -339,8 +340,10 @@ def test_stepping_by_hand_and_after_the_end(probe):
     m.setup()
     m.initialize()
     m._free()
-    with pytest.raises(MasterError, match=r"^advance: no FMU is instantiated"):
+    with pytest.raises(MasterError) as info:
         m.advance(1)
+    assert str(info.value) == ("advance: no FMU is instantiated (setup() and initialize() first; run() frees "
+                               "them at the end)")
 
 
 def test_the_pool_resets_and_hands_out_an_instance_again(probe):
@@ -395,22 +398,26 @@ def test_taps_refuse_what_they_cannot_fill(probe):
     m.initialize()
     try:
         port = RealPort(m.comps["p"], [3, 4])
-        for rows, what in ((np.zeros((3, 3)), "float64 (3, 3)"), (np.zeros((3, 2), np.float32), "float32 (3, 2)"),
-                           ([[0.0, 0.0]] * 3, "list")):
-            with pytest.raises(MasterError, match=rf"^tap: need a writeable float64 array of shape \(3, 2\), "
-                                                  rf"got {re.escape(what)}"):
-                m.tap(port, rows)
-        with pytest.raises(MasterError, match="contiguous"):
-            m.tap(port, np.zeros((3, 4))[:, ::2])
         frozen = np.zeros((3, 2))
         frozen.flags.writeable = False
-        with pytest.raises(MasterError, match="writeable"):
-            m.tap(port, frozen)
+        for rows, what in ((np.zeros((3, 3)), "float64 (3, 3)"), (np.zeros((3, 2), np.float32), "float32 (3, 2)"),
+                           ([[0.0, 0.0]] * 3, "list"), (frozen, "float64 (3, 2) (read-only)")):
+            with pytest.raises(MasterError) as info:
+                m.tap(port, rows)
+            assert str(info.value) == f"tap: need a writeable float64 array of shape (3, 2), got {what}"
+        with pytest.raises(MasterError, match="^tap: the 2 values of a row must be contiguous$"):
+            m.tap(port, np.zeros((3, 4))[:, ::2])
         rows, column = np.full((3, 2), np.nan), np.full(3, np.nan)
         m.tap(port, rows)
         m.tap_time(column)
-        m.advance(2)
+        m.advance(1)
+        late = np.full((3, 2), np.nan)
+        m.tap(port, late)                                   # from now on: row 1 at once
+        np.testing.assert_array_equal(late[1], [0.0, 1.0])
+        m.advance(1)
         np.testing.assert_array_equal(rows, [[0.0, 0.0], [0.0, 1.0], [0.0, 2.0]])
+        np.testing.assert_array_equal(late[1:], [[0.0, 1.0], [0.0, 2.0]])
+        assert np.isnan(late[0]).all()
         np.testing.assert_array_equal(column, [0.0, 0.5, 1.0])
     finally:
         m._free()
@@ -739,3 +746,147 @@ def test_fmi3_array_elements_by_name_with_their_start_values(probe3, tmp_path):
             dst.writestr(item, text if item.filename == "modelDescription.xml" else src.read(item))
     with pytest.raises(MasterError, match=r"^w: 2 start values for 3 elements$"):
         FMUComponent("p", str(bad))
+
+
+def test_an_fmi3_array_of_another_type_is_neither_set_nor_connected(probe3):
+    p3 = probe3["arrays"]
+    assert fails(specs(p3, "p"), [], 0.5, 1.0, [("p", "iw", 1)], error=SetupError) == (
+        "p.iw = 1: an array variable of Int32 (the master sets Float64 arrays element by element, others not)")
+    assert fails(specs(p3, "p"), [("p", "iw", "p", "u1")], 0.5, 1.0, error=SetupError) == (
+        "connection p.iw -> p.u1: p.iw is Int32 (an array); only scalar Real (Float64) connections are supported")
+
+
+@pytest.mark.parametrize("status, refused", [(1, False), (2, True), (3, True)])
+def test_an_fmi3_element_set_fails_above_a_warning(probe3, status, refused):
+    params = [("p", "fail_status", status), ("p", "fail_set", 0), ("p", "c", 1.0)]
+    if refused:
+        label = {2: "DISCARD", 3: "ERROR"}[status]
+        assert fails(specs(probe3["arrays"], "p"), [], 0.5, 1.0, params, error=SetupError) == (
+            f"p.c = 1.0: fmi3SetFloat64 failed ({label}): fail_set: SetReal call 0 refused")
+    else:
+        res, _ = run(specs(probe3["arrays"], "p"), [], 0.5, 1.0, params)
+        assert res["p.y1"][0] == 0.0                  # the FMU refused with a warning: c not set
+
+
+def test_values_read_by_name_and_their_failures(probe, probe3):
+    """Master.get by name (FMI 2.0, FMI 3.0 scalars and elements); a name the FMU lacks and
+    an FMU that refuses the read say so."""
+    from cosim.master import CallFailed
+    for path in (probe, probe3["scalars"], probe3["arrays"]):
+        m = Master(specs(path, "p"), [], 0.5, 0.0, 1.0, [("p", "x0", 0.5), ("p", "fail_get_vr", 13),
+                                                           ("p", "fail_after", 0.5)])
+        m.setup()
+        m.initialize()
+        assert m.get("p", ["x0", "y2"]) == [0.5, 0.5]
+        with pytest.raises(MasterError, match=r"^p has no variable 'nope'$"):
+            m.get("p", ["nope"])
+        m.advance(1)
+        if path == probe3["arrays"]:
+            with pytest.raises(CallFailed, match=r"^p: fmi3GetFloat64 returned 3$"):
+                m.get("p", ["x0"])
+        else:
+            with pytest.raises(Exception, match="GetReal|GetFloat64"):
+                m.get("p", ["x0"])
+        m._free()
+
+
+def test_the_master_promises_no_rollback_in_every_step(probe, probe3):
+    """noSetFMUStatePriorToCurrentPoint is true in each doStep of both loops and versions."""
+    for path in (probe, probe3["scalars"], probe3["arrays"]):
+        res, _ = both(specs(path, "p"), [], 0.5, 1.0)
+        np.testing.assert_array_equal(res["p.no_set_prior"], [-1.0, 1.0, 1.0])
+
+
+def test_a_refused_instance_without_a_message_and_an_fmu_folder_removed_behind_the_master(probe):
+    import shutil
+
+    from cosim.master import FMUComponent
+    assert fails(specs(probe, "no_instance_silently"), [], 0.5, 1.0, error=SetupError) == (
+        "no_instance_silently: fmi2Instantiate failed")
+    c = FMUComponent("p", probe)
+    shutil.rmtree(c.unzip)
+    c.free()                                     # nothing to remove: no error
+    assert EXTRACTIONS.folders() == []
+
+
+def test_an_ssd_connector_the_fmu_lacks_is_a_setup_error(probe):
+    with pytest.raises(SetupError, match=r"^p: the SSD's connector 'nope' \(input\) is no variable of probe\.fmu$"):
+        Master([ComponentSpec("p", probe, {"nope": "input"})], [], 0.5, 0.0, 1.0).run()
+    assert EXTRACTIONS.folders() == []
+
+
+def test_without_the_c_loop_the_steps_run_in_python_and_say_why(probe, monkeypatch):
+    import cosim.native_loop as native_loop
+
+    def broken():
+        raise OSError("no library here")
+    monkeypatch.setattr(native_loop, "library", broken)
+    res, m = run(specs(probe, "p"), [], 0.5, 1.0, [("p", "u2", 1.0)])
+    assert m.native_reason == "the C loop is not available: no library here"
+    np.testing.assert_array_equal(res["p.y2"], [0.0, 0.5, 1.0])
+    with pytest.raises(MasterError) as info:
+        run(specs(probe, "p"), [], 0.5, 1.0, native=True)
+    assert str(info.value) == "native=True: the C loop is not available: no library here"
+
+
+def test_an_observer_without_a_stride_sees_every_step(probe):
+    class Every:
+        def __init__(self):
+            self.points = []
+
+        def started(self, m): pass
+        def stepped(self, m): self.points.append(m.k)
+        def finished(self, m): pass
+
+    class One(Every):
+        stride = 1
+    for obs in (Every(), One()):
+        Master(specs(probe, "p"), [], 0.25, 0.0, 1.0, observers=[obs]).run()
+        assert obs.points == [1, 2, 3, 4]
+
+
+def test_fixed_variables_are_recorded_once_with_their_value(probe):
+    res, _ = run(specs(probe, "p"), [], 0.5, 1.0, [("p", "c", 2.5)], extra={"p": ["c", "version"]})
+    np.testing.assert_array_equal(res["p.c"], [2.5] * 3)
+    np.testing.assert_array_equal(res["p.version"], [1.0] * 3)
+
+
+def test_a_chain_against_the_order_of_names_is_run_in_the_loops_order(probe):
+    """a.y1 -> c.u1 -> c.y1 -> b.u1 -> b.y1 -> a.u1: the tear a.u1, then c before b (not in
+    the order of their names): one Newton step a point, the linear system's solution."""
+    conns = [("a", "y1", "c", "u1"), ("c", "y1", "b", "u1"), ("b", "y1", "a", "u1")]
+    gains, offsets = {"a": 0.5, "c": -2.0, "b": 0.75}, {"a": 1.0, "c": 0.5, "b": -1.0}
+    params = [(n, "a", g) for n, g in gains.items()] + [(n, "c", c) for n, c in offsets.items()]
+    res, m = both(specs(probe, "a", "b", "c"), conns, 0.5, 1.0, params, extra={n: ["u1"] for n in "abc"})
+    # u_c = 0.5 u_a + 1, u_b = -2 u_c + 0.5, u_a = 0.75 u_b - 1
+    M = np.array([[1.0, -0.75, 0.0], [0.0, 1.0, 2.0], [-0.5, 0.0, 1.0]])
+    u = np.linalg.solve(M, [-1.0, 0.5, 1.0])
+    for i, n in enumerate("abc"):
+        np.testing.assert_allclose(res[f"{n}.u1"], u[i], rtol=1e-9)
+    assert m.loops[0]["tear"] == [("a", "u1")]
+    assert m.newton_iterations <= 2 * 3
+
+
+def test_a_held_component_that_feeds_another_is_copied_after_each_of_its_steps(probe):
+    """src -> mid -> sink, all by state (y2 -> u2), Jacobi with linear extrapolation: mid's
+    inputs are held and set each step, and its new outputs still reach the sink each step."""
+    conns = [("src", "y2", "mid", "u2"), ("mid", "y2", "sink", "u2")]
+    res, _ = both(specs(probe, "src", "mid", "sink"), conns, 0.1, 1.0, [("src", "u2", 1.0), ("src", "x0", 1.0)],
+                  algorithm="jacobi", extrapolation="linear")
+    for up, down in (("src", "mid"), ("mid", "sink")):
+        u = res[f"{up}.y2"]
+        x = [0.0]
+        for k in range(10):
+            x.append(x[-1] + 0.1 * (u[k] + 0.5 * (u[k] - u[k - 1]) if k else u[k]))
+        np.testing.assert_array_equal(res[f"{down}.y2"], x)
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+def test_a_failed_read_of_a_copy_names_its_source(probe, algorithm):
+    """src.y2 -> sink.u2, no observer: the copy's fmi2GetReal of y2 is the only read of it. The
+    source reaches t = 0.3 in the step from 0.2: Gauss-Seidel's copy belongs to that step (the
+    master's t = 0.2), Jacobi's to the exchange at 0.3."""
+    msg = fails(specs(probe, "src", "sink"), [("src", "y2", "sink", "u2")], 0.1, 1.0,
+                [("src", "fail_get_vr", 3), ("src", "fail_after", 0.25)], quiet=True, algorithm=algorithm)
+    t = "0.2" if algorithm == "gauss-seidel" else "0.3"
+    assert msg == f"src: fmi2GetReal at t = {t} failed (ERROR): fail_get_vr: GetReal of 3 at t = 0.3 refused"

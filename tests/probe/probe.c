@@ -19,7 +19,8 @@
  * gain is a + late_a. An instance named no_instance..., no_setup... or no_enter... refuses
  * fmi2Instantiate, fmi2SetupExperiment or fmi2EnterInitializationMode. A doStep from another
  * time than the FMU's own, or with a noSetFMUStatePriorToCurrentPoint that is no fmi2Boolean,
- * returns fmi2Error. Every refusal is logged (with loggingOn, unless quiet = 1); log_steps = 1
+ * returns fmi2Error (the last flag given is the output no_set_prior). Every refusal is logged,
+ * then an info line (with loggingOn, unless quiet = 1; no_instance_silently... logs nothing); log_steps = 1
  * logs each step, in bytes that are not UTF-8. y1 also adds a third input: + u3 (feedthrough).
  */
 #include <math.h>
@@ -56,7 +57,7 @@ typedef struct {
 #define EXPORT __attribute__((visibility("default")))
 
 enum { U1, U2, Y1, Y2, STEPS, SETS, TIME, U3 = 8, STOP };
-enum { A = 10, P, C, X0, LATE_A, FAIL_AFTER, VERSION, X };
+enum { A = 10, P, C, X0, LATE_A, FAIL_AFTER, VERSION, X, NO_SET_PRIOR };
 enum { FAIL_STEP = 20, FAIL_STATUS, FAIL_GET, FAIL_SET, EXIT_STATUS, RESET_STATUS, INIT_ERROR,
        FAIL_GET_VR, FAIL_SET_VR, QUIET, TERMINATE_STATUS, LOG_STEPS, EARLY_AT, TERMINATE_AT,
        N_INTS = TERMINATE_AT - FAIL_STEP + 1 };
@@ -67,7 +68,7 @@ typedef void (*fmi3LogMessage)(void *env, int status, const char *category, cons
 typedef struct {
     fmi2CallbackFunctions cb;
     char name[128];
-    double u1, u2, u3, x, a, p, c, x0, late_a, fail_after, time, stop;
+    double u1, u2, u3, x, a, p, c, x0, late_a, fail_after, time, stop, no_set_prior;
     long steps, sets, gets;
     int logging;
     int ints[N_INTS];                     /* FAIL_STEP .. TERMINATE_AT */
@@ -78,7 +79,7 @@ typedef struct {
 
 static void defaults(Probe *m) {
     m->u1 = m->u2 = m->u3 = m->a = m->p = m->c = m->x0 = m->x = m->time = m->late_a = m->fail_after = 0.0;
-    m->stop = -1.0;
+    m->stop = m->no_set_prior = -1.0;
     m->steps = m->sets = m->gets = 0;
     int d[N_INTS] = {-1, fmi2Error, -1, -1, fmi2OK, fmi2OK, 0, -1, -1, 0, fmi2OK, 0, -1, -1};
     memcpy(m->ints, d, sizeof d);
@@ -93,13 +94,19 @@ static fmi2Status say(Probe *m, fmi2Status status, const char *fmt, ...) {
     va_end(ap);
     if (!m->logging || INT(m, QUIET))
         return status;
-    if (m->log3)
-        m->log3(m->env3, status, status > fmi2Warning ? "logStatusError" : "logEvents", text);
-    else if (m->cb.logger)
-        /* the text as the format, no arguments: a host's logger need not format (fmpy's
-         * does not), and the text holds no '%' */
-        m->cb.logger(m->cb.componentEnvironment, m->name, status, status > fmi2Warning ? "logError" : "logInfo",
-                     text);
+    for (int after = 0; after < (status > fmi2Warning ? 2 : 1); after++) {
+        /* a refusal is followed by an info line, as FMUs go on logging: a host must pick the
+         * message of the error, not the last one */
+        const char *line = after ? "(the state is kept)" : text;
+        fmi2Status level = after ? fmi2OK : status;
+        if (m->log3)
+            m->log3(m->env3, level, level > fmi2Warning ? "logStatusError" : "logEvents", line);
+        else if (m->cb.logger)
+            /* the text as the format, no arguments: a host's logger need not format (fmpy's
+             * does not), and the text holds no '%' */
+            m->cb.logger(m->cb.componentEnvironment, m->name, level, level > fmi2Warning ? "logError" : "logInfo",
+                         line);
+    }
     return status;
 }
 
@@ -124,7 +131,8 @@ static Probe *new_probe(const char *name, int logging, const fmi2CallbackFunctio
     snprintf(m->name, sizeof m->name, "%s", name ? name : "probe");
     defaults(m);
     if (strncmp(m->name, "no_instance", 11) == 0) {
-        say(m, fmi2Error, "instance name %s refused", m->name);
+        if (strstr(m->name, "silently") == NULL)
+            say(m, fmi2Error, "instance name %s refused", m->name);
         free(m);
         return NULL;
     }
@@ -205,6 +213,7 @@ EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], si
         case STOP: v[i] = m->stop; break;
         case VERSION: v[i] = 1.0; break;
         case X: v[i] = m->x; break;
+        case NO_SET_PRIOR: v[i] = m->no_set_prior; break;
         case LATE_A: v[i] = m->late_a; break;
         case FAIL_AFTER: v[i] = m->fail_after; break;
         case U2: v[i] = m->u2; break;
@@ -273,6 +282,7 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolea
     Probe *m = c;
     if (noSetPrior != 0 && noSetPrior != 1)
         return say(m, fmi2Error, "noSetFMUStatePriorToCurrentPoint = %d is not an fmi2Boolean", noSetPrior);
+    m->no_set_prior = noSetPrior;
     if (fabs(t - m->time) > 1e-12 * (1.0 + fabs(t)))
         return say(m, fmi2Error, "doStep from t = %.17g, but the FMU is at %.17g", t, m->time);
     if (m->steps == INT(m, FAIL_STEP)) {
