@@ -576,7 +576,10 @@ class FMUComponent:
         #: an FMU with arrays is reached through its _Elements, with FMI 2.0's signature
         self.fmi3_values = self.fmi3 and self.elements is None
         self._logger = fmi2CallbackLoggerTYPE(self._log)
-        self.unzip = EXTRACTIONS.acquire(self.path)
+        try:
+            self.unzip = EXTRACTIONS.acquire(self.path)
+        except Exception as exc:  # noqa: BLE001 - fmpy refuses unsafe paths; zipfile, a full disk
+            raise MasterError(f"{name}: {Path(self.path).name} cannot be extracted ({exc})") from None
         try:
             if self.fmi3:
                 from fmpy.fmi3 import FMU3Slave

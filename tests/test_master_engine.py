@@ -6,6 +6,7 @@ and the Python step loop. The Probe is C and loads in milliseconds: these tests 
 engine's every path at the speed mutation testing needs (docs/mutation.md)."""
 
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -890,3 +891,45 @@ def test_a_failed_read_of_a_copy_names_its_source(probe, algorithm):
                 [("src", "fail_get_vr", 3), ("src", "fail_after", 0.25)], quiet=True, algorithm=algorithm)
     t = "0.2" if algorithm == "gauss-seidel" else "0.3"
     assert msg == f"src: fmi2GetReal at t = {t} failed (ERROR): fail_get_vr: GetReal of 3 at t = 0.3 refused"
+
+
+def test_an_fmu_that_cannot_be_extracted_is_refused_in_one_line_leaving_nothing(probe, tmp_path):
+    """A member with a backslash (fmpy refuses such paths): a setup error naming the FMU and
+    fmpy's reason, and the folder made for it removed."""
+    import glob
+    import tempfile
+    import zipfile
+    bad = tmp_path / "backslash.fmu"
+    with zipfile.ZipFile(probe) as src, zipfile.ZipFile(bad, "w") as dst:
+        for item in src.infolist():
+            dst.writestr(item, src.read(item))
+        dst.writestr("resources\\\\evil.txt", "x")
+    before = set(glob.glob(str(Path(tempfile.gettempdir()) / "nnhfc_fmu_*")))
+    with pytest.raises(SetupError) as info:
+        Master(specs(str(bad), "p"), [], 0.5, 0.0, 1.0).run()
+    assert str(info.value).startswith("p: backslash.fmu cannot be extracted (Illegal path resources\\\\evil.txt")
+    assert set(glob.glob(str(Path(tempfile.gettempdir()) / "nnhfc_fmu_*"))) == before
+    assert EXTRACTIONS.folders() == []
+
+
+def test_a_loop_whose_chain_needs_the_torn_graphs_order(probe):
+    """a.y1 -> b.u1 and d.u1, d.y1 -> b.u3, b.y1 -> e.u1, e.y1 -> a.u1; the tear a.u1. A
+    depth-first order would copy b.y1 to e.u1 before b.u3 is set: the chain must follow the
+    torn graph (b.u1, d.u1, b.u3, then e.u1). One Newton step a point; the 5 x 5 system's
+    solution."""
+    conns = [("a", "y1", "b", "u1"), ("a", "y1", "d", "u1"), ("d", "y1", "b", "u3"), ("b", "y1", "e", "u1"),
+             ("e", "y1", "a", "u1")]
+    g = {"a": 0.5, "b": -0.25, "d": 2.0, "e": 0.75}
+    c = {"a": 1.0, "b": -0.5, "d": 0.25, "e": 2.0}
+    params = [(n, "a", v) for n, v in g.items()] + [(n, "c", v) for n, v in c.items()]
+    extra = {"a": ["u1"], "b": ["u1", "u3"], "d": ["u1"], "e": ["u1"]}
+    res, m = both(specs(probe, "a", "b", "d", "e"), conns, 0.5, 1.0, params, extra=extra)
+    # unknowns [a.u1, b.u1, d.u1, b.u3, e.u1]
+    M = np.array([[1, 0, 0, 0, -g["e"]], [-g["a"], 1, 0, 0, 0], [-g["a"], 0, 1, 0, 0],
+                  [0, 0, -g["d"], 1, 0], [0, -g["b"], 0, -1, 1]], dtype=float)
+    u = np.linalg.solve(M, [c["e"], c["a"], c["a"], c["d"], c["b"]])
+    for value, name in zip(u, ["a.u1", "b.u1", "d.u1", "b.u3", "e.u1"]):
+        np.testing.assert_allclose(res[name], value, rtol=1e-9)
+    assert m.loops[0]["tear"] == [("a", "u1")]
+    order = [(t.src.name, t.dst.name) for t in m.loops[0]["chain"]] if m.comps else None
+    assert m.newton_iterations <= 2 * 3, (m.newton_iterations, order)

@@ -417,6 +417,7 @@ EXPORT int fmi3GetFloat64(fmi3Instance c, const uint32_t vr[], size_t n, double 
 EXPORT int fmi3SetFloat64(fmi3Instance c, const uint32_t vr[], size_t n, const double v[], size_t nValues) {
     Probe *m = c;
     size_t k = 0;
+    int worst = fmi2OK;                   /* a warning of one variable is the call's */
     for (size_t i = 0; i < n; i++) {
         if (k + elements3(vr[i]) > nValues)
             return say(m, fmi2Error, "fmi3SetFloat64: nValues = %zu is too few", nValues);
@@ -429,9 +430,10 @@ EXPORT int fmi3SetFloat64(fmi3Instance c, const uint32_t vr[], size_t n, const d
             int status = fmi2SetReal(c, &vr[i], 1, v + k++);
             if (status > fmi2Warning)
                 return status;
+            worst = status > worst ? status : worst;
         }
     }
-    return fmi2OK;
+    return worst;
 }
 
 EXPORT int fmi3GetInt32(fmi3Instance c, const uint32_t vr[], size_t n, int32_t v[], size_t nValues) {
