@@ -704,6 +704,8 @@ def test_fmi3_refusals_name_the_fmi3_call(probe3, kind):
         "p: fmi3DoStep at t = 0.3 failed (ERROR): fail_step: doStep 3 at t = 0.3 refused")
     assert fails(specs(p3, "no_instance"), [], 0.1, 1.0, error=SetupError) == (
         "no_instance: fmi3InstantiateCoSimulation failed: instance name no_instance refused")
+    assert fails(specs(p3, "no_instance_silently"), [], 0.1, 1.0, error=SetupError) == (
+        "no_instance_silently: fmi3InstantiateCoSimulation failed")
     assert fails(specs(p3, "p"), [], 0.1, 1.0, [("p", "exit_status", 3)], error=SetupError) == (
         "p: fmi3ExitInitializationMode at t = 0 failed (ERROR): exit_status: initialization refused")
     assert fails(specs(p3, "p"), [], 0.1, 1.0, [("p", "fail_set", 0), ("p", "c", 1.0)], error=SetupError) == (
