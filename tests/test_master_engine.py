@@ -1,9 +1,10 @@
 """cosim.master's engine on the Probe FMU (tests/probe_fmu.py): algebraic loops solved,
 delayed and refused, the Gauss-Seidel and Jacobi orders, linear extrapolation, the version
 rule of copies, the instance pool and every failure's message, each against the Probe's
-closed form (x' = u2 by forward Euler, y1 = a u1 + p u1^3 + x + c, y2 = x), in both the C
-and the Python step loop. The Probe is C and loads in milliseconds: these tests run the
-engine's every path at the speed mutation testing needs (docs/mutation.md)."""
+closed form (x' = u2 by forward Euler, y1 = a u1 + p u1^3 + u3 + x + c, y2 = x), in both the
+C and the Python step loop, as FMI 2.0 and as FMI 3.0 (scalars and array elements). The Probe
+is C and loads in milliseconds: these tests run the engine's every path at the speed mutation
+testing needs (docs/mutation.md)."""
 
 import re
 from pathlib import Path
