@@ -148,27 +148,26 @@ def model_description3(arrays=True):
 """
 
 
-def build3(folder, name="probe3", arrays=True):
-    """``name.fmu``: the Probe as an FMI 3.0 co-simulation FMU (the same binary)."""
+def package(folder, name, xml, fmi3=False):
+    """``name.fmu`` in ``folder``: the modelDescription ``xml`` and the Probe's binary,
+    compiled for this platform (cached by source), in FMI 2.0's or FMI 3.0's folder."""
     folder = Path(folder)
     so = shared_library(SOURCE, [], folder / "cache", prune=False, libs=("-lm",))
     fmu = folder / f"{name}.fmu"
     with zipfile.ZipFile(fmu, "w") as z:
-        z.writestr("modelDescription.xml", model_description3(arrays))
-        z.write(so, f"binaries/{FMI3_PLATFORM}/probe{sharedLibraryExtension}")
+        z.writestr("modelDescription.xml", xml)
+        z.write(so, f"binaries/{FMI3_PLATFORM if fmi3 else platform}/probe{sharedLibraryExtension}")
     return fmu
+
+
+def build3(folder, name="probe3", arrays=True):
+    """``name.fmu``: the Probe as an FMI 3.0 co-simulation FMU (the same binary)."""
+    return package(folder, name, model_description3(arrays), fmi3=True)
 
 
 def build(folder, name="probe", **variant):
-    """``name.fmu`` in ``folder`` (the binary compiled for this platform, cached by source;
-    ``variant``: see :func:`model_description`)."""
-    folder = Path(folder)
-    so = shared_library(SOURCE, [], folder / "cache", prune=False, libs=("-lm",))
-    fmu = folder / f"{name}.fmu"
-    with zipfile.ZipFile(fmu, "w") as z:
-        z.writestr("modelDescription.xml", model_description(**variant))
-        z.write(so, f"binaries/{platform}/probe{sharedLibraryExtension}")
-    return fmu
+    """``name.fmu`` in ``folder`` (``variant``: see :func:`model_description`)."""
+    return package(folder, name, model_description(**variant))
 
 
-__all__ = ["build", "build3", "GUID", "model_description", "model_description3"]
+__all__ = ["build", "build3", "package", "GUID", "model_description", "model_description3"]

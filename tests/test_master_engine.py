@@ -742,12 +742,8 @@ def test_fmi3_array_elements_by_name_with_their_start_values(probe3, tmp_path):
     m.initialize()
     assert m.get("p", ["x0", "y2"]) == [2.5, 2.5]
     m._free()
-    bad = tmp_path / "bad3.fmu"
     text = probe_fmu.model_description3().replace('start="1 2 3"', 'start="1 2"')
-    import zipfile
-    with zipfile.ZipFile(probe3["arrays"]) as src, zipfile.ZipFile(bad, "w") as dst:
-        for item in src.infolist():
-            dst.writestr(item, text if item.filename == "modelDescription.xml" else src.read(item))
+    bad = probe_fmu.package(tmp_path, "bad3", text, fmi3=True)
     with pytest.raises(MasterError, match=r"^w: 2 start values for 3 elements$"):
         FMUComponent("p", str(bad))
 
