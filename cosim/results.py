@@ -7,11 +7,14 @@ so results from the reference and from a co-simulation compare by name.
 from __future__ import annotations
 
 import csv
+import io
+import locale
 import math
-import os
 from typing import Iterable
 
 import numpy as np
+
+from .csv_format import OutputBuffer, format_rows
 
 __all__ = ["Results", "summary", "format_summary", "ExactSum", "OnlineSummary", "CsvWriter",
            "WriteError"]
@@ -52,11 +55,11 @@ class Results:
         return np.column_stack([self[c] for c in cols]) if cols else np.zeros((len(self.time), 0))
 
     def to_csv(self, path) -> None:
-        with open(path, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(self.names)
-            for row in self.data:
-                w.writerow([repr(float(v)) for v in row])
+        """The table as CSV: the names, then each row's ``repr(float)`` of every value
+        (:func:`cosim.csv_format.format_rows`)."""
+        with open(path, "wb") as fh:
+            fh.write(_header(self.names))
+            fh.write(format_rows(self.data))
 
     @classmethod
     def from_csv(cls, path) -> "Results":
@@ -267,6 +270,14 @@ class OnlineSummary:
         return out
 
 
+def _header(names) -> bytes:
+    """The CSV's first line, as ``csv.writer`` writes it to a file opened with
+    ``open(path, "w", newline="")`` (the locale's encoding)."""
+    out = io.StringIO(newline="")
+    csv.writer(out).writerow(names)
+    return out.getvalue().encode(locale.getpreferredencoding(False))
+
+
 class WriteError(OSError):
     """A results file that cannot be written: one line naming it."""
 
@@ -275,27 +286,31 @@ class CsvWriter:
     """A results CSV written as the rows come (a :class:`~cosim.observers.Recorder`'s sink),
     flushed after each block: an interrupted run keeps every row written.
 
-    The cells are those of :meth:`Results.to_csv` (``repr`` of each float), so a run
-    written whole and one written in blocks are the same bytes. With ``every = m`` only
-    the points ``k`` with ``k % m == 0`` are written, and the last one (``last``).
+    The cells are those of :meth:`Results.to_csv` (``repr`` of each float, formatted in C
+    by :mod:`cosim.csv_format`, or by ``repr`` itself with ``native=False`` or where no C
+    compiler is present: the same bytes), so a run written whole and one written in
+    blocks are the same bytes. With ``every = m`` only the points ``k`` with
+    ``k % m == 0`` are written, and the last one (``last``).
 
     The file is opened by :meth:`begin` (the header), once the run has started: a run
     refused before that leaves a file of the same name as it was.
     """
 
-    def __init__(self, path, every: int = 1, last: int | None = None, label: str = ""):
+    def __init__(self, path, every: int = 1, last: int | None = None, label: str = "",
+                 native: bool = True):
         self.path, self.every, self.last = str(path), int(every), last
         self.label = label or self.path
+        self.native = native
         self.rows = 0
         self.fh = None
+        self._buffer = OutputBuffer()
 
     def begin(self, names, master=None):
         if self.last is None and master is not None:
             self.last = master.n_steps
         try:
-            self.fh = open(self.path, "w", newline="")
-            self._w = csv.writer(self.fh)
-            self._w.writerow(names)
+            self.fh = open(self.path, "wb")
+            self.fh.write(_header(names))
             self.fh.flush()
         except OSError as exc:
             raise WriteError(f"{self.label}: cannot write ({exc.strerror or exc})") from None
@@ -305,7 +320,7 @@ class CsvWriter:
             k = np.arange(first, first + len(rows))
             rows = rows[(k % self.every == 0) | (k == self.last)]
         try:
-            self._w.writerows([repr(v) for v in row] for row in rows.tolist())
+            self.fh.write(format_rows(rows, self.native, self._buffer))
             self.fh.flush()
         except OSError as exc:
             raise WriteError(f"{self.label}: cannot write after {self.rows} rows "
