@@ -52,10 +52,9 @@ from pathlib import Path
 
 import numpy as np
 from fmpy import extract, read_model_description
+from fmpy import platform as fmpy_platform, platform_tuple as fmpy_platform_tuple
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real, fmi2ValueReference
-
-from plant_models.parameters import parse_value
 
 from . import native_loop
 from .loops import AlgebraicLoopError, newton, no_convergence, singular_jacobian, strongly_connected_components
@@ -177,9 +176,22 @@ def _integer(value):
     return i
 
 
+#: the words a Boolean is given in, any case: an SSV's and FMI's true/false, and the
+#: command line's 1/yes/on and 0/no/off (the engine's own copy of the core's
+#: ``plant_models.parameters.parse_value`` words: the engine imports no numerics;
+#: tests/test_master.py holds the two equal)
+BOOLEAN_WORDS = {"1": True, "true": True, "yes": True, "on": True,
+                 "0": False, "false": False, "no": False, "off": False}
+
+
 def _boolean(value):
-    """``value`` (a bool, or the core's Boolean words: 1/true/yes/on, 0/false/no/off) as a bool."""
-    return value if isinstance(value, bool) else parse_value(str(value), "boolean")
+    """``value`` (a bool, or one of :data:`BOOLEAN_WORDS`) as a bool; a ValueError naming it."""
+    if isinstance(value, bool):
+        return value
+    word = BOOLEAN_WORDS.get(str(value).strip().lower())
+    if word is None:
+        raise ValueError(f"expected a Boolean, got {str(value)!r}")
+    return word
 
 
 #: a declared type -> (the fmi2Set function's type, the conversion of a number or its text)
@@ -453,10 +465,21 @@ class _HeldInputs:
         self.get_c, self.set_c = comp.raw_c("GetReal"), comp.raw_c("SetReal")
 
 
+def _needed(name):
+    """Whether an instance needs the archive member ``name``: its model description, its
+    resources and the binaries of this platform (FMI 2.0's and FMI 3.0's folder names),
+    not its sources, documentation or other platforms' binaries."""
+    return name == "modelDescription.xml" or name.startswith(_NEEDED_FOLDERS)
+
+
+_NEEDED_FOLDERS = ("resources/", f"binaries/{fmpy_platform}/", f"binaries/{fmpy_platform_tuple}/")
+
+
 class _Extractions:
     """Each distinct FMU of the process extracted once, for all its instances (a system of
     many components of one FMU extracted a copy per component: 10,000 copies, 6 GB),
-    removed when its last instance is freed."""
+    removed when its last instance is freed. Only what an instance uses is extracted
+    (:func:`_needed`: the project's FMUs carry a Windows binary and their sources too)."""
 
     def __init__(self):
         self._dirs = {}                  # resolved path -> [folder, instances]
@@ -467,7 +490,7 @@ class _Extractions:
         if entry is None or not Path(entry[0]).is_dir():
             folder = tempfile.mkdtemp(prefix="nnhfc_fmu_")
             try:
-                extract(key, unzipdir=folder)
+                extract(key, unzipdir=folder, include=_needed)
             except BaseException:            # an interrupt or a bad archive leaves nothing behind
                 shutil.rmtree(folder, ignore_errors=True)
                 raise

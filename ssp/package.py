@@ -59,15 +59,17 @@ def write_ssp(path, fmus: dict[str, Path]) -> Path:
             z.write(ssd, ssd.name)
         for ssv in sorted(SYSTEMS_DIR.glob("*.ssv")):
             z.write(ssv, f"resources/{ssv.name}")
-        for name in sorted(needed):
-            z.write(fmus[name], f"resources/{name}")
+        for name in sorted(needed):          # an FMU is a zip already: stored, read as a copy
+            z.write(fmus[name], f"resources/{name}", compress_type=zipfile.ZIP_STORED)
     tmp.replace(path)
     return path
 
 
-def safe_extract(archive, dest) -> Path:
+def safe_extract(archive, dest, include=None) -> Path:
     """Extract ``archive`` into ``dest``, refusing absolute paths, ``..`` and links, and
-    archives over the limits above (:data:`MAX_MEMBERS` ...).
+    archives over the limits above (:data:`MAX_MEMBERS` ...). With ``include`` (a
+    function of a member's name) only the members it accepts are written; every member
+    is checked all the same.
 
     Returns the resolved ``dest``. Every check is made from the archive's directory
     before anything is written; while extracting, a member that inflates past the size
@@ -111,7 +113,8 @@ def safe_extract(archive, dest) -> Path:
         dest.mkdir(parents=True, exist_ok=True)
         try:
             for m in members:
-                _extract_member(z, m, dest, label)
+                if include is None or include(m.filename):
+                    _extract_member(z, m, dest, label)
         except BaseException:
             for child in dest.iterdir():          # nothing half extracted stays
                 shutil.rmtree(child, ignore_errors=True) if child.is_dir() else child.unlink(missing_ok=True)

@@ -10,6 +10,7 @@ reuses fmpy's bundled XSD validation and its ``.ssv`` parser.
 from __future__ import annotations
 
 import os
+import posixpath
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -277,6 +278,21 @@ def read_ssd(ssd_file, base_dir=None, validate=True, label=None, allow_external=
     return SystemStructureDescription(root.get("name"), ssd_file, system, experiment)
 
 
+def _members_for(archive, ssd_name):
+    """Which members of the SSP ``archive`` the variant ``ssd_name`` needs extracted: all
+    but the FMUs that none of its components names (an SSP of several variants carries
+    FMUs for each), or None (all of them) where that cannot be told: a variant, an
+    archive or an XML that the reading proper will report on."""
+    import zipfile
+    try:
+        with zipfile.ZipFile(archive) as z:
+            root = etree.fromstring(z.read(ssd_name))
+    except Exception:  # noqa: BLE001 - read_ssd and safe_extract say what is wrong
+        return None
+    used = {posixpath.normpath(c.get("source", "")) for c in root.iter(f"{{{NS['ssd']}}}Component")}
+    return lambda member: not member.endswith(".fmu") or posixpath.normpath(member) in used
+
+
 def open_system(path, variant: str | None = None, workdir=None, allow_external=None) -> SystemStructureDescription:
     """Open an ``.ssp`` (extracted safely into ``workdir``) or an ``.ssd``.
 
@@ -309,10 +325,10 @@ def open_system(path, variant: str | None = None, workdir=None, allow_external=N
         import tempfile
         workdir = tempfile.mkdtemp(prefix="nnhfc_ssp_")
     try:
-        root = safe_extract(p, workdir)
         name = variant or "SystemStructure"
         if not name.endswith(".ssd"):
             name += ".ssd"
+        root = safe_extract(p, workdir, include=_members_for(p, name))
         ssd_file = root / name
         if os.sep in name or not ssd_file.is_file():
             have = sorted(f.stem for f in root.glob("*.ssd"))

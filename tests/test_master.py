@@ -431,6 +431,19 @@ def test_the_master_helpers_convert_and_refuse_by_the_standard():
             M._integer(bad)
     assert [M._boolean(x) for x in (True, False, "yes", "off", 1, "0")] == [True, False, True, False, True, False]
     assert type(M._boolean(1)) is bool
+    with pytest.raises(ValueError, match=r"^expected a Boolean, got 'maybe'$"):
+        M._boolean("maybe")
+    # the engine's Boolean words are the core's (which it does not import)
+    from plant_models.parameters import ParameterError, parse_value
+    for word in list(M.BOOLEAN_WORDS) + [" TRUE ", "Off", "2", "maybe", ""]:
+        try:
+            core = parse_value(word, "boolean")
+        except ParameterError as exc:
+            with pytest.raises(ValueError) as mine:
+                M._boolean(word)
+            assert str(mine.value) == str(exc)
+        else:
+            assert M._boolean(word) is core
     assert M._signed(8)(-128) == -128 and M._signed(8)(127) == 127 and M._unsigned(8)(255) == 255
     assert M._signed(64)(-2 ** 63) == -2 ** 63 and M._unsigned(64)(2 ** 64 - 1) == 2 ** 64 - 1
     assert M._unsigned(16)(0) == 0
@@ -550,6 +563,14 @@ def test_one_extraction_per_fmu_for_all_its_instances(tools):
     shutil.rmtree(folder)
     again = EXTRACTIONS.acquire(dq)
     assert os.path.isfile(os.path.join(again, "modelDescription.xml"))
+    import zipfile
+
+    from fmpy import platform
+    wanted = {n for n in zipfile.ZipFile(dq).namelist() if not n.endswith("/") and (
+        n == "modelDescription.xml" or n.startswith(("resources/", f"binaries/{platform}/")))}
+    have = {os.path.relpath(os.path.join(d, f), again).replace(os.sep, "/")
+            for d, _, files in os.walk(again) for f in files}
+    assert have == wanted and any(n.startswith("sources/") for n in zipfile.ZipFile(dq).namelist())
     EXTRACTIONS.release(dq)
     assert os.path.isdir(again)                       # still held by the second acquire
     EXTRACTIONS.release(dq)
