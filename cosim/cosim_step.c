@@ -30,6 +30,13 @@
  * A read or a time past the last row of its table fails the same way (status
  * fmi2Error), before anything is written. Each operation counts the FMI calls
  * it made (``calls``), for tests.
+ *
+ * A watch (nnhfc_watch, optional: Master.watch) looks at every value the
+ * observers' reads bring in: once one is not finite or above its limit in
+ * magnitude, the block ends at the next point k with (k - origin) % every == 0,
+ * where the observer that asked for it (the divergence check) looks at the
+ * rows. So blocks of steps can be long, and the run stops where it stopped
+ * with blocks of ``every`` steps.
  */
 
 #include <math.h>
@@ -84,6 +91,14 @@ typedef struct {
     int64_t fmi3;            /* bit 0: fn_a is FMI 3.0's (fmi3DoStep, fmi3GetFloat64);
                                 bit 1: fn_b is (fmi3SetFloat64) */
 } nnhfc_op;
+
+/* Master.watch: see the top of this file. cosim.native_loop.Watch mirrors it. */
+typedef struct {
+    double limit;            /* a value read with |v| > limit, or not finite, trips it */
+    int64_t every;           /* once tripped, the block ends at a point k with */
+    int64_t origin;          /*   (k - origin) % every == 0 */
+    int64_t tripped;         /* 1 from the point it tripped to the end of the block */
+} nnhfc_watch;
 
 /*
  * An algebraic loop (OP_LOOP, pointed to by the op's buf): master.py's
@@ -277,9 +292,11 @@ static int64_t run_copy(nnhfc_op *op, int64_t *which)
 
 /* out[0]: steps completed; out[1]: index of the failed operation (-1: none);
  * out[2]: which of its calls failed (0: the first, 1: fmi2SetReal);
- * out[3]: the status. Operations from n_before on run after k := k + 1. */
+ * out[3]: the status. Operations from n_before on run after k := k + 1.
+ * watch: NULL, or the watch that may end the block early (out[0] < n_steps,
+ * out[1] = -1; its ``tripped`` is cleared then). */
 void nnhfc_run(nnhfc_op *ops, int64_t n_ops, int64_t n_before, double t0, double h,
-               int64_t k0, int64_t n_steps, int64_t *out)
+               int64_t k0, int64_t n_steps, int64_t *out, nnhfc_watch *watch)
 {
     int64_t s, i, status, which;
     out[1] = -1;
@@ -352,6 +369,11 @@ void nnhfc_run(nnhfc_op *ops, int64_t n_ops, int64_t n_before, double t0, double
                 op->calls++;
                 status = get_real(op->fn_a, op->fmi3 & 1, op->comp_a, op->vr_a, (size_t)op->n, dst);
                 if (status > 1) goto failed_a;
+                if (watch && i >= n_before && !watch->tripped) {
+                    int64_t j;
+                    for (j = 0; j < op->n; j++)
+                        if (!(fabs(dst[j]) <= watch->limit)) watch->tripped = 1;   /* NaN too */
+                }
                 break;
             }
             default:
@@ -363,6 +385,11 @@ void nnhfc_run(nnhfc_op *ops, int64_t n_ops, int64_t n_before, double t0, double
             out[0] = s;
             out[1] = i;
             out[3] = status;
+            return;
+        }
+        if (watch && watch->tripped && (k + 1 - watch->origin) % watch->every == 0) {
+            watch->tripped = 0;
+            out[0] = s + 1;
             return;
         }
     }

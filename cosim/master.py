@@ -899,6 +899,8 @@ class Master:
         self._tap_first, self._time_first = [], []     # the point of each tap's rows[0]
         self._held = []                # the inputs extrapolated (set by initialize)
         self._program = None
+        self._watch = None             # (limit, every, origin) of watch(), or None
+        self._tripped = False          # the Python loop's watch tripped in this block
         self._freed_calls = []
         self.instances = instances     # an InstancePool, or None: load and free every FMU
 
@@ -1253,9 +1255,52 @@ class Master:
         k = self.k
         for (port, rows, _, stride), first in zip(self._taps, self._tap_first):
             port.read_to(rows.ctypes.data + (k - first) * stride)
+            if self._watch is not None and not self._tripped:
+                # not (|v| <= limit): True for NaN too, as nnhfc_run's test
+                self._tripped = not bool(np.all(np.abs(rows[k - first]) <= self._watch[0]))
         t = self.time
         for column, first in zip(self._time_taps, self._time_first):
             column[k - first] = t
+
+    def watch(self, limit, every):
+        """Let blocks of steps be long, and still stop a run where blocks of ``every`` steps
+        stopped it: once a value the taps read (:meth:`tap`) is not finite or above
+        ``limit`` in magnitude, the block ends at the next point ``k`` with
+        ``(k - k_now) % every == 0``, where an observer's ``stepped`` (the divergence
+        check, :class:`~cosim.observers.DivergenceDetector`) looks at the rows. Both
+        loops keep it (``nnhfc_run``'s watch in ``cosim_step.c``, :meth:`_read_taps`).
+        :meth:`run` makes its blocks a multiple of ``every``, or turns the watch off
+        where another observer's stride is shorter than ``every`` (see
+        :meth:`_watched_block`)."""
+        if not (limit >= 0) or isinstance(every, bool) or not isinstance(every, numbers.Integral) \
+                or every < 1:
+            raise MasterError(f"watch: limit = {limit!r} must be >= 0 and every = {every!r} an "
+                              "integer >= 1")
+        self._watch = (float(limit), int(every), self.k)
+        self._tripped = False
+        if self._program:
+            self._program.set_watch(*self._watch)
+
+    def _watched_block(self, block):
+        """The block of :meth:`run` under a watch: a multiple of its ``every``, so that every
+        block ends on the watch's schedule; where the observers want shorter blocks than
+        that, the watch is off (the blocks are the ones it would have made)."""
+        if self._watch is None:
+            return block
+        every = self._watch[1]
+        if block < every:
+            self._watch = None
+            if self._program:
+                self._program.set_watch(None)
+            return block
+        return block - block % every
+
+    def _watch_ends_block(self):
+        """The Python loop's end of a block at a tripped watch (as ``nnhfc_run``'s)."""
+        if self._tripped and (self.k - self._watch[2]) % self._watch[1] == 0:
+            self._tripped = False
+            return True
+        return False
 
     # -- stepping ---------------------------------------------------------------
     def step(self):
@@ -1279,11 +1324,15 @@ class Master:
                 raise MasterError(f"advance: the taps' rows end at point {self.k} "
                                   "(an observer must move_taps before the next step)")
             if self._program is False:
-                for _ in range(m):
+                done = 0
+                while done < m:
                     self._step_python()
+                    done += 1
+                    if self._watch is not None and self._watch_ends_block():
+                        break
             else:
-                self._step_native(m)
-            n -= m
+                done = self._step_native(m)
+            n -= done
             for obs in self.observers:
                 obs.stepped(self)
 
@@ -1307,6 +1356,7 @@ class Master:
             raise self._failure(exc.comp, exc.function, exc.status) from None
 
     def _step_native(self, n):
+        """``n`` steps in C (fewer where a watch ends the block): the steps done."""
         done, iterations, failure = self._program.run(self.t0, self.h, self.k, n)
         self.k += done
         self.newton_iterations += iterations
@@ -1320,6 +1370,7 @@ class Master:
                                   else no_convergence(describe, failure.iterations, failure.residual,
                                                       self.tol))
             raise self._failure(failure.comp, failure.function, failure.status)
+        return done
 
     def _build_program(self):
         """The steps as a :class:`~cosim.native_loop.Program` for ``cosim_step.c``, or
@@ -1360,6 +1411,7 @@ class Master:
                 raise SetupError(str(exc)) from None
             block = max(1, min([self.max_block] + [getattr(o, "stride", 1) or self.max_block
                                                    for o in self.observers]))
+            block = self._watched_block(block)
             while self.k < self.n_steps:
                 self.advance(block)
             for c in self.comps.values():

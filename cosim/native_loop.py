@@ -22,7 +22,7 @@ from fmpy.fmi2 import fmi2ValueReference
 
 from .loops import FD_REL
 
-__all__ = ["StepOp", "LoopSpec", "Program", "Failure", "library", "unavailable"]
+__all__ = ["StepOp", "LoopSpec", "Watch", "Program", "Failure", "library", "unavailable"]
 
 #: operation kinds (``OP_*`` in ``cosim_step.c``)
 OP_STEP, OP_COPY, OP_READ, OP_TIME, OP_LOOP, OP_HOLD_SET = range(6)
@@ -59,6 +59,13 @@ class LoopSpec(ctypes.Structure):
                 ("iterations", ctypes.c_int64), ("last_it", ctypes.c_int64),
                 ("residual", ctypes.c_double), ("failed_call", ctypes.c_int64),
                 ("in_fmi3", ctypes.c_void_p), ("src_fmi3", ctypes.c_void_p)]
+
+
+class Watch(ctypes.Structure):
+    """:meth:`~cosim.master.Master.watch`: the layout of ``nnhfc_watch`` in ``cosim_step.c``."""
+
+    _fields_ = [("limit", ctypes.c_double), ("every", ctypes.c_int64), ("origin", ctypes.c_int64),
+                ("tripped", ctypes.c_int64)]
 
 
 @dataclass
@@ -202,12 +209,26 @@ class Program:
         self.calls = calls
         self.out = np.zeros(4, dtype=np.int64)
         self._out = self.out.ctypes.data
+        self.watch = Watch()
+        self._watch = None
+        if master._watch is not None:
+            self.set_watch(*master._watch)
+
+    def set_watch(self, limit=None, every=1, origin=0):
+        """End a block early where the reads trip a watch (:meth:`~cosim.master.Master.watch`;
+        ``limit`` None: no watch)."""
+        if limit is None:
+            self._watch = None
+            return
+        self.watch.limit, self.watch.every, self.watch.origin = limit, every, origin
+        self.watch.tripped = 0
+        self._watch = ctypes.addressof(self.watch)
 
     def run(self, t0, h, k, n):
         """Steps ``k .. k + n - 1`` on the grid ``t0 + k h``: ``(steps completed,
         Newton iterations, Failure or None)``."""
         out = self.out
-        self._run(self.ops, self.n_ops, self.n_before, t0, h, k, n, self._out)
+        self._run(self.ops, self.n_ops, self.n_before, t0, h, k, n, self._out, self._watch)
         iterations = 0
         for spec, _ in self.loops:
             iterations += spec.iterations
@@ -263,7 +284,8 @@ def library():
         fn = lib.nnhfc_run
         fn.restype = None
         fn.argtypes = [ctypes.POINTER(StepOp), ctypes.c_int64, ctypes.c_int64, ctypes.c_double,
-                       ctypes.c_double, ctypes.c_int64, ctypes.c_int64, ctypes.c_void_p]
+                       ctypes.c_double, ctypes.c_int64, ctypes.c_int64, ctypes.c_void_p,
+                       ctypes.c_void_p]
         _library = fn
     return _library
 

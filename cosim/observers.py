@@ -184,13 +184,20 @@ class DivergenceDetector:
         self.recorder = recorder
         self.limit = limit
         self.every = max(1, int(every))
+        self._watched = False
 
     @property
     def stride(self):
-        """The master may run ``every`` steps between two checks."""
-        return self.every
+        """The master may run ``every`` steps between two checks; any number once it
+        watches the values for this check (:meth:`~cosim.master.Master.watch`: a block
+        then ends at the first of those points after a value above the limit)."""
+        return None if self._watched else self.every
 
     def started(self, master):
+        watch = getattr(master, "watch", None)      # a master without one: blocks of every
+        if watch is not None:
+            watch(self.limit, self.every)
+        self._watched = watch is not None
         self._checked = master.k - 1            # the last point checked
         if self.check not in self.recorder.before_flush:
             self.recorder.before_flush.append(self.check)

@@ -183,7 +183,7 @@ def test_c_step_loop_makes_its_calls_in_order_skips_unchanged_copies_and_reports
                buf=rows.ctypes.data + 8, stride=rows.strides[0], rows=6))
     run = library()
     out = np.zeros(4, dtype=np.int64)
-    run(ops, 5, 2, 0.5, 0.1, 0, 2, out.ctypes.data)
+    run(ops, 5, 2, 0.5, 0.1, 0, 2, out.ctypes.data, None)
     assert list(out) == [2, -1, 0, 0]
     assert log == [("step", 1, 0.5), ("get", 1), ("set", 2, (102.0, 103.0)), ("get", 2),
                    ("step", 1, 0.6), ("get", 1), ("set", 2, (106.0, 107.0)), ("get", 2)]
@@ -195,19 +195,38 @@ def test_c_step_loop_makes_its_calls_in_order_skips_unchanged_copies_and_reports
     # a failing step: one step completed, operation 0, its first call, the status
     del log[:]
     fail_at[("step", 1, 0.9)] = 3
-    run(ops, 5, 2, 0.5, 0.1, 3, 2, out.ctypes.data)
+    run(ops, 5, 2, 0.5, 0.1, 3, 2, out.ctypes.data, None)
     assert list(out) == [1, 0, 0, 3]
     # a failing read after k := k + 1 (operation 4): zero steps completed
     del log[:]
     fail_at[("get", 2, 4)] = 2
-    run(ops, 5, 2, 0.5, 0.1, 0, 1, out.ctypes.data)
+    run(ops, 5, 2, 0.5, 0.1, 0, 1, out.ctypes.data, None)
     assert list(out) == [0, 4, 0, 2]
     # a step that would write past the table's last row stops before writing (status 3)
     del fail_at[("step", 1, 0.9)], fail_at[("get", 2, 4)]
     before = rows.copy()
-    run(ops, 5, 2, 0.5, 0.1, 5, 1, out.ctypes.data)
+    run(ops, 5, 2, 0.5, 0.1, 5, 1, out.ctypes.data, None)
     assert list(out) == [0, 3, 0, 3]
     np.testing.assert_array_equal(rows, before)
+    # a watch: the read of row 2 (208, 209) trips limit 206; the block ends at the next
+    # point k with (k - origin) % every == 0, here k = 3 (origin 0, every 3), and clears
+    from cosim.native_loop import Watch
+    rows[:] = np.nan
+    del log[:]
+    watch = Watch(limit=206.0, every=3, origin=0)
+    run(ops, 5, 2, 0.5, 0.1, 0, 5, out.ctypes.data, ctypes.addressof(watch))
+    assert list(out) == [3, -1, 0, 0] and watch.tripped == 0
+    np.testing.assert_array_equal(rows[1:4, 1:], [[204.0, 205.0], [208.0, 209.0], [212.0, 213.0]])
+    assert np.isnan(rows[4:]).all()
+    watch = Watch(limit=1e9, every=3, origin=0)          # never tripped: every step runs
+    run(ops, 5, 2, 0.5, 0.1, 0, 5, out.ctypes.data, ctypes.addressof(watch))
+    assert list(out) == [5, -1, 0, 0]
+    rows[:] = np.nan
+    nan_get = IO(lambda c, vr, n, v: [v.__setitem__(i, math.nan) for i in range(n)] and 0)
+    ops[4].fn_a = address(nan_get)                        # a NaN trips any limit
+    watch = Watch(limit=math.inf, every=2, origin=1)
+    run(ops, 5, 2, 0.5, 0.1, 0, 5, out.ctypes.data, ctypes.addressof(watch))
+    assert list(out) == [1, -1, 0, 0]                      # k = 1: (1 - 1) % 2 == 0
 
 
 def _fake_loop(A, b, u0, maxiter=20, tol=1e-10, mode=0):
@@ -253,7 +272,7 @@ def _fake_loop(A, b, u0, maxiter=20, tol=1e-10, mode=0):
         setattr(spec, name, ctypes.addressof(arr))
     ops = (StepOp * 1)(StepOp(kind=OP_LOOP, buf=ctypes.addressof(spec)))
     out = np.zeros(4, dtype=np.int64)
-    library()(ops, 1, 0, 0.0, 0.1, 0, 1, out.ctypes.data)
+    library()(ops, 1, 0, 0.0, 0.1, 0, 1, out.ctypes.data, None)
     return out, spec, state, g, version.value
 
 

@@ -932,3 +932,50 @@ def test_a_loop_whose_chain_needs_the_torn_graphs_order(probe):
     assert m.loops[0]["tear"] == [("a", "u1")]
     order = [(t.src.name, t.dst.name) for t in m.loops[0]["chain"]] if m.comps else None
     assert m.newton_iterations <= 2 * 3, (m.newton_iterations, order)
+
+
+@pytest.mark.parametrize("extra_stride, stop_k, calls", [
+    (None, 60, (5, 0)), (100, 60, (5, 0)), (25, 60, (5, 2)), (7, 56, (7, 7)), (1, 60, (59, 59))])
+def test_a_watched_divergence_stops_where_blocks_of_its_stride_stopped_it(probe, extra_stride, stop_k,
+                                                                           calls):
+    """x' = 1 from 0, h = 0.1: x passes the limit 5.05 at point 51; the divergence check
+    looks every 10 points. Without the master's watch its stride made the master run blocks
+    of 10 steps (one C call each), or of another observer's shorter stride; with it the
+    blocks are as long as the other observers allow (a multiple of 10), and the loop ends
+    the block at the first point of the check's schedule after the divergence. The same
+    point, message and rows either way, in both loops; the other observer (stride None,
+    100, 25, 7 or 1, listed after the check) is called less often, or as often where its
+    stride is below 10 (the watch is off then)."""
+    from cosim.observers import DivergenceDetector
+
+    class Unwatched(DivergenceDetector):          # the detector as it was: stride 10, no watch
+        def started(self, master):
+            self._checked = master.k - 1
+            self.recorder.before_flush.append(self.check)
+            self.check(master)
+
+        stride = property(lambda self: self.every)
+
+    class Count:
+        def __init__(self, stride):
+            self.stride, self.calls = stride, 0
+
+        def started(self, m): pass
+        def stepped(self, m): self.calls += 1
+        def finished(self, m): pass
+
+    for native in LOOPS:
+        seen = []
+        for cls in (Unwatched, DivergenceDetector):
+            rec = Recorder({"p": ["y2"]})
+            count = Count(extra_stride)
+            m = Master(specs(probe, "p"), [], 0.1, 0.0, 20.0, [("p", "x0", 0.0), ("p", "u2", 1.0)],
+                       observers=[rec, cls(rec, limit=5.05, every=10), count], native=native)
+            with pytest.raises(DivergenceError) as err:
+                m.run()
+            assert (m.native_reason is None) == (native is None)
+            seen.append((m.k, str(err.value), rec.data[:m.k + 1].copy(), count.calls))
+        for k, message, rows, _ in seen:
+            assert (k, message) == (stop_k, "diverged at t = 5.1 s: p.y2 = 5.1 (|value| > 5.05)")
+            np.testing.assert_array_equal(rows, seen[0][2])
+        assert tuple(c for *_, c in seen) == calls
