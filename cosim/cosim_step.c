@@ -492,3 +492,59 @@ int nnhfc_elements_set(void *p, const unsigned int *ev, size_t n, const double *
     }
     return worst;
 }
+
+/* ------------------------------------------------ the layout, by name
+ *
+ * cosim/native_loop.py mirrors these structures in ctypes; nnhfc_layout says what this
+ * compiler made of them (each structure's size, then each field's offset, in declaration
+ * order) and the constants' values, and native_loop.check_layout refuses the library on
+ * any difference before a step runs (tests/test_master.py checks it too). */
+
+typedef struct {
+    const char *name;
+    int64_t value;
+} nnhfc_layout_entry;
+
+#define NNHFC_STRUCT(s) {#s, (int64_t)sizeof(s)}
+#define NNHFC_FIELD(s, f) {#s "." #f, (int64_t)offsetof(s, f)}
+#define NNHFC_CONSTANT(c) {#c, (int64_t)(c)}
+
+static const nnhfc_layout_entry NNHFC_LAYOUT[] = {
+    NNHFC_STRUCT(nnhfc_op),
+    NNHFC_FIELD(nnhfc_op, kind), NNHFC_FIELD(nnhfc_op, fn_a), NNHFC_FIELD(nnhfc_op, comp_a),
+    NNHFC_FIELD(nnhfc_op, fn_b), NNHFC_FIELD(nnhfc_op, comp_b), NNHFC_FIELD(nnhfc_op, vr_a),
+    NNHFC_FIELD(nnhfc_op, vr_b), NNHFC_FIELD(nnhfc_op, n), NNHFC_FIELD(nnhfc_op, buf),
+    NNHFC_FIELD(nnhfc_op, stride), NNHFC_FIELD(nnhfc_op, rows), NNHFC_FIELD(nnhfc_op, version_a),
+    NNHFC_FIELD(nnhfc_op, version_b), NNHFC_FIELD(nnhfc_op, last), NNHFC_FIELD(nnhfc_op, calls),
+    NNHFC_FIELD(nnhfc_op, fmi3),
+    NNHFC_STRUCT(nnhfc_loop),
+    NNHFC_FIELD(nnhfc_loop, n), NNHFC_FIELD(nnhfc_loop, mode), NNHFC_FIELD(nnhfc_loop, maxiter),
+    NNHFC_FIELD(nnhfc_loop, tol), NNHFC_FIELD(nnhfc_loop, fd_rel), NNHFC_FIELD(nnhfc_loop, in_set),
+    NNHFC_FIELD(nnhfc_loop, in_get), NNHFC_FIELD(nnhfc_loop, in_comp), NNHFC_FIELD(nnhfc_loop, in_vr),
+    NNHFC_FIELD(nnhfc_loop, src_get), NNHFC_FIELD(nnhfc_loop, src_comp), NNHFC_FIELD(nnhfc_loop, src_vr),
+    NNHFC_FIELD(nnhfc_loop, bump), NNHFC_FIELD(nnhfc_loop, n_bump), NNHFC_FIELD(nnhfc_loop, chain),
+    NNHFC_FIELD(nnhfc_loop, n_chain), NNHFC_FIELD(nnhfc_loop, work), NNHFC_FIELD(nnhfc_loop, previous),
+    NNHFC_FIELD(nnhfc_loop, has_previous), NNHFC_FIELD(nnhfc_loop, iterations),
+    NNHFC_FIELD(nnhfc_loop, last_it), NNHFC_FIELD(nnhfc_loop, residual),
+    NNHFC_FIELD(nnhfc_loop, failed_call), NNHFC_FIELD(nnhfc_loop, in_fmi3),
+    NNHFC_FIELD(nnhfc_loop, src_fmi3),
+    NNHFC_STRUCT(nnhfc_watch),
+    NNHFC_FIELD(nnhfc_watch, limit), NNHFC_FIELD(nnhfc_watch, every), NNHFC_FIELD(nnhfc_watch, origin),
+    NNHFC_FIELD(nnhfc_watch, tripped),
+    NNHFC_STRUCT(nnhfc_elements),
+    NNHFC_FIELD(nnhfc_elements, instance), NNHFC_FIELD(nnhfc_elements, get),
+    NNHFC_FIELD(nnhfc_elements, set), NNHFC_FIELD(nnhfc_elements, n), NNHFC_FIELD(nnhfc_elements, vr),
+    NNHFC_FIELD(nnhfc_elements, index), NNHFC_FIELD(nnhfc_elements, size),
+    NNHFC_FIELD(nnhfc_elements, scratch), NNHFC_FIELD(nnhfc_elements, vrs),
+    NNHFC_FIELD(nnhfc_elements, calls),
+    NNHFC_CONSTANT(OP_STEP), NNHFC_CONSTANT(OP_COPY), NNHFC_CONSTANT(OP_READ), NNHFC_CONSTANT(OP_TIME),
+    NNHFC_CONSTANT(OP_LOOP), NNHFC_CONSTANT(OP_HOLD_SET),
+    NNHFC_CONSTANT(LOOP_NO_CONVERGENCE), NNHFC_CONSTANT(LOOP_SINGULAR),
+    NNHFC_CONSTANT(STEP_TERMINATE), NNHFC_CONSTANT(STEP_EARLY),
+    {0, 0}
+};
+
+const nnhfc_layout_entry *nnhfc_layout(void)
+{
+    return NNHFC_LAYOUT;
+}

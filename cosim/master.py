@@ -47,8 +47,9 @@ import numbers
 import shutil
 import tempfile
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from fmpy import extract, read_model_description
@@ -60,7 +61,7 @@ from . import native_loop
 from .loops import AlgebraicLoopError, newton, no_convergence, singular_jacobian, strongly_connected_components
 
 __all__ = ["Master", "MasterError", "no_variable", "DivergenceError", "FMUComponent", "ComponentSpec",
-           "RealPort", "Transfer"]
+           "RealPort", "Transfer", "AlgebraicLoop", "TearRef", "PlanStep", "GaussSeidelStep", "Tap"]
 
 _LABELS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 
@@ -133,6 +134,62 @@ class ComponentSpec:
 def _raw(fmu, name):
     """fmpy's ctypes function ``name`` of an FMU (argument types set, no status check)."""
     return fmu._functions[name]
+
+
+class TearRef(NamedTuple):
+    """A tear input of an algebraic loop by value reference: the input ``vr`` of component
+    ``comp``, fed by the output ``source_vr`` of component ``source``."""
+
+    comp: str
+    vr: int
+    source: str
+    source_vr: int
+
+
+@dataclass
+class AlgebraicLoop:
+    """One algebraic loop of the system (a strongly connected component of the variable
+    graph), as the master solves it at every communication point (:meth:`Master._solve_loop`)
+    and the C loop's ``OP_LOOP`` mirrors it (:func:`cosim.native_loop.loop_op`)."""
+
+    name: str                     #: its inputs, ``"ctrl.lambda[1], plant.tau[1]"``
+    tear: list                    #: the tear inputs, ``[(component, input)]``
+    tear_refs: list               #: the same as :class:`TearRef`
+    tear_comps: list              #: the components whose inputs are torn (their versions bumped)
+    chain: list                   #: the copies from the tear inputs to their sources (Transfers)
+    previous: object = None       #: ``loops="delay"``: the map at the previous point
+    inputs: list = field(default_factory=list)   #: the tear inputs' _TearInput, once instantiated
+
+    def __getitem__(self, key):
+        """``loop["name"]``, ``loop["tear"]``: the attribute (for callers of the dicts this
+        replaced; use the attributes)."""
+        return getattr(self, key)
+
+
+class PlanStep(NamedTuple):
+    """One action of an exchange, in dependency order: ``kind`` ``"transfer"`` (``item``: a
+    list of :class:`Transfer`) or ``"loop"`` (``item``: an :class:`AlgebraicLoop`)."""
+
+    kind: str
+    item: object
+
+
+class GaussSeidelStep(NamedTuple):
+    """A component's step under Gauss-Seidel, and the copies of its new outputs to the
+    components that step after it."""
+
+    comp: object
+    forward: list
+
+
+class Tap(NamedTuple):
+    """A read of :meth:`Master.tap`: ``port`` into ``rows``, the row of point ``k`` at the
+    address ``base + k * stride`` (``base`` taken modulo 2**64)."""
+
+    port: object
+    rows: object
+    base: int
+    stride: int
 
 
 class CallFailed(Exception):
@@ -268,14 +325,6 @@ def _element_table(variables):
     return _Elements(variables)
 
 
-class _ElementsStruct(ctypes.Structure):
-    """The layout of ``nnhfc_elements`` in ``cosim_step.c``."""
-    _fields_ = [("instance", ctypes.c_void_p), ("get", ctypes.c_void_p), ("set", ctypes.c_void_p),
-                ("n", ctypes.c_int64), ("vr", ctypes.c_void_p), ("index", ctypes.c_void_p),
-                ("size", ctypes.c_void_p), ("scratch", ctypes.c_void_p), ("vrs", ctypes.c_void_p),
-                ("calls", ctypes.c_int64)]
-
-
 class _Elements:
     """An FMI 3.0 FMU's Float64 variables one element at a time: element ``e`` (the
     master's value reference) is value ``index[e]`` of the array ``vr[e]``. The elements
@@ -316,11 +365,10 @@ class _Elements:
         self._size = (ctypes.c_int64 * self.n)(*size)
         self._scratch = (ctypes.c_double * max(size))()
         self._vrs = (ctypes.c_uint * self.n)()
-        self.struct = _ElementsStruct(n=self.n, vr=ctypes.addressof(self._vr),
-                                      index=ctypes.addressof(self._index),
-                                      size=ctypes.addressof(self._size),
-                                      scratch=ctypes.addressof(self._scratch),
-                                      vrs=ctypes.addressof(self._vrs))
+        self.struct = native_loop.ElementsStruct(
+            n=self.n, vr=ctypes.addressof(self._vr), index=ctypes.addressof(self._index),
+            size=ctypes.addressof(self._size), scratch=ctypes.addressof(self._scratch),
+            vrs=ctypes.addressof(self._vrs))
         self.address = ctypes.addressof(self.struct)
 
     def attach(self, instance, get, set_):
@@ -356,10 +404,10 @@ def _elements_functions():
     """``{"GetReal": nnhfc_elements_get, "SetReal": nnhfc_elements_set}`` of the compiled
     ``cosim_step.c``, their signatures set once."""
     from .ccompiler import NativeBuildError
-    from .native_loop import step_library
+    from .native_loop import LayoutError, step_library
     try:
         lib = step_library()
-    except NativeBuildError as exc:
+    except (NativeBuildError, LayoutError) as exc:
         raise MasterError(f"FMI 3.0 arrays need the master's C library: {exc}") from None
     out = {"GetReal": lib.nnhfc_elements_get, "SetReal": lib.nnhfc_elements_set}
     for fn in out.values():
@@ -949,9 +997,9 @@ class Master:
             # has no edge from a node to itself
             if len(scc) > 1:
                 self.loops.append(self._make_loop(scc))
-                self.plan.append(("loop", self.loops[-1]))
+                self.plan.append(PlanStep("loop", self.loops[-1]))
             elif scc[0] in self.source_of:
-                self.plan.append(("copy", [scc[0]]))
+                self.plan.append(PlanStep("copy", [scc[0]]))
         self.plan = self._batch(self.plan)
         # Gauss-Seidel order: components by the position of their first connected output in
         # the plan; one whose outputs feed nothing (a sink) last, so that it steps from the
@@ -973,17 +1021,12 @@ class Master:
         """Merge consecutive copies into transfers per (source, destination) pair."""
         out = []
         for kind, item in plan:
-            if kind == "copy" and out and out[-1][0] == "copy":
-                out[-1][1].extend(item)
+            if kind == "copy" and out and out[-1].kind == "copy":
+                out[-1].item.extend(item)
             else:
-                out.append((kind, list(item) if kind == "copy" else item))
-        batched = []
-        for kind, item in out:
-            if kind == "copy":
-                batched.append(("transfer", self._transfers(item)))
-            else:
-                batched.append((kind, item))
-        return batched
+                out.append(PlanStep(kind, list(item) if kind == "copy" else item))
+        return [PlanStep("transfer", self._transfers(item)) if kind == "copy" else PlanStep(kind, item)
+                for kind, item in out]
 
     def _transfers(self, inputs):
         """Connections grouped per (source, destination) pair: the value
@@ -1024,12 +1067,12 @@ class Master:
         sub = {n: [w for w in self.succ.get(n, ()) if w in scc and w not in tear] for n in scc}
         chain = [n for comp in strongly_connected_components([n for n in scc if n not in tear], sub)
                  for n in comp if n in rest]
-        return {"name": ", ".join(f"{c}.{v}" for c, v in sorted(loop_inputs)),
-                "tear": tear, "chain": self._transfers(chain) if chain else [],
-                "tear_vrs": [(c, comps[c].vr(v), s, comps[s].vr(so))
-                             for (c, v), (s, so) in ((n, self.source_of[n]) for n in tear)],
-                "tear_comps": sorted({c for c, _ in tear}),
-                "previous": None}
+        return AlgebraicLoop(
+            name=", ".join(f"{c}.{v}" for c, v in sorted(loop_inputs)), tear=tear,
+            tear_refs=[TearRef(c, comps[c].vr(v), s, comps[s].vr(so))
+                       for (c, v), (s, so) in ((n, self.source_of[n]) for n in tear)],
+            tear_comps=sorted({c for c, _ in tear}),
+            chain=self._transfers(chain) if chain else [])
 
     # -- exchange -----------------------------------------------------------
     @staticmethod
@@ -1040,13 +1083,13 @@ class Master:
     def _loop_map(self, loop, u):
         """g(u): set the tear inputs, run the chain, read the tear inputs' sources
         (``loop_map`` in ``cosim_step.c`` makes the same calls)."""
-        inputs = loop["inputs"]
+        inputs = loop.inputs
         for ti, val in zip(inputs, u):
             ti.val[0] = val
             _ok(ti.set(ti.comp.handle, ti.vr, 1, ti.val), ti.comp, ti.comp.function("SetReal"))
-        for c in loop["tear_comps"]:
+        for c in loop.tear_comps:
             self.comps[c]._version.value += 1
-        self._run_transfers(loop["chain"])
+        self._run_transfers(loop.chain)
         g = np.empty(len(inputs))
         for j, ti in enumerate(inputs):
             _ok(ti.src_get(ti.src.handle, ti.svr, 1, ti.val), ti.src, ti.src.function("GetReal"))
@@ -1054,13 +1097,13 @@ class Master:
         return g
 
     def _solve_loop(self, loop):
-        current = np.empty(len(loop["inputs"]))
-        for j, ti in enumerate(loop["inputs"]):
+        current = np.empty(len(loop.inputs))
+        for j, ti in enumerate(loop.inputs):
             _ok(ti.get(ti.comp.handle, ti.vr, 1, ti.val), ti.comp, ti.comp.function("GetReal"))
             current[j] = ti.val[0]
         if self.loop_mode == "delay":
-            u = current if loop["previous"] is None else loop["previous"]
-            loop["previous"] = self._loop_map(loop, u)
+            u = current if loop.previous is None else loop.previous
+            loop.previous = self._loop_map(loop, u)
             return
         try:
             u, it = newton(lambda x: self._loop_map(loop, x) - x, current, self.tol, self.maxiter,
@@ -1070,7 +1113,7 @@ class Master:
         self.newton_iterations += it         # newton's last map was at u: the FMUs hold the solution
 
     def _describe(self, loop):
-        return f"algebraic loop [{loop['name']}] at t = {self.time:.6g}"
+        return f"algebraic loop [{loop.name}] at t = {self.time:.6g}"
 
     def exchange(self):
         """Resolve every connection at the current communication point."""
@@ -1095,13 +1138,14 @@ class Master:
             self._free()             # what was loaded so far, extracted folders included
             raise
         self._transfer_objects = {}
-        self.plan = [(kind, self._bind(item) if kind == "transfer" else item) for kind, item in self.plan]
+        self.plan = [PlanStep(kind, self._bind(item) if kind == "transfer" else item)
+                     for kind, item in self.plan]
         for loop in self.loops:
-            loop["chain"] = self._bind(loop["chain"])
-            loop["inputs"] = [_TearInput(self.comps[c], vr, self.comps[src], svr)
-                              for c, vr, src, svr in loop["tear_vrs"]]
+            loop.chain = self._bind(loop.chain)
+            loop.inputs = [_TearInput(self.comps[r.comp], r.vr, self.comps[r.source], r.source_vr)
+                           for r in loop.tear_refs]
         self._gs = [self._bind(t) for t in self._gs]
-        self._gs_plan = [(self.comps[name], forward) for name, forward in zip(self.order, self._gs)]
+        self._gs_plan = [GaussSeidelStep(self.comps[name], forward) for name, forward in zip(self.order, self._gs)]
 
     def _call(self, comp, what, fn, *args):
         """``fn(*args)``, one of fmpy's calls of ``comp`` (``what``, the FMI function): a
@@ -1188,7 +1232,7 @@ class Master:
         rows = self._check_rows(rows, port.n)
         if rows.strides[1] != 8:
             raise MasterError(f"tap: the {port.n} values of a row must be contiguous")
-        self._taps.append((port, rows, _wrap(rows.ctypes.data - first * rows.strides[0]), rows.strides[0]))
+        self._taps.append(Tap(port, rows, _wrap(rows.ctypes.data - first * rows.strides[0]), rows.strides[0]))
         self._tap_first.append(first)
         self._program = None
         self._tap_room()
@@ -1210,7 +1254,7 @@ class Master:
         other state (the loops' last solutions, the calls counted) is kept."""
         self._time_first = [first] * len(self._time_taps)
         self._tap_first = [first] * len(self._taps)
-        self._taps = [(port, rows, _wrap(rows.ctypes.data - first * stride), stride)
+        self._taps = [Tap(port, rows, _wrap(rows.ctypes.data - first * stride), stride)
                       for port, rows, _, stride in self._taps]
         self._aim_program()
 

@@ -22,9 +22,10 @@ from fmpy.fmi2 import fmi2ValueReference
 
 from .loops import FD_REL
 
-__all__ = ["StepOp", "LoopSpec", "Watch", "Program", "Failure", "library", "unavailable"]
+__all__ = ["StepOp", "LoopSpec", "Watch", "ElementsStruct", "Program", "Failure", "library", "unavailable",
+           "check_layout", "c_layout", "python_layout", "LayoutError", "STRUCTS", "CONSTANTS"]
 
-#: operation kinds (``OP_*`` in ``cosim_step.c``)
+#: operation kinds (``OP_*`` in ``cosim_step.c``; :func:`check_layout` holds them equal)
 OP_STEP, OP_COPY, OP_READ, OP_TIME, OP_LOOP, OP_HOLD_SET = range(6)
 OP_NAMES = ["step", "copy", "read", "time", "loop", "hold set"]
 #: the rows of a read into one place (stride 0): no bound
@@ -38,6 +39,7 @@ STEP_TERMINATE, STEP_EARLY = 1002, 1003
 class StepOp(ctypes.Structure):
     """One operation: the layout of ``nnhfc_op`` in ``cosim_step.c``."""
 
+    c_name = "nnhfc_op"
     _fields_ = [("kind", ctypes.c_int64), ("fn_a", ctypes.c_void_p), ("comp_a", ctypes.c_void_p),
                 ("fn_b", ctypes.c_void_p), ("comp_b", ctypes.c_void_p),
                 ("vr_a", ctypes.c_void_p), ("vr_b", ctypes.c_void_p), ("n", ctypes.c_int64),
@@ -49,6 +51,7 @@ class StepOp(ctypes.Structure):
 class LoopSpec(ctypes.Structure):
     """An algebraic loop: the layout of ``nnhfc_loop`` in ``cosim_step.c``."""
 
+    c_name = "nnhfc_loop"
     _fields_ = [("n", ctypes.c_int64), ("mode", ctypes.c_int64), ("maxiter", ctypes.c_int64),
                 ("tol", ctypes.c_double), ("fd_rel", ctypes.c_double),
                 ("in_set", ctypes.c_void_p), ("in_get", ctypes.c_void_p), ("in_comp", ctypes.c_void_p),
@@ -64,8 +67,73 @@ class LoopSpec(ctypes.Structure):
 class Watch(ctypes.Structure):
     """:meth:`~cosim.master.Master.watch`: the layout of ``nnhfc_watch`` in ``cosim_step.c``."""
 
+    c_name = "nnhfc_watch"
     _fields_ = [("limit", ctypes.c_double), ("every", ctypes.c_int64), ("origin", ctypes.c_int64),
                 ("tripped", ctypes.c_int64)]
+
+
+class ElementsStruct(ctypes.Structure):
+    """An FMI 3.0 FMU's arrays element by element (``cosim.master._Elements``): the layout
+    of ``nnhfc_elements`` in ``cosim_step.c``."""
+
+    c_name = "nnhfc_elements"
+    _fields_ = [("instance", ctypes.c_void_p), ("get", ctypes.c_void_p), ("set", ctypes.c_void_p),
+                ("n", ctypes.c_int64), ("vr", ctypes.c_void_p), ("index", ctypes.c_void_p),
+                ("size", ctypes.c_void_p), ("scratch", ctypes.c_void_p), ("vrs", ctypes.c_void_p),
+                ("calls", ctypes.c_int64)]
+
+
+#: the structures shared with ``cosim_step.c``, and its named constants
+STRUCTS = (StepOp, LoopSpec, Watch, ElementsStruct)
+CONSTANTS = {"OP_STEP": OP_STEP, "OP_COPY": OP_COPY, "OP_READ": OP_READ, "OP_TIME": OP_TIME,
+             "OP_LOOP": OP_LOOP, "OP_HOLD_SET": OP_HOLD_SET,
+             "LOOP_NO_CONVERGENCE": LOOP_NO_CONVERGENCE, "LOOP_SINGULAR": LOOP_SINGULAR,
+             "STEP_TERMINATE": STEP_TERMINATE, "STEP_EARLY": STEP_EARLY}
+
+
+class LayoutError(RuntimeError):
+    """``cosim_step.c`` and this module disagree on a structure or a constant."""
+
+
+class _LayoutEntry(ctypes.Structure):
+    _fields_ = [("name", ctypes.c_char_p), ("value", ctypes.c_int64)]
+
+
+def c_layout(lib) -> dict:
+    """``cosim_step.c``'s own account of its layout (``nnhfc_layout``): ``{"nnhfc_op": size,
+    "nnhfc_op.kind": offset, ..., "OP_STEP": 0, ...}``, in declaration order."""
+    fn = lib.nnhfc_layout
+    fn.restype = ctypes.POINTER(_LayoutEntry)
+    fn.argtypes = []
+    table, out, i = fn(), {}, 0
+    while table[i].name is not None:
+        out[table[i].name.decode()] = table[i].value
+        i += 1
+    return out
+
+
+def python_layout() -> dict:
+    """The same account of :data:`STRUCTS` (ctypes' sizes and offsets) and :data:`CONSTANTS`."""
+    out = {}
+    for cls in STRUCTS:
+        out[cls.c_name] = ctypes.sizeof(cls)
+        for name, _ in cls._fields_:
+            out[f"{cls.c_name}.{name}"] = getattr(cls, name).offset
+    out.update(CONSTANTS)
+    return out
+
+
+def check_layout(lib):
+    """Raise :class:`LayoutError` naming the first difference between ``cosim_step.c``'s
+    structures and constants and this module's (fields by name, in order, at their offsets;
+    sizes; values)."""
+    c, py = c_layout(lib), python_layout()
+    for name in list(dict.fromkeys(list(c) + list(py))):
+        if c.get(name) != py.get(name):
+            raise LayoutError(f"cosim_step.c and cosim/native_loop.py differ: {name} is "
+                              f"{c.get(name, 'absent')} in C, {py.get(name, 'absent')} in Python")
+    if list(c) != list(py):
+        raise LayoutError("cosim_step.c and cosim/native_loop.py list their fields in another order")
 
 
 @dataclass
@@ -82,7 +150,7 @@ class Failure:
     comp: object = None
     function: str = ""
     status: int = 0
-    loop: dict | None = None
+    loop: object = None           # the master's AlgebraicLoop
     iterations: int = 0
     residual: float | None = None
     refused: str = ""         # an FMI 3.0 step's "terminate" or "early" (its status was OK)
@@ -115,7 +183,7 @@ def loop_op(master, loop):
     :class:`LoopSpec` it points to (the arrays it needs kept on it), and the
     (component, function) of each call as ``loop_map`` in ``cosim_step.c``
     numbers them."""
-    inputs, n = loop["inputs"], len(loop["inputs"])
+    inputs, n = loop.inputs, len(loop.inputs)
     ptrs = ctypes.c_void_p * n
     spec = LoopSpec(n=n, mode=1 if master.loop_mode == "delay" else 0, maxiter=master.maxiter,
                     tol=master.tol, fd_rel=FD_REL)
@@ -127,22 +195,22 @@ def loop_op(master, loop):
         "src_get": ptrs(*[address(t.src_get_c) for t in inputs]),
         "src_comp": ptrs(*[t.src.handle for t in inputs]),
         "src_vr": (fmi2ValueReference * n)(*[t.svr[0] for t in inputs]),
-        "bump": (ctypes.c_void_p * len(loop["tear_comps"]))(
-            *[ctypes.addressof(master.comps[c]._version) for c in loop["tear_comps"]]),
-        "chain": (StepOp * max(1, len(loop["chain"])))(*[copy_op(t) for t in loop["chain"]]),
+        "bump": (ctypes.c_void_p * len(loop.tear_comps))(
+            *[ctypes.addressof(master.comps[c]._version) for c in loop.tear_comps]),
+        "chain": (StepOp * max(1, len(loop.chain)))(*[copy_op(t) for t in loop.chain]),
         "work": (ctypes.c_double * (5 * n + n * n))(),
-        "previous": (ctypes.c_double * n)(*(loop["previous"] if loop["previous"] is not None else [])),
+        "previous": (ctypes.c_double * n)(*(loop.previous if loop.previous is not None else [])),
         "in_fmi3": (ctypes.c_int64 * n)(*[int(t.comp.fmi3_values) for t in inputs]),
         "src_fmi3": (ctypes.c_int64 * n)(*[int(t.src.fmi3_values) for t in inputs]),
     }
     for name, arr in keep.items():
         setattr(spec, name, ctypes.addressof(arr))
-    spec.n_bump, spec.n_chain = len(loop["tear_comps"]), len(loop["chain"])
-    spec.has_previous = loop["previous"] is not None
+    spec.n_bump, spec.n_chain = len(loop.tear_comps), len(loop.chain)
+    spec.has_previous = loop.previous is not None
     calls = ([(t.comp, t.comp.function("SetReal")) for t in inputs]
              + [(t.src, t.src.function("GetReal")) for t in inputs]
              + [(t.comp, t.comp.function("GetReal")) for t in inputs]
-             + [w for t in loop["chain"] for w in ((t.src, t.src.function("GetReal")),
+             + [w for t in loop.chain for w in ((t.src, t.src.function("GetReal")),
                                                    (t.dst, t.dst.function("SetReal")))])
     return StepOp(kind=OP_LOOP, buf=ctypes.addressof(spec)), spec, calls
 
@@ -266,7 +334,9 @@ def step_library():
     global _cdll
     if _cdll is None:
         from .ccompiler import step_library as compiled
-        _cdll = ctypes.CDLL(str(compiled()))
+        lib = ctypes.CDLL(str(compiled()))
+        check_layout(lib)
+        _cdll = lib
     return _cdll
 
 

@@ -118,7 +118,7 @@ def _stream(ssd, settings, step, stop, sinks, progress, divergence_limit, record
 def _meta(ssd, master):
     return {"system": ssd.system.name, "step": master.h, "stop": master.stop,
             "algorithm": master.algorithm, "loops": master.loop_mode,
-            "algebraic_loops": [lp["name"] for lp in master.loops],
+            "algebraic_loops": [lp.name for lp in master.loops],
             "newton_iterations": master.newton_iterations,
             "stepping": "C" if master.native_reason is None
                         else f"Python ({master.native_reason})"}

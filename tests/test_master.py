@@ -229,6 +229,42 @@ def test_c_step_loop_makes_its_calls_in_order_skips_unchanged_copies_and_reports
     assert list(out) == [1, -1, 0, 0]                      # k = 1: (1 - 1) % 2 == 0
 
 
+def test_the_c_loop_and_its_ctypes_mirror_agree_by_name(monkeypatch):
+    """cosim_step.c says what its compiler made of its structures (every field's offset by
+    name, every size) and its constants; cosim/native_loop.py's ctypes structures and
+    constants are the same, and a mirror that differs (a field moved, a field missing, a
+    constant changed) is refused in one line naming it."""
+    import ctypes
+
+    from cosim import native_loop as N
+    lib = N.step_library()
+    c = N.c_layout(lib)
+    assert c == N.python_layout() and list(c) == list(N.python_layout())
+    assert {"nnhfc_op", "nnhfc_loop", "nnhfc_watch", "nnhfc_elements", "nnhfc_op.fmi3",
+            "nnhfc_loop.src_fmi3", "OP_HOLD_SET", "STEP_EARLY"} <= set(c)
+    assert c["nnhfc_op"] == 16 * 8 and c["nnhfc_watch.tripped"] == 24
+    N.check_layout(lib)
+
+    class Swapped(ctypes.Structure):
+        c_name = "nnhfc_watch"
+        _fields_ = [("every", ctypes.c_int64), ("limit", ctypes.c_double), ("origin", ctypes.c_int64),
+                    ("tripped", ctypes.c_int64)]
+
+    class Short(ctypes.Structure):
+        c_name = "nnhfc_watch"
+        _fields_ = [("limit", ctypes.c_double), ("every", ctypes.c_int64), ("origin", ctypes.c_int64)]
+
+    for watch, message in ((Swapped, r"nnhfc_watch\.limit is 0 in C, 8 in Python"),
+                           (Short, r"nnhfc_watch is 32 in C, 24 in Python")):
+        monkeypatch.setattr(N, "STRUCTS", (N.StepOp, N.LoopSpec, watch, N.ElementsStruct))
+        with pytest.raises(N.LayoutError, match=rf"^cosim_step\.c and cosim/native_loop\.py differ: {message}$"):
+            N.check_layout(lib)
+    monkeypatch.setattr(N, "STRUCTS", (N.StepOp, N.LoopSpec, N.Watch, N.ElementsStruct))
+    monkeypatch.setitem(N.CONSTANTS, "STEP_EARLY", 1004)
+    with pytest.raises(N.LayoutError, match=r"STEP_EARLY is 1003 in C, 1004 in Python$"):
+        N.check_layout(lib)
+
+
 def _fake_loop(A, b, u0, maxiter=20, tol=1e-10, mode=0):
     """An OP_LOOP on fake FMI functions: the tear inputs u (component 1, value
     references 0..n-1, starting at u0) feed sources that output g(u) = A u + b."""
@@ -646,7 +682,7 @@ def test_an_algebraic_loop_through_fmi3_array_elements_is_solved_at_each_point(t
     data = []
     for native in (True, False):
         res, m = run(comps, conns, 0.1, 0.5, pars, native=native)
-        assert [(loop["name"], loop["tear_comps"]) for loop in m.loops] == [("ss.u[2]", ["ss"])]
+        assert [(loop.name, loop.tear_comps) for loop in m.loops] == [("ss.u[2]", ["ss"])]
         assert m.newton_iterations == len(res.time)
         x, expected = np.zeros(3), []
         for u1 in res["vdp.x0"]:

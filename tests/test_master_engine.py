@@ -111,7 +111,7 @@ def test_a_nonlinear_self_loop_is_solved_at_every_point_to_newtons_tolerance(pro
     conns = [("p", "y1", "p", "u1")]
     for tol in (1e-10, 1e-3):
         res, m = both(specs(probe, "p"), conns, 0.1, 2.0, params, extra={"p": ["u1"]}, tol=tol)
-        assert [lp["name"] for lp in m.loops] == ["p.u1"] and m.loops[0]["tear"] == [("p", "u1")]
+        assert [lp.name for lp in m.loops] == ["p.u1"] and m.loops[0].tear == [("p", "u1")]
         y1, u1, x = res["p.y1"], res["p.u1"], res["p.y2"]
         bound = tol * (1 + np.abs(u1))
         assert np.all(np.abs(y1 - u1) <= bound)
@@ -132,7 +132,7 @@ def test_an_affine_loop_through_two_components_is_solved_in_one_iteration_a_poin
               ("b", "u2", -1.0)]
     conns = [("a", "y1", "b", "u1"), ("b", "y1", "a", "u1")]
     res, m = both(specs(probe, "a", "b"), conns, 0.05, 1.0, params, extra={"a": ["u1"], "b": ["u1"]})
-    assert [lp["name"] for lp in m.loops] == ["a.u1, b.u1"] and m.loops[0]["tear"] == [("a", "u1")]
+    assert [lp.name for lp in m.loops] == ["a.u1, b.u1"] and m.loops[0].tear == [("a", "u1")]
     xa, xb = res["a.y2"], res["b.y2"]
     np.testing.assert_allclose(xa, res.time, rtol=1e-12)             # x' = 1 from 0
     np.testing.assert_allclose(xb, 2.0 - res.time, rtol=1e-12)
@@ -458,7 +458,7 @@ def test_an_fmu_without_co_simulation_or_output_dependencies(tmp_path):
     finally:
         c.free()
     _, m = run(specs(bare, "p"), [("p", "y2", "p", "u2")], 0.1, 0.2)
-    assert [lp["name"] for lp in m.loops] == ["p.u2"]
+    assert [lp.name for lp in m.loops] == ["p.u2"]
 
 
 def test_a_run_from_a_later_start_keeps_the_grid_and_tells_the_fmu_its_stop(probe):
@@ -599,12 +599,12 @@ def test_plans_batch_copies_and_tear_the_component_with_fewest_loop_inputs(probe
     its solution is the linear system's."""
     res, m = both(specs(probe, "a", "b", "c"), [("a", "y1", "b", "u1"), ("b", "y1", "c", "u1")], 0.5, 1.0,
                   [("a", "c", 1.0), ("b", "a", 2.0), ("c", "a", -1.0)])
-    assert [kind for kind, _ in m.plan] == ["transfer"] and len(m.plan[0][1]) == 2
+    assert [step.kind for step in m.plan] == ["transfer"] and len(m.plan[0].item) == 2
     np.testing.assert_array_equal(res["c.y1"], [-2.0] * 3)
     conns = [("b", "y1", "a", "u1"), ("b", "y1", "a", "u3"), ("a", "y1", "b", "u1")]
     params = [("a", "a", 0.5), ("a", "c", 1.0), ("b", "a", 0.25), ("b", "c", 2.0)]
     res, m = both(specs(probe, "a", "b"), conns, 0.5, 1.0, params, extra={"a": ["u1"], "b": ["u1"]})
-    assert m.loops[0]["tear"] == [("b", "u1")]
+    assert m.loops[0].tear == [("b", "u1")]
     # u_a = y_b = 0.25 u_b + 2, u_b = y_a = 0.5 u_a + u_a + 1
     u = np.linalg.solve([[1.0, -0.25], [-1.5, 1.0]], [2.0, 1.0])
     np.testing.assert_allclose(res["a.u1"], u[0], rtol=1e-9)
@@ -863,7 +863,7 @@ def test_a_chain_against_the_order_of_names_is_run_in_the_loops_order(probe):
     u = np.linalg.solve(M, [-1.0, 0.5, 1.0])
     for i, n in enumerate("abc"):
         np.testing.assert_allclose(res[f"{n}.u1"], u[i], rtol=1e-9)
-    assert m.loops[0]["tear"] == [("a", "u1")]
+    assert m.loops[0].tear == [("a", "u1")]
     assert m.newton_iterations <= 2 * 3
 
 
@@ -929,7 +929,7 @@ def test_a_loop_whose_chain_needs_the_torn_graphs_order(probe):
     u = np.linalg.solve(M, [c["e"], c["a"], c["a"], c["d"], c["b"]])
     for value, name in zip(u, ["a.u1", "b.u1", "d.u1", "b.u3", "e.u1"]):
         np.testing.assert_allclose(res[name], value, rtol=1e-9)
-    assert m.loops[0]["tear"] == [("a", "u1")]
+    assert m.loops[0].tear == [("a", "u1")]
     order = [(t.src.name, t.dst.name) for t in m.loops[0]["chain"]] if m.comps else None
     assert m.newton_iterations <= 2 * 3, (m.newton_iterations, order)
 
