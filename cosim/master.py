@@ -1299,9 +1299,8 @@ class Master:
         k = self.k
         for (port, rows, _, stride), first in zip(self._taps, self._tap_first):
             port.read_to(rows.ctypes.data + (k - first) * stride)
-            if self._watch is not None and not self._tripped:
-                # not (|v| <= limit): True for NaN too, as nnhfc_run's test
-                self._tripped = not bool(np.all(np.abs(rows[k - first]) <= self._watch[0]))
+        if self._watch is not None and (k - self._watch[2]) % self._watch[1] == 0:
+            self._trip()
         t = self.time
         for column, first in zip(self._time_taps, self._time_first):
             column[k - first] = t
@@ -1324,6 +1323,18 @@ class Master:
         self._tripped = False
         if self._program:
             self._program.set_watch(*self._watch)
+
+    def _trip(self):
+        """The Python loop's watch, at a point of its schedule: the rows read since the
+        last one (those still in the taps' windows), as ``nnhfc_run`` looks at each read."""
+        limit, every, origin = self._watch
+        k = self.k
+        lo = max(k - every + 1, origin + 1)
+        for (_, rows, _, _), first in zip(self._taps, self._tap_first):
+            block = rows[max(lo, first) - first:k - first + 1]
+            # not (max |v| <= limit): True for NaN too, as nnhfc_run's test
+            if block.size and not np.max(np.abs(block)) <= limit:
+                self._tripped = True
 
     def _watched_block(self, block):
         """The block of :meth:`run` under a watch: a multiple of its ``every``, so that every
