@@ -3,7 +3,7 @@
 Usage::
 
     python benchmarks/bench_engine.py [--before CHECKOUT [--before-dist DIST]] [--repeat 7]
-                                      [--out benchmarks/results/engine.json]
+                                      [--out out/benchmarks/engine.json]
 
 (``nnhfc build`` first.) For this checkout (``after``) and, with ``--before``, another
 checkout of the project (run with this venv's Python, that checkout first on
@@ -113,7 +113,7 @@ def main(argv=None):
     ap.add_argument("--before-dist", type=Path, help="its dist/ (default: CHECKOUT/dist)")
     ap.add_argument("--dist", type=Path, default=ROOT / "dist")
     ap.add_argument("--repeat", type=int, default=7)
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "engine.json")
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "benchmarks" / "engine.json")
     args = ap.parse_args(argv)
     sides = {"after": (ROOT, args.dist.resolve())}
     if args.before:
