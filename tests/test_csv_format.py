@@ -169,3 +169,24 @@ def test_the_csv_of_every_variant_is_the_repr_one(dist, tmp_path, monkeypatch, v
     assert (tmp_path / "every7.csv").read_bytes() == data.split(b"\r\n", 1)[0] + b"\r\n" + every7
     table.to_csv(tmp_path / "whole.csv")
     assert (tmp_path / "whole.csv").read_bytes() == data
+
+
+def test_without_a_c_compiler_the_writer_formats_with_repr(tmp_path, monkeypatch):
+    """No compiler (``CC`` names none): the formatter says why, and a CsvWriter writes the
+    bytes of the C formatter with ``repr``."""
+    rng = np.random.default_rng(11)
+    rows = rng.standard_normal((50, 6)) * 1e-5
+    want = format_rows(rows)
+    monkeypatch.setattr(csv_format, "_lib", None)
+    monkeypatch.setattr(csv_format, "_why", None)
+    monkeypatch.setenv("CC", "no-such-compiler-nnhfc")
+    assert csv_format.library() is None
+    assert csv_format.unavailable() == "NativeBuildError: CC = 'no-such-compiler-nnhfc': no such compiler"
+    w = CsvWriter(tmp_path / "r.csv")
+    w.begin(["time", "a", "b", "c", "d", "e"])
+    w.write(rows, 0)
+    w.close()
+    assert (tmp_path / "r.csv").read_bytes() == b"time,a,b,c,d,e\r\n" + want == \
+        b"time,a,b,c,d,e\r\n" + csv_writer_bytes(rows)
+    with pytest.raises(RuntimeError, match="not available: NativeBuildError"):
+        format_repr([1.0])
