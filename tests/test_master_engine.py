@@ -979,3 +979,11 @@ def test_a_watched_divergence_stops_where_blocks_of_its_stride_stopped_it(probe,
             assert (k, message) == (stop_k, "diverged at t = 5.1 s: p.y2 = 5.1 (|value| > 5.05)")
             np.testing.assert_array_equal(rows, seen[0][2])
         assert tuple(c for *_, c in seen) == calls
+
+
+@pytest.mark.parametrize("limit, every", [(-1.0, 10), (float("nan"), 10), (1.0, 0), (1.0, 2.5), (1.0, True)])
+def test_a_watch_refuses_what_it_cannot_keep_in_one_line(probe, limit, every):
+    m = Master(specs(probe, "p"), [], 0.1, 0.0, 1.0)
+    with pytest.raises(MasterError, match=r"^watch: limit = .* must be >= 0 and every = .* an integer >= 1$"):
+        m.watch(limit, every)
+    assert m._watch is None
