@@ -338,9 +338,10 @@ def run_plot(res, out: Path, title: str = "") -> Path:
     axes[0].set_ylabel("tracking error |e| (rad)")
     axes[0].grid(True, which="both", alpha=0.3)
     ax = axes[1]
-    ax.plot(t, res["lambda_true[1]"], color="C0", lw=1.2, label="λ_true (contact)")
+    # the sensor's λ lags λ_true by its time constant: a broad pale line under a thin one
+    ax.plot(t, res["lambda_true[1]"], color="C0", lw=2.6, alpha=0.45, label="λ_true (contact)")
     if "lambda[1]" in names:
-        ax.plot(t, res["lambda[1]"], color="C1", lw=1, alpha=0.8, label="λ (sensor)")
+        ax.plot(t, res["lambda[1]"], color="C1", lw=1, label="λ (sensor)")
     if "lambda_d[1]" in names:
         ax.plot(t, res["lambda_d[1]"], color="k", ls="--", lw=1, label="λ_d (desired)")
     # the start-up spike would squash the rest: the scale of the second half, padded

@@ -87,8 +87,12 @@ def _copy_package(pkg, dest: Path) -> Path:
 
 def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
                suffix: str = "", tracker=None, fmi: int = 2,
-               arrays: bool = True) -> dict[str, Path]:
+               arrays: bool = True, kernels: bool = True, flavour: str = "") -> dict[str, Path]:
     """Build both FMUs into ``out_dir``; returns ``{model identifier: path}``.
+
+    ``kernels=False``: the kernels are compiled already (by an earlier call of the same
+    build), and are not a part of the tracker's count. ``flavour`` heads the FMUs' progress
+    lines (``FMI 3.0, ``).
 
     ``fmi=3``: FMI 3.0 FMUs (:mod:`nnhfc.fmi3` for the model description,
     :func:`nnhfc.native_fmu.to_fmi3_native` for the libraries); ``arrays=False``, every
@@ -107,7 +111,7 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
     if fmi not in (2, 3):
         raise ValueError(f"--fmi {fmi}: must be 2 or 3")
     if fmi == 3:
-        return _build_fmus3(out_dir, n_joints, n_hidden, suffix, tracker, arrays)
+        return _build_fmus3(out_dir, n_joints, n_hidden, suffix, tracker, arrays, kernels)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     built = {}
@@ -115,15 +119,16 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
         tmp = Path(tmp)
         step = tracker.start if tracker is not None else (lambda what: None)
         done = tracker.advance if tracker is not None else (lambda what="": None)
-        step("the kernels (numba, for every platform; the first time about a minute)")
-        kernel_objects()
-        done()
+        if kernels:
+            step("the kernels (numba, for every platform; the first time about a minute)")
+            kernel_objects()
+            done()
         pkgs = [_copy_package(pkg, tmp) for pkg in (fmu_runtime, plant_models, fmu_controller)]
         config = tmp / BUILD_CONFIG
         config.write_text(json.dumps({"n_joints": int(n_joints), "n_hidden": int(n_hidden),
                                       "start": scenario_start_values(int(n_joints))}))
         for ident, (pkg, script) in SLAVES.items():
-            step(f"{ident}{suffix}.fmu ({n_joints} joints)")
+            step(f"{ident}{suffix}.fmu ({flavour}{n_joints} joints)")
             script_path = tmp / Path(pkg.__file__).parent.name / script
             path = FmuBuilder.build_FMU(
                 script_path, dest=out / f"{ident}{suffix}.fmu", project_files=pkgs + [config],
@@ -138,7 +143,7 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
     return built
 
 
-def _build_fmus3(out_dir, n_joints, n_hidden, suffix, tracker, arrays) -> dict[str, Path]:
+def _build_fmus3(out_dir, n_joints, n_hidden, suffix, tracker, arrays, kernels=True) -> dict[str, Path]:
     """:func:`build_fmus` for FMI 3.0: the FMI 2.0 FMUs, then each in FMI 3.0
     (:func:`nnhfc.native_fmu.to_fmi3_native`)."""
     from .fmi3 import structural_parameters
@@ -148,7 +153,8 @@ def _build_fmus3(out_dir, n_joints, n_hidden, suffix, tracker, arrays) -> dict[s
     built = {}
     with tempfile.TemporaryDirectory(prefix="nnhfc_build3_") as tmp:
         tmp = Path(tmp)
-        fmus2 = build_fmus(tmp / "fmi2", n_joints, n_hidden, suffix, tracker)
+        fmus2 = build_fmus(tmp / "fmi2", n_joints, n_hidden, suffix, tracker, kernels=kernels,
+                           flavour="FMI 3.0, " if arrays else "FMI 3.0 scalars, ")
         sizes = structural_parameters(int(n_joints), int(n_hidden))
         for ident, path2 in fmus2.items():
             built[ident] = to_fmi3_native(path2, out / path2.name, sizes, _slave_class(ident).output_dependencies,
@@ -189,8 +195,13 @@ def _slave_class(ident):
     return cls
 
 
-#: the parts :func:`build_fmus` reports to a tracker: the kernels, two FMUs
-BUILD_FMUS_PARTS = 3
+def build_parts(n_joints: int = 2, fmi: int = 2, arrays: bool = True) -> int:
+    """The parts :func:`build_all` reports to its tracker: the kernels once, two FMUs per
+    set of FMUs it builds (the top ones, the SSP's two-joint ones unless they are the top
+    ones, its three-joint ones, FMI 3.0 with arrays the container's scalar ones), the SSP
+    and the container."""
+    sets = (2 if int(n_joints) == 2 else 3) + (fmi == 3 and arrays)
+    return 1 + 2 * sets + 2
 
 
 def build_all(out_dir="dist", n_joints: int = 2, tracker=None,
@@ -213,8 +224,13 @@ def build_all(out_dir="dist", n_joints: int = 2, tracker=None,
     out = Path(out_dir)
     top = build_fmus(out, n_joints, tracker=tracker, fmi=fmi, arrays=arrays)
     with tempfile.TemporaryDirectory(prefix="nnhfc_ssp_fmus_") as tmp:
-        two = top if int(n_joints) == 2 else build_fmus(tmp, 2, tracker=tracker, fmi=fmi, arrays=arrays)
-        three = build_fmus(tmp, 3, suffix="_3", tracker=tracker, fmi=fmi, arrays=arrays)
+        more = {"tracker": tracker, "fmi": fmi, "kernels": False}       # the kernels are built
+        two = top if int(n_joints) == 2 else build_fmus(tmp, 2, arrays=arrays, **more)
+        three = build_fmus(tmp, 3, suffix="_3", arrays=arrays, **more)
+        inner = two
+        if fmi == 3 and arrays:
+            # fmpy's container connects scalars only: its FMI 3.0 one holds the scalar-port FMUs
+            inner = build_fmus(Path(tmp) / "scalars", 2, arrays=False, **more)
         fmus = {p.name: p for p in list(two.values()) + list(three.values())}
         if tracker is not None:
             tracker.start(SSP_NAME)
@@ -222,10 +238,6 @@ def build_all(out_dir="dist", n_joints: int = 2, tracker=None,
         if tracker is not None:
             tracker.advance()
             tracker.start(CONTAINER_NAME)
-        inner = two
-        if fmi == 3 and arrays:
-            # fmpy's container connects scalars only: its FMI 3.0 one holds the scalar-port FMUs
-            inner = build_fmus(Path(tmp) / "scalars", 2, tracker=tracker, fmi=3, arrays=False)
         container = build_container(inner["NNHybridController"], inner["ConstrainedArm"], out / CONTAINER_NAME,
                                     fmi_version=f"{fmi}.0")
         if tracker is not None:

@@ -186,7 +186,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --fmi 3: every element a scalar variable of its FMI 2.0 name (q[1]), "
                         "no arrays, for importers without FMI 3.0 arrays such as OMSimulator 3.0 "
                         "(default folder dist/fmi3-scalars)")
-    p.add_argument("--joints", type=int, default=2, metavar="N")
+    p.add_argument("--joints", type=int, default=2, metavar="N",
+                   help="joints of the arm of the top-level FMUs, at least 2 (default: %(default)s); "
+                        "the SSP holds the two- and three-joint FMUs whatever N")
 
     p = sub.add_parser("run", help=helptext("run"),
                        description="Co-simulate an SSP (or one of its variants, X.ssp:Variant, or an .ssd) "
@@ -195,17 +197,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--step", type=float, help="communication step in s (default: the system's)")
     p.add_argument("--stop", type=float, help="stop time in s (default: DefaultExperiment)")
     _add_set(p)
-    p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default="gauss-seidel")
+    p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
+                   help="gauss-seidel: each FMU steps with the inputs its predecessors just computed; "
+                        "jacobi: every FMU with the inputs of the step before (default: %(default)s)")
     p.add_argument("--loops", choices=("solve", "delay"), default="solve",
                    help="solve algebraic loops by Newton (default) or break them by a one-step delay")
-    p.add_argument("--extrapolation", choices=("zoh", "linear"), default="zoh")
-    p.add_argument("--tol", type=float, default=1e-10, help="Newton tolerance for loops")
+    p.add_argument("--extrapolation", choices=("zoh", "linear"), default="zoh",
+                   help="inputs over a step: held at their last value (zoh) or extrapolated from "
+                        "the last two (linear) (default: %(default)s)")
+    p.add_argument("--tol", type=float, default=1e-10,
+                   help="Newton tolerance for loops (default: %(default)g)")
     p.add_argument("--out", default="run.csv", metavar="FILE",
                    help="results CSV, written as the run goes (default: %(default)s)")
     p.add_argument("--output-interval", type=float, metavar="H",
                    help="write a row every H s, a whole number of steps (default: every step; "
                         "the figures are of every step either way)")
     p.add_argument("--json", metavar="FILE", help="also write the summary figures as JSON")
+    p.add_argument("--plot", metavar="FILE.png",
+                   help="also draw the run's tracking error, contact force and weight norms in one PNG")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
     p = sub.add_parser("reference", help=helptext("reference"),
@@ -217,7 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop", type=float, help="stop time in s (default 20)")
     p.add_argument("--output-interval", type=float, default=1e-3, metavar="H",
                    help="sampling interval of the results in s (default: %(default)s)")
-    p.add_argument("--rtol", type=float, default=1e-9)
+    p.add_argument("--rtol", type=float, default=1e-9,
+                   help="relative tolerance of the integrator (default: %(default)g)")
     p.add_argument("--method", default="auto",
                    help="scipy solve_ivp method; auto: LSODA in rigid contact, DOP853 compliant")
     p.add_argument("--out", default="reference.csv", metavar="FILE",
@@ -237,21 +247,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-bisect", action="store_true", help="skip the observed stability limit")
     p.add_argument("--map-kf", nargs="+", type=float, metavar="KF", help="stability map over ctrl.Kf")
     p.add_argument("--map-ke", nargs="+", type=float, metavar="KE", help="stability map over plant.k_env")
-    p.add_argument("--loops", choices=("solve", "delay"), default="solve")
-    p.add_argument("--history-step", type=float, default=1e-3, help="step of the time-history plot")
+    p.add_argument("--loops", choices=("solve", "delay"), default="solve",
+                   help="solve algebraic loops by Newton or break them by a one-step delay "
+                        "(default: %(default)s)")
+    p.add_argument("--history-step", type=float, default=1e-3,
+                   help="step of the time-history plot in s (default: %(default)g)")
     p.add_argument("--workers", type=int, help="parallel processes (default: all cores)")
     p.add_argument("--dask", metavar="ADDRESS",
                    help="run the runs on a dask.distributed scheduler at ADDRESS (the SSP travels with the tasks)")
-    p.add_argument("--out", default="sweep", metavar="DIR")
+    p.add_argument("--out", default="sweep", metavar="DIR",
+                   help="results folder: sweep.json, sweep.csv, plots (default: %(default)s)")
 
     p = sub.add_parser("compare", help=helptext("compare"),
                        description="Co-simulate the NN controller, learning off and computed torque "
                                    "with the exact model; print the table, write JSON, CSV, plots and report.md.")
     _add_system(p)
     _add_set(p)
-    p.add_argument("--stop", type=float)
-    p.add_argument("--step", type=float)
-    p.add_argument("--out", default="compare", metavar="DIR")
+    p.add_argument("--stop", type=float, help="stop time in s (default: the system's)")
+    p.add_argument("--step", type=float, help="communication step in s (default: the system's)")
+    p.add_argument("--out", default="compare", metavar="DIR",
+                   help="results folder: compare.json, compare.csv, plots, report.md (default: %(default)s)")
     p = sub.add_parser("study", help=helptext("study"),
                        description="Run every parameter set of a study spec (TOML) at every step; "
                                    "write runs.csv as runs finish, then summary.json, report.md and plots.")
@@ -279,7 +294,7 @@ def cmd_build(args) -> int:
         raise CommandError(f"--joints {args.joints}: the arm needs at least 2 joints")
     from cosim.progress import Tracker
 
-    from .build import BUILD_FMUS_PARTS
+    from .build import build_parts
     if args.scalars and args.fmi != 3:
         raise CommandError("--scalars: only with --fmi 3 (the FMI 2.0 FMUs are all scalars)")
     out = args.out or ("dist/fmi3-scalars" if args.scalars else "dist/fmi3" if args.fmi == 3 else "dist")
@@ -289,10 +304,9 @@ def cmd_build(args) -> int:
     except OSError as exc:
         raise CommandError(f"--out {out}: cannot make the folder ({exc.strerror})") from None
     t0 = time.perf_counter()
-    # the FMU builds (FMI 3.0 with arrays: the container's scalar ones too), the SSP, the container
-    parts = BUILD_FMUS_PARTS * ((2 if args.joints == 2 else 3) + (args.fmi == 3 and not args.scalars)) + 2
     try:
-        with Tracker(parts, "build") as tracker:
+        with Tracker(build_parts(args.joints, args.fmi, not args.scalars),
+                     "build" + (" (FMI 3.0)" if args.fmi == 3 else "")) as tracker:
             built = build_all(out, args.joints, tracker=tracker, fmi=args.fmi, arrays=not args.scalars)
     except NativeBuildError as exc:
         raise CommandError(f"{exc}") from None
@@ -325,15 +339,21 @@ def cmd_run(args) -> int:
 
     _check_positive(args, "step", "stop", "output_interval")
     check_system(args.ssp)
-    _check_writable(args, "out", "json")
+    _check_writable(args, "out", "json", "plot")
+    if args.plot and not args.plot.lower().endswith(".png"):
+        raise CommandError(f"--plot {args.plot}: must name a .png file")
     settings = parse_settings(args.settings)
     _warn_no_effect_in_system(args, settings)
     figures = OnlineSummary()
     writer = _IntervalWriter(args.out, args.output_interval)
+    sinks = [writer, figures]
+    if args.plot:
+        from cosim.thinned import ThinnedRows
+        sinks.append(ThinnedRows())        # a few thousand rows of the columns drawn, whatever --stop
     t0 = time.perf_counter()
     try:
         meta, master = stream_system(args.ssp, args.variant, settings, args.step, args.stop,
-                                     sinks=[writer, figures], progress=not args.quiet,
+                                     sinks=sinks, progress=not args.quiet,
                                      algorithm=args.algorithm, loops=args.loops,
                                      extrapolation=args.extrapolation, tol=args.tol)
     except (KeyboardInterrupt, Terminated) as exc:
@@ -367,7 +387,28 @@ def cmd_run(args) -> int:
     print(f"wrote {args.out}" + (f" (a row every {args.output_interval:g} s)" if args.output_interval else ""))
     if args.json:
         write_whole("--json", args.json, json.dumps(figs, indent=2))
+    if args.plot:
+        _run_plot(args.plot, sinks[-1], meta, master)
     return 0
+
+
+def _run_plot(path, rows, meta, master):
+    """``nnhfc run --plot``: :func:`cosim.plots.run_plot` of the rows ``rows`` kept (a
+    :class:`cosim.thinned.ThinnedRows`); a system without the controller's ``e`` or the
+    plant's ``lambda_true[1]`` and weight norms is one line."""
+    res = rows.results()
+    missing = [n for n in ("lambda_true[1]", "W_norm", "V_norm") if n not in res]
+    if not res.family("e").shape[1] or missing:
+        raise CommandError(f"--plot {path}: the system {meta['system']} has no "
+                           f"{', '.join((['e[1]'] if not res.family('e').shape[1] else []) + missing)} "
+                           "to draw")
+    from cosim.plots import run_plot
+    try:
+        run_plot(res, path, f"{meta['system']}: h = {master.h * 1e3:g} ms, T = {master.stop:g} s"
+                 + (f" (every {rows.stride} steps drawn)" if rows.stride > 1 else ""))
+    except OSError as exc:
+        raise CommandError(f"--plot {path}: cannot write ({exc.strerror or exc})") from None
+    print(f"wrote {path}")
 
 
 class _IntervalWriter:
@@ -497,14 +538,14 @@ def cmd_sweep(args) -> int:
             for r in m["rows"]:
                 w.writerow([r["value"], r["observed_stable"], r["observed_unstable"], r["predicted"]])
     print(f"sweep: system {result['system']}, T = {result['stop']:g} s, errors on a {result['compare_every']:g} s grid")
-    print(f"{'h (ms)':>8} {'max|dq1| rad':>13} {'order':>6} {'richardson':>11} {'max|dlam| N':>12}  status")
+    print(f"{'h (ms)':>8} {'max|q1-ref| rad':>15} {'order':>6} {'richardson':>11} {'max|dlam| N':>12}  status")
     for r in result["steps"]:
         if r["diverged"]:
-            print(f"{r['h'] * 1e3:8.3g} {'':>13} {'':>6} {'':>11} {'':>12}  diverged: {r['message'][:60]}")
+            print(f"{r['h'] * 1e3:8.3g} {'':>15} {'':>6} {'':>11} {'':>12}  diverged: {r['message'][:60]}")
         else:
             o = r.get("order_q1")
             rich = r.get("richardson_err_q1")
-            print(f"{r['h'] * 1e3:8.3g} {r['max_err_q1']:13.4g} {'' if o is None else format(o, '6.3f'):>6} "
+            print(f"{r['h'] * 1e3:8.3g} {r['max_err_q1']:15.4g} {'' if o is None else format(o, '6.3f'):>6} "
                   f"{'' if rich is None else format(rich, '11.4g'):>11} {r['max_err_lambda']:12.4g}  ok")
     lim = result.get("observed_limit")
     pred = result["predicted_limit"]

@@ -1,7 +1,10 @@
 """The benchmarks as a user runs them: short runs of each, and the checkout stays clean.
 
 They wrote their JSON over the recorded runs in ``benchmarks/results/`` (tracked) on
-every run; now they write to ``out/benchmarks/`` (ignored) unless told where.
+every run; now they write to ``out/benchmarks/`` (ignored) unless told where. The test
+tells each where (``--out`` in its own temporary folder), so that it writes nothing into
+the checkout, not even the ignored ``out/benchmarks/``: its files and their times are as
+they were, and so is ``git status``.
 """
 
 import json
@@ -20,11 +23,17 @@ def _git_status():
     return r.stdout if r.returncode == 0 else None
 
 
+def _out_files():
+    """``{path: modification time}`` of the files under the checkout's ``out/benchmarks/``."""
+    folder = ROOT / "out" / "benchmarks"
+    return {p: p.stat().st_mtime_ns for p in folder.rglob("*")} if folder.is_dir() else {}
+
+
 @pytest.mark.slow
 def test_running_the_benchmarks_leaves_git_status_as_it_was(dist, tmp_path):
     if shutil.which("git") is None or _git_status() is None:
         pytest.skip("not a git checkout")
-    before = _git_status()
+    before, out_before = _git_status(), _out_files()
     runs = [("bench_reference.py", ["--stop", "0.5"], "reference.json"),
             ("bench_cosim.py", ["--dist", str(dist), "--stop", "0.05"], "cosim.json"),
             ("bench_study.py", ["--dist", str(dist), "--runs", "4", "--stop", "0.2"], "study.json"),
@@ -33,10 +42,11 @@ def test_running_the_benchmarks_leaves_git_status_as_it_was(dist, tmp_path):
             ("bench_study_plan.py", ["--dist", str(dist), "--samples", "1000", "--runs", "2",
                                      "--workers", "1"], "study_plan.json")]
     for script, args, name in runs:
-        r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args], cwd=ROOT,
-                           capture_output=True, text=True, timeout=900)
+        written = tmp_path / name
+        r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args, "--out", str(written)],
+                           cwd=ROOT, capture_output=True, text=True, timeout=900)
         assert r.returncode == 0, (script, r.stderr[-2000:])
-        written = ROOT / "out" / "benchmarks" / name
-        assert f"wrote {written.relative_to(ROOT)}" in r.stdout.splitlines(), r.stdout[-500:]
+        assert f"wrote {written}" in r.stdout.splitlines(), r.stdout[-500:]
         assert json.loads(written.read_text())
     assert _git_status() == before
+    assert _out_files() == out_before

@@ -87,3 +87,24 @@ def test_a_setting_that_changes_nothing_is_warned_about(tmp_path, capsys, sets, 
     err = capsys.readouterr().err
     got = [line for line in err.splitlines() if line.startswith("nnhfc: warning: ")]
     assert got == [f"nnhfc: warning: {w}" for w in warned], err
+
+
+@pytest.mark.slow
+def test_build_fmi3_counts_its_parts_right_and_says_fmi3(tmp_path):
+    """``nnhfc build --fmi 3``'s progress (plain lines off a terminal): parts 1..N in order,
+    N the parts there are (it ended at "12/11 done"), the kernels once (they were announced
+    three times), and every FMU's line saying FMI 3.0."""
+    import re
+
+    r = run("build", "--fmi", "3", "--out", str(tmp_path / "fmi3"))
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = r.stderr.splitlines()
+    parts = [re.fullmatch(r"  build \(FMI 3\.0\) \[(\d+)/(\d+)\]: (.*)", line) for line in lines]
+    assert all(parts), lines
+    assert [int(m.group(1)) for m in parts] == list(range(1, len(parts) + 1))
+    assert {int(m.group(2)) for m in parts} == {len(parts)}
+    what = [m.group(3) for m in parts]
+    assert sum("kernels" in w for w in what) == 1
+    fmus = [w for w in what if ".fmu (" in w and "System" not in w]
+    # the top pair, the SSP's three-joint pair, the container's scalar pair
+    assert len(fmus) == 6 and all("FMI 3.0" in w for w in fmus), what

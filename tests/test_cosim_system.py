@@ -43,7 +43,7 @@ def test_nnhfc_run_reproduces_the_default_scenario(ssp, tmp_path):
     assert "loops: none, steps in C" in r.stdout
     figs = json.loads(js.read_text())
     # it follows the monolithic reference of the same (sensor) system: q1 within the
-    # coupling error of one step, 2 h max|dq1|
+    # coupling error of one step, 2 h max|dq[1]|
     res = robot_view(Results.from_csv(out))
     ref = simulate_reference(make_scenario("default"), output_interval=1e-3)
     ref_figs = summary(ref)
@@ -231,7 +231,7 @@ sim.terminate(); sim.delete()
 def test_default_ssp_runs_in_omsimulators_command_line_with_nothing_preloaded(ssp, tools, tmp_path):
     """OMSimulator's command line, a C++ host with no Python: the FMUs' binary finds
     and loads one itself (no LD_PRELOAD, no PYTHONPATH). Over 5 s its q1 agrees
-    with the project's master within 2 h max|dq1| (the two masters' coupling
+    with the project's master within 2 h max|dq[1]| (the two masters' coupling
     differs by at most a step of the fastest signal)."""
     T = 5.0
     r = subprocess.run([str(tools / "omsimulator" / "bin" / "OMSimulator"), f"--stopTime={T}",

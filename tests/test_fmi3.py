@@ -426,8 +426,9 @@ def _oms_q1(csv):
 @pytest.mark.slow
 def test_omsimulator_command_line_runs_the_fmi3_ssp_20_s(dist3, dist3s, tools, tmp_path):
     """OMSimulator's command line (a C++ host, no Python in it, none needed) on the
-    scalar FMI 3.0 SSP over 20 s: q1 within 2 h max|dq1| of the project's master on the array
-    FMUs (the masters' coupling differs by at most one step of the fastest signal)."""
+    scalar FMI 3.0 SSP over 20 s: q1 within 2 h max|dq[1]| (dq[1] the speed of joint 1) of the
+    project's master on the array FMUs (the masters' coupling differs by at most one step of
+    the fastest signal)."""
     from tests.conftest import bare_env
     T = 20.0
     r = subprocess.run([str(tools / "omsimulator" / "bin" / "OMSimulator"), f"--stopTime={T}",

@@ -151,3 +151,35 @@ def test_the_committed_study_plots_are_readable_sizes(name):
     2080 × 552)."""
     w, h = png_size(ROOT / "docs" / "study" / f"{name}.png")
     assert 600 <= min(w, h) and max(w, h) <= 1600, (w, h)
+
+
+def test_the_run_plots_rows_are_every_strideth_and_bounded_whatever_the_length():
+    """:class:`cosim.thinned.ThinnedRows` (what ``nnhfc run --plot`` draws): fed 10^6 points
+    in blocks of uneven size, it holds at most 2 * limit + 1 rows, at least limit, and they
+    are exactly the points k with k % stride == 0 and the last, of the columns drawn
+    (prefixes dropped), the others left out."""
+    from cosim.thinned import ThinnedRows
+    n, limit = 1_000_003, 1000
+    k = np.arange(n)
+    names = ["time", "ctrl.e[1]", "plant.q[1]", "plant.lambda_true[1]", "ctrl.W_norm"]
+    table = np.column_stack([k * 1e-3, np.sin(k * 1e-3), k * 2.0, np.cos(k * 1e-3), k * 0.5])
+    thin = ThinnedRows(limit)
+    thin.begin(names)
+    rng = np.random.default_rng(5)
+    first = 0
+    while first < n:
+        size = int(rng.integers(1, 40_000))
+        thin.write(table[first:first + size], first)
+        assert thin.kept <= 2 * limit
+        first += size
+    res = thin.results()
+    assert res.names == ["time", "e[1]", "lambda_true[1]", "W_norm"]
+    stride = thin.stride
+    assert limit <= thin.kept <= 2 * limit and stride == 2 ** round(math.log2(stride))
+    want = np.concatenate([k[k % stride == 0], [n - 1]] if (n - 1) % stride else [k[k % stride == 0]])
+    np.testing.assert_array_equal(res.data, table[want][:, [0, 1, 3, 4]])
+    # a short run keeps every point
+    short = ThinnedRows(limit)
+    short.begin(names)
+    short.write(table[:500], 0)
+    np.testing.assert_array_equal(short.results().data, table[:500][:, [0, 1, 3, 4]])

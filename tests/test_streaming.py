@@ -168,3 +168,24 @@ def test_the_memory_of_a_run_does_not_grow_with_its_length(ssp, tmp_path):
                          "--out", str(tmp_path / "b.csv"))
     assert abs(long - short) <= 0.2 * short, (short, long)
     assert len((tmp_path / "b.csv").read_text().splitlines()) == 1 + 20001
+
+
+def test_run_plot_draws_the_run_and_refuses_a_file_that_is_not_png(ssp, tmp_path):
+    """``nnhfc run --plot FILE.png``: one PNG of the run (three panels; 8 x 8.5 inches at
+    110 dpi, widened by the legends beside the axes), the CSV the same bytes as without
+    it; ``--plot`` naming anything but a .png is one line before the run."""
+    png, out = tmp_path / "run.png", tmp_path / "run.csv"
+    r = cli("run", str(ssp), "--stop", "2", "--quiet", "--out", str(out), "--plot", str(png))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines()[-1] == f"wrote {png}"
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    w, h = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    assert 800 <= w <= 1200 and 850 <= h <= 1000, (w, h)
+    plain = tmp_path / "plain.csv"
+    assert cli("run", str(ssp), "--stop", "2", "--quiet", "--out", str(plain)).returncode == 0
+    assert out.read_bytes() == plain.read_bytes()
+    r = cli("run", str(ssp), "--stop", "2", "--quiet", "--out", str(tmp_path / "x.csv"),
+            "--plot", str(tmp_path / "run.jpg"))
+    assert r.returncode == 1 and r.stderr == f"nnhfc: error: --plot {tmp_path / 'run.jpg'}: must name a .png file\n"
+    assert not (tmp_path / "x.csv").exists()
