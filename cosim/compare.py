@@ -22,7 +22,6 @@ from pathlib import Path
 
 
 from .results import Results, summary
-from .system import robot_view, run_system
 
 __all__ = ["CASES", "compare", "table", "write_report"]
 
@@ -78,10 +77,27 @@ def _exact_model_settings(ssd_path, variant, settings):
     return out
 
 
+#: the rows of a case kept for the plots: every point up to 2 x this many (the default
+#: 20 s at 1 ms, 20 001, whole), every 2nd, 4th, ... of a longer run (cosim.thinned)
+PLOT_ROWS = 12_000
+
+
 def _run_case(args):
+    """One case, streamed (:func:`cosim.system.stream_system`): its figures on the fly
+    (:class:`~cosim.results.OnlineSummary`, the bits of :func:`~cosim.results.summary` of the
+    whole table) and its rows for the plots thinned, so that a case's memory does not grow
+    with ``stop``; the run returns to Python every few thousand steps, so a signal stops it
+    within milliseconds. Returns the rows' names and data, the run's meta data with its
+    ``figures``."""
+    from .results import OnlineSummary
+    from .system import stream_system
+    from .thinned import ThinnedRows
+
     path, variant, settings, stop, step = args
-    res, master = run_system(path, variant, settings, step=step, stop=stop)
-    return robot_view(res).names, robot_view(res).data, res.meta
+    figures, rows = OnlineSummary(), ThinnedRows(PLOT_ROWS, every_column=True)
+    meta, _ = stream_system(path, variant, settings, step=step, stop=stop, sinks=[figures, rows])
+    res = rows.results()
+    return res.names, res.data, dict(meta, figures=figures.figures())
 
 
 def compare(path, variant=None, settings=None, stop=None, step=None, workers=3, progress=False):
@@ -98,19 +114,29 @@ def compare(path, variant=None, settings=None, stop=None, step=None, workers=3, 
 
     from .progress import Tracker
     from .sweep import process_pool
-    with process_pool(min(workers, len(jobs))) as pool, Tracker(len(jobs), "compare", enabled=progress) as tracker:
-        futures = {pool.submit(_run_case, a): k for k, a in jobs.items()}
-        tracker.start(", ".join(CASES[k][0] for k in jobs))
-        for f in as_completed(futures):
-            names, data, meta = f.result()
-            out[futures[f]] = Results(names, data, meta)
-            tracker.advance(CASES[futures[f]][0])
+    from .sweep import interrupted, stop_pool
+    pool = process_pool(min(workers, len(jobs)))
+    try:
+        with Tracker(len(jobs), "compare", enabled=progress) as tracker:
+            futures = {pool.submit(_run_case, a): k for k, a in jobs.items()}
+            tracker.start(", ".join(CASES[k][0] for k in jobs))
+            for f in as_completed(futures):
+                names, data, meta = f.result()
+                out[futures[f]] = Results(names, data, meta)
+                tracker.advance(CASES[futures[f]][0])
+    except BaseException as exc:
+        stop_pool(pool)
+        if interrupted(exc):          # Ctrl-C, SIGTERM: the cases finished, in the table's order
+            exc.compare_runs = {k: out[k] for k in jobs if k in out}
+        raise
+    pool.shutdown()
     return {k: out[k] for k in jobs}
 
 
 def table(runs: dict) -> dict:
-    """``{case: figures}`` over the last half of the run."""
-    return {k: summary(r) for k, r in runs.items()}
+    """``{case: figures}`` over the last half of the run (those computed as it ran, where
+    its rows are thinned)."""
+    return {k: r.meta["figures"] if "figures" in r.meta else summary(r) for k, r in runs.items()}
 
 
 def write_tables(figs: dict, out: Path, meta: dict) -> None:

@@ -823,7 +823,7 @@ def _run_local(system, tasks, workers, on_result, max_attempts=3):
     from concurrent.futures import FIRST_COMPLETED, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    from .sweep import process_pool
+    from .sweep import process_pool, stop_pool
 
     tasks = iter(tasks)
     retry = []                               # (task, attempts) whose worker died
@@ -865,23 +865,10 @@ def _run_local(system, tasks, workers, on_result, max_attempts=3):
                 if broken and not futs:
                     break
         except BaseException:
-            _stop_pool(pool)
+            stop_pool(pool)
             raise
         else:
             pool.shutdown()
-
-
-def _stop_pool(pool):
-    """Stop a local pool now: pending tasks cancelled, running workers terminated."""
-    procs = list(getattr(pool, "_processes", {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for p in procs:
-        try:
-            p.terminate()
-        except Exception:  # noqa: BLE001
-            pass
-    for p in procs:
-        p.join(5)
 
 
 def _run_dask(client, system, tasks, on_result):

@@ -145,12 +145,17 @@ def run_step(args):
     path, variant, settings, h, stop, every, options = args
     path = _local(path)
     from .master import MasterError, SetupError
-    from .system import run_system
+    from .system import stream_system
     t0 = time.perf_counter()
     N = int(round(stop / h))
     out = {"h": h, "stop": N * h, "diverged": False, "message": "", "wall_s": 0.0}
+    # streamed: the points on the grid and the contact watch, in memory that does not grow
+    # with the run (the same values as run_system's whole table gave: on_grid, contact_lost)
+    contact = ContactWatch()
+    grid = GridRows(h, every) if every else None
     try:
-        res, _ = run_system(path, variant, settings, step=h, stop=N * h, **options)
+        stream_system(path, variant, settings, step=h, stop=N * h,
+                      sinks=[contact] + ([grid] if grid is not None else []), **options)
     except SetupError:
         raise                    # the system cannot start at any step: not an instability
     except MasterError as exc:
@@ -158,12 +163,11 @@ def run_step(args):
         out["wall_s"] = time.perf_counter() - t0
         return out
     out["wall_s"] = time.perf_counter() - t0
-    lost = contact_lost(res)
-    if lost:
-        out.update(diverged=True, message=lost)
+    if contact.loss:
+        out.update(diverged=True, message=contact.loss["message"])
         return out
-    if every:
-        out.update(on_grid(res, h, every))
+    if grid is not None:
+        out.update(grid.result())
     return out
 
 
@@ -203,10 +207,47 @@ def process_pool(workers, initializer=None):
 def _exit_cleanly_on_sigterm():
     """In a worker: SIGTERM (the pool shutting down, the user's kill) exits through every
     ``with`` and ``finally``, so that the extracted archives and FMUs are removed; BLAS on
-    one thread (:func:`one_blas_thread`)."""
+    one thread (:func:`one_blas_thread`).
+
+    The first SIGTERM raises SystemExit and puts SIGTERM's default back: a worker's task
+    loop (concurrent.futures) catches a SystemExit raised inside a task as the task's
+    error and waits for the next one, so a worker signalled mid-run unwound the run and
+    lived on, and a study interrupted then hung at exit joining it. A second SIGTERM
+    (:func:`stop_processes`) ends it."""
     import signal
-    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(143))
+
+    def stop(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        sys.exit(143)
+
+    signal.signal(signal.SIGTERM, stop)
     one_blas_thread()
+
+
+def stop_processes(procs, grace=0.25):
+    """End the worker processes ``procs`` now: SIGTERM (each unwinds its run, removing its
+    extracted files: :func:`_exit_cleanly_on_sigterm`), then, for any still alive after
+    ``grace`` seconds in all, SIGTERM again (the default action now) and, failing that,
+    SIGKILL. Unwinding a run takes milliseconds; a worker that unwound it waits for its
+    next task and is alive at ``grace``."""
+    procs = [p for p in procs if p.is_alive()]
+    for p in procs:
+        try:
+            p.terminate()
+        except Exception:  # noqa: BLE001 - gone already
+            pass
+    deadline = time.monotonic() + grace
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+    for again in (lambda p: p.terminate(), lambda p: p.kill()):
+        alive = [p for p in procs if p.is_alive()]
+        for p in alive:
+            try:
+                again(p)
+            except Exception:  # noqa: BLE001
+                pass
+        for p in alive:
+            p.join(grace)
 
 
 def one_blas_thread():
@@ -335,22 +376,48 @@ def grid_errors(run, ref):
             "rms_err_lambda": float(np.sqrt(np.mean(dl ** 2)))}
 
 
-def _pool_map(fn, jobs, workers, progress=True, label="runs", client=None):
+def stop_pool(pool):
+    """Stop a local pool now: pending tasks cancelled, running workers ended
+    (:func:`stop_processes`); its ``with`` would wait for the running tasks to finish."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    stop_processes(procs)
+
+
+def interrupted(exc) -> bool:
+    """``exc`` is Ctrl-C or the command line's SIGTERM (a BaseException that is no Exception),
+    on which a command keeps what is finished."""
+    return isinstance(exc, BaseException) and not isinstance(exc, Exception)
+
+
+def _pool_map(fn, jobs, workers, progress=True, label="runs", client=None, results=None):
+    """``[fn(job) for job in jobs]`` on a Dask cluster or local processes; ``results`` (a
+    list as long as ``jobs``), when given, is filled as they finish, so that a caller
+    interrupted keeps those finished. Ctrl-C or SIGTERM stops the pool at once."""
     from .progress import Tracker
-    results = [None] * len(jobs)
+    results = [None] * len(jobs) if results is None else results
     with Tracker(len(jobs), label, enabled=progress) as tracker:
         if client is not None:                  # a Dask cluster
             from distributed import as_completed as dask_completed
             futs = {f: i for i, f in enumerate(client.map(fn, jobs, pure=False))}
-            for f in dask_completed(list(futs)):
-                results[futs[f]] = f.result()
-                tracker.advance("dask")
+            try:
+                for f in dask_completed(list(futs)):
+                    results[futs[f]] = f.result()
+                    tracker.advance("dask")
+            except BaseException:
+                client.cancel(list(futs))
+                raise
             return results
-        with process_pool(max(1, min(workers, len(jobs)))) as pool:
+        pool = process_pool(max(1, min(workers, len(jobs))))
+        try:
             futs = {pool.submit(fn, j): i for i, j in enumerate(jobs)}
             for f in as_completed(futs):
                 results[futs[f]] = f.result()
                 tracker.advance()
+        except BaseException:
+            stop_pool(pool)
+            raise
+        pool.shutdown()
     return results
 
 
@@ -394,10 +461,14 @@ def observed_limit(path, variant, settings, h_stable, h_unstable, stop_stab, cli
         return pool.submit(run_step, job).result()["diverged"]
 
     try:
-        return _bisect(unstable, h_stable, h_unstable, rel, max_doublings)
-    finally:
+        found = _bisect(unstable, h_stable, h_unstable, rel, max_doublings)
+    except BaseException:
         if client is None:
-            pool.shutdown()
+            stop_pool(pool)
+        raise
+    if client is None:
+        pool.shutdown()
+    return found
 
 
 def _bisect(unstable, h_stable, h_unstable, rel, max_doublings):
@@ -442,32 +513,32 @@ def sweep(path, variant=None, settings=None, steps=DEFAULT_STEPS, stop=None, wor
     client = _dask_client(dask) if dask is not None else None
     where = Shipped(path) if client is not None else str(path)
     jobs = [(where, variant, settings, h, T, every, options) for h in steps]
-    if client is not None:
-        ref_future = client.submit(_reference_task, (scenario, every), pure=False)
-        runs = _pool_map(run_step, jobs, workers, progress, client=client)
-        ref = ref_future.result()
-    else:
-        with process_pool(1) as refpool:
-            ref_future = refpool.submit(_reference_task, (scenario, every))
-            runs = _pool_map(run_step, jobs, max(1, workers - 1) if workers > 1 else 1, progress)
+    finished = [None] * len(jobs)
+    ref_future = None
+    try:
+        if client is not None:
+            ref_future = client.submit(_reference_task, (scenario, every), pure=False)
+            runs = _pool_map(run_step, jobs, workers, progress, client=client, results=finished)
             ref = ref_future.result()
-    rows = []
-    p = ref["q1"].shape[1]
-    for r in runs:
-        row = {"h": r["h"], "diverged": r["diverged"], "message": r["message"], "wall_s": r["wall_s"]}
-        if not r["diverged"]:
-            r["q1"] = r["q1"][:, :p]          # the free coordinates
-            row.update(grid_errors(r, ref))
-        rows.append(row)
-    for a, b, ra, rb in zip(rows, rows[1:], runs, runs[1:]):
-        if a["diverged"] or b["diverged"]:
-            continue
-        ratio = b["h"] / a["h"]
-        for key in ("max_err_q1", "max_err_lambda"):
-            if a[key] > 0 and b[key] > 0:
-                b[f"order_{key[8:]}"] = math.log(b[key] / a[key]) / math.log(ratio)
-        k = min(len(ra["q1"]), len(rb["q1"]))
-        a["richardson_err_q1"] = float(np.max(np.abs(ra["q1"][:k] - rb["q1"][:k])) / (ratio - 1))
+        else:
+            refpool = process_pool(1)
+            try:
+                ref_future = refpool.submit(_reference_task, (scenario, every))
+                runs = _pool_map(run_step, jobs, max(1, workers - 1) if workers > 1 else 1, progress,
+                                 results=finished)
+                ref = ref_future.result()
+            except BaseException:
+                stop_pool(refpool)
+                raise
+            refpool.shutdown()
+    except BaseException as exc:
+        if interrupted(exc):        # the steps run so far, against the reference if it is done
+            done = ref_future is not None and ref_future.done() and not ref_future.cancelled()
+            ref = ref_future.result() if done and ref_future.exception() is None else None
+            exc.sweep_rows = step_rows([r for r in finished if r is not None], ref)
+            exc.sweep_steps = len(steps)
+        raise
+    rows = step_rows(runs, ref)
     stable = [r["h"] for r in rows if not r["diverged"]]
     unstable = [r["h"] for r in rows if r["diverged"]]
     loop = force_loop_for(scenario, ideal, delay=options.get("loops") == "delay")
@@ -484,8 +555,13 @@ def sweep(path, variant=None, settings=None, steps=DEFAULT_STEPS, stop=None, wor
     result["observed_order_q1"] = orders
     if bisect and stable:
         first_bad = min((h for h in unstable if h > max(stable)), default=math.inf)
-        lo, hi = observed_limit(where, variant, settings, max(stable), first_bad, stop_stability,
-                                client=client, options=options)
+        try:
+            lo, hi = observed_limit(where, variant, settings, max(stable), first_bad, stop_stability,
+                                    client=client, options=options)
+        except BaseException as exc:
+            if interrupted(exc):          # every step is run: the whole table is kept
+                exc.sweep_rows, exc.sweep_steps = rows, len(steps)
+            raise
         result["observed_limit"] = {"stable": lo, "unstable": hi}
     elif not stable:
         result["observed_limit"] = {"stable": 0.0, "unstable": steps[0]}
@@ -493,6 +569,32 @@ def sweep(path, variant=None, settings=None, steps=DEFAULT_STEPS, stop=None, wor
     result["ran_on"] = f"dask {client.scheduler.address}" if client is not None else f"{workers} local processes"
     result["_runs"] = runs
     return result
+
+
+def step_rows(runs, ref):
+    """The sweep's table: a row per run of ``runs`` (in the order of their steps) with its
+    errors against the reference ``ref`` (:func:`_reference_task`; None: no errors), the
+    observed order between a step and the one before it, the Richardson estimate."""
+    rows = []
+    p = ref["q1"].shape[1] if ref is not None else None
+    for r in runs:
+        row = {"h": r["h"], "diverged": r["diverged"], "message": r["message"], "wall_s": r["wall_s"]}
+        if not r["diverged"] and p is not None:
+            r["q1"] = r["q1"][:, :p]          # the free coordinates
+            row.update(grid_errors(r, ref))
+        rows.append(row)
+    if p is None:
+        return rows
+    for a, b, ra, rb in zip(rows, rows[1:], runs, runs[1:]):
+        if a["diverged"] or b["diverged"]:
+            continue
+        ratio = b["h"] / a["h"]
+        for key in ("max_err_q1", "max_err_lambda"):
+            if a[key] > 0 and b[key] > 0:
+                b[f"order_{key[8:]}"] = math.log(b[key] / a[key]) / math.log(ratio)
+        k = min(len(ra["q1"]), len(rb["q1"]))
+        a["richardson_err_q1"] = float(np.max(np.abs(ra["q1"][:k] - rb["q1"][:k])) / (ratio - 1))
+    return rows
 
 
 def stability_map(path, variant, settings, name, values, h_start, stop_stability=3.0, workers=None,

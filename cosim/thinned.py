@@ -1,5 +1,6 @@
 """A thinned copy of a few columns of a streamed run, in memory bounded whatever its length:
-what ``nnhfc run --plot`` draws (:func:`cosim.plots.run_plot`).
+what ``nnhfc run --plot`` draws (:func:`cosim.plots.run_plot`), and the runs of
+``nnhfc compare`` its plots are drawn from.
 
 :class:`ThinnedRows` is a sink of :func:`cosim.system.stream_system` (``begin(names, master)``,
 ``write(rows, first)``). It keeps the points ``k`` (the master's grid index) with
@@ -22,12 +23,14 @@ PLOT_COLUMNS = ("lambda_true[1]", "lambda[1]", "lambda_d[1]", "W_norm", "V_norm"
 
 class ThinnedRows:
     """Every ``stride``-th row of ``time``, the ``e[k]`` and :data:`PLOT_COLUMNS` (those the
-    run has), ``stride`` doubling to keep at most ``2 * limit`` of them."""
+    run has; ``every_column``: all its columns), ``stride`` doubling to keep at most
+    ``2 * limit`` of them."""
 
-    def __init__(self, limit: int = 6000):
+    def __init__(self, limit: int = 6000, every_column: bool = False):
         if limit < 1:
             raise ValueError(f"limit {limit!r}: must be >= 1")
         self.limit, self.stride = int(limit), 1
+        self.every_column = every_column        # all the run's columns, not only those drawn
         self.names, self._cols = None, None
         self._k = np.zeros(0, dtype=np.int64)         # grid index of each kept row
         self._rows = None
@@ -36,7 +39,7 @@ class ThinnedRows:
     def begin(self, names, master=None):
         short = ["time"] + [n.split(".", 1)[-1] for n in names[1:]]
         wanted = [i for i, n in enumerate(short)
-                  if i == 0 or n.startswith("e[") or n in PLOT_COLUMNS]
+                  if i == 0 or self.every_column or n.startswith("e[") or n in PLOT_COLUMNS]
         self._cols = np.array(wanted)
         self.names = [short[i] for i in wanted]
         self._rows = np.zeros((0, len(wanted)))

@@ -458,20 +458,36 @@ def cmd_compare(args) -> int:
     check_settings(args.ssp, args.variant, settings)      # before any progress line
     _warn_no_effect_in_system(args, settings)
     t0 = time.perf_counter()
-    runs = compare(args.ssp, args.variant, settings, args.stop, args.step, progress=True)
+
+    def meta_of(runs):
+        first = next(iter(runs.values()))
+        title = system_name + (f" ({', '.join(f'{k}={v}' for k, v in settings.items())})" if settings else "")
+        return {"title": title, "description": description, "stop": float(first.time[-1]),
+                "step": float(first.time[1] - first.time[0]), "command": args.command_line,
+                "system": system_name, "settings": settings}
+
+    try:
+        runs = compare(args.ssp, args.variant, settings, args.stop, args.step, progress=True)
+    except (KeyboardInterrupt, Terminated) as exc:
+        done = getattr(exc, "compare_runs", {})
+        if done:                          # the table's rows of the cases finished
+            out.mkdir(parents=True, exist_ok=True)
+            write_tables(table(done), out, meta_of(done))
+        return _stopped(exc, f"{len(done)} of {len(CASES)} cases done, "
+                                 + (f"kept in {out / 'compare.csv'} ({', '.join(done)})" if done
+                                    else "nothing written"))
     out.mkdir(parents=True, exist_ok=True)                # once there is something to write
     figs = table(runs)
-    first = runs["nn"]
-    stop = float(first.time[-1])
-    step = float(first.time[1] - first.time[0])
-    title = system_name + (f" ({', '.join(f'{k}={v}' for k, v in settings.items())})" if settings else "")
-    meta = {"title": title, "description": description, "stop": stop, "step": step,
-            "command": args.command_line,
-            "system": system_name, "settings": settings}
+    meta = meta_of(runs)
     labels = {k: v[0] for k, v in CASES.items()}
-    images = comparison_plots(runs, labels, out, title, plant_parameters(args.ssp, args.variant, settings))
-    write_tables(figs, out, meta)
-    report = write_report(figs, images, out, meta)
+    write_tables(figs, out, meta)                         # first: what an interrupt keeps
+    try:
+        images = comparison_plots(runs, labels, out, meta["title"],
+                                  plant_parameters(args.ssp, args.variant, settings))
+        report = write_report(figs, images, out, meta)
+    except (KeyboardInterrupt, Terminated) as exc:
+        return _stopped(exc, f"{len(runs)} of {len(CASES)} cases done, kept in {out / 'compare.csv'} "
+                             "(plots and report.md not written)")
     print(format_table(figs))
     print(f"wrote {out / 'compare.json'}, {out / 'compare.csv'}, {len(images)} plots and {report} "
           f"in {time.perf_counter() - t0:.1f} s")
@@ -491,7 +507,7 @@ def cmd_sweep(args) -> int:
     from cosim.plots import history_plot, sweep_plots
     from cosim.scenarios import parse_settings
     from cosim.results import Results
-    from cosim.sweep import DEFAULT_STEPS, history_run, process_pool, stability_map, sweep
+    from cosim.sweep import DEFAULT_STEPS, history_run, process_pool, stability_map, stop_pool, sweep
 
     from cosim.sweep import check_settings
 
@@ -507,30 +523,40 @@ def cmd_sweep(args) -> int:
     _warn_no_effect_in_system(args, settings)
     t0 = time.perf_counter()
     opts = {"loops": args.loops}
-    result = sweep(args.ssp, args.variant, settings, steps, args.stop, args.workers,
-                   args.stability_stop, not args.no_bisect, dask=args.dask, **opts)
-    out.mkdir(parents=True, exist_ok=True)                # once the sweep's input was good
-    result.pop("_runs")
-    maps = []
-    for name, values in (("ctrl.Kf", args.map_kf), ("plant.k_env", args.map_ke)):
-        if values:
-            maps.append(stability_map(args.ssp, args.variant, settings, name, values, max(steps),
-                                      args.stability_stop, args.workers, **opts))
-    result["maps"] = maps
-    images = sweep_plots(result, out, maps)
-    with process_pool(1) as pool:
-        names, data, meta = pool.submit(history_run, args.ssp, args.variant, settings,
-                                        args.history_step, args.stop, opts).result()
+    result = None
+    try:
+        result = sweep(args.ssp, args.variant, settings, steps, args.stop, args.workers,
+                       args.stability_stop, not args.no_bisect, dask=args.dask, **opts)
+        out.mkdir(parents=True, exist_ok=True)                # once the sweep's input was good
+        result.pop("_runs")
+        maps = []
+        for name, values in (("ctrl.Kf", args.map_kf), ("plant.k_env", args.map_ke)):
+            if values:
+                maps.append(stability_map(args.ssp, args.variant, settings, name, values, max(steps),
+                                          args.stability_stop, args.workers, **opts))
+        result["maps"] = maps
+        images = sweep_plots(result, out, maps)
+        pool = process_pool(1)
+        try:
+            names, data, meta = pool.submit(history_run, args.ssp, args.variant, settings,
+                                            args.history_step, args.stop, opts).result()
+        except BaseException:
+            stop_pool(pool)
+            raise
+        pool.shutdown()
+    except (KeyboardInterrupt, Terminated) as exc:
+        rows = result["steps"] if result is not None else getattr(exc, "sweep_rows", [])
+        if rows:                          # the table's rows of the steps run so far
+            out.mkdir(parents=True, exist_ok=True)
+            _write_sweep_csv(out / "sweep.csv", rows)
+        blank = rows and all("max_err_q1" not in r for r in rows if not r["diverged"])
+        return _stopped(exc, f"{len(rows)} of {len(steps)} steps run, "
+                                 + (f"kept in {out / 'sweep.csv'}" if rows else "nothing written")
+                                 + (" (no errors: the reference had not finished)" if blank else ""))
     images["history"] = history_plot(Results(names, data, meta), out / "time_history.png",
                                      f"{result['system']} at h = {args.history_step * 1e3:g} ms")
     (out / "sweep.json").write_text(json.dumps(result, indent=2, default=float))
-    with open(out / "sweep.csv", "w", newline="") as fh:
-        keys = ["h", "diverged", "max_err_q1", "rms_err_q1", "max_err_lambda", "rms_err_lambda",
-                "order_q1", "order_lambda", "richardson_err_q1", "wall_s"]
-        w = csv.writer(fh)
-        w.writerow(keys)
-        for r in result["steps"]:
-            w.writerow([r.get(k, "") for k in keys])
+    _write_sweep_csv(out / "sweep.csv", result["steps"])
     for m in maps:
         with open(out / f"stability_map_{m['parameter'].replace('.', '_')}.csv", "w", newline="") as fh:
             w = csv.writer(fh)
@@ -561,6 +587,29 @@ def cmd_sweep(args) -> int:
     print(f"wrote {out / 'sweep.json'}, {out / 'sweep.csv'} and {len(images)} plots in "
           f"{time.perf_counter() - t0:.1f} s")      # the whole command: maps and history included
     return 0
+
+
+#: the sweep's table, sweep.csv
+SWEEP_COLUMNS = ["h", "diverged", "max_err_q1", "rms_err_q1", "max_err_lambda", "rms_err_lambda",
+                 "order_q1", "order_lambda", "richardson_err_q1", "wall_s"]
+
+
+def _write_sweep_csv(path, rows):
+    import csv
+
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(SWEEP_COLUMNS)
+        for r in rows:
+            w.writerow([r.get(k, "") for k in SWEEP_COLUMNS])
+
+
+def _stopped(exc, what) -> int:
+    """A command stopped by Ctrl-C (exit 130) or SIGTERM (143) after keeping what was done:
+    one line that says which, and ``what``."""
+    kind, code = ("terminated", 143) if isinstance(exc, Terminated) else ("interrupted", 130)
+    print(f"nnhfc: {kind}: {what}", file=sys.stderr)
+    return code
 
 
 def cmd_study(args) -> int:

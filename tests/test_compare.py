@@ -145,3 +145,30 @@ def test_learning_off_against_the_monolithic_reference(dist):
     assert lo <= off_c / nn_c <= hi, (lo, off_c / nn_c, hi)
     # the coupling error stays well below what it is compared with: the bounds are not vacuous
     assert nn_d < 0.5 * nn_r and off_d < 0.05 * off_r, (nn_d, nn_r, off_d, off_r)
+
+
+@pytest.mark.slow
+def test_sigterm_keeps_the_table_of_the_cases_done(dist, tmp_path):
+    """SIGTERM to a 120 s compare once a case has finished: exit 143, one line saying
+    "terminated" and which cases compare.csv keeps, its rows exactly those cases, each of
+    whole figures (0 < rms e <= max|e| and rms tau <= max|tau|, exact for any run)."""
+    import csv
+    import re
+    import signal
+
+    from tests.test_sweep import signalled
+    out = tmp_path / "cmp"
+    code, lines, _ = signalled(["compare", str(dist / SSP_NAME), "--stop", "120", "--out", str(out)],
+                                    lambda line: re.match(r"  compare: [12]/3 done", line), signal.SIGTERM)
+    assert code == 143, lines
+    m = re.fullmatch(rf"nnhfc: terminated: ([123]) of 3 cases done, kept in {re.escape(str(out / 'compare.csv'))}"
+                     r"( \(.*\))?", lines[-1])
+    assert m and [x for x in lines if x.startswith("nnhfc:")] == [lines[-1]], lines
+    with open(out / "compare.csv", newline="") as fh:
+        table = list(csv.DictReader(fh))
+    assert len(table) == int(m.group(1))
+    from cosim.compare import CASES
+    assert {row["case"] for row in table} <= set(CASES)
+    for row in table:
+        f = {k: float(v) for k, v in row.items() if k != "case"}
+        assert 0 < f["rms_e"] <= f["max_abs_e"] and 0 < f["rms_tau"] <= f["max_abs_tau"], row

@@ -338,3 +338,64 @@ def test_common_grid_of_whole_seconds_and_bisection_at_exactly_the_ratio():
     asked = []
     assert _bisect(lambda h: asked.append(h) or True, 1.0, 1.5, 0.5, 5) == (1.0, 1.5)
     assert asked == []                                  # 1.5 / 1.0 = 1 + rel: narrow enough
+
+
+def signalled(cmd, ready, sig, timeout=300):
+    """Run the command line ``cmd`` (``nnhfc`` arguments), send it ``sig`` once a line of
+    its stderr satisfies ``ready``; returns ``(returncode, stderr lines, seconds from the
+    signal to the exit)``. SIGINT as a terminal gives it, whatever this process inherited
+    (a background job starts with SIGINT ignored)."""
+    import signal
+    import threading
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "nnhfc.cli", *cmd], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    lines, seen = [], threading.Event()
+
+    def read():
+        for line in proc.stderr:
+            lines.append(line.rstrip("\n"))
+            if ready(lines[-1]):
+                seen.set()
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    assert seen.wait(timeout), lines
+    t = time.monotonic()
+    proc.send_signal(sig)
+    code = proc.wait(timeout=60)
+    waited = time.monotonic() - t
+    reader.join()
+    return code, lines, waited
+
+
+@pytest.mark.slow
+def test_ctrl_c_keeps_the_rows_of_the_steps_run(ssp, tmp_path):
+    """Ctrl-C once a step of a 200 s sweep has run: exit 130, one line (the last on stderr,
+    the only one of nnhfc's) that says how many steps are kept, sweep.csv with exactly those
+    rows, each a real error: q1 within the coupling error of one step, 0 < max|q1 - q1_ref|
+    < 2 h max|dq[1]| (max|dq[1]| = 0.5 rad/s, the reference's tangential speed), and
+    nothing else written."""
+    import re
+    import signal
+
+    out = tmp_path / "sw"
+    steps = [1e-3, 2e-3, 5e-3, 1e-2]
+    code, lines, _ = signalled(["sweep", ssp, "--stop", "200", "--steps", *map(str, steps),
+                                     "--workers", "2", "--no-bisect", "--out", str(out)],
+                                    lambda line: line.startswith("  runs: 1/4 done"), signal.SIGINT)
+    assert code == 130, lines
+    ours = [x for x in lines if x.startswith("nnhfc:")]
+    m = re.fullmatch(rf"nnhfc: interrupted: ([1-4]) of 4 steps run, kept in {re.escape(str(out / 'sweep.csv'))}",
+                     lines[-1])
+    assert m and ours == [lines[-1]], lines
+    rows = (out / "sweep.csv").read_text().splitlines()
+    assert rows[0].startswith("h,diverged,max_err_q1,")
+    assert len(rows) - 1 == int(m.group(1))
+    for row in rows[1:]:
+        h, diverged, err = row.split(",")[:3]
+        assert float(h) in steps and diverged == "False"
+        assert 0 < float(err) < 2 * float(h) * 0.5, row
+    assert sorted(p.name for p in out.iterdir()) == ["sweep.csv"]
