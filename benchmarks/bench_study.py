@@ -60,6 +60,20 @@ seed = 1
 """
 
 
+def study_spec(args, name):
+    """A fresh folder and the benchmark's study (:data:`SPEC`) of ``args.runs`` runs of
+    ``args.stop`` s on ``args.dist``'s SSP in it: ``(folder, spec)``."""
+    from cosim.study import load_spec
+
+    ssp = Path(args.dist) / "HybridForceControl.ssp"
+    if not ssp.exists():
+        sys.exit(f"{name}: no {ssp}: run nnhfc build first (or --dist DIR)")
+    tmp = Path(tempfile.mkdtemp(prefix=f"nnhfc_{name}_"))
+    spec_path = tmp / "study.toml"
+    spec_path.write_text(SPEC.format(ssp=ssp, stop=args.stop, runs=args.runs))
+    return tmp, load_spec(spec_path)
+
+
 def _table(folder):
     from cosim.study import MEASURED
     with open(Path(folder) / "runs.csv", newline="") as fh:
@@ -107,15 +121,9 @@ def main(argv=None):
     ap.add_argument("--out", default=str(ROOT / "out" / "benchmarks" / "study.json"))
     args = ap.parse_args(argv)
 
-    from cosim.study import load_spec, run_study
+    from cosim.study import run_study
 
-    ssp = Path(args.dist) / "HybridForceControl.ssp"
-    if not ssp.exists():
-        sys.exit(f"bench_study: no {ssp}: run nnhfc build first (or --dist DIR)")
-    tmp = Path(tempfile.mkdtemp(prefix="nnhfc_bench_study_"))
-    spec_path = tmp / "study.toml"
-    spec_path.write_text(SPEC.format(ssp=ssp, stop=args.stop, runs=args.runs))
-    spec = load_spec(spec_path)
+    tmp, spec = study_spec(args, "bench_study")
     results = {}
     tables = {}
 

@@ -71,6 +71,12 @@ CHECK_AHEAD = 256
 #: tasks in flight per local worker (the plan is drawn lazily: memory does not grow with
 #: ``samples``)
 IN_FLIGHT = 2
+#: the work one task (a batch of parameter sets' runs) carries, in seconds of the runs'
+#: measured cost: a task costs about 1-3 ms of a local pool's submitting and pickling and
+#: about 5 ms of Dask's scheduling, so batches of these sizes keep that to about 1 %
+BATCH_S = {"local": 0.25, "dask": 0.5}
+#: the most parameter sets in one task
+MAX_BATCH = 512
 
 
 class SpecError(ValueError):
@@ -602,6 +608,49 @@ def run_task(system, task):
     return out
 
 
+def run_batch(system, batch):
+    """A worker's task of a batch of :func:`run_task`'s tasks: their outs, in order."""
+    return [run_task(system, task) for task in batch]
+
+
+class Batcher:
+    """Batches of tasks sized from their measured cost: each batch as many tasks as take
+    about ``target_s`` at the mean wall time per task so far (one task until the first
+    results), at most :data:`MAX_BATCH`, and no more than the tasks left spread over
+    ``slots`` (so that the last batches keep every worker busy)."""
+
+    def __init__(self, tasks, target_s, slots, total):
+        self.tasks, self.target_s, self.slots = iter(tasks), target_s, max(1, slots)
+        self.left = total                # runs not yet drawn (an upper bound of the tasks left)
+        self.cost, self.measured = 0.0, 0       # the runs' wall seconds, and tasks measured
+        self.exhausted = False
+
+    def observe(self, outs):
+        """The results of a batch (lists of ``(run, row, stats)``, one per task)."""
+        for out in outs:
+            self.cost += sum(stats.get("wall_s", 0.0) for _, _, stats in out)
+            self.measured += 1
+
+    def size(self) -> int:
+        if not self.measured or self.cost <= 0:
+            return 1
+        per_task = self.cost / self.measured
+        n = int(self.target_s / per_task) or 1
+        return max(1, min(n, MAX_BATCH, -(-self.left // self.slots)))
+
+    def next(self):
+        """The next batch (a list of tasks), or None when there is none."""
+        batch = []
+        for _ in range(self.size()):
+            task = next(self.tasks, None)
+            if task is None:
+                self.exhausted = True
+                break
+            batch.append(task)
+            self.left -= len(task["runs"])
+        return batch or None
+
+
 # -- the table on disk -------------------------------------------------------------------
 def _cell(v):
     if isinstance(v, bool):
@@ -815,20 +864,20 @@ def _study_worker_init():
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _run_local(system, tasks, workers, on_result, max_attempts=3):
+def _run_local(system, tasks, workers, on_result, max_attempts=3, total=None):
     """Run ``tasks`` (an iterable, drawn as there is room) on ``workers`` local processes,
-    at most :data:`IN_FLIGHT` per worker in flight; ``on_result(task, out)`` for each. A
-    worker that dies costs only its tasks in flight: the pool is rebuilt and they run
-    again (a task that kills its worker ``max_attempts`` times is given up as failed)."""
+    in batches (:class:`Batcher`, :data:`BATCH_S`), at most :data:`IN_FLIGHT` batches per
+    worker in flight; ``on_result(task, out)`` for each task. A worker that dies costs only
+    its batches in flight: the pool is rebuilt and their tasks run again, one a batch (a
+    task that kills its worker ``max_attempts`` times is given up as failed)."""
     from concurrent.futures import FIRST_COMPLETED, wait
     from concurrent.futures.process import BrokenProcessPool
 
     from .sweep import process_pool, stop_pool
 
-    tasks = iter(tasks)
+    batches = Batcher(tasks, BATCH_S["local"], IN_FLIGHT * workers, total if total is not None else 1 << 62)
     retry = []                               # (task, attempts) whose worker died
-    exhausted = False
-    while retry or not exhausted:
+    while retry or not batches.exhausted:
         pool = process_pool(max(1, workers), initializer=_study_worker_init)
         broken = False
         try:
@@ -837,31 +886,36 @@ def _run_local(system, tasks, workers, on_result, max_attempts=3):
                 while len(futs) < IN_FLIGHT * workers and not broken:
                     if retry:
                         task, attempts = retry.pop(0)
-                    elif not exhausted:
-                        task = next(tasks, None)
-                        if task is None:
-                            exhausted = True
+                        batch = [task]
+                    elif not batches.exhausted:
+                        batch, attempts = batches.next(), 0
+                        if batch is None:
                             break
-                        attempts = 0
                     else:
                         break
-                    futs[pool.submit(run_task, system, task)] = (task, attempts)
+                    futs[pool.submit(run_batch, system, batch)] = (batch, attempts)
                 if not futs:
                     break
                 done, _ = wait(list(futs), timeout=0.5, return_when=FIRST_COMPLETED)
                 for f in done:
-                    task, attempts = futs.pop(f)
+                    batch, attempts = futs.pop(f)
                     try:
-                        out = f.result()
+                        outs = f.result()
                     except BrokenProcessPool:
                         broken = True
-                        if attempts + 1 >= max_attempts:
-                            out = [(run, _row("failed", f"its worker process died {attempts + 1} times"), {})
-                                   for run, _ in task["runs"]]
-                        else:
-                            retry.append((task, attempts + 1))
+                        if len(batch) > 1:                 # which task killed it: one by one
+                            retry += [(task, attempts) for task in batch]
                             continue
-                    on_result(task, out)
+                        if attempts + 1 >= max_attempts:
+                            outs = [[(run, _row("failed", f"its worker process died {attempts + 1} times"), {})
+                                     for run, _ in batch[0]["runs"]]]
+                        else:
+                            retry.append((batch[0], attempts + 1))
+                            continue
+                    else:
+                        batches.observe(outs)
+                    for task, out in zip(batch, outs):
+                        on_result(task, out)
                 if broken and not futs:
                     break
         except BaseException:
@@ -871,32 +925,36 @@ def _run_local(system, tasks, workers, on_result, max_attempts=3):
             pool.shutdown()
 
 
-def _run_dask(client, system, tasks, on_result):
-    """Run ``tasks`` (an iterable, drawn as there is room: :data:`IN_FLIGHT` per worker
-    thread) on a Dask cluster: the SSP is scattered once to every worker; a worker that
-    dies costs its tasks in flight, which the scheduler runs again elsewhere."""
+def _run_dask(client, system, tasks, on_result, total=None):
+    """Run ``tasks`` (an iterable, drawn as there is room: :data:`IN_FLIGHT` batches per
+    worker thread, :class:`Batcher`, :data:`BATCH_S`) on a Dask cluster: the SSP is
+    scattered once to every worker; a worker that dies costs its batches in flight, which
+    the scheduler runs again elsewhere."""
     from distributed import as_completed as dask_completed
 
     from .sweep import Shipped
     shipped = client.scatter(Shipped(system), broadcast=True, hash=False)
     slots = IN_FLIGHT * max(1, sum(client.nthreads().values()))
-    tasks = iter(tasks)
+    batches = Batcher(tasks, BATCH_S["dask"], slots, total if total is not None else 1 << 62)
     futs = {}
 
     def submit():
-        t = next(tasks, None)
-        if t is None:
+        batch = batches.next()
+        if batch is None:
             return None
-        key = f"nnhfc-study-{shipped.key[-8:]}-{t['runs'][0][0]}"
-        f = client.submit(run_task, shipped, t, key=key, pure=False)
-        futs[f] = t
+        key = f"nnhfc-study-{shipped.key[-8:]}-{batch[0]['runs'][0][0]}"
+        f = client.submit(run_batch, shipped, batch, key=key, pure=False)
+        futs[f] = batch
         return f
 
     first = [f for f in (submit() for _ in range(slots)) if f is not None]
     try:
         queue = dask_completed(first)
         for f in queue:
-            on_result(futs.pop(f), f.result())
+            batch, outs = futs.pop(f), f.result()
+            batches.observe(outs)
+            for task, out in zip(batch, outs):
+                on_result(task, out)
             more = submit()
             if more is not None:
                 queue.add(more)
@@ -984,9 +1042,9 @@ def run_study(spec: StudySpec, out, workers=None, dask=None, resume=False, progr
     try:
         with tracker:
             if client is not None:
-                _run_dask(client, spec.system, tasks, on_result)
+                _run_dask(client, spec.system, tasks, on_result, total - done_before)
             else:
-                _run_local(spec.system, tasks, workers, on_result)
+                _run_local(spec.system, tasks, workers, on_result, total=total - done_before)
     except KeyboardInterrupt:
         raise StudyInterrupted(len(table.done), total, table.path) from None
     finally:

@@ -39,6 +39,8 @@ def test_running_the_benchmarks_leaves_git_status_as_it_was(dist, tmp_path):
             ("bench_study.py", ["--dist", str(dist), "--runs", "4", "--stop", "0.2"], "study.json"),
             ("bench_fmi3.py", ["--stop", "0.05", "--repeat", "1"], "fmi3.json"),
             ("bench_long_run.py", ["--dist", str(dist), "--stops", "0.05", "0.1"], "long_run.json"),
+            ("bench_study_batches.py", ["--dist", str(dist), "--runs", "4", "--stop", "0.2"],
+             "study_batches.json"),
             ("bench_study_plan.py", ["--dist", str(dist), "--samples", "1000", "--runs", "2",
                                      "--workers", "1"], "study_plan.json")]
     for script, args, name in runs:

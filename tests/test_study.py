@@ -210,6 +210,36 @@ def test_two_workers_same_table(one_worker, spec_file, tmp_path):
     assert table(tmp_path / "two") == table(out1)
 
 
+def test_batches_of_runs_give_the_table_and_figures_of_one_run_a_task(one_worker, spec_file, tmp_path,
+                                                                     monkeypatch):
+    """Tasks that carry batches of parameter sets (sized from the runs' cost; here forced
+    large: a target of 100 s a task, so that only the spread over the workers bounds them)
+    give the table of one run a task (a target of 0), cell for cell, and the same figures
+    of the summary; and the batches were batches (fewer tasks than runs)."""
+    import cosim.study as study
+    out1, summary1 = one_worker
+    sizes = []
+    original = study.Batcher.next
+
+    def counted(self):
+        batch = original(self)
+        if batch is not None:
+            sizes.append(len(batch))
+        return batch
+
+    monkeypatch.setattr(study.Batcher, "next", counted)
+    runs = {}
+    for name, target in (("single", 0.0), ("batched", 100.0)):
+        monkeypatch.setitem(study.BATCH_S, "local", target)
+        sizes.clear()
+        runs[name] = run_study(load_spec(spec_file), tmp_path / name, workers=2, progress=False), list(sizes)
+    assert runs["single"][1] == [1] * 16
+    assert max(runs["batched"][1]) > 1 and sum(runs["batched"][1]) == 16
+    assert table(tmp_path / "single") == table(tmp_path / "batched") == table(out1)
+    for name in runs:
+        assert runs[name][0]["per_step"] == summary1["per_step"]
+
+
 def test_summary_is_computed_from_the_table(one_worker):
     """Quantiles against numpy on the table's column, rank correlations against scipy's
     spearmanr, shares against counts."""
