@@ -186,7 +186,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --fmi 3: every element a scalar variable of its FMI 2.0 name (q[1]), "
                         "no arrays, for importers without FMI 3.0 arrays such as OMSimulator 3.0 "
                         "(default folder dist/fmi3-scalars)")
-    p.add_argument("--joints", type=int, default=2, metavar="N")
+    p.add_argument("--joints", type=int, default=2, metavar="N",
+                   help="joints of the arm of the top-level FMUs, at least 2 (default: %(default)s); "
+                        "the SSP holds the two- and three-joint FMUs whatever N")
 
     p = sub.add_parser("run", help=helptext("run"),
                        description="Co-simulate an SSP (or one of its variants, X.ssp:Variant, or an .ssd) "
@@ -195,17 +197,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--step", type=float, help="communication step in s (default: the system's)")
     p.add_argument("--stop", type=float, help="stop time in s (default: DefaultExperiment)")
     _add_set(p)
-    p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default="gauss-seidel")
+    p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
+                   help="gauss-seidel: each FMU steps with the inputs its predecessors just computed; "
+                        "jacobi: every FMU with the inputs of the step before (default: %(default)s)")
     p.add_argument("--loops", choices=("solve", "delay"), default="solve",
                    help="solve algebraic loops by Newton (default) or break them by a one-step delay")
-    p.add_argument("--extrapolation", choices=("zoh", "linear"), default="zoh")
-    p.add_argument("--tol", type=float, default=1e-10, help="Newton tolerance for loops")
+    p.add_argument("--extrapolation", choices=("zoh", "linear"), default="zoh",
+                   help="inputs over a step: held at their last value (zoh) or extrapolated from "
+                        "the last two (linear) (default: %(default)s)")
+    p.add_argument("--tol", type=float, default=1e-10,
+                   help="Newton tolerance for loops (default: %(default)g)")
     p.add_argument("--out", default="run.csv", metavar="FILE",
                    help="results CSV, written as the run goes (default: %(default)s)")
     p.add_argument("--output-interval", type=float, metavar="H",
                    help="write a row every H s, a whole number of steps (default: every step; "
                         "the figures are of every step either way)")
     p.add_argument("--json", metavar="FILE", help="also write the summary figures as JSON")
+    p.add_argument("--plot", metavar="FILE.png",
+                   help="also draw the run's tracking error, contact force and weight norms in one PNG")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
     p = sub.add_parser("reference", help=helptext("reference"),
@@ -217,7 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop", type=float, help="stop time in s (default 20)")
     p.add_argument("--output-interval", type=float, default=1e-3, metavar="H",
                    help="sampling interval of the results in s (default: %(default)s)")
-    p.add_argument("--rtol", type=float, default=1e-9)
+    p.add_argument("--rtol", type=float, default=1e-9,
+                   help="relative tolerance of the integrator (default: %(default)g)")
     p.add_argument("--method", default="auto",
                    help="scipy solve_ivp method; auto: LSODA in rigid contact, DOP853 compliant")
     p.add_argument("--out", default="reference.csv", metavar="FILE",
@@ -237,21 +247,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-bisect", action="store_true", help="skip the observed stability limit")
     p.add_argument("--map-kf", nargs="+", type=float, metavar="KF", help="stability map over ctrl.Kf")
     p.add_argument("--map-ke", nargs="+", type=float, metavar="KE", help="stability map over plant.k_env")
-    p.add_argument("--loops", choices=("solve", "delay"), default="solve")
-    p.add_argument("--history-step", type=float, default=1e-3, help="step of the time-history plot")
+    p.add_argument("--loops", choices=("solve", "delay"), default="solve",
+                   help="solve algebraic loops by Newton or break them by a one-step delay "
+                        "(default: %(default)s)")
+    p.add_argument("--history-step", type=float, default=1e-3,
+                   help="step of the time-history plot in s (default: %(default)g)")
     p.add_argument("--workers", type=int, help="parallel processes (default: all cores)")
     p.add_argument("--dask", metavar="ADDRESS",
                    help="run the runs on a dask.distributed scheduler at ADDRESS (the SSP travels with the tasks)")
-    p.add_argument("--out", default="sweep", metavar="DIR")
+    p.add_argument("--out", default="sweep", metavar="DIR",
+                   help="results folder: sweep.json, sweep.csv, plots (default: %(default)s)")
 
     p = sub.add_parser("compare", help=helptext("compare"),
                        description="Co-simulate the NN controller, learning off and computed torque "
                                    "with the exact model; print the table, write JSON, CSV, plots and report.md.")
     _add_system(p)
     _add_set(p)
-    p.add_argument("--stop", type=float)
-    p.add_argument("--step", type=float)
-    p.add_argument("--out", default="compare", metavar="DIR")
+    p.add_argument("--stop", type=float, help="stop time in s (default: the system's)")
+    p.add_argument("--step", type=float, help="communication step in s (default: the system's)")
+    p.add_argument("--out", default="compare", metavar="DIR",
+                   help="results folder: compare.json, compare.csv, plots, report.md (default: %(default)s)")
     p = sub.add_parser("study", help=helptext("study"),
                        description="Run every parameter set of a study spec (TOML) at every step; "
                                    "write runs.csv as runs finish, then summary.json, report.md and plots.")
@@ -279,7 +294,7 @@ def cmd_build(args) -> int:
         raise CommandError(f"--joints {args.joints}: the arm needs at least 2 joints")
     from cosim.progress import Tracker
 
-    from .build import BUILD_FMUS_PARTS
+    from .build import build_parts
     if args.scalars and args.fmi != 3:
         raise CommandError("--scalars: only with --fmi 3 (the FMI 2.0 FMUs are all scalars)")
     out = args.out or ("dist/fmi3-scalars" if args.scalars else "dist/fmi3" if args.fmi == 3 else "dist")
@@ -289,10 +304,9 @@ def cmd_build(args) -> int:
     except OSError as exc:
         raise CommandError(f"--out {out}: cannot make the folder ({exc.strerror})") from None
     t0 = time.perf_counter()
-    # the FMU builds (FMI 3.0 with arrays: the container's scalar ones too), the SSP, the container
-    parts = BUILD_FMUS_PARTS * ((2 if args.joints == 2 else 3) + (args.fmi == 3 and not args.scalars)) + 2
     try:
-        with Tracker(parts, "build") as tracker:
+        with Tracker(build_parts(args.joints, args.fmi, not args.scalars),
+                     "build" + (" (FMI 3.0)" if args.fmi == 3 else "")) as tracker:
             built = build_all(out, args.joints, tracker=tracker, fmi=args.fmi, arrays=not args.scalars)
     except NativeBuildError as exc:
         raise CommandError(f"{exc}") from None
@@ -325,15 +339,21 @@ def cmd_run(args) -> int:
 
     _check_positive(args, "step", "stop", "output_interval")
     check_system(args.ssp)
-    _check_writable(args, "out", "json")
+    _check_writable(args, "out", "json", "plot")
+    if args.plot and not args.plot.lower().endswith(".png"):
+        raise CommandError(f"--plot {args.plot}: must name a .png file")
     settings = parse_settings(args.settings)
     _warn_no_effect_in_system(args, settings)
     figures = OnlineSummary()
     writer = _IntervalWriter(args.out, args.output_interval)
+    sinks = [writer, figures]
+    if args.plot:
+        from cosim.thinned import ThinnedRows
+        sinks.append(ThinnedRows())        # a few thousand rows of the columns drawn, whatever --stop
     t0 = time.perf_counter()
     try:
         meta, master = stream_system(args.ssp, args.variant, settings, args.step, args.stop,
-                                     sinks=[writer, figures], progress=not args.quiet,
+                                     sinks=sinks, progress=not args.quiet,
                                      algorithm=args.algorithm, loops=args.loops,
                                      extrapolation=args.extrapolation, tol=args.tol)
     except (KeyboardInterrupt, Terminated) as exc:
@@ -367,7 +387,28 @@ def cmd_run(args) -> int:
     print(f"wrote {args.out}" + (f" (a row every {args.output_interval:g} s)" if args.output_interval else ""))
     if args.json:
         write_whole("--json", args.json, json.dumps(figs, indent=2))
+    if args.plot:
+        _run_plot(args.plot, sinks[-1], meta, master)
     return 0
+
+
+def _run_plot(path, rows, meta, master):
+    """``nnhfc run --plot``: :func:`cosim.plots.run_plot` of the rows ``rows`` kept (a
+    :class:`cosim.thinned.ThinnedRows`); a system without the controller's ``e`` or the
+    plant's ``lambda_true[1]`` and weight norms is one line."""
+    res = rows.results()
+    missing = [n for n in ("lambda_true[1]", "W_norm", "V_norm") if n not in res]
+    if not res.family("e").shape[1] or missing:
+        raise CommandError(f"--plot {path}: the system {meta['system']} has no "
+                           f"{', '.join((['e[1]'] if not res.family('e').shape[1] else []) + missing)} "
+                           "to draw")
+    from cosim.plots import run_plot
+    try:
+        run_plot(res, path, f"{meta['system']}: h = {master.h * 1e3:g} ms, T = {master.stop:g} s"
+                 + (f" (every {rows.stride} steps drawn)" if rows.stride > 1 else ""))
+    except OSError as exc:
+        raise CommandError(f"--plot {path}: cannot write ({exc.strerror or exc})") from None
+    print(f"wrote {path}")
 
 
 class _IntervalWriter:
@@ -417,20 +458,36 @@ def cmd_compare(args) -> int:
     check_settings(args.ssp, args.variant, settings)      # before any progress line
     _warn_no_effect_in_system(args, settings)
     t0 = time.perf_counter()
-    runs = compare(args.ssp, args.variant, settings, args.stop, args.step, progress=True)
+
+    def meta_of(runs):
+        first = next(iter(runs.values()))
+        title = system_name + (f" ({', '.join(f'{k}={v}' for k, v in settings.items())})" if settings else "")
+        return {"title": title, "description": description, "stop": float(first.time[-1]),
+                "step": float(first.time[1] - first.time[0]), "command": args.command_line,
+                "system": system_name, "settings": settings}
+
+    try:
+        runs = compare(args.ssp, args.variant, settings, args.stop, args.step, progress=True)
+    except (KeyboardInterrupt, Terminated) as exc:
+        done = getattr(exc, "compare_runs", {})
+        if done:                          # the table's rows of the cases finished
+            out.mkdir(parents=True, exist_ok=True)
+            write_tables(table(done), out, meta_of(done))
+        return _stopped(exc, f"{len(done)} of {len(CASES)} cases done, "
+                                 + (f"kept in {out / 'compare.csv'} ({', '.join(done)})" if done
+                                    else "nothing written"))
     out.mkdir(parents=True, exist_ok=True)                # once there is something to write
     figs = table(runs)
-    first = runs["nn"]
-    stop = float(first.time[-1])
-    step = float(first.time[1] - first.time[0])
-    title = system_name + (f" ({', '.join(f'{k}={v}' for k, v in settings.items())})" if settings else "")
-    meta = {"title": title, "description": description, "stop": stop, "step": step,
-            "command": args.command_line,
-            "system": system_name, "settings": settings}
+    meta = meta_of(runs)
     labels = {k: v[0] for k, v in CASES.items()}
-    images = comparison_plots(runs, labels, out, title, plant_parameters(args.ssp, args.variant, settings))
-    write_tables(figs, out, meta)
-    report = write_report(figs, images, out, meta)
+    write_tables(figs, out, meta)                         # first: what an interrupt keeps
+    try:
+        images = comparison_plots(runs, labels, out, meta["title"],
+                                  plant_parameters(args.ssp, args.variant, settings))
+        report = write_report(figs, images, out, meta)
+    except (KeyboardInterrupt, Terminated) as exc:
+        return _stopped(exc, f"{len(runs)} of {len(CASES)} cases done, kept in {out / 'compare.csv'} "
+                             "(plots and report.md not written)")
     print(format_table(figs))
     print(f"wrote {out / 'compare.json'}, {out / 'compare.csv'}, {len(images)} plots and {report} "
           f"in {time.perf_counter() - t0:.1f} s")
@@ -450,7 +507,7 @@ def cmd_sweep(args) -> int:
     from cosim.plots import history_plot, sweep_plots
     from cosim.scenarios import parse_settings
     from cosim.results import Results
-    from cosim.sweep import DEFAULT_STEPS, history_run, process_pool, stability_map, sweep
+    from cosim.sweep import DEFAULT_STEPS, history_run, process_pool, stability_map, stop_pool, sweep
 
     from cosim.sweep import check_settings
 
@@ -466,30 +523,40 @@ def cmd_sweep(args) -> int:
     _warn_no_effect_in_system(args, settings)
     t0 = time.perf_counter()
     opts = {"loops": args.loops}
-    result = sweep(args.ssp, args.variant, settings, steps, args.stop, args.workers,
-                   args.stability_stop, not args.no_bisect, dask=args.dask, **opts)
-    out.mkdir(parents=True, exist_ok=True)                # once the sweep's input was good
-    result.pop("_runs")
-    maps = []
-    for name, values in (("ctrl.Kf", args.map_kf), ("plant.k_env", args.map_ke)):
-        if values:
-            maps.append(stability_map(args.ssp, args.variant, settings, name, values, max(steps),
-                                      args.stability_stop, args.workers, **opts))
-    result["maps"] = maps
-    images = sweep_plots(result, out, maps)
-    with process_pool(1) as pool:
-        names, data, meta = pool.submit(history_run, args.ssp, args.variant, settings,
-                                        args.history_step, args.stop, opts).result()
+    result = None
+    try:
+        result = sweep(args.ssp, args.variant, settings, steps, args.stop, args.workers,
+                       args.stability_stop, not args.no_bisect, dask=args.dask, **opts)
+        out.mkdir(parents=True, exist_ok=True)                # once the sweep's input was good
+        result.pop("_runs")
+        maps = []
+        for name, values in (("ctrl.Kf", args.map_kf), ("plant.k_env", args.map_ke)):
+            if values:
+                maps.append(stability_map(args.ssp, args.variant, settings, name, values, max(steps),
+                                          args.stability_stop, args.workers, **opts))
+        result["maps"] = maps
+        images = sweep_plots(result, out, maps)
+        pool = process_pool(1)
+        try:
+            names, data, meta = pool.submit(history_run, args.ssp, args.variant, settings,
+                                            args.history_step, args.stop, opts).result()
+        except BaseException:
+            stop_pool(pool)
+            raise
+        pool.shutdown()
+    except (KeyboardInterrupt, Terminated) as exc:
+        rows = result["steps"] if result is not None else getattr(exc, "sweep_rows", [])
+        if rows:                          # the table's rows of the steps run so far
+            out.mkdir(parents=True, exist_ok=True)
+            _write_sweep_csv(out / "sweep.csv", rows)
+        blank = rows and all("max_err_q1" not in r for r in rows if not r["diverged"])
+        return _stopped(exc, f"{len(rows)} of {len(steps)} steps run, "
+                                 + (f"kept in {out / 'sweep.csv'}" if rows else "nothing written")
+                                 + (" (no errors: the reference had not finished)" if blank else ""))
     images["history"] = history_plot(Results(names, data, meta), out / "time_history.png",
                                      f"{result['system']} at h = {args.history_step * 1e3:g} ms")
     (out / "sweep.json").write_text(json.dumps(result, indent=2, default=float))
-    with open(out / "sweep.csv", "w", newline="") as fh:
-        keys = ["h", "diverged", "max_err_q1", "rms_err_q1", "max_err_lambda", "rms_err_lambda",
-                "order_q1", "order_lambda", "richardson_err_q1", "wall_s"]
-        w = csv.writer(fh)
-        w.writerow(keys)
-        for r in result["steps"]:
-            w.writerow([r.get(k, "") for k in keys])
+    _write_sweep_csv(out / "sweep.csv", result["steps"])
     for m in maps:
         with open(out / f"stability_map_{m['parameter'].replace('.', '_')}.csv", "w", newline="") as fh:
             w = csv.writer(fh)
@@ -497,14 +564,14 @@ def cmd_sweep(args) -> int:
             for r in m["rows"]:
                 w.writerow([r["value"], r["observed_stable"], r["observed_unstable"], r["predicted"]])
     print(f"sweep: system {result['system']}, T = {result['stop']:g} s, errors on a {result['compare_every']:g} s grid")
-    print(f"{'h (ms)':>8} {'max|dq1| rad':>13} {'order':>6} {'richardson':>11} {'max|dlam| N':>12}  status")
+    print(f"{'h (ms)':>8} {'max|q1-ref| rad':>15} {'order':>6} {'richardson':>11} {'max|dlam| N':>12}  status")
     for r in result["steps"]:
         if r["diverged"]:
-            print(f"{r['h'] * 1e3:8.3g} {'':>13} {'':>6} {'':>11} {'':>12}  diverged: {r['message'][:60]}")
+            print(f"{r['h'] * 1e3:8.3g} {'':>15} {'':>6} {'':>11} {'':>12}  diverged: {r['message'][:60]}")
         else:
             o = r.get("order_q1")
             rich = r.get("richardson_err_q1")
-            print(f"{r['h'] * 1e3:8.3g} {r['max_err_q1']:13.4g} {'' if o is None else format(o, '6.3f'):>6} "
+            print(f"{r['h'] * 1e3:8.3g} {r['max_err_q1']:15.4g} {'' if o is None else format(o, '6.3f'):>6} "
                   f"{'' if rich is None else format(rich, '11.4g'):>11} {r['max_err_lambda']:12.4g}  ok")
     lim = result.get("observed_limit")
     pred = result["predicted_limit"]
@@ -520,6 +587,29 @@ def cmd_sweep(args) -> int:
     print(f"wrote {out / 'sweep.json'}, {out / 'sweep.csv'} and {len(images)} plots in "
           f"{time.perf_counter() - t0:.1f} s")      # the whole command: maps and history included
     return 0
+
+
+#: the sweep's table, sweep.csv
+SWEEP_COLUMNS = ["h", "diverged", "max_err_q1", "rms_err_q1", "max_err_lambda", "rms_err_lambda",
+                 "order_q1", "order_lambda", "richardson_err_q1", "wall_s"]
+
+
+def _write_sweep_csv(path, rows):
+    import csv
+
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(SWEEP_COLUMNS)
+        for r in rows:
+            w.writerow([r.get(k, "") for k in SWEEP_COLUMNS])
+
+
+def _stopped(exc, what) -> int:
+    """A command stopped by Ctrl-C (exit 130) or SIGTERM (143) after keeping what was done:
+    one line that says which, and ``what``."""
+    kind, code = ("terminated", 143) if isinstance(exc, Terminated) else ("interrupted", 130)
+    print(f"nnhfc: {kind}: {what}", file=sys.stderr)
+    return code
 
 
 def cmd_study(args) -> int:
