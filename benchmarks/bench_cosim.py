@@ -51,7 +51,7 @@ def master_run(ssp, stop, variant=None):
     """``run_system`` of a variant (default: the default scenario), and its loading
     cost (a one-step run, after one that pays the process's one-time costs: imports,
     loading the C loop)."""
-    from cosim.system import run_system
+    from experiments.runs import run_system
     run_system(ssp, variant, stop=1e-3)
     t0 = time.perf_counter()
     run_system(ssp, variant, stop=1e-3)
@@ -332,8 +332,8 @@ def fmi_call_cost(dist, repeat=20000):
 
 
 def reference_run(stop):
-    from cosim.reference import simulate_reference
-    from cosim.scenarios import make_scenario
+    from experiments.reference import simulate_reference
+    from experiments.scenarios import make_scenario
     sc = make_scenario("default")
     sc.stop_time = stop
     t0 = time.perf_counter()
@@ -344,7 +344,7 @@ def reference_run(stop):
 def sweep_runs(ssp, runs=14, stop=1.0):
     """14 runs (K_f from 1 to 4.25) in a pool of 1 worker, then of one per core. The
     pools' fork server is started before the clock (both pools use it)."""
-    from cosim.sweep import _pool_map, process_pool, run_step
+    from experiments.sweep import _pool_map, process_pool, run_step
     with process_pool(1) as pool:
         pool.submit(int, 0).result()
     jobs = [(ssp, None, {"ctrl.Kf": str(1.0 + 0.25 * i)}, 1e-3, stop, None, {}) for i in range(runs)]
@@ -373,7 +373,7 @@ def main(argv=None):
     import plant_models.plant_fmu  # noqa: F401
     results = {"machine": platform.platform(), "python": platform.python_version(),
                "cores": os.cpu_count(), "stop": args.stop}
-    from cosim.progress import Tracker
+    from experiments.progress import Tracker
     tracker = Tracker(15, "bench_cosim")
     tracker.start("master")
     results["master"] = master_run(ssp, args.stop)

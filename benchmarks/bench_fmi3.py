@@ -60,7 +60,7 @@ def master_run(ssp, stop):
     """``run_system`` over ``stop`` and over ``stop / 5``: the stepping's cost per step (the
     difference of the two over the difference of their steps) apart from the fixed cost of
     a run (loading the FMUs, initialization, the results)."""
-    from cosim.system import run_system
+    from experiments.runs import run_system
     walls, steps = [], []
     for t_end in (stop / 5, stop):
         t0 = time.perf_counter()

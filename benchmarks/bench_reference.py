@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.reference import MonolithicSystem, simulate_reference
-from cosim.results import summary
-from cosim.scenarios import make_scenario
+from experiments.reference import MonolithicSystem, simulate_reference
+from experiments.summary import summary
+from experiments.scenarios import make_scenario
 
 CASES = {
     "default (sensor 20 ms)": ("default", {}),

@@ -10,7 +10,7 @@ The study is ``bench_study.py``'s (Monte Carlo samples of the default rigid-wall
 h = 1 ms), of ``--runs`` runs of ``--stop`` seconds: short runs, where a task's fixed cost
 (a local pool's submit and pickling, Dask's scheduling) weighs most. Each of the six
 configurations runs it into a fresh folder, in one process, alternating before and after:
-"before" is ``cosim.study.BATCH_S`` set to 0 (every batch one parameter set, which is the
+"before" is ``experiments.study.BATCH_S`` set to 0 (every batch one parameter set, which is the
 scheduling there was before batches), "after" the default. For each: runs per second (the
 study's wall time, spec check and report excluded), the parallel efficiency against the
 same flavour on 1 local worker, and the mean batch. The six tables must be the same (every
@@ -42,8 +42,8 @@ def main(argv=None):
     ap.add_argument("--out", default="out/benchmarks/study_batches.json")
     args = ap.parse_args(argv)
 
-    import cosim.study as study
-    from cosim.study import run_study
+    import experiments.study as study
+    from experiments.study import run_study
 
     tmp, spec = study_spec(args, "bench_study_batches")
     after = dict(study.BATCH_S)

@@ -4,7 +4,7 @@
 ParameterBinding and the ``--set`` overrides, take the step and stop time
 from the system unless given, co-simulate with observers, and return the
 results with the component prefixes dropped (``ctrl.e[1]`` -> ``e[1]``) so that
-:func:`cosim.results.summary` computes the figures of ``benchmark.md``.
+:func:`experiments.summary.summary` computes the figures of ``benchmark.md``.
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from ssp.ssd import open_system
 
 from .master import ComponentSpec, DivergenceError, Master, MasterError, SetupError
 from .observers import DivergenceDetector, Progress, Recorder
-from .results import Results, WriteError
+from .results import WriteError
 
-__all__ = ["build_master", "run_system", "stream_system", "robot_view", "WINDOW"]
+__all__ = ["build_master", "run_system", "stream_system", "stream_ssd", "WINDOW"]
 
 #: the points a streamed run holds at a time (:class:`~cosim.observers.Recorder`'s window)
 WINDOW = 2048
@@ -42,19 +42,15 @@ def build_master(ssd, settings=None, step=None, stop=None, observers=(), **optio
     return Master(components, connections, h, start, T, parameters, observers=observers, **options)
 
 
-def robot_view(res: Results) -> Results:
-    """Drop the ``ctrl.``/``plant.`` prefixes (the FMUs' output names do not collide)."""
-    names = ["time"] + [n.split(".", 1)[1] for n in res.names[1:]]
-    return Results(names, res.data, res.meta)
-
-
 def run_system(path, variant=None, settings=None, step=None, stop=None, progress=False,
-               divergence_limit=1e6, record=None, observers=(), **options):
+               divergence_limit=1e6, record=None, extra=None, observers=(), **options):
     """Co-simulate an SSP variant; returns ``(results, master)``.
 
     The master gets a :class:`Recorder`, a :class:`DivergenceDetector`, a
     :class:`Progress` line if ``progress``, then ``observers``; ``options``
-    go to :class:`Master` (``algorithm``, ``loops``, ``native``, …).
+    go to :class:`Master` (``algorithm``, ``loops``, ``native``, …). The recorder keeps
+    every real scalar output, or ``record`` (``component -> names``), and ``extra``
+    (``component -> names``, where they exist) as well.
 
     Raises
     ------
@@ -63,14 +59,14 @@ def run_system(path, variant=None, settings=None, step=None, stop=None, progress
         after freeing every FMU. ``exc.partial`` holds the results so far.
     """
     with open_system(path, variant) as ssd:
-        return _run(ssd, settings, step, stop, progress, divergence_limit, record, observers,
+        return _run(ssd, settings, step, stop, progress, divergence_limit, record, extra, observers,
                     **options)
 
 
 def stream_system(path, variant=None, settings=None, step=None, stop=None, sinks=(), progress=False,
-                  divergence_limit=1e6, record=None, observers=(), **options):
+                  divergence_limit=1e6, record=None, extra=None, observers=(), **options):
     """Co-simulate an SSP variant, its rows given to ``sinks`` as they come (a
-    :class:`~cosim.results.CsvWriter`, an :class:`~cosim.results.OnlineSummary`, ...)
+    :class:`~cosim.results.CsvWriter`, an :class:`~experiments.summary.OnlineSummary`, ...)
     instead of kept: memory does not grow with ``stop``. Returns ``(meta, master)``
     (``meta`` as :func:`run_system`'s results carry it).
 
@@ -79,14 +75,13 @@ def stream_system(path, variant=None, settings=None, step=None, stop=None, sinks
     on (a divergence found in them wins over a failed call, as in :func:`run_system`).
     """
     with open_system(path, variant) as ssd:
-        return _stream(ssd, settings, step, stop, list(sinks), progress, divergence_limit, record,
-                       observers, **options)
+        return stream_ssd(ssd, settings, step, stop, sinks, progress, divergence_limit, record, extra,
+                          observers, **options)
 
 
-def _observed(ssd, settings, step, stop, progress, divergence_limit, record, more, options, **window):
+def _observed(ssd, settings, step, stop, progress, divergence_limit, record, extra, more, options, **window):
     """The :class:`Recorder` (``window``, ``sinks``: :class:`Recorder`'s) and the master
     with it, a divergence detector, the progress line if asked, then ``more``."""
-    extra = {"ctrl": ["lambda_d[1]"]} if "ctrl" in ssd.system.elements else {}
     rec = Recorder(record, extra=extra, **window)
     observers = [rec, DivergenceDetector(rec, divergence_limit)]
     if progress:
@@ -95,9 +90,11 @@ def _observed(ssd, settings, step, stop, progress, divergence_limit, record, mor
     return rec, build_master(ssd, settings, step, stop, observers=observers, **options)
 
 
-def _stream(ssd, settings, step, stop, sinks, progress, divergence_limit, record, more=(), **options):
-    rec, master = _observed(ssd, settings, step, stop, progress, divergence_limit, record, more,
-                            options, window=WINDOW, sinks=sinks)
+def stream_ssd(ssd, settings=None, step=None, stop=None, sinks=(), progress=False, divergence_limit=1e6,
+               record=None, extra=None, observers=(), **options):
+    """:func:`stream_system` of a system already open (:func:`ssp.ssd.open_system`'s)."""
+    rec, master = _observed(ssd, settings, step, stop, progress, divergence_limit, record, extra,
+                            observers, options, window=WINDOW, sinks=list(sinks))
     try:
         master.run()
     except BaseException as exc:
@@ -124,8 +121,9 @@ def _meta(ssd, master):
                         else f"Python ({master.native_reason})"}
 
 
-def _run(ssd, settings, step, stop, progress, divergence_limit, record, more=(), **options):
-    rec, master = _observed(ssd, settings, step, stop, progress, divergence_limit, record, more, options)
+def _run(ssd, settings, step, stop, progress, divergence_limit, record, extra, more=(), **options):
+    rec, master = _observed(ssd, settings, step, stop, progress, divergence_limit, record, extra, more,
+                            options)
     try:
         master.run()
     except MasterError as exc:

@@ -172,7 +172,7 @@ def scenario_start_values(n_joints: int) -> dict:
     defaults, so that an FMU of that many joints starts from a point it can run from
     (the three-link FMUs' own defaults were off the reachable surface, and q = 0, where
     J2 is singular). Other joint counts have no scenario: the declarations' defaults."""
-    from cosim.scenarios import make_scenario
+    from experiments.scenarios import make_scenario
     from fmu_controller.law import ControllerParameters
     from plant_models.plant import PlantParameters
     name = SCENARIO_OF_JOINTS.get(n_joints)

@@ -76,7 +76,7 @@ def _warn_no_effect_in_system(args, settings):
     that is not the project's controller and plant is not checked."""
     if not settings:
         return
-    from cosim.sweep import scenario_from_system
+    from experiments.sweep import scenario_from_system
     try:
         sc, _ = scenario_from_system(args.ssp, args.variant, settings)
     except Exception:  # noqa: BLE001 - the run itself reports a system it cannot use
@@ -292,7 +292,7 @@ def cmd_build(args) -> int:
 
     if args.joints < 2:
         raise CommandError(f"--joints {args.joints}: the arm needs at least 2 joints")
-    from cosim.progress import Tracker
+    from experiments.progress import Tracker
 
     from .build import build_parts
     if args.scalars and args.fmi != 3:
@@ -333,9 +333,10 @@ def cmd_build(args) -> int:
 
 def cmd_run(args) -> int:
     from cosim.master import MasterError
-    from cosim.results import OnlineSummary, format_summary
+    from cosim.results import format_summary
+    from experiments.summary import OnlineSummary
     from plant_models.parameters import parse_settings
-    from cosim.system import stream_system
+    from experiments.runs import stream_system
 
     _check_positive(args, "step", "stop", "output_interval")
     check_system(args.ssp)
@@ -348,7 +349,7 @@ def cmd_run(args) -> int:
     writer = _IntervalWriter(args.out, args.output_interval)
     sinks = [writer, figures]
     if args.plot:
-        from cosim.thinned import ThinnedRows
+        from experiments.thinned import ThinnedRows
         sinks.append(ThinnedRows())        # a few thousand rows of the columns drawn, whatever --stop
     t0 = time.perf_counter()
     try:
@@ -393,8 +394,8 @@ def cmd_run(args) -> int:
 
 
 def _run_plot(path, rows, meta, master):
-    """``nnhfc run --plot``: :func:`cosim.plots.run_plot` of the rows ``rows`` kept (a
-    :class:`cosim.thinned.ThinnedRows`); a system without the controller's ``e`` or the
+    """``nnhfc run --plot``: :func:`experiments.plots.run_plot` of the rows ``rows`` kept (a
+    :class:`experiments.thinned.ThinnedRows`); a system without the controller's ``e`` or the
     plant's ``lambda_true[1]`` and weight norms is one line."""
     res = rows.results()
     missing = [n for n in ("lambda_true[1]", "W_norm", "V_norm") if n not in res]
@@ -402,7 +403,7 @@ def _run_plot(path, rows, meta, master):
         raise CommandError(f"--plot {path}: the system {meta['system']} has no "
                            f"{', '.join((['e[1]'] if not res.family('e').shape[1] else []) + missing)} "
                            "to draw")
-    from cosim.plots import run_plot
+    from experiments.plots import run_plot
     try:
         run_plot(res, path, f"{meta['system']}: h = {master.h * 1e3:g} ms, T = {master.stop:g} s"
                  + (f" (every {rows.stride} steps drawn)" if rows.stride > 1 else ""))
@@ -442,12 +443,12 @@ class _IntervalWriter:
 
 
 def cmd_compare(args) -> int:
-    from cosim.compare import CASES, compare, format_table, plant_parameters, table, write_report, write_tables
-    from cosim.plots import comparison_plots
-    from cosim.scenarios import parse_settings
+    from experiments.compare import CASES, compare, format_table, plant_parameters, table, write_report, write_tables
+    from experiments.plots import comparison_plots
+    from experiments.scenarios import parse_settings
     from ssp.ssd import open_system
 
-    from cosim.sweep import check_settings
+    from experiments.sweep import check_settings
 
     _check_positive(args, "step", "stop")
     check_system(args.ssp)
@@ -504,12 +505,12 @@ def _describe(ssd):
 def cmd_sweep(args) -> int:
     import csv
 
-    from cosim.plots import history_plot, sweep_plots
-    from cosim.scenarios import parse_settings
+    from experiments.plots import history_plot, sweep_plots
+    from experiments.scenarios import parse_settings
     from cosim.results import Results
-    from cosim.sweep import DEFAULT_STEPS, history_run, process_pool, stability_map, stop_pool, sweep
+    from experiments.sweep import DEFAULT_STEPS, history_run, process_pool, stability_map, stop_pool, sweep
 
-    from cosim.sweep import check_settings
+    from experiments.sweep import check_settings
 
     _check_positive(args, "stop", "stability_stop", "history_step", "workers")
     check_system(args.ssp)
@@ -613,7 +614,7 @@ def _stopped(exc, what) -> int:
 
 
 def cmd_study(args) -> int:
-    from cosim.study import StudyInterrupted, check_study, load_spec, run_study
+    from experiments.study import StudyInterrupted, check_study, load_spec, run_study
 
     _check_positive(args, "workers")
     spec = load_spec(args.spec, args.system)
@@ -663,9 +664,10 @@ def cmd_study(args) -> int:
 
 
 def cmd_reference(args) -> int:
-    from cosim.reference import simulate_reference
-    from cosim.results import format_summary, summary
-    from cosim.scenarios import make_scenario, parse_settings
+    from experiments.reference import simulate_reference
+    from cosim.results import format_summary
+    from experiments.summary import summary
+    from experiments.scenarios import make_scenario, parse_settings
 
     settings = parse_settings(args.settings)
     sc = make_scenario(args.scenario, settings)

@@ -87,7 +87,7 @@ def _figs(e_nn, e_off, e_ct, f_nn, f_off, f_ct):
 def test_the_reports_sentences_follow_its_figures(figs, says, never):
     """Each sentence is chosen and filled by the figures (a fixed one said 'nearly the
     same ... 2.19 N against 3.61 N'). Within a factor SAME = 1.2 is 'about the same'."""
-    from cosim.compare import findings
+    from experiments.compare import findings
     text = " ".join(findings(figs))
     for phrase in says:
         assert phrase in text, (phrase, text)
@@ -122,10 +122,11 @@ def test_learning_off_against_the_monolithic_reference(dist):
 
     The old test asked for a ratio >= 20 and force errors within 20 % of each other, where the
     figures are a ratio of 51.5 and 3.37 N against 3.25 N."""
-    from cosim.reference import simulate_reference
-    from cosim.results import summary
-    from cosim.scenarios import make_scenario
-    from cosim.system import robot_view, run_system
+    from experiments.reference import simulate_reference
+    from experiments.summary import summary
+    from experiments.scenarios import make_scenario
+    from experiments.runs import run_system
+    from experiments.summary import robot_view
 
     bounds = {}
     for case, settings in (("nn", {}), ("learning_off", {"ctrl.learning": "false"})):
@@ -167,7 +168,7 @@ def test_sigterm_keeps_the_table_of_the_cases_done(dist, tmp_path):
     with open(out / "compare.csv", newline="") as fh:
         table = list(csv.DictReader(fh))
     assert len(table) == int(m.group(1))
-    from cosim.compare import CASES
+    from experiments.compare import CASES
     assert {row["case"] for row in table} <= set(CASES)
     for row in table:
         f = {k: float(v) for k, v in row.items() if k != "case"}

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from fmpy.validation import validate_fmu
 
-from cosim.system import run_system
+from experiments.runs import run_system
 from nnhfc.container import CONTAINER_NAME
 from ssp.package import SSP_NAME
 from tests.conftest import bare_env

@@ -17,10 +17,11 @@ import numpy as np
 import pytest
 
 from cosim.master import MasterError
-from cosim.reference import simulate_reference
-from cosim.results import Results, summary
-from cosim.scenarios import make_scenario
-from cosim.system import robot_view, run_system
+from experiments.reference import simulate_reference
+from cosim.results import Results
+from experiments.scenarios import make_scenario
+from experiments.runs import run_system
+from experiments.summary import robot_view, summary
 from ssp.package import SSP_NAME
 from tests.conftest import bare_env
 

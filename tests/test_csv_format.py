@@ -14,7 +14,7 @@ import cosim.system
 from cosim import csv_format
 from cosim.csv_format import format_repr, format_rows
 from cosim.results import CsvWriter, Results
-from cosim.system import stream_system
+from experiments.runs import stream_system
 
 pytestmark = pytest.mark.skipif(csv_format.library() is None,
                                 reason=f"no C formatter here: {csv_format.unavailable()}")

@@ -15,7 +15,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 
-from cosim.system import run_system
+from experiments.runs import run_system
 from nnhfc.fmi3 import DIMENSIONS, structural_parameters
 from ssp.package import SSP_NAME
 

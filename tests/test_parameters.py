@@ -1,9 +1,9 @@
-"""plant_models.parameters and cosim.scenarios: names, broadcasting, validation."""
+"""plant_models.parameters and experiments.scenarios: names, broadcasting, validation."""
 
 import numpy as np
 import pytest
 
-from cosim.scenarios import make_scenario, parse_settings
+from experiments.scenarios import make_scenario, parse_settings
 from fmu_controller.law import ControllerParameters
 from plant_models.parameters import ParameterError
 from plant_models.plant import PlantParameters

@@ -1,4 +1,4 @@
-"""The plots people read (:mod:`cosim.plots`, :mod:`cosim.study_report`'s study plots):
+"""The plots people read (:mod:`experiments.plots`, :mod:`experiments.study_report`'s study plots):
 tick labels as a person writes them, units and words on the axes, a few panels per
 picture, and the run plot of ``nnhfc run --plot``."""
 
@@ -12,11 +12,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from cosim.plots import (FIGURES, PARAMETERS, figure_label, parameter_label, plain_log_ticks,  # noqa: E402
+from experiments.plots import (FIGURES, PARAMETERS, figure_label, parameter_label, plain_log_ticks,  # noqa: E402
                          run_plot, sweep_plots)
 from cosim.results import Results  # noqa: E402
-from cosim.study import load_spec  # noqa: E402
-from cosim.study_report import KEY_FIGURES, SENSITIVITY_PANELS, study_plots, top_parameters  # noqa: E402
+from experiments.study import load_spec  # noqa: E402
+from experiments.study_report import KEY_FIGURES, SENSITIVITY_PANELS, study_plots, top_parameters  # noqa: E402
 from tests.conftest import ROOT  # noqa: E402
 
 
@@ -82,7 +82,7 @@ def test_top_parameters_ranks_by_mean_absolute_rho_over_the_steps():
 
 
 def _study(n_params=10, n_sets=12, steps=(1e-3, 2e-3)):
-    """A summary and rows as :func:`cosim.study_report.summarize` gives them, with
+    """A summary and rows as :func:`experiments.study_report.summarize` gives them, with
     ``max_abs_e`` moved by parameter p0 most, then p1, then p2 (and a run not ok)."""
     rng = np.random.default_rng(0)
     params = [f"plant.m[{i + 1}]" for i in range(n_params)]
@@ -146,7 +146,7 @@ def test_stability_map_is_labelled_in_words_with_units(tmp_path):
 
 @pytest.mark.parametrize("name", ["sensitivity", "distributions"])
 def test_the_committed_study_plots_are_readable_sizes(name):
-    """docs/study's plots as regenerated (``python -m cosim.study_report examples/study.toml
+    """docs/study's plots as regenerated (``python -m experiments.study_report examples/study.toml
     docs/study``): no side longer than 1600 px, none shorter than 600 (the old strip was
     2080 × 552)."""
     w, h = png_size(ROOT / "docs" / "study" / f"{name}.png")
@@ -154,11 +154,11 @@ def test_the_committed_study_plots_are_readable_sizes(name):
 
 
 def test_the_run_plots_rows_are_every_strideth_and_bounded_whatever_the_length():
-    """:class:`cosim.thinned.ThinnedRows` (what ``nnhfc run --plot`` draws): fed 10^6 points
+    """:class:`experiments.thinned.ThinnedRows` (what ``nnhfc run --plot`` draws): fed 10^6 points
     in blocks of uneven size, it holds at most 2 * limit + 1 rows, at least limit, and they
     are exactly the points k with k % stride == 0 and the last, of the columns drawn
     (prefixes dropped), the others left out."""
-    from cosim.thinned import ThinnedRows
+    from experiments.thinned import ThinnedRows
     n, limit = 1_000_003, 1000
     k = np.arange(n)
     names = ["time", "ctrl.e[1]", "plant.q[1]", "plant.lambda_true[1]", "ctrl.W_norm"]

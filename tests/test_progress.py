@@ -1,8 +1,8 @@
-"""cosim.progress: what a long wait shows when the output is not a terminal."""
+"""experiments.progress: what a long wait shows when the output is not a terminal."""
 
 import io
 
-from cosim.progress import Tracker
+from experiments.progress import Tracker
 
 
 def test_plain_lines_announce_each_part_and_count_the_unannounced():
@@ -35,7 +35,7 @@ def test_outcomes_are_counted_and_plain_lines_come_at_most_every_so_often(monkey
     ``every`` seconds have passed since the last one, and at the end; each with the counts
     by outcome and, before the end, the ETA from the mean rate of the parts done here (a
     resumed job's earlier parts excluded)."""
-    import cosim.progress as progress
+    import experiments.progress as progress
     clock = [100.0]
     monkeypatch.setattr(progress.time, "monotonic", lambda: clock[0])
     out = io.StringIO()

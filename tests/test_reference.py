@@ -1,4 +1,4 @@
-"""cosim.reference: the figures of benchmark.md from the monolithic reference, and the
+"""experiments.reference: the figures of benchmark.md from the monolithic reference, and the
 compiled reference against scipy's.
 
 Tolerances: a figure of benchmark.md is reproduced when the reference is within one
@@ -16,9 +16,10 @@ import numpy as np
 import pytest
 from scipy.integrate import DOP853
 
-from cosim.reference import COMPILED, COMPILED_SOLVER, MonolithicSystem, simulate_reference, solve_loop
-from cosim.results import format_summary, summary
-from cosim.scenarios import make_scenario
+from experiments.reference import COMPILED, COMPILED_SOLVER, MonolithicSystem, simulate_reference, solve_loop
+from cosim.results import format_summary
+from experiments.summary import summary
+from experiments.scenarios import make_scenario
 from fmu_controller import closed_loop
 from fmu_runtime.accel import jit_enabled
 from plant_models.ode import STAGES, SUCCESS

@@ -137,7 +137,7 @@ def test_a_broken_system_is_refused_in_one_line_and_leaves_no_files(dist, tmp_pa
     .ssv escaped as a traceback (BadZipFile, XMLSyntaxError)."""
     import tempfile
 
-    from cosim.system import run_system
+    from experiments.runs import run_system
     path = _edited(dist, tmp_path, member, old, new) if old else None
     if path is None:                              # a member replaced whole
         path = tmp_path / "edited.ssp"

@@ -1,12 +1,12 @@
-"""cosim.stability: the sampled-data force loop against closed forms."""
+"""experiments.stability: the sampled-data force loop against closed forms."""
 
 import math
 
 import numpy as np
 import pytest
 
-from cosim.scenarios import make_scenario
-from cosim.stability import ForceLoop, force_loop_for, spectral_radius, stability_limit
+from experiments.scenarios import make_scenario
+from experiments.stability import ForceLoop, force_loop_for, spectral_radius, stability_limit
 
 
 @pytest.mark.parametrize("Kf", [1.5, 2.0, 5.0, 10.0, 50.0])
@@ -65,9 +65,9 @@ def test_compliant_loop_against_its_physics_discretized_independently(sensor_tau
     lambda = k delta + d delta', the sensor lambda_m' = (lambda - lambda_m) / T_s, the
     feedback u = K_f lambda_m (or lambda without a sensor). Its sampled closed loop
     (zero-order hold by Van Loan's matrix exponential) has the spectral radius that
-    cosim.stability computes, to 1e-9, at every step; and the limit it finds is where
+    experiments.stability computes, to 1e-9, at every step; and the limit it finds is where
     this radius crosses 1."""
-    from cosim.stability import ForceLoop, spectral_radius, stability_limit
+    from experiments.stability import ForceLoop, spectral_radius, stability_limit
     k, d, m, Kf = 1e4, 100.0, 0.8, 2.0
     loop = ForceLoop(Kf=Kf, contact="compliant", sensor_tau=sensor_tau, k_env=k, d_env=d, m_n=m)
     if sensor_tau > 0:
@@ -98,7 +98,7 @@ def _phi_gam(A, B, C, Kf, h):
 def test_the_delay_broken_loop_against_its_own_discretization(contact, sensor_tau, h):
     """u_k = K_f y_(k-1) (a master breaking the loop by a one-step delay): one more state
     holding the last output; its radius as above, from the physics and Van Loan."""
-    from cosim.stability import ForceLoop, spectral_radius
+    from experiments.stability import ForceLoop, spectral_radius
     k, d, m, Kf, Ts = 1e4, 100.0, 0.8, 2.0, sensor_tau
     loop = ForceLoop(Kf=Kf, contact=contact, sensor_tau=Ts, k_env=k, d_env=d, m_n=m, delay=True)
     if contact == "rigid":                    # the reduced model: lambda = lambda_0 - u at once; sensor as above
@@ -121,7 +121,7 @@ def test_the_normal_mass_is_the_arms_by_its_closed_form():
     closed forms: point masses m1, m2 at the elbow and the tip, so M11 = (m1 + m2) a1^2
     + m2 a2^2 + 2 m2 a1 a2 cos q2, M12 = m2 a2^2 + m2 a1 a2 cos q2, M22 = m2 a2^2; the
     wall's J = dx_tip/dq; q2 from x_tip = 1.2 on the elbow branch of the start point."""
-    from cosim.stability import force_loop_for
+    from experiments.stability import force_loop_for
     sc = make_scenario("default", {"plant.contact": "compliant"})
     a1, a2 = sc.plant.a
     m1, m2 = sc.plant.m

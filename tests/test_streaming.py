@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 import cosim.system
-from cosim.results import CsvWriter, ExactSum, OnlineSummary, Results, summary
-from cosim.system import robot_view, run_system, stream_system
+from cosim.results import CsvWriter, Results
+from experiments.runs import run_system, stream_system
+from experiments.summary import ExactSum, OnlineSummary, robot_view, summary
 from tests.conftest import ROOT
 
 SSP_NAME = "HybridForceControl.ssp"
@@ -88,7 +89,7 @@ def test_output_interval_writes_every_mth_point_and_the_figures_do_not_move(ssp,
 def test_a_run_stopped_after_its_half_names_its_last_row_and_window(ssp, tmp_path):
     """Stopped after t_from (the figures then are of the window t_from .. the last row):
     ``t_last`` is the last row's time, not the window's start."""
-    from cosim.results import OnlineSummary
+    from experiments.summary import OnlineSummary
     o = OnlineSummary(t_from=0.5)
     rows = np.column_stack([np.arange(0, 1001) * 1e-3, np.ones(1001)])
     o.begin(["time", "ctrl.e[1]"])

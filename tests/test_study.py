@@ -1,4 +1,4 @@
-"""``nnhfc study`` (:mod:`cosim.study`, :mod:`cosim.study_report`): the same table wherever
+"""``nnhfc study`` (:mod:`experiments.study`, :mod:`experiments.study_report`): the same table wherever
 and however the runs ran, resumable, bad specs refused in one line, the worst runs
 replayable to the last bit."""
 
@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.study import MEASURED, load_spec, read_table, run_study
-from cosim.study_report import spearman
+from experiments.study import MEASURED, load_spec, read_table, run_study
+from experiments.study_report import spearman
 from nnhfc.cli import main
 
 #: a small study of the default (rigid) system: 4 samples x 2 grid points x 2 steps = 16 runs
@@ -216,7 +216,7 @@ def test_batches_of_runs_give_the_table_and_figures_of_one_run_a_task(one_worker
     large: a target of 100 s a task, so that only the spread over the workers bounds them)
     give the table of one run a task (a target of 0), cell for cell, and the same figures
     of the summary; and the batches were batches (fewer tasks than runs)."""
-    import cosim.study as study
+    import experiments.study as study
     out1, summary1 = one_worker
     sizes = []
     original = study.Batcher.next
@@ -400,7 +400,7 @@ def test_on_dask_the_same_table_and_the_ssp_sent_once(cluster, one_worker, spec_
     assert len(ex["workers"]) == 2                       # both worker processes ran runs
     assert ex["loaded"] <= 2 * 2 and ex["reused"] == 2 * 16 - ex["loaded"]
     # the tasks carry the SSP as a reference to the data scattered once per worker, not its bytes
-    from cosim.study import _tasks
+    from experiments.study import _tasks
     spec = load_spec(spec_file)
     task = next(_tasks(spec, {0}))
     assert len(pickle.dumps(task)) < 2000 < os.path.getsize(spec.system)
@@ -438,7 +438,7 @@ def test_reference_errors_are_the_sweeps(ssp, tmp_path):
     """``reference = true``: each run's error against its parameter set's monolithic
     reference, on the steps' common grid, is what ``nnhfc sweep`` computes for the same
     settings (the same reference, grid and difference: to the last bit)."""
-    from cosim.sweep import sweep
+    from experiments.sweep import sweep
     path = tmp_path / "ref.toml"
     path.write_text(f'system = "{ssp}"\nstop = 0.5\nsteps = [1e-3, 2e-3]\nreference = true\n'
                     '[vary]\n"ctrl.Kf" = {values = [2.0, 5.0]}\n')
@@ -462,7 +462,7 @@ def test_the_example_spec_is_valid_for_the_built_system(ssp):
     """examples/study.toml (the README's): 16 samples x 3 steps; every one of its parameter
     sets passes the check the FMUs' initialization applies (the wall at x = 1.0 is in
     reach of every arm of its ranges)."""
-    from cosim.study import check_spec
+    from experiments.study import check_spec
     from ssp.ssd import open_system
     from tests.conftest import ROOT
     spec = load_spec(ROOT / "examples" / "study.toml", system=ssp)
@@ -473,7 +473,7 @@ def test_the_example_spec_is_valid_for_the_built_system(ssp):
 
 
 def test_outcomes_unstable_and_failed_and_their_replays(ssp, tmp_path, monkeypatch, capsys):
-    """K_f = 30 has a predicted limit of 1.33 ms (cosim.stability): ok at 1 ms, unstable at
+    """K_f = 30 has a predicted limit of 1.33 ms (experiments.stability): ok at 1 ms, unstable at
     2 ms, with the time and the signal; a weights file that does not exist fails every run
     of its parameter set with the controller FMU's message. The prediction table counts
     them; the unstable run's replay stops with the same message."""

@@ -1,4 +1,4 @@
-"""cosim.sweep and nnhfc sweep: convergence order, errors, stability limits observed and predicted."""
+"""experiments.sweep and nnhfc sweep: convergence order, errors, stability limits observed and predicted."""
 
 import json
 import math
@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from cosim.sweep import find_limit, scenario_from_system, sweep
+from experiments.sweep import find_limit, scenario_from_system, sweep
 from ssp.package import SSP_NAME
 
 
@@ -56,7 +56,7 @@ def test_predicted_limit_within_15_percent_of_observed(ssp, variant, settings):
     the coupled force loop"): it leaves out the tangential dynamics' coupling into the
     force, which the compliant wall makes larger. Measured 2 % (rigid) and 8 %
     (compliant); the model error is held to 15 % (a factor 1.5 could not fail)."""
-    from cosim.stability import force_loop_for, stability_limit
+    from experiments.stability import force_loop_for, stability_limit
     sc, ideal = scenario_from_system(ssp, variant, settings)
     predicted = stability_limit(force_loop_for(sc, ideal))
     lo, hi = find_limit(ssp, variant, settings, 0.01, 3.0, {})
@@ -117,8 +117,8 @@ def test_sweep_workers_fork_warm_and_without_the_core():
     its own copy)."""
     import multiprocessing
 
-    from cosim.sweep import process_pool
-    from cosim.warm import warmed
+    from experiments.sweep import process_pool
+    from experiments.warm import warmed
     if "forkserver" not in multiprocessing.get_all_start_methods():
         pytest.skip("no forkserver on this platform: workers are spawned cold")
     with process_pool(1) as pool:
@@ -128,7 +128,7 @@ def test_sweep_workers_fork_warm_and_without_the_core():
 
 @pytest.mark.parametrize("workers", [0, -2, 1.5, True])
 def test_a_worker_count_below_one_is_refused(workers):
-    from cosim.sweep import worker_count
+    from experiments.sweep import worker_count
     with pytest.raises(ValueError, match=r"workers = .*: must be an integer >= 1"):
         worker_count(workers)
     assert worker_count(None) == (os.cpu_count() or 1) and worker_count(3) == 3
@@ -156,7 +156,7 @@ def test_the_predicted_limits_docs_sweeps_prints(ssp, variant, settings, printed
     k_e = 1e4, d_e = 100: d_e proportional to sqrt(k_e)), to the digits it prints: the
     prediction is a deterministic computation, so the tolerance is half a unit of the
     last printed digit."""
-    from cosim.stability import force_loop_for, stability_limit
+    from experiments.stability import force_loop_for, stability_limit
     sc, ideal = scenario_from_system(ssp, variant, settings)
     predicted_ms = stability_limit(force_loop_for(sc, ideal)) * 1e3
     digits = len(repr(printed_ms).split(".")[1])
@@ -166,13 +166,13 @@ def test_the_predicted_limits_docs_sweeps_prints(ssp, variant, settings, printed
 @pytest.mark.slow
 def test_sweep_maps_from_the_command_line(ssp, tmp_path, capsys):
     """The README's ``sweep --map-kf`` and ``--map-ke``: one row per value in each map's CSV,
-    its prediction that of cosim.stability for that value (to the bit), its observed
+    its prediction that of experiments.stability for that value (to the bit), its observed
     bracket narrowed by the bisection to 3 %, the prediction within the model's 15 % of it
     (k_e with d_e = 100 sqrt(k_e / 1e4), the damping ratio of the benchmark's wall)
     (test_predicted_limit_within_15_percent_of_observed), and the printed line from the CSV."""
     import csv
 
-    from cosim.stability import force_loop_for, stability_limit
+    from experiments.stability import force_loop_for, stability_limit
     from nnhfc.cli import main
     out = tmp_path / "maps"
     assert main(["sweep", f"{ssp}:CompliantWall", "--steps", "1e-3", "2e-3", "--stop", "0.5", "--no-bisect",
@@ -205,7 +205,7 @@ def _table(t, **columns):
 def test_contact_loss_looks_at_the_last_half_only():
     """(0, 4 lambda_d) in the last half: a first-half excursion is the transient, not a loss;
     the first sample outside the band in the last half is the one reported."""
-    from cosim.sweep import contact_loss, contact_lost
+    from experiments.sweep import contact_loss, contact_lost
     t = np.linspace(0.0, 2.0, 201)                                      # last half: t >= 1
     lam = np.full_like(t, 10.0)
     lam[50] = -1.0                                                      # t = 0.5: ignored
@@ -225,7 +225,7 @@ def test_contact_loss_looks_at_the_last_half_only():
 
 
 def test_contact_loss_at_the_first_sample_of_the_last_half_and_without_a_force():
-    from cosim.sweep import contact_loss
+    from experiments.sweep import contact_loss
     t = np.linspace(0.0, 2.0, 201)
     lam = np.full_like(t, 10.0)
     lam[100] = 0.0                                                      # t = 1.0 = half the run
@@ -240,7 +240,7 @@ def test_contact_loss_at_the_first_sample_of_the_last_half_and_without_a_force()
 
 
 def test_on_grid_and_grid_errors_against_direct_sums():
-    from cosim.sweep import grid_errors, on_grid
+    from experiments.sweep import grid_errors, on_grid
     h = 1e-3
     t = np.arange(0, 1001) * h
     rng = np.random.default_rng(3)
@@ -261,7 +261,7 @@ def test_on_grid_and_grid_errors_against_direct_sums():
 
 
 def test_common_grid_is_the_least_common_multiple():
-    from cosim.sweep import common_grid
+    from experiments.sweep import common_grid
     assert common_grid([1e-3, 2e-3, 5e-3], 1.0) == 0.01
     assert common_grid([0.004, 0.006], 0.024) == 0.012
     assert common_grid([0.004, 0.006], 0.012) == 0.012                  # the multiple may equal T
@@ -279,7 +279,7 @@ def test_common_grid_is_the_least_common_multiple():
 def test_bisect_narrows_to_the_ratio_in_log_h():
     """A predicate unstable above 0.0221 s: the bracket after bisection in log h holds it and
     is within rel; every point asked for is the geometric mean of the bracket then."""
-    from cosim.sweep import _bisect
+    from experiments.sweep import _bisect
     asked = []
 
     def unstable(h):
@@ -310,7 +310,7 @@ def test_bisect_narrows_to_the_ratio_in_log_h():
 
 
 def test_a_worker_count_is_an_int_of_at_least_one():
-    from cosim.sweep import worker_count
+    from experiments.sweep import worker_count
     assert worker_count(1) == 1
     with pytest.raises(ValueError, match=r"^workers = 0: must be an integer >= 1$"):
         worker_count(0)
@@ -322,7 +322,7 @@ def test_contact_loss_band_edges_and_the_half_of_an_uneven_grid():
     """The band is (0, 4 lambda_d) open at 0: 0.5 N is contact, 0 N is not. The last half is
     t >= t_end / 2 of the run's own time, on an uneven grid too (samples at 0.9 and 0.96 s of a
     2 s run are the first half)."""
-    from cosim.sweep import contact_loss
+    from experiments.sweep import contact_loss
     t = np.array([0.0, 0.9, 0.96, 1.5, 2.0])
     ok = {"plant.lambda_true[1]": np.array([10.0, 0.0, -3.0, 0.5, 10.0]), "ctrl.lambda_d[1]": 10.0}
     assert contact_loss(_table(t, **ok)) is None
@@ -333,7 +333,7 @@ def test_contact_loss_band_edges_and_the_half_of_an_uneven_grid():
 
 
 def test_common_grid_of_whole_seconds_and_bisection_at_exactly_the_ratio():
-    from cosim.sweep import _bisect, common_grid
+    from experiments.sweep import _bisect, common_grid
     assert common_grid([0.5, 1.0], 2.0) == 1.0          # 1e9 ns exactly
     asked = []
     assert _bisect(lambda h: asked.append(h) or True, 1.0, 1.5, 0.5, 5) == (1.0, 1.5)

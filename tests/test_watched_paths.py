@@ -10,7 +10,7 @@ inside the plant FMU.
 import numpy as np
 import pytest
 
-from cosim.system import run_system
+from experiments.runs import run_system
 from ssp.package import SSP_NAME
 from tests.fmu_helpers import Instance
 
@@ -88,8 +88,8 @@ def test_an_unindexed_name_sets_every_element(dist):
     controller's two free coordinates, and `plant.a` the plant's three link lengths). At
     t = 0, e = q1d - q1 = 0.8 - q1_start for both, and the arm's start configuration is the
     one the reference computes from the same settings (three equal links of 0.75 m)."""
-    from cosim.reference import simulate_reference
-    from cosim.scenarios import make_scenario
+    from experiments.reference import simulate_reference
+    from experiments.scenarios import make_scenario
     settings = {"ctrl.q1_offset": "0.8", "plant.a": "0.75"}
     res, m = run_system(dist / SSP_NAME, "ThreeLinkWall", settings, stop=0.01)
     sc = make_scenario("three_link_wall", settings)

@@ -1,5 +1,5 @@
 """A thinned copy of a few columns of a streamed run, in memory bounded whatever its length:
-what ``nnhfc run --plot`` draws (:func:`cosim.plots.run_plot`), and the runs of
+what ``nnhfc run --plot`` draws (:func:`experiments.plots.run_plot`), and the runs of
 ``nnhfc compare`` its plots are drawn from.
 
 :class:`ThinnedRows` is a sink of :func:`cosim.system.stream_system` (``begin(names, master)``,
@@ -17,7 +17,7 @@ import numpy as np
 
 __all__ = ["ThinnedRows", "PLOT_COLUMNS"]
 
-#: the columns (prefixes ``ctrl.``/``plant.`` dropped) :func:`cosim.plots.run_plot` draws
+#: the columns (prefixes ``ctrl.``/``plant.`` dropped) :func:`experiments.plots.run_plot` draws
 PLOT_COLUMNS = ("lambda_true[1]", "lambda[1]", "lambda_d[1]", "W_norm", "V_norm")
 
 
@@ -65,7 +65,7 @@ class ThinnedRows:
 
     def results(self, meta=None):
         """The rows kept, and the last one given, as :class:`cosim.results.Results`."""
-        from .results import Results
+        from cosim.results import Results
 
         rows = self._rows
         if self._last is not None and (not len(self._k) or self._k[-1] != self._last[0]):

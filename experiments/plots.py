@@ -325,7 +325,7 @@ def run_plot(res, out: Path, title: str = "") -> Path:
 
     ``res`` is a run's :class:`cosim.results.Results` with the FMUs' output names
     (``e[k]``, ``lambda_true[1]``, ``lambda[1]``, ``lambda_d[1]``, ``W_norm``, ``V_norm``:
-    :func:`cosim.system.robot_view` of :func:`cosim.system.run_system`'s results); the
+    :func:`experiments.summary.robot_view` of :func:`cosim.system.run_system`'s results); the
     sensor's λ and λ_d are drawn when recorded. Writes the PNG ``out``; returns its path."""
     names = set(res.names)
     fig, axes = plt.subplots(3, 1, figsize=(8, 8.5), sharex=True,

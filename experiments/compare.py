@@ -21,7 +21,9 @@ import json
 from pathlib import Path
 
 
-from .results import Results, summary
+from cosim.results import Results
+
+from .summary import summary
 
 __all__ = ["CASES", "compare", "table", "write_report"]
 
@@ -78,19 +80,19 @@ def _exact_model_settings(ssd_path, variant, settings):
 
 
 #: the rows of a case kept for the plots: every point up to 2 x this many (the default
-#: 20 s at 1 ms, 20 001, whole), every 2nd, 4th, ... of a longer run (cosim.thinned)
+#: 20 s at 1 ms, 20 001, whole), every 2nd, 4th, ... of a longer run (experiments.thinned)
 PLOT_ROWS = 12_000
 
 
 def _run_case(args):
     """One case, streamed (:func:`cosim.system.stream_system`): its figures on the fly
-    (:class:`~cosim.results.OnlineSummary`, the bits of :func:`~cosim.results.summary` of the
+    (:class:`~experiments.summary.OnlineSummary`, the bits of :func:`~experiments.summary.summary` of the
     whole table) and its rows for the plots thinned, so that a case's memory does not grow
     with ``stop``; the run returns to Python every few thousand steps, so a signal stops it
     within milliseconds. Returns the rows' names and data, the run's meta data with its
     ``figures``."""
-    from .results import OnlineSummary
-    from .system import stream_system
+    from .summary import OnlineSummary
+    from experiments.runs import stream_system
     from .thinned import ThinnedRows
 
     path, variant, settings, stop, step = args
@@ -101,7 +103,7 @@ def _run_case(args):
 
 
 def compare(path, variant=None, settings=None, stop=None, step=None, workers=3, progress=False):
-    """Run the three cases; returns ``{case: Results}`` (``progress``: :class:`~cosim.progress.Tracker`)."""
+    """Run the three cases; returns ``{case: Results}`` (``progress``: :class:`~experiments.progress.Tracker`)."""
     settings = dict(settings or {})
     jobs = {}
     for key, (_, extra) in CASES.items():

@@ -1,4 +1,4 @@
-"""Imported by the sweep's fork server (:func:`cosim.sweep.process_pool`), so that
+"""Imported by the sweep's fork server (:func:`experiments.sweep.process_pool`), so that
 every worker forks with the one-time costs of a co-simulation already paid:
 
 - numba's CPU target: its typing and target contexts are built on the first
@@ -28,7 +28,7 @@ def warm() -> None:
         cpu_target.typing_context.refresh()
         cpu_target.target_context.refresh()
         _done["numba"] = True
-    from .native_loop import library
+    from cosim.native_loop import library
     try:
         library()
         _done["step_library"] = True

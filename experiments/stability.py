@@ -117,7 +117,7 @@ def normal_mass(plant_params, q1_values) -> float:
 
 
 def force_loop_for(scenario, ideal: bool, delay: bool = False) -> ForceLoop:
-    """The :class:`ForceLoop` of a scenario (``cosim.scenarios.Scenario``)."""
+    """The :class:`ForceLoop` of a scenario (``experiments.scenarios.Scenario``)."""
     P, C = scenario.plant, scenario.ctrl
     t = np.linspace(0.0, 2 * math.pi / np.min(C.q1_omega), 25)
     q1d = C.q1_offset[None, :] + C.q1_amplitude[None, :] * np.sin(C.q1_omega[None, :] * t[:, None])

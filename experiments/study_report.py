@@ -1,5 +1,5 @@
 """What a finished study says: ``summary.json``, ``report.md`` and the plots, computed from
-``runs.csv`` alone (:mod:`cosim.study` writes it).
+``runs.csv`` alone (:mod:`experiments.study` writes it).
 
 Per step:
 
@@ -372,9 +372,9 @@ def rewrite(spec_path, out) -> dict:
     return write_report(spec, out / "runs.csv", out, old["system"], execution, command)
 
 
-if __name__ == "__main__":    # python -m cosim.study_report SPEC.toml DIR: report and plots again
+if __name__ == "__main__":    # python -m experiments.study_report SPEC.toml DIR: report and plots again
     import sys
     if len(sys.argv) != 3:
-        sys.exit("usage: python -m cosim.study_report SPEC.toml DIR (a finished study's folder)")
+        sys.exit("usage: python -m experiments.study_report SPEC.toml DIR (a finished study's folder)")
     rewrite(sys.argv[1], sys.argv[2])
     print(f"wrote {Path(sys.argv[2]) / 'summary.json'}, {Path(sys.argv[2]) / 'report.md'} and the plots")

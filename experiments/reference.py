@@ -39,7 +39,7 @@ from fmu_runtime.accel import jit_enabled
 from plant_models.ode import NOT_FINITE, STIFF, SUCCESS
 from plant_models.plant import ConstrainedArmPlant
 
-from .results import Results
+from cosim.results import Results
 from .scenarios import Scenario
 
 __all__ = ["MonolithicSystem", "simulate_reference", "solve_loop", "METHODS", "COMPILED"]

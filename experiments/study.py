@@ -17,7 +17,7 @@ good when the plant is not what was assumed. A study is
   step index``. Each run gives one row (:data:`FIGURES`, the names ``nnhfc run --json``
   writes, over the same window), its outcome (``ok``, ``unstable`` with the time and the
   signal, ``failed`` with the FMU's message), the predicted stability limit of that
-  parameter set (:mod:`cosim.stability`) and, with ``reference = true``, the error
+  parameter set (:mod:`experiments.stability`) and, with ``reference = true``, the error
   against the monolithic reference of that set on the steps' common grid.
 
 Only figures travel back from a worker, never time series. Rows are written to
@@ -25,7 +25,7 @@ Only figures travel back from a worker, never time series. Rows are written to
 is sorted by run at the end, so an interrupted and resumed study ends with the table
 an uninterrupted one gives (the :data:`MEASURED` columns aside: wall time and real-time factor).
 
-Workers are local processes (:func:`cosim.sweep.process_pool`) or a dask.distributed
+Workers are local processes (:func:`experiments.sweep.process_pool`) or a dask.distributed
 cluster. Either way a worker opens the system once and keeps its FMU instances between
 runs (:class:`cosim.master.InstancePool`, ``fmi2Reset``): the same figures, to the
 last bit, as fresh instances (``tests/test_study.py``).
@@ -49,7 +49,7 @@ import numpy as np
 __all__ = ["SpecError", "Axis", "StudySpec", "load_spec", "check_spec", "run_study",
            "StudyInterrupted", "FIGURES", "OUTCOMES", "read_table", "replay_command"]
 
-#: the figures of a run, as ``nnhfc run --json`` names them (:func:`cosim.results.summary`)
+#: the figures of a run, as ``nnhfc run --json`` names them (:func:`experiments.summary.summary`)
 FIGURES = ("t_from", "t_to", "max_abs_e", "rms_e", "rms_lambda_err", "rms_lambda_err_measured",
            "rms_tau", "max_abs_tau", "W_norm_final", "W_norm_max", "V_norm_final", "V_norm_max",
            "max_abs_phi", "steps")
@@ -401,7 +401,7 @@ def check_spec(spec: StudySpec, ssd) -> None:
 
     from plant_models.parameters import ParameterError
 
-    from .master import named_variables, no_variable
+    from cosim.master import named_variables, no_variable
     from .sweep import bound_parameters
 
     mds = {}
@@ -502,7 +502,7 @@ def _worker_system(path, variant):
 
 
 def _worker_pool():
-    from .master import InstancePool
+    from cosim.master import InstancePool
     if "pool" not in _WORKER:              # the first task of this process (a Dask worker's too)
         from .sweep import one_blas_thread
         one_blas_thread()
@@ -534,11 +534,11 @@ def run_one(ssd, settings, h, stop, every=None, ref=None, options=None, instance
     """One run of an open system: ``(row, stats)``. ``row`` has the outcome, the
     figures and the predicted limit; ``stats`` how the run went (not part of the table:
     ``step_s``, the stepping's seconds). Never raises for a run that fails."""
-    from .master import DivergenceError, MasterError
-    from .results import OnlineSummary
+    from cosim.master import DivergenceError, MasterError
+    from .summary import OnlineSummary
     from .stability import force_loop_for, stability_limit
     from .sweep import ContactWatch, GridRows, _scenario, grid_errors
-    from .system import _stream
+    from .runs import stream_ssd
 
     row = _row()
     try:
@@ -553,8 +553,8 @@ def run_one(ssd, settings, h, stop, every=None, ref=None, options=None, instance
     t0 = time.perf_counter()
     master = None
     try:
-        _, master = _stream(ssd, settings, h, stop, sinks, False, 1e6, None, [timer],
-                            instances=instances, **(options or {}))
+        _, master = stream_ssd(ssd, settings, h, stop, sinks=sinks, observers=[timer],
+                               instances=instances, **(options or {}))
     except DivergenceError as exc:
         row.update(outcome="unstable", unstable_t=exc.time if exc.time is not None else "",
                    unstable_signal=exc.signal or "", message=str(exc))
@@ -580,7 +580,7 @@ def run_one(ssd, settings, h, stop, every=None, ref=None, options=None, instance
 def run_task(system, task):
     """A worker's task: the runs of one parameter set (all its steps when the reference
     is wanted, else one), as ``[(run, row, stats)]``. ``system`` is a path or a
-    :class:`~cosim.sweep.Shipped` SSP (a Dask worker gets it once, not per task)."""
+    :class:`~experiments.sweep.Shipped` SSP (a Dask worker gets it once, not per task)."""
     from .sweep import _local, _scenario, _reference_task
     path = _local(system)
     ssd = _worker_system(path, task["variant"])
@@ -742,7 +742,7 @@ class RunTable:
     def append(self, run, values: dict):
         """Write one run's row (a signal meanwhile takes effect once it is written and
         counted: :func:`cosim.interrupts.atomic`)."""
-        from .interrupts import atomic
+        from cosim.interrupts import atomic
 
         cells = [_cell(values.get(c, "")) for c in self.columns]
         cells[0] = str(run)
@@ -989,7 +989,7 @@ def check_study(spec: StudySpec) -> str:
 def run_study(spec: StudySpec, out, workers=None, dask=None, resume=False, progress=True,
               stream=None, command="", system_name=None):
     """Run (or finish, with ``resume``) a study into ``out``; returns the summary
-    (:func:`cosim.study_report.summarize`) after writing ``runs.csv``, ``summary.json``,
+    (:func:`experiments.study_report.summarize`) after writing ``runs.csv``, ``summary.json``,
     ``report.md`` and the plots.
 
     The runs are drawn and scheduled as there is room for them (:func:`_tasks`,

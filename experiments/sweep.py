@@ -13,7 +13,7 @@ seconds), and reports:
 * which runs were unstable (diverged, or lost contact: :func:`contact_lost`), and the largest stable step, found by bisection
   between the largest stable and the smallest unstable step (the list is
   extended by doubling when every step was stable);
-* the stability limit predicted by :mod:`cosim.stability`.
+* the stability limit predicted by :mod:`experiments.stability`.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def _local(path):
 
 
 def scenario_from_system(path, variant=None, settings=None):
-    """The :class:`~cosim.scenarios.Scenario` an SSP variant describes, and whether
+    """The :class:`~experiments.scenarios.Scenario` an SSP variant describes, and whether
     its sensing is ideal (``plant.lambda_true`` feeds ``ctrl.lambda``)."""
     from ssp.ssd import open_system
 
@@ -144,8 +144,8 @@ def run_step(args):
     after it started is ``diverged``, one that cannot start raises its :class:`SetupError`."""
     path, variant, settings, h, stop, every, options = args
     path = _local(path)
-    from .master import MasterError, SetupError
-    from .system import stream_system
+    from cosim.master import MasterError, SetupError
+    from experiments.runs import stream_system
     t0 = time.perf_counter()
     N = int(round(stop / h))
     out = {"h": h, "stop": N * h, "diverged": False, "message": "", "wall_s": 0.0}
@@ -173,7 +173,7 @@ def run_step(args):
 
 #: imported once by the fork server, so that its workers start with them (not the
 #: project's packages: an FMU's script must import its own copy from its resources)
-_PRELOAD = ["numpy", "scipy.linalg", "fmpy", "fmpy.fmi2", "numba", "cosim.warm"]
+_PRELOAD = ["numpy", "scipy.linalg", "fmpy", "fmpy.fmi2", "numba", "experiments.warm"]
 
 
 def worker_count(workers):
@@ -191,7 +191,7 @@ def process_pool(workers, initializer=None):
     one process have corrupted its heap at exit here).
 
     Workers fork from a server that has imported :data:`_PRELOAD` (numba alone
-    takes a third of a second to import; :mod:`cosim.warm` builds numba's
+    takes a third of a second to import; :mod:`experiments.warm` builds numba's
     compiler contexts and loads the master's C loop), where the platform has
     one; else they are spawned.
     """
@@ -680,7 +680,9 @@ def _dask_client(dask):
 
 def history_run(path, variant, settings, h, stop, options):
     """One run's full results (for the time-history plot), as plain data for a pool."""
-    from .system import robot_view, run_system
+    from experiments.runs import run_system
+
+    from .summary import robot_view
     res, _ = run_system(path, variant, settings, step=h, stop=stop, **options)
     view = robot_view(res)
     return view.names, view.data, view.meta

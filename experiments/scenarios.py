@@ -39,7 +39,7 @@ class Scenario:
             raise ParameterError(f"--set {name}: names are plant.NAME or ctrl.NAME")
         known = list(params.as_dict())
         if var not in known and not any(k.startswith(var + "[") for k in known):
-            from .master import no_variable
+            from cosim.master import no_variable
             raise ParameterError(no_variable(comp, var, known))    # worded as nnhfc run's
         params.set(var, value)
 
