@@ -97,7 +97,7 @@ def closed_loop_terms(t, x, k, T_s, a, kind, sp, ref, lam_d, c, f, q, dq, J, L, 
     both L1's solution with ideal sensing; ``lo``: the law's outputs with that
     ``lambda_m`` (:data:`LAW_OUTPUTS`, K0-K4).
     """
-    status = rigid_two_joint(k, x[0], x[1], 0.0, 0.0, f)
+    status = rigid_two_joint(k, x[:1], x[1], 0.0, 0.0, f)
     if status != OK:
         return status
     q[0], q[1] = x[0], f[0]

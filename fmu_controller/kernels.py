@@ -24,70 +24,103 @@ import numpy as np
 
 from fmu_runtime.accel import carray, compile_kernels, native
 from plant_models.arm import arm_parts, friction_of, gravity_of, mass_and_coriolis
-from plant_models.integrators import accept_step, rk4_of, step_problem
+from plant_models.integrators import accept_step, rk4_of, rk4_work, step_problem
 from plant_models.surfaces import (chain_J, chain_J_dot, extended_jacobian, extended_jacobian_dot, regular_J2,
                                    two_joint_J_L)
 
-from .network import hidden, nn_input
+from .network import hidden_into, nn_input_into
 
-__all__ = ["CONSTANTS", "reference", "errors", "force_term", "torque0", "weight_rates", "reference_at",
-           "law_rates", "advance_weights", "law_outputs", "exact_model_term", "measured_J_L",
-           "computed_torque_outputs"]
+__all__ = ["CONSTANTS", "reference_into", "reference", "errors_into", "errors", "force_term_into", "force_term",
+           "torque0_into", "torque0", "weight_rates", "reference_at_into", "reference_at", "law_work",
+           "law_rates_into", "law_rates", "advance_weights_into", "advance_weights", "law_outputs_into",
+           "law_outputs", "exact_work", "exact_model_term", "measured_work", "measured_J_L",
+           "computed_torque_outputs", "controller_work", "controller_advance_into", "controller_advance",
+           "controller_outputs_into", "controller_outputs"]
 
 #: the order of the constants array ``c`` of :func:`law_rates` and :func:`law_outputs`
 CONSTANTS = ("Lambda", "F", "G", "kappa", "Kv", "Kf", "KI", "Kz", "ZB", "N_h", "learning", "external")
 
 
-def reference(t, offset, A, w):
-    """``(q1d, q1d', q1d'')`` of ``q1d = offset + A sin(w t)`` at ``t`` (K0)."""
-    p = offset.size
-    q1d, dq1d, ddq1d = np.empty(p), np.empty(p), np.empty(p)
-    for i in range(p):
+def reference_into(t, offset, A, w, q1d, dq1d, ddq1d):
+    """``(q1d, q1d', q1d'')`` of ``q1d = offset + A sin(w t)`` at ``t`` into the arrays (K0)."""
+    for i in range(offset.size):
         Aw = A[i] * w[i]
         st = math.sin(w[i] * t)
         q1d[i] = offset[i] + A[i] * st
         dq1d[i] = Aw * math.cos(w[i] * t)
         ddq1d[i] = -(Aw * w[i]) * st
+
+
+def reference(t, offset, A, w):
+    """:func:`reference_into` as new arrays (K0)."""
+    p = offset.size
+    q1d, dq1d, ddq1d = np.empty(p), np.empty(p), np.empty(p)
+    reference_into(t, offset, A, w, q1d, dq1d, ddq1d)
     return q1d, dq1d, ddq1d
 
 
-def errors(q1d, dq1d, q1, dq1, Lambda, L):
-    """``(e, e', r, L r)`` with ``e = q1d - q1``, ``r = e' + Lambda e`` (K1)."""
-    e = q1d - q1
-    de = dq1d - dq1
-    r = de + Lambda * e
+def errors_into(q1d, dq1d, q1, dq1, Lambda, L, e, de, r, Lr):
+    """``e = q1d - q1``, ``e' = q1d' - q1'``, ``r = e' + Lambda e`` and ``L r`` into the
+    arrays (K1)."""
     n, p = L.shape
-    Lr = np.zeros(n)
+    for i in range(p):
+        e[i] = q1d[i] - q1[i]
+        de[i] = dq1d[i] - dq1[i]
+        r[i] = de[i] + Lambda * e[i]
     for i in range(n):
+        acc = 0.0
         for j in range(p):
-            Lr[i] += L[i, j] * r[j]
+            acc += L[i, j] * r[j]
+        Lr[i] = acc
+
+
+def errors(q1d, dq1d, q1, dq1, Lambda, L):
+    """:func:`errors_into` as new arrays: ``(e, e', r, L r)`` (K1)."""
+    n, p = L.shape
+    e, de, r, Lr = np.empty(p), np.empty(p), np.empty(p), np.empty(n)
+    errors_into(q1d, dq1d, q1, dq1, Lambda, L, e, de, r, Lr)
     return e, de, r, Lr
 
 
-def force_term(J, lam_d, z, Kf, KI):
-    """``J^T ((1 + K_f) lambda_d + K_I z)``: the force terms of K3 without the measured force."""
+def force_term_into(J, lam_d, z, Kf, KI, out):
+    """``J^T ((1 + K_f) lambda_d + K_I z)`` into ``out``: the force terms of K3 without the
+    measured force."""
     m, n = J.shape
-    f = (1.0 + Kf) * lam_d + KI * z
-    out = np.zeros(n)
     for j in range(n):
+        acc = 0.0
         for k in range(m):
-            out[j] += J[k, j] * f[k]
+            acc += J[k, j] * ((1.0 + Kf) * lam_d[k] + KI * z[k])
+        out[j] = acc
+
+
+def force_term(J, lam_d, z, Kf, KI):
+    """:func:`force_term_into` as a new array (K3)."""
+    out = np.empty(J.shape[1])
+    force_term_into(J, lam_d, z, Kf, KI, out)
     return out
 
 
-def torque0(W, sigma_hat, Lr, J, lam_d, z, W_norm, V_norm, Kv, Kf, KI, Kz, ZB):
-    """``tau0`` of ``tau = tau0 + K_f J^T lambda_m`` (K3, K4)::
+def torque0_into(W, sigma_hat, Lr, J, lam_d, z, W_norm, V_norm, Kv, Kf, KI, Kz, ZB, tau0):
+    """``tau0`` of ``tau = tau0 + K_f J^T lambda_m`` into ``tau0`` (K3, K4)::
 
         tau0 = W^T sigma_hat + (K_v + K_z (||Z||_F + Z_B)) L r - J^T ((1 + K_f) lambda_d + K_I z)
     """
     Zn = math.sqrt(W_norm * W_norm + V_norm * V_norm)
     gain = Kv + Kz * (Zn + ZB)
     nh, n = W.shape
-    tau0 = gain * Lr
+    force_term_into(J, lam_d, z, Kf, KI, tau0)
     for j in range(n):
+        acc = gain * Lr[j]
         for i in range(nh):
-            tau0[j] += W[i, j] * sigma_hat[i]
-    return tau0 - force_term(J, lam_d, z, Kf, KI)
+            acc += W[i, j] * sigma_hat[i]
+        tau0[j] = acc - tau0[j]
+
+
+def torque0(W, sigma_hat, Lr, J, lam_d, z, W_norm, V_norm, Kv, Kf, KI, Kz, ZB):
+    """:func:`torque0_into` as a new array (K3, K4)."""
+    tau0 = np.empty(W.shape[1])
+    torque0_into(W, sigma_hat, Lr, J, lam_d, z, W_norm, V_norm, Kv, Kf, KI, Kz, ZB, tau0)
+    return tau0
 
 
 def weight_rates(W, V, x, z, s, sigma_hat, Lr, F, G, kappa, out):
@@ -131,12 +164,19 @@ def frobenius(a):
     return math.sqrt(s)
 
 
-def reference_at(t, ref, external):
-    """``(q1d, q1d', q1d'')`` at ``t``: :func:`reference` of ``ref = [offset, A, w]``,
-    or the rows of ``ref`` when ``external`` (K0)."""
+def reference_at_into(t, ref, external, q1d, dq1d, ddq1d):
+    """``(q1d, q1d', q1d'')`` at ``t`` (K0): :func:`reference_into` of ``ref = [offset, A, w]``
+    into the given arrays, which are returned, or the rows of ``ref`` when ``external``."""
     if external:
         return ref[0], ref[1], ref[2]
-    return reference(t, ref[0], ref[1], ref[2])
+    reference_into(t, ref[0], ref[1], ref[2], q1d, dq1d, ddq1d)
+    return q1d, dq1d, ddq1d
+
+
+def reference_at(t, ref, external):
+    """:func:`reference_at_into` into new arrays (K0)."""
+    p = ref.shape[1]
+    return reference_at_into(t, ref, external, np.empty(p), np.empty(p), np.empty(p))
 
 
 def _unpack(xc, n, p, N_h):
@@ -145,30 +185,69 @@ def _unpack(xc, n, p, N_h):
     return xc[:sW].reshape((N_h + 1, n)), xc[sW:sWV].reshape((5 * p + 1, N_h)), sWV
 
 
-def law_rates(t, xc, q1, dq1, L, lam_m, lam_d, ref, c):
-    """``xc'`` at ``t`` with the measurements held (K0, K1, N1, N2, K5-K7).
+def law_work(n, p, N_h):
+    """The doubles of the work array of :func:`law_rates_into` and :func:`law_outputs_into`:
+    the reference (3p), ``e, e', r`` (3p), ``L r`` (n), the NN input (5p + 1), ``z`` and
+    ``sigma_hat`` (2 N_h + 1) and the torque (n)."""
+    return 11 * p + 2 * n + 2 * N_h + 2
+
+
+def _law_scratch(w, n, p, N_h):
+    """The arrays of :func:`law_work` in ``w``: ``q1d, q1d', q1d'', e, e', r, L r, x, z,
+    sigma_hat, tau``."""
+    o = 6 * p
+    x0 = o + n
+    z0 = x0 + 5 * p + 1
+    s0 = z0 + N_h
+    t0 = s0 + N_h + 1
+    return (w[:p], w[p:2 * p], w[2 * p:3 * p], w[3 * p:4 * p], w[4 * p:5 * p], w[5 * p:o], w[o:x0],
+            w[x0:z0], w[z0:s0], w[s0:t0], w[t0:t0 + n])
+
+
+def law_rates_into(t, xc, out, w, q1, dq1, L, lam_m, lam_d, ref, c):
+    """``xc'`` at ``t`` with the measurements held into ``out`` (K0, K1, N1, N2, K5-K7);
+    ``w``: :func:`law_work` doubles.
 
     ``L`` is the ``n x p`` matrix at the measured ``q``; ``z' = lambda_d - lambda_m`` (K7).
     """
-    out = np.empty(xc.size)
     N_h = int(c[9])
-    W, V, sWV = _unpack(xc, L.shape[0], q1.size, N_h)
-    out[sWV:] = lam_d - lam_m
+    n, p = L.shape[0], q1.size
+    W, V, sWV = _unpack(xc, n, p, N_h)
+    for i in range(lam_d.size):
+        out[sWV + i] = lam_d[i] - lam_m[i]
     if c[10] == 0.0:                   # learning off: W and V frozen
-        out[:sWV] = 0.0
-        return out
-    q1d, dq1d, ddq1d = reference_at(t, ref, c[11] != 0.0)
-    e, de, r, Lr = errors(q1d, dq1d, q1, dq1, c[0], L)
-    x = nn_input(e, de, q1d, dq1d, ddq1d)
-    z, s, sh = hidden(V, x)
-    weight_rates(W, V, x, z, s, sh, Lr, c[1], c[2], c[3], out)
+        for i in range(sWV):
+            out[i] = 0.0
+        return
+    rq, rdq, rddq, e, de, r, Lr, x, z, sh, _ = _law_scratch(w, n, p, N_h)
+    q1d, dq1d, ddq1d = reference_at_into(t, ref, c[11] != 0.0, rq, rdq, rddq)
+    errors_into(q1d, dq1d, q1, dq1, c[0], L, e, de, r, Lr)
+    nn_input_into(e, de, q1d, dq1d, ddq1d, x)
+    hidden_into(V, x, z, sh)
+    weight_rates(W, V, x, z, sh[:N_h], sh, Lr, c[1], c[2], c[3], out)
+
+
+def law_rates(t, xc, q1, dq1, L, lam_m, lam_d, ref, c):
+    """:func:`law_rates_into` as a new array."""
+    out = np.empty(xc.size)
+    law_rates_into(t, xc, out, np.empty(law_work(L.shape[0], q1.size, int(c[9]))), q1, dq1, L, lam_m,
+                   lam_d, ref, c)
     return out
 
 
+def advance_weights_into(t, xc, h, max_substep, out, w, q1, dq1, L, lam_m, lam_d, ref, c):
+    """``xc`` at ``t + h`` into ``out``: :func:`~plant_models.integrators.rk4` of
+    :func:`law_rates_into` with the measurements held; ``w``: ``rk4_work(xc.size,
+    law_work(n, p, N_h))`` doubles."""
+    _rk4_law(t, xc, h, max_substep, out, w, (q1, dq1, L, lam_m, lam_d, ref, c))
+
+
 def advance_weights(t, xc, h, max_substep, q1, dq1, L, lam_m, lam_d, ref, c):
-    """``xc`` at ``t + h``: :func:`~plant_models.integrators.rk4` of :func:`law_rates`
-    with the measurements held (one compiled call per communication step)."""
-    return _rk4_law(t, xc, h, max_substep, (q1, dq1, L, lam_m, lam_d, ref, c))
+    """:func:`advance_weights_into` as a new array (one compiled call per communication step)."""
+    out = np.empty(xc.size)
+    w = np.empty(rk4_work(xc.size, law_work(L.shape[0], q1.size, int(c[9]))))
+    advance_weights_into(t, xc, h, max_substep, out, w, q1, dq1, L, lam_m, lam_d, ref, c)
+    return out
 
 
 def _pack_outputs(tau, e, r, J, lam_m, lam_d, Kf, W_norm, V_norm, out):
@@ -179,39 +258,58 @@ def _pack_outputs(tau, e, r, J, lam_m, lam_d, Kf, W_norm, V_norm, out):
     for j in range(n):                     # + K_f J^T lambda_m
         for k in range(m):
             tau[j] += Kf * J[k, j] * lam_m[k]
-    out[:n] = tau
-    out[n:n + p] = e
-    out[n + p:n + 2 * p] = r
-    out[n + 2 * p:n + 2 * p + m] = lam_d - lam_m
+        out[j] = tau[j]
+    for i in range(p):
+        out[n + i] = e[i]
+        out[n + p + i] = r[i]
+    for k in range(m):
+        out[n + 2 * p + k] = lam_d[k] - lam_m[k]
     out[n + 2 * p + m] = W_norm
     out[n + 2 * p + m + 1] = V_norm
 
 
-def law_outputs(t, xc, q1, dq1, J, L, lam_m, lam_d, ref, c, out):
+def law_outputs_into(t, xc, q1, dq1, J, L, lam_m, lam_d, ref, c, out, w):
     """The controller FMU's outputs into ``out``: ``[tau (n), e (p), r (p),
-    lambda_d - lambda_m (m), ||W||_F, ||V||_F]`` (K0-K4, N1, N2)."""
+    lambda_d - lambda_m (m), ||W||_F, ||V||_F]`` (K0-K4, N1, N2); ``w``: :func:`law_work`
+    doubles."""
     n, p = L.shape[0], q1.size
     N_h = int(c[9])
     W, V, sWV = _unpack(xc, n, p, N_h)
-    q1d, dq1d, ddq1d = reference_at(t, ref, c[11] != 0.0)
-    e, de, r, Lr = errors(q1d, dq1d, q1, dq1, c[0], L)
-    _, _, sh = hidden(V, nn_input(e, de, q1d, dq1d, ddq1d))
+    rq, rdq, rddq, e, de, r, Lr, x, z, sh, tau = _law_scratch(w, n, p, N_h)
+    q1d, dq1d, ddq1d = reference_at_into(t, ref, c[11] != 0.0, rq, rdq, rddq)
+    errors_into(q1d, dq1d, q1, dq1, c[0], L, e, de, r, Lr)
+    nn_input_into(e, de, q1d, dq1d, ddq1d, x)
+    hidden_into(V, x, z, sh)
     W_norm = frobenius(xc[:W.size])
     V_norm = frobenius(xc[W.size:sWV])
-    tau = torque0(W, sh, Lr, J, lam_d, xc[sWV:], W_norm, V_norm, c[4], c[5], c[6], c[7], c[8])
+    torque0_into(W, sh, Lr, J, lam_d, xc[sWV:], W_norm, V_norm, c[4], c[5], c[6], c[7], c[8], tau)
     _pack_outputs(tau, e, r, J, lam_m, lam_d, c[5], W_norm, V_norm, out)
 
 
-def measured_J_L(arm, srf, q, J, L):
+def law_outputs(t, xc, q1, dq1, J, L, lam_m, lam_d, ref, c, out):
+    """:func:`law_outputs_into` with a work array of its own."""
+    law_outputs_into(t, xc, q1, dq1, J, L, lam_m, lam_d, ref, c, out,
+                     np.empty(law_work(L.shape[0], q1.size, int(c[9]))))
+
+
+def measured_work(n):
+    """The doubles of :func:`measured_J_L`'s work array: the link angles and vectors (3n),
+    ``J_tip`` (2n) and ``J`` (n)."""
+    return 6 * n
+
+
+def measured_J_L(arm, srf, q, J, L, w):
     """``J`` (1 x n) and ``L`` (n x p) at the measured ``q`` into the arrays (R1, R3): the
     closed forms of :func:`~plant_models.surfaces.two_joint_J_L` for two joints, the
     n-joint kernels otherwise; False where ``J2`` is singular (``L`` then unusable).
-    ``arm``: :func:`~plant_models.arm.arm_constants`, ``srf``: ``[kind, sp (5), branch]``."""
+    ``arm``: :func:`~plant_models.arm.arm_constants`, ``srf``: ``[kind, sp (5), branch]``;
+    ``w``: :func:`measured_work` doubles."""
     n, _, _, _, a, _, _ = arm_parts(arm)
     kind = int(srf[0])
     if n == 2:
         return two_joint_J_L(a, kind, srf[1:6], q, J, L)
-    th, cc, ss, Jt, Jrow = np.empty(n), np.empty(n), np.empty(n), np.empty((2, n)), np.empty(n)
+    th, cc, ss, Jrow = w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:4 * n]
+    Jt = w[4 * n:6 * n].reshape((2, n))
     chain_J(a, kind, srf[1:6], q, th, cc, ss, Jt, Jrow)
     reach = 0.0
     for k in range(n):
@@ -223,80 +321,99 @@ def measured_J_L(arm, srf, q, J, L):
     return True
 
 
-def exact_model_term(arm, srf, q, dq, e, de, dq1d, ddq1d, Lambda, out):
+def exact_work(n, p):
+    """The doubles of :func:`exact_model_term`'s work array: the link angles and vectors,
+    ``J``, ``J'``, ``J_tip``, ``J_tip'``, the absolute rates (twice), ``F``, ``G``, ``L u``
+    (14n), ``L``, ``L'`` (2np), ``M``, ``V_m`` (2n^2) and ``u``, ``v`` (2p)."""
+    return 14 * n + 2 * n * p + 2 * n * n + 2 * p
+
+
+def exact_model_term(arm, srf, q, dq, e, de, dq1d, ddq1d, Lambda, out, w):
     """``f(x) = M L (q1d'' + Lambda e') + V1 (q1d' + Lambda e) + F(q') + G(q)`` into ``out`` (K2),
     ``V1 = M L' + V_m L``, with ``L``, ``L'`` at the measured ``(q, q')`` (R3, R4) and the
-    controller's own copy of the arm; False where ``J2`` is singular."""
+    controller's own copy of the arm; False where ``J2`` is singular. ``w``:
+    :func:`exact_work` doubles."""
     n, Fv, Fc, ie, a, mga, cm = arm_parts(arm)
     p = e.size
     kind, sp = int(srf[0]), srf[1:6]
-    th, cc, ss, Jt, J, Jd = np.empty(n), np.empty(n), np.empty(n), np.empty((2, n)), np.empty(n), np.empty(n)
+    th, cc, ss, J, Jd = w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:4 * n], w[4 * n:5 * n]
+    Jt, Jtd = w[5 * n:7 * n].reshape((2, n)), w[7 * n:9 * n].reshape((2, n))
+    dth, F, G, Lu = w[9 * n:10 * n], w[10 * n:11 * n], w[11 * n:12 * n], w[12 * n:13 * n]
+    o = 14 * n
+    L, Ld = w[o:o + n * p].reshape((n, p)), w[o + n * p:o + 2 * n * p].reshape((n, p))
+    o += 2 * n * p
+    M, Vm = w[o:o + n * n].reshape((n, n)), w[o + n * n:o + 2 * n * n].reshape((n, n))
+    o += 2 * n * n
+    u, v = w[o:o + p], w[o + p:o + 2 * p]
     x, y, _ = chain_J(a, kind, sp, q, th, cc, ss, Jt, J)
     reach = 0.0
     for k in range(n):
         reach += a[k]
     if not regular_J2(J[n - 1], reach):
         return False
-    L, Ld = np.empty((n, p)), np.empty((n, p))
     extended_jacobian(J, L)
-    chain_J_dot(kind, sp, x, y, cc, ss, Jt, dq, np.empty((2, n)), Jd)
+    chain_J_dot(kind, sp, x, y, cc, ss, Jt, dq, Jtd, w[13 * n:14 * n], Jd)
     extended_jacobian_dot(J, Jd, L, Ld)
-    dth = np.empty(n)
     acc = 0.0
     for k in range(n):
         acc += dq[k]
         dth[k] = acc
-    M, Vm, F, G = np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty(n)
     mass_and_coriolis(cm, th, dth, M, Vm)
     friction_of(Fv, Fc, ie, dq, F)
     gravity_of(mga, th, G)
-    u, w = np.empty(p), np.empty(p)
     for k in range(p):
         u[k] = ddq1d[k] + Lambda * de[k]
-        w[k] = dq1d[k] + Lambda * e[k]
-    Lu = np.zeros(n)
+        v[k] = dq1d[k] + Lambda * e[k]
     for i in range(n):
+        acc = 0.0
         for k in range(p):
-            Lu[i] += L[i, k] * u[k]
+            acc += L[i, k] * u[k]
+        Lu[i] = acc
     for i in range(n):
         mlu = 0.0
         for l in range(n):
             mlu += M[i, l] * Lu[l]
         v1w = 0.0
         for k in range(p):
-            v = 0.0
+            vk = 0.0
             for l in range(n):
-                v += M[i, l] * Ld[l, k] + Vm[i, l] * L[l, k]
-            v1w += v * w[k]
+                vk += M[i, l] * Ld[l, k] + Vm[i, l] * L[l, k]
+            v1w += vk * v[k]
         out[i] = mlu + v1w + F[i] + G[i]
     return True
 
 
-def computed_torque_outputs(t, xc, q, dq, J, L, lam_m, lam_d, ref, c, arm, srf, out):
+def computed_torque_outputs(t, xc, q, dq, J, L, lam_m, lam_d, ref, c, arm, srf, out, w):
     """The controller FMU's outputs in mode ``computed_torque`` into ``out`` (as
-    :func:`law_outputs`'): the NN output replaced by :func:`exact_model_term` (K2),
+    :func:`law_outputs_into`'): the NN output replaced by :func:`exact_model_term` (K2),
     ``tau0 = f + K_v L r - J^T ((1 + K_f) lambda_d + K_I z)`` (K3); False where ``J2`` is
-    singular."""
+    singular. ``w``: :func:`law_work` + ``n`` + :func:`exact_work` doubles."""
     n, p = L.shape[0], L.shape[1]
     N_h = int(c[9])
     W, V, sWV = _unpack(xc, n, p, N_h)
-    q1d, dq1d, ddq1d = reference_at(t, ref, c[11] != 0.0)
-    e, de, r, Lr = errors(q1d, dq1d, q[:p], dq[:p], c[0], L)
-    f = np.empty(n)
-    if not exact_model_term(arm, srf, q, dq, e, de, dq1d, ddq1d, c[0], f):
+    rq, rdq, rddq, e, de, r, Lr, _, _, _, tau = _law_scratch(w, n, p, N_h)
+    o = law_work(n, p, N_h)
+    f = w[o:o + n]
+    q1d, dq1d, ddq1d = reference_at_into(t, ref, c[11] != 0.0, rq, rdq, rddq)
+    errors_into(q1d, dq1d, q[:p], dq[:p], c[0], L, e, de, r, Lr)
+    if not exact_model_term(arm, srf, q, dq, e, de, dq1d, ddq1d, c[0], f, w[o + n:]):
         return False
     W_norm = frobenius(xc[:W.size])
     V_norm = frobenius(xc[W.size:sWV])
-    tau = (f + c[4] * Lr) - force_term(J, lam_d, xc[sWV:], c[5], c[6])
+    force_term_into(J, lam_d, xc[sWV:], c[5], c[6], tau)
+    for j in range(n):
+        tau[j] = (f[j] + c[4] * Lr[j]) - tau[j]
     _pack_outputs(tau, e, r, J, lam_m, lam_d, c[5], W_norm, V_norm, out)
     return True
 
 
-compile_kernels(globals(), ["reference", "errors", "force_term", "torque0", "weight_rates", "frobenius", "reference_at",
-                            "law_rates", "_pack_outputs", "law_outputs", "_unpack", "measured_J_L",
-                            "exact_model_term", "computed_torque_outputs"])
-_rk4_law = rk4_of(law_rates)
-compile_kernels(globals(), ["advance_weights"])
+compile_kernels(globals(), ["reference_into", "reference", "errors_into", "errors", "force_term_into", "force_term",
+                            "torque0_into", "torque0", "weight_rates", "frobenius", "reference_at_into",
+                            "reference_at", "_unpack", "law_work", "_law_scratch", "law_rates_into", "law_rates",
+                            "_pack_outputs", "law_outputs_into", "law_outputs", "measured_work", "measured_J_L",
+                            "exact_work", "exact_model_term", "computed_torque_outputs"])
+_rk4_law = rk4_of(law_rates_into, name="rk4_law_rates")
+compile_kernels(globals(), ["advance_weights_into", "advance_weights"])
 
 
 # -- native entry points of the controller FMU (nnhfc's FMI binary calls them) --
@@ -311,6 +428,16 @@ def native_config(c, nx, n, p, m, max_substep, computed_torque, srf, arm):
     return np.concatenate([c, [nx, n, p, m, max_substep, float(computed_torque)], srf, arm])
 
 
+def controller_work(nx, n, p, N_h):
+    """The doubles of the work array of the controller's step and outputs (the FMU's C
+    layer allocates it once): ``J`` and ``L`` at the measured ``q`` with
+    :func:`measured_work`, then the step's new state and its RK4 (:func:`advance_weights_into`)
+    or the outputs' (:func:`computed_torque_outputs`, which needs the most)."""
+    step = nx + rk4_work(nx, law_work(n, p, N_h))
+    outputs = law_work(n, p, N_h) + n + exact_work(n, p)
+    return n + n * p + measured_work(n) + max(step, outputs)
+
+
 def _native_arrays(ptrs):
     head = carray(ptrs[0], NATIVE_HEAD)
     nx, n, p, m = int(head[12]), int(head[13]), int(head[14]), int(head[15])
@@ -320,65 +447,89 @@ def _native_arrays(ptrs):
         r0, r1, r2 = carray(ptrs[9], p), carray(ptrs[10], p), carray(ptrs[11], p)
         for i in range(p):
             ref[0, i], ref[1, i], ref[2, i] = r0[i], r1[i], r2[i]
+    work = carray(ptrs[12], controller_work(nx, n, p, int(head[9])))
     return (cfg, carray(ptrs[1], 1), carray(ptrs[2], nx), carray(ptrs[3], n), carray(ptrs[4], n),
-            carray(ptrs[5], m), carray(ptrs[6], m), ref, p)
+            carray(ptrs[5], m), carray(ptrs[6], m), ref, p, work)
 
 
-def _J_L(cfg, q, p):
-    """``(regular, J, L)`` at the measured ``q`` (:func:`measured_J_L` with ``cfg``'s arm and surface)."""
+def _J_L(cfg, q, p, w):
+    """``(regular, J, L, rest of w)`` at the measured ``q`` (:func:`measured_J_L` with
+    ``cfg``'s arm and surface), ``J`` and ``L`` in ``w``."""
     n = q.size
-    J = np.empty((1, n))
-    L = np.empty((n, p))
-    return measured_J_L(cfg[NATIVE_HEAD + 7:], cfg[NATIVE_HEAD:NATIVE_HEAD + 7], q, J, L), J, L
+    J = w[:n].reshape((1, n))
+    L = w[n:n + n * p].reshape((n, p))
+    o = n + n * p
+    regular = measured_J_L(cfg[NATIVE_HEAD + 7:], cfg[NATIVE_HEAD:NATIVE_HEAD + 7], q, J, L, w[o:o + measured_work(n)])
+    return regular, J, L, w[o + measured_work(n):]
+
+
+def controller_advance_into(cfg, t, xc, h, q, dq, lam, lam_d, ref, out, w):
+    """The controller's state at ``t + h`` into ``out`` (:func:`advance_weights_into` with
+    ``J``, ``L`` at the measured ``q``); False where ``J2`` is singular there. ``cfg``:
+    :func:`native_config`; ``w``: :func:`controller_work` doubles."""
+    p = int(cfg[14])
+    regular, J, L, rest = _J_L(cfg, q, p, w)
+    if not regular:
+        return False
+    advance_weights_into(t, xc, h, cfg[16], out, rest, q[:p], dq[:p], L, lam, lam_d, ref, cfg[:12])
+    return True
 
 
 def controller_advance(cfg, t, xc, h, q, dq, lam, lam_d, ref):
-    """The controller's state at ``t + h`` (:func:`advance_weights` with ``J``, ``L`` at the
-    measured ``q``), or None where ``J2`` is singular there. ``cfg``: :func:`native_config`."""
-    p = int(cfg[14])
-    regular, J, L = _J_L(cfg, q, p)
-    if not regular:
+    """:func:`controller_advance_into` as a new array, or None where ``J2`` is singular."""
+    out = np.empty(xc.size)
+    w = np.empty(controller_work(xc.size, q.size, int(cfg[14]), int(cfg[9])))
+    if not controller_advance_into(cfg, t, xc, h, q, dq, lam, lam_d, ref, out, w):
         return None
-    return advance_weights(t, xc, h, cfg[16], q[:p], dq[:p], L, lam, lam_d, ref, cfg[:12])
+    return out
 
 
-def controller_outputs(cfg, t, xc, q, dq, lam, lam_d, ref, out):
-    """The controller FMU's outputs into ``out`` at ``t``: :func:`law_outputs`, or
+def controller_outputs_into(cfg, t, xc, q, dq, lam, lam_d, ref, out, w):
+    """The controller FMU's outputs into ``out`` at ``t``: :func:`law_outputs_into`, or
     :func:`computed_torque_outputs` in mode ``computed_torque``; False where ``J2`` is
-    singular at the measured ``q``. ``cfg``: :func:`native_config`."""
+    singular at the measured ``q``. ``cfg``: :func:`native_config`; ``w``:
+    :func:`controller_work` doubles."""
     p = int(cfg[14])
-    regular, J, L = _J_L(cfg, q, p)
+    regular, J, L, rest = _J_L(cfg, q, p, w)
     if not regular:
         return False
     if cfg[17] != 0.0:
         return computed_torque_outputs(t, xc, q, dq, J, L, lam, lam_d, ref, cfg[:12],
-                                       cfg[NATIVE_HEAD + 7:], cfg[NATIVE_HEAD:NATIVE_HEAD + 7], out)
-    law_outputs(t, xc, q[:p], dq[:p], J, L, lam, lam_d, ref, cfg[:12], out)
+                                       cfg[NATIVE_HEAD + 7:], cfg[NATIVE_HEAD:NATIVE_HEAD + 7], out, rest)
+    law_outputs_into(t, xc, q[:p], dq[:p], J, L, lam, lam_d, ref, cfg[:12], out, rest)
     return True
+
+
+def controller_outputs(cfg, t, xc, q, dq, lam, lam_d, ref, out):
+    """:func:`controller_outputs_into` with a work array of its own."""
+    w = np.empty(controller_work(xc.size, q.size, int(cfg[14]), int(cfg[9])))
+    return controller_outputs_into(cfg, t, xc, q, dq, lam, lam_d, ref, out, w)
 
 
 def native_step(t, h, ptrs):
     """``fmi2DoStep`` of the controller FMU (``ptrs``: cfg, time, xc, q, q', lambda,
-    lambda_d, ref, outputs, then the external reference's q1_ref, dq1_ref, ddq1_ref):
-    :func:`controller_advance`; 1 for a singular ``J2`` or non-finite weights (the state
-    is then left as it was)."""
-    cfg, time, xc, q, dq, lam, lam_d, ref, p = _native_arrays(ptrs)
+    lambda_d, ref, outputs, the external reference's q1_ref, dq1_ref, ddq1_ref, then the
+    work array of :func:`controller_work`): :func:`controller_advance_into`; 1 for a
+    singular ``J2`` or non-finite weights (the state is then left as it was)."""
+    cfg, time, xc, q, dq, lam, lam_d, ref, p, work = _native_arrays(ptrs)
     if step_problem(t, h, time[0], cfg[16]):
         return 1
-    new = controller_advance(cfg, t, xc, h, q, dq, lam, lam_d, ref)
-    if new is None:
+    nx = xc.size
+    new = work[work.size - nx:]
+    if not controller_advance_into(cfg, t, xc, h, q, dq, lam, lam_d, ref, new, work[:work.size - nx]):
         return 1
     return accept_step(new, xc, time, t + h)
 
 
 def native_outputs(t, h, ptrs):
     """The controller FMU's outputs (``ptrs`` as :func:`native_step`'s):
-    :func:`controller_outputs` at the FMU's time; 1 for a singular ``J2``."""
-    cfg, time, xc, q, dq, lam, lam_d, ref, p = _native_arrays(ptrs)
+    :func:`controller_outputs_into` at the FMU's time; 1 for a singular ``J2``."""
+    cfg, time, xc, q, dq, lam, lam_d, ref, p, work = _native_arrays(ptrs)
     out = carray(ptrs[8], q.size + 2 * p + lam.size + 2)
-    return 0 if controller_outputs(cfg, time[0], xc, q, dq, lam, lam_d, ref, out) else 1
+    return 0 if controller_outputs_into(cfg, time[0], xc, q, dq, lam, lam_d, ref, out, work) else 1
 
 
-compile_kernels(globals(), ["_native_arrays", "_J_L", "controller_advance", "controller_outputs"])
+compile_kernels(globals(), ["controller_work", "_native_arrays", "_J_L", "controller_advance_into",
+                            "controller_advance", "controller_outputs_into", "controller_outputs"])
 native_step = native(native_step)
 native_outputs = native(native_outputs)

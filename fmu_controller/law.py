@@ -252,7 +252,7 @@ class NNHybridLaw:
         srf = self.kin.surface
         arr = [np.ascontiguousarray(v, dtype=float) for v in (q, dq, e, de, dq1d, ddq1d)]
         if not kernels.exact_model_term(self.arm.k, np.concatenate([[float(srf.kind)], srf.sp, [self.kin.branch]]),
-                                        *arr, float(self.Lambda), f):
+                                        *arr, float(self.Lambda), f, np.empty(kernels.exact_work(self.n, self.p))):
             self.kin.L(self.kin.J(arr[0]), arr[0])
         return f
 

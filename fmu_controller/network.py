@@ -15,7 +15,7 @@ import numpy as np
 
 from fmu_runtime.accel import compile_kernels
 
-__all__ = ["sigmoid", "nn_input", "hidden", "sigma_prime"]
+__all__ = ["sigmoid", "nn_input", "nn_input_into", "hidden", "hidden_into", "sigma_prime"]
 
 
 def sigmoid(z):
@@ -23,33 +23,48 @@ def sigmoid(z):
     return 1.0 / (1.0 + np.exp(-z))
 
 
-def nn_input(e, de, q1d, dq1d, ddq1d):
-    """NN input ``x = [1, e, e', q1d, q1d', q1d'']`` (N1): ``5p + 1`` entries, no acceleration measurement."""
+def nn_input_into(e, de, q1d, dq1d, ddq1d, x):
+    """NN input ``x = [1, e, e', q1d, q1d', q1d'']`` (N1) into ``x``: ``5p + 1`` entries, no
+    acceleration measurement."""
     p = e.size
-    x = np.empty(5 * p + 1)
     x[0] = 1.0
-    x[1:1 + p] = e
-    x[1 + p:1 + 2 * p] = de
-    x[1 + 2 * p:1 + 3 * p] = q1d
-    x[1 + 3 * p:1 + 4 * p] = dq1d
-    x[1 + 4 * p:] = ddq1d
+    for i in range(p):
+        x[1 + i] = e[i]
+        x[1 + p + i] = de[i]
+        x[1 + 2 * p + i] = q1d[i]
+        x[1 + 3 * p + i] = dq1d[i]
+        x[1 + 4 * p + i] = ddq1d[i]
+
+
+def nn_input(e, de, q1d, dq1d, ddq1d):
+    """:func:`nn_input_into` as a new array (N1)."""
+    x = np.empty(5 * e.size + 1)
+    nn_input_into(e, de, q1d, dq1d, ddq1d, x)
     return x
 
 
-def hidden(V, x):
-    """Hidden layer: ``z = V^T x``, ``s = sigma(z)``, ``sigma_hat = [s; 1]`` (N2).
+def hidden_into(V, x, z, sh):
+    """Hidden layer (N2) into ``z = V^T x`` (``N_h``) and ``sigma_hat = [sigma(z); 1]``
+    (``N_h + 1``); ``s = sigma_hat[:N_h]``.
 
-    Loops: compiled, they beat a BLAS call on these small sizes."""
+    Loops: compiled, they beat a BLAS call on these small sizes, and allocate nothing."""
     rows, cols = V.shape
-    z = np.zeros(cols)
+    for j in range(cols):
+        z[j] = 0.0
     for i in range(rows):
         xi = x[i]
         for j in range(cols):
             z[j] += V[i, j] * xi
-    sh = np.empty(cols + 1)
     for j in range(cols):
         sh[j] = sigmoid(z[j])
     sh[cols] = 1.0
+
+
+def hidden(V, x):
+    """:func:`hidden_into` as new arrays: ``(z, s, sigma_hat)`` (N2)."""
+    cols = V.shape[1]
+    z, sh = np.empty(cols), np.empty(cols + 1)
+    hidden_into(V, x, z, sh)
     return z, sh[:cols], sh
 
 
@@ -58,4 +73,4 @@ def sigma_prime(s):
     return np.vstack([np.diag(s * (1.0 - s)), np.zeros((1, s.size))])
 
 
-compile_kernels(globals(), ["sigmoid", "nn_input", "hidden"])
+compile_kernels(globals(), ["sigmoid", "nn_input_into", "nn_input", "hidden_into", "hidden"])

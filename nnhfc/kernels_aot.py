@@ -24,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -34,7 +35,8 @@ import fmu_runtime
 from cosim.ccompiler import NativeBuildError, compiler, user_cache
 from fmu_runtime.accel import core_digest, symbol_name
 
-__all__ = ["kernel_objects", "RUNTIME_SOURCE", "TARGET_CPU", "CROSS_TARGETS"]
+__all__ = ["kernel_objects", "entry_module", "allocation_calls", "RUNTIME_SOURCE", "TARGET_CPU", "CROSS_TARGETS",
+           "PER_STEP_ENTRIES"]
 
 RUNTIME_SOURCE = Path(fmu_runtime.__file__).parent / "kernels_rt.c"
 #: the CPU the library is compiled for: any x86-64 machine runs it
@@ -147,13 +149,45 @@ def _portable_ir(ir: str) -> str:
     return ir[:start] + f"declare void @NRT_decref({types})\n" + ir[end:]
 
 
+#: the entry points a co-simulation step calls (fmi2DoStep, the outputs after a set, the
+#: plant's diagnosis of a failed step): they must allocate nothing (:func:`allocation_calls`)
+PER_STEP_ENTRIES = ("fmu_controller.kernels.native_step", "fmu_controller.kernels.native_outputs",
+                    "plant_models.contact.native_step", "plant_models.contact.native_outputs",
+                    "plant_models.contact.plant_diagnose")
+#: numba's runtime functions that allocate (an array created by ``np.empty``, a copy, a temporary)
+_ALLOCATING = re.compile(r"call [^@\n]*@\"?(NRT_MemInfo_alloc\w*|NRT_Allocate\w*|NRT_MemInfo_new\w*)")
+
+
+def entry_module(kernel):
+    """``(numba's compile result, its final LLVM module)`` of the native entry point
+    ``kernel`` (:class:`~fmu_runtime.accel.NativeKernel`), compiled as the library's objects
+    are: no Python or cfunc wrapper, the code of every kernel it calls in one module."""
+    import numba
+
+    from fmu_runtime import accel
+    sig = accel.native_signature()
+    dispatcher = numba.njit(sig, no_cpython_wrapper=True, no_cfunc_wrapper=True,
+                            error_model="numpy")(kernel.py_func)
+    cres = dispatcher.overloads[sig.args]
+    return cres, cres.library._final_module
+
+
+def allocation_calls(module) -> list:
+    """The calls of numba's allocating runtime functions in an LLVM module (its text), as
+    ``[(calling function, allocator)]``: empty for code that creates no array."""
+    found = []
+    for block in re.split(r"\ndefine ", str(module))[1:]:
+        name = re.search(r'@"?([^"(]+)', block.split("\n", 1)[0]).group(1)
+        found += [(name, m.group(1)) for m in _ALLOCATING.finditer(block.split("\n}\n", 1)[0])]
+    return found
+
+
 def _main(folder):
     """In the fresh process: compile every entry point, emit one object file each for the
     host and for each of :data:`CROSS_TARGETS`."""
     import importlib
 
     import llvmlite.binding as ll
-    import numba
 
     from fmu_runtime import accel
 
@@ -171,14 +205,12 @@ def _main(folder):
                 cpu=cpu, features="", opt=3, reloc="pic", codemodel="default"))
         except RuntimeError:              # this llvmlite has no such target: host objects only
             pass
-    sig = accel.native_signature()
     entries = []
     for i, (key, kernel) in enumerate(sorted(accel.NATIVE_KERNELS.items())):
-        dispatcher = numba.njit(sig, no_cpython_wrapper=True, no_cfunc_wrapper=True,
-                                error_model="numpy")(kernel.py_func)
-        cres = dispatcher.overloads[sig.args]
+        cres, module = entry_module(kernel)
+        if key in PER_STEP_ENTRIES and allocation_calls(module):
+            raise SystemExit(f"{key} allocates per step: {allocation_calls(module)[:5]}")
         obj = f"k{i}.o"
-        module = cres.library._final_module
         (folder / obj).write_bytes(tm.emit_object(module))
         objects = {"x86_64-linux": obj}
         ir = _portable_ir(str(module))

@@ -103,13 +103,15 @@ def model_source(ident: str, slave, guid: str) -> str:
     if controller:
         from fmu_controller.law import controller_layout as layout_of
         nx = (N_h + 1) * n + (5 * p + 1) * N_h + m
-        from fmu_controller.kernels import NATIVE_HEAD
+        from fmu_controller.kernels import NATIVE_HEAD, controller_work
         ncfg = NATIVE_HEAD + 7 + 4 + 2 * n + n * n
+        nwork = int(controller_work(nx, n, p, N_h))
     else:
-        from plant_models.contact import N_CONSTANTS, NATIVE_HEAD
+        from plant_models.contact import N_CONSTANTS, NATIVE_HEAD, plant_work
         from plant_models.plant import plant_layout as layout_of
         nx = 2 * n + 1
         ncfg = NATIVE_HEAD + N_CONSTANTS + 7 + 4 + 2 * n + n * n
+        nwork = int(plant_work(n))
     layout = layout_of(params)
 
     rows = []
@@ -178,6 +180,7 @@ def model_source(ident: str, slave, guid: str) -> str:
         f"    .n = {n}, .p = {p}, .m = {m}, .N_h = {N_h},",
         f"    .nvars = {len(rows)}, .vars = VARS,",
         f"    .nP = {nP}, .nS = {max(1, len(string_slots))}, .nu = {nu}, .ny = {ny}, .nx = {nx}, .ncfg = {ncfg},",
+        f"    .nwork = {nwork},",
         f"    .layout = LAYOUT, .nlayout = {layout.size},",
         f"    .nfamilies = {len(families)}, .family_names = FAMILIES, .family_start = FAMILY_START,",
         "    .family_size = FAMILY_SIZE,",

@@ -28,7 +28,7 @@ import numpy as np
 
 from fmu_runtime.accel import carray, compile_kernels, native
 from .arm import PlanarArm, arm_parts, friction_of, gravity_of, mass_and_coriolis
-from .integrators import accept_step, rk4_of, step_problem
+from .integrators import accept_step, all_finite, rk4_of, rk4_work, step_problem
 from .linalg import solve, solve_into
 from .surfaces import (ConstrainedKinematics, SingularContactError, chain_J, chain_J_dot, closed_form_q2, extended_jacobian,
                        extended_jacobian_dot, regular_J2, surface_grad_dot, surface_phi, two_joint_position)
@@ -103,8 +103,9 @@ def two_joint_constants(a, m, g, Fv, Fc, eps, srf, k):
         k[10 + i] = srf[i]
 
 
-def rigid_two_joint(k, th1, w1, td0, td1, f):
-    """R5-R7 for ``n = 2, m = 1`` in floats, into ``f`` (:data:`TWO_JOINT_FIELDS`).
+def rigid_two_joint(k, q1, w1, td0, td1, f):
+    """R5-R7 for ``n = 2, m = 1`` in floats, into ``f`` (:data:`TWO_JOINT_FIELDS`), at
+    ``q1 = [theta_1]`` (an array of one) and ``q1' = w1``.
 
     ``q2 = Omega(q1)`` in closed form, ``J``, ``L = [1, L2]``, ``J'``, ``L'``,
     ``M``, ``V_m``, ``h``, ``X = (L^T M L)^-1 L^T`` and
@@ -114,7 +115,8 @@ def rigid_two_joint(k, th1, w1, td0, td1, f):
     times the reach), leaving ``f`` incomplete in the last two cases.
     """
     a1, a2, kind, sp, branch = k[8], k[9], int(k[10]), k[11:16], k[16]
-    q2, c = closed_form_q2(k[8:10], kind, sp, branch, np.array([th1]))
+    th1 = q1[0]
+    q2, c = closed_form_q2(k[8:10], kind, sp, branch, q1)
     if math.isnan(q2):
         return OUT_OF_REACH
     th2 = th1 + q2
@@ -166,32 +168,48 @@ def sensor_rate(lam_m, lam_true, T_s):
     return (lam_true - lam_m) / T_s
 
 
-def two_joint_rates(t, x, tau, tau_d, k, T_s):
-    """Plant state derivative ``[q1', q1'', lambda_m']`` for two joints on one surface
-    with a sensor (R5-R7, C2); NaN where :func:`rigid_two_joint` fails."""
-    f = np.empty(N_FIELDS)
-    out = np.empty(3)
-    if rigid_two_joint(k, x[0], x[1], tau_d[0], tau_d[1], f) != OK:
-        out[:] = math.nan
-        return out
+def two_joint_rates_into(t, x, out, w, tau, tau_d, k, T_s):
+    """Plant state derivative ``[q1', q1'', lambda_m']`` into ``out`` for two joints on one
+    surface with a sensor (R5-R7, C2); NaN where :func:`rigid_two_joint` fails. ``w``:
+    :data:`N_FIELDS` doubles."""
+    f = w[:N_FIELDS]
+    if rigid_two_joint(k, x[:1], x[1], tau_d[0], tau_d[1], f) != OK:
+        for i in range(3):
+            out[i] = math.nan
+        return
     acc, lam = accel_and_lambda(f, tau[0], tau[1])
     out[0] = x[1]
     out[1] = acc
     out[2] = sensor_rate(x[2], lam, T_s)
+
+
+def two_joint_rates(t, x, tau, tau_d, k, T_s):
+    """:func:`two_joint_rates_into` as a new array."""
+    out = np.empty(3)
+    two_joint_rates_into(t, x, out, np.empty(N_FIELDS), tau, tau_d, k, T_s)
     return out
 
 
+def advance_two_joint_into(t, x, h, max_substep, out, w, tau, tau_d, k, T_s):
+    """The plant state at ``t + h`` into ``out`` by :func:`~plant_models.integrators.rk4` of
+    :func:`two_joint_rates_into` with ``tau`` and ``tau_d`` held; ``w``: ``rk4_work(3,
+    N_FIELDS)`` doubles."""
+    _rk4_two_joint(t, x, h, max_substep, out, w, (tau, tau_d, k, T_s))
+
+
 def advance_two_joint(t, x, h, max_substep, tau, tau_d, k, T_s):
-    """The plant state at ``t + h`` by :func:`~plant_models.integrators.rk4` of
-    :func:`two_joint_rates` with ``tau`` and ``tau_d`` held (one compiled call per step)."""
-    return _rk4_two_joint(t, x, h, max_substep, (tau, tau_d, k, T_s))
+    """:func:`advance_two_joint_into` as a new array (one compiled call per step)."""
+    out = np.empty(x.size)
+    advance_two_joint_into(t, x, h, max_substep, out, np.empty(rk4_work(x.size, N_FIELDS)), tau, tau_d, k, T_s)
+    return out
 
 
-def two_joint_outputs(x, tau, tau_d, k, out):
+def two_joint_outputs(x, tau, tau_d, k, out, w):
     """The plant FMU's outputs into ``out``: ``[q (2), q' (2), lambda_m, lambda_true, phi,
-    x_tip, y_tip]`` (R1-R7); returns the status of :func:`rigid_two_joint`."""
-    f = np.empty(N_FIELDS)
-    status = rigid_two_joint(k, x[0], x[1], tau_d[0], tau_d[1], f)
+    x_tip, y_tip]`` (R1-R7); returns the status of :func:`rigid_two_joint`. ``w``:
+    :data:`N_FIELDS` doubles."""
+    f = w[:N_FIELDS]
+    status = rigid_two_joint(k, x[:1], x[1], tau_d[0], tau_d[1], f)
     if status != OK:
         return status
     out[0], out[1], out[2], out[3] = x[0], f[0], x[1], f[1]
@@ -210,16 +228,30 @@ def surface_constants(kind, sp, branch):
     return np.concatenate([[float(kind)], np.asarray(sp, dtype=float), [float(branch)]])
 
 
-def rigid_terms_at(arm, srf, q, dq1, tau_d, dq, J, Jd, L, Ld, M, Vm, h, X, B):
+def rigid_terms_work(n):
+    """The doubles of :func:`rigid_terms_at`'s work array: the link angles and vectors, the
+    absolute rates (twice), ``F``, ``G`` (7n), ``J_tip``, ``J_tip'`` (4n), ``M L``,
+    ``L^T`` (2np), ``L^T M L`` and its elimination's copy (2p^2)."""
+    p = n - 1
+    return 11 * n + 2 * n * p + 2 * p * p
+
+
+def rigid_terms_at(arm, srf, q, dq1, tau_d, dq, J, Jd, L, Ld, M, Vm, h, X, B, w):
     """R5-R7 at ``q = [q1; q2]`` (``q2`` on the surface) and ``q1'``, into the arrays:
     ``q' = L q1'``, ``J``, ``J'`` (n), ``L``, ``L'`` (n x p), ``M``, ``V_m``, ``h`` (n),
     ``X = (L^T M L)^-1 L^T`` (p x n) and ``B = (J J^T)^-1 J (M L X - I)`` (n). Returns
     ``(status, x_tip, y_tip, phi)``, status :data:`OK` or :data:`SINGULAR` (``J2`` below
-    :data:`~plant_models.surfaces.J2_SINGULAR` times the reach, or a singular ``L^T M L``)."""
+    :data:`~plant_models.surfaces.J2_SINGULAR` times the reach, or a singular ``L^T M L``).
+    ``w``: :func:`rigid_terms_work` doubles."""
     n, Fv, Fc, ie, a, mga, cm = arm_parts(arm)
     p = n - 1
     kind, sp = int(srf[0]), srf[1:6]
-    th, c, s, Jt = np.empty(n), np.empty(n), np.empty(n), np.empty((2, n))
+    th, c, s, dth, F, G = w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:4 * n], w[4 * n:5 * n], w[5 * n:6 * n]
+    Jt, Jtd = w[7 * n:9 * n].reshape((2, n)), w[9 * n:11 * n].reshape((2, n))
+    o = 11 * n
+    ML, LT = w[o:o + n * p].reshape((n, p)), w[o + n * p:o + 2 * n * p].reshape((p, n))
+    o += 2 * n * p
+    A, U = w[o:o + p * p].reshape((p, p)), w[o + p * p:o + 2 * p * p].reshape((p, p))
     x, y, phi = chain_J(a, kind, sp, q, th, c, s, Jt, J)                 # R1
     reach = 0.0
     for k in range(n):
@@ -232,18 +264,15 @@ def rigid_terms_at(arm, srf, q, dq1, tau_d, dq, J, Jd, L, Ld, M, Vm, h, X, B):
         for k in range(p):
             acc += L[i, k] * dq1[k]
         dq[i] = acc
-    chain_J_dot(kind, sp, x, y, c, s, Jt, dq, np.empty((2, n)), Jd)
+    chain_J_dot(kind, sp, x, y, c, s, Jt, dq, Jtd, w[6 * n:7 * n], Jd)
     extended_jacobian_dot(J, Jd, L, Ld)                                  # R4
-    dth = np.empty(n)
     acc = 0.0
     for k in range(n):
         acc += dq[k]
         dth[k] = acc
     mass_and_coriolis(cm, th, dth, M, Vm)                                # A4, A5
-    F, G = np.empty(n), np.empty(n)
     friction_of(Fv, Fc, ie, dq, F)                                       # A6
     gravity_of(mga, th, G)                                               # A7
-    ML = np.empty((n, p))
     for i in range(n):                                                   # h = V1 q1' + F + G + tau_d,
         v1 = 0.0                                                         # V1 = M L' + V_m L (R5)
         for k in range(p):
@@ -255,8 +284,6 @@ def rigid_terms_at(arm, srf, q, dq1, tau_d, dq, J, Jd, L, Ld, M, Vm, h, X, B):
             ML[i, k] = mlk
             v1 += v * dq1[k]
         h[i] = v1 + F[i] + G[i] + tau_d[i]
-    A = np.empty((p, p))
-    LT = np.empty((p, n))
     for i in range(p):
         for k in range(p):
             acc = 0.0
@@ -265,7 +292,7 @@ def rigid_terms_at(arm, srf, q, dq1, tau_d, dq, J, Jd, L, Ld, M, Vm, h, X, B):
             A[i, k] = acc
         for l in range(n):
             LT[i, l] = L[l, i]
-    if not solve_into(A, LT, X):                                         # R6
+    if not solve_into(A, LT, X, U):                                      # R6
         return SINGULAR, x, y, phi
     JJ = 0.0
     for k in range(n):
@@ -281,40 +308,56 @@ def rigid_terms_at(arm, srf, q, dq1, tau_d, dq, J, Jd, L, Ld, M, Vm, h, X, B):
     return OK, x, y, phi
 
 
-def _rigid_at_state(arm, srf, x, tau_d):
+def rigid_state_work(n):
+    """The doubles of :func:`_rigid_at_state`'s work array: ``q, q', B, h`` (4n), the tip
+    (3), ``X`` (pn), ``J, J'`` (2n), ``L, L'`` (2np), ``M, V_m`` (2n^2), then
+    :func:`rigid_terms_work`."""
+    p = n - 1
+    return 6 * n + 3 + 3 * n * p + 2 * n * n + rigid_terms_work(n)
+
+
+def _rigid_at_state(arm, srf, x, tau_d, w):
     """:func:`rigid_terms_at` at the rigid state ``x = [q1, q1', lambda_m]`` with
-    ``q2 = Omega(q1)`` in closed form (R2): ``(status, q, q', X, B, h, tip)``."""
+    ``q2 = Omega(q1)`` in closed form (R2): ``(status, q, q', X, B, h, tip)``, views of
+    ``w`` (:func:`rigid_state_work` doubles)."""
     n = int(arm[0])
     p = n - 1
     q1, dq1 = x[:p], x[p:2 * p]
-    q = np.empty(n)
-    dq = np.empty(n)
-    X, B, h = np.empty((p, n)), np.empty(n), np.empty(n)
+    q, dq, B, h, tip = w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:4 * n], w[4 * n:4 * n + 3]
+    o = 4 * n + 3
+    X = w[o:o + p * n].reshape((p, n))
+    o += p * n
+    J, Jd = w[o:o + n], w[o + n:o + 2 * n]
+    o += 2 * n
+    L, Ld = w[o:o + n * p].reshape((n, p)), w[o + n * p:o + 2 * n * p].reshape((n, p))
+    o += 2 * n * p
+    M, Vm = w[o:o + n * n].reshape((n, n)), w[o + n * n:o + 2 * n * n].reshape((n, n))
+    o += 2 * n * n
     a = arm_parts(arm)[4]
     q2, _c = closed_form_q2(a, int(srf[0]), srf[1:6], srf[6], q1)
-    tip = np.full(3, math.nan)
+    for i in range(3):
+        tip[i] = math.nan
     if math.isnan(q2):
         return OUT_OF_REACH, q, dq, X, B, h, tip
     for k in range(p):
         q[k] = q1[k]
     q[p] = q2
-    status, tip[0], tip[1], tip[2] = rigid_terms_at(
-        arm, srf, q, dq1, tau_d, dq, np.empty(n), np.empty(n), np.empty((n, p)), np.empty((n, p)),
-        np.empty((n, n)), np.empty((n, n)), h, X, B)
+    status, tip[0], tip[1], tip[2] = rigid_terms_at(arm, srf, q, dq1, tau_d, dq, J, Jd, L, Ld, M, Vm, h, X, B,
+                                                    w[o:o + rigid_terms_work(n)])
     return status, q, dq, X, B, h, tip
 
 
-def rigid_rates(t, x, tau, tau_d, arm, srf, T_s):
-    """Rigid plant state derivative ``[q1', q1'', lambda_m']`` for n joints on one surface
-    with a sensor (R5-R7, C2): ``q1'' = X (tau - h)``, ``lambda = B (tau - h)``; NaN where
-    the state is out of reach or singular."""
+def rigid_rates_into(t, x, out, w, tau, tau_d, arm, srf, T_s):
+    """Rigid plant state derivative ``[q1', q1'', lambda_m']`` into ``out`` for n joints on
+    one surface with a sensor (R5-R7, C2): ``q1'' = X (tau - h)``, ``lambda = B (tau - h)``;
+    NaN where the state is out of reach or singular. ``w``: :func:`rigid_state_work` doubles."""
     n = int(arm[0])
     p = n - 1
-    out = np.empty(2 * p + 1)
-    status, q, dq, X, B, h, tip = _rigid_at_state(arm, srf, x, tau_d)
+    status, q, dq, X, B, h, tip = _rigid_at_state(arm, srf, x, tau_d, w)
     if status != OK:
-        out[:] = math.nan
-        return out
+        for i in range(2 * p + 1):
+            out[i] = math.nan
+        return
     lam = 0.0
     for j in range(n):
         lam += B[j] * (tau[j] - h[j])
@@ -325,15 +368,22 @@ def rigid_rates(t, x, tau, tau_d, arm, srf, T_s):
             acc += X[i, j] * (tau[j] - h[j])
         out[p + i] = acc
     out[2 * p] = sensor_rate(x[2 * p], lam, T_s)
+
+
+def rigid_rates(t, x, tau, tau_d, arm, srf, T_s):
+    """:func:`rigid_rates_into` as a new array."""
+    out = np.empty(x.size)
+    rigid_rates_into(t, x, out, np.empty(rigid_state_work(int(arm[0]))), tau, tau_d, arm, srf, T_s)
     return out
 
 
-def rigid_outputs(x, tau, tau_d, arm, srf, out):
+def rigid_outputs(x, tau, tau_d, arm, srf, out, w):
     """The plant FMU's outputs in rigid contact into ``out``: ``[q (n), q' (n), lambda_m,
-    lambda_true, phi, x_tip, y_tip]`` (R1-R7); returns the status of :func:`rigid_terms_at`."""
+    lambda_true, phi, x_tip, y_tip]`` (R1-R7); returns the status of :func:`rigid_terms_at`.
+    ``w``: :func:`rigid_state_work` doubles."""
     n = int(arm[0])
     p = n - 1
-    status, q, dq, X, B, h, tip = _rigid_at_state(arm, srf, x, tau_d)
+    status, q, dq, X, B, h, tip = _rigid_at_state(arm, srf, x, tau_d, w)
     if status != OK:
         return status
     lam = 0.0
@@ -354,26 +404,31 @@ def contact_force(k_env, d_env, phi, phi_dot):
     return max(lam, 0.0)
 
 
-def compliant_terms(arm, srf, k_env, d_env, q, dq, tau_d, J, M, rhs0):
+def compliant_terms_work(n):
+    """The doubles of :func:`compliant_terms`' work array: the link angles and vectors,
+    the absolute rates, ``F``, ``G`` (6n), ``J_tip`` (2n) and ``V_m`` (n^2)."""
+    return 8 * n + n * n
+
+
+def compliant_terms(arm, srf, k_env, d_env, q, dq, tau_d, J, M, rhs0, w):
     """The compliant model at ``(q, q')`` (P1, C1), into ``J`` (n), ``M`` (n x n) and
     ``rhs0 = J^T lambda - V_m q' - F - G - tau_d`` (n): ``M q'' = tau + rhs0``.
-    Returns ``(lambda, x_tip, y_tip, phi)``."""
+    Returns ``(lambda, x_tip, y_tip, phi)``. ``w``: :func:`compliant_terms_work` doubles."""
     n, Fv, Fc, ie, a, mga, cm = arm_parts(arm)
     kind, sp = int(srf[0]), srf[1:6]
-    th, c, s, Jt = np.empty(n), np.empty(n), np.empty(n), np.empty((2, n))
+    th, c, s, dth, F, G = w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:4 * n], w[4 * n:5 * n], w[5 * n:6 * n]
+    Jt = w[6 * n:8 * n].reshape((2, n))
+    Vm = w[8 * n:8 * n + n * n].reshape((n, n))
     x, y, phi = chain_J(a, kind, sp, q, th, c, s, Jt, J)
     phi_dot = 0.0
     for k in range(n):
         phi_dot += J[k] * dq[k]
     lam = contact_force(k_env, d_env, phi, phi_dot)
-    dth = np.empty(n)
     acc = 0.0
     for k in range(n):
         acc += dq[k]
         dth[k] = acc
-    Vm = np.empty((n, n))
     mass_and_coriolis(cm, th, dth, M, Vm)
-    F, G = np.empty(n), np.empty(n)
     friction_of(Fv, Fc, ie, dq, F)
     gravity_of(mga, th, G)
     for i in range(n):
@@ -384,33 +439,53 @@ def compliant_terms(arm, srf, k_env, d_env, q, dq, tau_d, J, M, rhs0):
     return lam, x, y, phi
 
 
-def compliant_rates(t, x, tau, tau_d, arm, srf, env):
-    """Compliant plant state derivative ``[q', q'', lambda_m']`` (P1, C1, C2), ``env =
-    [k_env, d_env, T_s]``: ``q'' = M^-1 (tau + rhs0)``; NaN for a singular ``M``."""
+def compliant_work(n):
+    """The doubles of :func:`compliant_rates_into`'s and :func:`compliant_outputs`' work
+    array: ``J``, ``rhs0``, the right-hand side and ``q''`` (4n), ``M`` and the
+    elimination's copy (2n^2), then :func:`compliant_terms_work`."""
+    return 4 * n + 2 * n * n + compliant_terms_work(n)
+
+
+def _compliant_scratch(w, n):
+    """``(J, M, rhs0, b, ddq, U, rest)`` of :func:`compliant_work` in ``w``."""
+    o = 4 * n + 2 * n * n
+    return (w[:n], w[4 * n:4 * n + n * n].reshape((n, n)), w[n:2 * n], w[2 * n:3 * n].reshape((n, 1)),
+            w[3 * n:4 * n].reshape((n, 1)), w[4 * n + n * n:o].reshape((n, n)), w[o:o + compliant_terms_work(n)])
+
+
+def compliant_rates_into(t, x, out, w, tau, tau_d, arm, srf, env):
+    """Compliant plant state derivative ``[q', q'', lambda_m']`` into ``out`` (P1, C1, C2),
+    ``env = [k_env, d_env, T_s]``: ``q'' = M^-1 (tau + rhs0)``; NaN for a singular ``M``.
+    ``w``: :func:`compliant_work` doubles."""
     n = int(arm[0])
-    out = np.empty(2 * n + 1)
-    J, M, rhs0 = np.empty(n), np.empty((n, n)), np.empty(n)
-    lam, _, _, _ = compliant_terms(arm, srf, env[0], env[1], x[:n], x[n:2 * n], tau_d, J, M, rhs0)
-    b = np.empty((n, 1))
+    J, M, rhs0, b, ddq, U, rest = _compliant_scratch(w, n)
+    lam, _, _, _ = compliant_terms(arm, srf, env[0], env[1], x[:n], x[n:2 * n], tau_d, J, M, rhs0, rest)
     for i in range(n):
         b[i, 0] = tau[i] + rhs0[i]
-    ddq = np.empty((n, 1))
-    if not solve_into(M, b, ddq):
-        out[:] = math.nan
-        return out
+    if not solve_into(M, b, ddq, U):
+        for i in range(2 * n + 1):
+            out[i] = math.nan
+        return
     for i in range(n):
         out[i] = x[n + i]
         out[n + i] = ddq[i, 0]
     out[2 * n] = sensor_rate(x[2 * n], lam, env[2])
+
+
+def compliant_rates(t, x, tau, tau_d, arm, srf, env):
+    """:func:`compliant_rates_into` as a new array."""
+    out = np.empty(x.size)
+    compliant_rates_into(t, x, out, np.empty(compliant_work(int(arm[0]))), tau, tau_d, arm, srf, env)
     return out
 
 
-def compliant_outputs(x, tau, tau_d, arm, srf, env, out):
+def compliant_outputs(x, tau, tau_d, arm, srf, env, out, w):
     """The plant FMU's outputs on a compliant surface into ``out`` (as :func:`rigid_outputs`'s:
-    ``lambda_true`` is the spring-damper force, which does not depend on ``tau``)."""
+    ``lambda_true`` is the spring-damper force, which does not depend on ``tau``); ``w``:
+    :func:`compliant_work` doubles."""
     n = int(arm[0])
-    J, M, rhs0 = np.empty(n), np.empty((n, n)), np.empty(n)
-    lam, xt, yt, phi = compliant_terms(arm, srf, env[0], env[1], x[:n], x[n:2 * n], tau_d, J, M, rhs0)
+    J, M, rhs0, _, _, _, rest = _compliant_scratch(w, n)
+    lam, xt, yt, phi = compliant_terms(arm, srf, env[0], env[1], x[:n], x[n:2 * n], tau_d, J, M, rhs0, rest)
     for j in range(2 * n + 1):
         out[j] = x[j]
     out[2 * n + 1] = lam
@@ -418,16 +493,34 @@ def compliant_outputs(x, tau, tau_d, arm, srf, env, out):
     return OK
 
 
+def advance_rigid_into(t, x, h, max_substep, out, w, tau, tau_d, arm, srf, T_s):
+    """The rigid plant state at ``t + h`` into ``out``: :func:`~plant_models.integrators.rk4`
+    of :func:`rigid_rates_into` with ``tau`` and ``tau_d`` held; ``w``: ``rk4_work(x.size,
+    rigid_state_work(n))`` doubles."""
+    _rk4_rigid(t, x, h, max_substep, out, w, (tau, tau_d, arm, srf, T_s))
+
+
 def advance_rigid(t, x, h, max_substep, tau, tau_d, arm, srf, T_s):
-    """The rigid plant state at ``t + h``: :func:`~plant_models.integrators.rk4` of
-    :func:`rigid_rates` with ``tau`` and ``tau_d`` held."""
-    return _rk4_rigid(t, x, h, max_substep, (tau, tau_d, arm, srf, T_s))
+    """:func:`advance_rigid_into` as a new array."""
+    out = np.empty(x.size)
+    w = np.empty(rk4_work(x.size, rigid_state_work(int(arm[0]))))
+    advance_rigid_into(t, x, h, max_substep, out, w, tau, tau_d, arm, srf, T_s)
+    return out
+
+
+def advance_compliant_into(t, x, h, max_substep, out, w, tau, tau_d, arm, srf, env):
+    """The compliant plant state at ``t + h`` into ``out``: :func:`~plant_models.integrators.rk4`
+    of :func:`compliant_rates_into` with ``tau`` and ``tau_d`` held; ``w``: ``rk4_work(x.size,
+    compliant_work(n))`` doubles."""
+    _rk4_compliant(t, x, h, max_substep, out, w, (tau, tau_d, arm, srf, env))
 
 
 def advance_compliant(t, x, h, max_substep, tau, tau_d, arm, srf, env):
-    """The compliant plant state at ``t + h``: :func:`~plant_models.integrators.rk4` of
-    :func:`compliant_rates` with ``tau`` and ``tau_d`` held."""
-    return _rk4_compliant(t, x, h, max_substep, (tau, tau_d, arm, srf, env))
+    """:func:`advance_compliant_into` as a new array."""
+    out = np.empty(x.size)
+    w = np.empty(rk4_work(x.size, compliant_work(int(arm[0]))))
+    advance_compliant_into(t, x, h, max_substep, out, w, tau, tau_d, arm, srf, env)
+    return out
 
 
 class RigidTerms2:
@@ -525,7 +618,7 @@ class RigidContact:
         else:
             td0 = td1 = float(tau_d)
         f = np.empty(N_FIELDS)
-        status = rigid_two_joint(self.k, th1, float(dq1[0]), td0, td1, f)
+        status = rigid_two_joint(self.k, np.array([th1]), float(dq1[0]), td0, td1, f)
         if status != OK:
             q2 = self.kin.closed_form_q2_scalar(q1)           # raises UnreachableError
             self.kin.check_J2_two_joint(self.kin.two_joint_position(th1, q2, False)[9], th1, q2)
@@ -548,7 +641,7 @@ class RigidContact:
         t.L, t.L_dot, t.M, t.V_m = np.empty((n, p)), np.empty((n, p)), np.empty((n, n)), np.empty((n, n))
         t.h, t._X, B = np.empty(n), np.empty((p, n)), np.empty(n)
         status, x, y, phi = rigid_terms_at(self.arm.k, self.srf, q, dq1, td, t.dq, J, Jd, t.L, t.L_dot,
-                                           t.M, t.V_m, t.h, t._X, B)
+                                           t.M, t.V_m, t.h, t._X, B, np.empty(rigid_terms_work(n)))
         if status != OK:
             kin.L(J.reshape(1, n), q)             # raises SingularContactError by name
             raise SingularContactError(f"L^T M L is singular at q = {np.array2string(q, precision=6)}")
@@ -586,7 +679,8 @@ class CompliantContact:
         q, dq = np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(dq, dtype=float)
         td = np.ascontiguousarray(np.broadcast_to(np.asarray(tau_d, dtype=float), (n,)))
         J, M, rhs0 = np.empty(n), np.empty((n, n)), np.empty(n)
-        lam, x, y, phi = compliant_terms(self.arm.k, self.srf, self.k_env, self.d_env, q, dq, td, J, M, rhs0)
+        lam, x, y, phi = compliant_terms(self.arm.k, self.srf, self.k_env, self.d_env, q, dq, td, J, M, rhs0,
+                                         np.empty(compliant_terms_work(n)))
         t = CompliantTerms()
         t.q, t.dq, t.J, t.M, t.lam, t.phi = q, dq, J.reshape(1, n), M, np.array([lam]), np.array([phi])
         t._tip = (np.array([x, y]), np.array([phi]))
@@ -616,14 +710,17 @@ class ForceSensor:
         return sensor_rate(lam_m, lam_true, self.T_s)
 
 
-compile_kernels(globals(), ["two_joint_constants", "rigid_two_joint", "accel_and_lambda", "sensor_rate", "two_joint_rates",
-                            "two_joint_outputs", "rigid_terms_at", "_rigid_at_state", "rigid_rates",
-                            "rigid_outputs", "contact_force", "compliant_terms", "compliant_rates",
-                            "compliant_outputs"])
-_rk4_two_joint = rk4_of(two_joint_rates)
-_rk4_rigid = rk4_of(rigid_rates)
-_rk4_compliant = rk4_of(compliant_rates)
-compile_kernels(globals(), ["advance_two_joint", "advance_rigid", "advance_compliant"])
+compile_kernels(globals(), ["two_joint_constants", "rigid_two_joint", "accel_and_lambda", "sensor_rate",
+                            "two_joint_rates_into", "two_joint_rates", "two_joint_outputs", "rigid_terms_work",
+                            "rigid_terms_at", "rigid_state_work", "_rigid_at_state", "rigid_rates_into",
+                            "rigid_rates", "rigid_outputs", "contact_force", "compliant_terms_work",
+                            "compliant_terms", "compliant_work", "_compliant_scratch", "compliant_rates_into",
+                            "compliant_rates", "compliant_outputs"])
+_rk4_two_joint = rk4_of(two_joint_rates_into, name="rk4_two_joint_rates")
+_rk4_rigid = rk4_of(rigid_rates_into, name="rk4_rigid_rates")
+_rk4_compliant = rk4_of(compliant_rates_into, name="rk4_compliant_rates")
+compile_kernels(globals(), ["advance_two_joint_into", "advance_two_joint", "advance_rigid_into", "advance_rigid",
+                            "advance_compliant_into", "advance_compliant"])
 
 
 # -- native entry points of the plant FMU (nnhfc's FMI binary calls them) --
@@ -640,38 +737,62 @@ def native_config(compliant, n, nx, max_substep, k_env, d_env, T_s, k, srf, arm)
     return np.concatenate([[float(compliant), n, nx, max_substep, k_env, d_env, T_s], k, srf, arm])
 
 
+def plant_work(n):
+    """The doubles of the work array of the plant's step, outputs and diagnosis (the FMU's
+    C layer allocates it once): the step's new state and its RK4 of the rates of any of
+    the three models (the outputs need less)."""
+    nx = 2 * n + 1
+    return nx + rk4_work(nx, max(N_FIELDS, rigid_state_work(n), compliant_work(n)))
+
+
 def _plant_arrays(ptrs):
     head = carray(ptrs[0], NATIVE_HEAD)
     n, nx = int(head[1]), int(head[2])
     cfg = carray(ptrs[0], NATIVE_HEAD + N_CONSTANTS + 7 + 4 + 2 * n + n * n)
-    return cfg, carray(ptrs[1], 1), carray(ptrs[2], nx), carray(ptrs[3], n), carray(ptrs[4], n), n
+    return (cfg, carray(ptrs[1], 1), carray(ptrs[2], nx), carray(ptrs[3], n), carray(ptrs[4], n), n,
+            carray(ptrs[7], plant_work(n)))
+
+
+def plant_advance_into(cfg, t, x, h, tau, tau_d, out, w):
+    """The plant's state at ``t + h`` into ``out`` with ``tau`` and ``tau_d`` held:
+    :func:`advance_two_joint_into` (two joints, rigid), :func:`advance_rigid_into` or
+    :func:`advance_compliant_into` (NaN where the state leaves the model). ``cfg``:
+    :func:`native_config`; ``w``: :func:`plant_work` doubles."""
+    n = int(cfg[1])
+    o = NATIVE_HEAD + N_CONSTANTS
+    k, srf, arm = cfg[NATIVE_HEAD:o], cfg[o:o + 7], cfg[o + 7:]
+    if cfg[0] != 0.0:
+        advance_compliant_into(t, x, h, cfg[3], out, w, tau, tau_d, arm, srf, cfg[4:7])
+    elif n == 2:
+        advance_two_joint_into(t, x, h, cfg[3], out, w, tau, tau_d, k, cfg[6])
+    else:
+        advance_rigid_into(t, x, h, cfg[3], out, w, tau, tau_d, arm, srf, cfg[6])
 
 
 def plant_advance(cfg, t, x, h, tau, tau_d):
-    """The plant's state at ``t + h`` with ``tau`` and ``tau_d`` held: :func:`advance_two_joint`
-    (two joints, rigid), :func:`advance_rigid` or :func:`advance_compliant` (NaN where the
-    state leaves the model). ``cfg``: :func:`native_config`."""
+    """:func:`plant_advance_into` as a new array."""
+    out = np.empty(x.size)
+    plant_advance_into(cfg, t, x, h, tau, tau_d, out, np.empty(plant_work(int(cfg[1]))))
+    return out
+
+
+def plant_outputs_into(cfg, x, tau, tau_d, out, w):
+    """The plant FMU's outputs into ``out``: :func:`two_joint_outputs`, :func:`rigid_outputs`
+    or :func:`compliant_outputs`; their status. ``cfg``: :func:`native_config`; ``w``:
+    :func:`plant_work` doubles."""
     n = int(cfg[1])
     o = NATIVE_HEAD + N_CONSTANTS
     k, srf, arm = cfg[NATIVE_HEAD:o], cfg[o:o + 7], cfg[o + 7:]
     if cfg[0] != 0.0:
-        return advance_compliant(t, x, h, cfg[3], tau, tau_d, arm, srf, cfg[4:7])
+        return compliant_outputs(x, tau, tau_d, arm, srf, cfg[4:7], out, w)
     if n == 2:
-        return advance_two_joint(t, x, h, cfg[3], tau, tau_d, k, cfg[6])
-    return advance_rigid(t, x, h, cfg[3], tau, tau_d, arm, srf, cfg[6])
+        return two_joint_outputs(x, tau, tau_d, k, out, w)
+    return rigid_outputs(x, tau, tau_d, arm, srf, out, w)
 
 
 def plant_outputs(cfg, x, tau, tau_d, out):
-    """The plant FMU's outputs into ``out``: :func:`two_joint_outputs`, :func:`rigid_outputs`
-    or :func:`compliant_outputs`; their status. ``cfg``: :func:`native_config`."""
-    n = int(cfg[1])
-    o = NATIVE_HEAD + N_CONSTANTS
-    k, srf, arm = cfg[NATIVE_HEAD:o], cfg[o:o + 7], cfg[o + 7:]
-    if cfg[0] != 0.0:
-        return compliant_outputs(x, tau, tau_d, arm, srf, cfg[4:7], out)
-    if n == 2:
-        return two_joint_outputs(x, tau, tau_d, k, out)
-    return rigid_outputs(x, tau, tau_d, arm, srf, out)
+    """:func:`plant_outputs_into` with a work array of its own."""
+    return plant_outputs_into(cfg, x, tau, tau_d, out, np.empty(plant_work(int(cfg[1]))))
 
 
 #: the statuses of :func:`plant_diagnose`: the rates first failed out of reach, at a
@@ -679,71 +800,70 @@ def plant_outputs(cfg, x, tau, tau_d, out):
 DIAG_OUT_OF_REACH, DIAG_SINGULAR, DIAG_OTHER = 2, 3, 5
 
 
-def plant_rates_checked(t, x, tau, tau_d, cfg, info):
-    """The plant's rates (as in :func:`plant_advance`); where they are first not finite,
-    why into ``info``: ``[status, c, q1 (p)]`` out of reach (the closed form's ``c``),
-    ``[status, 0, q (n)]`` at a singular ``J2``, ``[status]`` otherwise (R2, R3)."""
+def plant_rates_checked(t, x, r, w, tau, tau_d, cfg, info):
+    """The plant's rates into ``r`` (as in :func:`plant_advance_into`); where they are first
+    not finite, why into ``info``: ``[status, c, q1 (p)]`` out of reach (the closed form's
+    ``c``), ``[status, 0, q (n)]`` at a singular ``J2``, ``[status]`` otherwise (R2, R3)."""
     n = int(cfg[1])
     o = NATIVE_HEAD + N_CONSTANTS
     k, srf, arm = cfg[NATIVE_HEAD:o], cfg[o:o + 7], cfg[o + 7:]
     if cfg[0] != 0.0:
-        r = compliant_rates(t, x, tau, tau_d, arm, srf, cfg[4:7])
+        compliant_rates_into(t, x, r, w, tau, tau_d, arm, srf, cfg[4:7])
     elif n == 2:
-        r = two_joint_rates(t, x, tau, tau_d, k, cfg[6])
+        two_joint_rates_into(t, x, r, w, tau, tau_d, k, cfg[6])
     else:
-        r = rigid_rates(t, x, tau, tau_d, arm, srf, cfg[6])
-    if info[0] == 0.0:
-        bad = False
-        for i in range(r.size):
-            if not math.isfinite(r[i]):
-                bad = True
-        if bad:
-            if cfg[0] != 0.0:
-                info[0] = DIAG_OTHER
+        rigid_rates_into(t, x, r, w, tau, tau_d, arm, srf, cfg[6])
+    if info[0] == 0.0 and not all_finite(r):
+        if cfg[0] != 0.0:
+            info[0] = DIAG_OTHER
+        else:
+            p = n - 1
+            q2, c = closed_form_q2(arm_parts(arm)[4], int(srf[0]), srf[1:6], srf[6], x[:p])
+            if math.isnan(q2):
+                info[0], info[1] = DIAG_OUT_OF_REACH, c
+                for i in range(p):
+                    info[2 + i] = x[i]
             else:
-                p = n - 1
-                q2, c = closed_form_q2(arm_parts(arm)[4], int(srf[0]), srf[1:6], srf[6], x[:p])
-                if math.isnan(q2):
-                    info[0], info[1] = DIAG_OUT_OF_REACH, c
-                    for i in range(p):
-                        info[2 + i] = x[i]
-                else:
-                    info[0] = DIAG_SINGULAR
-                    for i in range(p):
-                        info[2 + i] = x[i]
-                    info[2 + p] = q2
-    return r
+                info[0] = DIAG_SINGULAR
+                for i in range(p):
+                    info[2 + i] = x[i]
+                info[2 + p] = q2
 
 
 def plant_diagnose(t, h, ptrs):
-    """Why the plant's step from ``t`` by ``h`` failed (``ptrs`` as :func:`native_step`'s,
-    then ``info``, n + 3 doubles, see :func:`plant_rates_checked`): the same RK4 stages
-    again, stopping at nothing; the status of the first stage whose rates were not finite,
-    or 0. Leaves the state as it was."""
-    cfg, time, x, tau, tau_d, n = _plant_arrays(ptrs)
+    """Why the plant's step from ``t`` by ``h`` failed (``ptrs`` as :func:`native_step`'s;
+    ``info``, n + 3 doubles, see :func:`plant_rates_checked`): the same RK4 stages again,
+    stopping at nothing; the status of the first stage whose rates were not finite, or 0.
+    Leaves the state as it was."""
+    cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs)
     info = carray(ptrs[6], n + 3)
     info[:] = 0.0
-    _rk4_checked(t, x, h, cfg[3], (tau, tau_d, cfg, info))
+    nx = x.size
+    _rk4_checked(t, x, h, cfg[3], work[work.size - nx:], work[:work.size - nx], (tau, tau_d, cfg, info))
     return int(info[0])
 
 
 def native_step(t, h, ptrs):
-    """``fmi2DoStep`` of the plant FMU (``ptrs``: cfg, time, x, tau, tau_d, outputs):
-    :func:`plant_advance`; 1 where it fails (the state is then left as it was, and the
-    Python path names the reason)."""
-    cfg, time, x, tau, tau_d, n = _plant_arrays(ptrs)
+    """``fmi2DoStep`` of the plant FMU (``ptrs``: cfg, time, x, tau, tau_d, outputs, info,
+    then the work array of :func:`plant_work`): :func:`plant_advance_into`; 1 where it fails
+    (the state is then left as it was, and :func:`plant_diagnose` names the reason)."""
+    cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs)
     if step_problem(t, h, time[0], cfg[3]):
         return 1
-    return accept_step(plant_advance(cfg, t, x, h, tau, tau_d), x, time, t + h)
+    nx = x.size
+    new = work[work.size - nx:]
+    plant_advance_into(cfg, t, x, h, tau, tau_d, new, work[:work.size - nx])
+    return accept_step(new, x, time, t + h)
 
 
 def native_outputs(t, h, ptrs):
-    """The plant FMU's outputs (``ptrs`` as :func:`native_step`'s): :func:`plant_outputs`."""
-    cfg, time, x, tau, tau_d, n = _plant_arrays(ptrs)
-    return plant_outputs(cfg, x, tau, tau_d, carray(ptrs[5], 2 * n + 5))
+    """The plant FMU's outputs (``ptrs`` as :func:`native_step`'s): :func:`plant_outputs_into`."""
+    cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs)
+    return plant_outputs_into(cfg, x, tau, tau_d, carray(ptrs[5], 2 * n + 5), work)
 
 
-compile_kernels(globals(), ["_plant_arrays", "plant_advance", "plant_outputs", "plant_rates_checked"])
+compile_kernels(globals(), ["plant_work", "_plant_arrays", "plant_advance_into", "plant_advance",
+                            "plant_outputs_into", "plant_outputs", "plant_rates_checked"])
 _rk4_checked = rk4_of(plant_rates_checked)
 native_step = native(native_step)
 native_outputs = native(native_outputs)

@@ -18,7 +18,7 @@ import numpy as np
 
 from fmu_runtime.accel import compile_kernels, jit
 
-__all__ = ["bind_rhs", "substeps", "step_problem", "rk4", "rk4_of", "all_finite", "accept_step",
+__all__ = ["bind_rhs", "substeps", "step_problem", "rk4", "rk4_of", "all_finite", "accept_step", "rk4_work",
            "MAX_SUBSTEPS", "TIME_TOL", "STEP_SIZE", "STEP_TIME", "STEP_WORK"]
 
 
@@ -55,8 +55,12 @@ def step_problem(t, h, time, max_substep):
 
 
 def all_finite(x):
-    """True if every element of the array ``x`` is finite."""
-    return bool(np.all(np.isfinite(x)))
+    """True if every element of the array ``x`` is finite (a loop: compiled, it allocates
+    nothing)."""
+    for i in range(x.size):
+        if not math.isfinite(x[i]):
+            return False
+    return True
 
 
 def accept_step(new, state, time, t_end):
@@ -64,7 +68,8 @@ def accept_step(new, state, time, t_end):
     ``state[:] = new``, ``time[0] = t_end`` and 0."""
     if not all_finite(new):
         return 1
-    state[:] = new
+    for i in range(state.size):
+        state[i] = new[i]
     time[0] = t_end
     return 0
 
@@ -73,32 +78,43 @@ def accept_step(new, state, time, t_end):
 RHS = None
 
 
-def _rk4(t, x, h, max_substep, args):
+def rk4_work(nx, rhs_work):
+    """The doubles of :func:`_rk4`'s work array for ``nx`` states and a right-hand side that
+    needs ``rhs_work``: the four stages, the stage point, their sum, then the right-hand
+    side's."""
+    return 6 * nx + rhs_work
+
+
+def _rk4(t, x, h, max_substep, out, w, args):
     """Classical Runge-Kutta from ``t`` to ``t + h`` in equal sub-steps of
-    ``x' = RHS(t, x, *args)``, ``RHS`` bound by :func:`rk4_of`::
+    ``x' = RHS(t, x, out, w, *args)`` (the rates into ``out``, scratch in ``w``), ``RHS``
+    bound by :func:`rk4_of`; the state at ``t + h`` into ``out`` (``x`` unchanged)::
 
         x+ = x + dt/6 (k1 + 2 (k2 + k3) + k4)
 
-    (the stage points and the sum into two buffers: no array is allocated per stage).
+    ``w``: :func:`rk4_work` doubles; nothing is allocated.
     """
+    n = x.size
     k, dt = substeps(h, max_substep)
-    xs = np.empty_like(x)
-    acc = np.empty_like(x)
+    k1, k2, k3, k4 = w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:4 * n]
+    xs, acc, wr = w[4 * n:5 * n], w[5 * n:6 * n], w[6 * n:]
+    for j in range(n):
+        out[j] = x[j]
     for i in range(k):
         ti = t + i * dt
-        k1 = RHS(ti, x, *args)
-        np.add(x, np.multiply(k1, 0.5 * dt, xs), xs)
-        k2 = RHS(ti + 0.5 * dt, xs, *args)
-        np.add(x, np.multiply(k2, 0.5 * dt, xs), xs)
-        k3 = RHS(ti + 0.5 * dt, xs, *args)
-        np.add(x, np.multiply(k3, dt, xs), xs)
-        k4 = RHS(ti + dt, xs, *args)
-        np.add(k2, k3, acc)
-        np.multiply(acc, 2.0, acc)
-        np.add(acc, k1, acc)
-        np.add(acc, k4, acc)
-        x = x + np.multiply(acc, dt / 6.0, acc)
-    return x
+        RHS(ti, out, k1, wr, *args)
+        for j in range(n):
+            xs[j] = out[j] + k1[j] * (0.5 * dt)
+        RHS(ti + 0.5 * dt, xs, k2, wr, *args)
+        for j in range(n):
+            xs[j] = out[j] + k2[j] * (0.5 * dt)
+        RHS(ti + 0.5 * dt, xs, k3, wr, *args)
+        for j in range(n):
+            xs[j] = out[j] + k3[j] * dt
+        RHS(ti + dt, xs, k4, wr, *args)
+        for j in range(n):
+            acc[j] = (k2[j] + k3[j]) * 2.0 + k1[j] + k4[j]
+            out[j] = out[j] + acc[j] * (dt / 6.0)
 
 
 def bind_rhs(template, rhs, name):
@@ -114,8 +130,9 @@ def bind_rhs(template, rhs, name):
 
 
 def rk4_of(rhs, name=None, compile=True):
-    """``step(t, x, h, max_substep, args)``: the classical Runge-Kutta scheme for
-    ``x' = rhs(t, x, *args)`` from ``t`` to ``t + h`` in equal sub-steps.
+    """``step(t, x, h, max_substep, out, w, args)``: the classical Runge-Kutta scheme for
+    ``x' = rhs(t, x, out, w, *args)`` from ``t`` to ``t + h`` in equal sub-steps, the state
+    at ``t + h`` into ``out``, ``w`` of :func:`rk4_work` doubles.
 
     With ``compile`` (and numba installed) it is compiled, ``rhs`` must be a
     kernel, and ``name`` (default ``rk4_<rhs name>``) keeps its disk cache apart
@@ -125,9 +142,20 @@ def rk4_of(rhs, name=None, compile=True):
     return jit(fn) if compile else fn
 
 
+def _returned_rates(f):
+    """``f(t, x, *args)`` (rates returned) as the right-hand side of :func:`_rk4`."""
+    def rhs(t, x, out, w, *args):
+        out[:] = f(t, x, *args)
+    return rhs
+
+
 def rk4(f, t, x, h, max_substep, args=()):
-    """:func:`rk4_of` for a Python callable ``f(t, x, *args)``, uncompiled."""
-    return rk4_of(f, compile=False)(t, x, h, max_substep, args)
+    """:func:`rk4_of` for a Python callable ``f(t, x, *args)`` that returns the rates,
+    uncompiled: the state at ``t + h`` as a new array."""
+    x = np.asarray(x, dtype=float)
+    out = np.empty_like(x)
+    rk4_of(_returned_rates(f), compile=False)(t, x, h, max_substep, out, np.empty(rk4_work(x.size, 0)), args)
+    return out
 
 
-compile_kernels(globals(), ["substeps", "step_problem", "all_finite", "accept_step"])
+compile_kernels(globals(), ["substeps", "step_problem", "all_finite", "accept_step", "rk4_work"])

@@ -15,11 +15,11 @@ from fmu_runtime.accel import compile_kernels
 __all__ = ["solve", "solve_into"]
 
 
-def solve_into(A, B, X):
+def solve_into(A, B, X, U):
     """``X = A^-1 B`` for a square ``A`` (k x k) and ``B``, ``X`` (k x r); returns False
     (``X`` unusable) where ``A`` is exactly singular. 1 x 1 and 2 x 2 in closed form
     (the inverse times ``B``), larger ones by Gaussian elimination with partial
-    pivoting on a copy (``A`` and ``B`` are not changed)."""
+    pivoting on a copy ``U`` (k x k, work; ``A`` and ``B`` are not changed)."""
     k, r = B.shape
     if k == 1:
         a = A[0, 0]
@@ -39,7 +39,9 @@ def solve_into(A, B, X):
             X[0, j] = i00 * b0 + i01 * b1
             X[1, j] = i10 * b0 + i11 * b1
         return True
-    U = A.copy()
+    for i in range(k):
+        for j in range(k):
+            U[i, j] = A[i, j]
     for i in range(k):
         for j in range(r):
             X[i, j] = B[i, j]
@@ -81,7 +83,7 @@ def solve(A, b):
     b = np.asarray(b, dtype=float)
     B = np.ascontiguousarray(b.reshape(b.shape[0], -1))
     X = np.empty_like(B)
-    if not solve_into(A, B, X):
+    if not solve_into(A, B, X, np.empty_like(A)):
         raise np.linalg.LinAlgError("Singular matrix")
     return X.reshape(b.shape)
 

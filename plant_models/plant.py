@@ -19,7 +19,7 @@ import math
 from fmu_runtime.accel import carray, compile_kernels, native
 from .arm import ARM_HEAD, PlanarArm, PlanarKinematics, arm_constants_into
 from .contact import (N_CONSTANTS, NATIVE_HEAD, OK, SINGULAR, CompliantContact, ForceSensor,
-                      RigidContact, RigidTerms2, _rigid_at_state, two_joint_constants)
+                      RigidContact, RigidTerms2, _rigid_at_state, rigid_state_work, two_joint_constants)
 from .parameters import Param, ParameterSet, branch_check, sizes_for
 from .surfaces import (ConstrainedKinematics, chain_J, closed_form_q2, extended_jacobian, make_surface, regular_J2,
                        surface_into)
@@ -251,7 +251,7 @@ def plant_configure(t, h, ptrs):
     x0[:p] = q1
     x0[p:2 * p] = dq1
     x0[2 * p] = lam
-    st = _rigid_at_state(arm, srf, x0, np.zeros(n))[0]
+    st = _rigid_at_state(arm, srf, x0, np.zeros(n), np.empty(rigid_state_work(n)))[0]
     if st == SINGULAR:
         info[:n] = q
         return START_SINGULAR

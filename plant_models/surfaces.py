@@ -209,9 +209,10 @@ def chain_J(a, kind, sp, q, th, c, s, Jt, J):
     return x, y, surface_phi(kind, sp, x, y)
 
 
-def chain_J_dot(kind, sp, x, y, c, s, Jt, dq, Jtd, Jd):
+def chain_J_dot(kind, sp, x, y, c, s, Jt, dq, Jtd, dth, Jd):
     """``J' = (grad phi)'^T J_tip + grad phi^T J_tip'`` (n) along ``q'`` into ``Jd`` (R1),
-    from :func:`chain_J`'s tip, link vectors and ``J_tip``; ``J_tip'`` into ``Jtd`` (A3)."""
+    from :func:`chain_J`'s tip, link vectors and ``J_tip``; ``J_tip'`` into ``Jtd`` and the
+    absolute rates ``theta'`` into ``dth`` (A3)."""
     n = dq.size
     xd = yd = 0.0
     for j in range(n):
@@ -219,7 +220,6 @@ def chain_J_dot(kind, sp, x, y, c, s, Jt, dq, Jtd, Jd):
         yd += Jt[1, j] * dq[j]
     gdx, gdy = surface_grad_dot(kind, sp, x, y, xd, yd)
     gx, gy = surface_grad(kind, sp, x, y)
-    dth = np.empty(n)
     acc = 0.0
     for j in range(n):
         acc += dq[j]
@@ -418,7 +418,7 @@ class ConstrainedKinematics:
         if dq is not None:
             Jd = np.empty(n)
             chain_J_dot(srf.kind, srf.sp, x, y, c, s, Jt, np.ascontiguousarray(dq, dtype=float),
-                        np.empty((2, n)), Jd)
+                        np.empty((2, n)), np.empty(n), Jd)
             t.J_dot = Jd.reshape(1, n)
             if with_L:
                 t.L_dot = self.L_dot(J, t.J_dot, t.L)

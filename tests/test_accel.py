@@ -63,7 +63,7 @@ def test_compiled_contact_kernels_equal_the_plain_functions():
         x = plant.initial_state() + np.array([0.0, 0.3, 2.0])
         tau, tau_d = np.array([3.0, -2.0]), np.array([0.1, 0.0])
         f1, f2 = np.full(len(C.TWO_JOINT_FIELDS), np.nan), np.full(len(C.TWO_JOINT_FIELDS), np.nan)
-        assert C.rigid_two_joint(k, x[0], x[1], 0.1, 0.0, f1) == C.rigid_two_joint.py_func(k, x[0], x[1], 0.1, 0.0, f2) == C.OK
+        assert C.rigid_two_joint(k, x[:1], x[1], 0.1, 0.0, f1) == C.rigid_two_joint.py_func(k, x[:1], x[1], 0.1, 0.0, f2) == C.OK
         assert np.isfinite(f1).all()           # every field written
         np.testing.assert_allclose(f1, f2, rtol=1e-13, atol=1e-13)
         a = C.advance_two_joint(0.0, x, 1e-3, 2.5e-4, tau, tau_d, k, 0.02)
@@ -108,3 +108,20 @@ def test_a_core_unpacked_elsewhere_finds_the_cache(tmp_path):
     assert first == "0 1" and second == "1 0", (first, second)
 
 
+
+
+@needs_numba
+def test_no_step_entry_point_allocates():
+    """Issue 28: a co-simulation step creates no array. Each per-step entry point, compiled
+    as the FMUs' library is (``nnhfc.kernels_aot.entry_module``: the code of every kernel it
+    calls in one LLVM module), calls none of numba's allocating runtime functions; the
+    configuration kernels, which run once and create arrays, show that the check sees an
+    allocation where there is one."""
+    import fmu_controller.controller_fmu  # noqa: F401  (defines the controller's entry points)
+    import plant_models.plant_fmu  # noqa: F401
+    from fmu_runtime.accel import NATIVE_KERNELS
+    from nnhfc.kernels_aot import PER_STEP_ENTRIES, allocation_calls, entry_module
+    for key in PER_STEP_ENTRIES:
+        assert allocation_calls(entry_module(NATIVE_KERNELS[key])[1]) == [], key
+    calls = allocation_calls(entry_module(NATIVE_KERNELS["plant_models.plant.plant_configure"])[1])
+    assert any("_start_full_state" in name for name, _ in calls)      # np.empty in the start

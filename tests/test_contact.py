@@ -214,8 +214,8 @@ def test_two_joint_failures_are_named():
         rc.terms(np.array([th1]), np.zeros(1))
     assert f"at q = {np.array2string(np.array([th1, q2]), precision=6)} " in str(info.value)
     f = np.empty(C.N_FIELDS)
-    assert C.rigid_two_joint(rc.k, 1.5, 0.0, 0.0, 0.0, f) == C.OUT_OF_REACH
-    assert C.rigid_two_joint(rc.k, th1, 0.0, 0.0, 0.0, f) == C.SINGULAR
+    assert C.rigid_two_joint(rc.k, np.array([1.5]), 0.0, 0.0, 0.0, f) == C.OUT_OF_REACH
+    assert C.rigid_two_joint(rc.k, np.array([th1]), 0.0, 0.0, 0.0, f) == C.SINGULAR
 
 
 def test_two_joint_rates_and_outputs(two_joint):
@@ -228,14 +228,14 @@ def test_two_joint_rates_and_outputs(two_joint):
     r = C.two_joint_rates(0.0, x, tau, td, rc.k, 0.02)
     np.testing.assert_allclose(r, [0.4, g.ddq1(tau)[0], (lam - 6.0) / 0.02], rtol=1e-11)
     out = np.empty(9)
-    assert C.two_joint_outputs(x, tau, td, rc.k, out) == C.OK
+    assert C.two_joint_outputs(x, tau, td, rc.k, out, np.empty(C.N_FIELDS)) == C.OK
     np.testing.assert_allclose(out, [*g.q, *g.dq, 6.0, lam, g.tip_and_phi()[2], *g.tip_and_phi()[:2]],
                                rtol=1e-11, atol=1e-12)
     # q1 = 1.5 on the benchmark's wall x = 1.2: out of reach; the rates are NaN, no output
     k0, far = ConstrainedArmPlant(PlantParameters(2)).contact.k, np.array([1.5, 0.0, 0.0])
     assert np.isnan(C.two_joint_rates(0.0, far, tau, td, k0, 0.02)).all()
     out[:] = -1.0
-    assert C.two_joint_outputs(far, tau, td, k0, out) == C.OUT_OF_REACH
+    assert C.two_joint_outputs(far, tau, td, k0, out, np.empty(C.N_FIELDS)) == C.OUT_OF_REACH
 
 
 def test_advance_two_joint_is_fourth_order_in_its_substep(two_joint):
@@ -290,7 +290,7 @@ def test_rigid_two_joint_writes_every_field():
     """Into a buffer of NaN: all 23 fields written, phi the surface's at the tip."""
     plant = ConstrainedArmPlant(PlantParameters(2, **TWO_JOINT["tilted"]))
     f = np.full(C.N_FIELDS, np.nan)
-    assert C.rigid_two_joint(plant.contact.k, 0.8, 0.3, 0.1, -0.2, f) == C.OK
+    assert C.rigid_two_joint(plant.contact.k, np.array([0.8]), 0.3, 0.1, -0.2, f) == C.OK
     assert np.isfinite(f).all()
     assert f[4] == plant.kin.surface.phi_xy(f[2], f[3])
 

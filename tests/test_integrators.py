@@ -98,10 +98,13 @@ def test_rk4_passes_its_arguments_and_leaves_the_start_alone():
 
 
 def test_rk4_of_names_its_function_after_the_right_hand_side():
-    def decay(t, x):
-        return -x
+    def decay(t, x, out, w):
+        out[:] = -x
     step = I.rk4_of(decay, compile=False)
     assert step.__name__ == step.__qualname__ == "rk4_decay"
     assert I.rk4_of(decay, name="mine", compile=False).__name__ == "mine"
     assert step.__doc__ == I._rk4.__doc__
-    assert step(0.0, np.array([1.0]), 0.1, 0.1, ())[0] == pytest.approx(_series(np.array([[-0.1]]))[0, 0], rel=1e-15)
+    x, out = np.array([1.0]), np.full(1, np.nan)
+    step(0.0, x, 0.1, 0.1, out, np.full(I.rk4_work(1, 0), np.nan), ())
+    assert out[0] == pytest.approx(_series(np.array([[-0.1]]))[0, 0], rel=1e-15)
+    assert x[0] == 1.0                                   # the state at t + h goes into out only

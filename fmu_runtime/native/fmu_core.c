@@ -64,12 +64,12 @@ struct Instance {
     int initialized, terminated, has_core, outputs_valid, nonfinite;
     double time;
     char *error;               /* an initialization error: sticks until a reset or a state restore */
-    double *P, *u, *y, *x, *cfg, *ref, *lamd, *ext, *info, *work;
+    double *P, *u, *y, *x, *cfg, *ref, *lamd, *ext, *info, *work, *kwork;
     char **S;
     char **strout;             /* what the last fmi2GetString returned (valid until the next) */
     size_t nstrout;
     double cost;               /* seconds per native sub-step (measured, averaged) */
-    double *ptrs[12];
+    double *ptrs[16];
 };
 
 /* The live snapshots of this library, shared by its instances (an FMU state may be set
@@ -376,9 +376,10 @@ static void setupPointers(Instance *c)
         p[7] = ext ? c->ext : c->ref;
         p[8] = c->y;
         p[9] = c->u + M->q1_ref_start; p[10] = c->u + M->dq1_ref_start; p[11] = c->u + M->ddq1_ref_start;
+        p[12] = c->kwork;
     } else {
         p[0] = c->cfg; p[1] = &c->time; p[2] = c->x; p[3] = c->u; p[4] = c->u + M->n; p[5] = c->y;
-        p[6] = c->info;
+        p[6] = c->info; p[7] = c->kwork;
     }
 }
 
@@ -411,8 +412,9 @@ Instance *core_instantiate(const char *name, const char *token, int fmi, core_lo
     c->lamd = (double *)calloc((size_t)M->m + 1, sizeof(double));
     c->info = (double *)calloc((size_t)M->n + 4, sizeof(double));
     c->work = (double *)calloc((size_t)M->nx + 1, sizeof(double));
+    c->kwork = (double *)calloc((size_t)M->nwork + 1, sizeof(double));
     if (!c->P || !c->S || !c->u || !c->y || !c->x || !c->cfg || !c->ref || !c->ext || !c->lamd
-        || !c->info || !c->work) {
+        || !c->info || !c->work || !c->kwork) {
         LOG_ERROR(c, "fmi2Instantiate: out of memory");
         core_free(c);
         return NULL;
@@ -442,7 +444,7 @@ void core_free(Instance *c)
     for (size_t i = 0; i < c->ncat; i++) free(c->cats[i]);
     free(c->cats);
     free(c->S); free(c->strout); free(c->P); free(c->u); free(c->y); free(c->x); free(c->cfg);
-    free(c->ref); free(c->ext); free(c->lamd); free(c->info); free(c->work);
+    free(c->ref); free(c->ext); free(c->lamd); free(c->info); free(c->work); free(c->kwork);
     free(c->error);
     free(c->name);
     free(c);

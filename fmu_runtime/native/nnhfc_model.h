@@ -56,6 +56,7 @@ typedef struct {
     const Var *vars;           /* sorted by value reference */
     int nP, nS, nu, ny, nx;    /* parameters (+ max_substep), strings, inputs, outputs, state */
     int ncfg;                  /* doubles of the kernels' configuration */
+    int nwork;                 /* doubles of the kernels' work array (allocated once, never per step) */
     const double *layout;      /* the configure kernel's layout of P */
     int nlayout;
     /* the input families, in u's order (name, first index, size), and the outputs' */
