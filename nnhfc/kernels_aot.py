@@ -15,8 +15,8 @@ convention and returns 1 on an exception; ``fmu_runtime/kernels_rt.c`` holds the
 functions of numba's runtime the code calls, so the libraries need libc and libm only.
 
 The objects are cached in the user's cache (:func:`cosim.ccompiler.user_cache`), keyed
-by the core, the numba and llvmlite versions, the runtime source, the targets and the
-compiler command: the first build after a change of the core takes about a minute more.
+by the core, the numba and llvmlite versions, the runtime source, this module, the
+targets and the compiler command: the first build after a change of the core takes about a minute more.
 """
 
 from __future__ import annotations
@@ -55,6 +55,7 @@ def _key(cmd) -> str:
     for part in (core_digest(), _versions(), TARGET_CPU, " ".join(cmd), sys.platform, json.dumps(CROSS_TARGETS)):
         key.update(part.encode() + b"\0")
     key.update(RUNTIME_SOURCE.read_bytes())
+    key.update(Path(__file__).read_bytes())     # how the objects are emitted (inlining, targets)
     return key.hexdigest()[:16]
 
 
@@ -182,6 +183,40 @@ def allocation_calls(module) -> list:
     return found
 
 
+#: attribute group of the functions :func:`inlined` marks
+_INLINE_GROUP = "#4095"
+
+
+def inlined(ir: str) -> str:
+    """numba's module with every kernel it calls marked ``alwaysinline`` (not numba's
+    runtime functions). numba compiles each kernel as a function of its own and LLVM,
+    given arrays as a dozen scalars each, inlines few of them: a step made dozens of calls
+    per RK4 stage, each building array views. Inlining changes no operation on a double
+    (LLVM without fast-math flags neither reorders nor fuses them): the same numbers,
+    fewer calls."""
+    noinline = set(re.findall(r"^attributes (#\d+) = \{[^}\n]*\bnoinline\b", ir, flags=re.M))
+
+    def mark(m):
+        line = m.group(0)
+        if "@NRT_" in line or noinline & set(re.findall(r"#\d+", line.rsplit(")", 1)[-1])):
+            return line                  # numba's runtime, and what it keeps out of line
+        return line[:-1] + f" {_INLINE_GROUP} {{"
+    marked = re.sub(r"^define linkonce_odr [^\n]*\{$", mark, ir, flags=re.M)
+    return marked + f"\nattributes {_INLINE_GROUP} = {{ alwaysinline }}\n"
+
+
+def _optimized(ir: str, machine):
+    """The module of ``ir`` (:func:`inlined`) for ``machine``, optimized at speed level 3."""
+    import llvmlite.binding as ll
+    mod = ll.parse_assembly(inlined(ir))
+    mod.triple = machine.triple
+    mod.data_layout = str(machine.target_data)
+    mod.verify()
+    builder = ll.create_pass_builder(machine, ll.PipelineTuningOptions(speed_level=3))
+    builder.getModulePassManager().run(mod, builder)
+    return mod
+
+
 def _main(folder):
     """In the fresh process: compile every entry point, emit one object file each for the
     host and for each of :data:`CROSS_TARGETS`."""
@@ -211,16 +246,12 @@ def _main(folder):
         if key in PER_STEP_ENTRIES and allocation_calls(module):
             raise SystemExit(f"{key} allocates per step: {allocation_calls(module)[:5]}")
         obj = f"k{i}.o"
-        (folder / obj).write_bytes(tm.emit_object(module))
+        (folder / obj).write_bytes(tm.emit_object(_optimized(str(module), tm)))
         objects = {"x86_64-linux": obj}
         ir = _portable_ir(str(module))
         for platform, (triple, machine) in cross.items():
-            mod = ll.parse_assembly(ir)
-            mod.triple = triple
-            mod.data_layout = str(machine.target_data)
-            mod.verify()
             name = f"k{i}.{platform}.o"
-            (folder / name).write_bytes(machine.emit_object(mod))
+            (folder / name).write_bytes(machine.emit_object(_optimized(ir, machine)))
             objects[platform] = name
         entries.append({"key": key, "symbol": cres.fndesc.llvm_func_name, "object": obj, "objects": objects})
     (folder / "manifest.json").write_text(json.dumps({"digest": accel.core_digest(), "entries": entries}))
