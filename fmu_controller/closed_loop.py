@@ -36,7 +36,7 @@ import math
 
 import numpy as np
 
-from fmu_runtime.accel import compile_kernels
+from plant_models.accel import compile_kernels
 from plant_models.contact import N_FIELDS, OK, SINGULAR, TWO_JOINT_FIELDS, accel_and_lambda, rigid_two_joint, \
     two_joint_rates
 from plant_models.ode import dop853_of

@@ -19,8 +19,7 @@ import math
 
 import numpy as np
 
-from fmu_controller.kernels import (controller_advance, controller_outputs, native_config, native_outputs,
-                                    native_step)
+from fmu_controller.kernels import controller_advance, controller_outputs, native_config
 from fmu_controller.law import ControllerParameters, NNHybridLaw
 from fmu_controller.weights import load_weights, save_weights
 from fmu_runtime.slave import ArraySlave, all_finite, build_config, jit_enabled
@@ -120,15 +119,6 @@ class NNHybridController(ArraySlave):
                                          surface_constants(kin.surface.kind, kin.surface.sp, kin.branch),
                                          law.arm.k)
         self.compiled = jit_enabled()
-
-    def native_kernels(self):
-        """The native step and outputs (:mod:`fmu_controller.kernels`), every configuration."""
-        if native_step.address is None or native_outputs.address is None:
-            return None
-        ref, lam_d = self.kernel_reference()
-        return native_step, native_outputs, [self._native_cfg, self._time, self.xc, self.q, self.dq,
-                                             self.lam, lam_d, ref, self.output_buffer, self.q1_ref,
-                                             self.dq1_ref, self.ddq1_ref]
 
     def singular_J2(self):
         """The message of a singular ``J2`` (or a non-finite ``q``) at the measured ``q`` (R3)."""

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fmu_runtime.accel import compile_kernels
+from plant_models.accel import compile_kernels
 
 __all__ = ["seed_state", "uniform_draw"]
 

@@ -1,7 +1,7 @@
 """The controller law's array kernels (``docs/theory.md`` K0-K7, N1-N2).
 
 Plain numpy functions of arrays and numbers, compiled by numba where it is
-installed (:mod:`fmu_runtime.accel`). :class:`fmu_controller.law.NNHybridLaw`
+installed (:mod:`plant_models.accel`). :class:`fmu_controller.law.NNHybridLaw`
 evaluates the law with them (the monolithic reference and the FMU's
 computed-torque mode go that way), and the controller FMU computes its
 outputs with :func:`law_outputs` and integrates its weights over a
@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from fmu_runtime.accel import carray, compile_kernels, native
+from plant_models.accel import carray, compile_kernels, native
 from plant_models.arm import arm_parts, friction_of, gravity_of, mass_and_coriolis
 from plant_models.integrators import accept_step, rk4_of, rk4_work, step_problem
 from plant_models.surfaces import (chain_J, chain_J_dot, extended_jacobian, extended_jacobian_dot, regular_J2,
@@ -421,6 +421,15 @@ compile_kernels(globals(), ["advance_weights_into", "advance_weights"])
 #: ``nx, n, p, m, max_substep, computed torque (0 or 1)``; the surface's seven floats
 #: (``[kind, sp (5), branch]``) and the controller's arm (``arm_constants``) follow
 NATIVE_HEAD = 18
+#: the slots of ``cfg`` by name (``CFG_MAX_SUBSTEP`` is read by the C layer too: nnhfc_layout.h)
+CFG_N_H, CFG_LEARNING, CFG_EXTERNAL = CONSTANTS.index("N_h"), CONSTANTS.index("learning"), CONSTANTS.index("external")
+CFG_NX, CFG_N, CFG_P, CFG_M, CFG_MAX_SUBSTEP, CFG_COMPUTED_TORQUE = range(len(CONSTANTS), NATIVE_HEAD)
+#: the arrays of ``ptrs`` of :func:`native_step` and :func:`native_outputs`, by slot (the C layer
+#: fills them by these names: nnhfc/native_model.py writes them into nnhfc_layout.h)
+PTRS = ("CFG", "TIME", "STATE", "Q", "DQ", "LAMBDA", "LAMBDA_D", "REF", "OUTPUTS", "Q1_REF", "DQ1_REF",
+        "DDQ1_REF", "WORK")
+(P_CFG, P_TIME, P_STATE, P_Q, P_DQ, P_LAMBDA, P_LAMBDA_D, P_REF, P_OUTPUTS, P_Q1_REF, P_DQ1_REF, P_DDQ1_REF,
+ P_WORK) = range(len(PTRS))
 
 
 def native_config(c, nx, n, p, m, max_substep, computed_torque, srf, arm):
@@ -439,17 +448,17 @@ def controller_work(nx, n, p, N_h):
 
 
 def _native_arrays(ptrs):
-    head = carray(ptrs[0], NATIVE_HEAD)
-    nx, n, p, m = int(head[12]), int(head[13]), int(head[14]), int(head[15])
-    cfg = carray(ptrs[0], NATIVE_HEAD + 7 + 4 + 2 * n + n * n)
-    ref = carray(ptrs[7], (3, p))
-    if cfg[11] != 0.0:                  # the external reference: its inputs into ref's rows
-        r0, r1, r2 = carray(ptrs[9], p), carray(ptrs[10], p), carray(ptrs[11], p)
+    head = carray(ptrs[P_CFG], NATIVE_HEAD)
+    nx, n, p, m = int(head[CFG_NX]), int(head[CFG_N]), int(head[CFG_P]), int(head[CFG_M])
+    cfg = carray(ptrs[P_CFG], NATIVE_HEAD + 7 + 4 + 2 * n + n * n)
+    ref = carray(ptrs[P_REF], (3, p))
+    if cfg[CFG_EXTERNAL] != 0.0:        # the external reference: its inputs into ref's rows
+        r0, r1, r2 = carray(ptrs[P_Q1_REF], p), carray(ptrs[P_DQ1_REF], p), carray(ptrs[P_DDQ1_REF], p)
         for i in range(p):
             ref[0, i], ref[1, i], ref[2, i] = r0[i], r1[i], r2[i]
-    work = carray(ptrs[12], controller_work(nx, n, p, int(head[9])))
-    return (cfg, carray(ptrs[1], 1), carray(ptrs[2], nx), carray(ptrs[3], n), carray(ptrs[4], n),
-            carray(ptrs[5], m), carray(ptrs[6], m), ref, p, work)
+    work = carray(ptrs[P_WORK], controller_work(nx, n, p, int(head[CFG_N_H])))
+    return (cfg, carray(ptrs[P_TIME], 1), carray(ptrs[P_STATE], nx), carray(ptrs[P_Q], n), carray(ptrs[P_DQ], n),
+            carray(ptrs[P_LAMBDA], m), carray(ptrs[P_LAMBDA_D], m), ref, p, work)
 
 
 def _J_L(cfg, q, p, w):
@@ -467,18 +476,18 @@ def controller_advance_into(cfg, t, xc, h, q, dq, lam, lam_d, ref, out, w):
     """The controller's state at ``t + h`` into ``out`` (:func:`advance_weights_into` with
     ``J``, ``L`` at the measured ``q``); False where ``J2`` is singular there. ``cfg``:
     :func:`native_config`; ``w``: :func:`controller_work` doubles."""
-    p = int(cfg[14])
+    p = int(cfg[CFG_P])
     regular, J, L, rest = _J_L(cfg, q, p, w)
     if not regular:
         return False
-    advance_weights_into(t, xc, h, cfg[16], out, rest, q[:p], dq[:p], L, lam, lam_d, ref, cfg[:12])
+    advance_weights_into(t, xc, h, cfg[CFG_MAX_SUBSTEP], out, rest, q[:p], dq[:p], L, lam, lam_d, ref, cfg[:12])
     return True
 
 
 def controller_advance(cfg, t, xc, h, q, dq, lam, lam_d, ref):
     """:func:`controller_advance_into` as a new array, or None where ``J2`` is singular."""
     out = np.empty(xc.size)
-    w = np.empty(controller_work(xc.size, q.size, int(cfg[14]), int(cfg[9])))
+    w = np.empty(controller_work(xc.size, q.size, int(cfg[CFG_P]), int(cfg[CFG_N_H])))
     if not controller_advance_into(cfg, t, xc, h, q, dq, lam, lam_d, ref, out, w):
         return None
     return out
@@ -489,11 +498,11 @@ def controller_outputs_into(cfg, t, xc, q, dq, lam, lam_d, ref, out, w):
     :func:`computed_torque_outputs` in mode ``computed_torque``; False where ``J2`` is
     singular at the measured ``q``. ``cfg``: :func:`native_config`; ``w``:
     :func:`controller_work` doubles."""
-    p = int(cfg[14])
+    p = int(cfg[CFG_P])
     regular, J, L, rest = _J_L(cfg, q, p, w)
     if not regular:
         return False
-    if cfg[17] != 0.0:
+    if cfg[CFG_COMPUTED_TORQUE] != 0.0:
         return computed_torque_outputs(t, xc, q, dq, J, L, lam, lam_d, ref, cfg[:12],
                                        cfg[NATIVE_HEAD + 7:], cfg[NATIVE_HEAD:NATIVE_HEAD + 7], out, rest)
     law_outputs_into(t, xc, q[:p], dq[:p], J, L, lam, lam_d, ref, cfg[:12], out, rest)
@@ -502,17 +511,17 @@ def controller_outputs_into(cfg, t, xc, q, dq, lam, lam_d, ref, out, w):
 
 def controller_outputs(cfg, t, xc, q, dq, lam, lam_d, ref, out):
     """:func:`controller_outputs_into` with a work array of its own."""
-    w = np.empty(controller_work(xc.size, q.size, int(cfg[14]), int(cfg[9])))
+    w = np.empty(controller_work(xc.size, q.size, int(cfg[CFG_P]), int(cfg[CFG_N_H])))
     return controller_outputs_into(cfg, t, xc, q, dq, lam, lam_d, ref, out, w)
 
 
 def native_step(t, h, ptrs):
-    """``fmi2DoStep`` of the controller FMU (``ptrs``: cfg, time, xc, q, q', lambda,
-    lambda_d, ref, outputs, the external reference's q1_ref, dq1_ref, ddq1_ref, then the
-    work array of :func:`controller_work`): :func:`controller_advance_into`; 1 for a
+    """``fmi2DoStep`` of the controller FMU (``ptrs`` by :data:`PTRS`: cfg, time, xc, q, q',
+    lambda, lambda_d, ref, outputs, the external reference's q1_ref, dq1_ref, ddq1_ref, then
+    the work array of :func:`controller_work`): :func:`controller_advance_into`; 1 for a
     singular ``J2`` or non-finite weights (the state is then left as it was)."""
     cfg, time, xc, q, dq, lam, lam_d, ref, p, work = _native_arrays(ptrs)
-    if step_problem(t, h, time[0], cfg[16]):
+    if step_problem(t, h, time[0], cfg[CFG_MAX_SUBSTEP]):
         return 1
     nx = xc.size
     new = work[work.size - nx:]
@@ -525,7 +534,7 @@ def native_outputs(t, h, ptrs):
     """The controller FMU's outputs (``ptrs`` as :func:`native_step`'s):
     :func:`controller_outputs_into` at the FMU's time; 1 for a singular ``J2``."""
     cfg, time, xc, q, dq, lam, lam_d, ref, p, work = _native_arrays(ptrs)
-    out = carray(ptrs[8], q.size + 2 * p + lam.size + 2)
+    out = carray(ptrs[P_OUTPUTS], q.size + 2 * p + lam.size + 2)
     return 0 if controller_outputs_into(cfg, time[0], xc, q, dq, lam, lam_d, ref, out, work) else 1
 
 

@@ -278,9 +278,12 @@ class NNHybridLaw:
 
 
 # -- the controller FMU's configuration and start as a native entry point -----------------
-from fmu_runtime.accel import carray, native  # noqa: E402
+from plant_models.accel import carray, native  # noqa: E402
 from plant_models.arm import ARM_HEAD, arm_constants_into  # noqa: E402
-from plant_models.plant import LAYOUT_HEAD, START_NORMAL, START_OK  # noqa: E402
+from .kernels import (CFG_COMPUTED_TORQUE, CFG_EXTERNAL, CFG_LEARNING, CFG_M, CFG_MAX_SUBSTEP, CFG_N,  # noqa: E402
+                      CFG_N_H, CFG_NX, CFG_P)
+from plant_models.plant import (C_CFG, C_LAMBDA_D, C_LAYOUT, C_PARAMS, C_REF, C_STATE, LAYOUT_HEAD,  # noqa: E402
+                                START_NORMAL, START_OK)
 from plant_models.surfaces import surface_into  # noqa: E402
 
 _CI = {d.name: i for i, d in enumerate(ControllerParameters.declarations)}
@@ -304,27 +307,27 @@ def controller_configure(t, h, ptrs):
     :class:`NNHybridLaw` and the FMU adapter compute from the same parameters, as the native
     FMU's one call at initialization. Returns ``START_OK`` or ``START_NORMAL`` (the wall's
     normal); the parameters are checked before it is called."""
-    head = carray(ptrs[1], LAYOUT_HEAD)
+    head = carray(ptrs[C_LAYOUT], LAYOUT_HEAD)
     n, nd = int(head[0]), int(head[1])
-    lay = carray(ptrs[1], LAYOUT_HEAD + nd + 2)
-    P = carray(ptrs[0], int(lay[LAYOUT_HEAD + nd]) + 1)
+    lay = carray(ptrs[C_LAYOUT], LAYOUT_HEAD + nd + 2)
+    P = carray(ptrs[C_PARAMS], int(lay[LAYOUT_HEAD + nd]) + 1)
     off = lay[LAYOUT_HEAD:]
     N_h = int(lay[LAYOUT_HEAD + nd + 1])
     p, m = n - 1, 1
     sW = (N_h + 1) * n
     sWV = sW + (5 * p + 1) * N_h
     nx = sWV + m
-    cfg = carray(ptrs[2], _C_HEAD + 7 + ARM_HEAD + 2 * n + n * n)
-    xc = carray(ptrs[3], nx)
-    ref, lam_d = carray(ptrs[4], (3, p)), carray(ptrs[5], m)
+    cfg = carray(ptrs[C_CFG], _C_HEAD + 7 + ARM_HEAD + 2 * n + n * n)
+    xc = carray(ptrs[C_STATE], nx)
+    ref, lam_d = carray(ptrs[C_REF], (3, p)), carray(ptrs[C_LAMBDA_D], m)
     for i in range(9):
         cfg[i] = P[int(off[_C_GAINS[i]])]
     ct = P[int(off[_C_MODE])] == 1.0
-    cfg[9] = N_h
-    cfg[10] = 1.0 if P[int(off[_C_LEARNING])] != 0.0 and not ct else 0.0
-    cfg[11] = 1.0 if P[int(off[_C_EXT])] != 0.0 else 0.0
-    cfg[12], cfg[13], cfg[14], cfg[15] = nx, n, p, m
-    cfg[16], cfg[17] = P[int(lay[LAYOUT_HEAD + nd])], 1.0 if ct else 0.0
+    cfg[CFG_N_H] = N_h
+    cfg[CFG_LEARNING] = 1.0 if P[int(off[_C_LEARNING])] != 0.0 and not ct else 0.0
+    cfg[CFG_EXTERNAL] = 1.0 if P[int(off[_C_EXT])] != 0.0 else 0.0
+    cfg[CFG_NX], cfg[CFG_N], cfg[CFG_P], cfg[CFG_M] = nx, n, p, m
+    cfg[CFG_MAX_SUBSTEP], cfg[CFG_COMPUTED_TORQUE] = P[int(lay[LAYOUT_HEAD + nd])], 1.0 if ct else 0.0
     srf, arm = cfg[_C_HEAD:_C_HEAD + 7], cfg[_C_HEAD + 7:]
     if not surface_into(P[int(off[_C_SURFACE])], P[int(off[_C_WX])], P[int(off[_C_WY])], P[int(off[_C_WNX])],
                         P[int(off[_C_WNY])], P[int(off[_C_CX])], P[int(off[_C_CY])], P[int(off[_C_CR])],

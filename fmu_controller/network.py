@@ -5,7 +5,7 @@
 hidden layer with a trailing bias), so ``W`` is ``(N_h + 1) x n`` and ``V`` is
 ``(5p + 1) x N_h``.
 
-The functions are kernels (:mod:`fmu_runtime.accel`): plain numpy, compiled
+The functions are kernels (:mod:`plant_models.accel`): plain numpy, compiled
 by numba where it is installed.
 """
 
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fmu_runtime.accel import compile_kernels
+from plant_models.accel import compile_kernels
 
 __all__ = ["sigmoid", "nn_input", "nn_input_into", "hidden", "hidden_into", "sigma_prime"]
 

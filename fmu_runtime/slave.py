@@ -8,10 +8,6 @@ What it does for a slave:
 * computes outputs on demand after a set and keeps them until the next set
   or step (direct feedthrough without a doStep), all outputs in one
   :meth:`ArraySlave._nnhfc_refresh`;
-* offers its real inputs and outputs to nnhfc's FMI binary as plain doubles
-  (:meth:`ArraySlave._nnhfc_fast_reals`), so that ``fmi2GetReal`` and
-  ``fmi2SetReal`` need no Python call per value; any other binary uses the
-  registered getters and setters, with the same results;
 * never lets an exception escape a callback: pythonfmu 0.7 turns one into
   fmi2Fatal and frees the instance. Errors are logged with the variable and
   its value; ``do_step`` then returns False (fmi2Discard) and leaves the state
@@ -25,22 +21,23 @@ returns ``Fmi2Status.error`` for a step size that is not finite and > 0 or a
 ``currentCommunicationPoint`` that is not the FMU's time (the host's error, as
 in the Reference FMUs), and False (fmi2Discard) for a step it cannot take
 (more than :data:`~plant_models.integrators.MAX_SUBSTEPS` sub-steps, a
-non-finite input or result). nnhfc's own FMI binary (:mod:`nnhfc.native`, the
-default of ``nnhfc build``) passes these statuses to the host. pythonfmu 0.7's
-binary ignores the first and reads do_step's result as a bool: there the
-error is only logged and ``do_step`` returns fmi2Discard with the same message.
+non-finite input or result). pythonfmu 0.7's binary ignores the first and reads
+do_step's result as a bool: there the error is only logged and ``do_step`` returns
+fmi2Discard with the same message. The FMUs that ``nnhfc build`` ships do not run this
+module: their C layer (``fmu_runtime/native``) makes the same calls with the same
+statuses and messages, and the slaves in this process are what their variable tables
+are generated from (:mod:`nnhfc.native_model`) and what the tests compare them with.
 """
 
 import json
 import math
-import re
 import time
 
 import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
-from .accel import jit_enabled, native_enabled
+from plant_models.accel import jit_enabled
 from plant_models.integrators import MAX_SUBSTEPS, STEP_SIZE, STEP_WORK, all_finite, step_problem, substeps
 
 __all__ = ["ArraySlave", "all_finite", "build_config", "BUILD_CONFIG", "jit_enabled", "ADAPTER_CHECKS"]
@@ -79,20 +76,6 @@ def max_substep_error(value):
 ADAPTER_CHECKS = {"max_substep": max_substep_error}
 
 
-#: FMI 2.0's function and status names that FMI 3.0 spells otherwise (fmi2 + key -> fmi3 + value)
-FMI3_NAMES = {"GetReal": "GetFloat64", "SetReal": "SetFloat64", "GetInteger": "GetInt32",
-              "SetInteger": "SetInt32", "GetFMUstate": "GetFMUState", "SetFMUstate": "SetFMUState",
-              "FreeFMUstate": "FreeFMUState", "SerializeFMUstate": "SerializeFMUState",
-              "DeSerializeFMUstate": "DeserializeFMUState", "SetupExperiment": "EnterInitializationMode",
-              "Instantiate": "InstantiateCoSimulation"}
-_FMI2_NAME = re.compile(r"\bfmi2([A-Z][A-Za-z]*)")
-
-
-def fmi3_names(msg: str) -> str:
-    """``msg`` with FMI 2.0's names (``fmi2DoStep``, ``fmi2SetFMUstate``) in FMI 3.0's."""
-    return _FMI2_NAME.sub(lambda m: "fmi3" + FMI3_NAMES.get(m.group(1), m.group(1)), msg)
-
-
 def _same(a, b):
     """A state's parameter value ``a`` equal to the current one ``b`` (NaN equal to NaN)."""
     if isinstance(b, float):
@@ -104,19 +87,17 @@ def _same(a, b):
 #: the longest one fmi2DoStep may take (s): a step predicted to take longer is fmi2Discard at once
 STEP_SECONDS = 0.25
 #: the cost of one RK4 sub-step assumed before any step is measured (s): about four times
-#: the slowest measured here (native 2-5 us, the plain-Python path 0.2-0.3 ms)
+#: the slowest measured here (the native FMUs' C layer, fmu_core.c, 2-5 us; the slaves'
+#: Python path, with plain-Python kernels, 0.2-0.3 ms)
 NATIVE_SUBSTEP_SECONDS, PYTHON_SUBSTEP_SECONDS = 2e-5, 1e-3
 
 
 def _cost_update(estimate, measured):
     """The cost of one sub-step after a step that measured ``measured``: an average that
     follows a slower machine and does not jump at one preempted step (a measurement is
-    taken as at most four times the estimate). nnhfc's binary repeats it in C."""
+    taken as at most four times the estimate). The native FMUs' C layer repeats it."""
     return 0.9 * estimate + 0.1 * min(measured, 4.0 * estimate)
 
-
-#: in ``_flags[1]``: a native step changed the state (nnhfc's binary sets it)
-STATE_BIT = 1 << 62
 
 _KIND = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
 
@@ -162,17 +143,13 @@ class ArraySlave(Fmi2Slave):
         self._scalars = set()        # the output families that are one scalar
         self._buffer = None          # all outputs in one array (see output_buffer)
         self.outputs = {}            # family -> its view of output_buffer
-        # [outputs valid, mask of the input families changed by the FMI binary since the
-        # last _sync, mask of the input families given a NaN or an infinity since the
-        # last check, native kernels usable, the binary refused a native step for its time
-        # bound] (written by nnhfc's binary as well, see _nnhfc_fast_reals and _nnhfc_native)
-        self._flags = np.zeros(5, dtype=np.int64)
-        self._family_bit = {}        # input family -> its bit in _flags[1]
-        self._direct = []            # (value reference, array or output family, index, kind, bit)
+        self._outputs_valid = False  # output_buffer holds the outputs at the current time and inputs
+        self._nonfinite = 0          # mask of the input families given a NaN or an infinity since the last check
+        self._family_bit = {}        # input family -> its bit in _nonfinite
         self._register_parameters()
-        # the work of one fmi2DoStep, bounded in time (see _step_budget): [seconds per
-        # sub-step of the native step, of the Python step, max_substep, seconds per call]
-        self._budget = np.array([NATIVE_SUBSTEP_SECONDS, PYTHON_SUBSTEP_SECONDS, 1e-3, STEP_SECONDS])
+        # the work of one fmi2DoStep, bounded in time (see _step_budget)
+        self._substep_seconds = PYTHON_SUBSTEP_SECONDS
+        self._max_substep = 1e-3
         self.register_variable(Real(
             "max_substep", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
             start=self.max_substep, description="longest internal RK4 sub-step (s)",
@@ -196,7 +173,6 @@ class ArraySlave(Fmi2Slave):
         except Exception as exc:  # noqa: BLE001 - report, never raise into the host
             self.fail(f"{name} = {value!r}: {exc}")
         self._invalidate()
-        self.enable_native(False)
         self.discard_core()
 
     def discard_core(self):
@@ -224,7 +200,7 @@ class ArraySlave(Fmi2Slave):
     def add_inputs(self, family, size, start=0.0, description=""):
         arr = np.full(size, float(start))
         self.ports[family] = arr
-        bit = self._family_bit[family] = 1 << len(self._family_bit)
+        self._family_bit[family] = 1 << len(self._family_bit)
         for i in range(size):
             var = Real(
                 f"{family}[{i + 1}]", causality=Fmi2Causality.input,
@@ -232,7 +208,6 @@ class ArraySlave(Fmi2Slave):
                 getter=lambda a=arr, i=i: float(a[i]),
                 setter=lambda v, a=arr, i=i, f=family: self._set_input(a, i, v, f))
             self.register_variable(var)
-            self._direct.append((var.value_reference, arr, i, 1, bit))
         return arr
 
     def _set_input(self, arr, i, value, family):
@@ -241,7 +216,7 @@ class ArraySlave(Fmi2Slave):
             self._invalidate()
             self.input_changed(family)
         if not math.isfinite(value):
-            self._flags[2] |= self._family_bit[family]
+            self._nonfinite |= self._family_bit[family]
 
     @property
     def time(self):
@@ -255,98 +230,32 @@ class ArraySlave(Fmi2Slave):
     @property
     def max_substep(self):
         """The longest internal RK4 sub-step (s), a fixed parameter."""
-        return float(self._budget[2])
+        return float(self._max_substep)
 
     @max_substep.setter
     def max_substep(self, value):
-        self._budget[2] = value
+        self._max_substep = value
 
-    def _step_budget(self, h, native):
+    def _step_budget(self, h):
         """Why a step of ``h`` would take too long, or None: its sub-steps times the
-        measured cost of one (``native`` or Python; the slowest measured here before
-        the first step), against :data:`STEP_SECONDS`. nnhfc's binary checks the same
-        numbers before a native step."""
+        measured cost of one (the slowest measured here before the first step), against
+        :data:`STEP_SECONDS`. The native FMUs' C layer checks the same numbers."""
         n = substeps(h, self.max_substep)[0]
-        per = self._budget[0 if native else 1]
-        if n * per <= self._budget[3]:
+        per = self._substep_seconds
+        if n * per <= STEP_SECONDS:
             return None
         return (f"fmi2DoStep: communicationStepSize = {h!r} would take {n} sub-steps of max_substep = "
                 f"{self.max_substep!r}, about {n * per:.3g} s at {per * 1e6:.3g} us each; at most "
-                f"{self._budget[3]:g} s per call: take shorter steps")
+                f"{STEP_SECONDS:g} s per call: take shorter steps")
 
-    def _measured(self, h, seconds, native):
+    def _measured(self, h, seconds):
         """Update the cost of one sub-step from a step of ``h`` that took ``seconds``."""
         n = substeps(h, self.max_substep)[0]
-        k = 0 if native else 1
-        self._budget[k] = _cost_update(self._budget[k], seconds / n)
-
-    def native_kernels(self):
-        """Hook: ``(step, outputs, arrays)`` for nnhfc's binary, or None (the default).
-
-        ``step`` and ``outputs`` are :func:`fmu_runtime.accel.native` functions
-        ``f(t, h, ptrs)`` that return 0 for done and anything else for "take the
-        Python path"; ``ptrs`` points to ``arrays`` (float64, C-ordered, in
-        place). ``step`` must advance the state from ``t`` to ``t + h``, write
-        the time and change nothing when it fails; ``outputs`` must write every
-        output into :attr:`output_buffer`. The binary calls them only while
-        ``_flags[3]`` is set (:meth:`enable_native`) and no input is non-finite.
-        """
-        return None
-
-    def enable_native(self, on):
-        """Let nnhfc's binary use :meth:`native_kernels` (after a good initialization)."""
-        self._flags[3] = 1 if on and native_enabled() and self.native_kernels() is not None else 0
-
-    def _nnhfc_native(self):
-        """``(step address, outputs address, address of the pointer array, address of
-        the step budget, keep)`` of :meth:`native_kernels`, or None: read by nnhfc's
-        binary after instantiation, initialization, a state restore and a reset. The
-        budget is ``[seconds per native sub-step, per Python sub-step, max_substep,
-        seconds per call]``: the binary refuses a native step over it (the Python
-        path then says why) and updates the first entry after each native step."""
-        kernels = self.native_kernels()
-        if kernels is None:
-            return None
-        step, outputs, arrays = kernels
-        if not all(a.dtype == np.float64 and a.flags.c_contiguous for a in arrays):
-            return None                          # the kernels would write copies
-        ptrs = np.array([a.__array_interface__["data"][0] for a in arrays], dtype=np.uint64)
-        return (step.address, outputs.address, ptrs.__array_interface__["data"][0],
-                self._budget.__array_interface__["data"][0], (ptrs, arrays, self._budget))
+        self._substep_seconds = _cost_update(self._substep_seconds, seconds / n)
 
     def _invalidate(self):
         """The outputs are stale (an input, a parameter, the state or the time changed)."""
-        self._flags[0] = 0
-
-    def _sync(self):
-        """Run :meth:`input_changed` for the input families nnhfc's binary changed, and
-        :meth:`state_changed` after its native steps (all of them after a state restore)."""
-        flags = self._flags
-        if flags[1]:
-            mask = int(flags[1])
-            flags[1] = 0
-            for family, bit in self._family_bit.items():
-                if mask & bit:
-                    self.input_changed(family)
-            if mask & STATE_BIT:
-                self.state_changed()
-
-    def _nnhfc_fast_reals(self):
-        """The real inputs and outputs as plain doubles, for nnhfc's FMI binary.
-
-        Returns ``(address of _flags, [(value reference, address, kind, bit)], keep)``
-        with kind 1 for an input (``bit``: its family's bit in ``_flags[1]`` and
-        ``_flags[2]``) and 2 for an output; ``keep`` holds the arrays behind the
-        addresses. The arrays are only ever written in place, so the addresses stay
-        valid.
-        """
-        def address(arr):
-            return arr.__array_interface__["data"][0]
-        self.output_buffer      # noqa: B018 - lays the outputs out
-        arrays = [self.outputs[a] if isinstance(a, str) else a for _, a, _, _, _ in self._direct]
-        entries = [(vr, address(arr) + i * arr.itemsize, kind, bit)
-                   for (vr, _, i, kind, bit), arr in zip(self._direct, arrays)]
-        return address(self._flags), entries, (self._flags, self._buffer, tuple(arrays))
+        self._outputs_valid = False
 
     def input_changed(self, family):
         """Hook: an input of ``family`` changed (drop what depended on it)."""
@@ -369,12 +278,11 @@ class ArraySlave(Fmi2Slave):
                 initial=Fmi2Initial.calculated, description=description,
                 getter=lambda f=family, i=i: self.output(f, i))
             self.register_variable(var)
-            self._direct.append((var.value_reference, family, i, 2, 0))
 
     @property
     def output_buffer(self):
         """All outputs in one float array, families in registration order (:attr:`outputs`
-        holds each family's view). Valid while ``_flags[0]``; a slave's
+        holds each family's view). Valid while ``_outputs_valid``; a slave's
         :meth:`compute_outputs` may write it directly and return None."""
         if self._buffer is None:
             self._buffer = np.full(sum(self._output_sizes.values()), math.nan)
@@ -429,7 +337,7 @@ class ArraySlave(Fmi2Slave):
     # -- outputs ----------------------------------------------------------
     def output(self, family, index):
         """Element ``index`` of the output ``family`` (computed if stale)."""
-        if not self._flags[0] and self._nnhfc_refresh() is not None:
+        if not self._outputs_valid and self._nnhfc_refresh() is not None:
             raise FloatingPointError("the outputs cannot be computed (see the message before)")
         return float(self.outputs[family][index])
 
@@ -437,7 +345,6 @@ class ArraySlave(Fmi2Slave):
         """Compute every output into :attr:`output_buffer`. None, or ``Fmi2Status.error``
         (logged; the outputs NaN and stale) if they cannot be computed or one of them is
         not finite: a non-finite output is never OK."""
-        self._sync()
         buf = self.output_buffer if self._buffer is None else self._buffer
         try:
             with np.errstate(all="ignore"):      # non-finite results are checked below, not warned about
@@ -450,11 +357,11 @@ class ArraySlave(Fmi2Slave):
             bad = self._nonfinite_output()
             if bad:
                 raise FloatingPointError(bad)
-            self._flags[0] = 1
+            self._outputs_valid = True
             return None
         except Exception as exc:  # noqa: BLE001
             buf[:] = math.nan
-            self._flags[0] = 0
+            self._outputs_valid = False
             self.fail(f"cannot compute the outputs at t = {self.time!r}: {exc}", recoverable=True)
             return Fmi2Status.error
 
@@ -511,9 +418,8 @@ class ArraySlave(Fmi2Slave):
         return None
 
     def terminate(self):
-        """fmi2Terminate: no step after it (the native step is switched off too)."""
+        """fmi2Terminate: no step after it."""
         self.terminated = True
-        self.enable_native(False)
 
     def exit_initialization_mode(self):
         self.initialized, self.in_initialization = True, False
@@ -525,23 +431,10 @@ class ArraySlave(Fmi2Slave):
             self.fail(f"{self.instance_name}: {exc}")
         self._invalidate()
         self.state_changed()
-        self.enable_native(self.error is None)
         return Fmi2Status.ok if self.error is None else Fmi2Status.error
 
     def initialize(self):
         raise NotImplementedError
-
-    #: True on an instance nnhfc's FMI binary created: a status do_step returns reaches the host
-    nnhfc_statuses = False
-    #: the FMI version of the binary that created the instance (3: fmu_runtime/fmi3_python.c)
-    nnhfc_fmi = 2
-
-    def log(self, msg, status=Fmi2Status.ok, category=None, debug=None):
-        """pythonfmu's ``log``; in an FMI 3.0 FMU, the FMI 2.0 names in ``msg`` become FMI
-        3.0's (:func:`fmi3_names`): the messages are written once, for both versions."""
-        if self.nnhfc_fmi == 3:
-            msg = fmi3_names(msg)
-        super().log(msg, status, category, debug)
 
     def do_step(self, current_time, step_size):
         if not self.initialized or self.terminated:
@@ -555,21 +448,16 @@ class ArraySlave(Fmi2Slave):
         code = step_problem(t, h, self.time, self.max_substep)
         if code:
             return self._refuse_step(code, t, h)
-        # the cost of the path refused: the native one where nnhfc's binary refused it for this
-        # bound (_flags[4]), else this one (also after a native step that failed: this one redoes it)
-        refused_native = bool(self._flags[4])
-        self._flags[4] = 0
-        too_long = self._step_budget(h, native=refused_native)
+        too_long = self._step_budget(h)
         if too_long:
             self.log(too_long, Fmi2Status.discard)
             return False
-        self._sync()
-        if self._flags[2]:                       # an input was given a NaN or an infinity
+        if self._nonfinite:                      # an input was given a NaN or an infinity
             msg = self.check_finite(**self.ports_of_inputs())
             if msg:
                 self.log(msg, Fmi2Status.discard)
                 return False
-            self._flags[2] = 0
+            self._nonfinite = 0
         start = time.perf_counter()
         try:
             if self.compiled:                    # compiled kernels issue no numpy warnings
@@ -579,22 +467,13 @@ class ArraySlave(Fmi2Slave):
                     msg = self.advance(t, h)
         except Exception as exc:  # noqa: BLE001
             msg = f"step at t = {current_time!r} failed: {exc}"
-        self._measured(h, time.perf_counter() - start, native=False)
+        self._measured(h, time.perf_counter() - start)
         if msg:
             self.log(msg, Fmi2Status.discard)
             return False
         self.time = t + h
-        self._flags[0] = 0                       # _invalidate()
+        self._invalidate()
         self.state_changed()
-        return True
-
-    def _nnhfc_inputs_finite(self):
-        """For nnhfc's binary before a native step, while an input is marked as possibly
-        non-finite (``_flags[2]``): True, and the mark cleared, if every input is finite;
-        False otherwise (the Python step then names the input)."""
-        if self.check_finite(**self.ports_of_inputs()):
-            return False
-        self._flags[2] = 0
         return True
 
     def _refuse_step(self, code, t, h):
@@ -616,10 +495,10 @@ class ArraySlave(Fmi2Slave):
 
     def _host_error(self, message):
         """A call the host should not have made: ``message`` logged as fmi2Error, the
-        instance refuses to step from now on; fmi2Error where the binary passes it on
-        (``nnhfc_statuses``), else False (pythonfmu's binary: fmi2Discard from do_step)."""
+        instance refuses to step from now on; False (pythonfmu's binary reads do_step's
+        result as a bool: fmi2Discard)."""
         self.fail(message)
-        return Fmi2Status.error if self.nnhfc_statuses else False
+        return False
 
     def advance(self, t, h):
         """Integrate from ``t`` to ``t + h``; return an error message or None.
@@ -722,10 +601,11 @@ class ArraySlave(Fmi2Slave):
         if self.initialized and not trusted:
             self._validate()                 # as at fmi2ExitInitializationMode
         self.restore_state({k: np.array(v, dtype=float) for k, v in state["state"].items()})
-        self._flags[1] = -1                  # every input and the state changed: _sync runs the hooks
-        self._flags[2] = -1                  # check the restored inputs before the next step
+        for family in self._family_bit:      # every input and the state changed
+            self.input_changed(family)
+        self.state_changed()
+        self._nonfinite = -1                 # check the restored inputs before the next step
         self._invalidate()
-        self.enable_native(self.error is None and self.has_core() and not self.terminated)
 
     def restore_state(self, arrays):
         raise NotImplementedError

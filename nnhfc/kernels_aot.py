@@ -1,8 +1,8 @@
 """The kernels of the native FMUs, compiled ahead of time for every platform.
 
 ``nnhfc build`` links these objects into each FMU's native library
-(:mod:`nnhfc.native_fmu`): the entry points of :mod:`fmu_runtime.accel`
-(:data:`~fmu_runtime.accel.NATIVE_KERNELS`: each FMU's configuration and start, its
+(:mod:`nnhfc.native_fmu`): the entry points of :mod:`plant_models.accel`
+(:data:`~plant_models.accel.NATIVE_KERNELS`: each FMU's configuration and start, its
 step and its outputs) as C functions ``nnhfc_<module>__<name>(t, h, ptrs)``.
 
 How (``docs/design.md``): numba compiles each entry point from the same Python function,
@@ -33,9 +33,9 @@ from pathlib import Path
 
 import fmu_runtime
 from cosim.ccompiler import NativeBuildError, compiler, user_cache
-from fmu_runtime.accel import core_digest, symbol_name
+from plant_models.accel import core_digest, symbol_name
 
-__all__ = ["kernel_objects", "entry_module", "allocation_calls", "RUNTIME_SOURCE", "TARGET_CPU", "CROSS_TARGETS",
+__all__ = ["kernel_objects", "kernel_library", "entry_module", "allocation_calls", "RUNTIME_SOURCE", "TARGET_CPU", "CROSS_TARGETS",
            "PER_STEP_ENTRIES"]
 
 RUNTIME_SOURCE = Path(fmu_runtime.__file__).parent / "kernels_rt.c"
@@ -91,6 +91,21 @@ def kernel_objects(cache_dir=None) -> Path:
             if tmp.exists():
                 shutil.rmtree(tmp, ignore_errors=True)
     return folder
+
+
+def kernel_library(dest, cache_dir=None) -> Path:
+    """The entry points of :func:`kernel_objects` (this host's objects, ``entries.c`` and
+    ``fmu_runtime/kernels_rt.c``) linked into the shared library ``dest``, which exports
+    them as ``nnhfc_<module>__<name>``: the code the FMUs run, for a caller in this
+    process (the tests of the configuration kernels)."""
+    folder = kernel_objects(cache_dir)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    cmd = compiler() + ["-shared", "-fPIC", "-O2", "-o", str(dest), str(folder / "entries.c"), str(RUNTIME_SOURCE),
+                        *[str(folder / e["object"]) for e in manifest["entries"]], "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise NativeBuildError("linking the kernel library failed:\n" + proc.stderr.strip()[-3000:])
+    return Path(dest)
 
 
 def _emit_objects(tmp: Path) -> dict:
@@ -161,11 +176,11 @@ _ALLOCATING = re.compile(r"call [^@\n]*@\"?(NRT_MemInfo_alloc\w*|NRT_Allocate\w*
 
 def entry_module(kernel):
     """``(numba's compile result, its final LLVM module)`` of the native entry point
-    ``kernel`` (:class:`~fmu_runtime.accel.NativeKernel`), compiled as the library's objects
+    ``kernel`` (:class:`~plant_models.accel.NativeKernel`), compiled as the library's objects
     are: no Python or cfunc wrapper, the code of every kernel it calls in one module."""
     import numba
 
-    from fmu_runtime import accel
+    from plant_models import accel
     sig = accel.native_signature()
     dispatcher = numba.njit(sig, no_cpython_wrapper=True, no_cfunc_wrapper=True,
                             error_model="numpy")(kernel.py_func)
@@ -224,7 +239,7 @@ def _main(folder):
 
     import llvmlite.binding as ll
 
-    from fmu_runtime import accel
+    from plant_models import accel
 
     for name in ENTRY_MODULES:
         importlib.import_module(name)

@@ -29,7 +29,7 @@ from cosim.ccompiler import NativeBuildError
 
 from .kernels_aot import RUNTIME_SOURCE, kernel_objects
 from .native import write_members
-from .native_model import model_source, vars3_source
+from .native_model import layout_header, model_source, vars3_source
 from .toolchains import FMI2_FOLDERS, HOW, PLATFORMS, toolchain  # noqa: F401
 
 __all__ = ["NATIVE_DIR", "link_native", "install_native", "native_slave", "to_fmi3_native", "platforms"]
@@ -76,6 +76,7 @@ def link_native(model_c: str, dest, fmi: int = 2, cache_dir=None, vars3_c: str |
     with tempfile.TemporaryDirectory(prefix="nnhfc_native_") as tmp:
         tmp = Path(tmp)
         (tmp / "model.c").write_text(model_c)
+        (tmp / "nnhfc_layout.h").write_text(layout_header())
         extra = []
         if fmi == 3:
             (tmp / "vars3.c").write_text(vars3_c)
@@ -88,7 +89,7 @@ def link_native(model_c: str, dest, fmi: int = 2, cache_dir=None, vars3_c: str |
             script.write_text(f"{{ global: {prefix}*; local: *; }};\n")
             link = [f"-Wl,--version-script={script}", "-Wl,--no-undefined", "-Wl,-z,noexecstack", "-lm"]
         args = list(tc.command) + [
-            "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wno-unused-function", f"-I{NATIVE_DIR}",
+            "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wno-unused-function", f"-I{tmp}", f"-I{NATIVE_DIR}",
             f"-I{_fmi_headers(fmi)}", "-o", str(dest), str(NATIVE_DIR / "fmu_core.c"), str(NATIVE_DIR / ABI[fmi]),
             str(tmp / "model.c"), *extra, str(RUNTIME_SOURCE), str(objects / "entries.c"), *kernels, *link]
         for attempt in range(3):

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from fmu_runtime.accel import compile_kernels
+from .accel import compile_kernels
 
 __all__ = ["PlanarKinematics", "PlanarArm", "link_vectors_of", "tip_jacobian_of", "tip_jacobian_dot_of", "mass_and_coriolis",
            "gravity_of", "friction_of", "arm_constants", "ARM_HEAD"]

@@ -26,11 +26,11 @@ import math
 
 import numpy as np
 
-from fmu_runtime.accel import carray, compile_kernels, native
+from .accel import carray, compile_kernels, native
 from .arm import PlanarArm, arm_parts, friction_of, gravity_of, mass_and_coriolis
 from .integrators import accept_step, all_finite, rk4_of, rk4_work, step_problem
 from .linalg import solve, solve_into
-from .surfaces import (ConstrainedKinematics, SingularContactError, chain_J, chain_J_dot, closed_form_q2, extended_jacobian,
+from .surfaces import (CIRCLE, WALL, ConstrainedKinematics, SingularContactError, chain_J, chain_J_dot, closed_form_q2, extended_jacobian,
                        extended_jacobian_dot, regular_J2, surface_grad_dot, surface_phi, two_joint_position)
 
 __all__ = ["RigidTerms", "RigidTerms2", "CompliantTerms", "RigidContact", "CompliantContact", "ForceSensor",
@@ -87,6 +87,11 @@ N_FIELDS = len(TWO_JOINT_FIELDS)
 #: ``a1^2 (m1 + m2), a1 a2 m2, a2^2 m2, (m1 + m2) g, m2 g, F_v, F_c, 1 / eps, a1, a2,
 #: surface kind, its five floats, branch``
 N_CONSTANTS = 17
+#: the slots of those constants by name: the mass matrix's ``a1^2 (m1 + m2)``, ``a1 a2 m2``,
+#: ``a2^2 m2``, gravity's ``(m1 + m2) g``, ``m2 g``, friction's ``F_v``, ``F_c``, ``1 / eps``,
+#: the links ``a1, a2``, the surface's kind, its five floats (``K_SP`` to ``K_SP + 4``), the branch
+(K_H11, K_H12, K_H22, K_G1, K_G2, K_FV, K_FC, K_INV_EPS, K_A1, K_A2, K_KIND, K_SP) = range(12)
+K_BRANCH = K_SP + 5
 #: status of :func:`rigid_two_joint`
 OK, OUT_OF_REACH, SINGULAR = 0, 1, 2
 
@@ -96,11 +101,11 @@ def two_joint_constants(a, m, g, Fv, Fc, eps, srf, k):
     arm (two links ``a``, tip masses ``m``, gravity, friction) and the surface ``srf``
     (``[kind, sp (5), branch]``) (A4-A7)."""
     a1, a2, m1, m2 = a[0], a[1], m[0], m[1]
-    k[0], k[1], k[2] = a1 * a1 * (m1 + m2), a1 * a2 * m2, a2 * a2 * m2
-    k[3], k[4], k[5], k[6], k[7] = (m1 + m2) * g, m2 * g, Fv, Fc, 1.0 / eps
-    k[8], k[9] = a1, a2
+    k[K_H11], k[K_H12], k[K_H22] = a1 * a1 * (m1 + m2), a1 * a2 * m2, a2 * a2 * m2
+    k[K_G1], k[K_G2], k[K_FV], k[K_FC], k[K_INV_EPS] = (m1 + m2) * g, m2 * g, Fv, Fc, 1.0 / eps
+    k[K_A1], k[K_A2] = a1, a2
     for i in range(7):
-        k[10 + i] = srf[i]
+        k[K_KIND + i] = srf[i]
 
 
 def rigid_two_joint(k, q1, w1, td0, td1, f):
@@ -114,9 +119,9 @@ def rigid_two_joint(k, q1, w1, td0, td1, f):
     or :data:`SINGULAR` (``J2`` below :data:`~plant_models.surfaces.J2_SINGULAR`
     times the reach), leaving ``f`` incomplete in the last two cases.
     """
-    a1, a2, kind, sp, branch = k[8], k[9], int(k[10]), k[11:16], k[16]
+    a1, a2, kind, sp, branch = k[K_A1], k[K_A2], int(k[K_KIND]), k[K_SP:K_SP + 5], k[K_BRANCH]
     th1 = q1[0]
-    q2, c = closed_form_q2(k[8:10], kind, sp, branch, q1)
+    q2, c = closed_form_q2(k[K_A1:K_A2 + 1], kind, sp, branch, q1)
     if math.isnan(q2):
         return OUT_OF_REACH
     th2 = th1 + q2
@@ -133,17 +138,17 @@ def rigid_two_joint(k, q1, w1, td0, td1, f):
     Ld2 = -(Jd1 + Jd2 * L2) / J2                    # L' = [0; Ld2] (R4)
     # M = S^T H S, V_m = S^T C S for two links (A4, A5)
     d = th1 - th2
-    H01 = k[1] * math.cos(d)
-    C = k[1] * math.sin(d)
-    c11 = k[2]
-    M00, M01, M11 = k[0] + 2.0 * H01 + c11, H01 + c11, c11
+    H01 = k[K_H12] * math.cos(d)
+    C = k[K_H12] * math.sin(d)
+    c11 = k[K_H22]
+    M00, M01, M11 = k[K_H11] + 2.0 * H01 + c11, H01 + c11, c11
     C01, C10 = C * dth2, -C * w1
     V00, V01, V10 = C01 + C10, C01, C10
     # h = V1 q1' + F + G + tau_d, V1 = M L' + V_m L, G_k = sum_{l>=k} mu_l g c_l (R5, A6, A7)
-    Fv, Fc, ie = k[5], k[6], k[7]
+    Fv, Fc, ie = k[K_FV], k[K_FC], k[K_INV_EPS]
     h0 = (M01 * Ld2 + V00 + V01 * L2) * w1 + Fv * w1 + Fc * math.tanh(w1 * ie) \
-        + k[3] * c1 + k[4] * c2 + td0
-    h1 = (M11 * Ld2 + V10) * w1 + Fv * w2 + Fc * math.tanh(w2 * ie) + k[4] * c2 + td1
+        + k[K_G1] * c1 + k[K_G2] * c2 + td0
+    h1 = (M11 * Ld2 + V10) * w1 + Fv * w2 + Fc * math.tanh(w2 * ie) + k[K_G2] * c2 + td1
     # X = (L^T M L)^-1 L^T, B = (J J^T)^-1 J (M L X - I) (R6, R7)
     ML0, ML1 = M00 + M01 * L2, M01 + M11 * L2
     den = ML0 + L2 * ML1
@@ -224,7 +229,10 @@ def two_joint_outputs(x, tau, tau_d, k, out, w):
 # :func:`surface_constants`'). The classes below and the FMU call them.
 
 def surface_constants(kind, sp, branch):
-    """The surface as the n-joint kernels take it: ``[kind, sp (5), branch]``."""
+    """The surface as the n-joint kernels take it: ``[kind, sp (5), branch]``; raises
+    ``ValueError`` for a kind that is neither ``WALL`` nor ``CIRCLE``."""
+    if kind not in (WALL, CIRCLE):
+        raise ValueError(f"surface kind {kind!r}: must be WALL (0) or CIRCLE (1)")
     return np.concatenate([[float(kind)], np.asarray(sp, dtype=float), [float(branch)]])
 
 
@@ -729,6 +737,12 @@ compile_kernels(globals(), ["advance_two_joint_into", "advance_two_joint", "adva
 #: where they do not apply), the surface's seven floats (``[kind, sp (5), branch]``) and the
 #: arm (``arm_constants``) follow
 NATIVE_HEAD = 7
+#: the slots of ``cfg`` by name (``CFG_MAX_SUBSTEP`` is read by the C layer too: nnhfc_layout.h)
+CFG_COMPLIANT, CFG_N, CFG_NX, CFG_MAX_SUBSTEP, CFG_K_ENV, CFG_D_ENV, CFG_T_S = range(NATIVE_HEAD)
+#: the arrays of ``ptrs`` of :func:`native_step`, :func:`native_outputs` and
+#: :func:`plant_diagnose`, by slot (the C layer fills them by these names: nnhfc_layout.h)
+PTRS = ("CFG", "TIME", "STATE", "TAU", "TAU_D", "OUTPUTS", "INFO", "WORK")
+P_CFG, P_TIME, P_STATE, P_TAU, P_TAU_D, P_OUTPUTS, P_INFO, P_WORK = range(len(PTRS))
 
 
 def native_config(compliant, n, nx, max_substep, k_env, d_env, T_s, k, srf, arm):
@@ -746,11 +760,11 @@ def plant_work(n):
 
 
 def _plant_arrays(ptrs):
-    head = carray(ptrs[0], NATIVE_HEAD)
-    n, nx = int(head[1]), int(head[2])
-    cfg = carray(ptrs[0], NATIVE_HEAD + N_CONSTANTS + 7 + 4 + 2 * n + n * n)
-    return (cfg, carray(ptrs[1], 1), carray(ptrs[2], nx), carray(ptrs[3], n), carray(ptrs[4], n), n,
-            carray(ptrs[7], plant_work(n)))
+    head = carray(ptrs[P_CFG], NATIVE_HEAD)
+    n, nx = int(head[CFG_N]), int(head[CFG_NX])
+    cfg = carray(ptrs[P_CFG], NATIVE_HEAD + N_CONSTANTS + 7 + 4 + 2 * n + n * n)
+    return (cfg, carray(ptrs[P_TIME], 1), carray(ptrs[P_STATE], nx), carray(ptrs[P_TAU], n),
+            carray(ptrs[P_TAU_D], n), n, carray(ptrs[P_WORK], plant_work(n)))
 
 
 def plant_advance_into(cfg, t, x, h, tau, tau_d, out, w):
@@ -758,21 +772,21 @@ def plant_advance_into(cfg, t, x, h, tau, tau_d, out, w):
     :func:`advance_two_joint_into` (two joints, rigid), :func:`advance_rigid_into` or
     :func:`advance_compliant_into` (NaN where the state leaves the model). ``cfg``:
     :func:`native_config`; ``w``: :func:`plant_work` doubles."""
-    n = int(cfg[1])
+    n = int(cfg[CFG_N])
     o = NATIVE_HEAD + N_CONSTANTS
     k, srf, arm = cfg[NATIVE_HEAD:o], cfg[o:o + 7], cfg[o + 7:]
-    if cfg[0] != 0.0:
-        advance_compliant_into(t, x, h, cfg[3], out, w, tau, tau_d, arm, srf, cfg[4:7])
+    if cfg[CFG_COMPLIANT] != 0.0:
+        advance_compliant_into(t, x, h, cfg[CFG_MAX_SUBSTEP], out, w, tau, tau_d, arm, srf, cfg[CFG_K_ENV:CFG_T_S + 1])
     elif n == 2:
-        advance_two_joint_into(t, x, h, cfg[3], out, w, tau, tau_d, k, cfg[6])
+        advance_two_joint_into(t, x, h, cfg[CFG_MAX_SUBSTEP], out, w, tau, tau_d, k, cfg[CFG_T_S])
     else:
-        advance_rigid_into(t, x, h, cfg[3], out, w, tau, tau_d, arm, srf, cfg[6])
+        advance_rigid_into(t, x, h, cfg[CFG_MAX_SUBSTEP], out, w, tau, tau_d, arm, srf, cfg[CFG_T_S])
 
 
 def plant_advance(cfg, t, x, h, tau, tau_d):
     """:func:`plant_advance_into` as a new array."""
     out = np.empty(x.size)
-    plant_advance_into(cfg, t, x, h, tau, tau_d, out, np.empty(plant_work(int(cfg[1]))))
+    plant_advance_into(cfg, t, x, h, tau, tau_d, out, np.empty(plant_work(int(cfg[CFG_N]))))
     return out
 
 
@@ -780,11 +794,11 @@ def plant_outputs_into(cfg, x, tau, tau_d, out, w):
     """The plant FMU's outputs into ``out``: :func:`two_joint_outputs`, :func:`rigid_outputs`
     or :func:`compliant_outputs`; their status. ``cfg``: :func:`native_config`; ``w``:
     :func:`plant_work` doubles."""
-    n = int(cfg[1])
+    n = int(cfg[CFG_N])
     o = NATIVE_HEAD + N_CONSTANTS
     k, srf, arm = cfg[NATIVE_HEAD:o], cfg[o:o + 7], cfg[o + 7:]
-    if cfg[0] != 0.0:
-        return compliant_outputs(x, tau, tau_d, arm, srf, cfg[4:7], out, w)
+    if cfg[CFG_COMPLIANT] != 0.0:
+        return compliant_outputs(x, tau, tau_d, arm, srf, cfg[CFG_K_ENV:CFG_T_S + 1], out, w)
     if n == 2:
         return two_joint_outputs(x, tau, tau_d, k, out, w)
     return rigid_outputs(x, tau, tau_d, arm, srf, out, w)
@@ -792,7 +806,7 @@ def plant_outputs_into(cfg, x, tau, tau_d, out, w):
 
 def plant_outputs(cfg, x, tau, tau_d, out):
     """:func:`plant_outputs_into` with a work array of its own."""
-    return plant_outputs_into(cfg, x, tau, tau_d, out, np.empty(plant_work(int(cfg[1]))))
+    return plant_outputs_into(cfg, x, tau, tau_d, out, np.empty(plant_work(int(cfg[CFG_N]))))
 
 
 #: the statuses of :func:`plant_diagnose`: the rates first failed out of reach, at a
@@ -804,17 +818,17 @@ def plant_rates_checked(t, x, r, w, tau, tau_d, cfg, info):
     """The plant's rates into ``r`` (as in :func:`plant_advance_into`); where they are first
     not finite, why into ``info``: ``[status, c, q1 (p)]`` out of reach (the closed form's
     ``c``), ``[status, 0, q (n)]`` at a singular ``J2``, ``[status]`` otherwise (R2, R3)."""
-    n = int(cfg[1])
+    n = int(cfg[CFG_N])
     o = NATIVE_HEAD + N_CONSTANTS
     k, srf, arm = cfg[NATIVE_HEAD:o], cfg[o:o + 7], cfg[o + 7:]
-    if cfg[0] != 0.0:
-        compliant_rates_into(t, x, r, w, tau, tau_d, arm, srf, cfg[4:7])
+    if cfg[CFG_COMPLIANT] != 0.0:
+        compliant_rates_into(t, x, r, w, tau, tau_d, arm, srf, cfg[CFG_K_ENV:CFG_T_S + 1])
     elif n == 2:
-        two_joint_rates_into(t, x, r, w, tau, tau_d, k, cfg[6])
+        two_joint_rates_into(t, x, r, w, tau, tau_d, k, cfg[CFG_T_S])
     else:
-        rigid_rates_into(t, x, r, w, tau, tau_d, arm, srf, cfg[6])
+        rigid_rates_into(t, x, r, w, tau, tau_d, arm, srf, cfg[CFG_T_S])
     if info[0] == 0.0 and not all_finite(r):
-        if cfg[0] != 0.0:
+        if cfg[CFG_COMPLIANT] != 0.0:
             info[0] = DIAG_OTHER
         else:
             p = n - 1
@@ -836,19 +850,19 @@ def plant_diagnose(t, h, ptrs):
     stopping at nothing; the status of the first stage whose rates were not finite, or 0.
     Leaves the state as it was."""
     cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs)
-    info = carray(ptrs[6], n + 3)
+    info = carray(ptrs[P_INFO], n + 3)
     info[:] = 0.0
     nx = x.size
-    _rk4_checked(t, x, h, cfg[3], work[work.size - nx:], work[:work.size - nx], (tau, tau_d, cfg, info))
+    _rk4_checked(t, x, h, cfg[CFG_MAX_SUBSTEP], work[work.size - nx:], work[:work.size - nx], (tau, tau_d, cfg, info))
     return int(info[0])
 
 
 def native_step(t, h, ptrs):
-    """``fmi2DoStep`` of the plant FMU (``ptrs``: cfg, time, x, tau, tau_d, outputs, info,
-    then the work array of :func:`plant_work`): :func:`plant_advance_into`; 1 where it fails
+    """``fmi2DoStep`` of the plant FMU (``ptrs`` by :data:`PTRS`: cfg, time, x, tau, tau_d,
+    outputs, info, then the work array of :func:`plant_work`): :func:`plant_advance_into`; 1 where it fails
     (the state is then left as it was, and :func:`plant_diagnose` names the reason)."""
     cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs)
-    if step_problem(t, h, time[0], cfg[3]):
+    if step_problem(t, h, time[0], cfg[CFG_MAX_SUBSTEP]):
         return 1
     nx = x.size
     new = work[work.size - nx:]
@@ -859,7 +873,7 @@ def native_step(t, h, ptrs):
 def native_outputs(t, h, ptrs):
     """The plant FMU's outputs (``ptrs`` as :func:`native_step`'s): :func:`plant_outputs_into`."""
     cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs)
-    return plant_outputs_into(cfg, x, tau, tau_d, carray(ptrs[5], 2 * n + 5), work)
+    return plant_outputs_into(cfg, x, tau, tau_d, carray(ptrs[P_OUTPUTS], 2 * n + 5), work)
 
 
 compile_kernels(globals(), ["plant_work", "_plant_arrays", "plant_advance_into", "plant_advance",

@@ -4,7 +4,7 @@ The step ``h`` is split into ``k = ceil(h / max_substep)`` equal sub-steps, so
 the last one lands exactly on ``t + h`` (``docs/theory.md``, "FMU stepping").
 
 :func:`rk4_of` binds the scheme to one right-hand side and compiles it with
-numba where it is installed (:mod:`fmu_runtime.accel`), so that an FMU
+numba where it is installed (:mod:`plant_models.accel`), so that an FMU
 integrates a compiled right-hand side over a whole step in one call.
 :func:`rk4` is the same scheme for any Python callable.
 """
@@ -16,7 +16,7 @@ import types
 
 import numpy as np
 
-from fmu_runtime.accel import compile_kernels, jit
+from .accel import compile_kernels, jit
 
 __all__ = ["bind_rhs", "substeps", "step_problem", "rk4", "rk4_of", "all_finite", "accept_step", "rk4_work",
            "MAX_SUBSTEPS", "TIME_TOL", "STEP_SIZE", "STEP_TIME", "STEP_WORK"]

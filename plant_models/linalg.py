@@ -1,6 +1,6 @@
 """Small dense solves without LAPACK (sizes 1 and 2 in closed form, else Gaussian elimination).
 
-:func:`solve_into` is a kernel (:mod:`fmu_runtime.accel`): the FMUs' native code
+:func:`solve_into` is a kernel (:mod:`plant_models.accel`): the FMUs' native code
 has no LAPACK, and these sizes (the arm's joints) are too small for it to pay.
 :func:`solve` is the same for Python callers, with numpy's error on an exactly
 singular matrix.
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fmu_runtime.accel import compile_kernels
+from .accel import compile_kernels
 
 __all__ = ["solve", "solve_into"]
 

@@ -49,7 +49,7 @@ import math
 import numpy as np
 from scipy.integrate._ivp import dop853_coefficients as _dop853
 
-from fmu_runtime.accel import compile_kernels, jit, jit_enabled
+from .accel import compile_kernels, jit, jit_enabled
 from .integrators import all_finite, bind_rhs
 
 __all__ = ["dop853_of", "dop853", "rms_norm", "combine", "SUCCESS", "TOO_SMALL_STEP", "NOT_FINITE", "STIFF",
@@ -268,7 +268,7 @@ def dop853_of(rhs, name=None, compile=True, cache=True):
     must then be a kernel; ``name`` (default ``dop853_<rhs name>``) keeps its
     disk cache apart from other right-hand sides'. ``cache=False`` compiles
     without a disk cache: for a right-hand side outside the core, whose
-    changes the cache's key (:func:`~fmu_runtime.accel.core_digest`) does not see.
+    changes the cache's key (:func:`~plant_models.accel.core_digest`) does not see.
     """
     fn = bind_rhs(_dop853, rhs, name or f"dop853_{getattr(rhs, '__name__', 'rhs')}")
     if not compile:

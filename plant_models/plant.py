@@ -16,9 +16,10 @@ import numpy as np
 
 import math
 
-from fmu_runtime.accel import carray, compile_kernels, native
+from .accel import carray, compile_kernels, native
 from .arm import ARM_HEAD, PlanarArm, PlanarKinematics, arm_constants_into
-from .contact import (N_CONSTANTS, NATIVE_HEAD, OK, SINGULAR, CompliantContact, ForceSensor,
+from .contact import (CFG_COMPLIANT, CFG_D_ENV, CFG_K_ENV, CFG_MAX_SUBSTEP, CFG_N, CFG_NX, CFG_T_S, N_CONSTANTS,
+                      NATIVE_HEAD, OK, SINGULAR, CompliantContact, ForceSensor,
                       RigidContact, RigidTerms2, _rigid_at_state, rigid_state_work, two_joint_constants)
 from .parameters import Param, ParameterSet, branch_check, sizes_for
 from .surfaces import (ConstrainedKinematics, chain_J, closed_form_q2, extended_jacobian, make_surface, regular_J2,
@@ -166,6 +167,15 @@ _P_CONTACT, _P_KENV, _P_DENV, _P_TS = _PI["contact"], _PI["k_env"], _PI["d_env"]
 _P_Q1, _P_DQ1, _P_LAM = _PI["q1_start"], _PI["dq1_start"], _PI["lambda_start"]
 #: the head of the layout of :func:`plant_configure`: ``n, number of declarations``
 LAYOUT_HEAD = 2
+#: the arrays of ``ptrs`` of the configuration kernels (:func:`plant_configure`,
+#: :func:`fmu_controller.law.controller_configure`), by slot: the parameter vector, its
+#: layout, the kernels' ``cfg``, the start state, then the plant's ``info`` or the
+#: controller's reference and ``lambda_d`` (the C layer fills them by these names: nnhfc_layout.h)
+CONFIGURE_PTRS = ("PARAMS", "LAYOUT", "CFG", "STATE", "INFO", "REF", "LAMBDA_D")
+C_PARAMS, C_LAYOUT, C_CFG, C_STATE, C_INFO, C_REF, C_LAMBDA_D = 0, 1, 2, 3, 4, 4, 5
+#: the statuses of the configuration kernels by name (C words each one's message)
+STARTS = {"START_OK": START_OK, "START_NORMAL": START_NORMAL, "START_OUT_OF_REACH": START_OUT_OF_REACH,
+          "START_SINGULAR": START_SINGULAR, "START_CENTRE": START_CENTRE}
 
 
 def _start_full_state(a, kind, sp, branch, q1, dq1, q, dq, info):
@@ -209,19 +219,20 @@ def plant_configure(t, h, ptrs):
     :data:`START_OK`, or why the start is refused (the wall's normal, the surface out of
     reach with ``c`` in ``info[0]``, a singular ``J2`` at ``q`` in ``info[:n]``, the last
     joint at the circle's centre); the parameters are checked before it is called."""
-    head = carray(ptrs[1], LAYOUT_HEAD)
+    head = carray(ptrs[C_LAYOUT], LAYOUT_HEAD)
     n, nd = int(head[0]), int(head[1])
-    lay = carray(ptrs[1], LAYOUT_HEAD + nd + 1)
-    P = carray(ptrs[0], int(lay[LAYOUT_HEAD + nd]) + 1)
+    lay = carray(ptrs[C_LAYOUT], LAYOUT_HEAD + nd + 1)
+    P = carray(ptrs[C_PARAMS], int(lay[LAYOUT_HEAD + nd]) + 1)
     off = lay[LAYOUT_HEAD:]
     p = n - 1
-    info = carray(ptrs[4], n + 1)
+    info = carray(ptrs[C_INFO], n + 1)
     compliant = P[int(off[_P_CONTACT])] == 1.0
     nx = 2 * n + 1 if compliant else 2 * p + 1
-    cfg = carray(ptrs[2], NATIVE_HEAD + N_CONSTANTS + 7 + ARM_HEAD + 2 * n + n * n)
-    x0 = carray(ptrs[3], nx)
-    cfg[0], cfg[1], cfg[2], cfg[3] = 1.0 if compliant else 0.0, n, nx, P[int(lay[LAYOUT_HEAD + nd])]
-    cfg[4], cfg[5], cfg[6] = P[int(off[_P_KENV])], P[int(off[_P_DENV])], P[int(off[_P_TS])]
+    cfg = carray(ptrs[C_CFG], NATIVE_HEAD + N_CONSTANTS + 7 + ARM_HEAD + 2 * n + n * n)
+    x0 = carray(ptrs[C_STATE], nx)
+    cfg[CFG_COMPLIANT], cfg[CFG_N], cfg[CFG_NX] = 1.0 if compliant else 0.0, n, nx
+    cfg[CFG_MAX_SUBSTEP] = P[int(lay[LAYOUT_HEAD + nd])]
+    cfg[CFG_K_ENV], cfg[CFG_D_ENV], cfg[CFG_T_S] = P[int(off[_P_KENV])], P[int(off[_P_DENV])], P[int(off[_P_TS])]
     o = NATIVE_HEAD + N_CONSTANTS
     srf, arm, k = cfg[o:o + 7], cfg[o + 7:], cfg[NATIVE_HEAD:o]
     if not surface_into(P[int(off[_P_SURFACE])], P[int(off[_P_WX])], P[int(off[_P_WY])], P[int(off[_P_WNX])],

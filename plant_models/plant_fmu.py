@@ -20,7 +20,7 @@ Built by ``nnhfc build``; the number of joints is fixed at build time
 
 import numpy as np
 
-from plant_models.contact import OK, native_config, native_outputs, native_step, plant_advance, plant_outputs
+from plant_models.contact import OK, native_config, plant_advance, plant_outputs
 from fmu_runtime.slave import ArraySlave, all_finite, build_config, jit_enabled
 from plant_models.integrators import rk4
 from plant_models.plant import ConstrainedArmPlant, PlantParameters
@@ -96,13 +96,6 @@ class ConstrainedArm(ArraySlave):
         self._native_cfg = native_config(not plant.rigid, plant.n, plant.nx, self.max_substep, P.k_env, P.d_env,
                                          plant.sensor.T_s, k, contact.srf, plant.arm.k)
         self.compiled = jit_enabled()
-
-    def native_kernels(self):
-        """The native step and outputs (:mod:`plant_models.contact`), every configuration."""
-        if native_step.address is None or native_outputs.address is None:
-            return None
-        return native_step, native_outputs, [self._native_cfg, self._time, self.x, self.tau,
-                                             self.tau_d, self.output_buffer]
 
     def compute_outputs(self):
         if plant_outputs(self._native_cfg, self.x, self.tau, self.tau_d, self.output_buffer) == OK:

@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from fmu_runtime.accel import compile_kernels
+from .accel import compile_kernels
 from .arm import PlanarKinematics, link_vectors_of, tip_jacobian_dot_of, tip_jacobian_of
 from .linalg import solve
 
@@ -64,7 +64,9 @@ def surface_phi(kind, sp, x, y):
     or ``|x - centre| - R`` (S2)."""
     if kind == WALL:
         return sp[0] * (x - sp[2]) + sp[1] * (y - sp[3])
-    return math.hypot(x - sp[0], y - sp[1]) - sp[2]
+    if kind == CIRCLE:
+        return math.hypot(x - sp[0], y - sp[1]) - sp[2]
+    raise ValueError("unknown surface kind: not WALL (0) or CIRCLE (1)")
 
 
 def surface_grad(kind, sp, x, y):
@@ -72,6 +74,8 @@ def surface_grad(kind, sp, x, y):
     vector ``u = (x - centre) / |x - centre|`` (S2)."""
     if kind == WALL:
         return sp[0], sp[1]
+    if kind != CIRCLE:
+        raise ValueError("unknown surface kind: not WALL (0) or CIRCLE (1)")
     dx, dy = x - sp[0], y - sp[1]
     rho = math.hypot(dx, dy)
     return dx / rho, dy / rho
@@ -82,6 +86,8 @@ def surface_grad_dot(kind, sp, x, y, xd, yd):
     ``(x' - u (u . x')) / |x - centre|`` for a circle (S2)."""
     if kind == WALL:
         return 0.0, 0.0
+    if kind != CIRCLE:
+        raise ValueError("unknown surface kind: not WALL (0) or CIRCLE (1)")
     dx, dy = x - sp[0], y - sp[1]
     rho = math.hypot(dx, dy)
     ux, uy = dx / rho, dy / rho
@@ -95,6 +101,8 @@ def surface_closing_angle(kind, sp, Px, Py, a_n):
     for a circle; ``c`` is NaN when ``P`` is the circle's centre)."""
     if kind == WALL:
         return sp[4], surface_phi(kind, sp, Px, Py) / a_n
+    if kind != CIRCLE:
+        raise ValueError("unknown surface kind: not WALL (0) or CIRCLE (1)")
     dx, dy = sp[0] - Px, sp[1] - Py
     D = math.hypot(dx, dy)
     if D == 0.0:
@@ -118,13 +126,16 @@ def wall_parameters(px, py, nx, ny, sp):
 def surface_into(kind, px, py, nx, ny, cx, cy, R, branch, srf):
     """The surface as the n-joint kernels take it, into ``srf``: ``[kind, sp (5), branch]``
     (``sp`` of :func:`wall_parameters` or ``[cx, cy, R, 0, 0]``, ``branch`` -1 or +1);
-    False for a wall whose normal is zero or not finite."""
+    False for a wall whose normal is zero or not finite; raises ``ValueError`` for a kind
+    that is neither :data:`WALL` nor :data:`CIRCLE`."""
     srf[0] = kind
     if kind == WALL:
         if not wall_parameters(px, py, nx, ny, srf[1:6]):
             return False
-    else:
+    elif kind == CIRCLE:
         srf[1], srf[2], srf[3], srf[4], srf[5] = cx, cy, R, 0.0, 0.0
+    else:
+        raise ValueError("unknown surface kind: not WALL (0) or CIRCLE (1)")
     srf[6] = -1.0 if branch < 0 else 1.0
     return True
 

@@ -1,4 +1,4 @@
-"""The compiled kernels (fmu_runtime.accel): the same numbers as the plain functions,
+"""The compiled kernels (plant_models.accel): the same numbers as the plain functions,
 a disk cache that survives unpacking the core elsewhere, and FMUs that compute the
 same trajectory on every path (native, compiled, plain Python)."""
 
@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmu_runtime.accel import core_digest, jit_enabled
+from plant_models.accel import core_digest, jit_enabled
 
 ROOT = Path(__file__).resolve().parents[1]
 LOOP = Path(__file__).with_name("plain_fmpy_loop.py")
@@ -88,7 +88,7 @@ def test_the_cache_is_named_after_the_whole_core(tmp_path):
     """A change to any file of the core gives a new cache folder: a compiled kernel
     holds the kernels it calls from other files, which numba's cache does not track."""
     a = _copy_core(tmp_path / "a")
-    code = "from fmu_runtime.accel import core_digest; print(core_digest())"
+    code = "from plant_models.accel import core_digest; print(core_digest())"
     assert _run(code, a, NNHFC_JIT="0") == core_digest()
     with open(a / "fmu_controller" / "network.py", "a") as fh:
         fh.write("\n# changed\n")
@@ -117,11 +117,13 @@ def test_no_step_entry_point_allocates():
     calls in one LLVM module), calls none of numba's allocating runtime functions; the
     configuration kernels, which run once and create arrays, show that the check sees an
     allocation where there is one."""
-    import fmu_controller.controller_fmu  # noqa: F401  (defines the controller's entry points)
-    import plant_models.plant_fmu  # noqa: F401
-    from fmu_runtime.accel import NATIVE_KERNELS
+    from fmu_controller.law import controller_configure
+    from fmu_controller.kernels import native_outputs, native_step
+    from plant_models.accel import NATIVE_KERNELS
     from nnhfc.kernels_aot import PER_STEP_ENTRIES, allocation_calls, entry_module
+    assert {native_step.key, native_outputs.key, controller_configure.key} <= set(NATIVE_KERNELS)
     for key in PER_STEP_ENTRIES:
         assert allocation_calls(entry_module(NATIVE_KERNELS[key])[1]) == [], key
-    calls = allocation_calls(entry_module(NATIVE_KERNELS["plant_models.plant.plant_configure"])[1])
+    from plant_models.plant import plant_configure
+    calls = allocation_calls(entry_module(plant_configure)[1])
     assert any("_start_full_state" in name for name, _ in calls)      # np.empty in the start

@@ -1,6 +1,7 @@
 """The native FMUs' configuration kernels (controller_configure, plant_configure): from the
 parameter vector alone, the same doubles as the Python adapters and the core's classes
-compute from the same parameters, to the bit (the native FMU has no Python to ask)."""
+compute from the same parameters, to the bit (the native FMU has no Python to ask). They
+are called in the objects the FMUs ship (nnhfc.kernels_aot.kernel_library)."""
 
 import ctypes
 
@@ -9,7 +10,7 @@ import pytest
 
 from fmu_controller import kernels as K
 from fmu_controller.law import ControllerParameters, NNHybridLaw, controller_configure, controller_layout
-from fmu_runtime.accel import jit_enabled
+from plant_models.accel import jit_enabled, symbol_name
 from plant_models import contact as C
 from plant_models import plant as PL
 from plant_models.plant import ConstrainedArmPlant, PlantParameters, plant_configure, plant_layout
@@ -17,10 +18,21 @@ from plant_models.plant import ConstrainedArmPlant, PlantParameters, plant_confi
 pytestmark = pytest.mark.skipif(not jit_enabled(), reason="native entry points need numba")
 
 
-def call(kernel, arrays):
-    ptrs = (ctypes.c_void_p * len(arrays))(*[a.ctypes.data for a in arrays])
-    f = ctypes.CFUNCTYPE(ctypes.c_int64, ctypes.c_double, ctypes.c_double, ctypes.c_void_p)(kernel.address)
-    return f(0.0, 0.0, ctypes.cast(ptrs, ctypes.c_void_p))
+@pytest.fixture(scope="module")
+def library(tmp_path_factory):
+    """The kernel library as the FMUs link it, loaded into this process."""
+    from nnhfc.kernels_aot import kernel_library
+    return ctypes.CDLL(str(kernel_library(tmp_path_factory.mktemp("kernels") / "nnhfc_kernels.so")))
+
+
+@pytest.fixture
+def call(library):
+    def call(kernel, arrays):
+        ptrs = (ctypes.c_void_p * len(arrays))(*[a.ctypes.data for a in arrays])
+        f = getattr(library, symbol_name(kernel.key))
+        f.restype, f.argtypes = ctypes.c_longlong, [ctypes.c_double, ctypes.c_double, ctypes.c_void_p]
+        return f(0.0, 0.0, ctypes.cast(ptrs, ctypes.c_void_p))
+    return call
 
 
 CONTROLLERS = [(2, {}), (2, dict(mode="computed_torque", weight_seed=7, surface="circle", branch=1.0)),
@@ -29,7 +41,7 @@ CONTROLLERS = [(2, {}), (2, dict(mode="computed_torque", weight_seed=7, surface=
 
 
 @pytest.mark.parametrize("n, values", CONTROLLERS)
-def test_controller_configure_is_the_adapters(n, values):
+def test_controller_configure_is_the_adapters(call, n, values):
     P = ControllerParameters(n, **values)
     law = NNHybridLaw(P)
     vec = np.concatenate([P.vector(), [2.5e-4]])
@@ -50,7 +62,7 @@ PLANTS = [(2, {}), (2, dict(contact="compliant", surface="circle", q1_start=1.45
           (3, dict(a=[0.8, 0.8, 0.8], q1_start=[0.3, 0.6], wall_x=1.3, contact="compliant", dq1_start=[0.1, -0.2]))]
 
 
-def _plant_call(P):
+def _plant_call(call, P):
     n = P.sizes["n"]
     vec = np.concatenate([P.vector(), [1e-3]])
     cfg = np.full(C.NATIVE_HEAD + C.N_CONSTANTS + 7 + 4 + 2 * n + n * n, np.nan)
@@ -59,9 +71,9 @@ def _plant_call(P):
 
 
 @pytest.mark.parametrize("n, values", PLANTS)
-def test_plant_configure_is_the_adapters(n, values):
+def test_plant_configure_is_the_adapters(call, n, values):
     P = PlantParameters(n, **values)
-    status, cfg, x0, info = _plant_call(P)
+    status, cfg, x0, info = _plant_call(call, P)
     assert status == PL.START_OK
     plant = ConstrainedArmPlant(P)
     contact = plant.contact
@@ -72,19 +84,19 @@ def test_plant_configure_is_the_adapters(n, values):
     assert x0[:plant.nx].tobytes() == plant.initial_state().tobytes()
 
 
-def test_plant_configure_refuses_the_starts_the_core_refuses():
+def test_plant_configure_refuses_the_starts_the_core_refuses(call):
     """Out of reach (with the closed form's c, which the core's message prints), a singular
     J2 at the start (with q), a wall without a normal."""
     from plant_models.surfaces import SingularContactError, UnreachableError
     P = PlantParameters(2, q1_start=1.5)
-    status, _, _, info = _plant_call(P)
+    status, _, _, info = _plant_call(call, P)
     assert status == PL.START_OUT_OF_REACH
     with pytest.raises(UnreachableError, match=rf"\(cos = {info[0]:.6g} outside"):
         ConstrainedArmPlant(P).initial_state()
     P = PlantParameters(2, q1_start=float(np.arccos(0.2)))
-    status, _, _, info = _plant_call(P)
+    status, _, _, info = _plant_call(call, P)
     assert status == PL.START_SINGULAR
     with pytest.raises(SingularContactError):
         ConstrainedArmPlant(P).initial_state()
     np.testing.assert_allclose(info[0], np.arccos(0.2))
-    assert _plant_call(PlantParameters(2, wall_nx=0.0, wall_ny=0.0))[0] == PL.START_NORMAL
+    assert _plant_call(call, PlantParameters(2, wall_nx=0.0, wall_ny=0.0))[0] == PL.START_NORMAL

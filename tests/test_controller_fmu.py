@@ -17,7 +17,7 @@ from fmu_controller.controller_fmu import NNHybridController
 from fmu_controller.law import ControllerParameters, NNHybridLaw
 from fmu_controller.weights import load_weights, save_weights
 from fmu_helpers import InProcess, described_with_units
-from fmu_runtime.accel import jit_enabled
+from plant_models.accel import jit_enabled
 from plant_models.integrators import rk4
 from plant_models.plant import PlantParameters, make_kinematics
 
@@ -259,44 +259,6 @@ def test_inputs_changed_alone_between_steps_are_seen(mode):
             lam = lam + 2.5
             c.set_array("lambda", lam)
         assert_outputs(outputs(c, 2, 1, 1), expected_outputs(law, 0.01, q, dq, lam, xc))
-
-
-def test_the_native_kernels_are_offered_in_every_configuration(tmp_path, monkeypatch):
-    """nnhfc's binary steps natively (fmu_controller.kernels.native_step) in every
-    configuration: mode nn or computed torque, two or three joints, the built-in or an
-    external reference (whose inputs the kernels read, with a buffer of their own for its
-    rows); kernels without a native address (numba absent) take the Python step."""
-    import fmu_controller.controller_fmu as adapter
-
-    class Native:
-        address = 12345
-    monkeypatch.setattr(adapter, "native_step", Native())
-    monkeypatch.setattr(adapter, "native_outputs", Native())
-    c = InProcess(NNHybridController)
-    c.setup(0.0)
-    step, out, args = c.slave.native_kernels()
-    assert step is adapter.native_step and out is adapter.native_outputs
-    s = c.slave
-    assert args[2] is s.xc and args[3] is s.q and args[4] is s.dq and args[5] is s.lam
-    assert args[1] is s._time and args[8] is s.output_buffer
-    assert args[9] is s.q1_ref and args[10] is s.dq1_ref and args[11] is s.ddq1_ref
-    np.testing.assert_array_equal(args[7], s.law.reference.coefficients)
-    np.testing.assert_array_equal(args[6], [10.0])
-    assert args[0][17] == 0.0                                 # mode nn
-    for values, res, n in (({"mode": "computed_torque"}, None, 2), ({"use_external_reference": True}, None, 2),
-                           ({}, resources(tmp_path, 3, 4), 3)):
-        c = InProcess(NNHybridController, res or "/nonexistent")
-        c.setup(0.0, **values)
-        args = c.slave.native_kernels()[2]
-        assert int(args[0][13]) == n and args[0][17] == float(values.get("mode") == "computed_torque")
-        if values.get("use_external_reference"):
-            assert args[6] is c.slave.lambda_ref and args[7] is c.slave._ext_ref and args[0][11] == 1.0
-    for missing in ("native_step", "native_outputs"):
-        monkeypatch.setattr(adapter, missing, type("NoAddress", (), {"address": None})())
-        c = InProcess(NNHybridController)
-        c.setup(0.0)
-        assert c.slave.native_kernels() is None
-        monkeypatch.setattr(adapter, missing, Native())
 
 
 def test_a_singular_or_non_finite_measurement_is_named_in_the_outputs_error():

@@ -300,12 +300,9 @@ def test_build_works_from_the_installed_project(tmp_path):
         assert "SystemStructure.ssd" in z.namelist()
 
 
-@pytest.mark.parametrize("native", ["1", "0"])
-def test_restored_state_gives_the_outputs_of_its_own_inputs(dist, monkeypatch, native):
+def test_restored_state_gives_the_outputs_of_its_own_inputs(dist):
     """setFMUstate restores the inputs too: what the controller derived from the
-    measured q (J, L) must follow, even when no input is set afterwards (with the
-    native kernels and through the slave's Python methods)."""
-    monkeypatch.setenv("NNHFC_NATIVE", native)
+    measured q (J, L) must follow, even when no input is set afterwards."""
     ctrl = Instance(dist / CTRL, "ctrl").setup()
     try:
         ctrl.set(**{"q[1]": 1.1, "q[2]": -1.9, "lambda[1]": 9.0})
@@ -322,7 +319,6 @@ def test_restored_state_gives_the_outputs_of_its_own_inputs(dist, monkeypatch, n
 
 # -- the host's mistakes: bad step arguments and bad value references --------------------------
 
-@pytest.mark.parametrize("native", ["1", "0"])
 @pytest.mark.parametrize("fmu", [CTRL, PLANT])
 @pytest.mark.parametrize("t, h, message", [
     (1e-3, -1e-3, "fmi2DoStep: communicationStepSize = -0.001: must be > 0 and finite"),
@@ -333,12 +329,10 @@ def test_restored_state_gives_the_outputs_of_its_own_inputs(dist, monkeypatch, n
     (0.0, 1e-3, "fmi2DoStep: currentCommunicationPoint = 0.0, but the FMU is at t = 0.001"),
     (2e-3, 1e-3, "fmi2DoStep: currentCommunicationPoint = 0.002, but the FMU is at t = 0.001"),
 ])
-def test_bad_step_arguments_are_fmi2Error_and_change_nothing(dist, capfd, monkeypatch, native, fmu, t, h, message):
+def test_bad_step_arguments_are_fmi2Error_and_change_nothing(dist, capfd, fmu, t, h, message):
     """As in the Reference FMUs, a step size that is not > 0 is fmi2Error; so is a
     communication point that is not the FMU's time (its state is at that time, not t).
-    Before, h < 0 and a wrong t returned fmi2OK. Checked in the native kernels and
-    in the slave's Python path."""
-    monkeypatch.setenv("NNHFC_NATIVE", native)
+    Before, h < 0 and a wrong t returned fmi2OK."""
     inst = Instance(dist / fmu, "host").setup()
     outputs = [n for n, v in inst.vars.items() if v.causality == "output"]
     inst.fmu.doStep(0.0, 1e-3)

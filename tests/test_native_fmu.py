@@ -543,3 +543,28 @@ def test_a_long_string_is_refused_and_no_logged_message_is_longer_than_the_bound
     assert any("...': no such file" in line for line in lines), lines
     assert all(len(line) < 2048 for line in lines)
     inst.fmu.freeInstance()
+
+
+def test_the_c_layer_names_every_slot_it_shares_with_the_kernels():
+    """Issue 31, data by name: fmu_core.c fills the kernels' pointer arrays and reads their
+    configuration and statuses by the names of nnhfc_layout.h, which nnhfc/native_model.py
+    writes from the kernels' own constants; no slot number is written in C."""
+    import re
+
+    from fmu_controller import kernels as K
+    from nnhfc.native_model import layout_header
+    from plant_models import contact as C
+    from plant_models import plant as PL
+    core = (ROOT / "fmu_runtime" / "native" / "fmu_core.c").read_text()
+    assert not re.search(r"\bp(trs)?\[\d+\]\s*=|cfg\[\d|case \d+:|why == \d", core)
+    header = layout_header()
+    for prefix, module in (("CTRL_PTR_", K), ("PLANT_PTR_", C)):
+        assert list(module.PTRS) == [n for n in module.PTRS if f"{prefix}{n} = {getattr(module, 'P_' + n)}" in header]
+        assert [getattr(module, "P_" + n) for n in module.PTRS] == list(range(len(module.PTRS)))
+        assert f"{prefix}COUNT = {len(module.PTRS)}" in header
+    assert f"CTRL_CFG_MAX_SUBSTEP = {K.CFG_MAX_SUBSTEP}," in header and K.CONSTANTS[K.CFG_N_H] == "N_h"
+    assert f"PLANT_CFG_MAX_SUBSTEP = {C.CFG_MAX_SUBSTEP} " in header
+    for name, value in PL.STARTS.items():
+        assert f"{name} = {value}" in header and getattr(PL, name) == value
+    used = set(re.findall(r"\b((?:CTRL|PLANT)_PTR_\w+|CONF_PTR_\w+|START_\w+|DIAG_\w+)\b", core))
+    assert used <= set(re.findall(r"\b(\w+) = ", header))       # every name the C layer uses is declared

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from scipy.integrate import DOP853, solve_ivp
 
-from fmu_runtime.accel import jit_enabled
+from plant_models.accel import jit_enabled
 from plant_models.ode import NOT_FINITE, ORDER, STAGES, STIFF, SUCCESS, TOO_SMALL_STEP, dop853, dop853_of
 
 

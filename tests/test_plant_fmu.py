@@ -15,7 +15,7 @@ import pytest
 from pythonfmu.enums import Fmi2Status
 
 from fmu_helpers import InProcess, described_with_units
-from fmu_runtime.accel import jit_enabled
+from plant_models.accel import jit_enabled
 from plant_models.contact import advance_compliant, advance_rigid, advance_two_joint
 from plant_models.integrators import rk4
 from plant_models.plant import ConstrainedArmPlant, PlantParameters
@@ -177,40 +177,6 @@ def test_a_state_out_of_reach_is_named_by_the_general_path(tmp_path):
     assert c.slave.do_step(0.0, 1e-3) is False
     assert c.messages()[-1] == (int(Fmi2Status.discard), f"step at t = 0.0 failed: {info.value}")
     np.testing.assert_array_equal(c.slave.x, [2.6, 0.0, 0.0])
-
-
-def test_the_native_kernels_are_offered_in_every_configuration(tmp_path, monkeypatch):
-    """nnhfc's binary steps natively (plant_models.contact.native_step) with two or three
-    joints, in rigid or compliant contact; kernels without a native address (numba absent)
-    take the Python step."""
-    import plant_models.plant_fmu as adapter
-    from plant_models import contact as C
-
-    class Native:
-        address = 12345
-    monkeypatch.setattr(adapter, "native_step", Native())
-    monkeypatch.setattr(adapter, "native_outputs", Native())
-    c = slave(tmp_path, 2)
-    c.setup(0.0, sensor_tau=0.03, max_substep=5e-4)
-    step, out, args = c.slave.native_kernels()
-    s = c.slave
-    assert step is adapter.native_step and out is adapter.native_outputs
-    assert args[1] is s._time and args[2] is s.x and args[3] is s.tau and args[4] is s.tau_d
-    assert args[5] is s.output_buffer
-    np.testing.assert_array_equal(args[0][:C.NATIVE_HEAD], [0.0, 2, 3, 5e-4, 1e4, 100.0, 0.03])
-    np.testing.assert_array_equal(args[0][C.NATIVE_HEAD:C.NATIVE_HEAD + C.N_CONSTANTS], s.plant.contact.k)
-    for n, values in ((2, {"contact": "compliant"}), (3, CASES["three links"][1])):
-        c = slave(tmp_path, n)
-        c.setup(0.0, **values)
-        cfg = c.slave.native_kernels()[2][0]
-        assert cfg[0] == float(values.get("contact") == "compliant") and cfg[1] == n
-        np.testing.assert_array_equal(cfg[-(4 + 2 * n + n * n):], c.slave.plant.arm.k)
-    for missing in ("native_step", "native_outputs"):
-        monkeypatch.setattr(adapter, missing, type("NoAddress", (), {"address": None})())
-        c = slave(tmp_path, 2)
-        c.setup(0.0)
-        assert c.slave.native_kernels() is None
-        monkeypatch.setattr(adapter, missing, Native())
 
 
 def test_a_state_saved_before_initialization_restores_as_uninitialized():

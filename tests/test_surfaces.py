@@ -477,3 +477,23 @@ def test_surfaces_hold_their_points_as_floats():
     w, c = Wall((1, 0), (-1, 0)), Circle((1, 0), 1)
     assert w.point.dtype == float and c.centre.dtype == float and w.normal.dtype == float
     assert w.sp.dtype == float and c.sp.dtype == float and isinstance(c.radius, float)
+
+
+@pytest.mark.parametrize("kind", [2, -1])
+def test_an_unknown_surface_kind_raises(kind):
+    """A kind that is neither WALL nor CIRCLE is refused by name, compiled and as Python,
+    where before every kernel took it for a circle."""
+    from plant_models.contact import surface_constants
+    sp = np.array([1.0, 0.2, 0.4, 0.0, 0.0])
+    for f in (S.surface_phi, getattr(S.surface_phi, "py_func", S.surface_phi)):
+        with pytest.raises(ValueError, match="unknown surface kind"):
+            f(kind, sp, 1.0, 0.5)
+    for f, args in ((S.surface_grad, (1.0, 0.5)), (S.surface_grad_dot, (1.0, 0.5, 0.1, 0.0)),
+                    (S.surface_closing_angle, (0.3, 0.2, 0.8))):
+        with pytest.raises(ValueError, match="unknown surface kind"):
+            f(kind, sp, *args)
+    with pytest.raises(ValueError, match="unknown surface kind"):
+        S.surface_into(float(kind), 1.2, 0.0, -1.0, 0.0, 1.0, 0.2, 0.4, -1.0, np.empty(7))
+    with pytest.raises(ValueError, match=f"surface kind {kind}: must be WALL"):
+        surface_constants(kind, sp, -1.0)
+    assert S.surface_phi(S.CIRCLE, sp, 1.0, 0.5) == pytest.approx(math.hypot(0.0, 0.3) - 0.4, abs=1e-15)

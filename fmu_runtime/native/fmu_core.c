@@ -11,6 +11,7 @@
  */
 #define _POSIX_C_SOURCE 200809L
 #include "fmu_core.h"
+#include "nnhfc_layout.h"   /* generated: the kernels' slots and statuses by name */
 
 #include <errno.h>
 #include <float.h>
@@ -69,7 +70,7 @@ struct Instance {
     char **strout;             /* what the last fmi2GetString returned (valid until the next) */
     size_t nstrout;
     double cost;               /* seconds per native sub-step (measured, averaged) */
-    double *ptrs[16];
+    double *ptrs[CTRL_PTR_COUNT > PLANT_PTR_COUNT ? CTRL_PTR_COUNT : PLANT_PTR_COUNT];
 };
 
 /* The live snapshots of this library, shared by its instances (an FMU state may be set
@@ -371,15 +372,18 @@ static void setupPointers(Instance *c)
     double **p = c->ptrs;
     if (M->kind == MODEL_CONTROLLER) {
         int ext = c->P[M->external_index] != 0.0;
-        p[0] = c->cfg; p[1] = &c->time; p[2] = c->x; p[3] = c->u; p[4] = c->u + M->n; p[5] = c->u + 2 * M->n;
-        p[6] = ext ? c->u + M->lambda_ref_start : c->lamd;
-        p[7] = ext ? c->ext : c->ref;
-        p[8] = c->y;
-        p[9] = c->u + M->q1_ref_start; p[10] = c->u + M->dq1_ref_start; p[11] = c->u + M->ddq1_ref_start;
-        p[12] = c->kwork;
+        p[CTRL_PTR_CFG] = c->cfg; p[CTRL_PTR_TIME] = &c->time; p[CTRL_PTR_STATE] = c->x;
+        p[CTRL_PTR_Q] = c->u; p[CTRL_PTR_DQ] = c->u + M->n; p[CTRL_PTR_LAMBDA] = c->u + 2 * M->n;
+        p[CTRL_PTR_LAMBDA_D] = ext ? c->u + M->lambda_ref_start : c->lamd;
+        p[CTRL_PTR_REF] = ext ? c->ext : c->ref;
+        p[CTRL_PTR_OUTPUTS] = c->y;
+        p[CTRL_PTR_Q1_REF] = c->u + M->q1_ref_start; p[CTRL_PTR_DQ1_REF] = c->u + M->dq1_ref_start;
+        p[CTRL_PTR_DDQ1_REF] = c->u + M->ddq1_ref_start;
+        p[CTRL_PTR_WORK] = c->kwork;
     } else {
-        p[0] = c->cfg; p[1] = &c->time; p[2] = c->x; p[3] = c->u; p[4] = c->u + M->n; p[5] = c->y;
-        p[6] = c->info; p[7] = c->kwork;
+        p[PLANT_PTR_CFG] = c->cfg; p[PLANT_PTR_TIME] = &c->time; p[PLANT_PTR_STATE] = c->x;
+        p[PLANT_PTR_TAU] = c->u; p[PLANT_PTR_TAU_D] = c->u + M->n; p[PLANT_PTR_OUTPUTS] = c->y;
+        p[PLANT_PTR_INFO] = c->info; p[PLANT_PTR_WORK] = c->kwork;
     }
 }
 
@@ -778,20 +782,23 @@ static int saveWeights(Instance *c, const char *path, char *msg, size_t n)
 static int buildCore(Instance *c, char *msg, size_t n)
 {
     if (validate(c, msg, n)) return 1;
-    double *ptrs[7];
+    double *ptrs[8];
     long long st;
+    ptrs[CONF_PTR_PARAMS] = c->P;
+    ptrs[CONF_PTR_LAYOUT] = (double *)M->layout;
+    ptrs[CONF_PTR_CFG] = c->cfg;
+    ptrs[CONF_PTR_STATE] = c->x;
     if (M->kind == MODEL_CONTROLLER) {
-        double *p[] = {c->P, (double *)M->layout, c->cfg, c->x, c->ref, c->lamd};
-        memcpy(ptrs, p, sizeof p);
+        ptrs[CONF_PTR_REF] = c->ref;
+        ptrs[CONF_PTR_LAMBDA_D] = c->lamd;
     } else {
-        double *p[] = {c->P, (double *)M->layout, c->cfg, c->x, c->info};
-        memcpy(ptrs, p, sizeof p);
+        ptrs[CONF_PTR_INFO] = c->info;
     }
     st = M->configure(0.0, 0.0, ptrs);
     char q[512];
     switch (st) {
-    case 0: break;
-    case 1: {
+    case START_OK: break;
+    case START_NORMAL: {
         /* make_surface's Wall: the normal as Python prints a tuple of floats */
         const Var *nx = NULL, *ny = NULL;
         for (int i = 0; i < M->nvars; i++) {
@@ -804,7 +811,7 @@ static int buildCore(Instance *c, char *msg, size_t n)
         snprintf(msg, n, "wall normal = (%s, %s): must be a non-zero vector", a, b);
         return 1;
     }
-    case 2: {
+    case START_OUT_OF_REACH: {
         const Var *q1 = NULL;
         for (int i = 0; i < M->nvars && !q1; i++)
             if (strncmp(M->vars[i].name, "q1_start", 8) == 0) q1 = &M->vars[i];
@@ -817,11 +824,11 @@ static int buildCore(Instance *c, char *msg, size_t n)
         snprintf(msg, n, "q1 = %s: the surface is out of reach of the last link (cos = %s outside [-1, 1])", q, cs);
         return 1;
     }
-    case 3:
+    case START_SINGULAR:
         reprarr(q, sizeof q, c->info, M->n);
         snprintf(msg, n, "J2 = dphi/dq2 is singular at q = %s (the last link is tangent to the surface)", q);
         return 1;
-    case 4:
+    case START_CENTRE:
         snprintf(msg, n, "the last joint sits at the circle's centre");
         return 1;
     default:
@@ -1045,7 +1052,7 @@ int core_do_step(Instance *c, const char *fn, double t, double h)
         c->state = S_STEP_FAILED;
         return ST_DISCARD;
     }
-    double ms = c->cfg[M->kind == MODEL_CONTROLLER ? 16 : 3];
+    double ms = c->cfg[M->kind == MODEL_CONTROLLER ? CTRL_CFG_MAX_SUBSTEP : PLANT_CFG_MAX_SUBSTEP];
     if (!(h > 0.0 && h < INFINITY)) {
         reprf(a, sizeof a, h);
         snprintf(msg, sizeof msg, "fmi2DoStep: communicationStepSize = %s: must be > 0 and finite", a);
@@ -1097,13 +1104,13 @@ int core_do_step(Instance *c, const char *fn, double t, double h)
         } else {
             long long why = M->diagnose ? M->diagnose(t, h, c->ptrs) : 0;
             char q[512];
-            if (why == 2) {
+            if (why == DIAG_OUT_OF_REACH) {
                 char cs[40];
                 reprarr(q, sizeof q, c->info + 2, M->p);
                 outsideText(cs, sizeof cs, c->info[1]);
                 LOG_DISCARD(c, "step at t = %s failed: q1 = %s: the surface is out of reach of the last link "
                                "(cos = %s outside [-1, 1])", a, q, cs);
-            } else if (why == 3) {
+            } else if (why == DIAG_SINGULAR) {
                 reprarr(q, sizeof q, c->info + 2, M->n);
                 LOG_DISCARD(c, "step at t = %s failed: J2 = dphi/dq2 is singular at q = %s (the last link is "
                                "tangent to the surface)", a, q);

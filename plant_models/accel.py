@@ -1,0 +1,197 @@
+"""The kernels' compilation and native entry points (``docs/theory.md``, "Speed").
+
+The numerics (:mod:`plant_models`, :mod:`fmu_controller`) compile their own kernels with
+this module; it imports nothing of the FMU runtime, the master or the command line.
+
+The kernels are plain numpy/Python functions: that is the one implementation
+of their formulas, and it runs wherever numpy does. Two paths run them compiled:
+
+* **Native entry points** (:func:`native`). Each FMU's configuration and start,
+  its ``fmi2DoStep`` and its outputs are one C function ``int64 f(double t, double
+  h, double **ptrs)``. ``nnhfc build`` compiles them ahead of time for every
+  platform (:mod:`nnhfc.kernels_aot`) into the FMUs' native libraries, which call
+  them from C (``fmu_runtime/native``). The tests call the same objects
+  (:func:`nnhfc.kernels_aot.kernel_library`).
+* **Compiled kernels** (:func:`compile_kernels`). Where numba (and scipy) can
+  be imported, each kernel module's functions are replaced by numba
+  dispatchers compiled lazily from the same functions; the monolithic reference,
+  the core's classes and the in-process slaves call them. Without numba they run as
+  Python.
+
+``NNHFC_JIT=0`` keeps the plain functions: the kernels then run as Python (mutation
+testing, a debugger, coverage). Every path gives the same doubles (tested).
+
+Compiled kernels are cached on disk. numba keys its cache by the source
+file's path and time stamp, and an FMU is unpacked into a new folder on every
+load, so the source is first copied to a folder named after the content of
+the whole core (every ``.py`` file of ``plant_models`` and ``fmu_controller``: ``$NNHFC_CACHE_DIR`` or ``~/.cache/nnhfc/kernels/<sha256>/``)
+and the functions are re-created with that file as their origin: every load
+of the same core then finds the same cache. The name covers the whole core,
+not one file, because a compiled kernel contains the kernels it calls from
+other files, which numba's cache does not track. Where no such folder can be
+written, the kernels are compiled without a cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import sys
+import types
+from pathlib import Path
+
+__all__ = ["jit_enabled", "compile_kernels", "jit", "native", "carray", "cache_root",
+           "core_digest", "NativeKernel", "NATIVE_KERNELS", "native_signature", "symbol_name"]
+
+
+def native_signature():
+    """numba's type of every native entry point: ``int64 f(double t, double h, double **ptrs)``."""
+    from numba import types as nt
+    return nt.int64(nt.float64, nt.float64, nt.CPointer(nt.CPointer(nt.float64)))
+
+
+def _off(variable):
+    return os.environ.get(variable, "1").strip().lower() in ("0", "false", "no", "off")
+
+
+def jit_enabled() -> bool:
+    """True if kernels are to be compiled: numba and scipy importable and ``NNHFC_JIT``
+    not ``0``."""
+    if _off("NNHFC_JIT"):
+        return False
+    return all(importlib.util.find_spec(m) is not None for m in ("numba", "scipy"))
+
+
+def cache_root() -> Path:
+    """Folder of the stable kernel sources and their numba caches."""
+    env = os.environ.get("NNHFC_CACHE_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "nnhfc" / "kernels"
+
+
+_CORE = ("plant_models", "fmu_controller")
+_digest = None
+
+
+def core_digest() -> str:
+    """sha256 of every ``.py`` file of the core packages next to this one (names and
+    contents), but the slave modules (``*_fmu.py``): they define no kernels, and an
+    FMU carries its slave module beside the packages (pythonfmu puts it there), so
+    an FMU's core and the one it was built from have the same digest."""
+    global _digest
+    if _digest is None:
+        h = hashlib.sha256()
+        root = Path(__file__).resolve().parent.parent
+        for package in _CORE:
+            # the package in use, which another copy of the core may have imported first
+            module = sys.modules.get(package)
+            folder = Path(module.__path__[0]) if module is not None and getattr(module, "__path__", None) \
+                else root / package
+            for path in sorted(folder.glob("*.py")):
+                if path.name.endswith("_fmu.py"):
+                    continue
+                h.update(f"{package}/{path.name}\0".encode())
+                h.update(path.read_bytes())
+        _digest = h.hexdigest()[:24]
+    return _digest
+
+
+def _stable_copy(source: str):
+    """Path of a copy of ``source`` in the folder of this core (:func:`core_digest`), or None."""
+    try:
+        data = Path(source).read_bytes()
+        folder = cache_root() / core_digest()
+        target = folder / f"{Path(source).parent.name}.{Path(source).name}"
+        if not target.exists():
+            folder.mkdir(parents=True, exist_ok=True)
+            tmp = folder / f".{target.name}.{os.getpid()}"
+            tmp.write_bytes(data)
+            tmp.replace(target)         # atomic: parallel loads see a whole file or none
+        return str(target) if os.access(folder, os.W_OK) else None
+    except OSError:
+        return None
+
+
+def _rehomed(fn):
+    """``(fn with the stable copy of its source as its file, whether there is one)``."""
+    stable = _stable_copy(fn.__code__.co_filename)
+    code = fn.__code__.replace(co_filename=stable) if stable else fn.__code__
+    f = types.FunctionType(code, fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__)
+    f.__qualname__, f.__module__, f.__doc__ = fn.__qualname__, fn.__module__, fn.__doc__
+    return f, stable is not None
+
+
+def jit(fn):
+    """``fn`` compiled by numba (lazily, on its first call; cached on disk), or ``fn``
+    itself where :func:`jit_enabled` is false. Its globals are resolved when it is
+    first compiled: the kernels it calls must be compiled by then."""
+    if not jit_enabled():
+        return fn
+    import numba
+    f, cache = _rehomed(fn)
+    # error_model="numpy": IEEE results (inf, nan) where Python would raise ZeroDivisionError
+    return numba.njit(cache=cache, error_model="numpy")(f)
+
+
+# -- native entry points ------------------------------------------------------
+
+def symbol_name(key: str) -> str:
+    """The C symbol of the entry point ``key`` (``"module.function"``) in the kernel library."""
+    return "nnhfc_" + key.replace(".", "__")
+
+
+#: every native entry point defined so far: ``"module.function"`` -> :class:`NativeKernel`
+NATIVE_KERNELS: dict = {}
+
+class NativeKernel:
+    """A native entry point ``int64 f(double t, double h, double **ptrs)``: the plain
+    function (:attr:`py_func`) that :mod:`nnhfc.kernels_aot` compiles ahead of time, and
+    its :attr:`key` ``"module.function"``.
+
+    ``ptrs`` is an array of pointers to float64 arrays; :func:`carray` views
+    them. The entry points return 0 for done and anything else for a failure,
+    which the caller names.
+    """
+
+    #: where the entry point runs: the FMUs' kernel library (no other path compiles it)
+    source = "library"
+
+    def __init__(self, fn):
+        self.py_func = fn
+        self.key = f"{fn.__module__}.{fn.__name__}"
+
+    def __repr__(self):
+        return f"<NativeKernel {self.key}>"
+
+
+def native(fn) -> NativeKernel:
+    """Declare ``fn(t, h, ptrs)`` a native entry point (:class:`NativeKernel`)."""
+    kernel = NativeKernel(fn)
+    NATIVE_KERNELS[kernel.key] = kernel
+    return kernel
+
+
+if jit_enabled():
+    from numba import carray  # noqa: F401  (the array at a pointer, in native code)
+else:
+    def carray(ptr, shape):
+        """Stands in for numba's ``carray``: native entry points do not run as Python."""
+        raise RuntimeError("native entry points do not run as Python")
+
+
+def compile_kernels(namespace: dict, names) -> bool:
+    """Replace the functions ``names`` in a module's ``namespace`` by :func:`jit` of them.
+
+    Call it at the end of the module (``compile_kernels(globals(), [...])``):
+    kernels that call one another then see each other's dispatchers. The
+    plain function stays reachable as ``dispatcher.py_func``. Returns whether
+    the kernels were compiled.
+    """
+    if not jit_enabled():
+        return False
+    for name in names:
+        namespace[name] = jit(namespace[name])
+    return True
