@@ -203,21 +203,32 @@ _INLINE_GROUP = "#4095"
 
 
 def inlined(ir: str) -> str:
-    """numba's module with every kernel it calls marked ``alwaysinline`` (not numba's
-    runtime functions). numba compiles each kernel as a function of its own and LLVM,
+    """numba's module with every kernel it calls marked ``alwaysinline``, and numba's
+    reference counts (not the rest of its runtime). numba compiles each kernel as a function of its own and LLVM,
     given arrays as a dozen scalars each, inlines few of them: a step made dozens of calls
     per RK4 stage, each building array views. Inlining changes no operation on a double
     (LLVM without fast-math flags neither reorders nor fuses them): the same numbers,
     fewer calls."""
-    noinline = set(re.findall(r"^attributes (#\d+) = \{[^}\n]*\bnoinline\b", ir, flags=re.M))
+    groups = dict(re.findall(r"^attributes (#\d+) = \{([^}\n]*)\}", ir, flags=re.M))
+    noinline = {g for g, attrs in groups.items() if re.search(r"\bnoinline\b", attrs)}
+    extra = []
 
     def mark(m):
         line = m.group(0)
-        if "@NRT_" in line or noinline & set(re.findall(r"#\d+", line.rsplit(")", 1)[-1])):
-            return line                  # numba's runtime, and what it keeps out of line
+        head, tail = line.rsplit(")", 1)
+        refs = re.findall(r"#\d+", tail)
+        if re.search(r"@NRT_(incref|decref)\(", line):
+            # numba keeps its reference counts out of line for its own pruning pass, done by
+            # now: here they are a test of a null pointer and an add, called ever so often
+            attrs = " ".join(a for g in refs for a in groups[g].split() if a != "noinline")
+            group = f"#{4000 + len(extra)}"
+            extra.append(f"attributes {group} = {{ {attrs} alwaysinline }}")
+            return f"{head}){re.sub(r' ?#[0-9]+', '', tail)[:-1].rstrip()} {group} {{"
+        if "@NRT_" in line or noinline & set(refs):
+            return line                  # the rest of numba's runtime, and what it keeps out of line
         return line[:-1] + f" {_INLINE_GROUP} {{"
     marked = re.sub(r"^define linkonce_odr [^\n]*\{$", mark, ir, flags=re.M)
-    return marked + f"\nattributes {_INLINE_GROUP} = {{ alwaysinline }}\n"
+    return marked + f"\nattributes {_INLINE_GROUP} = {{ alwaysinline }}\n" + "".join(e + "\n" for e in extra)
 
 
 def _optimized(ir: str, machine):

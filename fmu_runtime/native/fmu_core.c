@@ -334,6 +334,8 @@ void core_enter_error(Instance *c)
 
 static const Var *findVar(unsigned vr)
 {
+    /* pythonfmu numbers the variables 0, 1, ... in the table's order: then vr is the index */
+    if (vr < (unsigned)M->nvars && M->vars[vr].vr == vr) return &M->vars[vr];
     int lo = 0, hi = M->nvars - 1;
     while (lo <= hi) {
         int mid = (lo + hi) / 2;
