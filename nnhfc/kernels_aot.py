@@ -1,8 +1,8 @@
 """The kernels of the native FMUs, compiled ahead of time for every platform.
 
 ``nnhfc build`` links these objects into each FMU's native library
-(:mod:`nnhfc.native_fmu`): the entry points of :mod:`fmu_runtime.accel`
-(:data:`~fmu_runtime.accel.NATIVE_KERNELS`: each FMU's configuration and start, its
+(:mod:`nnhfc.native_fmu`): the entry points of :mod:`plant_models.accel`
+(:data:`~plant_models.accel.NATIVE_KERNELS`: each FMU's configuration and start, its
 step and its outputs) as C functions ``nnhfc_<module>__<name>(t, h, ptrs)``.
 
 How (``docs/design.md``): numba compiles each entry point from the same Python function,
@@ -15,8 +15,8 @@ convention and returns 1 on an exception; ``fmu_runtime/kernels_rt.c`` holds the
 functions of numba's runtime the code calls, so the libraries need libc and libm only.
 
 The objects are cached in the user's cache (:func:`cosim.ccompiler.user_cache`), keyed
-by the core, the numba and llvmlite versions, the runtime source, the targets and the
-compiler command: the first build after a change of the core takes about a minute more.
+by the core, the numba and llvmlite versions, the runtime source, this module, the
+targets and the compiler command: the first build after a change of the core takes about a minute more.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -32,9 +33,10 @@ from pathlib import Path
 
 import fmu_runtime
 from cosim.ccompiler import NativeBuildError, compiler, user_cache
-from fmu_runtime.accel import core_digest, symbol_name
+from plant_models.accel import core_digest, symbol_name
 
-__all__ = ["kernel_objects", "RUNTIME_SOURCE", "TARGET_CPU", "CROSS_TARGETS"]
+__all__ = ["kernel_objects", "kernel_library", "entry_module", "allocation_calls", "RUNTIME_SOURCE", "TARGET_CPU", "CROSS_TARGETS",
+           "PER_STEP_ENTRIES"]
 
 RUNTIME_SOURCE = Path(fmu_runtime.__file__).parent / "kernels_rt.c"
 #: the CPU the library is compiled for: any x86-64 machine runs it
@@ -53,6 +55,7 @@ def _key(cmd) -> str:
     for part in (core_digest(), _versions(), TARGET_CPU, " ".join(cmd), sys.platform, json.dumps(CROSS_TARGETS)):
         key.update(part.encode() + b"\0")
     key.update(RUNTIME_SOURCE.read_bytes())
+    key.update(Path(__file__).read_bytes())     # how the objects are emitted (inlining, targets)
     return key.hexdigest()[:16]
 
 
@@ -88,6 +91,21 @@ def kernel_objects(cache_dir=None) -> Path:
             if tmp.exists():
                 shutil.rmtree(tmp, ignore_errors=True)
     return folder
+
+
+def kernel_library(dest, cache_dir=None) -> Path:
+    """The entry points of :func:`kernel_objects` (this host's objects, ``entries.c`` and
+    ``fmu_runtime/kernels_rt.c``) linked into the shared library ``dest``, which exports
+    them as ``nnhfc_<module>__<name>``: the code the FMUs run, for a caller in this
+    process (the tests of the configuration kernels)."""
+    folder = kernel_objects(cache_dir)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    cmd = compiler() + ["-shared", "-fPIC", "-O2", "-o", str(dest), str(folder / "entries.c"), str(RUNTIME_SOURCE),
+                        *[str(folder / e["object"]) for e in manifest["entries"]], "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise NativeBuildError("linking the kernel library failed:\n" + proc.stderr.strip()[-3000:])
+    return Path(dest)
 
 
 def _emit_objects(tmp: Path) -> dict:
@@ -147,15 +165,92 @@ def _portable_ir(ir: str) -> str:
     return ir[:start] + f"declare void @NRT_decref({types})\n" + ir[end:]
 
 
+#: the entry points a co-simulation step calls (fmi2DoStep, the outputs after a set, the
+#: plant's diagnosis of a failed step): they must allocate nothing (:func:`allocation_calls`)
+PER_STEP_ENTRIES = ("fmu_controller.kernels.native_step", "fmu_controller.kernels.native_outputs",
+                    "plant_models.contact.native_step", "plant_models.contact.native_outputs",
+                    "plant_models.contact.plant_diagnose")
+#: numba's runtime functions that allocate (an array created by ``np.empty``, a copy, a temporary)
+_ALLOCATING = re.compile(r"call [^@\n]*@\"?(NRT_MemInfo_alloc\w*|NRT_Allocate\w*|NRT_MemInfo_new\w*)")
+
+
+def entry_module(kernel):
+    """``(numba's compile result, its final LLVM module)`` of the native entry point
+    ``kernel`` (:class:`~plant_models.accel.NativeKernel`), compiled as the library's objects
+    are: no Python or cfunc wrapper, the code of every kernel it calls in one module."""
+    import numba
+
+    from plant_models import accel
+    sig = accel.native_signature()
+    dispatcher = numba.njit(sig, no_cpython_wrapper=True, no_cfunc_wrapper=True,
+                            error_model="numpy")(kernel.py_func)
+    cres = dispatcher.overloads[sig.args]
+    return cres, cres.library._final_module
+
+
+def allocation_calls(module) -> list:
+    """The calls of numba's allocating runtime functions in an LLVM module (its text), as
+    ``[(calling function, allocator)]``: empty for code that creates no array."""
+    found = []
+    for block in re.split(r"\ndefine ", str(module))[1:]:
+        name = re.search(r'@"?([^"(]+)', block.split("\n", 1)[0]).group(1)
+        found += [(name, m.group(1)) for m in _ALLOCATING.finditer(block.split("\n}\n", 1)[0])]
+    return found
+
+
+#: attribute group of the functions :func:`inlined` marks
+_INLINE_GROUP = "#4095"
+
+
+def inlined(ir: str) -> str:
+    """numba's module with every kernel it calls marked ``alwaysinline``, and numba's
+    reference counts (not the rest of its runtime). numba compiles each kernel as a function of its own and LLVM,
+    given arrays as a dozen scalars each, inlines few of them: a step made dozens of calls
+    per RK4 stage, each building array views. Inlining changes no operation on a double
+    (LLVM without fast-math flags neither reorders nor fuses them): the same numbers,
+    fewer calls."""
+    groups = dict(re.findall(r"^attributes (#\d+) = \{([^}\n]*)\}", ir, flags=re.M))
+    noinline = {g for g, attrs in groups.items() if re.search(r"\bnoinline\b", attrs)}
+    extra = []
+
+    def mark(m):
+        line = m.group(0)
+        head, tail = line.rsplit(")", 1)
+        refs = re.findall(r"#\d+", tail)
+        if re.search(r"@NRT_(incref|decref)\(", line):
+            # numba keeps its reference counts out of line for its own pruning pass, done by
+            # now: here they are a test of a null pointer and an add, called ever so often
+            attrs = " ".join(a for g in refs for a in groups[g].split() if a != "noinline")
+            group = f"#{4000 + len(extra)}"
+            extra.append(f"attributes {group} = {{ {attrs} alwaysinline }}")
+            return f"{head}){re.sub(r' ?#[0-9]+', '', tail)[:-1].rstrip()} {group} {{"
+        if "@NRT_" in line or noinline & set(refs):
+            return line                  # the rest of numba's runtime, and what it keeps out of line
+        return line[:-1] + f" {_INLINE_GROUP} {{"
+    marked = re.sub(r"^define linkonce_odr [^\n]*\{$", mark, ir, flags=re.M)
+    return marked + f"\nattributes {_INLINE_GROUP} = {{ alwaysinline }}\n" + "".join(e + "\n" for e in extra)
+
+
+def _optimized(ir: str, machine):
+    """The module of ``ir`` (:func:`inlined`) for ``machine``, optimized at speed level 3."""
+    import llvmlite.binding as ll
+    mod = ll.parse_assembly(inlined(ir))
+    mod.triple = machine.triple
+    mod.data_layout = str(machine.target_data)
+    mod.verify()
+    builder = ll.create_pass_builder(machine, ll.PipelineTuningOptions(speed_level=3))
+    builder.getModulePassManager().run(mod, builder)
+    return mod
+
+
 def _main(folder):
     """In the fresh process: compile every entry point, emit one object file each for the
     host and for each of :data:`CROSS_TARGETS`."""
     import importlib
 
     import llvmlite.binding as ll
-    import numba
 
-    from fmu_runtime import accel
+    from plant_models import accel
 
     for name in ENTRY_MODULES:
         importlib.import_module(name)
@@ -171,24 +266,18 @@ def _main(folder):
                 cpu=cpu, features="", opt=3, reloc="pic", codemodel="default"))
         except RuntimeError:              # this llvmlite has no such target: host objects only
             pass
-    sig = accel.native_signature()
     entries = []
     for i, (key, kernel) in enumerate(sorted(accel.NATIVE_KERNELS.items())):
-        dispatcher = numba.njit(sig, no_cpython_wrapper=True, no_cfunc_wrapper=True,
-                                error_model="numpy")(kernel.py_func)
-        cres = dispatcher.overloads[sig.args]
+        cres, module = entry_module(kernel)
+        if key in PER_STEP_ENTRIES and allocation_calls(module):
+            raise SystemExit(f"{key} allocates per step: {allocation_calls(module)[:5]}")
         obj = f"k{i}.o"
-        module = cres.library._final_module
-        (folder / obj).write_bytes(tm.emit_object(module))
+        (folder / obj).write_bytes(tm.emit_object(_optimized(str(module), tm)))
         objects = {"x86_64-linux": obj}
         ir = _portable_ir(str(module))
         for platform, (triple, machine) in cross.items():
-            mod = ll.parse_assembly(ir)
-            mod.triple = triple
-            mod.data_layout = str(machine.target_data)
-            mod.verify()
             name = f"k{i}.{platform}.o"
-            (folder / name).write_bytes(machine.emit_object(mod))
+            (folder / name).write_bytes(machine.emit_object(_optimized(ir, machine)))
             objects[platform] = name
         entries.append({"key": key, "symbol": cres.fndesc.llvm_func_name, "object": obj, "objects": objects})
     (folder / "manifest.json").write_text(json.dumps({"digest": accel.core_digest(), "entries": entries}))
