@@ -15,12 +15,9 @@ scenario at h = 1 ms:
    variant (the tau-lambda loop solved by Newton at every point) with both
    loops; and with the kernels
    uncompiled (``NNHFC_JIT=0``: the slaves' Python side as plain Python; the steps
-   still run in the FMUs' kernel library, as in a host without numba) and with
-   compiled kernels but no native entry points (``NNHFC_NATIVE=0 NNHFC_JIT=1``);
+   still run in the FMUs' kernel library, as in a host without numba);
 2. the same kernels stepped in-process without FMI, same step and sub-steps:
-   the slaves' native kernels called directly from a loop compiled by numba
-   (the ratio of the master's time to this is the cost of FMI), from a Python
-   loop, and the slaves' Python methods called directly;
+   the slaves' Python methods called directly;
 3. the plain FMI call cost through fmpy (getReal, setReal, doStep per FMU),
    and floors: two empty slaves (five inputs, three outputs, a step that does
    nothing) in the same lean loop: pythonfmu slaves with pythonfmu's binary and
@@ -196,8 +193,8 @@ def _lean_pair(paths, stop, h):
 
 def in_process_run(stop, h=1e-3):
     """The pythonfmu slave classes called directly: no FMI, no fmpy, same kernels."""
-    from fmu_controller.controller_fmu import NNHybridController
-    from plant_models.plant_fmu import ConstrainedArm
+    from fmu_runtime.constrained_arm import ConstrainedArm
+    from fmu_runtime.nn_hybrid_controller import NNHybridController
     ctrl = NNHybridController(instance_name="ctrl")
     plant = ConstrainedArm(instance_name="plant")
     for s in (ctrl, plant):
@@ -207,7 +204,7 @@ def in_process_run(stop, h=1e-3):
     N = int(round(stop / h))
 
     def exchange():
-        if not plant._flags[0]:
+        if not plant._outputs_valid:
             plant._nnhfc_refresh()
         out = plant.outputs
         for arr, val in ((ctrl.q, out["q"]), (ctrl.dq, out["dq"]), (ctrl.lam, out["lambda"])):
@@ -227,77 +224,6 @@ def in_process_run(stop, h=1e-3):
         exchange()
     wall = time.perf_counter() - t0
     return {"wall_s": wall, "us_per_step": wall / N * 1e6, "real_time_factor": stop / wall}
-
-
-def _native_pair():
-    """Both slaves initialized, and their native entry points as ctypes functions
-    ``int64 f(double t, double h, int64 ptrs)`` (the pointer table's address as an
-    integer: same ABI, and numba can pass it)."""
-    import ctypes
-    from fmu_controller.controller_fmu import NNHybridController
-    from plant_models.plant_fmu import ConstrainedArm
-    ctrl = NNHybridController(instance_name="ctrl")
-    plant = ConstrainedArm(instance_name="plant")
-    for s in (ctrl, plant):
-        s.setup_experiment(0.0)
-        s.exit_initialization_mode()
-    proto = ctypes.CFUNCTYPE(ctypes.c_int64, ctypes.c_double, ctypes.c_double, ctypes.c_int64)
-    (cs, co, cp, _, ckeep), (ps, po, pp, _, pkeep) = ctrl._nnhfc_native(), plant._nnhfc_native()
-    return ctrl, plant, [proto(a) for a in (cs, co, ps, po)], (cp, pp), (ckeep, pkeep)
-
-
-def in_process_native_run(stop, h=1e-3, compiled=True):
-    """The slaves' native kernels (the functions nnhfc's FMI binary calls) called
-    directly, the values moved between their arrays: the kernels without FMI.
-    ``compiled``: the loop itself compiled by numba (the floor: nothing but the
-    kernels and the copies); else a Python loop through ctypes with numpy copies."""
-    ctrl, plant, (cs, co, ps, po), (cp, pp), keep = _native_pair()
-    y, u = plant.outputs, ctrl.outputs
-    N = int(round(stop / h))
-    arrays = (y["q"], y["dq"], y["lambda"], ctrl.q, ctrl.dq, ctrl.lam, u["tau"], plant.tau)
-    if compiled:
-        import numba
-
-        @numba.njit
-        def loop(N, h, cp, pp, yq, ydq, ylam, cq, cdq, clam, utau, ptau):
-            for k in range(N + 1):
-                po(0.0, 0.0, pp)
-                for i in range(yq.size):
-                    cq[i], cdq[i] = yq[i], ydq[i]
-                for i in range(ylam.size):
-                    clam[i] = ylam[i]
-                co(0.0, 0.0, cp)
-                for i in range(utau.size):
-                    ptau[i] = utau[i]
-                if k == N:
-                    return -1.0
-                if ps(k * h, h, pp) != 0 or cs(k * h, h, cp) != 0:
-                    return k * h
-            return -1.0
-
-        ctrl2, plant2, (cs2, co2, ps2, po2), ptrs2, keep2 = _native_pair()   # compile on a copy
-        loop(1, h, *ptrs2, *(plant2.outputs["q"], plant2.outputs["dq"], plant2.outputs["lambda"],
-                             ctrl2.q, ctrl2.dq, ctrl2.lam, ctrl2.outputs["tau"], plant2.tau))
-        t0 = time.perf_counter()
-        failed = loop(N, h, cp, pp, *arrays)
-        wall = time.perf_counter() - t0
-        if failed >= 0:
-            raise RuntimeError(f"a native step failed at t = {failed}")
-    else:
-        t0 = time.perf_counter()
-        for k in range(N + 1):
-            po(0.0, 0.0, pp)
-            ctrl.q[:], ctrl.dq[:], ctrl.lam[:] = y["q"], y["dq"], y["lambda"]
-            co(0.0, 0.0, cp)
-            plant.tau[:] = u["tau"]
-            if k == N:
-                break
-            if ps(k * h, h, pp) or cs(k * h, h, cp):
-                raise RuntimeError(f"a native step failed at t = {k * h}")
-        wall = time.perf_counter() - t0
-    del keep                   # the pointer arrays lived until here
-    return {"wall_s": wall, "us_per_step": wall / N * 1e6, "real_time_factor": stop / wall,
-            "max_abs_e_final": abs(float(u["e"][0]))}
 
 
 def fmi_call_cost(dist, repeat=20000):
@@ -369,8 +295,8 @@ def main(argv=None):
     ssp = str(Path(args.dist) / "HybridForceControl.ssp")
     # the slave classes of the in-process run, imported before any FMU is loaded (a loaded
     # FMU puts its resources/ first on sys.path, where these packages lack the slave scripts)
-    import fmu_controller.controller_fmu  # noqa: F401
-    import plant_models.plant_fmu  # noqa: F401
+    import fmu_runtime.constrained_arm  # noqa: F401
+    import fmu_runtime.nn_hybrid_controller  # noqa: F401
     results = {"machine": platform.platform(), "python": platform.python_version(),
                "cores": os.cpu_count(), "stop": args.stop}
     from experiments.progress import Tracker
@@ -386,19 +312,10 @@ def main(argv=None):
                                                                  NNHFC_MASTER_NATIVE="0")
     tracker.start("master uncompiled")
     results["master_uncompiled"] = master_run_env(ssp, min(args.stop, 2.0), NNHFC_JIT="0")
-    # the slaves' Python methods with compiled kernels (NNHFC_JIT=1: an FMU with its kernel
-    # library otherwise runs its Python side plain)
-    tracker.start("master not native")
-    results["master_not_native"] = master_run_env(ssp, args.stop, NNHFC_NATIVE="0", NNHFC_JIT="1")
     tracker.start("lean fmpy loop")
     results["lean_fmpy_loop"] = lean_loop_run(args.dist, args.stop)
     tracker.start("in process")
     results["in_process"] = in_process_run(args.stop)
-    tracker.start("in process native")
-    results["in_process_native"] = in_process_native_run(args.stop)
-    tracker.start("in process native python loop")
-    results["in_process_native_python_loop"] = in_process_native_run(args.stop, compiled=False)
-    results["fmi_cost_ratio"] = results["master"]["wall_s"] / results["in_process_native"]["wall_s"]
     tracker.start("fmi calls")
     results["fmi_calls"] = fmi_call_cost(args.dist)
     tracker.start("empty floor")
@@ -416,17 +333,13 @@ def main(argv=None):
           f" RTF {1e3 / m['stepping_us_per_step']:.1f})")
     for key, label in (("master_python_loop", "Python loop"), ("master_ideal_sensing", "ideal sensing"),
                        ("master_ideal_sensing_python_loop", "ideal, Py loop"),
-                       ("master_uncompiled", "NNHFC_JIT=0"), ("master_not_native", "NATIVE=0 JIT=1")):
+                       ("master_uncompiled", "NNHFC_JIT=0")):
         u = results[key]
         print(f"1 master, {label:<14} {u['wall_s']:8.2f} s  {u['us_per_step']:8.1f} us/step  RTF {u['real_time_factor']:.3f}"
               f"  ({u['steps']} steps)")
     lean = results["lean_fmpy_loop"]
     print(f"1 lean fmpy loop         {lean['wall_s']:8.2f} s  {lean['us_per_step']:8.1f} us/step  RTF {lean['real_time_factor']:.3f}")
-    for key, label in (("in_process_native", "native"), ("in_process_native_python_loop", "native, Py loop")):
-        pn = results[key]
-        print(f"2 in-process, {label:<10} {pn['wall_s']:8.2f} s  {pn['us_per_step']:8.1f} us/step  RTF {pn['real_time_factor']:.3f}")
     print(f"2 in-process, methods    {p['wall_s']:8.2f} s  {p['us_per_step']:8.1f} us/step  RTF {p['real_time_factor']:.3f}")
-    print(f"  cost of FMI: master / in-process native {results['fmi_cost_ratio']:8.3f}")
     for name, c in results["fmi_calls"].items():
         print(f"3 {name:<22} getReal {c['getReal_us']:6.1f} us  setReal {c['setReal_us']:6.1f} us  doStep {c['doStep_us']:7.1f} us")
     for kind, f in results["empty_floor"].items():

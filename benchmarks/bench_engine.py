@@ -81,7 +81,7 @@ def measure(sides, repeat):
            for side in sides}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        for side, (checkout, dist) in sides.items():      # a first run of each: caches, the C loop
+        for checkout, dist in sides.values():      # a first run of each: caches, the C loop
             _run(checkout, str(dist / "HybridForceControl.ssp"), ["--stop", "0.001"], tmp)
         for _ in range(repeat):
             for side, (checkout, dist) in sides.items():

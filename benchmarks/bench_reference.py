@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from experiments.reference import MonolithicSystem, simulate_reference
-from experiments.summary import summary
 from experiments.scenarios import make_scenario
+from experiments.summary import summary
 
 CASES = {
     "default (sensor 20 ms)": ("default", {}),

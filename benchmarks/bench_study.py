@@ -63,7 +63,7 @@ seed = 1
 def study_spec(args, name):
     """A fresh folder and the benchmark's study (:data:`SPEC`) of ``args.runs`` runs of
     ``args.stop`` s on ``args.dist``'s SSP in it: ``(folder, spec)``."""
-    from experiments.study import load_spec
+    from experiments.study_spec import load_spec
 
     ssp = Path(args.dist) / "HybridForceControl.ssp"
     if not ssp.exists():
@@ -75,7 +75,7 @@ def study_spec(args, name):
 
 
 def _table(folder):
-    from experiments.study import MEASURED
+    from experiments.study_spec import MEASURED
     with open(Path(folder) / "runs.csv", newline="") as fh:
         rows = list(csv.reader(fh))
     keep = [i for i, c in enumerate(rows[0]) if c not in MEASURED]

@@ -82,7 +82,7 @@ def figures(stop, wall, steps):
 
 
 def kernels():
-    accel = sys.modules.get("fmu_runtime.accel")
+    accel = sys.modules.get("plant_models.accel")
     return {k: v.source for k, v in accel.NATIVE_KERNELS.items()} if accel else {}
 
 

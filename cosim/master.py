@@ -53,7 +53,8 @@ from typing import NamedTuple
 
 import numpy as np
 from fmpy import extract, read_model_description
-from fmpy import platform as fmpy_platform, platform_tuple as fmpy_platform_tuple
+from fmpy import platform as fmpy_platform
+from fmpy import platform_tuple as fmpy_platform_tuple
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real, fmi2ValueReference
 
@@ -399,7 +400,7 @@ class _Elements:
                                         (ctypes.c_double * n)(*values))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _elements_functions():
     """``{"GetReal": nnhfc_elements_get, "SetReal": nnhfc_elements_set}`` of the compiled
     ``cosim_step.c``, their signatures set once."""

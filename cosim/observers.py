@@ -12,8 +12,8 @@ import time
 
 import numpy as np
 
-from .master import REAL_TYPES, DivergenceError, RealPort, SetupError
 from .interrupts import atomic
+from .master import REAL_TYPES, DivergenceError, RealPort, SetupError
 from .results import Results
 
 __all__ = ["Recorder", "Progress", "DivergenceDetector", "MAX_TABLE_BYTES"]

@@ -9,7 +9,7 @@ from __future__ import annotations
 import csv
 import io
 import locale
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -60,7 +60,7 @@ class Results:
             fh.write(format_rows(self.data))
 
     @classmethod
-    def from_csv(cls, path) -> "Results":
+    def from_csv(cls, path) -> Results:
         with open(path, newline="") as fh:
             rows = list(csv.reader(fh))
         return cls(rows[0], np.array(rows[1:], dtype=float))

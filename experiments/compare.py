@@ -20,7 +20,6 @@ import csv
 import json
 from pathlib import Path
 
-
 from cosim.results import Results
 
 from .summary import summary
@@ -91,8 +90,9 @@ def _run_case(args):
     with ``stop``; the run returns to Python every few thousand steps, so a signal stops it
     within milliseconds. Returns the rows' names and data, the run's meta data with its
     ``figures``."""
-    from .summary import OnlineSummary
     from experiments.runs import stream_system
+
+    from .summary import OnlineSummary
     from .thinned import ThinnedRows
 
     path, variant, settings, stop, step = args
@@ -115,8 +115,7 @@ def compare(path, variant=None, settings=None, stop=None, step=None, workers=3, 
     from concurrent.futures import as_completed
 
     from .progress import Tracker
-    from .sweep import process_pool
-    from .sweep import interrupted, stop_pool
+    from .sweep import interrupted, process_pool, stop_pool
     pool = process_pool(min(workers, len(jobs)))
     try:
         with Tracker(len(jobs), "compare", enabled=progress) as tracker:

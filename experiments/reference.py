@@ -33,13 +33,13 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from cosim.results import Results
 from fmu_controller import closed_loop
 from fmu_controller.law import NNHybridLaw
-from fmu_runtime.accel import jit_enabled
+from plant_models.accel import jit_enabled
 from plant_models.ode import NOT_FINITE, STIFF, SUCCESS
 from plant_models.plant import ConstrainedArmPlant
 
-from cosim.results import Results
 from .scenarios import Scenario
 
 __all__ = ["MonolithicSystem", "simulate_reference", "solve_loop", "METHODS", "COMPILED"]

@@ -43,7 +43,7 @@ class Scenario:
             raise ParameterError(no_variable(comp, var, known))    # worded as nnhfc run's
         params.set(var, value)
 
-    def apply(self, settings: dict) -> "Scenario":
+    def apply(self, settings: dict) -> Scenario:
         for k, v in settings.items():
             self.set(k, v)
         return self

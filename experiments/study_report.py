@@ -76,7 +76,8 @@ def _numeric(values):
 
 def summarize(spec, rows, system_name, execution=None) -> dict:
     """The summary of a study's rows (``read_table``) as a JSON-ready dict."""
-    from .study import OUTCOMES, replay_command
+    from .study_spec import OUTCOMES
+    from .study_table import replay_command
 
     figures = [f for f in KEY_FIGURES if any(r.get(f) is not None for r in rows)]
     params = [name for name in spec.varied if _numeric([r[name] for r in rows if r.get(name) is not None])]
@@ -342,7 +343,7 @@ def study_plots(summary, rows, out) -> dict:
 def write_report(spec, table_path, out, system_name, execution=None, command="") -> dict:
     """Read ``runs.csv``, write ``summary.json``, ``report.md`` and the plots into ``out``;
     returns the summary."""
-    from .study import read_table
+    from .study_table import read_table
     rows = read_table(table_path)
     summary = summarize(spec, rows, system_name, execution)
     images = study_plots(summary, rows, out)
@@ -358,7 +359,7 @@ def rewrite(spec_path, out) -> dict:
     its ``summary.json`` and ``report.md`` recorded: after a change to the report or the
     plots. ``spec_path`` is the study's spec file; it must describe the study in ``out``
     (:class:`ValueError` otherwise). Returns the new summary."""
-    from .study import load_spec
+    from .study_spec import load_spec
     out = Path(out)
     old = json.loads((out / "summary.json").read_text())
     spec = load_spec(spec_path, old["spec"]["system"])

@@ -85,7 +85,7 @@ class ExactSum:
     def __init__(self):
         self.parts: list[float] = []
 
-    def add(self, values) -> "ExactSum":
+    def add(self, values) -> ExactSum:
         vals = self.parts + np.asarray(values, dtype=float).ravel().tolist()
         parts = []
         try:

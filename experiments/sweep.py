@@ -18,8 +18,8 @@ seconds), and reports:
 
 from __future__ import annotations
 
-import math
 import importlib.util
+import math
 import multiprocessing
 import os
 import sys

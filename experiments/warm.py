@@ -16,7 +16,6 @@ import importlib.util
 import os
 import sys
 
-
 #: what this process has warmed (see :func:`warmed`)
 _done = {"numba": False, "step_library": False, "pid": None}
 

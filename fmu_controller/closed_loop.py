@@ -2,7 +2,7 @@
 
 ``docs/theory.md``, "The algebraic loop" and "The monolithic reference". The
 state is ``x = [q1, q1', lambda_m, vec W, vec V, z]`` (the plant's rigid state,
-then the controller's), as :class:`cosim.reference.MonolithicSystem` lays it
+then the controller's), as :class:`experiments.reference.MonolithicSystem` lays it
 out. At each evaluation:
 
 * the plant's terms at ``(q1, q1')``: :func:`~plant_models.contact.rigid_two_joint`
@@ -37,8 +37,15 @@ import math
 import numpy as np
 
 from plant_models.accel import compile_kernels
-from plant_models.contact import N_FIELDS, OK, SINGULAR, TWO_JOINT_FIELDS, accel_and_lambda, rigid_two_joint, \
-    two_joint_rates
+from plant_models.contact import (
+    N_FIELDS,
+    OK,
+    SINGULAR,
+    TWO_JOINT_FIELDS,
+    accel_and_lambda,
+    rigid_two_joint,
+    two_joint_rates,
+)
 from plant_models.ode import dop853_of
 from plant_models.surfaces import two_joint_J_L
 

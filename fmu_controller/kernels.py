@@ -25,8 +25,14 @@ import numpy as np
 from plant_models.accel import carray, compile_kernels, native
 from plant_models.arm import arm_parts, friction_of, gravity_of, mass_and_coriolis
 from plant_models.integrators import accept_step, rk4_of, rk4_work, step_problem
-from plant_models.surfaces import (chain_J, chain_J_dot, extended_jacobian, extended_jacobian_dot, regular_J2,
-                                   two_joint_J_L)
+from plant_models.surfaces import (
+    chain_J,
+    chain_J_dot,
+    extended_jacobian,
+    extended_jacobian_dot,
+    regular_J2,
+    two_joint_J_L,
+)
 
 from .network import hidden_into, nn_input_into
 

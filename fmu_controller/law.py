@@ -280,11 +280,30 @@ class NNHybridLaw:
 # -- the controller FMU's configuration and start as a native entry point -----------------
 from plant_models.accel import carray, native  # noqa: E402
 from plant_models.arm import ARM_HEAD, arm_constants_into  # noqa: E402
-from .kernels import (CFG_COMPUTED_TORQUE, CFG_EXTERNAL, CFG_LEARNING, CFG_M, CFG_MAX_SUBSTEP, CFG_N,  # noqa: E402
-                      CFG_N_H, CFG_NX, CFG_P)
-from plant_models.plant import (C_CFG, C_LAMBDA_D, C_LAYOUT, C_PARAMS, C_REF, C_STATE, LAYOUT_HEAD,  # noqa: E402
-                                START_NORMAL, START_OK)
+from plant_models.plant import (  # noqa: E402
+    C_CFG,
+    C_LAMBDA_D,
+    C_LAYOUT,
+    C_PARAMS,
+    C_REF,
+    C_STATE,
+    LAYOUT_HEAD,
+    START_NORMAL,
+    START_OK,
+)
 from plant_models.surfaces import surface_into  # noqa: E402
+
+from .kernels import (  # noqa: E402
+    CFG_COMPUTED_TORQUE,
+    CFG_EXTERNAL,
+    CFG_LEARNING,
+    CFG_M,
+    CFG_MAX_SUBSTEP,
+    CFG_N,
+    CFG_N_H,
+    CFG_NX,
+    CFG_P,
+)
 
 _CI = {d.name: i for i, d in enumerate(ControllerParameters.declarations)}
 _C_GAINS = np.array([_CI[k] for k in ("Lambda", "F_gain", "G_gain", "kappa", "Kv", "Kf", "KI", "Kz", "ZB")])

@@ -35,8 +35,8 @@ __all__ = ["build_fmus", "build_all", "write_model_structure", "SLAVES"]
 
 #: model identifier -> (package holding the slave script, script name)
 SLAVES = {
-    "NNHybridController": (fmu_controller, "controller_fmu.py"),
-    "ConstrainedArm": (plant_models, "plant_fmu.py"),
+    "NNHybridController": (fmu_runtime, "nn_hybrid_controller.py"),
+    "ConstrainedArm": (fmu_runtime, "constrained_arm.py"),
 }
 
 
@@ -189,9 +189,9 @@ def scenario_start_values(n_joints: int) -> dict:
 
 def _slave_class(ident):
     if ident == "NNHybridController":
-        from fmu_controller.controller_fmu import NNHybridController as cls
+        from fmu_runtime.nn_hybrid_controller import NNHybridController as cls
     else:
-        from plant_models.plant_fmu import ConstrainedArm as cls
+        from fmu_runtime.constrained_arm import ConstrainedArm as cls
     return cls
 
 

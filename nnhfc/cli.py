@@ -334,9 +334,9 @@ def cmd_build(args) -> int:
 def cmd_run(args) -> int:
     from cosim.master import MasterError
     from cosim.results import format_summary
+    from experiments.runs import stream_system
     from experiments.summary import OnlineSummary
     from plant_models.parameters import parse_settings
-    from experiments.runs import stream_system
 
     _check_positive(args, "step", "stop", "output_interval")
     check_system(args.ssp)
@@ -446,9 +446,8 @@ def cmd_compare(args) -> int:
     from experiments.compare import CASES, compare, format_table, plant_parameters, table, write_report, write_tables
     from experiments.plots import comparison_plots
     from experiments.scenarios import parse_settings
-    from ssp.ssd import open_system
-
     from experiments.sweep import check_settings
+    from ssp.ssd import open_system
 
     _check_positive(args, "step", "stop")
     check_system(args.ssp)
@@ -505,12 +504,18 @@ def _describe(ssd):
 def cmd_sweep(args) -> int:
     import csv
 
+    from cosim.results import Results
     from experiments.plots import history_plot, sweep_plots
     from experiments.scenarios import parse_settings
-    from cosim.results import Results
-    from experiments.sweep import DEFAULT_STEPS, history_run, process_pool, stability_map, stop_pool, sweep
-
-    from experiments.sweep import check_settings
+    from experiments.sweep import (
+        DEFAULT_STEPS,
+        check_settings,
+        history_run,
+        process_pool,
+        stability_map,
+        stop_pool,
+        sweep,
+    )
 
     _check_positive(args, "stop", "stability_stop", "history_step", "workers")
     check_system(args.ssp)
@@ -614,7 +619,8 @@ def _stopped(exc, what) -> int:
 
 
 def cmd_study(args) -> int:
-    from experiments.study import StudyInterrupted, check_study, load_spec, run_study
+    from experiments.study import check_study, run_study
+    from experiments.study_spec import StudyInterrupted, load_spec
 
     _check_positive(args, "workers")
     spec = load_spec(args.spec, args.system)
@@ -664,10 +670,10 @@ def cmd_study(args) -> int:
 
 
 def cmd_reference(args) -> int:
-    from experiments.reference import simulate_reference
     from cosim.results import format_summary
-    from experiments.summary import summary
+    from experiments.reference import simulate_reference
     from experiments.scenarios import make_scenario, parse_settings
+    from experiments.summary import summary
 
     settings = parse_settings(args.settings)
     sc = make_scenario(args.scenario, settings)

@@ -22,8 +22,7 @@ from fmpy import read_model_description
 from fmpy.container_fmu import Configuration
 from fmpy.container_fmu.cli import create_container_fmu
 from fmpy.container_fmu.config import Component, Connection
-from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription, ModelVariable,
-                                    Unknown)
+from fmpy.model_description import CoSimulation, DefaultExperiment, ModelDescription, ModelVariable, Unknown
 
 __all__ = ["CONTAINER_NAME", "build_container"]
 

@@ -42,7 +42,7 @@ RUNTIME_SOURCE = Path(fmu_runtime.__file__).parent / "kernels_rt.c"
 #: the CPU the library is compiled for: any x86-64 machine runs it
 TARGET_CPU = "x86-64"
 #: the modules whose import defines every native entry point (the slaves)
-ENTRY_MODULES = ("fmu_controller.controller_fmu", "plant_models.plant_fmu")
+ENTRY_MODULES = ("fmu_runtime.nn_hybrid_controller", "fmu_runtime.constrained_arm")
 
 
 def _versions():
@@ -275,7 +275,7 @@ def _main(folder):
         (folder / obj).write_bytes(tm.emit_object(_optimized(str(module), tm)))
         objects = {"x86_64-linux": obj}
         ir = _portable_ir(str(module))
-        for platform, (triple, machine) in cross.items():
+        for platform, (_triple, machine) in cross.items():
             name = f"k{i}.{platform}.o"
             (folder / name).write_bytes(machine.emit_object(_optimized(ir, machine)))
             objects[platform] = name

@@ -92,7 +92,7 @@ def link_native(model_c: str, dest, fmi: int = 2, cache_dir=None, vars3_c: str |
             "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wno-unused-function", f"-I{tmp}", f"-I{NATIVE_DIR}",
             f"-I{_fmi_headers(fmi)}", "-o", str(dest), str(NATIVE_DIR / "fmu_core.c"), str(NATIVE_DIR / ABI[fmi]),
             str(tmp / "model.c"), *extra, str(RUNTIME_SOURCE), str(objects / "entries.c"), *kernels, *link]
-        for attempt in range(3):
+        for _attempt in range(3):
             # zig builds each target's libc into its cache on first use; a second zig doing
             # the same at the same moment has been seen to fail once, silently: try again
             proc = subprocess.run(args, capture_output=True, text=True, cwd=tmp)
@@ -119,9 +119,9 @@ def native_slave(ident: str, resources):
     """An instance of FMU ``ident``'s Python slave made with the build's ``resources``: the
     source of the native table."""
     if ident == "NNHybridController":
-        from fmu_controller.controller_fmu import NNHybridController as cls
+        from fmu_runtime.nn_hybrid_controller import NNHybridController as cls
     else:
-        from plant_models.plant_fmu import ConstrainedArm as cls
+        from fmu_runtime.constrained_arm import ConstrainedArm as cls
     return cls(instance_name="build", resources=str(resources))
 
 

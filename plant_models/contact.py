@@ -30,8 +30,21 @@ from .accel import carray, compile_kernels, native
 from .arm import PlanarArm, arm_parts, friction_of, gravity_of, mass_and_coriolis
 from .integrators import accept_step, all_finite, rk4_of, rk4_work, step_problem
 from .linalg import solve, solve_into
-from .surfaces import (CIRCLE, WALL, ConstrainedKinematics, SingularContactError, chain_J, chain_J_dot, closed_form_q2, extended_jacobian,
-                       extended_jacobian_dot, regular_J2, surface_grad_dot, surface_phi, two_joint_position)
+from .surfaces import (
+    CIRCLE,
+    WALL,
+    ConstrainedKinematics,
+    SingularContactError,
+    chain_J,
+    chain_J_dot,
+    closed_form_q2,
+    extended_jacobian,
+    extended_jacobian_dot,
+    regular_J2,
+    surface_grad_dot,
+    surface_phi,
+    two_joint_position,
+)
 
 __all__ = ["RigidTerms", "RigidTerms2", "CompliantTerms", "RigidContact", "CompliantContact", "ForceSensor",
            "TWO_JOINT_FIELDS", "two_joint_constants", "rigid_two_joint", "accel_and_lambda", "sensor_rate", "two_joint_rates",

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -129,7 +130,7 @@ class ParameterSet:
         base = self._split(name)[0]
         return self._decl[base]
 
-    def copy(self) -> "ParameterSet":
+    def copy(self) -> ParameterSet:
         new = type(self).__new__(type(self))
         object.__setattr__(new, "_sizes", dict(self._sizes))
         object.__setattr__(new, "_decl", self._decl)
@@ -204,7 +205,7 @@ class ParameterSet:
             return value
         return float(value[index - 1])
 
-    def update(self, values: dict[str, Any]) -> "ParameterSet":
+    def update(self, values: dict[str, Any]) -> ParameterSet:
         for k, v in values.items():
             self.set(k, v)
         return self

@@ -12,18 +12,42 @@ half of the monolithic reference. State layout (``docs/theory.md``, section
 
 from __future__ import annotations
 
-import numpy as np
-
 import math
+
+import numpy as np
 
 from .accel import carray, compile_kernels, native
 from .arm import ARM_HEAD, PlanarArm, PlanarKinematics, arm_constants_into
-from .contact import (CFG_COMPLIANT, CFG_D_ENV, CFG_K_ENV, CFG_MAX_SUBSTEP, CFG_N, CFG_NX, CFG_T_S, N_CONSTANTS,
-                      NATIVE_HEAD, OK, SINGULAR, CompliantContact, ForceSensor,
-                      RigidContact, RigidTerms2, _rigid_at_state, rigid_state_work, two_joint_constants)
+from .contact import (
+    CFG_COMPLIANT,
+    CFG_D_ENV,
+    CFG_K_ENV,
+    CFG_MAX_SUBSTEP,
+    CFG_N,
+    CFG_NX,
+    CFG_T_S,
+    N_CONSTANTS,
+    NATIVE_HEAD,
+    OK,
+    SINGULAR,
+    CompliantContact,
+    ForceSensor,
+    RigidContact,
+    RigidTerms2,
+    _rigid_at_state,
+    rigid_state_work,
+    two_joint_constants,
+)
 from .parameters import Param, ParameterSet, branch_check, sizes_for
-from .surfaces import (ConstrainedKinematics, chain_J, closed_form_q2, extended_jacobian, make_surface, regular_J2,
-                       surface_into)
+from .surfaces import (
+    ConstrainedKinematics,
+    chain_J,
+    closed_form_q2,
+    extended_jacobian,
+    make_surface,
+    regular_J2,
+    surface_into,
+)
 
 __all__ = ["GEOMETRY", "ARM_DYNAMICS", "PlantParameters", "ConstrainedArmPlant",
            "make_kinematics", "plant_configure", "START_OK", "START_NORMAL", "START_OUT_OF_REACH",

@@ -16,12 +16,13 @@ from pathlib import Path
 
 import pytest
 
+import fmu_runtime.constrained_arm  # noqa: E402,F401
+
 # The project's core packages, imported before any test loads an FMU in this process: an FMU
 # loaded in-process puts its resources/ first on sys.path, so whichever module is imported
 # first stays for the process, and an FMU's copy lives in a folder removed when the FMU is
-# freed (a later "import plant_models.plant_fmu" then failed: test_fmus.py run alone).
-import fmu_controller.controller_fmu  # noqa: E402,F401
-import plant_models.plant_fmu  # noqa: E402,F401
+# freed (a later "import fmu_runtime.constrained_arm" then failed: test_fmus.py run alone).
+import fmu_runtime.nn_hybrid_controller  # noqa: E402,F401
 
 ROOT = Path(__file__).resolve().parents[1]
 #: an arm and a tilted wall unlike the benchmark's (unequal masses and links, its own gravity,

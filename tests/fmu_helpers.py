@@ -139,7 +139,7 @@ def described_with_units(inst, units):
     """Every element of each port family of ``units`` (an :class:`InProcess`) has a
     description that ends with its unit in parentheses, or with it followed by a remark in
     parentheses (``... (rad) (external reference: ...)``)."""
-    for vr, var in inst.slave.vars.items():
+    for _vr, var in inst.slave.vars.items():
         family = var.name.split("[")[0]
         if family in units:
             text = var.description or ""

@@ -3,7 +3,7 @@
 Usage: python plain_fmpy_loop.py DIST_DIR [--set plant|ctrl.NAME=VALUE ...] [--stop T] [--step H] [--save E.npy]
 Prints JSON: max |e[1]| over the last half, the final time, and where each native
 entry point came from (``kernels``: "library", "numba" or null, read from the FMUs'
-own ``fmu_runtime.accel`` in this process).
+own ``plant_models.accel`` in this process).
 It stands for a user with only fmpy and numpy: every input set from the outputs at t, then
 the controller and the plant step, which is the project master's Jacobi (``nnhfc run
 --algorithm jacobi`` gives the same e[1] to the last bit: tests/test_fmus.py).
@@ -81,7 +81,7 @@ def main():
     if a.save:
         np.save(a.save, e)
     half = e[len(e) // 2:]
-    accel = sys.modules.get("fmu_runtime.accel")
+    accel = sys.modules.get("plant_models.accel")
     kernels = {k: v.source for k, v in accel.NATIVE_KERNELS.items()} if accel else {}
     print(json.dumps({"max_abs_e": float(np.max(np.abs(half))), "t_end": steps * a.step, "kernels": kernels}))
 

@@ -117,10 +117,10 @@ def test_no_step_entry_point_allocates():
     calls in one LLVM module), calls none of numba's allocating runtime functions; the
     configuration kernels, which run once and create arrays, show that the check sees an
     allocation where there is one."""
-    from fmu_controller.law import controller_configure
     from fmu_controller.kernels import native_outputs, native_step
-    from plant_models.accel import NATIVE_KERNELS
+    from fmu_controller.law import controller_configure
     from nnhfc.kernels_aot import PER_STEP_ENTRIES, allocation_calls, entry_module
+    from plant_models.accel import NATIVE_KERNELS
     assert {native_step.key, native_outputs.key, controller_configure.key} <= set(NATIVE_KERNELS)
     for key in PER_STEP_ENTRIES:
         assert allocation_calls(entry_module(NATIVE_KERNELS[key])[1]) == [], key

@@ -9,9 +9,8 @@ import shutil
 import subprocess
 
 import pytest
-from fmpy import extract, read_model_description
-
 from conftest import ROOT, bare_env
+from fmpy import extract, read_model_description
 from fmu_helpers import Instance
 
 HOST_SRC = ROOT / "tests" / "c_host" / "fmu_host.c"

@@ -123,10 +123,9 @@ def test_learning_off_against_the_monolithic_reference(dist):
     The old test asked for a ratio >= 20 and force errors within 20 % of each other, where the
     figures are a ratio of 51.5 and 3.37 N against 3.25 N."""
     from experiments.reference import simulate_reference
-    from experiments.summary import summary
-    from experiments.scenarios import make_scenario
     from experiments.runs import run_system
-    from experiments.summary import robot_view
+    from experiments.scenarios import make_scenario
+    from experiments.summary import robot_view, summary
 
     bounds = {}
     for case, settings in (("nn", {}), ("learning_off", {"ctrl.learning": "false"})):

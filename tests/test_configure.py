@@ -10,9 +10,9 @@ import pytest
 
 from fmu_controller import kernels as K
 from fmu_controller.law import ControllerParameters, NNHybridLaw, controller_configure, controller_layout
-from plant_models.accel import jit_enabled, symbol_name
 from plant_models import contact as C
 from plant_models import plant as PL
+from plant_models.accel import jit_enabled, symbol_name
 from plant_models.plant import ConstrainedArmPlant, PlantParameters, plant_configure, plant_layout
 
 pytestmark = pytest.mark.skipif(not jit_enabled(), reason="native entry points need numba")

@@ -143,11 +143,11 @@ def test_two_joint_plant_derivative_equals_the_general_one():
 
 
 # -- the two-joint kernels (the plant FMU's native path) against the general matrix path -------
-from scipy.integrate import solve_ivp                                           # noqa: E402
+from conftest import UNEQUAL_ARM  # noqa: E402
+from scipy.integrate import solve_ivp  # noqa: E402
 
-from conftest import UNEQUAL_ARM                                                 # noqa: E402
-from plant_models import contact as C                                           # noqa: E402
-from plant_models.surfaces import SingularContactError, UnreachableError        # noqa: E402
+from plant_models import contact as C  # noqa: E402
+from plant_models.surfaces import SingularContactError, UnreachableError  # noqa: E402
 
 #: unequal masses and links, friction and a tilted wall or a circle: every constant of
 #: RigidContact.k counts (with the benchmark's ones, a1 a2 m2 = a2^2 m2 and the like)

@@ -1,4 +1,4 @@
-"""fmu_controller.controller_fmu (the NNHybridController slave) in this process, driven by
+"""fmu_runtime.nn_hybrid_controller (the NNHybridController slave) in this process, driven by
 name as a master drives it, against the law computed directly (fmu_controller.law): the
 outputs (docs/theory.md K1-K4), the step (RK4 of K5-K7 over max_substep), the external
 reference, three joints, the weights files, the FMU state and the start configuration.
@@ -11,12 +11,12 @@ import json
 
 import numpy as np
 import pytest
+from fmu_helpers import InProcess, described_with_units
 from pythonfmu.enums import Fmi2Status
 
-from fmu_controller.controller_fmu import NNHybridController
 from fmu_controller.law import ControllerParameters, NNHybridLaw
 from fmu_controller.weights import load_weights, save_weights
-from fmu_helpers import InProcess, described_with_units
+from fmu_runtime.nn_hybrid_controller import NNHybridController
 from plant_models.accel import jit_enabled
 from plant_models.integrators import rk4
 from plant_models.plant import PlantParameters, make_kinematics

@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from cosim.master import MasterError
-from experiments.reference import simulate_reference
 from cosim.results import Results
-from experiments.scenarios import make_scenario
+from experiments.reference import simulate_reference
 from experiments.runs import run_system
+from experiments.scenarios import make_scenario
 from experiments.summary import robot_view, summary
 from ssp.package import SSP_NAME
 from tests.conftest import bare_env

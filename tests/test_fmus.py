@@ -489,8 +489,9 @@ def test_a_state_failing_halfway_is_rolled_back(dist, capfd):
     initialized: its time, inputs and parameters apply, then fail the checks of
     fmi2ExitInitializationMode; the instance gets its own time, inputs and parameters
     back (fmi2Error, by name)."""
-    from fmu_controller.law import ControllerParameters
     from native_state import decode, encode, parameter_slots
+
+    from fmu_controller.law import ControllerParameters
     source = Instance(dist / CTRL, "src").setup()
     state = decode(source.fmu.serializeFMUstate(source.fmu.getFMUstate()))
     state["time"], state["u"][0], state["u"][1] = 7.0, 0.5, -1.0

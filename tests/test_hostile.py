@@ -28,8 +28,9 @@ def _edited(inst, into=None, **params):
     controller), sealed again (tests/native_state.py): data as an outsider can make it;
     deserialized by ``into`` (default ``inst``: a state handle belongs to the library that
     made it, and each Instance loads its own copy of the FMU)."""
-    from fmu_controller.law import ControllerParameters
     from native_state import decode, encode, parameter_slots
+
+    from fmu_controller.law import ControllerParameters
     state = decode(inst.fmu.serializeFMUstate(inst.fmu.getFMUstate()))
     p, s = parameter_slots(ControllerParameters(2))
     for name, value in params.items():

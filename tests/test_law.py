@@ -138,7 +138,7 @@ def test_computed_torque_f_equals_inverse_dynamics_on_the_desired_motion():
 
 
 # -- the compiled law (the controller FMU's path) against equations.md in matrix form -----------
-from fmu_controller import kernels as K                                         # noqa: E402
+from fmu_controller import kernels as K  # noqa: E402
 
 
 def _law_case(n, p, m, N_h, external=False, learning=True, seed=5):
@@ -232,7 +232,7 @@ def test_advance_weights_is_rk4_of_the_rates_with_the_measurements_held():
 
 
 # -- NNHybridLaw (the monolithic reference's and computed torque's path) ------------------------
-from conftest import UNEQUAL_ARM as ARM                                          # noqa: E402
+from conftest import UNEQUAL_ARM as ARM  # noqa: E402
 
 
 def test_nn_law_equals_the_equations():

@@ -9,8 +9,16 @@ import math
 import numpy as np
 import pytest
 
-from cosim.loops import (FD_REL, AlgebraicLoopError, converged, newton, no_convergence, singular_jacobian,
-                         solve_small, strongly_connected_components)
+from cosim.loops import (
+    FD_REL,
+    AlgebraicLoopError,
+    converged,
+    newton,
+    no_convergence,
+    singular_jacobian,
+    solve_small,
+    strongly_connected_components,
+)
 
 
 # -- strongly connected components ------------------------------------------------------

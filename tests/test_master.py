@@ -442,7 +442,7 @@ def test_fmi3_state_space_through_the_array_elements(tools):
     u = np.array([0.3, 2.0, -1.0])
     pars = _elements("ss", A=A, B=B, C=C, D=D) + [("ss", f"u[{i + 1}]", float(u[i])) for i in range(3)]
     x, expected = np.zeros(3), []
-    for k in range(6):
+    for _k in range(6):
         expected.append(C @ x + D @ u)
         x = _euler_1ms(x, lambda x: A @ x + B @ u)
     results = []

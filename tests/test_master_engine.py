@@ -10,9 +10,9 @@ import re
 from pathlib import Path
 
 import numpy as np
+import probe_fmu
 import pytest
 
-import probe_fmu
 from cosim.ccompiler import NativeBuildError
 from cosim.master import EXTRACTIONS, ComponentSpec, DivergenceError, InstancePool, Master, MasterError, SetupError
 from cosim.observers import Recorder

@@ -29,10 +29,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-
-from conftest import ROOT
 from fmu_helpers import InProcess, Instance
 
 HOST_DIR = ROOT / "tests" / "c_host"
@@ -188,8 +187,8 @@ def hidden():
 def python_reference(steps=STEPS):
     """The host's sequence with the Python slaves in this process (the adapters: the same
     kernels behind the Python FMI layer), with the same rollback halfway."""
-    from fmu_controller.controller_fmu import NNHybridController
-    from plant_models.plant_fmu import ConstrainedArm
+    from fmu_runtime.constrained_arm import ConstrainedArm
+    from fmu_runtime.nn_hybrid_controller import NNHybridController
     ctrl, plant = InProcess(NNHybridController, name="ctrl"), InProcess(ConstrainedArm, name="plant")
     ctrl.setup()
     plant.setup()

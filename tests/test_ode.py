@@ -19,7 +19,6 @@ from scipy.integrate import DOP853, solve_ivp
 from plant_models.accel import jit_enabled
 from plant_models.ode import NOT_FINITE, ORDER, STAGES, STIFF, SUCCESS, TOO_SMALL_STEP, dop853, dop853_of
 
-
 VAN_DER_POL, ROTATION, FAILING, BLOWUP, STIFF_DECAY = 0, 1, 2, 3, 4
 
 

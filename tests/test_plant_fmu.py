@@ -1,4 +1,4 @@
-"""plant_models.plant_fmu (the ConstrainedArm slave) in this process, driven by name as a
+"""fmu_runtime.constrained_arm (the ConstrainedArm slave) in this process, driven by name as a
 master drives it, against the plant computed directly (plant_models.plant): the outputs
 (docs/theory.md R1, R5-R7, C1, C2) and a step (RK4 of the plant's derivative with tau held,
 in sub-steps of max_substep), for the kernels' cases (two joints, rigid, on a wall or a
@@ -12,14 +12,14 @@ import json
 
 import numpy as np
 import pytest
+from fmu_helpers import InProcess, described_with_units
 from pythonfmu.enums import Fmi2Status
 
-from fmu_helpers import InProcess, described_with_units
+from fmu_runtime.constrained_arm import ConstrainedArm
 from plant_models.accel import jit_enabled
 from plant_models.contact import advance_compliant, advance_rigid, advance_two_joint
 from plant_models.integrators import rk4
 from plant_models.plant import ConstrainedArmPlant, PlantParameters
-from plant_models.plant_fmu import ConstrainedArm
 
 CASES = {                          # name: (joints, parameters)
     "rigid wall": (2, dict(q1_start=1.0, dq1_start=0.3, lambda_start=2.0, sensor_tau=0.05)),

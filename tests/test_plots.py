@@ -12,11 +12,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from experiments.plots import (FIGURES, PARAMETERS, figure_label, parameter_label, plain_log_ticks,  # noqa: E402
-                         run_plot, sweep_plots)
 from cosim.results import Results  # noqa: E402
-from experiments.study import load_spec  # noqa: E402
+from experiments.plots import FIGURES, PARAMETERS, figure_label, parameter_label, plain_log_ticks, run_plot, sweep_plots  # noqa: E402
 from experiments.study_report import KEY_FIGURES, SENSITIVITY_PANELS, study_plots, top_parameters  # noqa: E402
+from experiments.study_spec import load_spec  # noqa: E402
 from tests.conftest import ROOT  # noqa: E402
 
 

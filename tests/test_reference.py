@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 from scipy.integrate import DOP853
 
-from experiments.reference import COMPILED, COMPILED_SOLVER, MonolithicSystem, simulate_reference, solve_loop
 from cosim.results import format_summary
-from experiments.summary import summary
+from experiments.reference import COMPILED, COMPILED_SOLVER, MonolithicSystem, simulate_reference, solve_loop
 from experiments.scenarios import make_scenario
+from experiments.summary import summary
 from fmu_controller import closed_loop
-from fmu_runtime.accel import jit_enabled
+from plant_models.accel import jit_enabled
 from plant_models.ode import STAGES, SUCCESS
 from plant_models.surfaces import ConstraintError
 

@@ -183,6 +183,7 @@ def test_an_archive_bomb_is_refused_before_anything_is_extracted(tmp_path, kind)
     more than 1 GiB, more than 10,000 members. Refused in one line, nothing written
     (TMPDIR stays empty), in a process whose memory stays that of Python and numpy."""
     import resource
+
     from ssp import package
     bomb = tmp_path / "bomb.ssp"
     with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as z:

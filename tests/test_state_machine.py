@@ -151,7 +151,8 @@ class Prober:
         outcome = self.call(f, name)
         after = self.get_output(f)
         f.freeInstance()
-        classify = lambda status: E if status == 3 else (A if status in (0, 1, 2) else f"status {status}")
+        def classify(status):
+            return E if status == 3 else (A if status in (0, 1, 2) else f"status {status}")
         return classify(outcome), classify(after)
 
     def table(self):

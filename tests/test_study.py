@@ -17,8 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments.study import MEASURED, load_spec, read_table, run_study
+from experiments.study import run_study
 from experiments.study_report import spearman
+from experiments.study_spec import MEASURED, load_spec
+from experiments.study_table import read_table
 from nnhfc.cli import main
 
 #: a small study of the default (rigid) system: 4 samples x 2 grid points x 2 steps = 16 runs
@@ -462,7 +464,7 @@ def test_the_example_spec_is_valid_for_the_built_system(ssp):
     """examples/study.toml (the README's): 16 samples x 3 steps; every one of its parameter
     sets passes the check the FMUs' initialization applies (the wall at x = 1.0 is in
     reach of every arm of its ranges)."""
-    from experiments.study import check_spec
+    from experiments.study_spec import check_spec
     from ssp.ssd import open_system
     from tests.conftest import ROOT
     spec = load_spec(ROOT / "examples" / "study.toml", system=ssp)

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from plant_models.arm import PlanarKinematics
-from plant_models.surfaces import (Circle, ConstrainedKinematics, SingularContactError,
-                                   UnreachableError, Wall)
+from plant_models.surfaces import Circle, ConstrainedKinematics, SingularContactError, UnreachableError, Wall
 
 CASES = {
     # benchmark wall x = 1.2, its three-link variant, a tilted wall, the circle
@@ -124,9 +123,9 @@ def test_bad_surface_parameters():
 
 
 # -- the kernels (S1, S2, R1-R3), each against the geometry it stands for -------------------
-from types import SimpleNamespace                                              # noqa: E402
+from types import SimpleNamespace  # noqa: E402
 
-from plant_models import surfaces as S                                        # noqa: E402
+from plant_models import surfaces as S  # noqa: E402
 
 RNG = np.random.default_rng(11)
 

@@ -186,6 +186,7 @@ def test_a_valid_file_of_exactly_max_bytes_loads(tmp_path):
 def test_a_file_that_grows_past_the_limit_after_its_size_was_read_is_refused(tmp_path, monkeypatch):
     """The size is checked again on what was read (a file can grow between fstat and read)."""
     import os
+
     from fmu_controller.weights import MAX_BYTES
     path = tmp_path / "w.json"
     with open(path, "wb") as fh:

@@ -18,14 +18,14 @@ Built by ``nnhfc build``; the sizes (joints, hidden units) are fixed at build ti
 import math
 
 import numpy as np
+from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, Integer
+from pythonfmu.enums import Fmi2Status
 
 from fmu_controller.kernels import controller_advance, controller_outputs, native_config
 from fmu_controller.law import ControllerParameters, NNHybridLaw
 from fmu_controller.weights import load_weights, save_weights
 from fmu_runtime.slave import ArraySlave, all_finite, build_config, jit_enabled
 from plant_models.contact import surface_constants
-from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, Integer
-from pythonfmu.enums import Fmi2Status
 
 
 class NNHybridController(ArraySlave):

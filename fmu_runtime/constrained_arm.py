@@ -19,12 +19,12 @@ Built by ``nnhfc build``; the number of joints is fixed at build time
 """
 
 import numpy as np
+from pythonfmu import DefaultExperiment
 
-from plant_models.contact import OK, native_config, plant_advance, plant_outputs
 from fmu_runtime.slave import ArraySlave, all_finite, build_config, jit_enabled
+from plant_models.contact import OK, native_config, plant_advance, plant_outputs
 from plant_models.integrators import rk4
 from plant_models.plant import ConstrainedArmPlant, PlantParameters
-from pythonfmu import DefaultExperiment
 
 
 class ConstrainedArm(ArraySlave):
