@@ -270,14 +270,15 @@ def reference_run(stop):
 def sweep_runs(ssp, runs=14, stop=1.0):
     """14 runs (K_f from 1 to 4.25) in a pool of 1 worker, then of one per core. The
     pools' fork server is started before the clock (both pools use it)."""
-    from experiments.sweep import _pool_map, process_pool, run_step
+    from experiments.parallel import pool_map, process_pool
+    from experiments.sweep import run_step
     with process_pool(1) as pool:
         pool.submit(int, 0).result()
     jobs = [(ssp, None, {"ctrl.Kf": str(1.0 + 0.25 * i)}, 1e-3, stop, None, {}) for i in range(runs)]
     out = {"run_s": stop}
     for workers in (1, os.cpu_count() or 1):
         t0 = time.perf_counter()
-        _pool_map(run_step, jobs, workers, progress=False)
+        pool_map(run_step, jobs, workers, progress=False)
         out[f"workers_{workers}_s"] = time.perf_counter() - t0
     cores = os.cpu_count() or 1
     out["parallel_efficiency"] = out["workers_1_s"] / (cores * out[f"workers_{cores}_s"])

@@ -9,13 +9,15 @@ results with the component prefixes dropped (``ctrl.e[1]`` -> ``e[1]``) so that
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from ssp.ssd import open_system
 
 from .master import ComponentSpec, DivergenceError, Master, MasterError, SetupError
 from .observers import DivergenceDetector, Progress, Recorder
 from .results import WriteError
 
-__all__ = ["build_master", "run_system", "stream_system", "stream_ssd", "WINDOW"]
+__all__ = ["build_master", "run_system", "stream_system", "stream_ssd", "RunWatch", "WINDOW"]
 
 #: the points a streamed run holds at a time (:class:`~cosim.observers.Recorder`'s window)
 WINDOW = 2048
@@ -58,9 +60,9 @@ def run_system(path, variant=None, settings=None, step=None, stop=None, progress
         With the reason (a failed FMU call, an unsolved loop, a divergence),
         after freeing every FMU. ``exc.partial`` holds the results so far.
     """
+    watch = RunWatch(progress, divergence_limit, record, extra, tuple(observers))
     with open_system(path, variant) as ssd:
-        return _run(ssd, settings, step, stop, progress, divergence_limit, record, extra, observers,
-                    **options)
+        return _run(ssd, settings, step, stop, watch, options)
 
 
 def stream_system(path, variant=None, settings=None, step=None, stop=None, sinks=(), progress=False,
@@ -75,26 +77,40 @@ def stream_system(path, variant=None, settings=None, step=None, stop=None, sinks
     on (a divergence found in them wins over a failed call, as in :func:`run_system`).
     """
     with open_system(path, variant) as ssd:
-        return stream_ssd(ssd, settings, step, stop, sinks, progress, divergence_limit, record, extra,
-                          observers, **options)
+        return stream_ssd(ssd, settings, step, stop, sinks=sinks, progress=progress,
+                          divergence_limit=divergence_limit, record=record, extra=extra,
+                          observers=observers, **options)
 
 
-def _observed(ssd, settings, step, stop, progress, divergence_limit, record, extra, more, options, **window):
+@dataclass(frozen=True)
+class RunWatch:
+    """What a run of a system records and watches, beside the master's own options: the
+    progress line, the divergence limit, the recorded names (``record``: instead of every
+    real scalar output; ``extra``: as well, where they exist) and further observers."""
+
+    progress: bool = False
+    divergence_limit: float = 1e6
+    record: dict | None = None
+    extra: dict | None = None
+    observers: tuple = ()
+
+
+def _observed(ssd, settings, step, stop, watch: RunWatch, options, **window):
     """The :class:`Recorder` (``window``, ``sinks``: :class:`Recorder`'s) and the master
-    with it, a divergence detector, the progress line if asked, then ``more``."""
-    rec = Recorder(record, extra=extra, **window)
-    observers = [rec, DivergenceDetector(rec, divergence_limit)]
-    if progress:
+    with it, a divergence detector, the progress line if asked, then the watch's observers."""
+    rec = Recorder(watch.record, extra=watch.extra, **window)
+    observers = [rec, DivergenceDetector(rec, watch.divergence_limit)]
+    if watch.progress:
         observers.append(Progress())
-    observers += list(more)
+    observers += list(watch.observers)
     return rec, build_master(ssd, settings, step, stop, observers=observers, **options)
 
 
 def stream_ssd(ssd, settings=None, step=None, stop=None, sinks=(), progress=False, divergence_limit=1e6,
                record=None, extra=None, observers=(), **options):
     """:func:`stream_system` of a system already open (:func:`ssp.ssd.open_system`'s)."""
-    rec, master = _observed(ssd, settings, step, stop, progress, divergence_limit, record, extra,
-                            observers, options, window=WINDOW, sinks=list(sinks))
+    watch = RunWatch(progress, divergence_limit, record, extra, tuple(observers))
+    rec, master = _observed(ssd, settings, step, stop, watch, options, window=WINDOW, sinks=list(sinks))
     try:
         master.run()
     except BaseException as exc:
@@ -121,9 +137,8 @@ def _meta(ssd, master):
                         else f"Python ({master.native_reason})"}
 
 
-def _run(ssd, settings, step, stop, progress, divergence_limit, record, extra, more=(), **options):
-    rec, master = _observed(ssd, settings, step, stop, progress, divergence_limit, record, extra, more,
-                            options)
+def _run(ssd, settings, step, stop, watch: RunWatch, options):
+    rec, master = _observed(ssd, settings, step, stop, watch, options)
     try:
         master.run()
     except MasterError as exc:

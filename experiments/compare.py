@@ -114,8 +114,8 @@ def compare(path, variant=None, settings=None, stop=None, step=None, workers=3, 
     out = {}
     from concurrent.futures import as_completed
 
+    from .parallel import interrupted, process_pool, stop_pool
     from .progress import Tracker
-    from .sweep import interrupted, process_pool, stop_pool
     pool = process_pool(min(workers, len(jobs)))
     try:
         with Tracker(len(jobs), "compare", enabled=progress) as tracker:

@@ -25,7 +25,7 @@ Only figures travel back from a worker, never time series. Rows are written to
 is sorted by run at the end, so an interrupted and resumed study ends with the table
 an uninterrupted one gives (the :data:`MEASURED` columns aside: wall time and real-time factor).
 
-Workers are local processes (:func:`experiments.sweep.process_pool`) or a dask.distributed
+Workers are local processes (:func:`experiments.parallel.process_pool`) or a dask.distributed
 cluster. Either way a worker opens the system once and keeps its FMU instances between
 runs (:class:`cosim.master.InstancePool`, ``fmi2Reset``): the same figures, to the
 last bit, as fresh instances (``tests/test_study.py``).
@@ -74,7 +74,7 @@ def _worker_system(path, variant):
 def _worker_pool():
     from cosim.master import InstancePool
     if "pool" not in _WORKER:              # the first task of this process (a Dask worker's too)
-        from .sweep import one_blas_thread
+        from .parallel import one_blas_thread
         one_blas_thread()
         _WORKER["pool"] = InstancePool()
     return _WORKER["pool"]
@@ -109,11 +109,11 @@ def run_one(ssd, settings, h, stop, every=None, ref=None, options=None, instance
     from .runs import stream_ssd
     from .stability import force_loop_for, stability_limit
     from .summary import OnlineSummary
-    from .sweep import ContactWatch, GridRows, _scenario, grid_errors
+    from .sweep import ContactWatch, GridRows, grid_errors, scenario_of
 
     row = _row()
     try:
-        sc, ideal = _scenario(ssd, settings)
+        sc, ideal = scenario_of(ssd, settings)
         row["predicted_limit_s"] = float(stability_limit(force_loop_for(sc, ideal)))
     except Exception:  # noqa: BLE001 - not the project's controller and plant
         row["predicted_limit_s"] = ""
@@ -151,17 +151,18 @@ def run_one(ssd, settings, h, stop, every=None, ref=None, options=None, instance
 def run_task(system, task):
     """A worker's task: the runs of one parameter set (all its steps when the reference
     is wanted, else one), as ``[(run, row, stats)]``. ``system`` is a path or a
-    :class:`~experiments.sweep.Shipped` SSP (a Dask worker gets it once, not per task)."""
-    from .sweep import _local, _reference_task, _scenario
-    path = _local(system)
+    :class:`~experiments.parallel.Shipped` SSP (a Dask worker gets it once, not per task)."""
+    from .parallel import local_path
+    from .sweep import reference_task, scenario_of
+    path = local_path(system)
     ssd = _worker_system(path, task["variant"])
     pool = _worker_pool()
     ref = None
     if task["reference"]:
-        sc, _ = _scenario(ssd, task["settings"])
+        sc, _ = scenario_of(ssd, task["settings"])
         sc.stop_time = task["stop"]
         try:
-            ref = _reference_task((sc, task["every"]))
+            ref = reference_task((sc, task["every"]))
         except Exception as exc:  # noqa: BLE001
             ref = exc
     out = []
@@ -247,8 +248,8 @@ def _study_worker_init():
     thread), and Ctrl-C is the driver's: it stops the workers itself."""
     import signal
 
-    from .sweep import _exit_cleanly_on_sigterm
-    _exit_cleanly_on_sigterm()
+    from .parallel import exit_cleanly_on_sigterm
+    exit_cleanly_on_sigterm()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
@@ -261,7 +262,7 @@ def _run_local(system, tasks, workers, on_result, max_attempts=3, total=None):
     from concurrent.futures import FIRST_COMPLETED, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    from .sweep import process_pool, stop_pool
+    from .parallel import process_pool, stop_pool
 
     batches = Batcher(tasks, BATCH_S["local"], IN_FLIGHT * workers, total if total is not None else 1 << 62)
     retry = []                               # (task, attempts) whose worker died
@@ -320,7 +321,7 @@ def _run_dask(client, system, tasks, on_result, total=None):
     the scheduler runs again elsewhere."""
     from distributed import as_completed as dask_completed
 
-    from .sweep import Shipped
+    from .parallel import Shipped
     shipped = client.scatter(Shipped(system), broadcast=True, hash=False)
     slots = IN_FLIGHT * max(1, sum(client.nthreads().values()))
     batches = Batcher(tasks, BATCH_S["dask"], slots, total if total is not None else 1 << 62)
@@ -392,13 +393,13 @@ def run_study(spec: StudySpec, out, workers=None, dask=None, resume=False, progr
     StudyInterrupted
         On Ctrl-C: the finished runs are in ``runs.csv``.
     """
+    from .parallel import dask_client, worker_count
     from .progress import Tracker
-    from .sweep import _dask_client, worker_count
 
     if system_name is None:
         system_name = check_study(spec)
     workers = worker_count(workers)
-    client = _dask_client(dask) if dask is not None else None
+    client = dask_client(dask) if dask is not None else None
     table = RunTable(out, spec, resume, _sha256(spec.system))
     total = spec.n_runs()
     done_before = len(table.done)

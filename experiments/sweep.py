@@ -18,51 +18,17 @@ seconds), and reports:
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import multiprocessing
-import os
-import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
+
+from .parallel import Shipped, dask_client, interrupted, local_path, pool_map, process_pool, stop_pool, worker_count
 
 __all__ = ["DEFAULT_STEPS", "scenario_from_system", "run_step", "sweep", "stability_map",
            "observed_limit"]
 
 DEFAULT_STEPS = (1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2)
-
-
-class Shipped:
-    """An SSP that travels with the task (for workers that do not share the file system)."""
-
-    def __init__(self, path):
-        file, sep, variant = str(path).partition(".ssp:")
-        file = file + ".ssp" if sep else file
-        with open(file, "rb") as fh:
-            self.data = fh.read()
-        self.name = os.path.basename(file)
-        self.suffix = f":{variant}" if sep else ""
-        import hashlib
-        self.digest = hashlib.sha256(self.data).hexdigest()[:16]
-
-    def materialize(self):
-        """The SSP's path on this machine (written once per content)."""
-        import tempfile
-        folder = os.path.join(tempfile.gettempdir(), "nnhfc_shipped", self.digest)
-        target = os.path.join(folder, self.name)
-        if not os.path.exists(target):
-            os.makedirs(folder, exist_ok=True)
-            tmp = f"{target}.{os.getpid()}.tmp"
-            with open(tmp, "wb") as fh:
-                fh.write(self.data)
-            os.replace(tmp, target)
-        return target + self.suffix
-
-
-def _local(path):
-    return path.materialize() if isinstance(path, Shipped) else path
 
 
 def scenario_from_system(path, variant=None, settings=None):
@@ -71,7 +37,7 @@ def scenario_from_system(path, variant=None, settings=None):
     from ssp.ssd import open_system
 
     with open_system(path, variant) as ssd:
-        return _scenario(ssd, settings)
+        return scenario_of(ssd, settings)
 
 
 def bound_parameters(ssd):
@@ -115,7 +81,7 @@ def check_settings(path, variant=None, settings=None):
 
     with open_system(path, variant) as ssd:
         try:
-            sc, _ = _scenario(ssd, {})
+            sc, _ = scenario_of(ssd, {})
         except ParameterError:
             return
         for key, value in (settings or {}).items():
@@ -127,7 +93,9 @@ def check_settings(path, variant=None, settings=None):
         ConstrainedArmPlant(sc.plant).initial_state()
 
 
-def _scenario(ssd, settings):
+def scenario_of(ssd, settings):
+    """The :class:`~experiments.scenarios.Scenario` of an open system with ``settings`` applied,
+    and whether it senses ideally."""
     from .scenarios import Scenario
 
     sets, ideal = bound_parameters(ssd)
@@ -143,7 +111,7 @@ def run_step(args):
     """One co-simulation (a process-pool task). Returns a plain dict; a run that fails
     after it started is ``diverged``, one that cannot start raises its :class:`SetupError`."""
     path, variant, settings, h, stop, every, options = args
-    path = _local(path)
+    path = local_path(path)
     from cosim.master import MasterError, SetupError
     from experiments.runs import stream_system
     t0 = time.perf_counter()
@@ -169,104 +137,6 @@ def run_step(args):
     if grid is not None:
         out.update(grid.result())
     return out
-
-
-#: imported once by the fork server, so that its workers start with them (not the
-#: project's packages: an FMU's script must import its own copy from its resources)
-_PRELOAD = ["numpy", "scipy.linalg", "fmpy", "fmpy.fmi2", "numba", "experiments.warm"]
-
-
-def worker_count(workers):
-    """``workers`` processes, all cores for None; a ValueError for anything but an int >= 1."""
-    if workers is None:
-        return os.cpu_count() or 1
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers = {workers!r}: must be an integer >= 1")
-    return workers
-
-
-def process_pool(workers, initializer=None):
-    """A pool of fresh processes: every co-simulation loads its FMUs in a process
-    of its own, never in the caller (pythonfmu FMUs loaded and freed many times in
-    one process have corrupted its heap at exit here).
-
-    Workers fork from a server that has imported :data:`_PRELOAD` (numba alone
-    takes a third of a second to import; :mod:`experiments.warm` builds numba's
-    compiler contexts and loads the master's C loop), where the platform has
-    one; else they are spawned.
-    """
-    if "forkserver" in multiprocessing.get_all_start_methods():
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload([m for m in _PRELOAD if importlib.util.find_spec(m.split(".")[0])])
-    else:
-        ctx = multiprocessing.get_context("spawn")
-    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                               initializer=initializer or _exit_cleanly_on_sigterm)
-
-
-def _exit_cleanly_on_sigterm():
-    """In a worker: SIGTERM (the pool shutting down, the user's kill) exits through every
-    ``with`` and ``finally``, so that the extracted archives and FMUs are removed; BLAS on
-    one thread (:func:`one_blas_thread`).
-
-    The first SIGTERM raises SystemExit and puts SIGTERM's default back: a worker's task
-    loop (concurrent.futures) catches a SystemExit raised inside a task as the task's
-    error and waits for the next one, so a worker signalled mid-run unwound the run and
-    lived on, and a study interrupted then hung at exit joining it. A second SIGTERM
-    (:func:`stop_processes`) ends it."""
-    import signal
-
-    def stop(signum, frame):
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        sys.exit(143)
-
-    signal.signal(signal.SIGTERM, stop)
-    one_blas_thread()
-
-
-def stop_processes(procs, grace=0.25):
-    """End the worker processes ``procs`` now: SIGTERM (each unwinds its run, removing its
-    extracted files: :func:`_exit_cleanly_on_sigterm`), then, for any still alive after
-    ``grace`` seconds in all, SIGTERM again (the default action now) and, failing that,
-    SIGKILL. Unwinding a run takes milliseconds; a worker that unwound it waits for its
-    next task and is alive at ``grace``."""
-    procs = [p for p in procs if p.is_alive()]
-    for p in procs:
-        try:
-            p.terminate()
-        except Exception:  # noqa: BLE001 - gone already
-            pass
-    deadline = time.monotonic() + grace
-    for p in procs:
-        p.join(max(0.0, deadline - time.monotonic()))
-    for again in (lambda p: p.terminate(), lambda p: p.kill()):
-        alive = [p for p in procs if p.is_alive()]
-        for p in alive:
-            try:
-                again(p)
-            except Exception:  # noqa: BLE001
-                pass
-        for p in alive:
-            p.join(grace)
-
-
-def one_blas_thread():
-    """numpy's BLAS on one thread in this (worker) process.
-
-    OpenBLAS starts a thread per core and keeps them spinning after each call; with one
-    worker per core, the spinning threads of each worker took the other's core: two
-    workers of a 200-run study ran at 0.6 times the rate of one (stepping 50 -> 110 ms a
-    run; ``benchmarks/bench_study.py``). The matrices here are far below OpenBLAS's
-    threading threshold, so no result changes (tests/test_study.py replays a worker's
-    run in the main process, bit for bit). Dask's nanny sets ``OPENBLAS_NUM_THREADS=1``
-    for its workers itself; this covers workers started without one."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - a dependency; a worker without it runs as before
-        return
-    import numpy  # noqa: F401 - numpy and scipy carry a BLAS each: both loaded, then both limited
-    import scipy.linalg  # noqa: F401
-    threadpool_limits(1)
 
 
 def contact_lost(res, factor=4.0):
@@ -376,51 +246,6 @@ def grid_errors(run, ref):
             "rms_err_lambda": float(np.sqrt(np.mean(dl ** 2)))}
 
 
-def stop_pool(pool):
-    """Stop a local pool now: pending tasks cancelled, running workers ended
-    (:func:`stop_processes`); its ``with`` would wait for the running tasks to finish."""
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    stop_processes(procs)
-
-
-def interrupted(exc) -> bool:
-    """``exc`` is Ctrl-C or the command line's SIGTERM (a BaseException that is no Exception),
-    on which a command keeps what is finished."""
-    return isinstance(exc, BaseException) and not isinstance(exc, Exception)
-
-
-def _pool_map(fn, jobs, workers, progress=True, label="runs", client=None, results=None):
-    """``[fn(job) for job in jobs]`` on a Dask cluster or local processes; ``results`` (a
-    list as long as ``jobs``), when given, is filled as they finish, so that a caller
-    interrupted keeps those finished. Ctrl-C or SIGTERM stops the pool at once."""
-    from .progress import Tracker
-    results = [None] * len(jobs) if results is None else results
-    with Tracker(len(jobs), label, enabled=progress) as tracker:
-        if client is not None:                  # a Dask cluster
-            from distributed import as_completed as dask_completed
-            futs = {f: i for i, f in enumerate(client.map(fn, jobs, pure=False))}
-            try:
-                for f in dask_completed(list(futs)):
-                    results[futs[f]] = f.result()
-                    tracker.advance("dask")
-            except BaseException:
-                client.cancel(list(futs))
-                raise
-            return results
-        pool = process_pool(max(1, min(workers, len(jobs))))
-        try:
-            futs = {pool.submit(fn, j): i for i, j in enumerate(jobs)}
-            for f in as_completed(futs):
-                results[futs[f]] = f.result()
-                tracker.advance()
-        except BaseException:
-            stop_pool(pool)
-            raise
-        pool.shutdown()
-    return results
-
-
 def common_grid(steps, T, what="--steps"):
     """The grid errors against the reference are measured on: every least common multiple
     of ``steps`` (whole nanoseconds), which must each divide ``T`` and not exceed it."""
@@ -436,7 +261,8 @@ def common_grid(steps, T, what="--steps"):
     return every
 
 
-def _reference_task(args):
+def reference_task(args):
+    """The monolithic reference of ``(scenario, every)`` on the grid ``every``, as plain data."""
     scenario, every = args
     from .reference import simulate_reference
     res = simulate_reference(scenario, output_interval=every)
@@ -453,7 +279,7 @@ def observed_limit(path, variant, settings, h_stable, h_unstable, stop_stab, cli
     is ``inf`` when no unstable step was found up to ``h_stable * 2**max_doublings``.
     """
     options = dict(options or {})
-    settings = at_operating_point(_local(path), variant, settings)
+    settings = at_operating_point(local_path(path), variant, settings)
     pool = client if client is not None else process_pool(1)
 
     def unstable(h):
@@ -510,21 +336,21 @@ def sweep(path, variant=None, settings=None, steps=DEFAULT_STEPS, stop=None, wor
     scenario.stop_time = T
     workers = worker_count(workers)
     t0 = time.perf_counter()
-    client = _dask_client(dask) if dask is not None else None
+    client = dask_client(dask) if dask is not None else None
     where = Shipped(path) if client is not None else str(path)
     jobs = [(where, variant, settings, h, T, every, options) for h in steps]
     finished = [None] * len(jobs)
     ref_future = None
     try:
         if client is not None:
-            ref_future = client.submit(_reference_task, (scenario, every), pure=False)
-            runs = _pool_map(run_step, jobs, workers, progress, client=client, results=finished)
+            ref_future = client.submit(reference_task, (scenario, every), pure=False)
+            runs = pool_map(run_step, jobs, workers, progress, client=client, results=finished)
             ref = ref_future.result()
         else:
             refpool = process_pool(1)
             try:
-                ref_future = refpool.submit(_reference_task, (scenario, every))
-                runs = _pool_map(run_step, jobs, max(1, workers - 1) if workers > 1 else 1, progress,
+                ref_future = refpool.submit(reference_task, (scenario, every))
+                runs = pool_map(run_step, jobs, max(1, workers - 1) if workers > 1 else 1, progress,
                                  results=finished)
                 ref = ref_future.result()
             except BaseException:
@@ -573,7 +399,7 @@ def sweep(path, variant=None, settings=None, steps=DEFAULT_STEPS, stop=None, wor
 
 def step_rows(runs, ref):
     """The sweep's table: a row per run of ``runs`` (in the order of their steps) with its
-    errors against the reference ``ref`` (:func:`_reference_task`; None: no errors), the
+    errors against the reference ``ref`` (:func:`reference_task`; None: no errors), the
     observed order between a step and the one before it, the Richardson estimate."""
     rows = []
     p = ref["q1"].shape[1] if ref is not None else None
@@ -668,14 +494,6 @@ def find_limit(path, variant, settings, h_start, stop_stability, options, h_min=
         return _bisect(unstable, h, None, 0.03, 5)
     finally:
         pool.shutdown()
-
-
-def _dask_client(dask):
-    try:
-        from distributed import Client
-    except ImportError:
-        raise ValueError("--dask needs dask.distributed: pip install 'dask[distributed]'") from None
-    return dask if isinstance(dask, Client) else Client(dask)
 
 
 def history_run(path, variant, settings, h, stop, options):

@@ -1,4 +1,4 @@
-"""Imported by the sweep's fork server (:func:`experiments.sweep.process_pool`), so that
+"""Imported by the sweep's fork server (:func:`experiments.parallel.process_pool`), so that
 every worker forks with the one-time costs of a co-simulation already paid:
 
 - numba's CPU target: its typing and target contexts are built on the first

@@ -505,17 +505,10 @@ def cmd_sweep(args) -> int:
     import csv
 
     from cosim.results import Results
+    from experiments.parallel import process_pool, stop_pool
     from experiments.plots import history_plot, sweep_plots
     from experiments.scenarios import parse_settings
-    from experiments.sweep import (
-        DEFAULT_STEPS,
-        check_settings,
-        history_run,
-        process_pool,
-        stability_map,
-        stop_pool,
-        sweep,
-    )
+    from experiments.sweep import DEFAULT_STEPS, check_settings, history_run, stability_map, sweep
 
     _check_positive(args, "stop", "stability_stop", "history_step", "workers")
     check_system(args.ssp)

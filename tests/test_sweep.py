@@ -117,7 +117,7 @@ def test_sweep_workers_fork_warm_and_without_the_core():
     its own copy)."""
     import multiprocessing
 
-    from experiments.sweep import process_pool
+    from experiments.parallel import process_pool
     from experiments.warm import warmed
     if "forkserver" not in multiprocessing.get_all_start_methods():
         pytest.skip("no forkserver on this platform: workers are spawned cold")
@@ -128,7 +128,7 @@ def test_sweep_workers_fork_warm_and_without_the_core():
 
 @pytest.mark.parametrize("workers", [0, -2, 1.5, True])
 def test_a_worker_count_below_one_is_refused(workers):
-    from experiments.sweep import worker_count
+    from experiments.parallel import worker_count
     with pytest.raises(ValueError, match=r"workers = .*: must be an integer >= 1"):
         worker_count(workers)
     assert worker_count(None) == (os.cpu_count() or 1) and worker_count(3) == 3
@@ -310,7 +310,7 @@ def test_bisect_narrows_to_the_ratio_in_log_h():
 
 
 def test_a_worker_count_is_an_int_of_at_least_one():
-    from experiments.sweep import worker_count
+    from experiments.parallel import worker_count
     assert worker_count(1) == 1
     with pytest.raises(ValueError, match=r"^workers = 0: must be an integer >= 1$"):
         worker_count(0)
@@ -388,8 +388,8 @@ def test_ctrl_c_keeps_the_rows_of_the_steps_run(ssp, tmp_path):
                                     lambda line: line.startswith("  runs: 1/4 done"), signal.SIGINT)
     assert code == 130, lines
     ours = [x for x in lines if x.startswith("nnhfc:")]
-    m = re.fullmatch(rf"nnhfc: interrupted: ([1-4]) of 4 steps run, kept in {re.escape(str(out / 'sweep.csv'))}",
-                     lines[-1])
+    m = re.fullmatch(rf"nnhfc: interrupted: ([1-4]) of 4 steps run, kept in {re.escape(str(out / 'sweep.csv'))}"
+                     r"( \(no errors: the reference had not finished\))?", lines[-1])
     assert m and ours == [lines[-1]], lines
     rows = (out / "sweep.csv").read_text().splitlines()
     assert rows[0].startswith("h,diverged,max_err_q1,")
@@ -397,5 +397,8 @@ def test_ctrl_c_keeps_the_rows_of_the_steps_run(ssp, tmp_path):
     for row in rows[1:]:
         h, diverged, err = row.split(",")[:3]
         assert float(h) in steps and diverged == "False"
-        assert 0 < float(err) < 2 * float(h) * 0.5, row
+        if m.group(2):              # the reference (200 s) still running: the rows say so, blank
+            assert err == "", row
+        else:
+            assert 0 < float(err) < 2 * float(h) * 0.5, row
     assert sorted(p.name for p in out.iterdir()) == ["sweep.csv"]
