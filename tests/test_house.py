@@ -79,3 +79,12 @@ def test_a_cycle_is_rejected(tmp_path):
 def test_ruff_is_clean():
     run = subprocess.run([_tool("ruff"), "check", "--no-cache", "."], cwd=ROOT, capture_output=True, text=True)
     assert run.returncode == 0, run.stdout + run.stderr
+
+
+def test_commit_subjects_since_the_rule():
+    """Every commit since the rule (e9a3d75): a subject of at most 72 characters and a body
+    (.ci/commit-subjects; a checkout without that history has nothing to check)."""
+    if not (ROOT / ".git").exists():
+        pytest.skip("no git history here (an unpacked archive): no commits to check")
+    run = subprocess.run(["bash", str(ROOT / ".ci" / "commit-subjects")], cwd=ROOT, capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout + run.stderr
