@@ -16,7 +16,7 @@ functions of numba's runtime the code calls, so the libraries need libc and libm
 
 The objects are cached in the user's cache (:func:`cosim.ccompiler.user_cache`), keyed
 by the core, the numba and llvmlite versions, the runtime source, this module, the
-targets and the compiler command: the first build after a change of the core takes about a minute more.
+targets and the compiler command: the first build after a change of the core takes about 3 minutes more on 2 cores.
 """
 
 from __future__ import annotations
