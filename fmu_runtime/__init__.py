@@ -2,6 +2,9 @@
 
 * :mod:`fmu_runtime.slave`: the FMI adapter both slaves share
   (:class:`~fmu_runtime.slave.ArraySlave`, over pythonfmu's ``Fmi2Slave``);
+* :mod:`fmu_runtime.nn_hybrid_controller` and :mod:`fmu_runtime.constrained_arm`: the two
+  slaves, named after their model identifiers (the in-process FMUs, and the source of the
+  native FMUs' variable tables);
 * ``native/``: the C sources of the FMUs' native libraries: ``fmu_core.c`` (every FMI
   call once), ``fmi2_native.c`` and ``fmi3_native.c`` (the two ABIs over it),
   ``nnhfc_model.h`` (the variable table's types); ``kernels_rt.c``, the few functions of
