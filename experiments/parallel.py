@@ -150,8 +150,18 @@ def stop_pool(pool):
     """Stop a local pool now: pending tasks cancelled, running workers ended
     (:func:`stop_processes`); its ``with`` would wait for the running tasks to finish."""
     procs = list((getattr(pool, "_processes", None) or {}).values())
+    results = getattr(pool, "_result_queue", None)        # shutdown(wait=False) forgets it
     pool.shutdown(wait=False, cancel_futures=True)
     stop_processes(procs)
+    # A worker ended while it was sending a result (more than a pipe holds) leaves half a
+    # message in the result pipe: the pool's manager thread then waits in recv() for the
+    # rest, which only end-of-file ends, and the interpreter's exit joins that thread for
+    # ever (concurrent.futures' _python_exit; seen as a sweep that hung after Ctrl-C, one
+    # time in 21). This process holds the pipe's last write end: closing it gives the
+    # thread its end-of-file, it takes the pool for broken and exits.
+    writer = getattr(results, "_writer", None)
+    if writer is not None:
+        writer.close()
 
 
 def interrupted(exc) -> bool:

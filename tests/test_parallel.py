@@ -1,0 +1,70 @@
+"""experiments.parallel: stopping a pool at once, and the process exiting after it."""
+
+import subprocess
+import sys
+import textwrap
+import time
+
+from conftest import ROOT
+
+#: a worker that has begun to send a result and is ended before the rest: the first bytes
+#: of a message of 10**6 bytes (multiprocessing's 4-byte length, then the payload) are
+#: written on the pool's result pipe, as a worker ended mid-send leaves them
+HALF_SENT = textwrap.dedent("""
+    import os, struct, sys, time
+    sys.path.insert(0, {root!r})
+    from experiments.parallel import process_pool, stop_pool
+
+    def half_send(marker):
+        frame = sys._getframe()
+        while "result_queue" not in frame.f_locals:          # concurrent.futures' _process_worker
+            frame = frame.f_back
+        os.write(frame.f_locals["result_queue"]._writer.fileno(), struct.pack("!i", 10**6) + b"x" * 1000)
+        open(marker, "w").close()
+        time.sleep(600)
+
+    if __name__ == "__main__":
+        pool = process_pool(1)
+        pool.submit(half_send, sys.argv[1])
+        while not os.path.exists(sys.argv[1]):
+            time.sleep(0.01)
+        time.sleep(0.2)                                       # the manager thread is in recv()
+        stop_pool(pool)
+        print("stopped", flush=True)
+""")
+
+
+def test_a_pool_stopped_mid_send_lets_the_process_exit(tmp_path):
+    """A worker ended while sending a result (half a message in the pipe) used to leave the
+    pool's manager thread in recv() for ever, and the interpreter's exit joined it: the sweep
+    hung after Ctrl-C. After :func:`stop_pool` the process exits 0 within seconds."""
+    script = tmp_path / "half_sent.py"
+    script.write_text(HALF_SENT.format(root=str(ROOT)))
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, str(script), str(tmp_path / "sending")], capture_output=True,
+                       text=True, timeout=30)
+    took = time.monotonic() - t0
+    assert r.returncode == 0 and r.stdout == "stopped\n", r.stderr[-2000:]
+    assert took < 20, took
+
+
+def test_stop_pool_ends_a_running_worker_and_cancels_the_rest():
+    """``stop_pool`` on a pool with one task running (for ten minutes) and two waiting: the
+    worker process is gone within its grace times (2 x 0.25 s, then SIGKILL), and the waiting
+    tasks are cancelled or failed (the pool broken), none run."""
+    from experiments.parallel import process_pool, stop_pool
+
+    pool = process_pool(1)
+    running = pool.submit(time.sleep, 600)
+    waiting = [pool.submit(time.sleep, 600) for _ in range(2)]
+    deadline = time.monotonic() + 30
+    while not running.running() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    procs = list(pool._processes.values())
+    assert running.running() and len(procs) == 1
+    t0 = time.monotonic()
+    stop_pool(pool)
+    assert not any(p.is_alive() for p in procs)
+    assert time.monotonic() - t0 < 5
+    for f in waiting:
+        assert f.cancelled() or f.exception(timeout=10) is not None
