@@ -3,8 +3,10 @@
 Usage::
 
     python benchmarks/bench_fmi3.py [--stop 20] [--repeat 5] [--out out/benchmarks/fmi3.json]
+        [--dist2 DIR] [--dist3 DIR]
 
-Builds both versions into a temporary folder (``nnhfc build`` and ``nnhfc build --fmi 3``)
+Builds both versions into a temporary folder (``nnhfc build`` and ``nnhfc build --fmi 3``;
+``--dist2``/``--dist3`` time builds made already)
 and measures, alternating the versions ``--repeat`` times (the median is reported):
 
 * **the project's master** (``cosim.system.run_system`` on each version's
@@ -123,14 +125,19 @@ def main():
     ap.add_argument("--out", default="out/benchmarks/fmi3.json",
                     help="where the JSON goes (default: %(default)s, untracked; the recorded run is "
                          "benchmarks/results/fmi3.json: pass that path to record one)")
+    ap.add_argument("--dist2", help="an FMI 2.0 build to time (default: build one into a temporary folder)")
+    ap.add_argument("--dist3", help="an FMI 3.0 build to time (default: build one into a temporary folder)")
     a = ap.parse_args()
     from ssp.package import SSP_NAME
     results = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                            "platform": platform.platform()}, "stop": a.stop, "repeat": a.repeat}
     with tempfile.TemporaryDirectory(prefix="nnhfc_fmi3_") as tmp:
         tmp = Path(tmp)
-        print("building both versions ...", flush=True)
-        for version in ("2", "3"):
+        for version, given in (("2", a.dist2), ("3", a.dist3)):
+            if given:
+                (tmp / f"fmi{version}").symlink_to(Path(given).resolve(), target_is_directory=True)
+                continue
+            print(f"building FMI {version}.0 ...", flush=True)
             subprocess.run([sys.executable, "-m", "nnhfc.cli", "build", "--fmi", version, "--out",
                             str(tmp / f"fmi{version}")], check=True, capture_output=True, cwd=ROOT)
         runs = {f"{kind}_fmi{v}": [] for kind in KINDS for v in (2, 3)}

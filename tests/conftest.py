@@ -72,12 +72,19 @@ def shared(tmp_path_factory, name, make) -> Path:
 
 def shared_build(tmp_path_factory, name, *args) -> Path:
     """``nnhfc build *args`` into ``name`` in the run's folder, once per run (:func:`shared`;
-    a subprocess: pythonfmu imports the slaves)."""
+    a subprocess: pythonfmu imports the slaves). What the build printed on stderr (its
+    progress) is kept beside it, in :func:`build_log`."""
     def build(out):
         r = subprocess.run([sys.executable, "-m", "nnhfc.cli", "build", *args, "--out", str(out)],
                            capture_output=True, text=True)
         assert r.returncode == 0, f"nnhfc build {' '.join(args)} failed:\n{r.stderr[-3000:]}"
+        build_log(out).write_text(r.stderr)
     return shared(tmp_path_factory, name, build)
+
+
+def build_log(out: Path) -> Path:
+    """Where :func:`shared_build` keeps the stderr of the build into ``out``."""
+    return out.parent / f"{out.name}.stderr"
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -103,6 +110,12 @@ def private_tmpdir(tmp_path_factory):
 def dist(tmp_path_factory):
     """``nnhfc build`` (FMI 2.0) into the run's temporary folder, shared by the workers."""
     return shared_build(tmp_path_factory, "dist")
+
+
+@pytest.fixture(scope="session")
+def dist3(tmp_path_factory):
+    """``nnhfc build --fmi 3`` into the run's temporary folder, shared by the workers."""
+    return shared_build(tmp_path_factory, "dist3", "--fmi", "3")
 
 
 @pytest.fixture(scope="session")

@@ -90,15 +90,16 @@ def test_a_setting_that_changes_nothing_is_warned_about(tmp_path, capsys, sets, 
 
 
 @pytest.mark.slow
-def test_build_fmi3_counts_its_parts_right_and_says_fmi3(tmp_path):
-    """``nnhfc build --fmi 3``'s progress (plain lines off a terminal): parts 1..N in order,
-    N the parts there are (it ended at "12/11 done"), the kernels once (they were announced
-    three times), and every FMU's line saying FMI 3.0."""
+def test_build_fmi3_counts_its_parts_right_and_says_fmi3(dist3):
+    """``nnhfc build --fmi 3``'s progress (plain lines off a terminal; that of the run's
+    shared FMI 3.0 build): parts 1..N in order, N the parts there are (it ended at "12/11
+    done"), the kernels once (they were announced three times), and every FMU's line saying
+    FMI 3.0."""
     import re
 
-    r = run("build", "--fmi", "3", "--out", str(tmp_path / "fmi3"))
-    assert r.returncode == 0, r.stderr[-2000:]
-    lines = r.stderr.splitlines()
+    from tests.conftest import build_log
+
+    lines = build_log(dist3).read_text().splitlines()
     parts = [re.fullmatch(r"  build \(FMI 3\.0\) \[(\d+)/(\d+)\]: (.*)", line) for line in lines]
     assert all(parts), lines
     assert [int(m.group(1)) for m in parts] == list(range(1, len(parts) + 1))

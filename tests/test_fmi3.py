@@ -22,16 +22,6 @@ from ssp.package import SSP_NAME
 CTRL, PLANT = "NNHybridController.fmu", "ConstrainedArm.fmu"
 
 
-@pytest.fixture(scope="session")
-def dist3(tmp_path_factory):
-    """``nnhfc build --fmi 3`` into a temporary folder (a subprocess, as ``dist``)."""
-    out = tmp_path_factory.mktemp("dist3")
-    r = subprocess.run([sys.executable, "-m", "nnhfc.cli", "build", "--fmi", "3", "--out", str(out)],
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    return out
-
-
 class Instance3:
     """One FMI 3.0 instance by variable name; every logged message kept in ``log``."""
 

@@ -56,13 +56,15 @@ def _build(out, *args):
 
 
 @pytest.fixture(scope="module")
-def native2(tmp_path_factory):
-    return _build(tmp_path_factory.mktemp("native2"))
+def native2(dist):
+    """The FMI 2.0 build (the run's shared ``dist``: every build is native now)."""
+    return dist
 
 
 @pytest.fixture(scope="module")
-def native3(tmp_path_factory):
-    return _build(tmp_path_factory.mktemp("native3"), "--fmi", "3")
+def native3(dist3):
+    """The FMI 3.0 build (the run's shared ``dist3``)."""
+    return dist3
 
 
 def _compile(cc, src, out, *extra):

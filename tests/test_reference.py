@@ -349,12 +349,13 @@ def test_a_closed_loop_that_leaves_the_model_raises_what_scipys_path_raises():
     t = 0.22 s: the compiled kernels return NaN there, the integration ends at that
     evaluation, and the Python path names it (singular contact, or out of reach just
     past it: which one depends on the integrator's trial point), as under LSODA - instead
-    of DOP853 creeping towards it in steps of 1e-11 s for ever."""
-    for method in (COMPILED, "LSODA"):
+    of DOP853 creeping towards it in steps of 1e-11 s for ever. (LSODA at rtol = atol =
+    1e-6 meets the same point in 0.9 s; at 1e-9 it crept for 30 s first.)"""
+    for method, tol in ((COMPILED, 1e-9), ("LSODA", 1e-6)):
         sc = make_scenario("default", {**IDEAL, "ctrl.q1_amplitude": 3.0})
         sc.stop_time = 1.0
         with pytest.raises(ConstraintError, match=r"1\.369438"):
-            simulate_reference(sc, output_interval=0.01, method=method)
+            simulate_reference(sc, output_interval=0.01, method=method, rtol=tol, atol=tol)
 
 
 @pytest.mark.skipif(not jit_enabled(), reason="auto takes the compiled integrator only where numba is installed")
