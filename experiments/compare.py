@@ -78,10 +78,6 @@ def _exact_model_settings(ssd_path, variant, settings):
     return out
 
 
-#: the rows of a case kept for the plots: every point up to 2 x this many (the default
-#: 20 s at 1 ms, 20 001, whole), every 2nd, 4th, ... of a longer run (experiments.thinned)
-PLOT_ROWS = 12_000
-
 
 def _run_case(args):
     """One case, streamed (:func:`cosim.system.stream_system`): its figures on the fly
@@ -93,7 +89,7 @@ def _run_case(args):
     from experiments.runs import stream_system
 
     from .summary import OnlineSummary
-    from .thinned import ThinnedRows
+    from .thinned import PLOT_ROWS, ThinnedRows
 
     path, variant, settings, stop, step = args
     figures, rows = OnlineSummary(), ThinnedRows(PLOT_ROWS, every_column=True)

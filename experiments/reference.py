@@ -33,6 +33,7 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from cosim.observers import MAX_TABLE_BYTES
 from cosim.results import Results
 from fmu_controller import closed_loop
 from fmu_controller.law import NNHybridLaw
@@ -42,7 +43,7 @@ from plant_models.plant import ConstrainedArmPlant
 
 from .scenarios import Scenario
 
-__all__ = ["MonolithicSystem", "simulate_reference", "solve_loop", "METHODS", "COMPILED"]
+__all__ = ["MonolithicSystem", "simulate_reference", "reference_size", "size_text", "solve_loop", "METHODS", "COMPILED"]
 
 
 def solve_loop(lam0, B, tau0, T):
@@ -200,6 +201,12 @@ def simulate_reference(scenario: Scenario, output_interval: float | None = None,
     h = output_interval or scenario.step
     T = scenario.stop_time
     k = int(round(T / h))
+    rows, columns, need = _table_size(sys, T, h)
+    if need > MAX_TABLE_BYTES:
+        raise ValueError(f"stop = {T:g} s at output interval {h:g} s: the {rows} samples of "
+                         f"{columns} values would take {size_text(need)} in memory (at most "
+                         f"{size_text(MAX_TABLE_BYTES)}: a reference is kept whole); "
+                         "a longer output interval or a shorter stop")
     grid = np.arange(k + 1) * h
     grid[-1] = min(grid[-1], T)
     args = sys.kernel_args()
@@ -229,6 +236,29 @@ def simulate_reference(scenario: Scenario, output_interval: float | None = None,
         nfev, solver = int(sol.nfev), method
     meta = {"solver": solver, "rtol": rtol, "atol": atol, "nfev": nfev, "scenario": scenario.name, **meta}
     return Results(sys.signal_names(), data, meta)
+
+
+def reference_size(scenario: Scenario, output_interval: float | None = None):
+    """``(samples, values, bytes)``: what :func:`simulate_reference` of ``scenario`` would
+    hold in memory (the samples on ``t_k = k h``, each the closed loop's states and its
+    signals, as doubles), computed before anything is allocated. It refuses more than
+    :data:`cosim.observers.MAX_TABLE_BYTES`: the reference is kept whole (``nnhfc run``
+    streams; a reference is sampled on the grid it is compared on)."""
+    return _table_size(MonolithicSystem(scenario), scenario.stop_time, output_interval or scenario.step)
+
+
+def _table_size(sys, T, h):
+    rows = int(round(T / h)) + 1
+    columns = len(sys.initial_state()) + len(sys.signal_names())
+    return rows, columns, rows * columns * 8
+
+
+def size_text(n):
+    """``782 GiB``, ``7.28 TiB``: a size in memory, in the unit it reads best in."""
+    for unit, scale in (("TiB", 2 ** 40), ("GiB", 2 ** 30)):
+        if n >= scale:
+            return f"{n / scale:.3g} {unit}"
+    return f"{n / 2 ** 20:.3g} MiB"
 
 
 def _integrate_compiled(sys, args, grid, x0, rtol, atol):

@@ -261,6 +261,22 @@ def common_grid(steps, T, what="--steps"):
     return every
 
 
+def check_reference_fits(scenario, every):
+    """A ValueError, before anything runs, where the reference the steps are compared with
+    (on the grid ``every``, of ``scenario.stop_time``) would not fit in memory
+    (:func:`experiments.reference.reference_size`): the step runs stream, but they keep
+    q1 on that grid too, and the reference, refused in its worker, came only after them."""
+    from cosim.observers import MAX_TABLE_BYTES
+
+    from .reference import reference_size, size_text
+
+    rows, columns, need = reference_size(scenario, every)
+    if need > MAX_TABLE_BYTES:
+        raise ValueError(f"--stop {scenario.stop_time:g}: the reference on the {every:g} s grid the "
+                         f"steps are compared on would hold {rows} samples of {columns} values, "
+                         f"{size_text(need)} (at most {size_text(MAX_TABLE_BYTES)}); a shorter stop")
+
+
 def reference_task(args):
     """The monolithic reference of ``(scenario, every)`` on the grid ``every``, as plain data."""
     scenario, every = args
@@ -334,6 +350,7 @@ def sweep(path, variant=None, settings=None, steps=DEFAULT_STEPS, stop=None, wor
     T = float(stop if stop is not None else scenario.stop_time)
     every = common_grid(steps, T, "--steps")
     scenario.stop_time = T
+    check_reference_fits(scenario, every)
     workers = worker_count(workers)
     t0 = time.perf_counter()
     client = dask_client(dask) if dask is not None else None
@@ -497,10 +514,14 @@ def find_limit(path, variant, settings, h_start, stop_stability, options, h_min=
 
 
 def history_run(path, variant, settings, h, stop, options):
-    """One run's full results (for the time-history plot), as plain data for a pool."""
-    from experiments.runs import run_system
+    """One run for the time-history plot, as plain data for a pool: streamed, its rows
+    thinned (:class:`~experiments.thinned.ThinnedRows`, at most 2 x
+    :data:`~experiments.thinned.PLOT_ROWS` of them), so that its memory does not grow with
+    ``stop``. A run of at most that many points is kept whole (the default, 20 s at 1 ms)."""
+    from experiments.runs import stream_system
 
-    from .summary import robot_view
-    res, _ = run_system(path, variant, settings, step=h, stop=stop, **options)
-    view = robot_view(res)
-    return view.names, view.data, view.meta
+    from .thinned import PLOT_ROWS, ThinnedRows
+    rows = ThinnedRows(PLOT_ROWS, every_column=True)
+    meta, _ = stream_system(path, variant, settings, step=h, stop=stop, sinks=[rows], **options)
+    res = rows.results(meta)
+    return res.names, res.data, dict(res.meta, stride=rows.stride)

@@ -15,7 +15,12 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["ThinnedRows", "PLOT_COLUMNS"]
+__all__ = ["ThinnedRows", "PLOT_COLUMNS", "PLOT_ROWS"]
+
+#: the rows of a run kept for a plot of all its columns (``nnhfc compare``'s cases, the
+#: sweep's time history): every point up to 2 x this many (the default 20 s at 1 ms, 20 001,
+#: whole), every 2nd, 4th, ... of a longer run
+PLOT_ROWS = 12_000
 
 #: the columns (prefixes ``ctrl.``/``plant.`` dropped) :func:`experiments.plots.run_plot` draws
 PLOT_COLUMNS = ("lambda_true[1]", "lambda[1]", "lambda_d[1]", "W_norm", "V_norm")

@@ -552,8 +552,10 @@ def cmd_sweep(args) -> int:
         return _stopped(exc, f"{len(rows)} of {len(steps)} steps run, "
                                  + (f"kept in {out / 'sweep.csv'}" if rows else "nothing written")
                                  + (" (no errors: the reference had not finished)" if blank else ""))
+    stride = meta.get("stride", 1)
     images["history"] = history_plot(Results(names, data, meta), out / "time_history.png",
-                                     f"{result['system']} at h = {args.history_step * 1e3:g} ms")
+                                     f"{result['system']} at h = {args.history_step * 1e3:g} ms"
+                                     + (f" (every {stride} steps drawn)" if stride > 1 else ""))
     (out / "sweep.json").write_text(json.dumps(result, indent=2, default=float))
     _write_sweep_csv(out / "sweep.csv", result["steps"])
     for m in maps:

@@ -102,3 +102,49 @@ def test_a_study_refused_prints_no_plan(ssp, tmp_path):
     path.write_text(f'system = "{ssp}"\n[set]\n"plant.Fv" = -1\n')
     r = refused(cli("study", str(path), "--out", str(tmp_path / "out")), "[set] plant.Fv = -1.0: must be >= 0")
     assert r.stdout == "" and not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("stop, interval", [("1e9", None), ("1e5", "0.01")])
+def test_a_reference_too_long_to_hold_is_refused_before_it_allocates(tmp_path, stop, interval):
+    """``nnhfc reference --stop 1e9`` ended in numpy's traceback ("Unable to allocate 7.28
+    TiB"), ``--stop 1e6`` in numba's MemoryError: now one line with the samples, the values
+    a sample holds (the closed loop's states and its signals) and their size, against the
+    bound (:data:`cosim.observers.MAX_TABLE_BYTES`), and no file written."""
+    from cosim.observers import MAX_TABLE_BYTES
+    from experiments.reference import MonolithicSystem
+    from experiments.scenarios import make_scenario
+
+    system = MonolithicSystem(make_scenario("default"))
+    columns = len(system.initial_state()) + len(system.signal_names())
+    h = float(interval or 1e-3)
+    rows = round(float(stop) / h) + 1
+    need = rows * columns * 8
+    size = f"{need / 2 ** 40:.3g} TiB" if need >= 2 ** 40 else f"{need / 2 ** 30:.3g} GiB"
+    out = tmp_path / "ref.csv"
+    r = cli("reference", "--stop", stop, *(["--output-interval", interval] if interval else []),
+            "--out", str(out))
+    refused(r, f"stop = {float(stop):g} s at output interval {h:g} s: the {rows} samples of {columns} "
+               f"values would take {size} in memory (at most {MAX_TABLE_BYTES / 2 ** 30:g} GiB: a reference "
+               "is kept whole); a longer output interval or a shorter stop")
+    assert not out.exists() and r.stdout == ""
+
+
+def test_a_sweep_whose_reference_cannot_fit_is_refused_before_it_runs(ssp, tmp_path):
+    """``nnhfc sweep --stop 1e7`` ran its steps (for days: the reference, refused in its
+    worker, came only after them): now one line before any run, naming the grid the steps
+    are compared on and the reference's size there, and no output folder."""
+    from cosim.observers import MAX_TABLE_BYTES
+    from experiments.reference import MonolithicSystem
+    from experiments.scenarios import make_scenario
+    from experiments.sweep import DEFAULT_STEPS, common_grid
+
+    every = common_grid(sorted(DEFAULT_STEPS), 1e7)
+    system = MonolithicSystem(make_scenario("default"))
+    columns = len(system.initial_state()) + len(system.signal_names())
+    rows = round(1e7 / every) + 1
+    out = tmp_path / "sw"
+    r = cli("sweep", str(ssp), "--stop", "1e7", "--out", str(out))
+    refused(r, f"--stop 1e+07: the reference on the {every:g} s grid the steps are compared on would "
+               f"hold {rows} samples of {columns} values, {rows * columns * 8 / 2 ** 30:.3g} GiB (at most "
+               f"{MAX_TABLE_BYTES / 2 ** 30:g} GiB); a shorter stop")
+    assert not out.exists() and r.stdout == ""

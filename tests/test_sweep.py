@@ -402,3 +402,25 @@ def test_ctrl_c_keeps_the_rows_of_the_steps_run(ssp, tmp_path):
         else:
             assert 0 < float(err) < 2 * float(h) * 0.5, row
     assert sorted(p.name for p in out.iterdir()) == ["sweep.csv"]
+
+
+def test_the_history_run_is_whole_when_short_and_thinned_when_long(ssp):
+    """The time-history plot's run: 2 s at 1 ms (2001 points, under
+    ``2 x PLOT_ROWS``) is every row of the whole run, bit for bit (:func:`run_system` and
+    :func:`robot_view`, as it was made before it streamed); 30 s at 1 ms (30 001 points) is
+    thinned by stride 2 to at most ``2 x PLOT_ROWS + 1`` rows, those rows the whole run's
+    rows of even index, and the last point kept."""
+    from experiments.runs import run_system
+    from experiments.summary import robot_view
+    from experiments.sweep import history_run
+    from experiments.thinned import PLOT_ROWS
+
+    names, data, meta = history_run(ssp, None, {}, 1e-3, 2.0, {})
+    whole = robot_view(run_system(ssp, None, {}, step=1e-3, stop=2.0)[0])
+    assert names == whole.names and meta["stride"] == 1
+    assert np.array_equal(data, whole.data)
+    names, data, meta = history_run(ssp, None, {}, 1e-3, 30.0, {})
+    assert meta["stride"] == 2 and len(data) <= 2 * PLOT_ROWS + 1
+    assert data[-1, 0] == pytest.approx(30.0, abs=1e-9)
+    assert np.allclose(np.diff(data[:, 0]), 2e-3, atol=1e-9)
+    assert np.array_equal(data[:1001], whole.data[:2001:2])
