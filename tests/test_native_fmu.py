@@ -546,6 +546,48 @@ def test_a_long_string_is_refused_and_no_logged_message_is_longer_than_the_bound
     inst.fmu.freeInstance()
 
 
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_logged_message_over_the_bound_is_cut_and_marked(native2, native3, version):
+    """A message longer than NNHFC_MAX_MESSAGE (2048 bytes, fmu_core.h) reaches the host's
+    logger cut to 2048 bytes, its end marked " [... cut]": a GUID (instantiation token)
+    of 100 000 bytes, which FMI 2.0's refusal quotes, gives one such message, and no instance
+    (FMI 3.0's refusal quotes its first 200 bytes and marks the cut with "..."). (The loggers are the test's own: fmpy's FMI 2.0 logger proxy formats into a buffer of
+    its own and cuts one byte earlier.)"""
+    from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+    from fmpy.fmi3 import FMU3Slave
+
+    dist = native2 if version == 2 else native3
+    md = read_model_description(str(dist / CTRL))
+    token = "{" + "7" * 100_000 + "}"
+    cls = FMU2Slave if version == 2 else FMU3Slave
+    fmu = cls(guid=token, unzipDirectory=extract(str(dist / CTRL)),
+              modelIdentifier=md.coSimulation.modelIdentifier, instanceName="long")
+    messages = []
+    if version == 2:
+        libc = ctypes.CDLL(None)
+        libc.calloc.restype, libc.calloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t, ctypes.c_size_t]
+        libc.free.argtypes = [ctypes.c_void_p]
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = fmi2CallbackLoggerTYPE(lambda env, name, status, category, msg: messages.append(msg))
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(libc.calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(libc.free)
+        start = lambda: fmu.instantiate(callbacks=callbacks, loggingOn=True)  # noqa: E731
+    else:
+        start = lambda: fmu.instantiate(loggingOn=True,  # noqa: E731
+                                        logMessage=lambda env, status, category, msg: messages.append(msg))
+    with pytest.raises(Exception, match="[Ff]ailed to instantiate"):
+        start()
+    assert len(messages) == 1, [m[:80] for m in messages]
+    message = messages[0]
+    if version == 2:              # the core's refusal quotes the token whole: cut by core_log
+        assert len(message) == 2048 and message.endswith(b"7 [... cut]"), message[-80:]
+        assert message.startswith(b"fmi2Instantiate: the GUID {777"), message[:80]
+    else:                         # FMI 3.0's own check shortens the token itself
+        assert message == (b"fmi3InstantiateCoSimulation: instantiationToken {" + b"7" * 199
+                           + f"... is not this FMU's ({md.instantiationToken})".encode()), message[-80:]
+
+
 def test_the_c_layer_names_every_slot_it_shares_with_the_kernels():
     """Issue 31, data by name: fmu_core.c fills the kernels' pointer arrays and reads their
     configuration and statuses by the names of nnhfc_layout.h, which nnhfc/native_model.py

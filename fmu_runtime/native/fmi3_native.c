@@ -201,8 +201,9 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
     if (instantiationToken && *instantiationToken && strcmp(instantiationToken, nnhfc_token3) != 0) {
         if (logMessage) {
             char msg[512];
-            snprintf(msg, sizeof msg, "%s: instantiationToken %.200s is not this FMU's (%s)", fn,
-                     instantiationToken, nnhfc_token3);
+            /* the token quoted to 200 bytes, a longer one marked cut (as fmu_core's reprs) */
+            snprintf(msg, sizeof msg, "%s: instantiationToken %.200s%s is not this FMU's (%s)", fn,
+                     instantiationToken, strlen(instantiationToken) > 200 ? "..." : "", nnhfc_token3);
             logMessage(instanceEnvironment, fmi3Error, "logStatusError", msg);
         }
         free(c);
