@@ -551,10 +551,10 @@ def test_a_logged_message_over_the_bound_is_cut_and_marked(native2, native3, ver
     """A message longer than NNHFC_MAX_MESSAGE (2048 bytes, fmu_core.h) reaches the host's
     logger cut to 2048 bytes, its end marked " [... cut]": a GUID (instantiation token)
     of 100 000 bytes, which FMI 2.0's refusal quotes, gives one such message, and no instance
-    (FMI 3.0's refusal quotes its first 200 bytes and marks the cut with "..."). (The loggers are the test's own: fmpy's FMI 2.0 logger proxy formats into a buffer of
-    its own and cuts one byte earlier.)"""
-    from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+    (FMI 3.0's refusal quotes its first 200 bytes and marks the cut with "..."). The
+    loggers are the test's own: fmpy's FMI 2.0 logger proxy formats into a buffer of its
+    own and cuts one byte earlier."""
+    from fmpy.fmi2 import FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
     from fmpy.fmi3 import FMU3Slave
 
     dist = native2 if version == 2 else native3
