@@ -624,6 +624,14 @@ class InstancePool:
                 return
         comp.free()
 
+    def close(self):
+        """Free every idle instance (their extracted FMUs are removed with the last one)."""
+        with self._lock:
+            idle = [c for comps in self._idle.values() for c in comps]
+            self._idle.clear()
+        for comp in idle:
+            comp.free()
+
 
 class FMUComponent:
     """One FMU instance, addressed by variable name."""

@@ -58,15 +58,25 @@ __all__ = ["run_study", "check_study", "run_one", "run_task", "run_batch", "Batc
 _WORKER = {}        # this process's open systems and its InstancePool
 
 
+def _at_exit(fn, priority):
+    """``fn`` run when this process ends: a local pool's worker ends through
+    multiprocessing (``util._exit_function``, where ``atexit`` does not run: its
+    extracted SSP and FMUs were left in the temporary folder), a Dask worker or the
+    caller's own process through ``atexit``. Higher ``priority`` runs first."""
+    import atexit
+    from multiprocessing import util
+    util.Finalize(None, fn, exitpriority=priority)
+    atexit.register(fn)
+
+
 def _worker_system(path, variant):
-    """The system, opened once per process (kept until the process ends)."""
+    """The system, opened once per process (closed when the process ends: :func:`_at_exit`)."""
     from ssp.ssd import open_system
     key = (str(path), variant)
     systems = _WORKER.setdefault("systems", {})
     if key not in systems:
         ssd = open_system(path, variant)
-        import atexit
-        atexit.register(ssd.close)
+        _at_exit(ssd.close, 10)
         systems[key] = ssd
     return systems[key]
 
@@ -77,6 +87,7 @@ def _worker_pool():
         from .parallel import one_blas_thread
         one_blas_thread()
         _WORKER["pool"] = InstancePool()
+        _at_exit(_WORKER["pool"].close, 20)       # the instances before the system's folder
     return _WORKER["pool"]
 
 

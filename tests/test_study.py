@@ -514,3 +514,30 @@ def test_outcomes_unstable_and_failed_and_their_replays(ssp, tmp_path, monkeypat
     for name in ("distributions", "sensitivity", "outcome_map"):
         assert name not in summary["plots"] or (tmp_path / "out" / summary["plots"][name]).stat().st_size > 1000
     assert (tmp_path / "out" / "outcome_map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_workers_leave_nothing_in_the_temporary_folder(spec_file, tmp_path):
+    """A study on 2 local workers, in a process with a temporary folder of its own: once it
+    is over, no extracted SSP (``nnhfc_ssp_*``) or FMU (``nnhfc_fmu_*``) is left there.
+    Each worker opens the system and keeps its instances for all its runs; ``atexit``
+    never ran in a pool's worker, so each left its folders (two of each a study)."""
+    import shutil
+    import tempfile
+
+    # a short path: the fork server's socket lives in TMPDIR, and a pytest folder under
+    # xdist made it longer than AF_UNIX allows (108 bytes)
+    scratch = Path(tempfile.mkdtemp(prefix="nnhfc_t", dir="/tmp"))
+    try:
+        _study_in(scratch, spec_file, tmp_path)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _study_in(scratch, spec_file, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "nnhfc.cli", "study", str(spec_file), "--workers", "2",
+                        "--out", str(tmp_path / "study")], capture_output=True, text=True, timeout=600,
+                       env={**os.environ, "TMPDIR": str(scratch)})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (tmp_path / "study" / "runs.csv").is_file()
+    left = sorted(p.name for p in scratch.iterdir() if p.name.startswith("nnhfc_"))
+    assert left == [], left
