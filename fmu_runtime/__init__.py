@@ -11,7 +11,7 @@
   numba's runtime the compiled kernels call.
 
 ``nnhfc build`` compiles the kernels and the C sources into each FMU's ``binaries/``
-(and copies the Python modules, their source, into its ``resources/``). The runtime imports
+(and copies the Python modules, their source, into its ``sources/python/``). The runtime imports
 the numerics (:mod:`plant_models`, :mod:`fmu_controller`, whose kernels compile with
 :mod:`plant_models.accel`) and nothing of the master, the analyses or the command line;
 the numerics import nothing of it.

@@ -5,8 +5,8 @@
 Python slaves (variables, value references, start values), and
 :func:`nnhfc.native_fmu.install_native` replaces its binaries by the native
 libraries, one per platform, so the host needs nothing but its platform. The
-FMUs keep the project's Python packages in ``resources/`` (the source the
-libraries were compiled from; no binary loads them).
+FMUs keep the project's Python packages in ``sources/python/`` (the source the
+libraries were compiled from; no binary loads them: ``native_fmu.as_sources``).
 
 pythonfmu 0.7 writes ``<Outputs>`` without dependencies and no
 ``<InitialUnknowns>``: every output then looks as if it depended on every

@@ -142,10 +142,33 @@ def install_native(fmu_path, ident: str, resources, cache_dir=None) -> None:
             tc = toolchain(platform)
             lib = link_native(source, Path(tmp) / platform / f"{ident}{tc.suffix}", 2, cache_dir, platform=platform)
             libs[f"binaries/{FMI2_FOLDERS[platform]}/{ident}{tc.suffix}"] = lib.read_bytes()
-    members = {k: v for k, v in members.items() if not k.startswith("binaries/")}
+    members = {k: v for k, v in as_sources(members).items() if not k.startswith("binaries/")}
     members.update(libs)
     members[f"sources/{ident}_model.c"] = source.encode()
     write_members(fmu_path, members)
+
+
+#: what the FMU's ``resources/`` keeps: the build's configuration (which the native binary
+#: does not read either, but which says what was built)
+RESOURCES_KEPT = ("resources/nnhfc_build.json",)
+#: pythonfmu's runtime, which its builder puts into ``resources/`` and no binary of ours loads
+PYTHONFMU_RUNTIME = ("resources/pythonfmu/", "resources/slavemodule.txt")
+
+
+def as_sources(members: dict) -> dict:
+    """The FMU's members with the project's Python packages moved from ``resources/``
+    (where pythonfmu's builder puts them) to ``sources/python/``, and pythonfmu's own
+    runtime dropped: the packages are the source the libraries were compiled from, not a
+    resource the FMU reads, and every host extracted (and removed) their 80 files at every
+    load (a fifth of ``nnhfc run``'s loading)."""
+    out = {}
+    for name, data in members.items():
+        if name.startswith(PYTHONFMU_RUNTIME):
+            continue
+        if name.startswith("resources/") and name not in RESOURCES_KEPT and not name.endswith("/"):
+            name = "sources/python/" + name[len("resources/"):]
+        out[name] = data
+    return out
 
 
 def to_fmi3_native(fmu2, dest, sizes: dict, output_dependencies: dict, arrays: bool = True,

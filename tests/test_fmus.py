@@ -281,7 +281,7 @@ def test_plain_fmpy_loop_in_a_venv_without_the_project(dist, tmp_path, bare_venv
 
 def test_build_works_from_the_installed_project(tmp_path):
     """`nnhfc build` run outside the checkout uses the installed package (in CI a
-    non-editable install) and carries its modules and SSP sources."""
+    non-editable install) and carries its modules (in ``sources/python/``) and SSP sources."""
     out = tmp_path / "dist"
     r = subprocess.run([sys.executable, "-m", "nnhfc.cli", "build", "--out", str(out)], cwd=tmp_path,
                        capture_output=True, text=True, timeout=600)
@@ -292,9 +292,12 @@ def test_build_works_from_the_installed_project(tmp_path):
     for fmu in (CTRL, PLANT):
         with zipfile.ZipFile(out / fmu) as z:
             names = z.namelist()
-        for module in ("resources/plant_models/arm.py", "resources/plant_models/surfaces.py",
-                       "resources/fmu_controller/law.py", "resources/nnhfc_build.json"):
+        for module in ("sources/python/plant_models/arm.py", "sources/python/plant_models/surfaces.py",
+                       "sources/python/fmu_controller/law.py", "resources/nnhfc_build.json"):
             assert module in names, (fmu, module)
+        # resources/ holds what the FMU reads (nothing but the build's record), not the
+        # sources, nor pythonfmu's runtime, which no binary of ours loads
+        assert [n for n in names if n.startswith("resources/")] == ["resources/nnhfc_build.json"], names
         assert validate_fmu(str(out / fmu)) == []
     with zipfile.ZipFile(out / "HybridForceControl.ssp") as z:
         assert "SystemStructure.ssd" in z.namelist()
