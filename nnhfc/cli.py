@@ -697,6 +697,11 @@ def cmd_reference(args) -> int:
 
 
 def main(argv=None) -> int:
+    # numpy's OpenBLAS on one thread unless the user says otherwise, set before numpy is
+    # imported (and inherited by the sweep's and study's workers): every matrix here is far
+    # below OpenBLAS's threading threshold, so no result changes, but its idle threads spun
+    # on the second core and took 8.9 % of a run's samples (the whole command -8 %)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
