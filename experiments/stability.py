@@ -16,7 +16,7 @@ rigid contact, ideal sensing
     one-step delay it is ``lambda_{k+1} = c - K_f lambda_k``: spectral radius ``K_f``.
 
 with ``u_k = K_f y_k`` (``y`` the measured force). The continuous part is
-discretized exactly with python-control (``c2d``, ZOH), the loop closed with
+discretized exactly (ZOH, :func:`zoh`: python-control's ``c2d`` to the bit), the loop closed with
 the sampled feedback, and the limit is the step where the spectral radius of
 the closed-loop transition matrix crosses 1.
 
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ForceLoop", "spectral_radius", "stability_limit", "normal_mass", "force_loop_for"]
+__all__ = ["ForceLoop", "zoh", "spectral_radius", "stability_limit", "normal_mass", "force_loop_for"]
 
 
 @dataclass
@@ -67,16 +67,27 @@ class ForceLoop:
         return A3, np.vstack([B, [[0.0]]]), np.array([[0.0, 0.0, 1.0]])
 
 
+def zoh(A, B, h):
+    """``(Phi, Gam)``: the exact zero-order-hold discretization of ``x' = A x + B u`` at
+    step ``h``, ``expm(h [[A, B], [0, 0]])``'s upper rows, the computation of
+    ``scipy.signal.cont2discrete(..., method="zoh")`` (which python-control's ``c2d``
+    calls), to the bit, without building two python-control systems around it: those
+    took most of a study run's prediction, 45 % of a Dask worker's time."""
+    from scipy.linalg import expm
+
+    n, m = A.shape[0], B.shape[1]
+    em = np.vstack((np.hstack((A, B)), np.hstack((np.zeros((m, n)), np.zeros((m, m))))))
+    ms = expm(h * em)[:n, :]
+    return ms[:, :n], ms[:, n:]
+
+
 def spectral_radius(loop: ForceLoop, h: float) -> float:
     """Spectral radius of the sampled closed loop at communication step ``h``."""
-    import control
-
     cont = loop.continuous()
     if cont is None:                 # rigid contact, ideal sensing: algebraic loop
         return abs(loop.Kf) if loop.delay else 0.0
     A, B, C = cont
-    sysd = control.c2d(control.ss(A, B, C, np.zeros((1, 1))), h, method="zoh")
-    Phi, Gam = np.asarray(sysd.A), np.asarray(sysd.B)
+    Phi, Gam = zoh(A, B, h)
     if loop.delay:                   # u_k = K_f y_{k-1}: one more state
         n = Phi.shape[0]
         M = np.zeros((n + 1, n + 1))

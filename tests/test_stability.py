@@ -155,3 +155,26 @@ def test_force_loop_for_carries_the_contact_the_delay_and_the_wall():
     # and they matter: the damping moves the predicted limit
     other = make_scenario("default", {"plant.contact": "compliant", "plant.k_env": "2e4", "plant.d_env": "10"})
     assert stability_limit(force_loop_for(other, False)) != stability_limit(loop)
+
+
+def test_zoh_is_scipys_cont2discrete_to_the_bit():
+    """:func:`experiments.stability.zoh` is ``scipy.signal.cont2discrete(..., "zoh")``, the
+    discretization python-control's ``c2d`` calls, bit for bit, on the loops' own shapes
+    (1, 2 and 3 states, one input) at steps from 1 us to 1 s; and it is the discretization:
+    Phi = e^(-h/T_s), Gam = e^(-h/T_s) - 1 for the rigid sensor loop (A = B = -1/T_s)."""
+    from scipy.signal import cont2discrete
+
+    from experiments.stability import zoh
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3):
+        for _ in range(20):
+            A, B = rng.normal(size=(n, n)) * 10 ** rng.uniform(0, 2), rng.normal(size=(n, 1))
+            for h in (1e-6, 1e-4, 1e-3, 0.02, 1.0):
+                Phi, Gam = zoh(A, B, h)
+                Ad, Bd, *_ = cont2discrete((A, B, np.eye(n), np.zeros((n, 1))), h, method="zoh")
+                assert np.array_equal(Phi, Ad) and np.array_equal(Gam, Bd), (n, h)
+    Ts, h = 0.02, 1e-3
+    Phi, Gam = zoh(np.array([[-1 / Ts]]), np.array([[-1 / Ts]]), h)
+    assert Phi[0, 0] == pytest.approx(math.exp(-h / Ts), rel=1e-14)
+    assert Gam[0, 0] == pytest.approx(math.exp(-h / Ts) - 1.0, rel=1e-12)
