@@ -16,7 +16,7 @@ from .interrupts import atomic
 from .master import REAL_TYPES, DivergenceError, RealPort, SetupError
 from .results import Results
 
-__all__ = ["Recorder", "Progress", "DivergenceDetector", "MAX_TABLE_BYTES"]
+__all__ = ["Recorder", "Progress", "DivergenceDetector", "MAX_TABLE_BYTES", "size_text"]
 
 #: the most memory a :class:`Recorder` without a window takes for a run's table (2 GiB)
 MAX_TABLE_BYTES = 2 * 2 ** 30
@@ -84,8 +84,8 @@ class Recorder:
         rows = master.n_steps + 1 if self.window is None else min(self.window, master.n_steps + 1)
         if self.window is None and rows * len(names) * 8 > MAX_TABLE_BYTES:
             raise SetupError(f"stop = {master.stop:g} s at h = {master.h:g} s: the {rows} points "
-                             f"of {len(names)} signals would take {_size(rows * len(names) * 8)} "
-                             f"in memory (at most {_size(MAX_TABLE_BYTES)} for a run whose results "
+                             f"of {len(names)} signals would take {size_text(rows * len(names) * 8)} "
+                             f"in memory (at most {size_text(MAX_TABLE_BYTES)} for a run whose results "
                              "are kept whole: nnhfc run streams them)")
         self.first = self.flushed = master.k
         for sink in self.sinks:
@@ -140,9 +140,12 @@ class Recorder:
         return Results(self.names, self.data[:k])
 
 
-def _size(n):
-    """``2.7 GiB``, ``512 MiB``."""
-    return f"{n / 2 ** 30:.3g} GiB" if n >= 2 ** 30 else f"{n / 2 ** 20:.3g} MiB"
+def size_text(n):
+    """``7.28 TiB``, ``2.7 GiB``, ``512 MiB``: a size in memory, in the unit it reads best in."""
+    for unit, scale in (("TiB", 2 ** 40), ("GiB", 2 ** 30)):
+        if n >= scale:
+            return f"{n / scale:.3g} {unit}"
+    return f"{n / 2 ** 20:.3g} MiB"
 
 
 class Progress:

@@ -33,7 +33,7 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from cosim.observers import MAX_TABLE_BYTES
+from cosim.observers import MAX_TABLE_BYTES, size_text
 from cosim.results import Results
 from fmu_controller import closed_loop
 from fmu_controller.law import NNHybridLaw
@@ -43,7 +43,7 @@ from plant_models.plant import ConstrainedArmPlant
 
 from .scenarios import Scenario
 
-__all__ = ["MonolithicSystem", "simulate_reference", "reference_size", "size_text", "solve_loop", "METHODS", "COMPILED"]
+__all__ = ["MonolithicSystem", "simulate_reference", "reference_size", "solve_loop", "METHODS", "COMPILED"]
 
 
 def solve_loop(lam0, B, tau0, T):
@@ -251,14 +251,6 @@ def _table_size(sys, T, h):
     rows = int(round(T / h)) + 1
     columns = len(sys.initial_state()) + len(sys.signal_names())
     return rows, columns, rows * columns * 8
-
-
-def size_text(n):
-    """``782 GiB``, ``7.28 TiB``: a size in memory, in the unit it reads best in."""
-    for unit, scale in (("TiB", 2 ** 40), ("GiB", 2 ** 30)):
-        if n >= scale:
-            return f"{n / scale:.3g} {unit}"
-    return f"{n / 2 ** 20:.3g} MiB"
 
 
 def _integrate_compiled(sys, args, grid, x0, rtol, atol):

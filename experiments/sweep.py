@@ -266,9 +266,9 @@ def check_reference_fits(scenario, every):
     (on the grid ``every``, of ``scenario.stop_time``) would not fit in memory
     (:func:`experiments.reference.reference_size`): the step runs stream, but they keep
     q1 on that grid too, and the reference, refused in its worker, came only after them."""
-    from cosim.observers import MAX_TABLE_BYTES
+    from cosim.observers import MAX_TABLE_BYTES, size_text
 
-    from .reference import reference_size, size_text
+    from .reference import reference_size
 
     rows, columns, need = reference_size(scenario, every)
     if need > MAX_TABLE_BYTES:
