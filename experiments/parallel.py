@@ -77,8 +77,22 @@ def process_pool(workers, initializer=None):
         ctx.set_forkserver_preload([m for m in _PRELOAD if importlib.util.find_spec(m.split(".")[0])])
     else:
         ctx = multiprocessing.get_context("spawn")
-    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                               initializer=initializer or exit_cleanly_on_sigterm)
+    return _Pool(max_workers=workers, mp_context=ctx, initializer=initializer or exit_cleanly_on_sigterm)
+
+
+class _Pool(ProcessPoolExecutor):
+    """A :class:`~concurrent.futures.ProcessPoolExecutor` whose ``submit`` is not cut short
+    by the command line's Ctrl-C or SIGTERM (:func:`cosim.interrupts.atomic`): ``submit``
+    starts worker processes, and a signal raised between a worker's fork and its entry in
+    the pool's table left a worker nobody knew of: :func:`stop_pool` could not end it, it
+    ran its task and then waited for ever to send the result, holding the command's output
+    pipe open (``nnhfc sweep ... | cat`` never ended). The signal is raised once the worker
+    is in the table."""
+
+    def submit(self, fn, /, *args, **kwargs):
+        from cosim.interrupts import atomic
+        with atomic():
+            return super().submit(fn, *args, **kwargs)
 
 
 def exit_cleanly_on_sigterm():
@@ -106,25 +120,48 @@ def stop_processes(procs, grace=0.25):
     extracted files: :func:`exit_cleanly_on_sigterm`), then, for any still alive after
     ``grace`` seconds in all, SIGTERM again (the default action now) and, failing that,
     SIGKILL. Unwinding a run takes milliseconds; a worker that unwound it waits for its
-    next task and is alive at ``grace``."""
-    procs = [p for p in procs if p.is_alive()]
-    for p in procs:
-        try:
-            p.terminate()
-        except Exception:  # noqa: BLE001 - gone already
-            pass
-    deadline = time.monotonic() + grace
-    for p in procs:
-        p.join(max(0.0, deadline - time.monotonic()))
-    for again in (lambda p: p.terminate(), lambda p: p.kill()):
-        alive = [p for p in procs if p.is_alive()]
-        for p in alive:
+    next task and is alive at ``grace``.
+
+    Workers are signalled and looked at by pid (:func:`_alive`), not by
+    ``Process.is_alive``: a worker forked by the fork server learns of its end through the
+    server, and a server ended with the rest of the process group (``timeout``'s SIGTERM,
+    ``kill -TERM -PGID``) made every worker look dead while it lived on, orphaned, holding
+    the command's output pipe."""
+    import signal
+
+    pids = [p.pid for p in procs if p.pid]
+    for again in (signal.SIGTERM, signal.SIGTERM, signal.SIGKILL):
+        alive = [pid for pid in pids if _alive(pid)]
+        for pid in alive:
             try:
-                again(p)
-            except Exception:  # noqa: BLE001
+                os.kill(pid, again)
+            except OSError:  # gone already
                 pass
-        for p in alive:
-            p.join(grace)
+        deadline = time.monotonic() + grace
+        while alive and time.monotonic() < deadline:
+            for p in procs:                  # reaps the workers that are the caller's children
+                p.join(0)
+            alive = [pid for pid in alive if _alive(pid)]
+            if alive:
+                time.sleep(0.01)
+        if not alive:
+            return
+
+
+def _alive(pid) -> bool:
+    """Process ``pid`` exists and is no zombie (an orphaned worker's end is reaped by init,
+    or by nobody)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:                          # another user's: not ours, and alive
+        return True
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:                          # no /proc (macOS): exists, then
+        return True
 
 
 def one_blas_thread():

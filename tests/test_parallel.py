@@ -68,3 +68,62 @@ def test_stop_pool_ends_a_running_worker_and_cancels_the_rest():
     assert time.monotonic() - t0 < 5
     for f in waiting:
         assert f.cancelled() or f.exception(timeout=10) is not None
+
+
+def test_a_signal_during_a_workers_start_leaves_no_worker_behind(monkeypatch):
+    """Ctrl-C or SIGTERM (the command line's, delivered through cosim.interrupts) arriving
+    right after a worker's fork, before the pool has it in its table: the worker is in the
+    table when the signal is raised, so that :func:`stop_pool` ends it. (Before, it lived on
+    unknown: ``nnhfc sweep --stop 300 | cat``, SIGTERM at 3 s, left a worker that ran its
+    300 s step, then blocked sending its result, and ``cat`` waited for ever.)"""
+    import multiprocessing.context
+
+    import pytest
+
+    from cosim.interrupts import deliver
+    from experiments.parallel import process_pool, stop_pool
+
+    started = []
+    original = multiprocessing.context.ForkServerProcess.start
+
+    def start_then_signal(self):
+        original(self)
+        started.append(self)
+        deliver(KeyboardInterrupt())          # as the command line's SIGINT handler does
+
+    monkeypatch.setattr(multiprocessing.context.ForkServerProcess, "start", start_then_signal)
+    pool = process_pool(1)
+    with pytest.raises(KeyboardInterrupt):
+        pool.submit(time.sleep, 600)
+    assert len(started) == 1 and list(pool._processes.values()) == started
+    stop_pool(pool)
+    assert not started[0].is_alive()
+
+
+def test_workers_are_ended_when_the_fork_server_is_gone():
+    """SIGTERM to the whole process group (``timeout``, ``kill -TERM -PGID``) ends the fork
+    server too, and then every one of its workers looked dead to ``Process.is_alive`` (it
+    learns of a worker's end through the server): :func:`stop_pool` skipped a live worker,
+    which lived on, orphaned. Workers are now looked at by pid: the worker is gone (or a
+    zombie nobody reaps) after ``stop_pool``."""
+    import os
+    import signal
+    from multiprocessing import forkserver
+
+    from experiments.parallel import _alive, process_pool, stop_pool
+
+    pool = process_pool(1)
+    running = pool.submit(time.sleep, 600)
+    deadline = time.monotonic() + 30
+    while not running.running() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    (worker,) = pool._processes.values()
+    server = forkserver._forkserver._forkserver_pid
+    assert server and _alive(worker.pid)
+    os.kill(server, signal.SIGKILL)
+    deadline = time.monotonic() + 10
+    while worker.is_alive() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not worker.is_alive() and _alive(worker.pid)      # the lie: it looks dead, and lives
+    stop_pool(pool)
+    assert not _alive(worker.pid)
