@@ -200,14 +200,13 @@ def simulate_reference(scenario: Scenario, output_interval: float | None = None,
     sys = MonolithicSystem(scenario)
     h = output_interval or scenario.step
     T = scenario.stop_time
-    k = int(round(T / h))
     rows, columns, need = _table_size(sys, T, h)
     if need > MAX_TABLE_BYTES:
         raise ValueError(f"stop = {T:g} s at output interval {h:g} s: the {rows} samples of "
                          f"{columns} values would take {size_text(need)} in memory (at most "
                          f"{size_text(MAX_TABLE_BYTES)}: a reference is kept whole); "
                          "a longer output interval or a shorter stop")
-    grid = np.arange(k + 1) * h
+    grid = np.arange(rows) * h
     grid[-1] = min(grid[-1], T)
     args = sys.kernel_args()
     auto = method == "auto"

@@ -34,6 +34,13 @@ HALF_SENT = textwrap.dedent("""
 """)
 
 
+def _wait_until_running(future, timeout=30):
+    """Until a worker has taken ``future``'s task (or ``timeout`` seconds)."""
+    deadline = time.monotonic() + timeout
+    while not future.running() and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+
 def test_a_pool_stopped_mid_send_lets_the_process_exit(tmp_path):
     """A worker ended while sending a result (half a message in the pipe) used to leave the
     pool's manager thread in recv() for ever, and the interpreter's exit joined it: the sweep
@@ -57,9 +64,7 @@ def test_stop_pool_ends_a_running_worker_and_cancels_the_rest():
     pool = process_pool(1)
     running = pool.submit(time.sleep, 600)
     waiting = [pool.submit(time.sleep, 600) for _ in range(2)]
-    deadline = time.monotonic() + 30
-    while not running.running() and time.monotonic() < deadline:
-        time.sleep(0.01)
+    _wait_until_running(running)
     procs = list(pool._processes.values())
     assert running.running() and len(procs) == 1
     t0 = time.monotonic()
@@ -114,9 +119,7 @@ def test_workers_are_ended_when_the_fork_server_is_gone():
 
     pool = process_pool(1)
     running = pool.submit(time.sleep, 600)
-    deadline = time.monotonic() + 30
-    while not running.running() and time.monotonic() < deadline:
-        time.sleep(0.01)
+    _wait_until_running(running)
     (worker,) = pool._processes.values()
     server = forkserver._forkserver._forkserver_pid
     assert server and _alive(worker.pid)
