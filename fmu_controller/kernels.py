@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from plant_models.accel import carray, compile_kernels, native
+from plant_models.accel import carray, compile_kernels, matrix, native
 from plant_models.arm import arm_parts, friction_of, gravity_of, mass_and_coriolis
 from plant_models.integrators import accept_step, rk4_of, rk4_work, step_problem
 from plant_models.surfaces import (
@@ -135,29 +135,35 @@ def weight_rates(W, V, x, z, s, sigma_hat, Lr, F, G, kappa, out):
     ``W' = F sigma_hat (Lr)^T - F sigma_hat' V^T x (Lr)^T - kappa F ||Lr|| W``,
     ``V' = G x (sigma_hat'^T W L r)^T - kappa G ||Lr|| V``, where
     ``sigma_hat' V^T x = [ds * z; 0]`` and ``sigma_hat'^T W L r = ds * (W[:N_h] L r)``
-    with ``ds = s (1 - s)``. Written as loops: compiled, they allocate nothing.
+    with ``ds = s (1 - s)``. Written as loops over ``W'`` and ``V'`` as matrices, row by
+    row (``W'`` column by column: its rows are ``n`` long): compiled, they allocate nothing and
+    index nothing that could be negative.
+    ``b = G ds (W[:N_h] L r)`` waits in ``V'``'s first row, which is written last.
     """
     nh, n = W.shape
+    rows, cols = V.shape
     nLr = 0.0
     for j in range(n):
         nLr += Lr[j] * Lr[j]
     ck = -kappa * math.sqrt(nLr)
-    k = 0
-    for i in range(nh):
-        a = sigma_hat[i]
-        if i < nh - 1:
-            a -= s[i] * (1.0 - s[i]) * z[i]
-        for j in range(n):
-            out[k] = F * (ck * W[i, j] + a * Lr[j])
-            k += 1
-    rows, cols = V.shape
+    dW = matrix(out, nh, n)
+    dV = matrix(out[nh * n:], rows, cols)
+    for j in range(n):                 # column by column: a row has only n entries
+        for i in range(nh - 1):
+            a = sigma_hat[i] - s[i] * (1.0 - s[i]) * z[i]
+            dW[i, j] = F * (ck * W[i, j] + a * Lr[j])
+        dW[nh - 1, j] = F * (ck * W[nh - 1, j] + sigma_hat[nh - 1] * Lr[j])
+    b = dV[0]
     for j in range(cols):
         acc = 0.0
         for l in range(n):
             acc += W[j, l] * Lr[l]
-        b = G * s[j] * (1.0 - s[j]) * acc
-        for i in range(rows):
-            out[k + i * cols + j] = G * ck * V[i, j] + x[i] * b
+        b[j] = G * s[j] * (1.0 - s[j]) * acc
+    for i in range(1, rows):
+        for j in range(cols):
+            dV[i, j] = G * ck * V[i, j] + x[i] * b[j]
+    for j in range(cols):
+        dV[0, j] = G * ck * V[0, j] + x[0] * b[j]
 
 
 def frobenius(a):
@@ -188,7 +194,7 @@ def reference_at(t, ref, external):
 def _unpack(xc, n, p, N_h):
     sW = (N_h + 1) * n
     sWV = sW + (5 * p + 1) * N_h
-    return xc[:sW].reshape((N_h + 1, n)), xc[sW:sWV].reshape((5 * p + 1, N_h)), sWV
+    return matrix(xc, N_h + 1, n), matrix(xc[sW:sWV], 5 * p + 1, N_h), sWV
 
 
 def law_work(n, p, N_h):
@@ -315,7 +321,7 @@ def measured_J_L(arm, srf, q, J, L, w):
     if n == 2:
         return two_joint_J_L(a, kind, srf[1:6], q, J, L)
     th, cc, ss, Jrow = w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:4 * n]
-    Jt = w[4 * n:6 * n].reshape((2, n))
+    Jt = matrix(w[4 * n:], 2, n)
     chain_J(a, kind, srf[1:6], q, th, cc, ss, Jt, Jrow)
     reach = 0.0
     for k in range(n):
@@ -343,12 +349,12 @@ def exact_model_term(arm, srf, q, dq, e, de, dq1d, ddq1d, Lambda, out, w):
     p = e.size
     kind, sp = int(srf[0]), srf[1:6]
     th, cc, ss, J, Jd = w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:4 * n], w[4 * n:5 * n]
-    Jt, Jtd = w[5 * n:7 * n].reshape((2, n)), w[7 * n:9 * n].reshape((2, n))
+    Jt, Jtd = matrix(w[5 * n:], 2, n), matrix(w[7 * n:], 2, n)
     dth, F, G, Lu = w[9 * n:10 * n], w[10 * n:11 * n], w[11 * n:12 * n], w[12 * n:13 * n]
     o = 14 * n
-    L, Ld = w[o:o + n * p].reshape((n, p)), w[o + n * p:o + 2 * n * p].reshape((n, p))
+    L, Ld = matrix(w[o:], n, p), matrix(w[o + n * p:], n, p)
     o += 2 * n * p
-    M, Vm = w[o:o + n * n].reshape((n, n)), w[o + n * n:o + 2 * n * n].reshape((n, n))
+    M, Vm = matrix(w[o:], n, n), matrix(w[o + n * n:], n, n)
     o += 2 * n * n
     u, v = w[o:o + p], w[o + p:o + 2 * p]
     x, y, _ = chain_J(a, kind, sp, q, th, cc, ss, Jt, J)
@@ -471,8 +477,8 @@ def _J_L(cfg, q, p, w):
     """``(regular, J, L, rest of w)`` at the measured ``q`` (:func:`measured_J_L` with
     ``cfg``'s arm and surface), ``J`` and ``L`` in ``w``."""
     n = q.size
-    J = w[:n].reshape((1, n))
-    L = w[n:n + n * p].reshape((n, p))
+    J = matrix(w, 1, n)
+    L = matrix(w[n:], n, p)
     o = n + n * p
     regular = measured_J_L(cfg[NATIVE_HEAD + 7:], cfg[NATIVE_HEAD:NATIVE_HEAD + 7], q, J, L, w[o:o + measured_work(n)])
     return regular, J, L, w[o + measured_work(n):]

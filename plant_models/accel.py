@@ -41,7 +41,7 @@ import sys
 import types
 from pathlib import Path
 
-__all__ = ["jit_enabled", "compile_kernels", "jit", "native", "carray", "cache_root",
+__all__ = ["jit_enabled", "compile_kernels", "jit", "native", "carray", "matrix", "cache_root",
            "core_digest", "NativeKernel", "NATIVE_KERNELS", "native_signature", "symbol_name"]
 
 
@@ -174,8 +174,55 @@ def native(fn) -> NativeKernel:
     return kernel
 
 
+def matrix(a, rows, cols):
+    """The first ``rows * cols`` doubles of the contiguous vector ``a`` as a ``rows x cols``
+    matrix (row-major) sharing its memory: ``a[:rows * cols].reshape((rows, cols))``.
+
+    Compiled, it is the view alone: numba's ``reshape`` calls its runtime's general
+    ``numba_attempt_nocopy_reshape`` and checks the shape at every call, a dozen times in
+    each step of an FMU, and leaves the view's strides unknown to the code that indexes it.
+    The kernels lay out their work arrays themselves, so the size is theirs to get right
+    (the Python path, ``NNHFC_JIT=0``, checks it).
+    """
+    return a[:rows * cols].reshape((rows, cols))
+
+
+def _compile_matrix():
+    """:func:`matrix` for numba (an overload, so that Python callers keep the function): an
+    intrinsic that builds the 2-D array of ``a``'s data, its meminfo (borrowed, as
+    ``reshape``'s is) and the strides of a C-contiguous matrix."""
+    from numba import types as nt
+    from numba.core import cgutils
+    from numba.core.imputils import impl_ret_borrowed
+    from numba.extending import intrinsic, overload
+    from numba.np.arrayobj import make_array, populate_array
+
+    @intrinsic
+    def view(typingctx, a, rows, cols):
+        if not (isinstance(a, nt.Array) and a.ndim == 1 and a.layout == "C"
+                and isinstance(rows, nt.Integer) and isinstance(cols, nt.Integer)):
+            return None
+        ret = nt.Array(a.dtype, 2, "C")
+
+        def codegen(context, builder, sig, args):
+            src = make_array(sig.args[0])(context, builder, args[0])
+            dst = make_array(ret)(context, builder)
+            r = context.cast(builder, args[1], sig.args[1], nt.intp)
+            c = context.cast(builder, args[2], sig.args[2], nt.intp)
+            populate_array(dst, data=src.data, shape=cgutils.pack_array(builder, [r, c]),
+                           strides=cgutils.pack_array(builder, [builder.mul(c, src.itemsize), src.itemsize]),
+                           itemsize=src.itemsize, meminfo=src.meminfo, parent=src.parent)
+            return impl_ret_borrowed(context, builder, ret, dst._getvalue())
+        return ret(a, rows, cols), codegen
+
+    @overload(matrix, inline="always")
+    def _matrix(a, rows, cols):
+        return lambda a, rows, cols: view(a, rows, cols)
+
+
 if jit_enabled():
     from numba import carray  # noqa: F401  (the array at a pointer, in native code)
+    _compile_matrix()
 else:
     def carray(ptr, shape):
         """Stands in for numba's ``carray``: native entry points do not run as Python."""

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .accel import compile_kernels
+from .accel import compile_kernels, matrix
 
 __all__ = ["PlanarKinematics", "PlanarArm", "link_vectors_of", "tip_jacobian_of", "tip_jacobian_dot_of", "mass_and_coriolis",
            "gravity_of", "friction_of", "arm_constants", "ARM_HEAD"]
@@ -130,7 +130,7 @@ def arm_parts(k):
     """``(n, F_v, F_c, 1/eps, a, mu g a, cm)``: views of :func:`arm_constants`' array ``k``."""
     n = int(k[0])
     o = ARM_HEAD
-    return n, k[1], k[2], k[3], k[o:o + n], k[o + n:o + 2 * n], k[o + 2 * n:o + 2 * n + n * n].reshape((n, n))
+    return n, k[1], k[2], k[3], k[o:o + n], k[o + n:o + 2 * n], matrix(k[o + 2 * n:], n, n)
 
 
 compile_kernels(globals(), ["arm_constants_into", "link_vectors_of", "tip_jacobian_of", "tip_jacobian_dot_of", "_congruence_S", "mass_and_coriolis",

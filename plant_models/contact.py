@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from .accel import carray, compile_kernels, native
+from .accel import carray, compile_kernels, matrix, native
 from .arm import PlanarArm, arm_parts, friction_of, gravity_of, mass_and_coriolis
 from .integrators import accept_step, all_finite, rk4_of, rk4_work, step_problem
 from .linalg import solve, solve_into
@@ -268,11 +268,11 @@ def rigid_terms_at(arm, srf, q, dq1, tau_d, dq, J, Jd, L, Ld, M, Vm, h, X, B, w)
     p = n - 1
     kind, sp = int(srf[0]), srf[1:6]
     th, c, s, dth, F, G = w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:4 * n], w[4 * n:5 * n], w[5 * n:6 * n]
-    Jt, Jtd = w[7 * n:9 * n].reshape((2, n)), w[9 * n:11 * n].reshape((2, n))
+    Jt, Jtd = matrix(w[7 * n:], 2, n), matrix(w[9 * n:], 2, n)
     o = 11 * n
-    ML, LT = w[o:o + n * p].reshape((n, p)), w[o + n * p:o + 2 * n * p].reshape((p, n))
+    ML, LT = matrix(w[o:], n, p), matrix(w[o + n * p:], p, n)
     o += 2 * n * p
-    A, U = w[o:o + p * p].reshape((p, p)), w[o + p * p:o + 2 * p * p].reshape((p, p))
+    A, U = matrix(w[o:], p, p), matrix(w[o + p * p:], p, p)
     x, y, phi = chain_J(a, kind, sp, q, th, c, s, Jt, J)                 # R1
     reach = 0.0
     for k in range(n):
@@ -346,13 +346,13 @@ def _rigid_at_state(arm, srf, x, tau_d, w):
     q1, dq1 = x[:p], x[p:2 * p]
     q, dq, B, h, tip = w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:4 * n], w[4 * n:4 * n + 3]
     o = 4 * n + 3
-    X = w[o:o + p * n].reshape((p, n))
+    X = matrix(w[o:], p, n)
     o += p * n
     J, Jd = w[o:o + n], w[o + n:o + 2 * n]
     o += 2 * n
-    L, Ld = w[o:o + n * p].reshape((n, p)), w[o + n * p:o + 2 * n * p].reshape((n, p))
+    L, Ld = matrix(w[o:], n, p), matrix(w[o + n * p:], n, p)
     o += 2 * n * p
-    M, Vm = w[o:o + n * n].reshape((n, n)), w[o + n * n:o + 2 * n * n].reshape((n, n))
+    M, Vm = matrix(w[o:], n, n), matrix(w[o + n * n:], n, n)
     o += 2 * n * n
     a = arm_parts(arm)[4]
     q2, _c = closed_form_q2(a, int(srf[0]), srf[1:6], srf[6], q1)
@@ -438,8 +438,8 @@ def compliant_terms(arm, srf, k_env, d_env, q, dq, tau_d, J, M, rhs0, w):
     n, Fv, Fc, ie, a, mga, cm = arm_parts(arm)
     kind, sp = int(srf[0]), srf[1:6]
     th, c, s, dth, F, G = w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:4 * n], w[4 * n:5 * n], w[5 * n:6 * n]
-    Jt = w[6 * n:8 * n].reshape((2, n))
-    Vm = w[8 * n:8 * n + n * n].reshape((n, n))
+    Jt = matrix(w[6 * n:], 2, n)
+    Vm = matrix(w[8 * n:], n, n)
     x, y, phi = chain_J(a, kind, sp, q, th, c, s, Jt, J)
     phi_dot = 0.0
     for k in range(n):
@@ -470,8 +470,8 @@ def compliant_work(n):
 def _compliant_scratch(w, n):
     """``(J, M, rhs0, b, ddq, U, rest)`` of :func:`compliant_work` in ``w``."""
     o = 4 * n + 2 * n * n
-    return (w[:n], w[4 * n:4 * n + n * n].reshape((n, n)), w[n:2 * n], w[2 * n:3 * n].reshape((n, 1)),
-            w[3 * n:4 * n].reshape((n, 1)), w[4 * n + n * n:o].reshape((n, n)), w[o:o + compliant_terms_work(n)])
+    return (w[:n], matrix(w[4 * n:], n, n), w[n:2 * n], matrix(w[2 * n:], n, 1),
+            matrix(w[3 * n:], n, 1), matrix(w[4 * n + n * n:], n, n), w[o:o + compliant_terms_work(n)])
 
 
 def compliant_rates_into(t, x, out, w, tau, tau_d, arm, srf, env):

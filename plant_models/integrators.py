@@ -80,9 +80,9 @@ RHS = None
 
 def rk4_work(nx, rhs_work):
     """The doubles of :func:`_rk4`'s work array for ``nx`` states and a right-hand side that
-    needs ``rhs_work``: the four stages, the stage point, their sum, then the right-hand
+    needs ``rhs_work``: the four stages, the stage point, then the right-hand
     side's."""
-    return 6 * nx + rhs_work
+    return 5 * nx + rhs_work
 
 
 def _rk4(t, x, h, max_substep, out, w, args):
@@ -97,7 +97,7 @@ def _rk4(t, x, h, max_substep, out, w, args):
     n = x.size
     k, dt = substeps(h, max_substep)
     k1, k2, k3, k4 = w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:4 * n]
-    xs, acc, wr = w[4 * n:5 * n], w[5 * n:6 * n], w[6 * n:]
+    xs, wr = w[4 * n:5 * n], w[5 * n:]
     for j in range(n):
         out[j] = x[j]
     for i in range(k):
@@ -113,8 +113,8 @@ def _rk4(t, x, h, max_substep, out, w, args):
             xs[j] = out[j] + k3[j] * dt
         RHS(ti + dt, xs, k4, wr, *args)
         for j in range(n):
-            acc[j] = (k2[j] + k3[j]) * 2.0 + k1[j] + k4[j]
-            out[j] = out[j] + acc[j] * (dt / 6.0)
+            acc = (k2[j] + k3[j]) * 2.0 + k1[j] + k4[j]
+            out[j] = out[j] + acc * (dt / 6.0)
 
 
 def bind_rhs(template, rhs, name):
