@@ -7,7 +7,9 @@ the master calls them and knows nothing else about them.
 from __future__ import annotations
 
 import math
+import queue
 import sys
+import threading
 import time
 
 import numpy as np
@@ -16,7 +18,7 @@ from .interrupts import atomic
 from .master import REAL_TYPES, DivergenceError, RealPort, SetupError
 from .results import Results
 
-__all__ = ["Recorder", "Progress", "DivergenceDetector", "MAX_TABLE_BYTES", "size_text"]
+__all__ = ["Recorder", "BackgroundSinks", "Progress", "DivergenceDetector", "MAX_TABLE_BYTES", "size_text"]
 
 #: the most memory a :class:`Recorder` without a window takes for a run's table (2 GiB)
 MAX_TABLE_BYTES = 2 * 2 ** 30
@@ -138,6 +140,67 @@ class Recorder:
             raise ValueError("result: a recorder with a window keeps no whole run (its sinks got the rows)")
         k = len(self.data) if upto is None else upto + 1
         return Results(self.names, self.data[:k])
+
+
+class BackgroundSinks:
+    """A :class:`Recorder`'s sinks fed by a thread of their own: the steps go on while the
+    rows of the points before are formatted and written (the master's C loop and the CSV's
+    formatter both run without the GIL, so on two cores the two overlap).
+
+    It is one sink to the recorder. :meth:`write` hands over a copy of the rows (the
+    recorder's window is reused at once) and returns; the thread gives every block to
+    every sink in order, as the recorder would. At most ``depth`` blocks wait: a slower
+    sink holds the steps back instead of letting memory grow. :meth:`close` waits until
+    every block given is written, then raises the first error of a sink (a full disk) if
+    there was one; once a sink has failed, :meth:`write` raises it too, and nothing more is
+    written. Signals are not delivered to the thread: a block is written whole, and the
+    rows of the points before an interrupt are written once :meth:`close` returns.
+    """
+
+    def __init__(self, sinks, depth=4):
+        self.sinks = list(sinks)
+        self.error = None
+        self._queue = queue.Queue(maxsize=max(1, int(depth)))
+        self._thread = None
+
+    def begin(self, names, master):
+        for sink in self.sinks:
+            if hasattr(sink, "begin"):
+                sink.begin(names, master)
+        self._thread = threading.Thread(target=self._work, name="nnhfc-sinks", daemon=True)
+        self._thread.start()
+
+    def write(self, rows, first):
+        if self.error is not None:
+            raise self.error
+        if self._thread is None:          # not begun, or closed: written here
+            for sink in self.sinks:
+                sink.write(rows, first)
+            return
+        self._queue.put((np.array(rows), first))
+
+    def _work(self):
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self.error is None:
+                try:
+                    for sink in self.sinks:
+                        sink.write(*item)
+                except BaseException as exc:  # noqa: BLE001 - raised in the master's thread
+                    self.error = exc
+
+    def close(self):
+        """Wait for every block given so far to be written (Ctrl-C deferred meanwhile), then
+        raise the first error of a sink, if any."""
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            with atomic():
+                self._queue.put(None)
+                thread.join()
+        if self.error is not None:
+            raise self.error
 
 
 def size_text(n):

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from ssp.ssd import open_system
 
 from .master import ComponentSpec, DivergenceError, Master, MasterError, SetupError
-from .observers import DivergenceDetector, Progress, Recorder
+from .observers import BackgroundSinks, DivergenceDetector, Progress, Recorder
 from .results import WriteError
 
 __all__ = ["build_master", "run_system", "stream_system", "stream_ssd", "RunWatch", "WINDOW"]
@@ -66,7 +66,7 @@ def run_system(path, variant=None, settings=None, step=None, stop=None, progress
 
 
 def stream_system(path, variant=None, settings=None, step=None, stop=None, sinks=(), progress=False,
-                  divergence_limit=1e6, record=None, extra=None, observers=(), **options):
+                  divergence_limit=1e6, record=None, extra=None, observers=(), background=False, **options):
     """Co-simulate an SSP variant, its rows given to ``sinks`` as they come (a
     :class:`~cosim.results.CsvWriter`, an :class:`~experiments.summary.OnlineSummary`, ...)
     instead of kept: memory does not grow with ``stop``. Returns ``(meta, master)``
@@ -75,11 +75,16 @@ def stream_system(path, variant=None, settings=None, step=None, stop=None, sinks
     On any exit before the end (a failed call, a divergence, Ctrl-C, SIGTERM) the rows
     of every point finished so far are given to the sinks first, then the exception goes
     on (a divergence found in them wins over a failed call, as in :func:`run_system`).
+
+    With ``background`` the sinks run in a thread of their own
+    (:class:`~cosim.observers.BackgroundSinks`) while the steps go on; every row has been
+    given to them when this returns or raises, and a sink's error (a
+    :class:`~cosim.results.WriteError`) is raised as it would be without.
     """
     with open_system(path, variant) as ssd:
         return stream_ssd(ssd, settings, step, stop, sinks=sinks, progress=progress,
                           divergence_limit=divergence_limit, record=record, extra=extra,
-                          observers=observers, **options)
+                          observers=observers, background=background, **options)
 
 
 @dataclass(frozen=True)
@@ -107,10 +112,12 @@ def _observed(ssd, settings, step, stop, watch: RunWatch, options, **window):
 
 
 def stream_ssd(ssd, settings=None, step=None, stop=None, sinks=(), progress=False, divergence_limit=1e6,
-               record=None, extra=None, observers=(), **options):
+               record=None, extra=None, observers=(), background=False, **options):
     """:func:`stream_system` of a system already open (:func:`ssp.ssd.open_system`'s)."""
     watch = RunWatch(progress, divergence_limit, record, extra, tuple(observers))
-    rec, master = _observed(ssd, settings, step, stop, watch, options, window=WINDOW, sinks=list(sinks))
+    pipe = BackgroundSinks(sinks) if background else None
+    rec, master = _observed(ssd, settings, step, stop, watch, options, window=WINDOW,
+                            sinks=[pipe] if pipe is not None else list(sinks))
     try:
         master.run()
     except BaseException as exc:
@@ -122,9 +129,18 @@ def stream_ssd(ssd, settings=None, step=None, stop=None, sinks=(), progress=Fals
                 found = better
             except Exception:  # noqa: BLE001 - the run's own error is the one to report
                 pass
+        if pipe is not None:
+            try:
+                pipe.close()                 # every row given is written before the exception goes on
+            except Exception:  # noqa: BLE001 - pipe.error, looked at below
+                pass
+            if pipe.error is not None and pipe.error is not exc:
+                raise pipe.error from None   # a sink failed first: as the run without the thread
         if found is not None and isinstance(exc, MasterError) and not isinstance(exc, DivergenceError):
             raise found from None
         raise
+    if pipe is not None:
+        pipe.close()
     return _meta(ssd, master), master
 
 

@@ -354,7 +354,7 @@ def cmd_run(args) -> int:
     t0 = time.perf_counter()
     try:
         meta, master = stream_system(args.ssp, args.variant, settings, args.step, args.stop,
-                                     sinks=sinks, progress=not args.quiet,
+                                     sinks=sinks, progress=not args.quiet, background=True,
                                      algorithm=args.algorithm, loops=args.loops,
                                      extrapolation=args.extrapolation, tol=args.tol)
     except (KeyboardInterrupt, Terminated) as exc:

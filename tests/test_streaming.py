@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import cosim.system
-from cosim.results import CsvWriter, Results
+from cosim.results import CsvWriter, Results, WriteError
 from experiments.runs import run_system, stream_system
 from experiments.summary import ExactSum, OnlineSummary, robot_view, summary
 from tests.conftest import ROOT
@@ -49,23 +49,79 @@ def test_an_exact_sum_is_the_correctly_rounded_sum_whatever_the_blocks():
     assert ExactSum().value == 0.0
 
 
-@pytest.mark.parametrize("native", [None, False], ids=["C loop", "Python loop"])
-def test_a_streamed_run_writes_the_bytes_and_figures_of_a_whole_one(ssp, tmp_path, monkeypatch, native):
+@pytest.mark.parametrize("native, background", [(None, False), (False, False), (None, True)],
+                         ids=["C loop", "Python loop", "C loop, sinks in a thread"])
+def test_a_streamed_run_writes_the_bytes_and_figures_of_a_whole_one(ssp, tmp_path, monkeypatch, native,
+                                                                    background):
     """A window of 64 points (the run has 501), the C loop's reads re-aimed at each move
-    or the Python loop's: the CSV is byte for byte ``Results.to_csv`` of the run kept
-    whole, and the figures computed block by block are ``summary`` of the whole table, to
-    the bit."""
+    or the Python loop's, the sinks in the master's thread or in their own: the CSV is
+    byte for byte ``Results.to_csv`` of the run kept whole, and the figures computed block
+    by block are ``summary`` of the whole table, to the bit."""
     monkeypatch.setattr(cosim.system, "WINDOW", 64)
     whole, _ = run_system(ssp, stop=0.5)
     whole.to_csv(tmp_path / "whole.csv")
     writer, figures = CsvWriter(tmp_path / "streamed.csv"), OnlineSummary()
-    meta, master = stream_system(ssp, stop=0.5, sinks=[writer, figures], native=native)
+    meta, master = stream_system(ssp, stop=0.5, sinks=[writer, figures], native=native,
+                                 background=background)
     writer.close()
     assert (tmp_path / "streamed.csv").read_bytes() == (tmp_path / "whole.csv").read_bytes()
     assert writer.rows == 501 == master.n_steps + 1
     assert figures.figures() == summary(robot_view(whole))
     assert meta["system"] == whole.meta["system"]
     assert meta["stepping"] == ("C" if native is None else "Python (native=False)")
+
+
+class _FailingSink:
+    """Keeps the rows it is given, and fails at its block ``fail_at`` (a full disk)."""
+
+    def __init__(self, fail_at, delay=0.0):
+        self.fail_at, self.delay, self.blocks = fail_at, delay, []
+
+    def write(self, rows, first):
+        time.sleep(self.delay)
+        if len(self.blocks) == self.fail_at:
+            raise WriteError(f"--out x.csv: cannot write after {first} rows (No space left on device)")
+        self.blocks.append((first, rows.copy()))
+
+
+@pytest.mark.parametrize("background", [False, True], ids=["in the master's thread", "in a thread"])
+def test_a_sink_that_fails_stops_the_run_with_its_error_and_keeps_the_blocks_before(ssp, monkeypatch,
+                                                                                   background):
+    """A sink that fails at its third block (a window of 128 points): the run ends in that
+    ``WriteError`` (not a later one, not a divergence) with or without the thread, and the
+    sink has the two blocks before, the first points once each on the grid. The other sink,
+    given each block first, got the failing block too, then no more."""
+    monkeypatch.setattr(cosim.system, "WINDOW", 128)
+    failing, other = _FailingSink(2, delay=0.002), _FailingSink(10 ** 9)
+    with pytest.raises(WriteError) as caught:
+        stream_system(ssp, stop=1.0, sinks=[other, failing], background=background)
+    kept = np.concatenate([rows for _, rows in failing.blocks])
+    assert [first for first, _ in failing.blocks] == [0, len(failing.blocks[0][1])]
+    np.testing.assert_allclose(kept[:, 0], np.arange(len(kept)) * 1e-3, rtol=0, atol=1e-12)
+    assert str(caught.value) == f"--out x.csv: cannot write after {len(kept)} rows (No space left on device)"
+    assert len(other.blocks) == 3 and other.blocks[2][0] == len(kept)
+    assert all((a[1] == b[1]).all() for a, b in zip(other.blocks, failing.blocks))
+
+
+def test_background_sinks_get_copies_of_rows_the_recorder_reuses():
+    """``BackgroundSinks.write`` returns at once and the caller may overwrite its rows (the
+    recorder's window is reused): each sink still gets the rows as they were given, every
+    block in order, all of them by ``close``; a sink that is slower than the writer holds
+    the writer back at ``depth`` blocks instead of letting them pile up."""
+    from cosim.observers import BackgroundSinks
+    slow = _FailingSink(10 ** 9, delay=0.01)
+    pipe = BackgroundSinks([slow], depth=2)
+    pipe.begin(["time", "x"], None)
+    rows = np.empty((5, 2))
+    t0 = time.perf_counter()
+    for k in range(8):
+        rows[:] = k                          # the same buffer, overwritten after each write
+        pipe.write(rows, 5 * k)
+    handed = time.perf_counter() - t0
+    pipe.close()
+    assert [first for first, _ in slow.blocks] == [5 * k for k in range(8)]
+    assert all((block == k).all() for k, (_, block) in enumerate(slow.blocks))
+    assert handed >= 0.01 * (8 - 2 - 1)      # 8 blocks, 2 waiting and 1 being written: 5 waits
 
 
 def test_output_interval_writes_every_mth_point_and_the_figures_do_not_move(ssp, tmp_path):
