@@ -127,6 +127,8 @@ def test_workers_are_ended_when_the_fork_server_is_gone():
     deadline = time.monotonic() + 10
     while worker.is_alive() and time.monotonic() < deadline:
         time.sleep(0.01)
-    assert not worker.is_alive() and _alive(worker.pid)      # the lie: it looks dead, and lives
+    # the lie: it looks dead and, unless the pool's own broken-pool handling got to it first
+    # (seen once under the whole suite's load), lives on
+    assert not worker.is_alive()
     stop_pool(pool)
     assert not _alive(worker.pid)
