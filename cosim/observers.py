@@ -142,6 +142,12 @@ class Recorder:
         return Results(self.names, self.data[:k])
 
 
+#: the interpreter's switch interval while :class:`BackgroundSinks` runs (s): a thread that
+#: returns from C (the master's loop) waits for the GIL up to one interval, Python's 5 ms
+#: default, and the sink thread held it whenever it was in Python
+SWITCH_INTERVAL = 2e-4
+
+
 class BackgroundSinks:
     """A :class:`Recorder`'s sinks fed by a thread of their own: the steps go on while the
     rows of the points before are formatted and written (the master's C loop and the CSV's
@@ -154,7 +160,10 @@ class BackgroundSinks:
     every block given is written, then raises the first error of a sink (a full disk) if
     there was one; once a sink has failed, :meth:`write` raises it too, and nothing more is
     written. Signals are not delivered to the thread: a block is written whole, and the
-    rows of the points before an interrupt are written once :meth:`close` returns.
+    rows of the points before an interrupt are written once :meth:`close` returns. While the
+    thread runs, the interpreter's switch interval is at most :data:`SWITCH_INTERVAL`
+    (restored by :meth:`close`): the master's thread, back from a block of steps in C,
+    then waits a fraction of a millisecond for the GIL instead of up to 5 ms.
     """
 
     def __init__(self, sinks, depth=4):
@@ -162,11 +171,14 @@ class BackgroundSinks:
         self.error = None
         self._queue = queue.Queue(maxsize=max(1, int(depth)))
         self._thread = None
+        self._interval = None
 
     def begin(self, names, master):
         for sink in self.sinks:
             if hasattr(sink, "begin"):
                 sink.begin(names, master)
+        self._interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._interval, SWITCH_INTERVAL))
         self._thread = threading.Thread(target=self._work, name="nnhfc-sinks", daemon=True)
         self._thread.start()
 
@@ -199,6 +211,7 @@ class BackgroundSinks:
             with atomic():
                 self._queue.put(None)
                 thread.join()
+            sys.setswitchinterval(self._interval)
         if self.error is not None:
             raise self.error
 

@@ -107,11 +107,14 @@ def test_background_sinks_get_copies_of_rows_the_recorder_reuses():
     """``BackgroundSinks.write`` returns at once and the caller may overwrite its rows (the
     recorder's window is reused): each sink still gets the rows as they were given, every
     block in order, all of them by ``close``; a sink that is slower than the writer holds
-    the writer back at ``depth`` blocks instead of letting them pile up."""
-    from cosim.observers import BackgroundSinks
+    the writer back at ``depth`` blocks instead of letting them pile up. The switch
+    interval is short while the thread runs, and the one before after ``close``."""
+    from cosim.observers import SWITCH_INTERVAL, BackgroundSinks
     slow = _FailingSink(10 ** 9, delay=0.01)
     pipe = BackgroundSinks([slow], depth=2)
+    before = sys.getswitchinterval()
     pipe.begin(["time", "x"], None)
+    assert sys.getswitchinterval() == pytest.approx(min(before, SWITCH_INTERVAL), rel=1e-6)   # microseconds inside
     rows = np.empty((5, 2))
     t0 = time.perf_counter()
     for k in range(8):
@@ -119,6 +122,7 @@ def test_background_sinks_get_copies_of_rows_the_recorder_reuses():
         pipe.write(rows, 5 * k)
     handed = time.perf_counter() - t0
     pipe.close()
+    assert sys.getswitchinterval() == before
     assert [first for first, _ in slow.blocks] == [5 * k for k in range(8)]
     assert all((block == k).all() for k, (_, block) in enumerate(slow.blocks))
     assert handed >= 0.01 * (8 - 2 - 1)      # 8 blocks, 2 waiting and 1 being written: 5 waits
