@@ -21,7 +21,8 @@ out. At each evaluation:
 
 Every formula is one of those kernels'; this module only wires them, so the
 reference and the FMUs integrate the same equations. :data:`integrate` is the
-compiled DOP853 of :mod:`plant_models.ode` bound to :func:`closed_loop_rates`.
+compiled DOP853 of :mod:`plant_models.ode` bound to :func:`rates_in_work`, which
+evaluates :func:`closed_loop_rates_into` in one work array and allocates nothing.
 
 The arguments ``args`` of the kernels are, in this order: the plant's
 constants ``k`` (:data:`~plant_models.contact.N_CONSTANTS`), the sensor's
@@ -36,7 +37,7 @@ import math
 
 import numpy as np
 
-from plant_models.accel import compile_kernels
+from plant_models.accel import compile_kernels, matrix
 from plant_models.contact import (
     N_FIELDS,
     OK,
@@ -44,14 +45,16 @@ from plant_models.contact import (
     TWO_JOINT_FIELDS,
     accel_and_lambda,
     rigid_two_joint,
-    two_joint_rates,
+    two_joint_rates_into,
 )
+from plant_models.linalg import solve_into
 from plant_models.ode import dop853_of
 from plant_models.surfaces import two_joint_J_L
 
-from .kernels import law_outputs, law_rates, reference_at
+from .kernels import law_outputs_into, law_rates_into, law_work, reference_at
 
-__all__ = ["loop_force", "closed_loop_terms", "closed_loop_rates", "closed_loop_samples", "integrate",
+__all__ = ["loop_force_into", "loop_work", "loop_force", "closed_loop_terms", "terms_work", "rates_work", "closed_loop_rates_into",
+           "closed_loop_rates", "rates_in_work", "closed_loop_samples", "integrate",
            "PLANT_STATES", "LAW_OUTPUTS", "SIGNALS"]
 
 #: states of the plant in ``x``: ``q1, q1', lambda_m``
@@ -65,35 +68,48 @@ _B0 = TWO_JOINT_FIELDS.index("B0")
 _PHI, _X, _Y = TWO_JOINT_FIELDS.index("phi"), TWO_JOINT_FIELDS.index("x"), TWO_JOINT_FIELDS.index("y")
 
 
-def loop_force(lam0, B, tau0, T):
-    """``lambda`` of the affine tau <-> lambda loop (L1)::
+def loop_force_into(lam0, B, tau0, T, out, w):
+    """``lambda`` of the affine tau <-> lambda loop (L1) into ``out`` (m)::
 
         lambda = lambda0 + B (tau0 + T lambda)   <=>   (I - B T) lambda = lambda0 + B tau0
 
-    ``lam0`` (m), ``B`` (m x n), ``tau0`` (n), ``T`` (n x m); in closed form
-    for one constraint, else by LU.
+    ``lam0`` (m), ``B`` (m x n), ``tau0`` (n), ``T`` (n x m); in closed form for one
+    constraint, else by Gaussian elimination (:func:`~plant_models.linalg.solve_into`,
+    False where ``I - B T`` is exactly singular). ``w``: :func:`loop_work` doubles.
     """
     m, n = B.shape
-    A = np.empty((m, m))
-    b = np.empty(m)
+    A, b, U = matrix(w, m, m), matrix(w[m * m:], m, 1), matrix(w[m * m + m:], m, m)
     for i in range(m):
         Bt = 0.0
         for j in range(n):
             Bt += B[i, j] * tau0[j]
-        b[i] = lam0[i] + Bt
+        b[i, 0] = lam0[i] + Bt
         for k in range(m):
             BT = 0.0
             for j in range(n):
                 BT += B[i, j] * T[j, k]
             A[i, k] = (1.0 if i == k else 0.0) - BT
     if m == 1:
-        out = np.empty(1)
-        out[0] = b[0] / A[0, 0]
-        return out
-    return np.linalg.solve(A, b)
+        out[0] = b[0, 0] / A[0, 0]
+        return True
+    return solve_into(A, b, matrix(out, m, 1), U)
 
 
-def closed_loop_terms(t, x, k, T_s, a, kind, sp, ref, lam_d, c, f, q, dq, J, L, lam, lo):
+def loop_work(m):
+    """The doubles of :func:`loop_force_into`'s work array: ``I - B T``, the right-hand side
+    and the elimination's copy."""
+    return 2 * m * m + m
+
+
+def loop_force(lam0, B, tau0, T):
+    """:func:`loop_force_into` as a new array (L1)."""
+    m = B.shape[0]
+    out = np.empty(m)
+    loop_force_into(lam0, B, tau0, T, out, np.empty(loop_work(m)))
+    return out
+
+
+def closed_loop_terms(t, x, k, T_s, a, kind, sp, ref, lam_d, c, f, q, dq, J, L, lam, lo, w):
     """The closed loop at ``(t, x)`` into the given arrays; returns the status of
     :func:`~plant_models.contact.rigid_two_joint`, or ``SINGULAR`` for a singular
     ``J2`` at the law's measured ``q`` (the arrays are then incomplete).
@@ -102,7 +118,7 @@ def closed_loop_terms(t, x, k, T_s, a, kind, sp, ref, lam_d, c, f, q, dq, J, L, 
     ``q``, ``q'``: the full joint state; ``J``, ``L``: the law's at ``q`` (R1,
     R3); ``lam = [lambda_m, lambda_true]``: the sensor state and R7's force, or
     both L1's solution with ideal sensing; ``lo``: the law's outputs with that
-    ``lambda_m`` (:data:`LAW_OUTPUTS`, K0-K4).
+    ``lambda_m`` (:data:`LAW_OUTPUTS`, K0-K4); ``w``: :func:`terms_work` doubles.
     """
     status = rigid_two_joint(k, x[:1], x[1], 0.0, 0.0, f)
     if status != OK:
@@ -112,34 +128,75 @@ def closed_loop_terms(t, x, k, T_s, a, kind, sp, ref, lam_d, c, f, q, dq, J, L, 
     if not two_joint_J_L(a, kind, sp, q, J, L):
         return SINGULAR
     xc = x[PLANT_STATES:]
+    lw = w[5 + loop_work(1):]
     if T_s > 0.0:
         lam[0] = x[2]                                       # C2: the sensor's state
-        law_outputs(t, xc, q[:1], dq[:1], J, L, lam[:1], lam_d, ref, c, lo)
+        law_outputs_into(t, xc, q[:1], dq[:1], J, L, lam[:1], lam_d, ref, c, lo, lw)
         lam[1] = accel_and_lambda(f, lo[0], lo[1])[1]       # R7
         return OK
     # ideal sensing: tau0 is the torque at lambda_m = 0, lambda0 R7's lambda at tau = 0 (L1)
-    law_outputs(t, xc, q[:1], dq[:1], J, L, np.zeros(1), lam_d, ref, c, lo)
-    lam0 = np.empty(1)
+    zero, lam0, T, lam_loop = w[:1], w[1:2], matrix(w[2:], 2, 1), w[4:5]
+    zero[0] = 0.0
+    law_outputs_into(t, xc, q[:1], dq[:1], J, L, zero, lam_d, ref, c, lo, lw)
     lam0[0] = accel_and_lambda(f, 0.0, 0.0)[1]
-    lam[:] = loop_force(lam0, f[_B0:_B0 + 2].reshape((1, 2)), lo[:2], c[5] * J.T)[0]
-    law_outputs(t, xc, q[:1], dq[:1], J, L, lam[:1], lam_d, ref, c, lo)
+    for j in range(2):
+        T[j, 0] = c[5] * J[0, j]                            # K3's T = K_f J^T
+    loop_force_into(lam0, matrix(f[_B0:], 1, 2), lo[:2], T, lam_loop, w[5:])
+    lam[:] = lam_loop[0]
+    law_outputs_into(t, xc, q[:1], dq[:1], J, L, lam[:1], lam_d, ref, c, lo, lw)
     return OK
 
 
-def closed_loop_rates(t, x, k, T_s, a, kind, sp, ref, lam_d, c):
-    """``x'`` of the closed loop (R5-R7, C2, K0-K7, L1); NaN where
+def terms_work(N_h):
+    """The doubles of :func:`closed_loop_terms`' work array: ideal sensing's ``lambda_m = 0``,
+    ``lambda0``, ``T = K_f J^T``, the loop's ``lambda`` and :func:`loop_work`, then the
+    law's (:func:`~fmu_controller.kernels.law_work` of two joints and one constraint)."""
+    return 5 + loop_work(1) + law_work(2, 1, N_h)
+
+
+def rates_work(N_h):
+    """The doubles of :func:`closed_loop_rates_into`'s work array: the plant's fields
+    (twice: :func:`closed_loop_terms`' and the plant's rates'), ``q``, ``q'``, ``J``, ``L``,
+    ``lambda``, the law's outputs, the disturbance ``tau_d = 0`` (2), then
+    :func:`terms_work`, whose law's part the law's rates use after it."""
+    return 2 * N_FIELDS + 10 + LAW_OUTPUTS + 2 + terms_work(N_h)
+
+
+def closed_loop_rates_into(t, x, out, w, k, T_s, a, kind, sp, ref, lam_d, c):
+    """``x'`` of the closed loop into ``out`` (R5-R7, C2, K0-K7, L1); NaN where
     :func:`closed_loop_terms` fails (the integrator then shrinks its step until it
-    gives up, and the Python path names the reason)."""
-    f, q, dq = np.empty(N_FIELDS), np.empty(2), np.empty(2)
-    J, L, lam, lo = np.empty((1, 2)), np.empty((2, 1)), np.empty(2), np.empty(LAW_OUTPUTS)
-    out = np.empty(x.size)
-    if closed_loop_terms(t, x, k, T_s, a, kind, sp, ref, lam_d, c, f, q, dq, J, L, lam, lo) != OK:
-        out[:] = math.nan
-        return out
+    gives up, and the Python path names the reason). ``w``: :func:`rates_work` doubles;
+    nothing is allocated."""
+    f, fr = w[:N_FIELDS], w[N_FIELDS:2 * N_FIELDS]
+    o = 2 * N_FIELDS
+    q, dq, J, L, lam = w[o:o + 2], w[o + 2:o + 4], matrix(w[o + 4:], 1, 2), matrix(w[o + 6:], 2, 1), w[o + 8:o + 10]
+    o += 10
+    lo, tau_d, rest = w[o:o + LAW_OUTPUTS], w[o + LAW_OUTPUTS:o + LAW_OUTPUTS + 2], w[o + LAW_OUTPUTS + 2:]
+    if closed_loop_terms(t, x, k, T_s, a, kind, sp, ref, lam_d, c, f, q, dq, J, L, lam, lo, rest) != OK:
+        for i in range(x.size):
+            out[i] = math.nan
+        return
     # the plant FMU's rates; an ideal sensor's state is unused and held: (lambda - lambda_m) / inf = 0
-    out[:PLANT_STATES] = two_joint_rates(t, x[:PLANT_STATES], lo[:2], np.zeros(2), k,
-                                         T_s if T_s > 0.0 else math.inf)
-    out[PLANT_STATES:] = law_rates(t, x[PLANT_STATES:], q[:1], dq[:1], L, lam[:1], lam_d, ref, c)
+    tau_d[0], tau_d[1] = 0.0, 0.0
+    two_joint_rates_into(t, x[:PLANT_STATES], out[:PLANT_STATES], fr, lo[:2], tau_d, k,
+                         T_s if T_s > 0.0 else math.inf)
+    law_rates_into(t, x[PLANT_STATES:], out[PLANT_STATES:], rest, q[:1], dq[:1], L, lam[:1], lam_d, ref, c)
+
+
+def closed_loop_rates(t, x, k, T_s, a, kind, sp, ref, lam_d, c):
+    """:func:`closed_loop_rates_into` as a new array."""
+    out = np.empty(x.size)
+    closed_loop_rates_into(t, x, out, np.empty(rates_work(int(c[9]))), k, T_s, a, kind, sp, ref, lam_d, c)
+    return out
+
+
+def rates_in_work(t, x, k, T_s, a, kind, sp, ref, lam_d, c, w):
+    """:func:`closed_loop_rates_into` into the first ``x.size`` doubles of ``w``, which it
+    returns (a view), the rest of ``w`` its work (:func:`rates_work`): the right-hand side
+    :func:`integrate` evaluates, allocating nothing. ``w``: ``x.size + rates_work(N_h)``
+    doubles."""
+    out = w[:x.size]
+    closed_loop_rates_into(t, x, out, w[x.size:], k, T_s, a, kind, sp, ref, lam_d, c)
     return out
 
 
@@ -153,9 +210,10 @@ def closed_loop_samples(t_eval, Y, k, T_s, a, kind, sp, ref, lam_d, c):
     rows = np.empty((t_eval.size, SIGNALS))
     f, q, dq = np.empty(N_FIELDS), np.empty(2), np.empty(2)
     J, L, lam, lo = np.empty((1, 2)), np.empty((2, 1)), np.empty(2), np.empty(LAW_OUTPUTS)
+    w = np.empty(terms_work(int(c[9])))
     for i in range(t_eval.size):
         t = t_eval[i]
-        if closed_loop_terms(t, Y[i], k, T_s, a, kind, sp, ref, lam_d, c, f, q, dq, J, L, lam, lo) != OK:
+        if closed_loop_terms(t, Y[i], k, T_s, a, kind, sp, ref, lam_d, c, f, q, dq, J, L, lam, lo, w) != OK:
             return rows, i
         row = rows[i]
         row[0] = t
@@ -170,6 +228,15 @@ def closed_loop_samples(t_eval, Y, k, T_s, a, kind, sp, ref, lam_d, c):
     return rows, -1
 
 
-compile_kernels(globals(), ["loop_force", "closed_loop_terms", "closed_loop_rates", "closed_loop_samples"])
-#: the compiled DOP853 (:func:`plant_models.ode.dop853_of`) of :func:`closed_loop_rates`
-integrate = dop853_of(closed_loop_rates, name="dop853_closed_loop_rates")
+compile_kernels(globals(), ["loop_force_into", "loop_work", "loop_force", "closed_loop_terms", "terms_work", "rates_work", "closed_loop_rates_into",
+                            "closed_loop_rates", "rates_in_work", "closed_loop_samples"])
+_integrate = dop853_of(rates_in_work, name="dop853_closed_loop_rates")
+
+
+def integrate(t0, t1, y0, t_eval, rtol, atol, max_step, args):
+    """The compiled DOP853 (:func:`plant_models.ode.dop853_of`) of the closed loop from
+    ``t0`` to ``t1``, sampled at ``t_eval``: ``(Y, nfev, status, t, y)``, ``args`` those of
+    :func:`closed_loop_rates`. It evaluates :func:`rates_in_work` in one work array, made
+    here: no evaluation allocates."""
+    work = np.empty(y0.size + rates_work(int(args[-1][9])))
+    return _integrate(t0, t1, y0, t_eval, rtol, atol, max_step, tuple(args) + (work,))

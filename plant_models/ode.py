@@ -122,7 +122,7 @@ def _dop853(t0, t1, y0, t_eval, rtol, atol, max_step, args):
     y_new = np.empty(n)
     t = t0
     i_out = 0
-    f = RHS(t, y, *args)
+    f = RHS(t, y, *args).copy()       # RHS may return a view of a work array of its own
     nfev = 1
     if not all_finite(f):
         return Y, nfev, NOT_FINITE, t, y

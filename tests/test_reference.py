@@ -370,3 +370,27 @@ def test_auto_hands_a_stiff_closed_loop_to_lsoda():
     assert res.meta["fallback"].startswith("the compiled DOP853 found the problem stiff at t = ")
     with pytest.raises(RuntimeError, match="found the problem stiff"):
         simulate_reference(sc, output_interval=0.01, method=COMPILED)
+
+
+@pytest.mark.skipif(not jit_enabled(), reason="numba (or scipy) is not installed, or NNHFC_JIT=0")
+def test_an_evaluation_of_the_compiled_closed_loop_allocates_nothing():
+    """Issue 28: the reference's right-hand side (``rates_in_work``, what the compiled DOP853
+    evaluates 25,655 times for ``nnhfc reference --stop 20``) calls none of numba's
+    allocating runtime functions, the kernels it calls included; the same check sees the
+    allocations of ``closed_loop_rates``, the wrapper that makes its work array. Its rates
+    are the wrapper's, bit for bit."""
+    from numba import njit
+
+    from nnhfc.kernels_aot import allocation_calls
+    sys_ = MonolithicSystem(make_scenario("default", {}))
+    args = sys_.kernel_args()
+    x = sys_.initial_state()
+    work = np.empty(x.size + closed_loop.rates_work(int(args[-1][9])))
+    found = {}
+    for name, call_args in (("rates_in_work", args + (work,)), ("closed_loop_rates", args)):
+        fn = njit(error_model="numpy")(getattr(closed_loop, name).py_func)
+        got = fn(0.3, x, *call_args)
+        found[name] = (got.copy(), allocation_calls(fn.overloads[fn.signatures[0]].library._final_module))
+    assert found["rates_in_work"][1] == []
+    assert found["closed_loop_rates"][1]
+    assert np.array_equal(found["rates_in_work"][0], found["closed_loop_rates"][0])
