@@ -8,12 +8,7 @@ FMUs' FMI binary and kernel library).
 
 from __future__ import annotations
 
-import hashlib
 import os
-import shutil
-import subprocess
-import sysconfig
-import tempfile
 from pathlib import Path
 
 __all__ = ["NativeBuildError", "compiler", "shared_library", "step_library", "user_cache", "STEP_SOURCE"]
@@ -27,6 +22,8 @@ class NativeBuildError(RuntimeError):
 
 def compiler() -> list[str]:
     """The C compiler command: ``$CC``, Python's configured compiler, or cc, gcc, clang."""
+    import shutil
+    import sysconfig
     if os.environ.get("CC"):
         cmd = os.environ["CC"].split()
         if not shutil.which(cmd[0]):
@@ -43,31 +40,43 @@ def compiler() -> list[str]:
     return cmd
 
 
+#: the flags of every :func:`shared_library`, before its own
+BASE_FLAGS = ("-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra", "-Wno-unused-parameter",
+              "-fvisibility=default")
+
+
 def shared_library(source: Path, flags, cache: Path, key_extra=b"", prune=True, libs=()) -> Path:
     """``source`` compiled into a shared library in ``cache``, named after a hash of the
-    source, the compiler command and ``key_extra``; compiled only if not there yet.
+    source, the flags, ``$CC`` and ``key_extra``; compiled only if not there yet.
     With ``prune``, earlier builds of the same source are removed (not in a cache
-    that other checkouts share: one may be loading its build)."""
-    cmd = compiler() + ["-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra",
-                         "-Wno-unused-parameter", "-fvisibility=default", *flags]
-    key = hashlib.sha256()
-    key.update(source.read_bytes())
-    key.update(" ".join(cmd + list(libs)).encode())
-    key.update(key_extra)
-    cached = cache / f"{source.stem}-{key.hexdigest()[:16]}.so"
-    if not cached.exists():
-        cache.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=cache) as tmp:
-            out = Path(tmp) / f"{source.stem}.so"
-            proc = subprocess.run(cmd + ["-o", str(out), str(source), *libs],
-                                  capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise NativeBuildError(f"compiling {source.name} failed ({' '.join(cmd)}):\n"
-                                       + proc.stderr.strip())
-            out.replace(cached)             # atomic: a parallel build sees all of it or none
-        for old in cache.glob(f"{source.stem}-*.so") if prune else ():   # of earlier sources
-            if old != cached:
-                old.unlink(missing_ok=True)
+    that other checkouts share: one may be loading its build).
+
+    The name is 64 bits of SipHash (``importlib.util.source_hash``, what hash-based ``.pyc``
+    files are checked by), so that finding a library already built costs one read of the
+    source: neither ``hashlib`` (OpenSSL, 7-11 ms to import here) nor the compiler's search
+    (``sysconfig`` and ``PATH``, 15 ms) is paid by every ``nnhfc run``. A library built by
+    another compiler of the same source and flags is the same C, and is used.
+    """
+    from importlib.util import source_hash
+    command = " ".join((*BASE_FLAGS, *flags, *libs, "CC=" + os.environ.get("CC", "")))
+    key = source_hash(b"\0".join([source.read_bytes(), command.encode(), key_extra])).hex()
+    cached = cache / f"{source.stem}-{key}.so"
+    if cached.exists():
+        return cached
+    import subprocess
+    import tempfile
+    cmd = compiler() + [*BASE_FLAGS, *flags]
+    cache.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=cache) as tmp:
+        out = Path(tmp) / f"{source.stem}.so"
+        proc = subprocess.run(cmd + ["-o", str(out), str(source), *libs], capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise NativeBuildError(f"compiling {source.name} failed ({' '.join(cmd)}):\n"
+                                   + proc.stderr.strip())
+        out.replace(cached)             # atomic: a parallel build sees all of it or none
+    for old in cache.glob(f"{source.stem}-*.so") if prune else ():   # of earlier sources
+        if old != cached:
+            old.unlink(missing_ok=True)
     return cached
 
 
@@ -95,6 +104,7 @@ def user_cache() -> Path:
         if not os.access(cache, os.W_OK):
             raise OSError(f"{cache} is not writable")
     except OSError:
+        import tempfile
         cache = Path(tempfile.gettempdir()) / f"nnhfc-native-{os.getuid()}"
         cache.mkdir(parents=True, exist_ok=True)
     return cache
