@@ -227,7 +227,10 @@ def size_text(n):
 class Progress:
     """A line on stderr every ``every`` seconds of wall time (for long runs)."""
 
-    stride = 100                      # steps between two looks at the clock
+    #: steps between two looks at the clock: the master's longest block (a block ends at
+    #: each look, and 100 made nnhfc run's 20,000 steps 200 blocks, 0.056 s more than 20);
+    #: a line is then at most 1,000 steps late, 1 s at a millisecond a step
+    stride = 1000
 
     def __init__(self, every=2.0, stream=None):
         self.every = every
