@@ -208,10 +208,12 @@ class BackgroundSinks:
         raise the first error of a sink, if any."""
         thread, self._thread = self._thread, None
         if thread is not None:
-            with atomic():
-                self._queue.put(None)
-                thread.join()
-            sys.setswitchinterval(self._interval)
+            try:
+                with atomic():
+                    self._queue.put(None)
+                    thread.join()
+            finally:                      # a Ctrl-C deferred by atomic() is raised as it ends
+                sys.setswitchinterval(self._interval)
         if self.error is not None:
             raise self.error
 

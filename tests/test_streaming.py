@@ -128,6 +128,32 @@ def test_background_sinks_get_copies_of_rows_the_recorder_reuses():
     assert handed >= 0.01 * (8 - 2 - 1)      # 8 blocks, 2 waiting and 1 being written: 5 waits
 
 
+def test_a_ctrl_c_while_the_sinks_drain_is_raised_after_the_last_block_and_restores_the_interval():
+    """Ctrl-C while ``close`` waits for the thread (``cosim.interrupts.deliver``, as the command
+    line's handler calls it; here from the sink, while its last block is written): every
+    block is written first, then ``close`` raises the KeyboardInterrupt, and the switch
+    interval is the one from before ``begin``."""
+    from cosim.interrupts import deliver
+    from cosim.observers import BackgroundSinks
+
+    class Interrupted(_FailingSink):
+        def write(self, rows, first):
+            super().write(rows, first)
+            if first == 10:
+                deliver(KeyboardInterrupt)
+
+    sink = Interrupted(10 ** 9, delay=0.01)
+    pipe = BackgroundSinks([sink])
+    before = sys.getswitchinterval()
+    pipe.begin(["time", "x"], None)
+    for k in range(3):
+        pipe.write(np.full((5, 2), float(k)), 5 * k)
+    with pytest.raises(KeyboardInterrupt):
+        pipe.close()
+    assert [first for first, _ in sink.blocks] == [0, 5, 10]
+    assert sys.getswitchinterval() == before
+
+
 def test_output_interval_writes_every_mth_point_and_the_figures_do_not_move(ssp, tmp_path):
     """``--output-interval 0.01`` at h = 1 ms: the rows of points 0, 10, 20, ... of the full
     CSV, the same lines; the printed figures are of every step either way."""
