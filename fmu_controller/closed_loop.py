@@ -15,12 +15,12 @@ out. At each evaluation:
   gain on the measured force;
 * the torque and the law's outputs: :func:`~fmu_controller.kernels.law_outputs`
   (K0-K4, N1, N2), the controller FMU's;
-* the rates: :func:`~plant_models.contact.two_joint_rates` (R5-R7, C2), the
+* the rates: :func:`~plant_models.contact.rates_of_fields` (R6, R7, C2) of those terms, the
   plant FMU's, and :func:`~fmu_controller.kernels.law_rates` (K5-K7), the
   controller FMU's.
 
 Every formula is one of those kernels'; this module only wires them, so the
-reference and the FMUs integrate the same equations. :data:`integrate` is the
+reference and the FMUs integrate the same equations. :func:`integrate` is the
 compiled DOP853 of :mod:`plant_models.ode` bound to :func:`rates_in_work`, which
 evaluates :func:`closed_loop_rates_into` in one work array and allocates nothing.
 
@@ -44,14 +44,14 @@ from plant_models.contact import (
     SINGULAR,
     TWO_JOINT_FIELDS,
     accel_and_lambda,
+    rates_of_fields,
     rigid_two_joint,
-    two_joint_rates_into,
 )
 from plant_models.linalg import solve_into
 from plant_models.ode import dop853_of
 from plant_models.surfaces import two_joint_J_L
 
-from .kernels import law_outputs_into, law_rates_into, law_work, reference_at
+from .kernels import CFG_N_H, law_outputs_into, law_rates_into, law_work, reference_at
 
 __all__ = ["loop_force_into", "loop_work", "loop_force", "closed_loop_terms", "terms_work", "rates_work", "closed_loop_rates_into",
            "closed_loop_rates", "rates_in_work", "closed_loop_samples", "integrate",
@@ -155,11 +155,10 @@ def terms_work(N_h):
 
 
 def rates_work(N_h):
-    """The doubles of :func:`closed_loop_rates_into`'s work array: the plant's fields
-    (twice: :func:`closed_loop_terms`' and the plant's rates'), ``q``, ``q'``, ``J``, ``L``,
-    ``lambda``, the law's outputs, the disturbance ``tau_d = 0`` (2), then
-    :func:`terms_work`, whose law's part the law's rates use after it."""
-    return 2 * N_FIELDS + 10 + LAW_OUTPUTS + 2 + terms_work(N_h)
+    """The doubles of :func:`closed_loop_rates_into`'s work array: the plant's fields,
+    ``q``, ``q'``, ``J``, ``L``, ``lambda``, the law's outputs, then :func:`terms_work`,
+    whose law's part the law's rates use after it."""
+    return N_FIELDS + 10 + LAW_OUTPUTS + terms_work(N_h)
 
 
 def closed_loop_rates_into(t, x, out, w, k, T_s, a, kind, sp, ref, lam_d, c):
@@ -167,26 +166,26 @@ def closed_loop_rates_into(t, x, out, w, k, T_s, a, kind, sp, ref, lam_d, c):
     :func:`closed_loop_terms` fails (the integrator then shrinks its step until it
     gives up, and the Python path names the reason). ``w``: :func:`rates_work` doubles;
     nothing is allocated."""
-    f, fr = w[:N_FIELDS], w[N_FIELDS:2 * N_FIELDS]
-    o = 2 * N_FIELDS
+    f = w[:N_FIELDS]
+    o = N_FIELDS
     q, dq, J, L, lam = w[o:o + 2], w[o + 2:o + 4], matrix(w[o + 4:], 1, 2), matrix(w[o + 6:], 2, 1), w[o + 8:o + 10]
     o += 10
-    lo, tau_d, rest = w[o:o + LAW_OUTPUTS], w[o + LAW_OUTPUTS:o + LAW_OUTPUTS + 2], w[o + LAW_OUTPUTS + 2:]
+    lo, rest = w[o:o + LAW_OUTPUTS], w[o + LAW_OUTPUTS:]
     if closed_loop_terms(t, x, k, T_s, a, kind, sp, ref, lam_d, c, f, q, dq, J, L, lam, lo, rest) != OK:
         for i in range(x.size):
             out[i] = math.nan
         return
-    # the plant FMU's rates; an ideal sensor's state is unused and held: (lambda - lambda_m) / inf = 0
-    tau_d[0], tau_d[1] = 0.0, 0.0
-    two_joint_rates_into(t, x[:PLANT_STATES], out[:PLANT_STATES], fr, lo[:2], tau_d, k,
-                         T_s if T_s > 0.0 else math.inf)
+    # the plant FMU's rates (two_joint_rates_into's) from the fields f the terms computed at
+    # this (q1, q1') with tau_d = 0; an ideal sensor's state is unused and held:
+    # (lambda - lambda_m) / inf = 0
+    rates_of_fields(f, x[:PLANT_STATES], lo[:2], T_s if T_s > 0.0 else math.inf, out[:PLANT_STATES])
     law_rates_into(t, x[PLANT_STATES:], out[PLANT_STATES:], rest, q[:1], dq[:1], L, lam[:1], lam_d, ref, c)
 
 
 def closed_loop_rates(t, x, k, T_s, a, kind, sp, ref, lam_d, c):
     """:func:`closed_loop_rates_into` as a new array."""
     out = np.empty(x.size)
-    closed_loop_rates_into(t, x, out, np.empty(rates_work(int(c[9]))), k, T_s, a, kind, sp, ref, lam_d, c)
+    closed_loop_rates_into(t, x, out, np.empty(rates_work(int(c[CFG_N_H]))), k, T_s, a, kind, sp, ref, lam_d, c)
     return out
 
 
@@ -210,7 +209,7 @@ def closed_loop_samples(t_eval, Y, k, T_s, a, kind, sp, ref, lam_d, c):
     rows = np.empty((t_eval.size, SIGNALS))
     f, q, dq = np.empty(N_FIELDS), np.empty(2), np.empty(2)
     J, L, lam, lo = np.empty((1, 2)), np.empty((2, 1)), np.empty(2), np.empty(LAW_OUTPUTS)
-    w = np.empty(terms_work(int(c[9])))
+    w = np.empty(terms_work(int(c[CFG_N_H])))
     for i in range(t_eval.size):
         t = t_eval[i]
         if closed_loop_terms(t, Y[i], k, T_s, a, kind, sp, ref, lam_d, c, f, q, dq, J, L, lam, lo, w) != OK:
@@ -238,5 +237,5 @@ def integrate(t0, t1, y0, t_eval, rtol, atol, max_step, args):
     ``t0`` to ``t1``, sampled at ``t_eval``: ``(Y, nfev, status, t, y)``, ``args`` those of
     :func:`closed_loop_rates`. It evaluates :func:`rates_in_work` in one work array, made
     here: no evaluation allocates."""
-    work = np.empty(y0.size + rates_work(int(args[-1][9])))
+    work = np.empty(y0.size + rates_work(int(args[-1][CFG_N_H])))
     return _integrate(t0, t1, y0, t_eval, rtol, atol, max_step, tuple(args) + (work,))

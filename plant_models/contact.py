@@ -47,7 +47,7 @@ from .surfaces import (
 )
 
 __all__ = ["RigidTerms", "RigidTerms2", "CompliantTerms", "RigidContact", "CompliantContact", "ForceSensor",
-           "TWO_JOINT_FIELDS", "two_joint_constants", "rigid_two_joint", "accel_and_lambda", "sensor_rate", "two_joint_rates",
+           "TWO_JOINT_FIELDS", "two_joint_constants", "rigid_two_joint", "accel_and_lambda", "sensor_rate", "rates_of_fields", "two_joint_rates",
            "advance_two_joint", "two_joint_outputs", "surface_constants", "rigid_terms_at", "rigid_rates",
            "advance_rigid", "rigid_outputs", "contact_force", "compliant_terms", "compliant_rates",
            "advance_compliant", "compliant_outputs"]
@@ -195,6 +195,14 @@ def two_joint_rates_into(t, x, out, w, tau, tau_d, k, T_s):
         for i in range(3):
             out[i] = math.nan
         return
+    rates_of_fields(f, x, tau, T_s, out)
+
+
+def rates_of_fields(f, x, tau, T_s, out):
+    """``[q1', q1'', lambda_m']`` into ``out`` from the fields ``f`` of
+    :func:`rigid_two_joint` at ``x``'s ``(q1, q1')`` (R6, R7, C2): what
+    :func:`two_joint_rates_into` does once they are computed, for a caller that has them
+    (the reference's closed loop)."""
     acc, lam = accel_and_lambda(f, tau[0], tau[1])
     out[0] = x[1]
     out[1] = acc
@@ -732,7 +740,7 @@ class ForceSensor:
 
 
 compile_kernels(globals(), ["two_joint_constants", "rigid_two_joint", "accel_and_lambda", "sensor_rate",
-                            "two_joint_rates_into", "two_joint_rates", "two_joint_outputs", "rigid_terms_work",
+                            "rates_of_fields", "two_joint_rates_into", "two_joint_rates", "two_joint_outputs", "rigid_terms_work",
                             "rigid_terms_at", "rigid_state_work", "_rigid_at_state", "rigid_rates_into",
                             "rigid_rates", "rigid_outputs", "contact_force", "compliant_terms_work",
                             "compliant_terms", "compliant_work", "_compliant_scratch", "compliant_rates_into",
