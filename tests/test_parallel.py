@@ -59,17 +59,19 @@ def test_stop_pool_ends_a_running_worker_and_cancels_the_rest():
     """``stop_pool`` on a pool with one task running (for ten minutes) and two waiting: the
     worker process is gone within its grace times (2 x 0.25 s, then SIGKILL), and the waiting
     tasks are cancelled or failed (the pool broken), none run."""
-    from experiments.parallel import process_pool, stop_pool
+    from experiments.parallel import _alive, process_pool, stop_pool
 
     pool = process_pool(1)
     running = pool.submit(time.sleep, 600)
     waiting = [pool.submit(time.sleep, 600) for _ in range(2)]
     _wait_until_running(running)
     procs = list(pool._processes.values())
-    assert running.running() and len(procs) == 1
+    assert running.running() and len(procs) == 1 and _alive(procs[0].pid)
     t0 = time.monotonic()
     stop_pool(pool)
-    assert not any(p.is_alive() for p in procs)
+    # by pid, as stop_pool looks: Process.is_alive hears of a forked worker's end from the fork
+    # server, which can come later (once, under the whole suite's load, is_alive was still True)
+    assert not any(_alive(p.pid) for p in procs)
     assert time.monotonic() - t0 < 5
     for f in waiting:
         assert f.cancelled() or f.exception(timeout=10) is not None
