@@ -97,14 +97,5 @@ def step_library() -> Path:
 def user_cache() -> Path:
     """``$XDG_CACHE_HOME/nnhfc/native`` (default ``~/.cache``), or a temporary folder
     where that cannot be written: where compiled native code is kept between runs."""
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    cache = Path(base) / "nnhfc" / "native"
-    try:
-        cache.mkdir(parents=True, exist_ok=True)
-        if not os.access(cache, os.W_OK):
-            raise OSError(f"{cache} is not writable")
-    except OSError:
-        import tempfile
-        cache = Path(tempfile.gettempdir()) / f"nnhfc-native-{os.getuid()}"
-        cache.mkdir(parents=True, exist_ok=True)
-    return cache
+    from ssp.validated import cache_folder
+    return cache_folder("native")

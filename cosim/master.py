@@ -58,10 +58,13 @@ from fmpy import platform_tuple as fmpy_platform_tuple
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real, fmi2ValueReference
 
+from ssp.validated import validate_once
+
 from . import native_loop
 from .loops import AlgebraicLoopError, newton, no_convergence, singular_jacobian, strongly_connected_components
 
-__all__ = ["Master", "MasterError", "no_variable", "DivergenceError", "FMUComponent", "ComponentSpec",
+__all__ = ["Master", "MasterError", "no_variable", "read_description", "named_variables", "DivergenceError",
+           "FMUComponent", "ComponentSpec",
            "RealPort", "Transfer", "AlgebraicLoop", "TearRef", "PlanStep", "GaussSeidelStep", "Tap"]
 
 _LABELS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
@@ -308,6 +311,19 @@ def _dimension(d) -> int:
     if value is None:
         raise MasterError(f"a Dimension without start or structural parameter ({d})")
     return int(value)
+
+
+def read_description(path):
+    """fmpy's model description of the FMU at ``path``, validated against the FMI schema
+    as fmpy does, once per content (:func:`ssp.validated.validate_once`: the XSDs cost
+    2–4 ms to load for every FMU of every process; the markers are kept in the user's
+    cache). Raises what fmpy's ``read_model_description`` raises."""
+    import zipfile
+    with zipfile.ZipFile(path) as z:
+        xml = z.read("modelDescription.xml")
+    read = []
+    validate_once(xml, "modelDescription", lambda: read.append(read_model_description(path)))
+    return read[0] if read else read_model_description(path, validate=False)
 
 
 def named_variables(md) -> dict:
@@ -640,7 +656,7 @@ class FMUComponent:
         self.name = name
         self.path = str(path)
         try:
-            self.md = read_model_description(self.path)
+            self.md = read_description(self.path)
         except Exception as exc:  # noqa: BLE001 - fmpy raises zipfile's, lxml's and its own
             raise MasterError(f"{name}: {Path(self.path).name} is not a readable FMU "
                               f"({type(exc).__name__}: {exc})") from None

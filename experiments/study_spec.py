@@ -360,9 +360,7 @@ def check_spec(spec: StudySpec, ssd) -> None:
     SpecError
         One line naming the entry (and the sample, for a drawn value).
     """
-    from fmpy import read_model_description
-
-    from cosim.master import named_variables, no_variable
+    from cosim.master import named_variables, no_variable, read_description
     from plant_models.parameters import ParameterError
 
     from .sweep import bound_parameters
@@ -375,7 +373,7 @@ def check_spec(spec: StudySpec, ssd) -> None:
             raise SpecError(f"{where} {name}: names are COMPONENT.NAME with a component of "
                             f"{', '.join(ssd.system.elements)}")
         if comp not in mds:
-            mds[comp] = named_variables(read_model_description(ssd.system.elements[comp].path))
+            mds[comp] = named_variables(read_description(ssd.system.elements[comp].path))
         variables = mds[comp]
         found = [variables[var]] if var in variables else [
             v for n, v in variables.items() if n.startswith(var + "[")]

@@ -17,6 +17,7 @@ from pathlib import Path
 from lxml import etree
 
 from .package import safe_extract
+from .validated import validate_once
 
 __all__ = ["SSPError", "Connector", "Connection", "Parameter", "ParameterBinding", "Component",
            "System", "DefaultExperiment", "SystemStructureDescription", "read_ssd", "open_system",
@@ -139,15 +140,20 @@ def _strip(name, prefix):
 
 
 def _validate(root, xsd, label) -> None:
-    """Validate ``root`` against one of the SSP 1.0 XSDs that fmpy ships; an SSPError of
-    one line, ``label: ...``, with the schema's first complaint."""
+    """Validate ``root`` against one of the SSP 1.0 XSDs that fmpy ships, unless the same
+    element validated before; an SSPError of one line, ``label: ...``, with the schema's
+    first complaint."""
     from fmpy.ssp.ssd import validate_tree
-    try:
-        validate_tree(root, xsd)
-    except Exception as exc:  # fmpy raises a bare Exception, "Failed to validate X:\nERROR (line ...)"
-        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
-        detail = " ".join(lines[1:] if len(lines) > 1 and lines[0].startswith("Failed to validate") else lines)
-        raise SSPError(f"{label}: not valid against {xsd}: {detail}") from None
+
+    def check():
+        try:
+            validate_tree(root, xsd)
+        except Exception as exc:  # fmpy raises a bare Exception, "Failed to validate X:\nERROR (line ...)"
+            lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+            detail = " ".join(lines[1:] if len(lines) > 1 and lines[0].startswith("Failed to validate") else lines)
+            raise SSPError(f"{label}: not valid against {xsd}: {detail}") from None
+    # once per content (ssp.validated): loading the XSDs is most of the cost
+    validate_once(etree.tostring(root), xsd, check)
 
 
 def _parse(path, label):

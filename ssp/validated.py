@@ -1,0 +1,81 @@
+"""XML documents validated against their schema once per content, and the user's cache.
+
+Validating an SSD, an SSV or an FMU's ``modelDescription.xml`` with lxml loads the
+schema's XSD files first: 1–2 ms for an SSD and 2–4 ms for a model description, the
+same work in every process, for documents that do not change between runs. A document
+that validated is remembered by a marker file in the user's cache, named by the hash of
+its bytes, the schema and the versions of fmpy (whose XSDs are used) and of lxml and
+libxml2 (which validate); a document with the same name is validated again.
+A marker is written only after a validation passed, so an invalid document is reported
+every time, as it would be without the cache.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from pathlib import Path
+
+__all__ = ["cache_folder", "validate_once", "VALIDATED_ENV"]
+
+#: in the environment, "0": validate every time (no markers read or written)
+VALIDATED_ENV = "NNHFC_VALIDATION_CACHE"
+
+
+def cache_folder(name: str) -> Path:
+    """``$XDG_CACHE_HOME/nnhfc/<name>`` (default ``~/.cache``), or a folder of the
+    temporary directory where that cannot be written: what the project keeps between
+    runs (compiled native code, validated documents)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    cache = Path(base) / "nnhfc" / name
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        if not os.access(cache, os.W_OK):
+            raise OSError(f"{cache} is not writable")
+    except OSError:
+        import tempfile
+        cache = Path(tempfile.gettempdir()) / f"nnhfc-{name}-{os.getuid()}"
+        cache.mkdir(parents=True, exist_ok=True)
+    return cache
+
+
+@functools.cache
+def _versions() -> bytes:
+    # the modules' own versions: importlib.metadata takes 10 ms to find a distribution
+    import fmpy
+    from lxml import etree
+    return f"fmpy {fmpy.__version__} lxml {etree.LXML_VERSION} libxml2 {etree.LIBXML_VERSION}".encode()
+
+
+def validate_once(content: bytes, schema: str, validate) -> None:
+    """Call ``validate()`` (which raises on an invalid document) unless ``content``
+    validated against ``schema`` before, with these versions of fmpy, lxml and libxml2.
+
+    Parameters
+    ----------
+    content : bytes
+        The document, exactly as it is read.
+    schema : str
+        Which schema ``validate`` checks against (``"fmi2ModelDescription"``,
+        ``"SystemStructureDescription.xsd"``): part of the marker's key.
+    validate : callable
+        Validates the document, raising on a failure; its exception propagates and no
+        marker is written.
+    """
+    if os.environ.get(VALIDATED_ENV, "1").strip().lower() in ("0", "false", "no", "off"):
+        validate()
+        return
+    from importlib.util import source_hash
+    key = source_hash(b"\0".join((content, schema.encode(), _versions()))).hex()
+    try:
+        marker = cache_folder("validated") / key
+        if marker.exists():
+            return
+    except OSError:                  # no cache anywhere: validate, as without one
+        validate()
+        return
+    validate()
+    try:
+        marker.touch()
+    except OSError:
+        pass

@@ -1,0 +1,95 @@
+"""ssp.validated: documents validated once per content, and never an invalid one skipped."""
+
+import zipfile
+
+import pytest
+from lxml import etree
+
+from cosim.master import read_description
+from ssp import validated
+from ssp.ssd import SSPError, validate_ssd
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.delenv(validated.VALIDATED_ENV, raising=False)
+    return tmp_path / "cache" / "nnhfc" / "validated"
+
+
+def test_a_document_is_validated_once_and_another_again(cache):
+    calls = []
+    for content in (b"<a/>", b"<a/>", b"<b/>", b"<a/>"):
+        validated.validate_once(content, "schema", lambda c=content: calls.append(c))
+    assert calls == [b"<a/>", b"<b/>"]
+    assert len(list(cache.iterdir())) == 2
+    # the same bytes against another schema are another document
+    validated.validate_once(b"<a/>", "other", lambda: calls.append("other"))
+    assert calls[-1] == "other"
+
+
+def test_an_invalid_document_is_refused_every_time(cache):
+    def fail():
+        raise ValueError("invalid")
+    for _ in range(3):
+        with pytest.raises(ValueError, match="invalid"):
+            validated.validate_once(b"<bad/>", "schema", fail)
+    assert not cache.exists() or not list(cache.iterdir())
+
+
+def test_the_environment_turns_the_markers_off(cache, monkeypatch):
+    monkeypatch.setenv(validated.VALIDATED_ENV, "0")
+    calls = []
+    for _ in range(2):
+        validated.validate_once(b"<a/>", "schema", lambda: calls.append(1))
+    assert calls == [1, 1]
+
+
+def test_an_unwritable_cache_validates_every_time(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "file"))
+    (tmp_path / "file").write_text("not a folder")
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    calls = []
+    validated.validate_once(b"<a/>", "schema", lambda: calls.append(1))
+    validated.validate_once(b"<a/>", "schema", lambda: calls.append(1))
+    # the fallback folder in the temporary directory keeps the marker
+    assert calls == [1]
+
+
+SSD = """<?xml version="1.0" encoding="UTF-8"?>
+<ssd:SystemStructureDescription xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
+    version="1.0" name="x"><ssd:System name="s">{extra}</ssd:System></ssd:SystemStructureDescription>"""
+
+
+def test_an_invalid_ssd_is_refused_on_every_read(cache):
+    good = etree.fromstring(SSD.format(extra="").encode())
+    bad = etree.fromstring(SSD.format(extra="<ssd:Nonsense/>").encode())
+    for _ in range(2):
+        validate_ssd(good)
+        with pytest.raises(SSPError, match="not valid against SystemStructureDescription.xsd"):
+            validate_ssd(bad)
+    assert len(list(cache.iterdir())) == 1
+
+
+def test_a_model_description_that_breaks_the_schema_is_refused_each_time(cache, dist, tmp_path):
+    """The project's controller FMU with one attribute the FMI 2.0 schema forbids: fmpy's
+    validation refuses it on the second read as on the first; the FMU itself reads."""
+    src = dist / "NNHybridController.fmu"
+    md = read_description(src)
+    assert md.coSimulation.modelIdentifier == "NNHybridController"
+    markers = set(cache.iterdir())
+    assert len(markers) == 1
+    assert read_description(src).guid == md.guid and set(cache.iterdir()) == markers
+    bad = tmp_path / "bad.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(bad, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b'fmiVersion="2.0"', b'fmiVersion="2.0" colour="blue"', 1)
+                assert b"colour" in data
+            zout.writestr(item, data)
+    for _ in range(2):
+        with pytest.raises(Exception, match="colour"):
+            read_description(bad)
+    assert set(cache.iterdir()) == markers
