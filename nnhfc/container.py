@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import re
 import tempfile
-import uuid
 import zipfile
 from pathlib import Path
 
@@ -23,6 +22,8 @@ from fmpy.container_fmu import Configuration
 from fmpy.container_fmu.cli import create_container_fmu
 from fmpy.container_fmu.config import Component, Connection
 from fmpy.model_description import CoSimulation, DefaultExperiment, ModelDescription, ModelVariable, Unknown
+
+from .native import content_guid, write_members
 
 __all__ = ["CONTAINER_NAME", "build_container"]
 
@@ -40,6 +41,10 @@ def _copy(v: ModelVariable, **changes) -> ModelVariable:
                   initial=v.initial, start=v.start, description=v.description)
     fields.update(changes)
     return ModelVariable(**fields)
+
+
+#: the instantiation token fmpy writes, replaced by the content's (:func:`_repair`)
+_TOKEN_PLACEHOLDER = "{00000000-0000-0000-0000-00000000c0de}"
 
 
 def build_container(ctrl_fmu, plant_fmu, out_path, step=1e-3, fmi_version="2.0") -> Path:
@@ -72,7 +77,7 @@ def build_container(ctrl_fmu, plant_fmu, out_path, step=1e-3, fmi_version="2.0")
                 mappings[var] = [(component, src)]
                 outputs.append(var)
     md = ModelDescription(fmiVersion=fmi_version, modelName="HybridForceControlSystem",
-                          instantiationToken="{" + str(uuid.uuid4()) + "}", description=(
+                          instantiationToken=_TOKEN_PLACEHOLDER, description=(
                               "NN hybrid force/position controller and constrained arm, "
                               "closed loop (nnhfc)"))
     md.coSimulation = CoSimulation(modelIdentifier="container_fmu", fixedInternalStepSize=step)
@@ -129,8 +134,13 @@ def _repair(path: Path, fmi3: bool = False) -> None:
                 data = data.replace(b"<ModelVariables>", b'<ModelVariables>\n    <Float64 name="time" '
                                     b'valueReference="0" causality="independent" variability="continuous"/>', 1)
         out.append((info.filename, data))
-    tmp = path.with_suffix(".tmp")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-        for name, data in out:
-            z.writestr(name, data)
-    tmp.replace(path)
+    # the instantiation token of the content (nnhfc.native.content_guid of the model
+    # description, which names the inner FMUs' own), in the model description and in the
+    # configuration the binary checks it against; fixed time stamps: the same bytes each build
+    members = dict(out)
+    token = ("{" + content_guid(members["modelDescription.xml"].decode()) + "}").encode()
+    for name in ("modelDescription.xml", "resources/container.json"):
+        if _TOKEN_PLACEHOLDER.encode() not in members[name]:
+            raise ValueError(f"the container's {name} lacks its instantiation token")
+        members[name] = members[name].replace(_TOKEN_PLACEHOLDER.encode(), token)
+    write_members(path, members)

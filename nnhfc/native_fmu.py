@@ -26,13 +26,15 @@ from pathlib import Path
 
 import fmu_runtime
 from cosim.ccompiler import NativeBuildError
+from plant_models.accel import symbol_name
 
-from .kernels_aot import RUNTIME_SOURCE, kernel_objects
-from .native import write_members
+from .kernels_aot import RUNTIME_SOURCE, entry_source, kernel_objects
+from .native import with_content_identity, write_members
 from .native_model import layout_header, model_source, vars3_source
 from .toolchains import FMI2_FOLDERS, HOW, PLATFORMS, toolchain  # noqa: F401
 
-__all__ = ["NATIVE_DIR", "link_native", "install_native", "native_slave", "to_fmi3_native", "platforms"]
+__all__ = ["NATIVE_DIR", "link_native", "install_native", "native_slave", "to_fmi3_native", "platforms",
+           "without_link_time"]
 
 NATIVE_DIR = Path(fmu_runtime.__file__).parent / "native"
 #: the FMI ABI file of each FMI version
@@ -67,7 +69,8 @@ def link_native(model_c: str, dest, fmi: int = 2, cache_dir=None, vars3_c: str |
                                    "(reinstall it: pip install .)")
     objects = kernel_objects(cache_dir)
     manifest = json.loads((objects / "manifest.json").read_text())
-    missing = [e["key"] for e in manifest["entries"] if platform not in e.get("objects", {"x86_64-linux": 1})]
+    used = _kernels_of(model_c, manifest)
+    missing = [e["key"] for e in used if platform not in e.get("objects", {"x86_64-linux": 1})]
     if missing:
         raise NativeBuildError(f"the kernels were not emitted for {platform} (this llvmlite has no such target)")
     dest = Path(dest)
@@ -81,21 +84,40 @@ def link_native(model_c: str, dest, fmi: int = 2, cache_dir=None, vars3_c: str |
         if fmi == 3:
             (tmp / "vars3.c").write_text(vars3_c)
             extra = [str(tmp / "vars3.c")]
-        kernels = [str(objects / e.get("objects", {}).get(platform, e["object"])) for e in manifest["entries"]]
+        # the kernels this FMU's table declares, not the other FMU's: one kernel library
+        # holds both FMUs' entry points (the controller's library was 779 kB with all of
+        # them, 338 kB with its own)
+        (tmp / "entries.c").write_text(entry_source(dict(manifest, entries=used)))
+        kernels = [str(objects / e.get("objects", {}).get(platform, e["object"])) for e in used]
         if tc.windows:
-            link = ["-Wl,--no-undefined", "-lm"]
+            # no debug information (zig's .pdb, which the FMU does not ship, is removed below;
+            # its GUID is new at every link), and the link's time stamps zeroed after it
+            link = ["-Wl,--no-undefined", "-lm", "-s"]
         else:
             script = tmp / "exports.map"
             script.write_text(f"{{ global: {prefix}*; local: *; }};\n")
             link = [f"-Wl,--version-script={script}", "-Wl,--no-undefined", "-Wl,-z,noexecstack", "-lm"]
+        # each function and datum in a section of its own, and those no FMI function
+        # reaches dropped (ELF; lld-link for Windows keeps every section that is not a
+        # COMDAT, hence the choice of objects above)
+        link.append("-Wl,--gc-sections")
+        # the debug information names the sources relative to the project, not this build's
+        # temporary folder or where the project is installed: a build gives the same bytes
+        prefixes = [f"-ffile-prefix-map={folder}={name}" for folder, name in (
+            (tmp, "build"), (NATIVE_DIR, "fmu_runtime/native"), (RUNTIME_SOURCE.parent, "fmu_runtime"),
+            (_fmi_headers(fmi), "fmpy/c-code"))]
         args = list(tc.command) + [
-            "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wno-unused-function", f"-I{tmp}", f"-I{NATIVE_DIR}",
+            "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wno-unused-function", "-ffunction-sections",
+            "-fdata-sections", *prefixes, f"-I{tmp}", f"-I{NATIVE_DIR}",
             f"-I{_fmi_headers(fmi)}", "-o", str(dest), str(NATIVE_DIR / "fmu_core.c"), str(NATIVE_DIR / ABI[fmi]),
-            str(tmp / "model.c"), *extra, str(RUNTIME_SOURCE), str(objects / "entries.c"), *kernels, *link]
+            str(tmp / "model.c"), *extra, str(RUNTIME_SOURCE), str(tmp / "entries.c"), *kernels, *link]
         for _attempt in range(3):
             # zig builds each target's libc into its cache on first use; a second zig doing
-            # the same at the same moment has been seen to fail once, silently: try again
-            proc = subprocess.run(args, capture_output=True, text=True, cwd=tmp)
+            # the same at the same moment has been seen to fail once, silently: try again.
+            # It runs in a folder that stays (every path is given whole): that libc records
+            # the folder zig ran in, which must not be a temporary one for a build with a
+            # fresh zig cache to give the same bytes again
+            proc = subprocess.run(args, capture_output=True, text=True, cwd=_link_folder())
             if proc.returncode == 0:
                 break
         if proc.returncode != 0:
@@ -104,7 +126,58 @@ def link_native(model_c: str, dest, fmi: int = 2, cache_dir=None, vars3_c: str |
         for junk in dest.parent.glob(dest.stem + ".*"):       # zig's import library and symbols
             if junk.suffix in (".lib", ".pdb", ".a") and junk != dest:
                 junk.unlink()
+    if tc.windows:
+        dest.write_bytes(without_link_time(dest.read_bytes()))
     return dest
+
+
+def without_link_time(dll: bytes) -> bytes:
+    """The Windows library ``dll`` with the time stamps its linker writes (the COFF header's,
+    the export directory's and the debug directories') set to 0, so that a build gives the
+    same bytes each time. No loader reads them: they date the link, and lld sets them to
+    the clock. A file that is not a PE image is refused (ValueError)."""
+    import struct
+    data = bytearray(dll)
+    pe = struct.unpack_from("<I", data, 0x3C)[0] if len(data) > 0x40 else 0
+    if data[:2] != b"MZ" or data[pe:pe + 4] != b"PE\0\0":
+        raise ValueError("not a PE image (no MZ and PE signatures)")
+    struct.pack_into("<I", data, pe + 8, 0)
+    nsections, optional = struct.unpack_from("<H", data, pe + 6)[0], struct.unpack_from("<H", data, pe + 20)[0]
+    opt = pe + 24
+    directories = opt + (112 if struct.unpack_from("<H", data, opt)[0] == 0x20B else 96)
+    sections = [struct.unpack_from("<IIII", data, opt + optional + 40 * i + 8) for i in range(nsections)]
+
+    def offset(rva):
+        for vsize, va, rsize, raw in sections:
+            if va <= rva < va + max(vsize, rsize):
+                return raw + rva - va
+        raise ValueError(f"PE image: RVA {rva:#x} in no section")
+    export_rva = struct.unpack_from("<I", data, directories)[0]
+    if export_rva:
+        struct.pack_into("<I", data, offset(export_rva) + 4, 0)
+    debug_rva, debug_size = struct.unpack_from("<II", data, directories + 8 * 6)
+    if debug_rva:
+        o = offset(debug_rva)
+        for k in range(debug_size // 28):
+            struct.pack_into("<I", data, o + 28 * k + 4, 0)
+    return bytes(data)
+
+
+def _link_folder() -> Path:
+    """The folder the linker runs in: ``link`` in the user's cache (nothing is written there)."""
+    from cosim.ccompiler import user_cache
+    folder = user_cache() / "link"
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def _kernels_of(model_c: str, manifest) -> list:
+    """The entries of ``manifest`` whose C symbol the table ``model_c`` declares."""
+    declared = set(re.findall(r"extern long long (nnhfc_\w+)\(", model_c))
+    used = [e for e in manifest["entries"] if symbol_name(e["key"]) in declared]
+    if not used:
+        raise NativeBuildError("the FMU's table declares none of the kernel library's entry points")
+    return used
 
 
 def platforms() -> tuple[list[str], list[str]]:
@@ -131,7 +204,10 @@ def install_native(fmu_path, ident: str, resources, cache_dir=None) -> None:
     fmu_path = Path(fmu_path)
     with zipfile.ZipFile(fmu_path) as z:
         members = {i.filename: z.read(i.filename) for i in z.infolist()}
-    md = members["modelDescription.xml"].decode()
+    # the GUID and the date of the content, not of the clock (nnhfc.native): the same bytes
+    # for the same sources, and the library compiled with that GUID
+    md = with_content_identity(members["modelDescription.xml"].decode())
+    members["modelDescription.xml"] = md.encode()
     guid = re.search(r'guid="([^"]+)"', md).group(1)
     source = model_source(ident, native_slave(ident, resources), guid)
     libs = {}

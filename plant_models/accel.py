@@ -34,15 +34,16 @@ written, the kernels are compiled without a cache.
 
 from __future__ import annotations
 
-import hashlib
 import importlib.util
 import os
-import sys
 import types
 from pathlib import Path
 
+from .digest import core_digest
+
 __all__ = ["jit_enabled", "compile_kernels", "jit", "native", "carray", "matrix", "cache_root",
-           "core_digest", "NativeKernel", "NATIVE_KERNELS", "native_signature", "symbol_name"]
+           "core_digest", "NativeKernel", "NATIVE_KERNELS", "native_signature", "symbol_name", "relative_source",
+           "SOURCES_ENV"]
 
 
 def native_signature():
@@ -72,31 +73,6 @@ def cache_root() -> Path:
     return Path(base) / "nnhfc" / "kernels"
 
 
-_CORE = ("plant_models", "fmu_controller")
-_digest = None
-
-
-def core_digest() -> str:
-    """sha256 of every ``.py`` file of the core packages next to this one (names and
-    contents), but the slave modules (``*_fmu.py``): they define no kernels, and an
-    FMU carries its slave module beside the packages (pythonfmu puts it there), so
-    an FMU's core and the one it was built from have the same digest."""
-    global _digest
-    if _digest is None:
-        h = hashlib.sha256()
-        root = Path(__file__).resolve().parent.parent
-        for package in _CORE:
-            # the package in use, which another copy of the core may have imported first
-            module = sys.modules.get(package)
-            folder = Path(module.__path__[0]) if module is not None and getattr(module, "__path__", None) \
-                else root / package
-            for path in sorted(folder.glob("*.py")):
-                if path.name.endswith("_fmu.py"):
-                    continue
-                h.update(f"{package}/{path.name}\0".encode())
-                h.update(path.read_bytes())
-        _digest = h.hexdigest()[:24]
-    return _digest
 
 
 def _stable_copy(source: str):
@@ -115,13 +91,32 @@ def _stable_copy(source: str):
         return None
 
 
-def _rehomed(fn):
-    """``(fn with the stable copy of its source as its file, whether there is one)``."""
-    stable = _stable_copy(fn.__code__.co_filename)
-    code = fn.__code__.replace(co_filename=stable) if stable else fn.__code__
+#: in the environment, "relative": kernels name their source ``package/file.py`` and are
+#: not cached (``nnhfc build``'s compilation ahead of time, whose objects carry the name in
+#: their error messages: the same bytes wherever the project and the cache are)
+SOURCES_ENV = "NNHFC_KERNEL_SOURCES"
+
+
+def _with_file(fn, filename):
+    code = fn.__code__.replace(co_filename=filename)
     f = types.FunctionType(code, fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__)
     f.__qualname__, f.__module__, f.__doc__ = fn.__qualname__, fn.__module__, fn.__doc__
-    return f, stable is not None
+    return f
+
+
+def relative_source(fn):
+    """``fn`` with ``package/file.py`` as its source file (``plant_models/surfaces.py``)."""
+    path = Path(fn.__code__.co_filename)
+    return _with_file(fn, f"{path.parent.name}/{path.name}")
+
+
+def _rehomed(fn):
+    """``(fn with the stable copy of its source as its file, whether there is one)``; with
+    :data:`SOURCES_ENV` ``relative``, ``(relative_source(fn), False)``."""
+    if os.environ.get(SOURCES_ENV) == "relative":
+        return relative_source(fn), False
+    stable = _stable_copy(fn.__code__.co_filename)
+    return (_with_file(fn, stable) if stable else _with_file(fn, fn.__code__.co_filename)), stable is not None
 
 
 def jit(fn):
@@ -159,17 +154,23 @@ class NativeKernel:
     #: where the entry point runs: the FMUs' kernel library (no other path compiles it)
     source = "library"
 
-    def __init__(self, fn):
+    def __init__(self, fn, cross=True, inline=True):
         self.py_func = fn
         self.key = f"{fn.__module__}.{fn.__name__}"
+        #: emitted for the other platforms too (an FMU's), or for the build's host alone
+        self.cross = cross
+        #: every kernel it calls inlined (:func:`nnhfc.kernels_aot.inlined`: an FMU's step),
+        #: or LLVM's own choice (a whole integration, whose right-hand side it calls from
+        #: five places)
+        self.inline = inline
 
     def __repr__(self):
         return f"<NativeKernel {self.key}>"
 
 
-def native(fn) -> NativeKernel:
+def native(fn, cross=True, inline=True) -> NativeKernel:
     """Declare ``fn(t, h, ptrs)`` a native entry point (:class:`NativeKernel`)."""
-    kernel = NativeKernel(fn)
+    kernel = NativeKernel(fn, cross, inline)
     NATIVE_KERNELS[kernel.key] = kernel
     return kernel
 

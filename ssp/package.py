@@ -54,13 +54,17 @@ def write_ssp(path, fmus: dict[str, Path]) -> Path:
     if missing:
         raise ValueError(f"the systems need FMUs that were not built: {', '.join(sorted(missing))}")
     tmp = path.with_suffix(".tmp")
+    members = [(ssd, ssd.name, zipfile.ZIP_DEFLATED) for ssd in sorted(SYSTEMS_DIR.glob("*.ssd"))]
+    members += [(ssv, f"resources/{ssv.name}", zipfile.ZIP_DEFLATED) for ssv in sorted(SYSTEMS_DIR.glob("*.ssv"))]
+    # an FMU is a zip already: stored, read as a copy
+    members += [(Path(fmus[name]), f"resources/{name}", zipfile.ZIP_STORED) for name in sorted(needed)]
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-        for ssd in sorted(SYSTEMS_DIR.glob("*.ssd")):
-            z.write(ssd, ssd.name)
-        for ssv in sorted(SYSTEMS_DIR.glob("*.ssv")):
-            z.write(ssv, f"resources/{ssv.name}")
-        for name in sorted(needed):          # an FMU is a zip already: stored, read as a copy
-            z.write(fmus[name], f"resources/{name}", compress_type=zipfile.ZIP_STORED)
+        for source, name, method in members:
+            # one fixed time stamp, not the files' (a build gives the same bytes each time)
+            info = zipfile.ZipInfo(name, date_time=(2026, 1, 1, 0, 0, 0))
+            info.compress_type = method
+            info.external_attr = 0o644 << 16
+            z.writestr(info, source.read_bytes())
     tmp.replace(path)
     return path
 

@@ -279,9 +279,12 @@ def test_plain_fmpy_loop_in_a_venv_without_the_project(dist, tmp_path, bare_venv
         assert figs["max_abs_e"] == float(np.max(np.abs(e_master[len(e_master) // 2:])))
 
 
-def test_build_works_from_the_installed_project(tmp_path):
+def test_build_works_from_the_installed_project(dist, tmp_path):
     """`nnhfc build` run outside the checkout uses the installed package (in CI a
-    non-editable install) and carries its modules (in ``sources/python/``) and SSP sources."""
+    non-editable install) and carries its modules (in ``sources/python/``) and SSP sources;
+    and it gives the same bytes as the run's shared build, made at another time, in
+    another folder (content-derived GUIDs, fixed time stamps in the archives and the
+    libraries, source paths mapped in the debug information)."""
     out = tmp_path / "dist"
     r = subprocess.run([sys.executable, "-m", "nnhfc.cli", "build", "--out", str(out)], cwd=tmp_path,
                        capture_output=True, text=True, timeout=600)
@@ -301,6 +304,8 @@ def test_build_works_from_the_installed_project(tmp_path):
         assert validate_fmu(str(out / fmu)) == []
     with zipfile.ZipFile(out / "HybridForceControl.ssp") as z:
         assert "SystemStructure.ssd" in z.namelist()
+    for name in (CTRL, PLANT, "HybridForceControl.ssp", "HybridForceControlSystem.fmu"):
+        assert (out / name).read_bytes() == (dist / name).read_bytes(), name
 
 
 def test_restored_state_gives_the_outputs_of_its_own_inputs(dist):

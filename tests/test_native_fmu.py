@@ -234,6 +234,27 @@ def test_the_libraries_need_the_c_library_only(native2, native3):
                 assert max(versions) <= (17,), sorted(versions)
 
 
+def test_each_library_links_its_own_fmus_kernels_only(native2, native3):
+    """One kernel library holds both FMUs' entry points; each FMU's binary keeps only the
+    kernels its FMI functions reach (``--gc-sections``): the controller's library has no
+    plant kernel and the plant's none of the controller's (their wrappers
+    ``nnhfc_<module>__<name>`` name them in the symbol table)."""
+    import re
+    owner = {CTRL: "fmu_controller", PLANT: "plant_models"}
+    for dist, folder in ((native2, "linux64"), (native3, "x86_64-linux"), (native3, "aarch64-linux")):
+        for fmu in (CTRL, PLANT):
+            with zipfile.ZipFile(dist / fmu) as z:
+                member = f"binaries/{folder}/{fmu[:-4]}.so"
+                if member not in z.namelist():
+                    assert folder == "aarch64-linux", member      # built only where zig is
+                    continue
+                path = Path(f"{dist / fmu}.{folder}.so")
+                path.write_bytes(z.read(member))
+            table = subprocess.run(["objdump", "-t", str(path)], capture_output=True, text=True).stdout
+            kernels = set(re.findall(r"nnhfc_(fmu_controller|plant_models)__\w+", table))
+            assert kernels == {owner[fmu]}, (fmu, folder, sorted(kernels))
+
+
 def test_linux_fmi2_closed_loop_without_python(native2, hidden, reference, tmp_path):
     host = _compile(["cc"], "fmu_host.c", tmp_path / "fmu_host", "-ldl", "-lpthread")
     plan = tmp_path / "plan.txt"
