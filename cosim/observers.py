@@ -16,12 +16,10 @@ import numpy as np
 
 from .interrupts import atomic
 from .master import REAL_TYPES, DivergenceError, RealPort, SetupError
-from .results import Results
+from .results import MAX_TABLE_BYTES, Results, size_text  # noqa: F401 (MAX_TABLE_BYTES, size_text: here too)
 
 __all__ = ["Recorder", "BackgroundSinks", "Progress", "DivergenceDetector", "MAX_TABLE_BYTES", "size_text"]
 
-#: the most memory a :class:`Recorder` without a window takes for a run's table (2 GiB)
-MAX_TABLE_BYTES = 2 * 2 ** 30
 
 
 class Recorder:
@@ -216,14 +214,6 @@ class BackgroundSinks:
                 sys.setswitchinterval(self._interval)
         if self.error is not None:
             raise self.error
-
-
-def size_text(n):
-    """``7.28 TiB``, ``2.7 GiB``, ``512 MiB``: a size in memory, in the unit it reads best in."""
-    for unit, scale in (("TiB", 2 ** 40), ("GiB", 2 ** 30)):
-        if n >= scale:
-            return f"{n / scale:.3g} {unit}"
-    return f"{n / 2 ** 20:.3g} MiB"
 
 
 class Progress:

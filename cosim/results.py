@@ -15,7 +15,20 @@ import numpy as np
 
 from .csv_format import OutputBuffer, format_rows
 
-__all__ = ["Results", "format_summary", "CsvWriter", "WriteError"]
+__all__ = ["Results", "format_summary", "CsvWriter", "WriteError", "MAX_TABLE_BYTES", "size_text"]
+
+
+#: the most memory a table of results kept whole takes (2 GiB): a run's without a window
+#: (:class:`cosim.observers.Recorder`), a reference, a sweep's references
+MAX_TABLE_BYTES = 2 * 2 ** 30
+
+
+def size_text(n):
+    """``7.28 TiB``, ``2.7 GiB``, ``512 MiB``: a size in memory, in the unit it reads best in."""
+    for unit, scale in (("TiB", 2 ** 40), ("GiB", 2 ** 30)):
+        if n >= scale:
+            return f"{n / scale:.3g} {unit}"
+    return f"{n / 2 ** 20:.3g} MiB"
 
 
 class Results:

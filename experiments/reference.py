@@ -31,16 +31,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
-from cosim.observers import MAX_TABLE_BYTES, size_text
-from cosim.results import Results
+from cosim.results import MAX_TABLE_BYTES, Results, size_text
 from fmu_controller import closed_loop
 from fmu_controller.law import NNHybridLaw
 from plant_models.accel import jit_enabled
 from plant_models.ode import NOT_FINITE, STIFF, SUCCESS
 from plant_models.plant import ConstrainedArmPlant
 
+from . import native_reference
 from .scenarios import Scenario
 
 __all__ = ["MonolithicSystem", "simulate_reference", "reference_size", "solve_loop", "METHODS", "COMPILED"]
@@ -211,7 +210,8 @@ def simulate_reference(scenario: Scenario, output_interval: float | None = None,
     args = sys.kernel_args()
     auto = method == "auto"
     if auto:
-        method = COMPILED if args is not None and jit_enabled() else "LSODA" if sys.plant.rigid else "DOP853"
+        compiled = args is not None and (native_reference.available() or jit_enabled())
+        method = COMPILED if compiled else "LSODA" if sys.plant.rigid else "DOP853"
     x0 = sys.initial_state()
     meta = {}
     if method == COMPILED:
@@ -227,6 +227,7 @@ def simulate_reference(scenario: Scenario, output_interval: float | None = None,
             meta["fallback"] = why + ": LSODA took over from t = 0"
             method = "LSODA"
     if method != COMPILED:
+        from scipy.integrate import solve_ivp
         sol = solve_ivp(sys.rhs, (0.0, grid[-1]), x0, method=method, t_eval=grid,
                         rtol=rtol, atol=sys.error_weights(atol))
         if sol.status != 0:
@@ -241,7 +242,7 @@ def reference_size(scenario: Scenario, output_interval: float | None = None):
     """``(samples, values, bytes)``: what :func:`simulate_reference` of ``scenario`` would
     hold in memory (the samples on ``t_k = k h``, each the closed loop's states and its
     signals, as doubles), computed before anything is allocated. It refuses more than
-    :data:`cosim.observers.MAX_TABLE_BYTES`: the reference is kept whole (``nnhfc run``
+    :data:`cosim.results.MAX_TABLE_BYTES`: the reference is kept whole (``nnhfc run``
     streams; a reference is sampled on the grid it is compared on)."""
     return _table_size(MonolithicSystem(scenario), scenario.stop_time, output_interval or scenario.step)
 
@@ -254,14 +255,19 @@ def _table_size(sys, T, h):
 
 def _integrate_compiled(sys, args, grid, x0, rtol, atol):
     """``(signals on grid, evaluations, None)`` by the compiled DOP853, or ``(None,
-    evaluations, t)`` where it found the problem stiff at ``t``.
+    evaluations, t)`` where it found the problem stiff at ``t``: the kernel library's
+    (:mod:`experiments.native_reference`) where ``nnhfc build`` made it, else numba's.
 
     Where the closed loop is not finite (its kernels return NaN where the model is
     undefined), the Python path evaluates the same point and raises what it names
     there (out of reach, singular contact), as it does under scipy's methods.
     """
-    Y, nfev, status, t_end, y_end = closed_loop.integrate(0.0, float(grid[-1]), x0, grid, float(rtol),
-                                                          sys.error_weights(atol), math.inf, args)
+    settings = (0.0, float(grid[-1]), x0, grid, float(rtol), sys.error_weights(atol), math.inf, args)
+    if native_reference.available():      # nnhfc build's library: the same kernels, no JIT
+        Y, data, nfev, status, t_end, y_end, bad = native_reference.integrate_and_sample(*settings)
+    else:
+        Y, nfev, status, t_end, y_end = closed_loop.integrate(*settings)
+        data = None
     if status == STIFF:
         return None, int(nfev), float(t_end)
     if status == NOT_FINITE:
@@ -270,7 +276,8 @@ def _integrate_compiled(sys, args, grid, x0, rtol, atol):
     if status != SUCCESS:
         raise RuntimeError(f"reference integration failed at t = {t_end:.6g} s: required step size "
                            "is less than spacing between numbers")
-    data, bad = closed_loop.closed_loop_samples(grid, Y, *args)
+    if data is None:
+        data, bad = closed_loop.closed_loop_samples(grid, Y, *args)
     if bad >= 0:
         sys.signals(grid[bad], Y[bad])
         raise RuntimeError(f"reference signals undefined at t = {grid[bad]:.6g} s")

@@ -266,7 +266,7 @@ def check_reference_fits(scenario, every):
     (on the grid ``every``, of ``scenario.stop_time``) would not fit in memory
     (:func:`experiments.reference.reference_size`): the step runs stream, but they keep
     q1 on that grid too, and the reference, refused in its worker, came only after them."""
-    from cosim.observers import MAX_TABLE_BYTES, size_text
+    from cosim.results import MAX_TABLE_BYTES, size_text
 
     from .reference import reference_size
 

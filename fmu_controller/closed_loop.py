@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-from plant_models.accel import compile_kernels, matrix
+from plant_models.accel import carray, compile_kernels, matrix, native
 from plant_models.contact import (
     N_FIELDS,
     OK,
@@ -48,14 +48,14 @@ from plant_models.contact import (
     rigid_two_joint,
 )
 from plant_models.linalg import solve_into
-from plant_models.ode import dop853_of
+from plant_models.ode import SUCCESS, dop853_of
 from plant_models.surfaces import two_joint_J_L
 
 from .kernels import CFG_N_H, law_outputs_into, law_rates_into, law_work, reference_at
 
 __all__ = ["loop_force_into", "loop_work", "loop_force", "closed_loop_terms", "terms_work", "rates_work", "closed_loop_rates_into",
-           "closed_loop_rates", "rates_in_work", "closed_loop_samples", "integrate",
-           "PLANT_STATES", "LAW_OUTPUTS", "SIGNALS"]
+           "closed_loop_rates", "integration_work", "rates_in_work", "closed_loop_samples", "integrate", "native_reference",
+           "PLANT_STATES", "LAW_OUTPUTS", "SIGNALS", "REF_HEAD", "REF_RESULT", "REF_POINTERS"]
 
 #: states of the plant in ``x``: ``q1, q1', lambda_m``
 PLANT_STATES = 3
@@ -64,6 +64,16 @@ PLANT_STATES = 3
 LAW_OUTPUTS = 7
 #: columns of :func:`closed_loop_samples` (``MonolithicSystem.signal_names``)
 SIGNALS = 19
+#: :func:`native_reference`'s head (``ptrs[0]``): the sizes of the states, the samples and
+#: the arguments, the integrator's settings, and the sensor's ``T_s`` and surface kind
+REF_HEAD = 13
+R_N, R_NOUT, R_T0, R_T1, R_RTOL, R_MAX_STEP, R_NK, R_NA, R_NSP, R_NLAMD, R_NC, R_TS, R_KIND = range(REF_HEAD)
+#: :func:`native_reference`'s result (``ptrs[12]``) before the state reached: the evaluations,
+#: the integrator's status (:mod:`plant_models.ode`), the time reached, the first row of the
+#: samples whose signals are undefined (-1: none)
+REF_RESULT = 4
+#: the arrays of :func:`native_reference`'s ``ptrs``, in order
+REF_POINTERS = ("head", "y0", "t_eval", "atol", "k", "a", "sp", "ref", "lam_d", "c", "Y", "rows", "result")
 _B0 = TWO_JOINT_FIELDS.index("B0")
 _PHI, _X, _Y = TWO_JOINT_FIELDS.index("phi"), TWO_JOINT_FIELDS.index("x"), TWO_JOINT_FIELDS.index("y")
 
@@ -189,6 +199,12 @@ def closed_loop_rates(t, x, k, T_s, a, kind, sp, ref, lam_d, c):
     return out
 
 
+def integration_work(n, c):
+    """The doubles of the work array of :func:`rates_in_work` for ``n`` states and the law's
+    constants ``c``: the rates, then :func:`rates_work`."""
+    return n + rates_work(int(c[CFG_N_H]))
+
+
 def rates_in_work(t, x, k, T_s, a, kind, sp, ref, lam_d, c, w):
     """:func:`closed_loop_rates_into` into the first ``x.size`` doubles of ``w``, which it
     returns (a view), the rest of ``w`` its work (:func:`rates_work`): the right-hand side
@@ -228,8 +244,46 @@ def closed_loop_samples(t_eval, Y, k, T_s, a, kind, sp, ref, lam_d, c):
 
 
 compile_kernels(globals(), ["loop_force_into", "loop_work", "loop_force", "closed_loop_terms", "terms_work", "rates_work", "closed_loop_rates_into",
-                            "closed_loop_rates", "rates_in_work", "closed_loop_samples"])
+                            "closed_loop_rates", "integration_work", "rates_in_work", "closed_loop_samples"])
 _integrate = dop853_of(rates_in_work, name="dop853_closed_loop_rates")
+
+
+def native_reference(t, h, ptrs):
+    """The whole compiled reference as one native entry point (``nnhfc build`` compiles it
+    ahead of time into the host's kernel library, :mod:`experiments.native_reference`):
+    :func:`integrate` of the closed loop from ``head[R_T0]`` to ``head[R_T1]``, then
+    :func:`closed_loop_samples` of its samples, the same kernels as the JIT-compiled path.
+
+    ``ptrs`` (:data:`REF_POINTERS`): the head (:data:`REF_HEAD` doubles: sizes and
+    settings), ``y0``, ``t_eval``, ``atol``, the arguments ``k, a, sp, ref (3 x 1),
+    lam_d, c`` of :func:`closed_loop_rates`, the samples of the state (``t_eval.size x
+    y0.size``), the signals' rows (``t_eval.size x`` :data:`SIGNALS`), and the result
+    (:data:`REF_RESULT` doubles, then the state reached).
+    ``t`` and ``h`` are unused. Returns 0 (the status is in the result).
+    """
+    head = carray(ptrs[0], REF_HEAD)
+    n, n_out = int(head[R_N]), int(head[R_NOUT])
+    y0, t_eval, atol = carray(ptrs[1], n), carray(ptrs[2], n_out), carray(ptrs[3], n)
+    k, a, sp = carray(ptrs[4], int(head[R_NK])), carray(ptrs[5], int(head[R_NA])), carray(ptrs[6], int(head[R_NSP]))
+    ref = carray(ptrs[7], (3, 1))
+    lam_d, c = carray(ptrs[8], int(head[R_NLAMD])), carray(ptrs[9], int(head[R_NC]))
+    Ys, rows, result = carray(ptrs[10], (n_out, n)), carray(ptrs[11], (n_out, SIGNALS)), carray(ptrs[12], REF_RESULT + n)
+    T_s, kind = head[R_TS], int(head[R_KIND])
+    work = np.empty(integration_work(n, c))
+    Y, nfev, status, t_end, y_end = _integrate(head[R_T0], head[R_T1], y0, t_eval, head[R_RTOL], atol,
+                                               head[R_MAX_STEP], (k, T_s, a, kind, sp, ref, lam_d, c, work))
+    result[0], result[1], result[2], result[3] = nfev, status, t_end, -1
+    for j in range(n):
+        result[REF_RESULT + j] = y_end[j]
+    Ys[:, :] = Y
+    if status == SUCCESS:
+        data, bad = closed_loop_samples(t_eval, Y, k, T_s, a, kind, sp, ref, lam_d, c)
+        result[3] = bad
+        rows[:, :] = data
+    return 0
+
+
+native_reference = native(native_reference, cross=False, inline=False)
 
 
 def integrate(t0, t1, y0, t_eval, rtol, atol, max_step, args):
@@ -237,5 +291,5 @@ def integrate(t0, t1, y0, t_eval, rtol, atol, max_step, args):
     ``t0`` to ``t1``, sampled at ``t_eval``: ``(Y, nfev, status, t, y)``, ``args`` those of
     :func:`closed_loop_rates`. It evaluates :func:`rates_in_work` in one work array, made
     here: no evaluation allocates."""
-    work = np.empty(y0.size + rates_work(int(args[-1][CFG_N_H])))
+    work = np.empty(integration_work(y0.size, args[-1]))
     return _integrate(t0, t1, y0, t_eval, rtol, atol, max_step, tuple(args) + (work,))

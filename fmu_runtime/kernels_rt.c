@@ -12,6 +12,13 @@
  *   (np.empty, np.zeros). The MemInfo layout is numba's (numba/core/runtime/
  *   nrt.cpp: refct, dtor, dtor_info, data, size, external_allocator); the
  *   object code's own NRT_incref/NRT_decref count references in it.
+ * - NRT_MemInfo_new_varsize_dtor, NRT_MemInfo_varsize_realloc: the strings
+ *   of the messages of numba's shape errors (a slice assigned from an array
+ *   of another shape), which the reference's integrator (the host's kernel
+ *   library, experiments/native_reference.py) contains: a MemInfo whose data
+ *   is a block of its own, as numba's nrt.cpp makes it.
+ * - numba_nextafter: the C library's nextafter, as numba/_helperlib.c calls it
+ *   for np.nextafter (the integrator's smallest step).
  * - numba_attempt_nocopy_reshape: numba's copy of NumPy's
  *   _attempt_nocopy_reshape (numba/_helperlib.c; BSD 2-clause, Copyright (c)
  *   2012, Anaconda, Inc.; NumPy's BSD 3-clause), for ndarray.reshape.
@@ -25,6 +32,7 @@
  *   in the process.
  */
 
+#include <math.h>
 #include <stddef.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -90,6 +98,42 @@ void NRT_MemInfo_call_dtor(NRT_MemInfo *mi)
     if (mi->dtor) mi->dtor(mi->data, mi->size, mi->dtor_info);
     free(mi);
 }
+
+/* numba's nrt_varsize_dtor: the elements' destructor (info) on the data, then the data */
+static void varsize_dtor(void *ptr, size_t size, void *info)
+{
+    (void)size;
+    if (info) ((void (*)(void *))info)(ptr);
+    free(ptr);
+}
+
+NRT_MemInfo *NRT_MemInfo_new_varsize_dtor(size_t size, NRT_dtor_function dtor)
+{
+    NRT_MemInfo *mi = (NRT_MemInfo *)malloc(sizeof(NRT_MemInfo));
+    if (!mi) return NULL;
+    mi->data = malloc(size ? size : 1);
+    if (!mi->data) {
+        free(mi);
+        return NULL;
+    }
+    mi->refct = 1;
+    mi->dtor = varsize_dtor;
+    mi->dtor_info = (void *)dtor;
+    mi->size = size;
+    mi->external_allocator = NULL;
+    return mi;
+}
+
+void *NRT_MemInfo_varsize_realloc(NRT_MemInfo *mi, size_t size)
+{
+    void *data = realloc(mi->data, size ? size : 1);
+    if (!data) return NULL;
+    mi->data = data;
+    mi->size = size;
+    return data;
+}
+
+double numba_nextafter(double a, double b) { return nextafter(a, b); }
 
 #define MAXDIMS 64
 

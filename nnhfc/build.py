@@ -204,6 +204,36 @@ def build_parts(n_joints: int = 2, fmi: int = 2, arrays: bool = True) -> int:
     return 1 + 2 * sets + 2
 
 
+def link_reference_library():
+    """The host's kernel library of this core where :mod:`experiments.native_reference`
+    looks for it (linked from the kernel objects the FMUs were built from, once per core):
+    ``(path, None)``, or ``(None, why)`` where it cannot be linked (the reference then
+    runs numba's JIT-compiled kernels)."""
+    import os
+
+    from experiments.native_reference import library_path
+
+    from .kernels_aot import kernel_library, kernel_objects
+    from .native import NativeBuildError
+    path = library_path()
+    # the library is named by the core; the objects' key (numba's version, the runtime, the
+    # compiler) is kept beside it, and another key links it again
+    stamp = path.with_name(path.name + ".objects")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}")
+    try:
+        key = kernel_objects().name
+        if path.is_file() and stamp.is_file() and stamp.read_text() == key:
+            return path, None
+        kernel_library(tmp)
+        os.replace(tmp, path)                # atomic: a reader sees a whole library or none
+        stamp.write_text(key)
+    except (NativeBuildError, OSError) as exc:
+        return None, str(exc).splitlines()[0]
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path, None
+
+
 def build_all(out_dir="dist", n_joints: int = 2, tracker=None,
               fmi: int = 2, arrays: bool = True) -> list[Path]:
     """``nnhfc build``: both FMUs for ``n_joints``, ``HybridForceControl.ssp`` and
@@ -223,6 +253,7 @@ def build_all(out_dir="dist", n_joints: int = 2, tracker=None,
 
     out = Path(out_dir)
     top = build_fmus(out, n_joints, tracker=tracker, fmi=fmi, arrays=arrays)
+    link_reference_library()        # nnhfc reference's kernels, from the same objects
     with tempfile.TemporaryDirectory(prefix="nnhfc_ssp_fmus_") as tmp:
         more = {"tracker": tracker, "fmi": fmi, "kernels": False}       # the kernels are built
         two = top if int(n_joints) == 2 else build_fmus(tmp, 2, arrays=arrays, **more)

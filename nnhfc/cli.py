@@ -323,6 +323,10 @@ def cmd_build(args) -> int:
         if path.name.endswith("System.fmu") and args.joints != 2:
             note = " (two joints, whatever --joints: fmpy's container of the default SSP's FMUs)"
         print(f"wrote {path}{note}")
+    from .build import link_reference_library
+    library, why = link_reference_library()
+    print(f"the reference's kernels: {library}" if library else
+          f"the reference's kernels: none ({why}); nnhfc reference compiles them with numba")
     scenario = SCENARIO_OF_JOINTS.get(args.joints)
     print(f"start values: the {scenario} scenario's" if scenario else
           f"start values: the parameters' defaults (no scenario has {args.joints} joints: set the "
@@ -664,17 +668,43 @@ def cmd_study(args) -> int:
     return 0
 
 
+def _reference_on_the_library(args) -> bool:
+    """Whether ``nnhfc reference`` runs on ``nnhfc build``'s kernel library alone
+    (:mod:`experiments.native_reference`): then this process compiles nothing, so the core
+    is imported with ``NNHFC_JIT=0`` (plain Python for the few scalar formulas of the
+    start, no numba, no scipy: 1.3 s of imports and 0.4 s of loading numba's kernels
+    saved). Only as a command of its own process (the environment stays set) that has not
+    imported the core yet, for the compiled method, and where the user did not set
+    ``NNHFC_JIT``."""
+    if not (getattr(args, "own_process", False) and args.method in ("auto", "compiled")
+            and "NNHFC_JIT" not in os.environ and "plant_models.accel" not in sys.modules):
+        return False
+    from experiments.native_reference import available
+    if not available():
+        return False
+    os.environ["NNHFC_JIT"] = "0"
+    return True
+
+
 def cmd_reference(args) -> int:
+    library = _reference_on_the_library(args)
     from cosim.results import format_summary
-    from experiments.reference import simulate_reference
+    from experiments.reference import MonolithicSystem, simulate_reference
     from experiments.scenarios import make_scenario, parse_settings
     from experiments.summary import summary
 
     settings = parse_settings(args.settings)
     sc = make_scenario(args.scenario, settings)
-    warn_no_effect(sc, settings)
     _check_positive(args, "stop", "output_interval", "rtol")
     _check_writable(args, "out", "json")
+    if library and MonolithicSystem(sc).kernel_args() is None:
+        # three joints, a compliant surface, computed torque: scipy's integrators over numba's
+        # kernels, which this process did not import; the same command where it can (which
+        # says what this one would have: its warnings, its figures, its errors)
+        import subprocess
+        env = dict(os.environ, NNHFC_JIT="1")
+        return subprocess.call([sys.executable, "-m", "nnhfc.cli", *args.argv], env=env)
+    warn_no_effect(sc, settings)
     if args.stop is not None:
         sc.stop_time = args.stop
     t0 = time.perf_counter()
@@ -696,7 +726,11 @@ def cmd_reference(args) -> int:
     return 0
 
 
-def main(argv=None) -> int:
+def main(argv=None, own_process=None) -> int:
+    """The command line: ``argv`` (default ``sys.argv[1:]``); ``own_process`` (default: no
+    ``argv`` given) says the process runs this one command."""
+    if own_process is None:
+        own_process = argv is None
     # numpy's OpenBLAS on one thread unless the user says otherwise, set before numpy is
     # imported (and inherited by the sweep's and study's workers): every matrix here is far
     # below OpenBLAS's threading threshold, so no result changes, but its idle threads spun
@@ -706,6 +740,10 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     args.command_line = "nnhfc " + shlex.join(argv)     # what reports print: the exact command
+    args.argv = argv
+    # the command has this process to itself (the console script, python -m nnhfc.cli): it
+    # may set what holds for the whole process (nnhfc reference's NNHFC_JIT)
+    args.own_process = own_process
     if args.command is None:
         parser.print_help()
         return 2

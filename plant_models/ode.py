@@ -45,12 +45,38 @@ The right-hand side is bound by :func:`dop853_of`, as
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
-from scipy.integrate._ivp import dop853_coefficients as _dop853
 
 from .accel import compile_kernels, jit, jit_enabled
 from .integrators import all_finite, bind_rhs
+
+
+def _scipy_tableau():
+    """scipy's DOP853 tableau, ``scipy/integrate/_ivp/dop853_coefficients.py`` (a table of
+    numbers that imports numpy alone), executed as a module of its own: imported through
+    ``scipy.integrate`` it imports all of that package first, 0.5 s of ``nnhfc
+    reference``'s 1.1 s on the kernel library. scipy's own module where it is imported
+    already, or where the file is not where scipy keeps it."""
+    import importlib
+    import importlib.util
+    import sys
+    name = "scipy.integrate._ivp.dop853_coefficients"
+    if name not in sys.modules:
+        spec = importlib.util.find_spec("scipy")          # finds, does not import
+        folders = list(spec.submodule_search_locations or []) if spec is not None else []
+        for folder in folders:
+            path = os.path.join(folder, "integrate", "_ivp", "dop853_coefficients.py")
+            if os.path.isfile(path):
+                own = importlib.util.spec_from_file_location("plant_models._dop853_coefficients", path)
+                module = importlib.util.module_from_spec(own)
+                own.loader.exec_module(module)
+                return module
+    return importlib.import_module(name)
+
+
+_dop853 = _scipy_tableau()
 
 __all__ = ["dop853_of", "dop853", "rms_norm", "combine", "SUCCESS", "TOO_SMALL_STEP", "NOT_FINITE", "STIFF",
            "STAGES", "ORDER", "ERROR_ORDER"]

@@ -37,7 +37,10 @@ RUNS = [("bench_reference.py", ["--stop", "0.5"], (), "reference.json"),
         ("bench_long_run.py", ["--stops", "0.05", "0.1"], ("--dist",), "long_run.json"),
         ("bench_study_batches.py", ["--runs", "4", "--stop", "0.2"], ("--dist",), "study_batches.json"),
         ("bench_study_plan.py", ["--samples", "1000", "--runs", "2", "--workers", "1"], ("--dist",),
-         "study_plan.json")]
+         "study_plan.json"),
+        # this checkout against itself (its build: the dist fixture's, which links its library)
+        ("bench_reference_command.py", ["--before", str(ROOT), "--rounds", "1", "--stop", "0.2"], ("dist",),
+         "reference_command.json")]
 
 
 @pytest.mark.slow
@@ -51,7 +54,8 @@ def test_a_benchmark_run_leaves_git_status_as_it_was(script, args, builds, name,
         pytest.skip("not a git checkout")
     given = []
     for option in builds:
-        given += [option, str(request.getfixturevalue("dist3" if option == "--dist3" else "dist"))]
+        path = str(request.getfixturevalue("dist3" if option == "--dist3" else "dist"))
+        given += [option, path] if option.startswith("--") else []     # a build needed, not passed
     before, out_before = _git_status(), _out_files()
     written = tmp_path / name
     r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args, *given, "--out", str(written)],

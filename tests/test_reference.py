@@ -17,6 +17,7 @@ import pytest
 from scipy.integrate import DOP853
 
 from cosim.results import format_summary
+from experiments import native_reference
 from experiments.reference import COMPILED, COMPILED_SOLVER, MonolithicSystem, simulate_reference, solve_loop
 from experiments.scenarios import make_scenario
 from experiments.summary import summary
@@ -283,7 +284,8 @@ def test_auto_takes_the_compiled_integrator_where_the_closed_loop_has_a_kernel(n
     sc.stop_time = 0.01
     res = simulate_reference(sc, output_interval=0.005)
     rigid = sc.plant.contact == "rigid"
-    want = COMPILED_SOLVER if compiled and jit_enabled() else "LSODA" if rigid else "DOP853"
+    want = COMPILED_SOLVER if compiled and (jit_enabled() or native_reference.available()) else \
+        "LSODA" if rigid else "DOP853"
     assert res.meta["solver"] == want
     if compiled:
         assert simulate_reference(sc, output_interval=0.005, method=COMPILED).meta["solver"] == COMPILED_SOLVER
