@@ -72,12 +72,40 @@ def process_pool(workers, initializer=None):
     compiler contexts and loads the master's C loop), where the platform has
     one; else they are spawned.
     """
-    if "forkserver" in multiprocessing.get_all_start_methods():
+    if "forkserver" in multiprocessing.get_all_start_methods() and _fork_server_fits():
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload([m for m in _PRELOAD if importlib.util.find_spec(m.split(".")[0])])
     else:
         ctx = multiprocessing.get_context("spawn")
     return _Pool(max_workers=workers, mp_context=ctx, initializer=initializer or exit_cleanly_on_sigterm)
+
+
+#: the longest path of an AF_UNIX socket (``sun_path``: 108 bytes on Linux, 104 elsewhere)
+SOCKET_PATH_MAX = 108 if sys.platform.startswith("linux") else 104
+
+
+def _fork_server_fits() -> bool:
+    """Whether the fork server's socket fits in ``sun_path``: multiprocessing puts it at
+    ``<its temporary folder>/listener-XXXXXXXX`` (the folder ``pymp-XXXXXXXX`` in ``TMPDIR``),
+    and a longer path made the pool's start fail with ``OSError: AF_UNIX path too long``,
+    naming nothing. Where it does not fit, the workers are spawned instead (pipes, no
+    socket; each imports what it needs itself), and one line on stderr says why."""
+    from multiprocessing import util
+    folder = util.get_temp_dir()           # multiprocessing's own, made once per process
+    length = len(os.fsencode(os.path.join(folder, "listener-XXXXXXXX")))
+    if length <= SOCKET_PATH_MAX:
+        return True
+    global _SAID_SPAWN
+    if not _SAID_SPAWN:
+        _SAID_SPAWN = True
+        print(f"nnhfc: TMPDIR {os.path.dirname(folder)!r} is too long for the workers' fork server "
+              f"(its socket's path would be {length} bytes, more than {SOCKET_PATH_MAX}): workers are "
+              "spawned instead, each starting its own Python (a shorter TMPDIR starts them faster)",
+              file=sys.stderr)
+    return False
+
+
+_SAID_SPAWN = False
 
 
 class _Pool(ProcessPoolExecutor):

@@ -1,9 +1,11 @@
 """experiments.parallel: stopping a pool at once, and the process exiting after it."""
 
+import os
 import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 from conftest import ROOT
 
@@ -134,3 +136,54 @@ def test_workers_are_ended_when_the_fork_server_is_gone():
     assert not worker.is_alive()
     stop_pool(pool)
     assert not _alive(worker.pid)
+
+
+POOL_IN_TMPDIR = textwrap.dedent("""
+    import os, sys
+    sys.path.insert(0, {root!r})
+    from experiments.parallel import process_pool
+
+    if __name__ == "__main__":
+        pool = process_pool(1)
+        print(pool._mp_context.get_start_method(), pool.submit(os.getpid).result(timeout=120) != os.getpid())
+        pool.shutdown()
+""")
+
+
+def _pool_in(tmpdir, tmp_path):
+    script = tmp_path / "pool.py"
+    script.write_text(POOL_IN_TMPDIR.format(root=str(ROOT)))
+    env = {k: v for k, v in os.environ.items() if k != "TMPDIR"}
+    return subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300,
+                          env={**env, "TMPDIR": str(tmpdir)})
+
+
+def test_a_temporary_folder_too_long_for_the_fork_servers_socket_spawns_the_workers(tmp_path):
+    """With a ``TMPDIR`` whose fork-server socket path (``TMPDIR/pymp-XXXXXXXX/listener-XXXXXXXX``)
+    passes ``sun_path``'s 108 bytes, the pool's start failed with ``OSError: AF_UNIX path too
+    long``; now its workers are spawned, the task runs in another process, and one line on
+    stderr names the folder and the length. Nothing is left in the folder."""
+    from experiments.parallel import SOCKET_PATH_MAX
+    long = tmp_path / ("a" * 60) / ("b" * 50)
+    long.mkdir(parents=True)
+    length = len(str(long)) + len("/pymp-XXXXXXXX/listener-XXXXXXXX")
+    assert length > SOCKET_PATH_MAX
+    r = _pool_in(long, tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.split() == ["spawn", "True"]
+    said = [line for line in r.stderr.splitlines() if line.startswith("nnhfc:")]
+    assert len(said) == 1 and repr(str(long)) in said[0] and f"{length} bytes" in said[0], r.stderr
+    assert list(long.iterdir()) == []
+
+
+def test_a_short_temporary_folder_keeps_the_fork_server(tmp_path):
+    """The same pool in a short ``TMPDIR`` forks from the server, saying nothing."""
+    import tempfile
+    short = Path(tempfile.mkdtemp(prefix="nnhfc_t", dir="/tmp"))
+    try:
+        r = _pool_in(short, tmp_path)
+    finally:
+        import shutil
+        shutil.rmtree(short, ignore_errors=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.split() == ["forkserver", "True"] and "nnhfc:" not in r.stderr
