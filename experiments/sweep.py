@@ -294,6 +294,15 @@ def observed_limit(path, variant, settings, h_stable, h_unstable, stop_stab, cli
     Returns ``(h_stable, h_unstable)`` after narrowing to ``rel``; ``h_unstable``
     is ``inf`` when no unstable step was found up to ``h_stable * 2**max_doublings``.
     """
+    return _searched(path, variant, settings, stop_stab, options, client,
+                     lambda unstable: _bisect(unstable, h_stable, h_unstable, rel, max_doublings))
+
+
+def _searched(path, variant, settings, stop_stab, options, client, search):
+    """``search(unstable)``, where ``unstable(h)`` says whether the system diverges in a run
+    of ``stop_stab`` seconds at step ``h`` from the operating point, run in a worker of
+    ``client`` (a Dask client or a pool), else of a pool of one made here, ended at once on
+    an interrupt (:func:`~experiments.parallel.stop_pool`) and shut down after."""
     options = dict(options or {})
     settings = at_operating_point(local_path(path), variant, settings)
     pool = client if client is not None else process_pool(1)
@@ -303,7 +312,7 @@ def observed_limit(path, variant, settings, h_stable, h_unstable, stop_stab, cli
         return pool.submit(run_step, job).result()["diverged"]
 
     try:
-        found = _bisect(unstable, h_stable, h_unstable, rel, max_doublings)
+        found = search(unstable)
     except BaseException:
         if client is None:
             stop_pool(pool)
@@ -488,18 +497,13 @@ def at_operating_point(path, variant, settings):
 
 
 def find_limit(path, variant, settings, h_start, stop_stability, options, h_min=1e-5):
-    """``(h_stable, h_unstable)`` around the stability limit, starting the search at ``h_start``.
+    """``(h_stable, h_unstable)`` around the stability limit, starting the search at ``h_start``:
+    halving down to a stable step where ``h_start`` is unstable (``(0, 2 h)`` below
+    ``h_min``), else doubling up to an unstable one, then :func:`_bisect` to 3 %.
 
     Runs start at the operating point (:func:`at_operating_point`).
     """
-    settings = at_operating_point(path, variant, settings)
-    pool = process_pool(1)
-
-    def unstable(h):
-        job = (path, variant, settings, h, math.ceil(stop_stability / h) * h, None, options)
-        return pool.submit(run_step, job).result()["diverged"]
-
-    try:
+    def search(unstable):
         h = h_start
         if unstable(h):
             while True:
@@ -509,8 +513,8 @@ def find_limit(path, variant, settings, h_start, stop_stability, options, h_min=
                 if not unstable(h):
                     return _bisect(unstable, h, 2 * h, 0.03, 0)
         return _bisect(unstable, h, None, 0.03, 5)
-    finally:
-        pool.shutdown()
+
+    return _searched(path, variant, settings, stop_stability, options, None, search)
 
 
 def history_run(path, variant, settings, h, stop, options):
