@@ -560,3 +560,18 @@ def test_sweep_over_the_fmi3_system_gives_the_fmi2_figures(dist, dist3, tmp_path
         figures.append(figures_of(doc))
     assert figures[0]["steps"][0]["max_err_q1"] > 0
     assert figures[0] == figures[1]
+
+
+def test_a_second_fmi3_build_gives_the_same_bytes(dist3, tmp_path):
+    """``nnhfc build --fmi 3`` again, at another time and into another folder, gives the same
+    bytes as the run's shared build: the instantiation token is a hash of the FMI 2.0 model
+    description, itself named by its content (nnhfc.native.with_content_identity), and the
+    archives and libraries carry no time or temporary path (README, "Quick start")."""
+    out = tmp_path / "again"
+    r = subprocess.run([sys.executable, "-m", "nnhfc.cli", "build", "--fmi", "3", "--out", str(out)],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    names = sorted(p.name for p in dist3.iterdir() if p.suffix in (".fmu", ".ssp"))
+    assert len(names) == 4, names
+    for name in names:
+        assert (out / name).read_bytes() == (dist3 / name).read_bytes(), name
