@@ -120,7 +120,7 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
         step = tracker.start if tracker is not None else (lambda what: None)
         done = tracker.advance if tracker is not None else (lambda what="": None)
         if kernels:
-            step("the kernels (numba, for every platform; the first time 3 to 8 minutes on 2 cores)")
+            step("the kernels (numba, for every platform; the first time about 3 minutes on 2 cores)")
             kernel_objects()
             done()
         pkgs = [_copy_package(pkg, tmp) for pkg in (fmu_runtime, plant_models, fmu_controller)]

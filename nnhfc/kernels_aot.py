@@ -16,7 +16,7 @@ functions of numba's runtime the code calls, so the libraries need libc and libm
 
 The objects are cached in the user's cache (:func:`cosim.ccompiler.user_cache`), keyed
 by the core, the numba and llvmlite versions, the runtime source, this module, the
-targets and the compiler command: the first build after a change of the core takes about 3 minutes more on 2 cores.
+targets and the compiler command: the first build after a change of the core takes 2 to 8 minutes more on 2 cores.
 """
 
 from __future__ import annotations
@@ -35,7 +35,8 @@ import fmu_runtime
 from cosim.ccompiler import NativeBuildError, compiler, user_cache
 from plant_models.accel import SOURCES_ENV, core_digest, symbol_name
 
-__all__ = ["kernel_objects", "kernel_library", "entry_module", "entry_source", "allocation_calls", "RUNTIME_SOURCE", "TARGET_CPU", "CROSS_TARGETS",
+__all__ = ["kernel_objects", "kernel_library", "entry_module", "entry_source", "emission_env", "allocation_calls",
+           "RUNTIME_SOURCE", "TARGET_CPU", "CROSS_TARGETS",
            "PER_STEP_ENTRIES"]
 
 RUNTIME_SOURCE = Path(fmu_runtime.__file__).parent / "kernels_rt.c"
@@ -117,15 +118,9 @@ def kernel_library(dest, cache_dir=None) -> Path:
 
 
 def _emit_objects(tmp: Path) -> dict:
-    """Run :func:`_main` in a fresh process (empty numba cache, baseline CPU): the
-    object files and ``manifest.json`` in ``tmp``."""
-    env = {k: v for k, v in os.environ.items() if k not in ("NNHFC_JIT", "NUMBA_DISABLE_JIT")}
-    # the kernels' source files named package/file.py, uncached: the objects' error messages
-    # name them, and so carry no path of this machine or of this temporary folder
-    env.update(NNHFC_CACHE_DIR=str(tmp / "cache"), NUMBA_CPU_NAME=TARGET_CPU, NUMBA_CPU_FEATURES="")
-    env[SOURCES_ENV] = "relative"
-    root = str(Path(fmu_runtime.__file__).resolve().parent.parent)
-    env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    """Run :func:`_main` in a fresh process (:func:`emission_env`): the object files and
+    ``manifest.json`` in ``tmp``."""
+    env = emission_env(tmp / "cache")
     proc = subprocess.run([sys.executable, "-m", "nnhfc.kernels_aot", str(tmp)], env=env,
                           capture_output=True, text=True)
     if proc.returncode != 0:
@@ -135,6 +130,23 @@ def _emit_objects(tmp: Path) -> dict:
         raise NativeBuildError(f"the kernels were compiled from core {manifest['digest']}, "
                                f"this is core {core_digest()}")
     return manifest
+
+
+def emission_env(cache) -> dict:
+    """The environment of the process that compiles the kernels ahead of time: numba's cache
+    in ``cache`` (a fresh folder: every kernel's code compiled into its entry point's module),
+    the baseline CPU, the project first on the path, and nothing that makes two builds differ."""
+    env = {k: v for k, v in os.environ.items() if k not in ("NNHFC_JIT", "NUMBA_DISABLE_JIT")}
+    # the kernels' source files named package/file.py, uncached: the objects' error messages
+    # name them, and so carry no path of this machine or of this temporary folder
+    env.update(NNHFC_CACHE_DIR=str(cache), NUMBA_CPU_NAME=TARGET_CPU, NUMBA_CPU_FEATURES="")
+    env[SOURCES_ENV] = "relative"
+    # numba names its constant byte strings by Python's hash() of them (".bytes.<hash>"),
+    # which is randomized per process: a fixed seed, or each cold build's objects differ
+    env["PYTHONHASHSEED"] = "0"
+    root = str(Path(fmu_runtime.__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    return env
 
 
 def entry_source(manifest) -> str:
@@ -256,9 +268,46 @@ def _optimized(ir: str, machine, inline=True):
     return mod
 
 
+def _machine(triple, cpu):
+    """llvmlite's target machine for ``triple`` (None: the host's) and ``cpu``, as every
+    object is emitted for: optimization level 3, position-independent code."""
+    import llvmlite.binding as ll
+    target = ll.Target.from_default_triple() if triple is None else ll.Target.from_triple(triple)
+    return target.create_target_machine(cpu=cpu, features="", opt=3, reloc="pic", codemodel="default")
+
+
+_EMITTER_READY = False
+
+
+def _emit(ir, triple, cpu, inline, path):
+    """In a worker process: the object of ``ir`` (:func:`_optimized`) for ``triple`` and
+    ``cpu``, written to ``path``. The same IR, target machine and passes as in the process
+    that compiled it, so the same bytes; LLVM optimizes and emits under one lock per
+    process, so the entry points' platforms are emitted in processes of their own."""
+    global _EMITTER_READY
+    import llvmlite.binding as ll
+    if not _EMITTER_READY:
+        ll.initialize_all_targets()
+        ll.initialize_all_asmprinters()
+        _EMITTER_READY = True
+    machine = _machine(triple, cpu)
+    Path(path).write_bytes(machine.emit_object(_optimized(ir, machine, inline)))
+
+
+def _emitters():
+    """The worker processes that optimize and emit the objects (:func:`_emit`): one per
+    core this process may use, started fresh (``spawn``: no copy of this process's LLVM)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return ProcessPoolExecutor(max_workers=max(1, cores), mp_context=multiprocessing.get_context("spawn"))
+
+
 def _main(folder):
-    """In the fresh process: compile every entry point, emit one object file each for the
-    host and for each of :data:`CROSS_TARGETS`."""
+    """In the fresh process: compile every entry point with numba, one after the other,
+    while worker processes (:func:`_emitters`) optimize and emit one object file each for
+    the host and for each of :data:`CROSS_TARGETS` (an inlined step entry takes LLVM a minute
+    a platform: in parallel, the cold build is about twice as fast on 2 cores)."""
     import importlib
 
     import llvmlite.binding as ll
@@ -268,31 +317,33 @@ def _main(folder):
     for name in ENTRY_MODULES:
         importlib.import_module(name)
     folder = Path(folder)
-    tm = ll.Target.from_default_triple().create_target_machine(
-        cpu=TARGET_CPU, features="", opt=3, reloc="pic", codemodel="default")
     ll.initialize_all_targets()
     ll.initialize_all_asmprinters()
     cross = {}
     for platform, (triple, cpu) in CROSS_TARGETS.items():
         try:
-            cross[platform] = (triple, ll.Target.from_triple(triple).create_target_machine(
-                cpu=cpu, features="", opt=3, reloc="pic", codemodel="default"))
+            _machine(triple, cpu)
+            cross[platform] = (triple, cpu)
         except RuntimeError:              # this llvmlite has no such target: host objects only
             pass
-    entries = []
-    for i, (key, kernel) in enumerate(sorted(accel.NATIVE_KERNELS.items())):
-        cres, module = entry_module(kernel)
-        if key in PER_STEP_ENTRIES and allocation_calls(module):
-            raise SystemExit(f"{key} allocates per step: {allocation_calls(module)[:5]}")
-        obj = f"k{i}.o"
-        (folder / obj).write_bytes(tm.emit_object(_optimized(str(module), tm, kernel.inline)))
-        objects = {"x86_64-linux": obj}
-        ir = _portable_ir(str(module))
-        for platform, (_triple, machine) in (cross.items() if kernel.cross else ()):
-            name = f"k{i}.{platform}.o"
-            (folder / name).write_bytes(machine.emit_object(_optimized(ir, machine, kernel.inline)))
-            objects[platform] = name
-        entries.append({"key": key, "symbol": cres.fndesc.llvm_func_name, "object": obj, "objects": objects})
+    entries, jobs = [], []
+    with _emitters() as pool:
+        for i, (key, kernel) in enumerate(sorted(accel.NATIVE_KERNELS.items())):
+            cres, module = entry_module(kernel)
+            if key in PER_STEP_ENTRIES and allocation_calls(module):
+                raise SystemExit(f"{key} allocates per step: {allocation_calls(module)[:5]}")
+            obj = f"k{i}.o"
+            ir = str(module)
+            jobs.append(pool.submit(_emit, ir, None, TARGET_CPU, kernel.inline, str(folder / obj)))
+            objects = {"x86_64-linux": obj}
+            portable = _portable_ir(ir)
+            for platform, (triple, cpu) in (cross.items() if kernel.cross else ()):
+                name = f"k{i}.{platform}.o"
+                jobs.append(pool.submit(_emit, portable, triple, cpu, kernel.inline, str(folder / name)))
+                objects[platform] = name
+            entries.append({"key": key, "symbol": cres.fndesc.llvm_func_name, "object": obj, "objects": objects})
+        for job in jobs:
+            job.result()                  # an emission's error, raised here
     (folder / "manifest.json").write_text(json.dumps({"digest": accel.core_digest(), "entries": entries}))
 
 

@@ -127,3 +127,40 @@ def test_no_step_entry_point_allocates():
     from plant_models.plant import plant_configure
     calls = allocation_calls(entry_module(plant_configure)[1])
     assert any("_start_full_state" in name for name, _ in calls)      # np.empty in the start
+
+
+_MODULE_DIGEST = """
+import hashlib, importlib
+importlib.import_module("plant_models.plant")
+from nnhfc.kernels_aot import entry_module
+from plant_models.accel import NATIVE_KERNELS
+print(hashlib.sha256(str(entry_module(NATIVE_KERNELS["plant_models.plant.plant_configure"])[1]).encode()).hexdigest())
+"""
+
+
+@needs_numba
+def test_the_ahead_of_time_modules_are_the_same_in_every_process(tmp_path, monkeypatch):
+    """The plant's start (``plant_configure``, linked into the plant FMU) compiled in two fresh
+    processes of ``nnhfc build``'s environment (:func:`nnhfc.kernels_aot.emission_env`), whose
+    parents had other hash seeds, gives the same LLVM module to the byte: numba names its
+    constant byte strings after Python's ``hash()``, randomized per process, and two cold
+    builds gave two plant FMUs. A third process with another seed shows the names move."""
+    from nnhfc.kernels_aot import emission_env
+
+    def start(name, parent_seed, seed=None):
+        monkeypatch.setenv("PYTHONHASHSEED", parent_seed)
+        env = emission_env(tmp_path / name)
+        if seed is not None:
+            env["PYTHONHASHSEED"] = seed
+        return subprocess.Popen([sys.executable, "-c", _MODULE_DIGEST], env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+
+    # the three at once (each compiles for about 20 s)
+    procs = [start("a", "1"), start("b", "2"), start("c", "2", seed="3")]
+    digests = []
+    for proc in procs:
+        out, err = proc.communicate(timeout=600)
+        assert proc.returncode == 0, err[-2000:]
+        digests.append(out.strip())
+    assert digests[0] == digests[1] and len(digests[0]) == 64
+    assert digests[2] != digests[0]
