@@ -104,7 +104,7 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
     from pythonfmu.builder import FmuBuilder
 
     from .kernels_aot import kernel_objects
-    from .native_fmu import install_native
+    from .native_fmu import install_native, warm_toolchains
 
     if int(n_joints) < 2:
         raise ValueError(f"--joints {n_joints}: the arm needs at least 2 joints")
@@ -120,8 +120,12 @@ def build_fmus(out_dir="dist", n_joints: int = 2, n_hidden: int = 10,
         step = tracker.start if tracker is not None else (lambda what: None)
         done = tracker.advance if tracker is not None else (lambda what="": None)
         if kernels:
-            step("the kernels (numba, for every platform; the first time about 3 minutes on 2 cores)")
+            step("the kernels (numba and zig's C libraries, for every platform; the first time about "
+                 "3 minutes on 2 cores)")
+            warming = warm_toolchains()          # zig's C libraries, built beside the kernels
             kernel_objects()
+            if warming is not None:
+                warming.join()
             done()
         pkgs = [_copy_package(pkg, tmp) for pkg in (fmu_runtime, plant_models, fmu_controller)]
         config = tmp / BUILD_CONFIG

@@ -34,7 +34,7 @@ from .native_model import layout_header, model_source, vars3_source
 from .toolchains import FMI2_FOLDERS, HOW, PLATFORMS, toolchain  # noqa: F401
 
 __all__ = ["NATIVE_DIR", "link_native", "install_native", "native_slave", "to_fmi3_native", "platforms",
-           "without_link_time"]
+           "without_link_time", "warm_toolchains"]
 
 NATIVE_DIR = Path(fmu_runtime.__file__).parent / "native"
 #: the FMI ABI file of each FMI version
@@ -92,7 +92,7 @@ def link_native(model_c: str, dest, fmi: int = 2, cache_dir=None, vars3_c: str |
         if tc.windows:
             # no debug information (zig's .pdb, which the FMU does not ship, is removed below;
             # its GUID is new at every link), and the link's time stamps zeroed after it
-            link = ["-Wl,--no-undefined", "-lm", "-s"]
+            link = list(WINDOWS_LINK)
         else:
             script = tmp / "exports.map"
             script.write_text(f"{{ global: {prefix}*; local: *; }};\n")
@@ -129,6 +129,10 @@ def link_native(model_c: str, dest, fmi: int = 2, cache_dir=None, vars3_c: str |
     if tc.windows:
         dest.write_bytes(without_link_time(dest.read_bytes()))
     return dest
+
+
+#: the link flags of a Windows library (:func:`link_native`)
+WINDOWS_LINK = ("-Wl,--no-undefined", "-lm", "-s")
 
 
 def without_link_time(dll: bytes) -> bytes:
@@ -178,6 +182,57 @@ def _kernels_of(model_c: str, manifest) -> list:
     if not used:
         raise NativeBuildError("the FMU's table declares none of the kernel library's entry points")
     return used
+
+
+def warm_toolchains():
+    """Start zig's build of each target's C library (zig builds it into its cache on the first
+    link for that target: 150 s for x86-64 Windows' here, on one core) in a thread of its own,
+    so that it runs beside the kernels' first compilation instead of after it; the thread
+    (``join()`` it before linking), or None where there is nothing to do.
+
+    A target is built once per zig version: a marker in the user's cache says so (zig's
+    own cache removed, the next link builds it again, as it would). A failure is left to
+    the link, which reports it."""
+    import threading
+
+    from cosim.ccompiler import user_cache
+    todo = []
+    for platform in PLATFORMS:
+        tc = toolchain(platform)
+        if tc is None or "ziglang" not in tc.command:
+            continue
+        marker = user_cache() / "toolchains" / f"{_zig_version()}-{platform}"
+        if not marker.exists():
+            todo.append((tc, marker))
+    if not todo:
+        return None
+
+    def run():
+        for tc, marker in todo:
+            with tempfile.TemporaryDirectory(prefix="nnhfc_warm_") as tmp:
+                source = Path(tmp) / "warm.c"
+                source.write_text("double nnhfc_warm(double x) { return 2.0 * x; }\n")
+                # the flags of link_native that choose which C library zig builds: the
+                # optimization mode and, for Windows, stripping (-s: another library)
+                args = list(tc.command) + ["-shared", "-fPIC", "-O2", "-std=c99", "-o",
+                                           str(Path(tmp) / f"warm{tc.suffix}"), str(source),
+                                           *(WINDOWS_LINK if tc.windows else ["-lm"])]
+                proc = subprocess.run(args, capture_output=True, text=True, cwd=_link_folder())
+            if proc.returncode == 0:
+                marker.parent.mkdir(parents=True, exist_ok=True)
+                marker.write_text(" ".join(tc.command) + "\n")
+
+    thread = threading.Thread(target=run, name="nnhfc-warm-toolchains", daemon=True)
+    thread.start()
+    return thread
+
+
+def _zig_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("ziglang")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def platforms() -> tuple[list[str], list[str]]:

@@ -632,3 +632,47 @@ def test_the_c_layer_names_every_slot_it_shares_with_the_kernels():
         assert f"{name} = {value}" in header and getattr(PL, name) == value
     used = set(re.findall(r"\b((?:CTRL|PLANT)_PTR_\w+|CONF_PTR_\w+|START_\w+|DIAG_\w+)\b", core))
     assert used <= set(re.findall(r"\b(\w+) = ", header))       # every name the C layer uses is declared
+
+
+# -- zig's C libraries built beside the kernels (nnhfc.native_fmu.warm_toolchains) --------------
+
+def _only(monkeypatch, tmp_path, platform, command=None):
+    """warm_toolchains of one platform, its markers in ``tmp_path``; ``command``: another
+    compiler command for it (one that fails)."""
+    from nnhfc import native_fmu
+    from nnhfc.toolchains import PLATFORMS, Toolchain
+    monkeypatch.setattr(native_fmu, "PLATFORMS", {platform: PLATFORMS[platform]})
+    monkeypatch.setattr("cosim.ccompiler.user_cache", lambda: tmp_path)
+    if command is not None:
+        monkeypatch.setattr(native_fmu, "toolchain", lambda p: Toolchain(p, tuple(command), "test"))
+    return native_fmu
+
+
+def test_warming_a_zig_target_leaves_a_marker_and_is_done_once(monkeypatch, tmp_path):
+    """A zig target is compiled for once in the background (a library of one function, the
+    link's optimization flags), a marker written after it succeeded, and not again while
+    the marker is there. (x86-64 Linux: its C library builds in seconds; Windows' takes
+    zig 150 s on a fresh cache, which the thread spends beside the kernels' compilation.)"""
+    from nnhfc.toolchains import toolchain
+    tc = toolchain("x86_64-linux")
+    if "ziglang" not in tc.command:
+        pytest.skip("no ziglang here: the Linux library is linked by " + tc.name)
+    native_fmu = _only(monkeypatch, tmp_path, "x86_64-linux")
+    thread = native_fmu.warm_toolchains()
+    assert thread is not None
+    thread.join(timeout=600)
+    markers = list((tmp_path / "toolchains").iterdir())
+    assert [m.name.rsplit("-", 2)[-2:] for m in markers] == [["x86_64", "linux"]]
+    assert markers[0].read_text().split() == list(tc.command)
+    assert native_fmu.warm_toolchains() is None          # marked: nothing to do
+
+
+def test_a_failed_warm_up_leaves_no_marker(monkeypatch, tmp_path):
+    """A compiler that fails leaves no marker (the link, which comes next, reports it)."""
+    native_fmu = _only(monkeypatch, tmp_path, "x86_64-windows",
+                       command=[sys.executable, "-m", "ziglang", "cc", "-target", "no-such-target"])
+    thread = native_fmu.warm_toolchains()
+    if thread is None:
+        pytest.skip("no ziglang here")
+    thread.join(timeout=600)
+    assert not (tmp_path / "toolchains").exists() or list((tmp_path / "toolchains").iterdir()) == []
