@@ -238,6 +238,23 @@ def link_reference_library():
     return path, None
 
 
+def compile_master_libraries():
+    """The master's C libraries, compiled into the user's cache now rather than by the first
+    ``nnhfc run`` (its step loop, ``cosim_step.c``, and its CSV formatter, ``csv_format.c``:
+    about 0.5 s of that run's ``wall_time_s`` on a machine that never ran it): ``(folder,
+    None)``, or ``(None, why)`` where they cannot be (``nnhfc run`` then steps and writes in
+    Python, and says so)."""
+    from cosim import csv_format
+    from cosim.ccompiler import NativeBuildError, step_library, user_cache
+    try:
+        step_library()
+    except (NativeBuildError, OSError) as exc:
+        return None, str(exc).splitlines()[0]
+    if csv_format.library() is None:
+        return None, csv_format.unavailable()
+    return user_cache(), None
+
+
 def build_all(out_dir="dist", n_joints: int = 2, tracker=None,
               fmi: int = 2, arrays: bool = True) -> list[Path]:
     """``nnhfc build``: both FMUs for ``n_joints``, ``HybridForceControl.ssp`` and

@@ -323,10 +323,13 @@ def cmd_build(args) -> int:
         if path.name.endswith("System.fmu") and args.joints != 2:
             note = " (two joints, whatever --joints: fmpy's container of the default SSP's FMUs)"
         print(f"wrote {path}{note}")
-    from .build import link_reference_library
+    from .build import compile_master_libraries, link_reference_library
     library, why = link_reference_library()
     print(f"the reference's kernels: {library}" if library else
           f"the reference's kernels: none ({why}); nnhfc reference compiles them with numba")
+    folder, why = compile_master_libraries()
+    print(f"the master's C step loop and CSV formatter: in {folder}" if folder else
+          f"the master's C step loop and CSV formatter: none ({why}); nnhfc run does their work in Python")
     scenario = SCENARIO_OF_JOINTS.get(args.joints)
     print(f"start values: the {scenario} scenario's" if scenario else
           f"start values: the parameters' defaults (no scenario has {args.joints} joints: set the "

@@ -289,6 +289,12 @@ def test_build_works_from_the_installed_project(dist, tmp_path):
     r = subprocess.run([sys.executable, "-m", "nnhfc.cli", "build", "--out", str(out)], cwd=tmp_path,
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
+    # the master's C libraries compiled by the build, not by the first nnhfc run (in the
+    # user's cache, where the master looks: cosim.ccompiler.shared_library's names)
+    from cosim.ccompiler import user_cache
+    said = [line for line in r.stdout.splitlines() if line.startswith("the master's C step loop")]
+    assert said == [f"the master's C step loop and CSV formatter: in {user_cache()}"], r.stdout
+    assert list(user_cache().glob("cosim_step-*.so")) and list(user_cache().glob("csv_format-*.so"))
     where = subprocess.run([sys.executable, "-c", "import plant_models; print(plant_models.__file__)"],
                            cwd=tmp_path, capture_output=True, text=True).stdout.strip()
     assert where and not where.startswith(str(tmp_path))
