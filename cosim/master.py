@@ -58,6 +58,7 @@ from fmpy import platform_tuple as fmpy_platform_tuple
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real, fmi2ValueReference
 
+from ssp.extracted import extracted_once
 from ssp.validated import validate_once
 
 from . import native_loop
@@ -542,26 +543,37 @@ _NEEDED_FOLDERS = ("resources/", f"binaries/{fmpy_platform}/", f"binaries/{fmpy_
 
 class _Extractions:
     """Each distinct FMU of the process extracted once, for all its instances (a system of
-    many components of one FMU extracted a copy per component: 10,000 copies, 6 GB),
-    removed when its last instance is freed. Only what an instance uses is extracted
-    (:func:`_needed`: the project's FMUs carry a Windows binary and their sources too)."""
+    many components of one FMU extracted a copy per component: 10,000 copies, 6 GB).
+    Only what an instance uses is extracted (:func:`_needed`: the project's FMUs carry a
+    Windows binary and their sources too).
+
+    The folder is the user's cache's (:func:`ssp.extracted.extracted_once`: one per
+    content, kept between processes, read and never written), or, with that cache
+    switched off or unwritable, a temporary folder removed when the FMU's last instance
+    is freed."""
 
     def __init__(self):
-        self._dirs = {}                  # resolved path -> [folder, instances]
+        self._dirs = {}                  # resolved path -> [folder, instances, removed at the end]
 
     def acquire(self, path):
         key = str(Path(path).resolve())
         entry = self._dirs.get(key)
         if entry is None or not Path(entry[0]).is_dir():
-            folder = tempfile.mkdtemp(prefix="nnhfc_fmu_")
-            try:
-                extract(key, unzipdir=folder, include=_needed)
-            except BaseException:            # an interrupt or a bad archive leaves nothing behind
-                shutil.rmtree(folder, ignore_errors=True)
-                raise
+            what = f"fmu {fmpy_platform} {fmpy_platform_tuple}"
+            cached = extracted_once(key, what, lambda archive, folder: extract(archive, unzipdir=str(folder),
+                                                                               include=_needed))
+            if cached is not None:
+                folder = str(cached)
+            else:
+                folder = tempfile.mkdtemp(prefix="nnhfc_fmu_")
+                try:
+                    extract(key, unzipdir=folder, include=_needed)
+                except BaseException:            # an interrupt or a bad archive leaves nothing behind
+                    shutil.rmtree(folder, ignore_errors=True)
+                    raise
             # a folder removed behind our back: extracted again, and the instances that
             # still hold the old one keep counting (each releases once)
-            entry = self._dirs[key] = [folder, entry[1] if entry is not None else 0]
+            entry = self._dirs[key] = [folder, entry[1] if entry is not None else 0, cached is None]
         entry[1] += 1
         return entry[0]
 
@@ -573,7 +585,8 @@ class _Extractions:
         entry[1] -= 1
         if entry[1] <= 0:
             del self._dirs[key]
-            shutil.rmtree(entry[0], ignore_errors=True)
+            if entry[2]:
+                shutil.rmtree(entry[0], ignore_errors=True)
 
     def folders(self):
         return [entry[0] for entry in self._dirs.values()]

@@ -310,8 +310,11 @@ def open_system(path, variant: str | None = None, workdir=None, allow_external=N
         Name of a root-level ``.ssd`` of the archive (``"IdealSensing"``);
         default ``SystemStructure.ssd``.
 
-    An archive extracted into a folder of its own is removed by ``close()``
-    (or on leaving ``with open_system(...) as ssd:``).
+    Without ``workdir``, the archive is read from the user's cache's folder of its content
+    (:func:`ssp.extracted.extracted_once`: extracted there by the first process that opened
+    it); with ``workdir``, or with that cache switched off, it is extracted into
+    ``workdir`` or a folder of its own, which ``close()`` removes (as does leaving
+    ``with open_system(...) as ssd:``).
     """
     path = str(path)
     if variant is None and ".ssp:" in path:
@@ -326,15 +329,19 @@ def open_system(path, variant: str | None = None, workdir=None, allow_external=N
         return read_ssd(p, allow_external=allow_external)
     if p.suffix != ".ssp":
         raise SSPError(f"{path}: expected an .ssp or .ssd file")
-    owned = workdir is None
+    name = variant or "SystemStructure"
+    if not name.endswith(".ssd"):
+        name += ".ssd"
+    cached = None
+    if workdir is None:                # the user's cache's folder of this content, if it has one
+        from .extracted import extracted_once
+        cached = extracted_once(p, "ssp", safe_extract)
+    owned = workdir is None and cached is None
     if owned:
         import tempfile
         workdir = tempfile.mkdtemp(prefix="nnhfc_ssp_")
     try:
-        name = variant or "SystemStructure"
-        if not name.endswith(".ssd"):
-            name += ".ssd"
-        root = safe_extract(p, workdir, include=_members_for(p, name))
+        root = cached if cached is not None else safe_extract(p, workdir, include=_members_for(p, name))
         ssd_file = root / name
         if os.sep in name or not ssd_file.is_file():
             have = sorted(f.stem for f in root.glob("*.ssd"))

@@ -16,16 +16,33 @@ import functools
 import os
 from pathlib import Path
 
-__all__ = ["cache_folder", "validate_once", "VALIDATED_ENV"]
+__all__ = ["cache_folder", "private", "validate_once", "VALIDATED_ENV"]
 
 #: in the environment, "0": validate every time (no markers read or written)
 VALIDATED_ENV = "NNHFC_VALIDATION_CACHE"
 
 
+def private(folder: Path) -> bool:
+    """Whether ``folder`` is this user's and nobody else may write into it (POSIX: owned by
+    the user, not group- or world-writable; elsewhere, writable): a cache whose files are
+    loaded as code (native libraries, extracted FMU binaries) must be."""
+    try:
+        st = folder.stat()
+    except OSError:
+        return False
+    if not hasattr(os, "getuid"):
+        return os.access(folder, os.W_OK)
+    return st.st_uid == os.getuid() and not st.st_mode & 0o022 and os.access(folder, os.W_OK)
+
+
 def cache_folder(name: str) -> Path:
     """``$XDG_CACHE_HOME/nnhfc/<name>`` (default ``~/.cache``), or a folder of the
     temporary directory where that cannot be written: what the project keeps between
-    runs (compiled native code, validated documents)."""
+    runs (compiled native code, validated documents, extracted archives).
+
+    The temporary directory's folder is made private to the user (mode 700); one that
+    another user made first, or that others may write into, is not used: a private
+    folder of this process is, and nothing is kept between runs."""
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     cache = Path(base) / "nnhfc" / name
     try:
@@ -34,8 +51,14 @@ def cache_folder(name: str) -> Path:
             raise OSError(f"{cache} is not writable")
     except OSError:
         import tempfile
-        cache = Path(tempfile.gettempdir()) / f"nnhfc-{name}-{os.getuid()}"
-        cache.mkdir(parents=True, exist_ok=True)
+        uid = os.getuid() if hasattr(os, "getuid") else 0
+        cache = Path(tempfile.gettempdir()) / f"nnhfc-{name}-{uid}"
+        try:
+            cache.mkdir(mode=0o700, exist_ok=True)
+        except OSError:
+            pass
+        if not private(cache):
+            cache = Path(tempfile.mkdtemp(prefix=f"nnhfc-{name}-"))
     return cache
 
 

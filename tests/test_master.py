@@ -1,6 +1,7 @@
 """cosim.master and cosim.loops on FMUs with known answers (the Modelica Reference FMUs)."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -598,38 +599,46 @@ def test_component_refusals_name_the_fmu_and_the_connector(tools, tmp_path):
     assert EXTRACTIONS.folders() == []               # nothing left extracted by the refusals
 
 
-def test_one_extraction_per_fmu_for_all_its_instances(tools):
-    """Two instances of one FMU share its extracted folder; it goes with the last instance;
-    a folder removed behind the master's back is extracted again."""
+@pytest.mark.parametrize("cache", ["on", "off"])
+def test_one_extraction_per_fmu_for_all_its_instances(tools, tmp_path, monkeypatch, cache):
+    """Two instances of one FMU share its extracted folder, and a folder removed behind the
+    master's back is extracted again. With the extraction cache (the default) the folder is
+    the cache's, and stays after the last instance; without it, a temporary folder goes
+    with the last instance."""
     import os
     import shutil
+    import zipfile
+
+    from fmpy import platform
 
     from cosim.master import EXTRACTIONS, FMUComponent
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setenv("NNHFC_EXTRACTION_CACHE", "1" if cache == "on" else "0")
     dq = str(tools / "reference-fmus" / "fmi2" / "Dahlquist.fmu")
     a, b = FMUComponent("a", dq), FMUComponent("b", dq)
-    assert a.unzip == b.unzip and os.path.isdir(a.unzip)
-    assert os.path.basename(a.unzip).startswith("nnhfc_fmu_") and EXTRACTIONS.folders() == [a.unzip]
+    assert a.unzip == b.unzip and os.path.isdir(a.unzip) and EXTRACTIONS.folders() == [a.unzip]
+    if cache == "on":
+        assert Path(a.unzip).parent == (tmp_path / "cache" / "nnhfc" / "extracted").resolve()
+    else:
+        assert os.path.basename(a.unzip).startswith("nnhfc_fmu_")
     a.free()
     assert os.path.isdir(b.unzip)
     b.free()
-    assert not os.path.exists(b.unzip) and EXTRACTIONS.folders() == []
+    assert os.path.exists(b.unzip) == (cache == "on") and EXTRACTIONS.folders() == []
     EXTRACTIONS.release(dq)                           # a release too many: nothing happens
     folder = EXTRACTIONS.acquire(dq)
     shutil.rmtree(folder)
     again = EXTRACTIONS.acquire(dq)
     assert os.path.isfile(os.path.join(again, "modelDescription.xml"))
-    import zipfile
-
-    from fmpy import platform
     wanted = {n for n in zipfile.ZipFile(dq).namelist() if not n.endswith("/") and (
         n == "modelDescription.xml" or n.startswith(("resources/", f"binaries/{platform}/")))}
     have = {os.path.relpath(os.path.join(d, f), again).replace(os.sep, "/")
-            for d, _, files in os.walk(again) for f in files}
+            for d, _, files in os.walk(again) for f in files} - {".complete"}
     assert have == wanted and any(n.startswith("sources/") for n in zipfile.ZipFile(dq).namelist())
     EXTRACTIONS.release(dq)
     assert os.path.isdir(again)                       # still held by the second acquire
     EXTRACTIONS.release(dq)
-    assert not os.path.exists(again) and EXTRACTIONS.folders() == []
+    assert os.path.exists(again) == (cache == "on") and EXTRACTIONS.folders() == []
 
 
 def test_set_value_refuses_in_one_line_naming_the_value(tools):

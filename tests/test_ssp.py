@@ -43,7 +43,7 @@ def test_reader_sees_bindings_connections_experiment_and_step(dist):
         assert ("plant", "lambda[1]", "ctrl", "lambda[1]") in conns
         values = {(c, v): p.value for c, v, p in ssd.parameter_values()}
         assert values[("ctrl", "Kf")] == "2.0" and values[("plant", "sensor_tau")] == "0.02"
-    assert not ssd.file.exists()                  # the extracted archive is removed on leaving
+    assert ssd.owned_dir is None and ssd.file.exists()      # read from the extraction cache
     with open_system(f"{dist / SSP_NAME}:IdealSensing") as ideal:
         conns = {(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in ideal.system.connections}
         assert ("plant", "lambda_true[1]", "ctrl", "lambda[1]") in conns
@@ -260,18 +260,36 @@ def test_a_system_of_too_many_components_is_refused_up_front(dist, tmp_path):
     assert list(scratch.iterdir()) == []
 
 
-def test_each_distinct_fmu_is_extracted_once(dist, tmp_path):
+def test_each_distinct_fmu_is_extracted_once(dist, tmp_path, monkeypatch):
+    """One folder per FMU for all its instances; with the extraction cache, one per content:
+    a copy of the same bytes elsewhere gets the same folder, which outlives the instances."""
+    from pathlib import Path
+
     from cosim.master import EXTRACTIONS
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     with zipfile.ZipFile(dist / SSP_NAME) as z:
         fmu = tmp_path / "ConstrainedArm.fmu"
         fmu.write_bytes(z.read("resources/ConstrainedArm.fmu"))
+    copy = tmp_path / "copy" / "ConstrainedArm.fmu"
+    copy.parent.mkdir()
+    copy.write_bytes(fmu.read_bytes())
     a, b = EXTRACTIONS.acquire(fmu), EXTRACTIONS.acquire(fmu)
     assert a == b and EXTRACTIONS.folders().count(a) == 1
+    assert EXTRACTIONS.acquire(copy) == a and len(EXTRACTIONS.folders()) == 2
+    EXTRACTIONS.release(copy)
     EXTRACTIONS.release(fmu)
-    from pathlib import Path
     assert Path(a).is_dir()                       # one instance still uses it
     EXTRACTIONS.release(fmu)
-    assert not Path(a).exists()
+    assert Path(a).is_dir() and EXTRACTIONS.folders() == []     # kept for the next process
+    assert Path(a).parent == (tmp_path / "cache" / "nnhfc" / "extracted").resolve()
+
+
+def test_without_the_extraction_cache_the_archive_is_removed_on_leaving(dist, tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setenv("NNHFC_EXTRACTION_CACHE", "0")
+    with open_system(dist / SSP_NAME) as ssd:
+        assert ssd.owned_dir is not None and ssd.file.is_file()
+    assert not ssd.file.exists() and not (tmp_path / "cache" / "nnhfc" / "extracted").exists()
 
 
 def test_sigterm_during_extraction_leaves_nothing_in_tmpdir(dist, tmp_path):

@@ -57,6 +57,27 @@ def test_an_unwritable_cache_validates_every_time(tmp_path, monkeypatch):
     assert calls == [1]
 
 
+def test_the_fallback_folder_is_private_and_a_shared_one_is_not_used(tmp_path, monkeypatch):
+    """In the temporary directory (the home's cache unwritable) the folder is made mode 700;
+    one that others may write into (made by another user first) is not used: native code
+    and FMU binaries are loaded from these folders."""
+    import os
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "file"))
+    (tmp_path / "file").write_text("not a folder")
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    uid = os.getuid()
+    folder = validated.cache_folder("native")
+    assert folder == tmp_path / "tmp" / f"nnhfc-native-{uid}" and folder.stat().st_mode & 0o777 == 0o700
+    assert validated.private(folder)
+    shared = tmp_path / "tmp" / f"nnhfc-extracted-{uid}"
+    shared.mkdir()
+    shared.chmod(0o777)                     # as another user would leave it for us
+    other = validated.cache_folder("extracted")
+    assert other != shared and other.parent == tmp_path / "tmp" and validated.private(other)
+    assert not validated.private(shared)
+
+
 SSD = """<?xml version="1.0" encoding="UTF-8"?>
 <ssd:SystemStructureDescription xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
     version="1.0" name="x"><ssd:System name="s">{extra}</ssd:System></ssd:SystemStructureDescription>"""
