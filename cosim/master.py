@@ -59,7 +59,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real, fmi2ValueReference
 
 from ssp.extracted import extracted_once
-from ssp.validated import validate_once
+from ssp.validated import parsed_once, validate_once
 
 from . import native_loop
 from .loops import AlgebraicLoopError, newton, no_convergence, singular_jacobian, strongly_connected_components
@@ -318,13 +318,17 @@ def read_description(path):
     """fmpy's model description of the FMU at ``path``, validated against the FMI schema
     as fmpy does, once per content (:func:`ssp.validated.validate_once`: the XSDs cost
     2–4 ms to load for every FMU of every process; the markers are kept in the user's
-    cache). Raises what fmpy's ``read_model_description`` raises."""
+    cache), and parsed once per content (:func:`ssp.validated.parsed_once`: fmpy's objects
+    kept in that cache too). Raises what fmpy's ``read_model_description`` raises."""
     import zipfile
     with zipfile.ZipFile(path) as z:
         xml = z.read("modelDescription.xml")
-    read = []
-    validate_once(xml, "modelDescription", lambda: read.append(read_model_description(path)))
-    return read[0] if read else read_model_description(path, validate=False)
+
+    def parse():
+        read = []
+        validate_once(xml, "modelDescription", lambda: read.append(read_model_description(path)))
+        return read[0] if read else read_model_description(path, validate=False)
+    return parsed_once(xml, "fmpy.read_model_description", parse)
 
 
 def named_variables(md) -> dict:

@@ -7,7 +7,8 @@ that validated is remembered by a marker file in the user's cache, named by the 
 its bytes, the schema and the versions of fmpy (whose XSDs are used) and of lxml and
 libxml2 (which validate); a document with the same name is validated again.
 A marker is written only after a validation passed, so an invalid document is reported
-every time, as it would be without the cache.
+every time, as it would be without the cache. :func:`parsed_once` keeps what fmpy reads
+of a model description (2-4 ms of parsing an FMU, 0.5-1.5 ms to load again) the same way.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import functools
 import os
 from pathlib import Path
 
-__all__ = ["cache_folder", "private", "validate_once", "VALIDATED_ENV"]
+__all__ = ["cache_folder", "private", "validate_once", "parsed_once", "VALIDATED_ENV"]
 
 #: in the environment, "0": validate every time (no markers read or written)
 VALIDATED_ENV = "NNHFC_VALIDATION_CACHE"
@@ -102,3 +103,42 @@ def validate_once(content: bytes, schema: str, validate) -> None:
         marker.touch()
     except OSError:
         pass
+
+
+def parsed_once(content: bytes, what: str, parse):
+    """``parse()`` (which reads the document ``content``, validating it, and raises on an
+    invalid one), or what it gave for the same bytes in an earlier process.
+
+    What ``parse`` returns is pickled into the user's cache (:func:`cache_folder`
+    ``("parsed")``, only where that is private to the user: a pickle is code), named by the
+    hash of ``content``, ``what`` and the versions of Python, fmpy, lxml and libxml2; it is
+    written only after ``parse`` returned, so an invalid document is refused every time.
+    With :data:`VALIDATED_ENV` off, ``parse()`` is called every time.
+    """
+    if os.environ.get(VALIDATED_ENV, "1").strip().lower() in ("0", "false", "no", "off"):
+        return parse()
+    import pickle
+    import sys
+    from importlib.util import source_hash
+    key = source_hash(b"\0".join((content, what.encode(), _versions(), sys.version.encode()))).hex()
+    try:
+        folder = cache_folder("parsed")
+        if not private(folder):
+            return parse()
+        path = folder / f"{key}.pickle"
+        try:
+            return pickle.loads(path.read_bytes())
+        except FileNotFoundError:
+            pass
+        except Exception:  # noqa: BLE001 - cut short, another version's: parsed again below
+            path.unlink(missing_ok=True)
+    except OSError:
+        return parse()
+    value = parse()
+    try:
+        tmp = path.with_name(f"{path.name}.{os.getpid()}")
+        tmp.write_bytes(pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL))
+        os.replace(tmp, path)
+    except (OSError, pickle.PicklingError, TypeError, AttributeError):
+        pass
+    return value

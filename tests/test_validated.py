@@ -114,3 +114,53 @@ def test_a_model_description_that_breaks_the_schema_is_refused_each_time(cache, 
         with pytest.raises(Exception, match="colour"):
             read_description(bad)
     assert set(cache.iterdir()) == markers
+
+
+def test_a_document_is_parsed_once_and_an_invalid_one_every_time(cache, monkeypatch):
+    parsed = cache.parent / "parsed"
+    calls = []
+
+    def parse(value):
+        calls.append(value)
+        return {"value": value, "list": [1.5, value]}
+
+    assert validated.parsed_once(b"<a/>", "test", lambda: parse("a")) == {"value": "a", "list": [1.5, "a"]}
+    assert validated.parsed_once(b"<a/>", "test", lambda: parse("x")) == {"value": "a", "list": [1.5, "a"]}
+    assert validated.parsed_once(b"<b/>", "test", lambda: parse("b"))["value"] == "b"
+    assert validated.parsed_once(b"<a/>", "other", lambda: parse("o"))["value"] == "o"
+    assert calls == ["a", "b", "o"] and len(list(parsed.iterdir())) == 3
+
+    def fail():
+        calls.append("fail")
+        raise ValueError("invalid")
+    for _ in range(2):
+        with pytest.raises(ValueError, match="invalid"):
+            validated.parsed_once(b"<bad/>", "test", fail)
+    assert calls[-2:] == ["fail", "fail"] and len(list(parsed.iterdir())) == 3
+    for f in parsed.iterdir():                     # cut short: parsed again, and kept again
+        f.write_bytes(f.read_bytes()[:5])
+    assert validated.parsed_once(b"<a/>", "test", lambda: parse("again"))["value"] == "again"
+    assert validated.parsed_once(b"<a/>", "test", lambda: parse("x"))["value"] == "again"
+    monkeypatch.setenv(validated.VALIDATED_ENV, "0")
+    assert validated.parsed_once(b"<a/>", "test", lambda: parse("off"))["value"] == "off"
+
+
+def test_a_model_description_read_again_is_fmpys_own(cache, dist):
+    """The controller's and the plant's model descriptions, read from the cache, have every
+    attribute fmpy's reading gives them, variable by variable."""
+    from fmpy import read_model_description
+
+    def attributes(md):
+        def plain(v):
+            return {k: getattr(v, k) for k in ("name", "valueReference", "causality", "variability", "initial",
+                                                "type", "start", "description", "min", "max", "unit")}
+        return ([plain(v) for v in md.modelVariables], md.guid, md.coSimulation.modelIdentifier,
+                [(u.variable.name, [d.name for d in u.dependencies or []]) for u in md.outputs],
+                [(u.variable.name) for u in md.initialUnknowns], md.defaultExperiment.stepSize)
+
+    for fmu in ("NNHybridController.fmu", "ConstrainedArm.fmu"):
+        first = read_description(dist / fmu)
+        again = read_description(dist / fmu)
+        assert again is not first
+        assert attributes(again) == attributes(first) == attributes(read_model_description(dist / fmu))
+    assert len(list((cache.parent / "parsed").iterdir())) == 2
