@@ -151,7 +151,9 @@ class BackgroundSinks:
     rows of the points before are formatted and written (the master's C loop and the CSV's
     formatter both run without the GIL, so on two cores the two overlap).
 
-    It is one sink to the recorder. :meth:`write` hands over a copy of the rows (the
+    It is one sink to the recorder. Its thread begins the sinks (opening a CSV that exists
+    truncates it, 3-10 ms for last run's 3 MB here), while the master initializes; a sink's
+    error there is raised as one of its writes would be. :meth:`write` hands over a copy of the rows (the
     recorder's window is reused at once) and returns; the thread gives every block to
     every sink in order, as the recorder would. At most ``depth`` blocks wait: a slower
     sink holds the steps back instead of letting memory grow. :meth:`close` waits until
@@ -172,12 +174,9 @@ class BackgroundSinks:
         self._interval = None
 
     def begin(self, names, master):
-        for sink in self.sinks:
-            if hasattr(sink, "begin"):
-                sink.begin(names, master)
         self._interval = sys.getswitchinterval()
         sys.setswitchinterval(min(self._interval, SWITCH_INTERVAL))
-        self._thread = threading.Thread(target=self._work, name="nnhfc-sinks", daemon=True)
+        self._thread = threading.Thread(target=self._work, args=(names, master), name="nnhfc-sinks", daemon=True)
         self._thread.start()
 
     def write(self, rows, first):
@@ -189,7 +188,13 @@ class BackgroundSinks:
             return
         self._queue.put((np.array(rows), first))
 
-    def _work(self):
+    def _work(self, names, master):
+        try:                              # in the thread: truncating last run's CSV takes 3-10 ms
+            for sink in self.sinks:
+                if hasattr(sink, "begin"):
+                    sink.begin(names, master)
+        except BaseException as exc:  # noqa: BLE001 - raised in the master's thread
+            self.error = exc
         while True:
             item = self._queue.get()
             if item is None:

@@ -276,3 +276,40 @@ def test_run_plot_draws_the_run_and_refuses_a_file_that_is_not_png(ssp, tmp_path
             "--plot", str(tmp_path / "run.jpg"))
     assert r.returncode == 1 and r.stderr == f"nnhfc: error: --plot {tmp_path / 'run.jpg'}: must name a .png file\n"
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_the_sinks_begin_in_the_thread_and_a_failed_begin_is_raised_writing_nothing():
+    """``begin`` returns at once (a sink that takes long to open, as truncating a big CSV
+    does, holds the steps back no more), the sinks begin before their first block; a
+    sink that fails to begin writes nothing, and its error is raised by ``close``."""
+    from cosim.observers import BackgroundSinks
+
+    class Slow:
+        def __init__(self, fail=False):
+            self.events, self.fail = [], fail
+
+        def begin(self, names, master):
+            time.sleep(0.3)
+            if self.fail:
+                raise ValueError("--out x.csv: cannot be opened")
+            self.events.append(("begin", tuple(names)))
+
+        def write(self, rows, first):
+            self.events.append(("write", first))
+
+    sink = Slow()
+    pipe = BackgroundSinks([sink])
+    t0 = time.perf_counter()
+    pipe.begin(["time", "x"], None)
+    assert time.perf_counter() - t0 < 0.2
+    pipe.write(np.zeros((2, 2)), 0)
+    pipe.write(np.zeros((2, 2)), 2)
+    pipe.close()
+    assert sink.events == [("begin", ("time", "x")), ("write", 0), ("write", 2)]
+    bad = Slow(fail=True)
+    pipe = BackgroundSinks([bad])
+    pipe.begin(["time", "x"], None)
+    pipe.write(np.zeros((2, 2)), 0)
+    with pytest.raises(ValueError, match="cannot be opened"):
+        pipe.close()
+    assert bad.events == []
