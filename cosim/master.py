@@ -545,6 +545,46 @@ def _needed(name):
 _NEEDED_FOLDERS = ("resources/", f"binaries/{fmpy_platform}/", f"binaries/{fmpy_platform_tuple}/")
 
 
+_SIGNATURES = {}                         # fmpy class -> [(name, symbol, argnames, argtypes, restype)]
+
+
+@functools.cache
+def _bound_once(version):
+    """fmpy's ``FMU2Slave`` (``version`` 2) or ``FMU3Slave`` (3), binding an instance's C
+    functions from the signatures its class read for the first instance of the process.
+
+    fmpy's ``_loadFunctions`` reads the signature of each of the class's 30-odd Python
+    methods with ``inspect`` for every instance (1.5-3 ms an FMU); the ctypes attributes it
+    sets are the same for every library, so later instances of the class take them from
+    the first one's. Where fmpy has no ``_loadFunctions`` (or its functions lack those
+    attributes) fmpy's own binding runs for every instance."""
+    if version == 3:
+        from fmpy.fmi3 import FMU3Slave as base
+    else:
+        base = FMU2Slave
+    if not callable(getattr(base, "_loadFunctions", None)):
+        return base
+
+    class Bound(base):
+        def _loadFunctions(self):
+            table = _SIGNATURES.get(base)
+            if table is None:
+                super()._loadFunctions()
+                functions = getattr(self, "_functions", None)
+                if isinstance(functions, dict) and all(
+                        hasattr(f, a) for f in functions.values() for a in ("__name__", "argnames", "argtypes")):
+                    _SIGNATURES[base] = [(name, f.__name__, f.argnames, f.argtypes, f.restype)
+                                         for name, f in functions.items()]
+                return
+            for name, symbol, argnames, argtypes, restype in table:
+                f = getattr(self.dll, symbol)
+                f.argnames, f.argtypes, f.restype = argnames, argtypes, restype
+                self._functions[name] = f
+
+    Bound.__name__ = Bound.__qualname__ = base.__name__      # fmpy picks its prefix by the name
+    return Bound
+
+
 class _Extractions:
     """Each distinct FMU of the process extracted once, for all its instances (a system of
     many components of one FMU extracted a copy per component: 10,000 copies, 6 GB).
@@ -718,11 +758,7 @@ class FMUComponent:
         except Exception as exc:  # noqa: BLE001 - fmpy refuses unsafe paths; zipfile, a full disk
             raise MasterError(f"{name}: {Path(self.path).name} cannot be extracted ({exc})") from None
         try:
-            if self.fmi3:
-                from fmpy.fmi3 import FMU3Slave
-                cls = FMU3Slave
-            else:
-                cls = FMU2Slave
+            cls = _bound_once(3 if self.fmi3 else 2)
             self.fmu = cls(guid=self.md.guid, unzipDirectory=self.unzip,
                            modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
         except Exception as exc:  # noqa: BLE001 - no binary for this platform, a missing symbol

@@ -705,3 +705,30 @@ def test_an_algebraic_loop_through_fmi3_array_elements_is_solved_at_each_point(t
     # broken by a one-step delay instead: u2 lags, and the answer is another one
     res_d, m_d = run(comps, conns, 0.1, 0.5, pars, loops="delay")
     assert np.max(np.abs(res_d["ss.y[2]"] - np.array(expected))) > 0.1
+
+
+@pytest.mark.parametrize("build, fmus", [("dist", ("NNHybridController.fmu", "ConstrainedArm.fmu")),
+                                         ("dist3", ("NNHybridController.fmu", "ConstrainedArm.fmu"))])
+def test_instances_after_the_first_bind_what_fmpy_binds(build, fmus, request):
+    """The second and later instances of an fmpy class take their C functions' signatures
+    from the first one's: each function the same symbol, argument names, argument types
+    and result type as fmpy's own binding of the same library gives, FMI 2.0 and 3.0."""
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy.fmi3 import FMU3Slave
+
+    from cosim.master import FMUComponent
+    folder = request.getfixturevalue(build)
+    for fmu in fmus + fmus:                     # the first instance pays, the later ones replay
+        comp = FMUComponent("x", str(folder / fmu))
+        try:
+            own = (FMU3Slave if comp.fmi3 else FMU2Slave)(
+                guid=comp.md.guid, unzipDirectory=comp.unzip, modelIdentifier=comp.md.coSimulation.modelIdentifier)
+            assert type(comp.fmu).__name__ == type(own).__name__ and isinstance(comp.fmu, type(own))
+            assert comp.fmu._functions.keys() == own._functions.keys() and len(own._functions) > 25
+            for name, f in own._functions.items():
+                g = comp.fmu._functions[name]
+                assert (g.__name__, g.argnames, g.argtypes, g.restype) == (f.__name__, f.argnames, f.argtypes,
+                                                                             f.restype), name
+            own.freeLibrary()
+        finally:
+            comp.free()
