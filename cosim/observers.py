@@ -299,7 +299,9 @@ class DivergenceDetector:
         self._checked = k
         rows = rec.rows(k0, k)
         block = rows[:, 1:]
-        if not block.size or np.max(np.abs(block)) <= self.limit:     # False for NaN too
+        # max |x| <= limit without |x|'s copy of the block; False for NaN too (max and min
+        # propagate it)
+        if not block.size or (block.max() <= self.limit and -block.min() <= self.limit):
             return
         bad = ~np.isfinite(block) | (np.abs(block) > self.limit)
         i, j = (int(v) for v in np.argwhere(bad)[0])

@@ -255,6 +255,34 @@ def compile_master_libraries():
     return user_cache(), None
 
 
+def warm_system(ssp) -> tuple[int, int] | None:
+    """Open every variant of the SSP ``ssp`` once, so that the first ``nnhfc run`` finds it
+    extracted, its documents validated and its FMUs' model descriptions read in the user's
+    cache (:mod:`ssp.extracted`, :func:`ssp.validated.parsed_once`: about 20 ms of that run's
+    ``wall_time_s``): ``(variants, FMUs)`` opened, or None with the extraction cache switched
+    off (nothing would be kept). Raises what opening them raises."""
+    import zipfile
+
+    from cosim.master import EXTRACTIONS, read_description
+    from ssp.extracted import switched_off
+    from ssp.ssd import open_system
+    if switched_off():
+        return None
+    with zipfile.ZipFile(ssp) as z:
+        variants = sorted(Path(n).stem for n in z.namelist() if n.endswith(".ssd") and "/" not in n)
+    fmus = set()
+    for variant in variants:
+        with open_system(ssp, variant) as ssd:
+            for element in ssd.system.elements.values():
+                path = str(element.path)
+                if path not in fmus:
+                    fmus.add(path)
+                    read_description(path)
+                    EXTRACTIONS.acquire(path)
+                    EXTRACTIONS.release(path)
+    return len(variants), len(fmus)
+
+
 def build_all(out_dir="dist", n_joints: int = 2, tracker=None,
               fmi: int = 2, arrays: bool = True) -> list[Path]:
     """``nnhfc build``: both FMUs for ``n_joints``, ``HybridForceControl.ssp`` and

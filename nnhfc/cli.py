@@ -327,6 +327,14 @@ def cmd_build(args) -> int:
     library, why = link_reference_library()
     print(f"the reference's kernels: {library}" if library else
           f"the reference's kernels: none ({why}); nnhfc reference compiles them with numba")
+    from ssp.package import SSP_NAME
+
+    from .build import warm_system
+    ssp = Path(out) / SSP_NAME
+    warmed = warm_system(ssp) if ssp.is_file() else None
+    if warmed:
+        print(f"{ssp}: its {warmed[0]} variants and {warmed[1]} FMUs extracted and read into the user's "
+              "cache (nnhfc run reads them there)")
     folder, why = compile_master_libraries()
     print(f"the master's C step loop and CSV formatter: in {folder}" if folder else
           f"the master's C step loop and CSV formatter: none ({why}); nnhfc run does their work in Python")

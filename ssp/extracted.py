@@ -38,7 +38,7 @@ from pathlib import Path
 
 from .validated import cache_folder, private
 
-__all__ = ["extracted_once", "EXTRACTION_CACHE_ENV", "KEEP", "FRESH_S", "MAX_CACHED_BYTES", "archive_key"]
+__all__ = ["extracted_once", "switched_off", "EXTRACTION_CACHE_ENV", "KEEP", "FRESH_S", "MAX_CACHED_BYTES", "archive_key"]
 
 #: in the environment, "0": extract into temporary folders (no cache read or written)
 EXTRACTION_CACHE_ENV = "NNHFC_EXTRACTION_CACHE"
@@ -91,7 +91,9 @@ def _known_key(base: Path, archive, what: str) -> str:
     return key
 
 
-def _off() -> bool:
+def switched_off() -> bool:
+    """Whether :data:`EXTRACTION_CACHE_ENV` switches the cache off (``0``, ``false``, ``no``,
+    ``off``)."""
     return os.environ.get(EXTRACTION_CACHE_ENV, "1").strip().lower() in ("0", "false", "no", "off")
 
 
@@ -139,7 +141,7 @@ def extracted_once(archive, what: str, extract) -> Path | None:
         :data:`MAX_CACHED_BYTES` or one that cannot be read: the caller extracts into a
         folder of its own (and reports what is wrong with the archive).
     """
-    if _off():
+    if switched_off():
         return None
     try:
         if os.stat(archive).st_size > MAX_CACHED_BYTES:

@@ -295,6 +295,19 @@ def test_build_works_from_the_installed_project(dist, tmp_path):
     said = [line for line in r.stdout.splitlines() if line.startswith("the master's C step loop")]
     assert said == [f"the master's C step loop and CSV formatter: in {user_cache()}"], r.stdout
     assert list(user_cache().glob("cosim_step-*.so")) and list(user_cache().glob("csv_format-*.so"))
+    # the SSP and its FMUs extracted into the user's cache by the build, for the first run
+    from fmpy import platform, platform_tuple
+
+    from ssp.extracted import archive_key
+    from ssp.validated import cache_folder
+    ssp = out / "HybridForceControl.ssp"
+    assert f"{ssp}: its 5 variants and 4 FMUs extracted and read into the user's cache (nnhfc run reads " \
+           "them there)" in r.stdout.splitlines(), r.stdout
+    cached = cache_folder("extracted") / archive_key(ssp, "ssp")
+    assert (cached / ".complete").is_file()
+    fmus = sorted((cached / "resources").glob("*.fmu"))
+    assert len(fmus) == 4 and all((cache_folder("extracted") / archive_key(f, f"fmu {platform} {platform_tuple}")
+                                   / ".complete").is_file() for f in fmus)
     where = subprocess.run([sys.executable, "-c", "import plant_models; print(plant_models.__file__)"],
                            cwd=tmp_path, capture_output=True, text=True).stdout.strip()
     assert where and not where.startswith(str(tmp_path))
