@@ -14,11 +14,12 @@ messages; this module knows only the layout.
 from __future__ import annotations
 
 import ctypes
-import os
 from dataclasses import dataclass
 
 import numpy as np
 from fmpy.fmi2 import fmi2ValueReference
+
+from ssp.validated import switched_off
 
 from .loops import FD_REL
 
@@ -365,6 +366,6 @@ def unavailable(master):
     ``NNHFC_MASTER_NATIVE=0``), or None."""
     if master.native is False:
         return "native=False"
-    if os.environ.get("NNHFC_MASTER_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
+    if switched_off("NNHFC_MASTER_NATIVE"):
         return "NNHFC_MASTER_NATIVE=0"
     return None

@@ -14,11 +14,12 @@ loading was 0.4-0.5 s of its 0.55 s.
 from __future__ import annotations
 
 import ctypes
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from ssp.validated import switched_off
 
 __all__ = ["library_path", "available", "integrate_and_sample", "LIBRARY_ENV"]
 
@@ -40,7 +41,7 @@ def library_path() -> Path:
 def available() -> bool:
     """Whether this core's kernel library has been built here (and ``NNHFC_KERNEL_LIBRARY``
     is not ``0``: numba's kernels then integrate, as where no library was built)."""
-    if os.environ.get(LIBRARY_ENV, "1").strip().lower() in ("0", "false", "no", "off"):
+    if switched_off(LIBRARY_ENV):
         return False
     try:
         return library_path().is_file()

@@ -37,6 +37,7 @@ import time
 from pathlib import Path
 
 from .validated import cache_folder, private
+from .validated import switched_off as env_switched_off
 
 __all__ = ["extracted_once", "switched_off", "EXTRACTION_CACHE_ENV", "KEEP", "FRESH_S", "MAX_CACHED_BYTES", "archive_key"]
 
@@ -94,7 +95,7 @@ def _known_key(base: Path, archive, what: str) -> str:
 def switched_off() -> bool:
     """Whether :data:`EXTRACTION_CACHE_ENV` switches the cache off (``0``, ``false``, ``no``,
     ``off``)."""
-    return os.environ.get(EXTRACTION_CACHE_ENV, "1").strip().lower() in ("0", "false", "no", "off")
+    return env_switched_off(EXTRACTION_CACHE_ENV)
 
 
 def _listing(folder: Path) -> str:

@@ -17,10 +17,22 @@ import functools
 import os
 from pathlib import Path
 
-__all__ = ["cache_folder", "private", "validate_once", "parsed_once", "VALIDATED_ENV"]
+__all__ = ["cache_folder", "private", "switched_off", "OFF_WORDS", "validate_once", "parsed_once", "VALIDATED_ENV"]
 
 #: in the environment, "0": validate every time (no markers read or written)
 VALIDATED_ENV = "NNHFC_VALIDATION_CACHE"
+
+
+#: what an environment variable says to switch a default off (``NNHFC_..._CACHE=0``)
+OFF_WORDS = ("0", "false", "no", "off")
+
+
+def switched_off(variable: str) -> bool:
+    """Whether the environment variable ``variable`` switches a default off: one of
+    :data:`OFF_WORDS`, in any case, blanks around it ignored; unset is on. The engine's and
+    the experiments' switches (``NNHFC_VALIDATION_CACHE``, ``NNHFC_EXTRACTION_CACHE``,
+    ``NNHFC_MASTER_NATIVE``, ``NNHFC_KERNEL_LIBRARY``) all read this way."""
+    return os.environ.get(variable, "1").strip().lower() in OFF_WORDS
 
 
 def private(folder: Path) -> bool:
@@ -86,7 +98,7 @@ def validate_once(content: bytes, schema: str, validate) -> None:
         Validates the document, raising on a failure; its exception propagates and no
         marker is written.
     """
-    if os.environ.get(VALIDATED_ENV, "1").strip().lower() in ("0", "false", "no", "off"):
+    if switched_off(VALIDATED_ENV):
         validate()
         return
     from importlib.util import source_hash
@@ -115,7 +127,7 @@ def parsed_once(content: bytes, what: str, parse):
     written only after ``parse`` returned, so an invalid document is refused every time.
     With :data:`VALIDATED_ENV` off, ``parse()`` is called every time.
     """
-    if os.environ.get(VALIDATED_ENV, "1").strip().lower() in ("0", "false", "no", "off"):
+    if switched_off(VALIDATED_ENV):
         return parse()
     import pickle
     import sys

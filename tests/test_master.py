@@ -716,13 +716,15 @@ def test_instances_after_the_first_bind_what_fmpy_binds(build, fmus, request):
     from fmpy.fmi2 import FMU2Slave
     from fmpy.fmi3 import FMU3Slave
 
-    from cosim.master import FMUComponent
+    from cosim.master import FMUComponent, read_description
     folder = request.getfixturevalue(build)
     for fmu in fmus + fmus:                     # the first instance pays, the later ones replay
         comp = FMUComponent("x", str(folder / fmu))
         try:
+            description = read_description(str(folder / fmu))
             own = (FMU3Slave if comp.fmi3 else FMU2Slave)(
-                guid=comp.md.guid, unzipDirectory=comp.unzip, modelIdentifier=comp.md.coSimulation.modelIdentifier)
+                guid=description.guid, unzipDirectory=comp.unzip,
+                modelIdentifier=description.coSimulation.modelIdentifier)
             assert type(comp.fmu).__name__ == type(own).__name__ and isinstance(comp.fmu, type(own))
             assert comp.fmu._functions.keys() == own._functions.keys() and len(own._functions) > 25
             for name, f in own._functions.items():

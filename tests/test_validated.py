@@ -164,3 +164,13 @@ def test_a_model_description_read_again_is_fmpys_own(cache, dist):
         assert again is not first
         assert attributes(again) == attributes(first) == attributes(read_model_description(dist / fmu))
     assert len(list((cache.parent / "parsed").iterdir())) == 2
+
+
+@pytest.mark.parametrize("value, off", [(None, False), ("1", False), ("yes", False), ("", False), ("on", False),
+                                        ("0", True), ("false", True), (" No", True), ("OFF ", True)])
+def test_a_switch_is_off_for_the_off_words_only(monkeypatch, value, off):
+    if value is None:
+        monkeypatch.delenv("NNHFC_TEST_SWITCH", raising=False)
+    else:
+        monkeypatch.setenv("NNHFC_TEST_SWITCH", value)
+    assert validated.switched_off("NNHFC_TEST_SWITCH") is off
