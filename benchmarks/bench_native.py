@@ -17,7 +17,9 @@ that checkout first on ``PYTHONPATH``), in one run:
 * the C host (``tests/c_host/fmu_host.c``): µs per step of the closed loop (the
   difference of 20,000 and 1,000 steps over 19,000).
 
-Medians over ``--repeat`` runs. The goal (issue: self-contained FMUs): every variant at
+Medians over ``--repeat`` runs. With ``--paired ROUNDS``, also each variant's stepping
+over the default's, round by round (this checkout only): the goal of issue 28, no
+configuration slower than twice the default, read where the machine's drift falls on both. The goal (issue: self-contained FMUs): every variant at
 RTF >= 30 with loading, none stepping in Python. Prints a table and writes JSON.
 """
 
@@ -90,7 +92,7 @@ def _host_us(exe, dist, repeat):
     return 1e6 * (walls[20000] - walls[1000]) / 19000, walls[20000]
 
 
-def measure(checkout, repeat, exe):
+def measure(checkout, repeat, exe, paired=0):
     with tempfile.TemporaryDirectory() as tmp:
         dist = Path(tmp) / "dist"
         _nnhfc(checkout, "build", "--out", dist)
@@ -104,7 +106,25 @@ def measure(checkout, repeat, exe):
                              "rtf_with_loading": 20.0 / w20, "stepping_rtf": 19.0 / max(w20 - w1, 1e-9),
                              "max_abs_e": long[0][3]}
         us, wall = _host_us(exe, dist, repeat)
-        return {"variants": rows, "c_host_us_per_step": us, "c_host_20000_steps_s": wall}
+        result = {"variants": rows, "c_host_us_per_step": us, "c_host_20000_steps_s": wall}
+        if paired:
+            result["paired"] = _paired(checkout, dist, paired, tmp)
+        return result
+
+
+def _paired(checkout, dist, rounds, tmp):
+    """Each variant's stepping (the difference of a 20-s and a 1-s run's ``wall_time_s``)
+    against the default's in the same round, over ``rounds`` rounds of every variant in turn:
+    the machine's speed, which moves by a factor of 2 between minutes here, falls on both
+    of a pair alike. ``{variant: {"ratios": [...], "median_ratio": ...}}``."""
+    def stepping(variant, extra):
+        return _run(checkout, dist, variant, extra, 20, tmp)[1] - _run(checkout, dist, variant, extra, 1, tmp)[1]
+    ratios = {variant: [] for variant, _ in VARIANTS[1:]}
+    for _ in range(rounds):
+        for variant, extra in VARIANTS[1:]:
+            default = stepping(*VARIANTS[0])
+            ratios[variant].append(stepping(variant, extra) / default)
+    return {variant: {"ratios": r, "median_ratio": statistics.median(r)} for variant, r in ratios.items()}
 
 
 def main(argv=None):
@@ -113,13 +133,15 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--before-repeat", type=int, default=1,
                     help="runs of the before checkout (its Python-flavour variants take minutes)")
+    ap.add_argument("--paired", type=int, default=0, metavar="ROUNDS",
+                    help="also each variant's stepping over the default's, paired round by round (after only)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "native.json")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         exe = _host(tmp)
         result = {"machine": platform.platform(), "cpus": os.cpu_count(), "repeat": args.repeat,
                   "before_repeat": args.before_repeat,
-                  "after": measure(ROOT, args.repeat, exe)}
+                  "after": measure(ROOT, args.repeat, exe, args.paired)}
         if args.before:
             result["before"] = measure(args.before.resolve(), args.before_repeat, exe)
             result["before_commit"] = subprocess.run(["git", "-C", str(args.before), "rev-parse", "--short", "HEAD"],
@@ -133,6 +155,9 @@ def main(argv=None):
             row = result.get(key, {}).get("variants", {}).get(variant)
             cells.append(f"{row['rtf_with_loading']:>12.1f} {row['stepping_rtf']:>13.1f}" if row else f"{'-':>26}")
         print(f"{variant:<18} " + " ".join(cells))
+    for variant, pair in result["after"].get("paired", {}).items():
+        print(f"{variant:<18} steps {pair['median_ratio']:.3f} times the default's (median of "
+              f"{len(pair['ratios'])} paired rounds: {', '.join(f'{r:.2f}' for r in pair['ratios'])})")
     for key in ("before", "after"):
         if key in result:
             print(f"C host, {key}: {result[key]['c_host_us_per_step']:.2f} us per step "

@@ -38,6 +38,8 @@ RUNS = [("bench_reference.py", ["--stop", "0.5"], (), "reference.json"),
         ("bench_study_batches.py", ["--runs", "4", "--stop", "0.2"], ("--dist",), "study_batches.json"),
         ("bench_study_plan.py", ["--samples", "1000", "--runs", "2", "--workers", "1"], ("--dist",),
          "study_plan.json"),
+        ("bench_window.py", ["--before", str(ROOT), "--rounds", "1", "--stop", "0.05"], ("--dist",),
+         "window.json"),
         # this checkout against itself (its build: the dist fixture's, which links its library)
         ("bench_reference_command.py", ["--before", str(ROOT), "--rounds", "1", "--stop", "0.2"], ("dist",),
          "reference_command.json")]
