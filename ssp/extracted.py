@@ -45,8 +45,9 @@ __all__ = ["extracted_once", "switched_off", "EXTRACTION_CACHE_ENV", "KEEP", "FR
 EXTRACTION_CACHE_ENV = "NNHFC_EXTRACTION_CACHE"
 #: the folders kept (the ones used last): a build's SSP and its FMUs are three
 KEEP = 24
-#: a folder used this recently is never removed, whatever :data:`KEEP` says
-FRESH_S = 600.0
+#: a folder used this recently is never removed, whatever :data:`KEEP` says (a process
+#: that loaded an FMU from it may still be running, and may read its resources)
+FRESH_S = 3600.0
 #: a bigger archive is extracted into a temporary folder each time, not kept (the cache
 #: would double the disk it takes); the default SSP is 1.8 MB
 MAX_CACHED_BYTES = 64 * 1024 ** 2
@@ -138,8 +139,9 @@ def extracted_once(archive, what: str, extract) -> Path | None:
     -------
     Path or None
         The folder (to read, never to write or remove), or None where the cache is switched
-        off (:data:`EXTRACTION_CACHE_ENV`) or cannot be written, and for an archive over
-        :data:`MAX_CACHED_BYTES` or one that cannot be read: the caller extracts into a
+        off (:data:`EXTRACTION_CACHE_ENV`) or cannot be written, where a broken folder of the
+        same key cannot be replaced, and for an archive over :data:`MAX_CACHED_BYTES` or one
+        that cannot be read: the caller extracts into a
         folder of its own (and reports what is wrong with the archive).
     """
     if switched_off():
@@ -175,8 +177,9 @@ def extracted_once(archive, what: str, extract) -> Path | None:
         try:
             os.rename(partial, entry)
         except OSError:                  # another process put its folder there first
-            if not _complete(entry):
-                raise
+            if not _complete(entry):     # or a broken one stays (Windows: a binary of it in use)
+                shutil.rmtree(partial, ignore_errors=True)
+                return None
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise

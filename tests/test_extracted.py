@@ -182,3 +182,17 @@ def test_a_cache_others_may_write_into_is_not_used(cache, tmp_path):
         pytest.skip("making a folder another user's needs root")
     os.chown(cache, 12345, 12345)
     assert extracted_once(a, "test", safe_extract) is None
+
+
+def test_a_broken_folder_that_cannot_be_replaced_gives_none_and_keeps_nothing(cache, tmp_path, monkeypatch):
+    """Where a damaged folder of the same key cannot be removed (on Windows, a binary of it
+    that another process has loaded), the archive is not cached this time: None, so that the
+    caller extracts into a folder of its own, and no partial folder is left."""
+    a = _archive(tmp_path / "a.zip", {"x.txt": b"one"})
+    folder = extracted_once(a, "test", safe_extract)
+    (folder / "x.txt").unlink()                    # damaged; and removing it fails below
+    real_rmtree = extracted.shutil.rmtree
+    monkeypatch.setattr(extracted.shutil, "rmtree",
+                        lambda path, ignore_errors=False: None if Path(path) == folder else real_rmtree(path, ignore_errors))
+    assert extracted_once(a, "test", safe_extract) is None
+    assert _entries(cache) == [folder.name]
