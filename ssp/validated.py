@@ -124,7 +124,8 @@ def parsed_once(content: bytes, what: str, parse):
     What ``parse`` returns is pickled into the user's cache (:func:`cache_folder`
     ``("parsed")``, only where that is private to the user: a pickle is code), named by the
     hash of ``content``, ``what`` and the versions of Python, fmpy, lxml and libxml2; it is
-    written only after ``parse`` returned, so an invalid document is refused every time.
+    written only after ``parse`` returned, so an invalid document is refused every time. The
+    :data:`PARSED_KEEP` used last are kept.
     With :data:`VALIDATED_ENV` off, ``parse()`` is called every time.
     """
     if switched_off(VALIDATED_ENV):
@@ -139,7 +140,12 @@ def parsed_once(content: bytes, what: str, parse):
             return parse()
         path = folder / f"{key}.pickle"
         try:
-            return pickle.loads(path.read_bytes())
+            value = pickle.loads(path.read_bytes())
+            try:
+                os.utime(path)             # used now: the last to be removed
+            except OSError:
+                pass
+            return value
         except FileNotFoundError:
             pass
         except Exception:  # noqa: BLE001 - cut short, another version's: parsed again below
@@ -151,6 +157,30 @@ def parsed_once(content: bytes, what: str, parse):
         tmp = path.with_name(f"{path.name}.{os.getpid()}")
         tmp.write_bytes(pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL))
         os.replace(tmp, path)
+        _keep_newest(folder, PARSED_KEEP)
     except (OSError, pickle.PicklingError, TypeError, AttributeError):
         pass
     return value
+
+
+#: the parsed documents kept (the ones used last): each a model description's 10-30 kB
+PARSED_KEEP = 256
+
+
+def _keep_newest(folder: Path, keep: int) -> None:
+    """Remove the files of ``folder`` beyond the ``keep`` used last."""
+    files = []
+    with os.scandir(folder) as entries:
+        for e in entries:
+            try:
+                files.append((e.stat().st_mtime, e.path))
+            except OSError:
+                continue
+    if len(files) <= keep:
+        return
+    files.sort(reverse=True)
+    for _, path in files[keep:]:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass

@@ -174,3 +174,22 @@ def test_a_switch_is_off_for_the_off_words_only(monkeypatch, value, off):
     else:
         monkeypatch.setenv("NNHFC_TEST_SWITCH", value)
     assert validated.switched_off("NNHFC_TEST_SWITCH") is off
+
+
+def test_the_parsed_documents_kept_are_the_ones_used_last(cache, monkeypatch):
+    import os
+    import time
+    monkeypatch.setattr(validated, "PARSED_KEEP", 3)
+    parsed = cache.parent / "parsed"
+    for i in range(3):
+        validated.parsed_once(f"<d{i}/>".encode(), "test", lambda i=i: i)
+    old = time.time() - 100
+    for k, f in enumerate(sorted(parsed.iterdir(), key=lambda f: f.stat().st_mtime)):
+        os.utime(f, (old + k, old + k))
+    assert validated.parsed_once(b"<d0/>", "test", lambda: "again") == 0      # used now
+    validated.parsed_once(b"<d3/>", "test", lambda: 3)                          # a fourth: one goes
+    assert len(list(parsed.iterdir())) == 3
+    assert validated.parsed_once(b"<d0/>", "test", lambda: "again") == 0       # kept: used last
+    assert validated.parsed_once(b"<d3/>", "test", lambda: "again") == 3
+    assert validated.parsed_once(b"<d2/>", "test", lambda: "gone") == 2         # kept
+    assert validated.parsed_once(b"<d1/>", "test", lambda: "gone") == "gone"    # the oldest went
