@@ -36,7 +36,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from .validated import cache_folder, private
+from .validated import cache_folder, keep_newest, private
 from .validated import switched_off as env_switched_off
 
 __all__ = ["extracted_once", "switched_off", "EXTRACTION_CACHE_ENV", "KEEP", "FRESH_S", "MAX_CACHED_BYTES", "archive_key"]
@@ -51,6 +51,8 @@ FRESH_S = 3600.0
 #: a bigger archive is extracted into a temporary folder each time, not kept (the cache
 #: would double the disk it takes); the default SSP is 1.8 MB
 MAX_CACHED_BYTES = 64 * 1024 ** 2
+#: the paths whose keys the index remembers (the newest; a path it forgot is hashed again)
+INDEX_KEEP = 1024
 _COMPLETE = ".complete"
 
 
@@ -88,6 +90,7 @@ def _known_key(base: Path, archive, what: str) -> str:
             tmp = index.with_name(f"{index.name}.{os.getpid()}")
             tmp.write_text(f"{stamp}\n{key}\n")
             os.replace(tmp, index)
+            keep_newest(index.parent, INDEX_KEEP)
         except OSError:
             pass
     return key

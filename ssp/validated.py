@@ -17,7 +17,7 @@ import functools
 import os
 from pathlib import Path
 
-__all__ = ["cache_folder", "private", "switched_off", "OFF_WORDS", "validate_once", "parsed_once", "VALIDATED_ENV"]
+__all__ = ["cache_folder", "private", "switched_off", "OFF_WORDS", "keep_newest", "validate_once", "parsed_once", "VALIDATED_ENV"]
 
 #: in the environment, "0": validate every time (no markers read or written)
 VALIDATED_ENV = "NNHFC_VALIDATION_CACHE"
@@ -157,7 +157,7 @@ def parsed_once(content: bytes, what: str, parse):
         tmp = path.with_name(f"{path.name}.{os.getpid()}")
         tmp.write_bytes(pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL))
         os.replace(tmp, path)
-        _keep_newest(folder, PARSED_KEEP)
+        keep_newest(folder, PARSED_KEEP)
     except (OSError, pickle.PicklingError, TypeError, AttributeError):
         pass
     return value
@@ -167,8 +167,8 @@ def parsed_once(content: bytes, what: str, parse):
 PARSED_KEEP = 256
 
 
-def _keep_newest(folder: Path, keep: int) -> None:
-    """Remove the files of ``folder`` beyond the ``keep`` used last."""
+def keep_newest(folder: Path, keep: int) -> None:
+    """Remove the files of ``folder`` beyond the ``keep`` newest (by modification time)."""
     files = []
     with os.scandir(folder) as entries:
         for e in entries:

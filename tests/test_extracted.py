@@ -196,3 +196,19 @@ def test_a_broken_folder_that_cannot_be_replaced_gives_none_and_keeps_nothing(ca
                         lambda path, ignore_errors=False: None if Path(path) == folder else real_rmtree(path, ignore_errors))
     assert extracted_once(a, "test", safe_extract) is None
     assert _entries(cache) == [folder.name]
+
+
+def test_the_index_remembers_the_newest_paths(cache, tmp_path, monkeypatch):
+    monkeypatch.setattr(extracted, "INDEX_KEEP", 2)
+    hashed = []
+    real = extracted.archive_key
+    monkeypatch.setattr(extracted, "archive_key", lambda path, what: hashed.append(Path(path).name) or real(path, what))
+    paths = []
+    for i in range(3):
+        paths.append(_archive(tmp_path / f"{i}.zip", {"x.txt": b"same"}))
+        extracted_once(paths[-1], "test", safe_extract)
+        time.sleep(0.01)
+    assert len(list((cache / ".index").iterdir())) == 2
+    for p in (paths[2], paths[1], paths[0]):
+        extracted_once(p, "test", safe_extract)
+    assert hashed == ["0.zip", "1.zip", "2.zip", "0.zip"]          # the oldest forgotten, hashed again
