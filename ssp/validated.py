@@ -83,6 +83,18 @@ def _versions() -> bytes:
     return f"fmpy {fmpy.__version__} lxml {etree.LXML_VERSION} libxml2 {etree.LIBXML_VERSION}".encode()
 
 
+def _key(*parts: bytes) -> str:
+    """A marker's or a pickle's name: SHA-256 of the parts (the document among them), so
+    that no other document can be made to take a valid one's place (importlib's 64-bit
+    source hash, used before, could be made to collide)."""
+    import hashlib
+    h = hashlib.sha256()
+    for part in parts:
+        h.update(len(part).to_bytes(8, "little"))
+        h.update(part)
+    return h.hexdigest()[:40]
+
+
 def validate_once(content: bytes, schema: str, validate) -> None:
     """Call ``validate()`` (which raises on an invalid document) unless ``content``
     validated against ``schema`` before, with these versions of fmpy, lxml and libxml2.
@@ -101,8 +113,7 @@ def validate_once(content: bytes, schema: str, validate) -> None:
     if switched_off(VALIDATED_ENV):
         validate()
         return
-    from importlib.util import source_hash
-    key = source_hash(b"\0".join((content, schema.encode(), _versions()))).hex()
+    key = _key(content, schema.encode(), _versions())
     try:
         marker = cache_folder("validated") / key
         if marker.exists():
@@ -132,8 +143,7 @@ def parsed_once(content: bytes, what: str, parse):
         return parse()
     import pickle
     import sys
-    from importlib.util import source_hash
-    key = source_hash(b"\0".join((content, what.encode(), _versions(), sys.version.encode()))).hex()
+    key = _key(content, what.encode(), _versions(), sys.version.encode())
     try:
         folder = cache_folder("parsed")
         if not private(folder):
