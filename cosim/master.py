@@ -545,9 +545,6 @@ def _needed(name):
 _NEEDED_FOLDERS = ("resources/", f"binaries/{fmpy_platform}/", f"binaries/{fmpy_platform_tuple}/")
 
 
-_SIGNATURES = {}                         # fmpy class -> [(name, symbol, argnames, argtypes, restype)]
-
-
 @functools.cache
 def _bound_once(version):
     """fmpy's ``FMU2Slave`` (``version`` 2) or ``FMU3Slave`` (3), binding an instance's C
@@ -566,15 +563,18 @@ def _bound_once(version):
         return base
 
     class Bound(base):
+        #: [(name, symbol, argnames, argtypes, restype)] of the first instance's functions
+        signatures = None
+
         def _loadFunctions(self):
-            table = _SIGNATURES.get(base)
+            table = Bound.signatures
             if table is None:
                 super()._loadFunctions()
                 functions = getattr(self, "_functions", None)
                 if isinstance(functions, dict) and all(
                         hasattr(f, a) for f in functions.values() for a in ("__name__", "argnames", "argtypes")):
-                    _SIGNATURES[base] = [(name, f.__name__, f.argnames, f.argtypes, f.restype)
-                                         for name, f in functions.items()]
+                    Bound.signatures = [(name, f.__name__, f.argnames, f.argtypes, f.restype)
+                                        for name, f in functions.items()]
                 return
             for name, symbol, argnames, argtypes, restype in table:
                 f = getattr(self.dll, symbol)
@@ -603,15 +603,16 @@ class _Extractions:
         key = str(Path(path).resolve())
         entry = self._dirs.get(key)
         if entry is None or not Path(entry[0]).is_dir():
-            what = f"fmu {fmpy_platform} {fmpy_platform_tuple}"
-            cached = extracted_once(key, what, lambda archive, folder: extract(archive, unzipdir=str(folder),
-                                                                               include=_needed))
+            def unpack(archive, folder):
+                extract(str(archive), unzipdir=str(folder), include=_needed)
+
+            cached = extracted_once(key, f"fmu {fmpy_platform} {fmpy_platform_tuple}", unpack)
             if cached is not None:
                 folder = str(cached)
             else:
                 folder = tempfile.mkdtemp(prefix="nnhfc_fmu_")
                 try:
-                    extract(key, unzipdir=folder, include=_needed)
+                    unpack(key, folder)
                 except BaseException:            # an interrupt or a bad archive leaves nothing behind
                     shutil.rmtree(folder, ignore_errors=True)
                     raise

@@ -188,28 +188,19 @@ def extracted_once(archive, what: str, extract) -> Path | None:
         raise
     if partial.exists():
         shutil.rmtree(partial, ignore_errors=True)
-    _prune(base, keep=entry)
+    _prune(base)
     return entry
 
 
-def _prune(base: Path, keep: Path) -> None:
+def _prune(base: Path) -> None:
     """Remove the folders beyond the :data:`KEEP` used last, unless used in the last
     :data:`FRESH_S` seconds, and partial extractions older than an hour."""
     now = time.time()
-    entries = []
-    for child in base.iterdir():
+    for child in base.glob(".partial-*"):
         try:
-            mtime = child.stat().st_mtime
+            stale = now - child.stat().st_mtime > 3600
         except OSError:
             continue
-        if child.name == ".index":
-            continue
-        if child.name.startswith(".partial-"):
-            if now - mtime > 3600:
-                shutil.rmtree(child, ignore_errors=True)
-        elif child != keep:
-            entries.append((mtime, child))
-    entries.sort(reverse=True)
-    for mtime, child in entries[KEEP - 1:]:
-        if now - mtime > FRESH_S:
+        if stale:
             shutil.rmtree(child, ignore_errors=True)
+    keep_newest(base, KEEP, older_than=FRESH_S)        # .index and .partial-* left alone

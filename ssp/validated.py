@@ -177,20 +177,32 @@ def parsed_once(content: bytes, what: str, parse):
 PARSED_KEEP = 256
 
 
-def keep_newest(folder: Path, keep: int) -> None:
-    """Remove the files of ``folder`` beyond the ``keep`` newest (by modification time)."""
-    files = []
-    with os.scandir(folder) as entries:
-        for e in entries:
+def keep_newest(folder: Path, keep: int, older_than: float = 0.0) -> None:
+    """Remove the entries of ``folder`` (files, or folders with what they hold) beyond the
+    ``keep`` newest by modification time, but none modified in the last ``older_than``
+    seconds; a name that starts with ``.`` is left alone."""
+    import time
+    entries = []
+    with os.scandir(folder) as it:
+        for e in it:
+            if e.name.startswith("."):
+                continue
             try:
-                files.append((e.stat().st_mtime, e.path))
+                entries.append((e.stat().st_mtime, e.path, e.is_dir(follow_symlinks=False)))
             except OSError:
                 continue
-    if len(files) <= keep:
+    if len(entries) <= keep:
         return
-    files.sort(reverse=True)
-    for _, path in files[keep:]:
-        try:
-            os.unlink(path)
-        except OSError:
-            pass
+    entries.sort(reverse=True)
+    now = time.time()
+    for mtime, path, is_dir in entries[keep:]:
+        if now - mtime <= older_than:
+            continue
+        if is_dir:
+            import shutil
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            try:
+                os.unlink(path)
+            except OSError:
+                pass
