@@ -191,6 +191,19 @@ def reference_at(t, ref, external):
     return reference_at_into(t, ref, external, np.empty(p), np.empty(p), np.empty(p))
 
 
+def state_size(n, p, m, N_h):
+    """The doubles of the controller state ``xc = [vec W, vec V, z]``:
+    ``(N_h + 1) n + (5p + 1) N_h + m``."""
+    return (N_h + 1) * n + (5 * p + 1) * N_h + m
+
+
+def hidden_units(nx, n, p, m):
+    """``N_h`` of a controller state of ``nx`` doubles (:func:`state_size` solved for it).
+    The step kernels take it from the state's size rather than from the constants ``c``: a
+    size the compiled code can know, where the sizes are constants (:func:`native_step`)."""
+    return (nx - n - m) // (n + 5 * p + 1)
+
+
 def _unpack(xc, n, p, N_h):
     sW = (N_h + 1) * n
     sWV = sW + (5 * p + 1) * N_h
@@ -222,8 +235,8 @@ def law_rates_into(t, xc, out, w, q1, dq1, L, lam_m, lam_d, ref, c):
 
     ``L`` is the ``n x p`` matrix at the measured ``q``; ``z' = lambda_d - lambda_m`` (K7).
     """
-    N_h = int(c[9])
     n, p = L.shape[0], q1.size
+    N_h = hidden_units(xc.size, n, p, lam_d.size)
     W, V, sWV = _unpack(xc, n, p, N_h)
     for i in range(lam_d.size):
         out[sWV + i] = lam_d[i] - lam_m[i]
@@ -285,7 +298,7 @@ def law_outputs_into(t, xc, q1, dq1, J, L, lam_m, lam_d, ref, c, out, w):
     lambda_d - lambda_m (m), ||W||_F, ||V||_F]`` (K0-K4, N1, N2); ``w``: :func:`law_work`
     doubles."""
     n, p = L.shape[0], q1.size
-    N_h = int(c[9])
+    N_h = hidden_units(xc.size, n, p, lam_d.size)
     W, V, sWV = _unpack(xc, n, p, N_h)
     rq, rdq, rddq, e, de, r, Lr, x, z, sh, tau = _law_scratch(w, n, p, N_h)
     q1d, dq1d, ddq1d = reference_at_into(t, ref, c[11] != 0.0, rq, rdq, rddq)
@@ -401,7 +414,7 @@ def computed_torque_outputs(t, xc, q, dq, J, L, lam_m, lam_d, ref, c, arm, srf, 
     ``tau0 = f + K_v L r - J^T ((1 + K_f) lambda_d + K_I z)`` (K3); False where ``J2`` is
     singular. ``w``: :func:`law_work` + ``n`` + :func:`exact_work` doubles."""
     n, p = L.shape[0], L.shape[1]
-    N_h = int(c[9])
+    N_h = hidden_units(xc.size, n, p, lam_d.size)
     W, V, sWV = _unpack(xc, n, p, N_h)
     rq, rdq, rddq, e, de, r, Lr, _, _, _, tau = _law_scratch(w, n, p, N_h)
     o = law_work(n, p, N_h)
@@ -421,7 +434,7 @@ def computed_torque_outputs(t, xc, q, dq, J, L, lam_m, lam_d, ref, c, arm, srf, 
 
 compile_kernels(globals(), ["reference_into", "reference", "errors_into", "errors", "force_term_into", "force_term",
                             "torque0_into", "torque0", "weight_rates", "frobenius", "reference_at_into",
-                            "reference_at", "_unpack", "law_work", "_law_scratch", "law_rates_into", "law_rates",
+                            "reference_at", "state_size", "hidden_units", "_unpack", "law_work", "_law_scratch", "law_rates_into", "law_rates",
                             "_pack_outputs", "law_outputs_into", "law_outputs", "measured_work", "measured_J_L",
                             "exact_work", "exact_model_term", "computed_torque_outputs"])
 _rk4_law = rk4_of(law_rates_into, name="rk4_law_rates")
@@ -459,18 +472,32 @@ def controller_work(nx, n, p, N_h):
     return n + n * p + measured_work(n) + max(step, outputs)
 
 
-def _native_arrays(ptrs):
-    head = carray(ptrs[P_CFG], NATIVE_HEAD)
-    nx, n, p, m = int(head[CFG_NX]), int(head[CFG_N]), int(head[CFG_P]), int(head[CFG_M])
+def _native_arrays(ptrs, n, m, N_h):
+    """The arrays of ``ptrs`` (by :data:`PTRS`) for ``n`` joints, ``m`` constraints and
+    ``N_h`` hidden units (every size of the step computed from these three)."""
+    p = n - m
+    nx = state_size(n, p, m, N_h)
     cfg = carray(ptrs[P_CFG], NATIVE_HEAD + 7 + 4 + 2 * n + n * n)
     ref = carray(ptrs[P_REF], (3, p))
     if cfg[CFG_EXTERNAL] != 0.0:        # the external reference: its inputs into ref's rows
         r0, r1, r2 = carray(ptrs[P_Q1_REF], p), carray(ptrs[P_DQ1_REF], p), carray(ptrs[P_DDQ1_REF], p)
         for i in range(p):
             ref[0, i], ref[1, i], ref[2, i] = r0[i], r1[i], r2[i]
-    work = carray(ptrs[P_WORK], controller_work(nx, n, p, int(head[CFG_N_H])))
+    work = carray(ptrs[P_WORK], controller_work(nx, n, p, N_h))
     return (cfg, carray(ptrs[P_TIME], 1), carray(ptrs[P_STATE], nx), carray(ptrs[P_Q], n), carray(ptrs[P_DQ], n),
             carray(ptrs[P_LAMBDA], m), carray(ptrs[P_LAMBDA_D], m), ref, p, work)
+
+
+#: the sizes ``(n, m, N_h)`` that the native entry points are also compiled for as constants:
+#: the SSP's two arms (two and three joints on one surface) with the default ten hidden
+#: units (tests/test_kernels.py holds them to the parameters' defaults)
+CONSTANT_SIZES = ((2, 1, 10), (3, 1, 10))
+
+
+def _sizes(ptrs):
+    """``(n, m, N_h)`` of the controller, from ``cfg``'s head."""
+    head = carray(ptrs[P_CFG], NATIVE_HEAD)
+    return int(head[CFG_N]), int(head[CFG_M]), int(head[CFG_N_H])
 
 
 def _J_L(cfg, q, p, w):
@@ -527,12 +554,8 @@ def controller_outputs(cfg, t, xc, q, dq, lam, lam_d, ref, out):
     return controller_outputs_into(cfg, t, xc, q, dq, lam, lam_d, ref, out, w)
 
 
-def native_step(t, h, ptrs):
-    """``fmi2DoStep`` of the controller FMU (``ptrs`` by :data:`PTRS`: cfg, time, xc, q, q',
-    lambda, lambda_d, ref, outputs, the external reference's q1_ref, dq1_ref, ddq1_ref, then
-    the work array of :func:`controller_work`): :func:`controller_advance_into`; 1 for a
-    singular ``J2`` or non-finite weights (the state is then left as it was)."""
-    cfg, time, xc, q, dq, lam, lam_d, ref, p, work = _native_arrays(ptrs)
+def _step_sized(t, h, ptrs, n, m, N_h):
+    cfg, time, xc, q, dq, lam, lam_d, ref, p, work = _native_arrays(ptrs, n, m, N_h)
     if step_problem(t, h, time[0], cfg[CFG_MAX_SUBSTEP]):
         return 1
     nx = xc.size
@@ -542,15 +565,46 @@ def native_step(t, h, ptrs):
     return accept_step(new, xc, time, t + h)
 
 
-def native_outputs(t, h, ptrs):
-    """The controller FMU's outputs (``ptrs`` as :func:`native_step`'s):
-    :func:`controller_outputs_into` at the FMU's time; 1 for a singular ``J2``."""
-    cfg, time, xc, q, dq, lam, lam_d, ref, p, work = _native_arrays(ptrs)
-    out = carray(ptrs[P_OUTPUTS], q.size + 2 * p + lam.size + 2)
+def _outputs_sized(t, h, ptrs, n, m, N_h):
+    cfg, time, xc, q, dq, lam, lam_d, ref, p, work = _native_arrays(ptrs, n, m, N_h)
+    out = carray(ptrs[P_OUTPUTS], n + 2 * p + m + 2)
     return 0 if controller_outputs_into(cfg, time[0], xc, q, dq, lam, lam_d, ref, out, work) else 1
 
 
-compile_kernels(globals(), ["controller_work", "_native_arrays", "_J_L", "controller_advance_into",
-                            "controller_advance", "controller_outputs_into", "controller_outputs"])
+def native_step(t, h, ptrs):
+    """``fmi2DoStep`` of the controller FMU (``ptrs`` by :data:`PTRS`: cfg, time, xc, q, q',
+    lambda, lambda_d, ref, outputs, the external reference's q1_ref, dq1_ref, ddq1_ref, then
+    the work array of :func:`controller_work`): :func:`controller_advance_into`; 1 for a
+    singular ``J2`` or non-finite weights (the state is then left as it was).
+
+    The same function is compiled into the entry point for each of :data:`CONSTANT_SIZES`
+    as constants, and for any sizes: with every loop's length known, LLVM unrolls the loops
+    and drops their bounds and overlap checks, and does the same operations on the same
+    doubles in the same order."""
+    n, m, N_h = _sizes(ptrs)
+    a, b = CONSTANT_SIZES
+    if n == a[0] and m == a[1] and N_h == a[2]:
+        return _step_sized(t, h, ptrs, a[0], a[1], a[2])
+    if n == b[0] and m == b[1] and N_h == b[2]:
+        return _step_sized(t, h, ptrs, b[0], b[1], b[2])
+    return _step_sized(t, h, ptrs, n, m, N_h)
+
+
+def native_outputs(t, h, ptrs):
+    """The controller FMU's outputs (``ptrs`` as :func:`native_step`'s):
+    :func:`controller_outputs_into` at the FMU's time; 1 for a singular ``J2``. Compiled for
+    each of :data:`CONSTANT_SIZES` and for any sizes, as :func:`native_step`."""
+    n, m, N_h = _sizes(ptrs)
+    a, b = CONSTANT_SIZES
+    if n == a[0] and m == a[1] and N_h == a[2]:
+        return _outputs_sized(t, h, ptrs, a[0], a[1], a[2])
+    if n == b[0] and m == b[1] and N_h == b[2]:
+        return _outputs_sized(t, h, ptrs, b[0], b[1], b[2])
+    return _outputs_sized(t, h, ptrs, n, m, N_h)
+
+
+compile_kernels(globals(), ["controller_work", "_native_arrays", "_sizes", "_J_L", "controller_advance_into",
+                            "controller_advance", "controller_outputs_into", "controller_outputs", "_step_sized",
+                            "_outputs_sized"])
 native_step = native(native_step)
 native_outputs = native(native_outputs)

@@ -17,7 +17,7 @@ import numpy as np
 
 from .accel import compile_kernels, matrix
 
-__all__ = ["PlanarKinematics", "PlanarArm", "link_vectors_of", "tip_jacobian_of", "tip_jacobian_dot_of", "mass_and_coriolis",
+__all__ = ["PlanarKinematics", "PlanarArm", "arm_joints", "link_vectors_of", "tip_jacobian_of", "tip_jacobian_dot_of", "mass_and_coriolis",
            "gravity_of", "friction_of", "arm_constants", "ARM_HEAD"]
 
 
@@ -126,15 +126,22 @@ def arm_constants(a, m, g, Fv, Fc, eps):
     return k
 
 
+def arm_joints(k):
+    """``n`` of the arm array ``k`` (:func:`arm_constants_into`: ``4 + 2n + n^2 = 3 + (n + 1)^2``
+    doubles), from its size rather than from ``k[0]``: a size is what compiled code knows
+    as a constant where the arrays' sizes are (the FMUs' step for the SSP's arms)."""
+    return int(math.sqrt(k.size - ARM_HEAD + 1.0) + 0.5) - 1
+
+
 def arm_parts(k):
     """``(n, F_v, F_c, 1/eps, a, mu g a, cm)``: views of :func:`arm_constants`' array ``k``."""
-    n = int(k[0])
+    n = arm_joints(k)
     o = ARM_HEAD
     return n, k[1], k[2], k[3], k[o:o + n], k[o + n:o + 2 * n], matrix(k[o + 2 * n:], n, n)
 
 
 compile_kernels(globals(), ["arm_constants_into", "link_vectors_of", "tip_jacobian_of", "tip_jacobian_dot_of", "_congruence_S", "mass_and_coriolis",
-                            "gravity_of", "friction_of", "arm_parts"])
+                            "gravity_of", "friction_of", "arm_joints", "arm_parts"])
 
 
 class PlanarKinematics:

@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from .accel import carray, compile_kernels, matrix, native
-from .arm import PlanarArm, arm_parts, friction_of, gravity_of, mass_and_coriolis
+from .arm import PlanarArm, arm_joints, arm_parts, friction_of, gravity_of, mass_and_coriolis
 from .integrators import accept_step, all_finite, rk4_of, rk4_work, step_problem
 from .linalg import solve, solve_into
 from .surfaces import (
@@ -349,7 +349,7 @@ def _rigid_at_state(arm, srf, x, tau_d, w):
     """:func:`rigid_terms_at` at the rigid state ``x = [q1, q1', lambda_m]`` with
     ``q2 = Omega(q1)`` in closed form (R2): ``(status, q, q', X, B, h, tip)``, views of
     ``w`` (:func:`rigid_state_work` doubles)."""
-    n = int(arm[0])
+    n = arm_joints(arm)
     p = n - 1
     q1, dq1 = x[:p], x[p:2 * p]
     q, dq, B, h, tip = w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:4 * n], w[4 * n:4 * n + 3]
@@ -380,7 +380,7 @@ def rigid_rates_into(t, x, out, w, tau, tau_d, arm, srf, T_s):
     """Rigid plant state derivative ``[q1', q1'', lambda_m']`` into ``out`` for n joints on
     one surface with a sensor (R5-R7, C2): ``q1'' = X (tau - h)``, ``lambda = B (tau - h)``;
     NaN where the state is out of reach or singular. ``w``: :func:`rigid_state_work` doubles."""
-    n = int(arm[0])
+    n = arm_joints(arm)
     p = n - 1
     status, q, dq, X, B, h, tip = _rigid_at_state(arm, srf, x, tau_d, w)
     if status != OK:
@@ -410,7 +410,7 @@ def rigid_outputs(x, tau, tau_d, arm, srf, out, w):
     """The plant FMU's outputs in rigid contact into ``out``: ``[q (n), q' (n), lambda_m,
     lambda_true, phi, x_tip, y_tip]`` (R1-R7); returns the status of :func:`rigid_terms_at`.
     ``w``: :func:`rigid_state_work` doubles."""
-    n = int(arm[0])
+    n = arm_joints(arm)
     p = n - 1
     status, q, dq, X, B, h, tip = _rigid_at_state(arm, srf, x, tau_d, w)
     if status != OK:
@@ -486,7 +486,7 @@ def compliant_rates_into(t, x, out, w, tau, tau_d, arm, srf, env):
     """Compliant plant state derivative ``[q', q'', lambda_m']`` into ``out`` (P1, C1, C2),
     ``env = [k_env, d_env, T_s]``: ``q'' = M^-1 (tau + rhs0)``; NaN for a singular ``M``.
     ``w``: :func:`compliant_work` doubles."""
-    n = int(arm[0])
+    n = arm_joints(arm)
     J, M, rhs0, b, ddq, U, rest = _compliant_scratch(w, n)
     lam, _, _, _ = compliant_terms(arm, srf, env[0], env[1], x[:n], x[n:2 * n], tau_d, J, M, rhs0, rest)
     for i in range(n):
@@ -512,7 +512,7 @@ def compliant_outputs(x, tau, tau_d, arm, srf, env, out, w):
     """The plant FMU's outputs on a compliant surface into ``out`` (as :func:`rigid_outputs`'s:
     ``lambda_true`` is the spring-damper force, which does not depend on ``tau``); ``w``:
     :func:`compliant_work` doubles."""
-    n = int(arm[0])
+    n = arm_joints(arm)
     J, M, rhs0, _, _, _, rest = _compliant_scratch(w, n)
     lam, xt, yt, phi = compliant_terms(arm, srf, env[0], env[1], x[:n], x[n:2 * n], tau_d, J, M, rhs0, rest)
     for j in range(2 * n + 1):
@@ -780,9 +780,19 @@ def plant_work(n):
     return nx + rk4_work(nx, max(N_FIELDS, rigid_state_work(n), compliant_work(n)))
 
 
-def _plant_arrays(ptrs):
+#: the sizes ``(n, nx)`` that the plant's step and outputs are also compiled for as
+#: constants (as the controller's, :data:`fmu_controller.kernels.CONSTANT_SIZES`): the
+#: rigid contact of two and of three joints
+CONSTANT_SIZES = ((2, 3), (3, 5))
+
+
+def _sizes(ptrs):
+    """``(n, nx)`` of the plant, from ``cfg``'s head."""
     head = carray(ptrs[P_CFG], NATIVE_HEAD)
-    n, nx = int(head[CFG_N]), int(head[CFG_NX])
+    return int(head[CFG_N]), int(head[CFG_NX])
+
+
+def _plant_arrays(ptrs, n, nx):
     cfg = carray(ptrs[P_CFG], NATIVE_HEAD + N_CONSTANTS + 7 + 4 + 2 * n + n * n)
     return (cfg, carray(ptrs[P_TIME], 1), carray(ptrs[P_STATE], nx), carray(ptrs[P_TAU], n),
             carray(ptrs[P_TAU_D], n), n, carray(ptrs[P_WORK], plant_work(n)))
@@ -793,7 +803,7 @@ def plant_advance_into(cfg, t, x, h, tau, tau_d, out, w):
     :func:`advance_two_joint_into` (two joints, rigid), :func:`advance_rigid_into` or
     :func:`advance_compliant_into` (NaN where the state leaves the model). ``cfg``:
     :func:`native_config`; ``w``: :func:`plant_work` doubles."""
-    n = int(cfg[CFG_N])
+    n = tau.size
     o = NATIVE_HEAD + N_CONSTANTS
     k, srf, arm = cfg[NATIVE_HEAD:o], cfg[o:o + 7], cfg[o + 7:]
     if cfg[CFG_COMPLIANT] != 0.0:
@@ -815,7 +825,7 @@ def plant_outputs_into(cfg, x, tau, tau_d, out, w):
     """The plant FMU's outputs into ``out``: :func:`two_joint_outputs`, :func:`rigid_outputs`
     or :func:`compliant_outputs`; their status. ``cfg``: :func:`native_config`; ``w``:
     :func:`plant_work` doubles."""
-    n = int(cfg[CFG_N])
+    n = tau.size
     o = NATIVE_HEAD + N_CONSTANTS
     k, srf, arm = cfg[NATIVE_HEAD:o], cfg[o:o + 7], cfg[o + 7:]
     if cfg[CFG_COMPLIANT] != 0.0:
@@ -870,7 +880,7 @@ def plant_diagnose(t, h, ptrs):
     ``info``, n + 3 doubles, see :func:`plant_rates_checked`): the same RK4 stages again,
     stopping at nothing; the status of the first stage whose rates were not finite, or 0.
     Leaves the state as it was."""
-    cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs)
+    cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs, *_sizes(ptrs))
     info = carray(ptrs[P_INFO], n + 3)
     info[:] = 0.0
     nx = x.size
@@ -878,26 +888,48 @@ def plant_diagnose(t, h, ptrs):
     return int(info[0])
 
 
-def native_step(t, h, ptrs):
-    """``fmi2DoStep`` of the plant FMU (``ptrs`` by :data:`PTRS`: cfg, time, x, tau, tau_d,
-    outputs, info, then the work array of :func:`plant_work`): :func:`plant_advance_into`; 1 where it fails
-    (the state is then left as it was, and :func:`plant_diagnose` names the reason)."""
-    cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs)
+def _step_sized(t, h, ptrs, n, nx):
+    cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs, n, nx)
     if step_problem(t, h, time[0], cfg[CFG_MAX_SUBSTEP]):
         return 1
-    nx = x.size
     new = work[work.size - nx:]
     plant_advance_into(cfg, t, x, h, tau, tau_d, new, work[:work.size - nx])
     return accept_step(new, x, time, t + h)
 
 
-def native_outputs(t, h, ptrs):
-    """The plant FMU's outputs (``ptrs`` as :func:`native_step`'s): :func:`plant_outputs_into`."""
-    cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs)
+def _outputs_sized(t, h, ptrs, n, nx):
+    cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs, n, nx)
     return plant_outputs_into(cfg, x, tau, tau_d, carray(ptrs[P_OUTPUTS], 2 * n + 5), work)
 
 
-compile_kernels(globals(), ["plant_work", "_plant_arrays", "plant_advance_into", "plant_advance",
+def native_step(t, h, ptrs):
+    """``fmi2DoStep`` of the plant FMU (``ptrs`` by :data:`PTRS`: cfg, time, x, tau, tau_d,
+    outputs, info, then the work array of :func:`plant_work`): :func:`plant_advance_into`; 1 where it fails
+    (the state is then left as it was, and :func:`plant_diagnose` names the reason).
+    Compiled for each of :data:`CONSTANT_SIZES` as constants and for any sizes (as the
+    controller's :func:`fmu_controller.kernels.native_step`)."""
+    n, nx = _sizes(ptrs)
+    a, b = CONSTANT_SIZES
+    if n == a[0] and nx == a[1]:
+        return _step_sized(t, h, ptrs, a[0], a[1])
+    if n == b[0] and nx == b[1]:
+        return _step_sized(t, h, ptrs, b[0], b[1])
+    return _step_sized(t, h, ptrs, n, nx)
+
+
+def native_outputs(t, h, ptrs):
+    """The plant FMU's outputs (``ptrs`` as :func:`native_step`'s): :func:`plant_outputs_into`;
+    compiled as :func:`native_step`."""
+    n, nx = _sizes(ptrs)
+    a, b = CONSTANT_SIZES
+    if n == a[0] and nx == a[1]:
+        return _outputs_sized(t, h, ptrs, a[0], a[1])
+    if n == b[0] and nx == b[1]:
+        return _outputs_sized(t, h, ptrs, b[0], b[1])
+    return _outputs_sized(t, h, ptrs, n, nx)
+
+
+compile_kernels(globals(), ["plant_work", "_sizes", "_plant_arrays", "_step_sized", "_outputs_sized", "plant_advance_into", "plant_advance",
                             "plant_outputs_into", "plant_outputs", "plant_rates_checked"])
 _rk4_checked = rk4_of(plant_rates_checked)
 native_step = native(native_step)
