@@ -28,6 +28,46 @@
 /* The longest cell: "-2.2250738585072014e-308", 24 bytes. */
 #define NNHFC_CELL_MAX 24
 
+/*
+ * The decimal digits of v (below 10^17), most significant first, into end[-n] .. end[-1]
+ * for n = decimalLength17(v): two at a time from DIGIT_TABLE, the low eight with 32-bit
+ * arithmetic, as Ryu's own to_chars writes them (d2s.c, the part of it this file replaces).
+ */
+static void write_digits(uint64_t v, char *end)
+{
+    if ((v >> 32) != 0) {                  /* the low eight digits; q < 10^9 */
+        const uint64_t q = div1e8(v);
+        uint32_t low = (uint32_t)v - 100000000 * (uint32_t)q;
+        v = q;
+        const uint32_t c = low % 10000;
+        low /= 10000;
+        const uint32_t d = low % 10000;
+        memcpy(end - 2, DIGIT_TABLE + (c % 100) * 2, 2);
+        memcpy(end - 4, DIGIT_TABLE + (c / 100) * 2, 2);
+        memcpy(end - 6, DIGIT_TABLE + (d % 100) * 2, 2);
+        memcpy(end - 8, DIGIT_TABLE + (d / 100) * 2, 2);
+        end -= 8;
+    }
+    uint32_t w = (uint32_t)v;
+    while (w >= 10000) {
+        const uint32_t c = w % 10000;
+        w /= 10000;
+        memcpy(end - 2, DIGIT_TABLE + (c % 100) * 2, 2);
+        memcpy(end - 4, DIGIT_TABLE + (c / 100) * 2, 2);
+        end -= 4;
+    }
+    if (w >= 100) {
+        memcpy(end - 2, DIGIT_TABLE + (w % 100) * 2, 2);
+        w /= 100;
+        end -= 2;
+    }
+    if (w >= 10) {
+        memcpy(end - 2, DIGIT_TABLE + w * 2, 2);
+    } else {
+        end[-1] = (char)('0' + w);
+    }
+}
+
 /* repr(f) into out (at least NNHFC_CELL_MAX bytes); returns the bytes written. */
 static int repr_double(const double f, char *const out)
 {
@@ -68,12 +108,7 @@ static int repr_double(const double f, char *const out)
     /* the digits, most significant first */
     char digits[17];
     const int n = (int)decimalLength17(v.mantissa);
-    uint64_t m = v.mantissa;
-    for (int i = n - 1; i >= 0; i--) {
-        const uint64_t q = div10(m);
-        digits[i] = (char)('0' + (int)(m - 10 * q));
-        m = q;
-    }
+    write_digits(v.mantissa, digits + n);
     const int decpt = n + v.exponent;
 
     if (decpt > -4 && decpt <= 16) {
