@@ -118,16 +118,21 @@ class Recorder:
         for fn in self.before_flush:
             fn(master)
         block = self.data[self.flushed - self.first:k - self.first + 1]
-        with atomic():                # every sink gets the block once, or none of it
-            for sink in self.sinks:
-                sink.write(block, self.flushed)
-            self.flushed = k + 1
         if self.window is not None and k < master.n_steps:
+            # the window moves on first, and the sinks get a copy last: handed to a thread
+            # (BackgroundSinks), the rows wake it, and the master, holding the GIL for the
+            # window's move meanwhile, was made to wait for it (0.2 ms a switch, a few a
+            # block: 3x the time between blocks on a loaded machine)
+            block = block.copy()
             self.first = k + 1
             self.data[:, 1:] = np.nan
             for j, values in self._fixed:
                 self.data[:, j:j + len(values)] = values
             master.move_taps(self.first)
+        with atomic():                # every sink gets the block once, or none of it
+            for sink in self.sinks:
+                sink.write(block, self.flushed)
+            self.flushed = k + 1
 
     def finished(self, master):
         if self.window is not None:
