@@ -9,12 +9,13 @@ Column names follow the FMUs with the component prefixes dropped (``e[1]``,
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
 from cosim.results import Results
 
-__all__ = ["summary", "OnlineSummary", "ExactSum", "robot_view"]
+__all__ = ["summary", "OnlineSummary", "ExactSum", "exact_sum_library", "robot_view"]
 
 
 def robot_view(res: Results) -> Results:
@@ -75,38 +76,103 @@ def _rms(total: float, n: int) -> float:
     return math.sqrt(total / n) if n else math.nan
 
 
+#: the accumulator of ``exact_sum.c``: 68 limbs of 32 bits of the sum in units of 2^-1074,
+#: then the counts of NaN, +inf and -inf
+SUM_LIMBS = 68
+SUM_SLOTS = SUM_LIMBS + 3
+_SOURCE = Path(__file__).with_name("exact_sum.c")
+_lib = None
+_why = None                     # why the C accumulator is not available (None: not tried, or it is)
+
+
+def exact_sum_library():
+    """``exact_sum.c`` compiled (on first use, into the user's cache) and loaded, or None
+    where it cannot be (:class:`ExactSum` then adds in numpy, to the same accumulator)."""
+    global _lib, _why
+    if _lib is None and _why is None:
+        try:
+            import ctypes
+
+            from cosim.ccompiler import shared_library, user_cache
+            lib = ctypes.CDLL(str(shared_library(_SOURCE, [], user_cache(), prune=False)))
+            lib.nnhfc_sum_add.restype = None
+            lib.nnhfc_sum_add.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64]
+            lib.nnhfc_sum_slots.restype = ctypes.c_int64
+            if lib.nnhfc_sum_slots() != SUM_SLOTS:
+                raise RuntimeError(f"exact_sum.c has {lib.nnhfc_sum_slots()} slots, not {SUM_SLOTS}")
+        except Exception as exc:  # noqa: BLE001 - no compiler, a failed compile or load: numpy
+            _why = f"{type(exc).__name__}: {exc}"
+            return None
+        _lib = lib
+    return _lib
+
+
+def _add_numpy(acc, x):
+    """``nnhfc_sum_add`` of ``exact_sum.c`` in numpy: the same accumulator, the same bits."""
+    bits = x.view(np.uint64)
+    e = ((bits >> np.uint64(52)) & np.uint64(0x7FF)).astype(np.int64)
+    m = bits & np.uint64((1 << 52) - 1)
+    special = e == 0x7FF
+    negative = (bits >> np.uint64(63)) != 0
+    acc[SUM_LIMBS] += int(np.count_nonzero(special & (m != 0)))
+    acc[SUM_LIMBS + 1] += int(np.count_nonzero(special & (m == 0) & ~negative))
+    acc[SUM_LIMBS + 2] += int(np.count_nonzero(special & (m == 0) & negative))
+    keep = ~special & ((e != 0) | (m != 0))
+    e, m, negative = e[keep], m[keep], negative[keep]
+    normal = e != 0
+    m = m | np.where(normal, np.uint64(1 << 52), np.uint64(0))
+    b = np.where(normal, e - 1, 0)
+    i, s = b >> 5, (b & 31).astype(np.uint64)
+    mask = np.uint64(0xFFFFFFFF)
+    lo = (m << s) & mask
+    mid = np.where(s > 0, m >> (np.uint64(32) - s), m >> np.uint64(32)) & mask
+    hi = np.where(s > 0, m >> (np.uint64(64) - s), np.uint64(0))
+    sign = np.where(negative, -1, 1)
+    for k, part in enumerate((lo, mid, hi)):
+        np.add.at(acc, i + k, sign * part.astype(np.int64))
+    for j in range(SUM_LIMBS - 1):            # the carry pass of exact_sum.c
+        c = int(acc[j]) >> 32
+        acc[j] -= c << 32
+        acc[j + 1] += c
+
+
 class ExactSum:
-    """A sum of floats in blocks, exact until it is read: the running sum is kept as a
-    few floats whose exact sum it is (``math.fsum`` of a block and the carried parts, and
-    of what that rounding left, until nothing is left), and :attr:`value` rounds it once.
-    So the result is the correctly rounded sum of every value added, whatever the blocks
-    (it differs from numpy's pairwise sum by at most an ulp)."""
+    """A sum of floats in blocks, exact until it is read: each block goes into one
+    fixed-point accumulator of the sum in units of 2^-1074, the smallest double's
+    (``exact_sum.c``, one call a block, without the GIL; the same in numpy where it cannot
+    be compiled), and :attr:`value` rounds it once. So the result is the correctly rounded
+    sum of every value added, whatever the blocks and their order (it differs from numpy's
+    pairwise sum by at most an ulp): ``math.fsum`` of them all, but where that overflows on
+    the way (``[1e308, 1e308, -1e308]``), the exact sum. NaN where a value is NaN, where
+    both infinities were added, or where the sum is beyond the doubles; an infinity where
+    only that infinity was added; +0.0 for a sum that is zero."""
 
     def __init__(self):
-        self.parts: list[float] = []
+        self.acc = np.zeros(SUM_SLOTS, dtype=np.int64)
 
     def add(self, values) -> ExactSum:
-        vals = self.parts + np.asarray(values, dtype=float).ravel().tolist()
-        parts = []
-        try:
-            while True:
-                r = math.fsum(vals)
-                if r == 0.0 or not math.isfinite(r):
-                    if r != 0.0 or not parts:
-                        parts.append(r)
-                    break
-                parts.append(r)
-                vals.append(-r)
-        except (OverflowError, ValueError):      # inf - inf, or a sum beyond the floats
-            parts = [math.nan]
-        self.parts = parts
+        x = np.ascontiguousarray(values, dtype=np.float64).ravel()
+        if x.size:
+            lib = exact_sum_library()
+            if lib is not None:
+                lib.nnhfc_sum_add(self.acc.ctypes.data, x.ctypes.data, x.size)
+            else:
+                _add_numpy(self.acc, x)
         return self
 
     @property
     def value(self) -> float:
+        nan, pinf, ninf = (int(v) for v in self.acc[SUM_LIMBS:])
+        if nan or (pinf and ninf):
+            return math.nan
+        if pinf or ninf:
+            return math.inf if pinf else -math.inf
+        total = 0
+        for j, limb in enumerate(self.acc[:SUM_LIMBS].tolist()):
+            total += limb << (32 * j)
         try:
-            return math.fsum(self.parts)
-        except (OverflowError, ValueError):
+            return total / (1 << 1074)            # int / int: correctly rounded
+        except OverflowError:
             return math.nan
 
 

@@ -240,7 +240,8 @@ def link_reference_library():
 
 def compile_master_libraries():
     """The master's C libraries, compiled into the user's cache now rather than by the first
-    ``nnhfc run`` (its step loop, ``cosim_step.c``, and its CSV formatter, ``csv_format.c``:
+    ``nnhfc run`` (its step loop, ``cosim_step.c``, its CSV formatter, ``csv_format.c``, and
+    its figures' exact sums, ``experiments/exact_sum.c``:
     about 0.5 s of that run's ``wall_time_s`` on a machine that never ran it): ``(folder,
     None)``, or ``(None, why)`` where they cannot be (``nnhfc run`` then steps and writes in
     Python, and says so)."""
@@ -252,6 +253,9 @@ def compile_master_libraries():
         return None, str(exc).splitlines()[0]
     if csv_format.library() is None:
         return None, csv_format.unavailable()
+    from experiments import summary
+    if summary.exact_sum_library() is None:
+        return None, summary._why
     return user_cache(), None
 
 

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -47,6 +48,59 @@ def test_an_exact_sum_is_the_correctly_rounded_sum_whatever_the_blocks():
     assert ExactSum().add([1.0, math.inf]).value == math.inf
     assert math.isnan(ExactSum().add([math.inf, -math.inf]).value)
     assert ExactSum().value == 0.0
+
+
+def _exact(x):
+    """The correctly rounded sum of the doubles ``x`` by fractions (nan beyond the doubles),
+    with IEEE's NaN and infinities: computed apart from the accumulator's limbs."""
+    if np.isnan(x).any() or (np.isposinf(x).any() and np.isneginf(x).any()):
+        return math.nan
+    if np.isinf(x).any():
+        return math.inf if np.isposinf(x).any() else -math.inf
+    total = sum(Fraction(float(v)) for v in x)
+    try:
+        return float(total)
+    except OverflowError:
+        return math.nan
+
+
+def test_the_accumulator_in_c_and_in_numpy_hold_the_same_limbs_and_the_exact_sum():
+    """Random bit patterns (NaNs, infinities, subnormals, every exponent) and normal values
+    over 600 orders of magnitude, in one to three blocks: ``exact_sum.c``'s accumulator and
+    its numpy twin hold the same 71 integers, and the value is the fractions' correctly
+    rounded sum, and ``math.fsum``'s where fsum cannot overflow on the way."""
+    from experiments import summary as S
+    assert S.exact_sum_library() is not None, S._why
+    rng = np.random.default_rng(41)
+    for trial in range(1500):
+        k = int(rng.integers(1, 60))
+        x = np.where(rng.random(k) < 0.4, rng.integers(0, 2 ** 64, size=k, dtype=np.uint64).view(np.float64),
+                     rng.standard_normal(k) * 10.0 ** rng.integers(-320, 300, k))
+        c, py = ExactSum(), ExactSum()
+        for part in np.array_split(x, int(rng.integers(1, 4))):
+            c.add(part)
+            S._add_numpy(py.acc, np.ascontiguousarray(part))
+        assert c.acc.tobytes() == py.acc.tobytes(), trial
+        want = _exact(x)
+        assert c.value == want or (math.isnan(want) and math.isnan(c.value)), (trial, c.value, want)
+        if np.isfinite(x).all() and np.abs(x).max() < 1e300:
+            assert c.value == math.fsum(x.tolist())
+
+
+def test_the_exact_sum_at_its_edges():
+    """Cancellation to zero (+0.0), the subnormals, a sum that fsum overflows on the way
+    but that is a double, one beyond the doubles (nan, as fsum's OverflowError gave), and
+    2^21 values in one block (the carry pass inside a call)."""
+    tiny = 5e-324
+    assert ExactSum().add([1e-300, -1e-300, -0.0]).value == 0.0
+    assert math.copysign(1.0, ExactSum().add([-0.0, -0.0]).value) == 1.0
+    assert ExactSum().add([tiny] * 3).add([-tiny]).value == 2 * tiny
+    assert ExactSum().add([1e308, 1e308]).add([-1e308]).value == 1e308
+    assert math.isnan(ExactSum().add([1e308, 1e308]).value)
+    assert ExactSum().add([-1.7e308]).add([1.7e308, -1e-320]).value == -1e-320
+    n = 2 ** 21 + 3
+    assert ExactSum().add(np.full(n, 0.1)).value == float(Fraction(0.1) * n)
+    assert ExactSum().add(np.full(n, -2.0 ** 1023)).acc[-3:].tolist() == [0, 0, 0]
 
 
 @pytest.mark.parametrize("native, background", [(None, False), (False, False), (None, True)],
