@@ -254,8 +254,7 @@ def compile_master_libraries():
     if csv_format.library() is None:
         return None, csv_format.unavailable()
     from experiments import summary
-    if summary.exact_sum_library() is None:
-        return None, summary._why
+    summary.exact_sum_library()      # where it cannot be compiled, the figures sum in numpy
     return user_cache(), None
 
 

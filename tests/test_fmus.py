@@ -295,6 +295,12 @@ def test_build_works_from_the_installed_project(dist, tmp_path):
     said = [line for line in r.stdout.splitlines() if line.startswith("the master's C step loop")]
     assert said == [f"the master's C step loop and CSV formatter: in {user_cache()}"], r.stdout
     assert list(user_cache().glob("cosim_step-*.so")) and list(user_cache().glob("csv_format-*.so"))
+    # and the figures' exact sums (experiments/exact_sum.c, a file of the installed package)
+    assert list(user_cache().glob("exact_sum-*.so"))
+    probe = ("from experiments import summary; lib = summary.exact_sum_library(); "
+             "print(lib is not None, summary._why)")
+    r = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert r.stdout.split() == ["True", "None"], r.stdout + r.stderr
     # the SSP and its FMUs extracted into the user's cache by the build, for the first run
     from fmpy import platform, platform_tuple
 
