@@ -490,7 +490,7 @@ def _native_arrays(ptrs, n, m, N_h):
 
 #: the sizes ``(n, m, N_h)`` that the native entry points are also compiled for as constants:
 #: the SSP's two arms (two and three joints on one surface) with the default ten hidden
-#: units (tests/test_kernels.py holds them to the parameters' defaults)
+#: units (tests/test_native_sizes.py holds them to the parameters' defaults)
 CONSTANT_SIZES = ((2, 1, 10), (3, 1, 10))
 
 
@@ -555,6 +555,7 @@ def controller_outputs(cfg, t, xc, q, dq, lam, lam_d, ref, out):
 
 
 def _step_sized(t, h, ptrs, n, m, N_h):
+    """:func:`native_step` for ``n`` joints, ``m`` constraints and ``N_h`` hidden units."""
     cfg, time, xc, q, dq, lam, lam_d, ref, p, work = _native_arrays(ptrs, n, m, N_h)
     if step_problem(t, h, time[0], cfg[CFG_MAX_SUBSTEP]):
         return 1
@@ -566,6 +567,7 @@ def _step_sized(t, h, ptrs, n, m, N_h):
 
 
 def _outputs_sized(t, h, ptrs, n, m, N_h):
+    """:func:`native_outputs` for ``n`` joints, ``m`` constraints and ``N_h`` hidden units."""
     cfg, time, xc, q, dq, lam, lam_d, ref, p, work = _native_arrays(ptrs, n, m, N_h)
     out = carray(ptrs[P_OUTPUTS], n + 2 * p + m + 2)
     return 0 if controller_outputs_into(cfg, time[0], xc, q, dq, lam, lam_d, ref, out, work) else 1

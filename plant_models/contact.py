@@ -782,7 +782,8 @@ def plant_work(n):
 
 #: the sizes ``(n, nx)`` that the plant's step and outputs are also compiled for as
 #: constants (as the controller's, :data:`fmu_controller.kernels.CONSTANT_SIZES`): the
-#: rigid contact of two and of three joints
+#: rigid contact of two and of three joints (tests/test_native_sizes.py holds them to the
+#: SSP's arms)
 CONSTANT_SIZES = ((2, 3), (3, 5))
 
 
@@ -889,6 +890,7 @@ def plant_diagnose(t, h, ptrs):
 
 
 def _step_sized(t, h, ptrs, n, nx):
+    """:func:`native_step` for ``n`` joints and ``nx`` states."""
     cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs, n, nx)
     if step_problem(t, h, time[0], cfg[CFG_MAX_SUBSTEP]):
         return 1
@@ -898,6 +900,7 @@ def _step_sized(t, h, ptrs, n, nx):
 
 
 def _outputs_sized(t, h, ptrs, n, nx):
+    """:func:`native_outputs` for ``n`` joints and ``nx`` states."""
     cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs, n, nx)
     return plant_outputs_into(cfg, x, tau, tau_d, carray(ptrs[P_OUTPUTS], 2 * n + 5), work)
 

@@ -299,8 +299,9 @@ def test_build_works_from_the_installed_project(dist, tmp_path):
     assert list(user_cache().glob("exact_sum-*.so"))
     probe = ("from experiments import summary; lib = summary.exact_sum_library(); "
              "print(lib is not None, summary._why)")
-    r = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, capture_output=True, text=True, timeout=120)
-    assert r.stdout.split() == ["True", "None"], r.stdout + r.stderr
+    loaded = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, capture_output=True, text=True,
+                            timeout=120)
+    assert loaded.stdout.split() == ["True", "None"], loaded.stdout + loaded.stderr
     # the SSP and its FMUs extracted into the user's cache by the build, for the first run
     from fmpy import platform, platform_tuple
 
