@@ -101,9 +101,9 @@ def model_source(ident: str, slave, guid: str) -> str:
     controller = ident == "NNHybridController"
     N_h = int(params.N_h) if controller else 0
     if controller:
+        from fmu_controller.kernels import NATIVE_HEAD, controller_work, state_size
         from fmu_controller.law import controller_layout as layout_of
-        nx = (N_h + 1) * n + (5 * p + 1) * N_h + m
-        from fmu_controller.kernels import NATIVE_HEAD, controller_work
+        nx = int(state_size(n, p, m, N_h))
         ncfg = NATIVE_HEAD + 7 + 4 + 2 * n + n * n
         nwork = int(controller_work(nx, n, p, N_h))
     else:

@@ -119,6 +119,33 @@ def dist3(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def kernel_library(tmp_path_factory):
+    """The kernel library as the FMUs link it (:func:`nnhfc.kernels_aot.kernel_library`),
+    loaded into this process: the native entry points' own objects."""
+    import ctypes
+
+    from nnhfc.kernels_aot import kernel_library as link
+    return ctypes.CDLL(str(link(tmp_path_factory.mktemp("kernels") / "nnhfc_kernels.so")))
+
+
+@pytest.fixture
+def native_call(kernel_library):
+    """``native_call(kernel, arrays, t=0.0, h=0.0)``: the native entry point ``kernel``
+    (a :class:`plant_models.accel.NativeKernel`) of :func:`kernel_library` called with
+    ``ptrs`` pointing at ``arrays``; its status."""
+    import ctypes
+
+    from plant_models.accel import symbol_name
+
+    def call(kernel, arrays, t=0.0, h=0.0):
+        ptrs = (ctypes.c_void_p * len(arrays))(*[a.ctypes.data for a in arrays])
+        f = getattr(kernel_library, symbol_name(kernel.key))
+        f.restype, f.argtypes = ctypes.c_longlong, [ctypes.c_double, ctypes.c_double, ctypes.c_void_p]
+        return f(t, h, ctypes.cast(ptrs, ctypes.c_void_p))
+    return call
+
+
+@pytest.fixture(scope="session")
 def tools():
     if not TOOLS.is_dir():
         pytest.skip(f"third-party tools folder {TOOLS} is absent: set NNHFC_TOOLS to a folder "

@@ -3,8 +3,6 @@ parameter vector alone, the same doubles as the Python adapters and the core's c
 compute from the same parameters, to the bit (the native FMU has no Python to ask). They
 are called in the objects the FMUs ship (nnhfc.kernels_aot.kernel_library)."""
 
-import ctypes
-
 import numpy as np
 import pytest
 
@@ -12,27 +10,10 @@ from fmu_controller import kernels as K
 from fmu_controller.law import ControllerParameters, NNHybridLaw, controller_configure, controller_layout
 from plant_models import contact as C
 from plant_models import plant as PL
-from plant_models.accel import jit_enabled, symbol_name
+from plant_models.accel import jit_enabled
 from plant_models.plant import ConstrainedArmPlant, PlantParameters, plant_configure, plant_layout
 
 pytestmark = pytest.mark.skipif(not jit_enabled(), reason="native entry points need numba")
-
-
-@pytest.fixture(scope="module")
-def library(tmp_path_factory):
-    """The kernel library as the FMUs link it, loaded into this process."""
-    from nnhfc.kernels_aot import kernel_library
-    return ctypes.CDLL(str(kernel_library(tmp_path_factory.mktemp("kernels") / "nnhfc_kernels.so")))
-
-
-@pytest.fixture
-def call(library):
-    def call(kernel, arrays):
-        ptrs = (ctypes.c_void_p * len(arrays))(*[a.ctypes.data for a in arrays])
-        f = getattr(library, symbol_name(kernel.key))
-        f.restype, f.argtypes = ctypes.c_longlong, [ctypes.c_double, ctypes.c_double, ctypes.c_void_p]
-        return f(0.0, 0.0, ctypes.cast(ptrs, ctypes.c_void_p))
-    return call
 
 
 CONTROLLERS = [(2, {}), (2, dict(mode="computed_torque", weight_seed=7, surface="circle", branch=1.0)),
@@ -41,13 +22,13 @@ CONTROLLERS = [(2, {}), (2, dict(mode="computed_torque", weight_seed=7, surface=
 
 
 @pytest.mark.parametrize("n, values", CONTROLLERS)
-def test_controller_configure_is_the_adapters(call, n, values):
+def test_controller_configure_is_the_adapters(native_call, n, values):
     P = ControllerParameters(n, **values)
     law = NNHybridLaw(P)
     vec = np.concatenate([P.vector(), [2.5e-4]])
     cfg = np.full(K.NATIVE_HEAD + 7 + 4 + 2 * n + n * n, np.nan)
     xc, ref, lamd = np.full(law.nx, np.nan), np.full((3, n - 1), np.nan), np.full(1, np.nan)
-    assert call(controller_configure, [vec, controller_layout(P), cfg, xc, ref, lamd]) == PL.START_OK
+    assert native_call(controller_configure, [vec, controller_layout(P), cfg, xc, ref, lamd]) == PL.START_OK
     kin = law.kin
     want = K.native_config(law.constants(), law.nx, law.n, law.p, law.m, 2.5e-4, law.computed_torque,
                            C.surface_constants(kin.surface.kind, kin.surface.sp, kin.branch), law.arm.k)
@@ -62,18 +43,18 @@ PLANTS = [(2, {}), (2, dict(contact="compliant", surface="circle", q1_start=1.45
           (3, dict(a=[0.8, 0.8, 0.8], q1_start=[0.3, 0.6], wall_x=1.3, contact="compliant", dq1_start=[0.1, -0.2]))]
 
 
-def _plant_call(call, P):
+def _plant_call(native_call, P):
     n = P.sizes["n"]
     vec = np.concatenate([P.vector(), [1e-3]])
     cfg = np.full(C.NATIVE_HEAD + C.N_CONSTANTS + 7 + 4 + 2 * n + n * n, np.nan)
     x0, info = np.full(2 * n + 1, np.nan), np.full(n + 1, np.nan)
-    return call(plant_configure, [vec, plant_layout(P), cfg, x0, info]), cfg, x0, info
+    return native_call(plant_configure, [vec, plant_layout(P), cfg, x0, info]), cfg, x0, info
 
 
 @pytest.mark.parametrize("n, values", PLANTS)
-def test_plant_configure_is_the_adapters(call, n, values):
+def test_plant_configure_is_the_adapters(native_call, n, values):
     P = PlantParameters(n, **values)
-    status, cfg, x0, info = _plant_call(call, P)
+    status, cfg, x0, info = _plant_call(native_call, P)
     assert status == PL.START_OK
     plant = ConstrainedArmPlant(P)
     contact = plant.contact
@@ -84,19 +65,19 @@ def test_plant_configure_is_the_adapters(call, n, values):
     assert x0[:plant.nx].tobytes() == plant.initial_state().tobytes()
 
 
-def test_plant_configure_refuses_the_starts_the_core_refuses(call):
+def test_plant_configure_refuses_the_starts_the_core_refuses(native_call):
     """Out of reach (with the closed form's c, which the core's message prints), a singular
     J2 at the start (with q), a wall without a normal."""
     from plant_models.surfaces import SingularContactError, UnreachableError
     P = PlantParameters(2, q1_start=1.5)
-    status, _, _, info = _plant_call(call, P)
+    status, _, _, info = _plant_call(native_call, P)
     assert status == PL.START_OUT_OF_REACH
     with pytest.raises(UnreachableError, match=rf"\(cos = {info[0]:.6g} outside"):
         ConstrainedArmPlant(P).initial_state()
     P = PlantParameters(2, q1_start=float(np.arccos(0.2)))
-    status, _, _, info = _plant_call(call, P)
+    status, _, _, info = _plant_call(native_call, P)
     assert status == PL.START_SINGULAR
     with pytest.raises(SingularContactError):
         ConstrainedArmPlant(P).initial_state()
     np.testing.assert_allclose(info[0], np.arccos(0.2))
-    assert _plant_call(call, PlantParameters(2, wall_nx=0.0, wall_ny=0.0))[0] == PL.START_NORMAL
+    assert _plant_call(native_call, PlantParameters(2, wall_nx=0.0, wall_ny=0.0))[0] == PL.START_NORMAL

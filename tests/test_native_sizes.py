@@ -3,8 +3,6 @@
 the doubles of the same kernels compiled by numba in this process, to the bit. They are
 called in the objects the FMUs ship (nnhfc.kernels_aot.kernel_library)."""
 
-import ctypes
-
 import numpy as np
 import pytest
 
@@ -12,27 +10,10 @@ from fmu_controller import kernels as K
 from fmu_controller.law import ControllerParameters, NNHybridLaw, controller_configure, controller_layout
 from plant_models import contact as C
 from plant_models import plant as PL
-from plant_models.accel import jit_enabled, symbol_name
+from plant_models.accel import jit_enabled
 from plant_models.plant import ConstrainedArmPlant, PlantParameters, plant_configure, plant_layout
 
 pytestmark = pytest.mark.skipif(not jit_enabled(), reason="native entry points need numba")
-
-
-@pytest.fixture(scope="module")
-def library(tmp_path_factory):
-    """The kernel library as the FMUs link it, loaded into this process."""
-    from nnhfc.kernels_aot import kernel_library
-    return ctypes.CDLL(str(kernel_library(tmp_path_factory.mktemp("kernels") / "nnhfc_kernels.so")))
-
-
-@pytest.fixture
-def call(library):
-    def call(kernel, arrays, t=0.0, h=0.0):
-        ptrs = (ctypes.c_void_p * len(arrays))(*[a.ctypes.data for a in arrays])
-        f = getattr(library, symbol_name(kernel.key))
-        f.restype, f.argtypes = ctypes.c_longlong, [ctypes.c_double, ctypes.c_double, ctypes.c_void_p]
-        return f(t, h, ctypes.cast(ptrs, ctypes.c_void_p))
-    return call
 
 
 def test_the_constant_sizes_are_the_ssp_arms_with_the_default_network():
@@ -61,13 +42,13 @@ CONTROLLERS = [(2, {}), (3, dict(a=[0.8, 0.7, 0.9], m=[1.2, 0.4, 0.9], wall_nx=-
 
 
 @pytest.mark.parametrize("n, values", CONTROLLERS)
-def test_the_controller_step_and_outputs_are_the_compiled_kernels(call, n, values):
+def test_the_controller_step_and_outputs_are_the_compiled_kernels(native_call, n, values):
     P = ControllerParameters(n, **values)
     law = NNHybridLaw(P)
     p = n - 1
     cfg = np.full(K.NATIVE_HEAD + 7 + 4 + 2 * n + n * n, np.nan)
     xc, ref, lam_d = np.full(law.nx, np.nan), np.full((3, p), np.nan), np.full(1, np.nan)
-    assert call(controller_configure, [np.concatenate([P.vector(), [2.5e-4]]), controller_layout(P), cfg, xc, ref,
+    assert native_call(controller_configure, [np.concatenate([P.vector(), [2.5e-4]]), controller_layout(P), cfg, xc, ref,
                                        lam_d]) == PL.START_OK
     rng = np.random.default_rng(n + len(values))
     xc += rng.uniform(-0.5, 0.5, xc.size)                     # W != 0: every term of the law
@@ -80,13 +61,13 @@ def test_the_controller_step_and_outputs_are_the_compiled_kernels(call, n, value
     time = np.array([t])
     state = xc.copy()
     arrays = [cfg, time, state, q, dq, lam, lam_d, ref, outputs, *ext, work]
-    assert call(K.native_outputs, arrays, t, h) == 0
+    assert native_call(K.native_outputs, arrays, t, h) == 0
     if cfg[K.CFG_EXTERNAL]:
         ref = np.array(ext)                                   # what the entry points read
     want = np.full(outputs.size, np.nan)
     assert K.controller_outputs(cfg, t, xc, q, dq, lam, lam_d, ref, want)
     assert outputs.tobytes() == want.tobytes()
-    assert call(K.native_step, arrays, t, h) == 0
+    assert native_call(K.native_step, arrays, t, h) == 0
     assert state.tobytes() == K.controller_advance(cfg, t, xc, h, q, dq, lam, lam_d, ref).tobytes()
     assert time[0] == t + h
 
@@ -98,11 +79,11 @@ PLANTS = [(2, {}), (3, THREE), (2, dict(contact="compliant", surface="circle", q
 
 
 @pytest.mark.parametrize("n, values", PLANTS)
-def test_the_plant_step_and_outputs_are_the_compiled_kernels(call, n, values):
+def test_the_plant_step_and_outputs_are_the_compiled_kernels(native_call, n, values):
     P = PlantParameters(n, **values)
     cfg = np.full(C.NATIVE_HEAD + C.N_CONSTANTS + 7 + 4 + 2 * n + n * n, np.nan)
     x0, info = np.full(2 * n + 1, np.nan), np.full(n + 3, np.nan)
-    assert call(plant_configure, [np.concatenate([P.vector(), [1e-3]]), plant_layout(P), cfg, x0, info]) == PL.START_OK
+    assert native_call(plant_configure, [np.concatenate([P.vector(), [1e-3]]), plant_layout(P), cfg, x0, info]) == PL.START_OK
     nx = int(cfg[C.CFG_NX])
     x = x0[:nx].copy()
     tau, tau_d = np.linspace(2.0, -1.0, n), np.linspace(0.1, 0.3, n)
@@ -113,8 +94,8 @@ def test_the_plant_step_and_outputs_are_the_compiled_kernels(call, n, values):
     state = x.copy()
     arrays = [cfg, time, state, tau, tau_d, outputs, info, work]
     want = np.full(outputs.size, np.nan)
-    assert call(C.native_outputs, arrays, t, h) == C.plant_outputs(cfg, x, tau, tau_d, want)
+    assert native_call(C.native_outputs, arrays, t, h) == C.plant_outputs(cfg, x, tau, tau_d, want)
     assert outputs.tobytes() == want.tobytes()
-    assert call(C.native_step, arrays, t, h) == 0
+    assert native_call(C.native_step, arrays, t, h) == 0
     assert state.tobytes() == C.plant_advance(cfg, t, x, h, tau, tau_d).tobytes()
     assert time[0] == t + h and not np.array_equal(state, x)
