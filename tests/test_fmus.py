@@ -427,6 +427,10 @@ def test_a_step_of_too_many_substeps_is_discarded_and_a_shorter_one_goes_on(dist
      "fmi2SetInteger: TypeError: q[1] (value reference {vr}) is Real, not Integer"),
     (lambda i: i.fmu.setReal([i.vr("Kf")], [3.0]), "fmi2SetReal: TypeError: Kf is a fixed parameter: it can be set "
                                                    "only before fmi2ExitInitializationMode (or after fmi2Reset)"),
+    # a valid reference of the short path (fmu_core.c, realSlots) first: the call still names the bad one
+    (lambda i: i.fmu.getReal([i.vr("tau[1]"), 999999]), "fmi2GetReal: LookupError: value reference 999999: no such variable"),
+    (lambda i: i.fmu.setReal([i.vr("q[1]"), i.vr("tau[1]")], [1.0, 1.0]),
+     "fmi2SetReal: TypeError: tau[1] is an output: it cannot be set"),
 ])
 def test_bad_value_references_are_fmi2Error_with_the_variable_named(dist, capfd, call, message):
     """pythonfmu's own messages were "KeyError: 999999" and "'NoneType' object is not
@@ -447,6 +451,53 @@ def test_a_set_call_with_one_bad_reference_sets_nothing(dist):
     with pytest.raises(FMICallException):
         inst.fmu.setReal([inst.vr("Kf"), inst.vr("tau[1]")], [7.0, 1.0])
     assert inst["Kf"] == 2.0                      # its start value: the valid reference was not set
+    q1 = inst["q[1]"]
+    with pytest.raises(FMICallException):          # an input, as the short path sets it, then an output
+        inst.fmu.setReal([inst.vr("q[1]"), inst.vr("tau[1]")], [q1 + 1.0, 1.0])
+    assert inst["q[1]"] == q1
+    inst.fmu.freeInstance()
+
+
+@pytest.mark.parametrize("fmu", [CTRL, PLANT])
+def test_one_get_of_many_reals_reads_what_the_general_path_reads(dist, fmu):
+    """fmi2GetReal and fmi2SetReal of inputs, outputs and parameters take a short path
+    (``realSlots`` in fmu_core.c: the slots by value reference); a call with any other
+    variable takes the general one. Both read the same doubles, for every Real variable
+    of either FMU, before and after a step that follows a set of every input; and an
+    input set again to a new value gives the outputs of that value, as a new instance set
+    one input at a time does."""
+    inst = Instance(dist / fmu, "short").setup()
+    md = inst.md.modelVariables
+    reals = [v.valueReference for v in md if v.type == "Real" and v.causality != "local"]
+    local = next(v.valueReference for v in md if v.causality == "local" and v.type == "Real"
+                 and v.variability != "constant") if fmu == CTRL else None
+    inputs = [v for v in md if v.causality == "input"]
+
+    def both():
+        short = np.array(inst.fmu.getReal(reals))
+        general = (np.array(inst.fmu.getReal(reals + [local]))[:-1] if local is not None else
+                   np.array([inst.fmu.getReal([vr])[0] for vr in reals]))
+        assert short.tobytes() == general.tobytes()
+        return short
+
+    before = both()
+    u = np.array(inst.fmu.getReal([v.valueReference for v in inputs]))
+    inst.fmu.setReal([v.valueReference for v in inputs], list(u))
+    assert both().tobytes() == before.tobytes()       # the same inputs set again: the same outputs
+    inst.fmu.doStep(0.0, 1e-3)
+    after = both()
+    assert after.tobytes() != before.tobytes()
+    name = inputs[0].name
+    moved = float(u[0]) + 1e-3
+    inst.fmu.setReal([v.valueReference for v in inputs], [moved] + list(u[1:]))
+    one = Instance(dist / fmu, "one").setup()
+    one.fmu.doStep(0.0, 1e-3)
+    one.set(**{name: moved})
+    now = both()
+    assert now.tobytes() == np.array(one.fmu.getReal(reals)).tobytes()
+    outputs = {v.valueReference for v in md if v.causality == "output"}
+    assert any(a != b for vr, a, b in zip(reals, after, now) if vr in outputs)   # recomputed, not kept
+    one.fmu.freeInstance()
     inst.fmu.freeInstance()
 
 

@@ -71,7 +71,15 @@ struct Instance {
     size_t nstrout;
     double cost;               /* seconds per native sub-step (measured, averaged) */
     double *ptrs[CTRL_PTR_COUNT > PLANT_PTR_COUNT ? CTRL_PTR_COUNT : PLANT_PTR_COUNT];
+    /* the Real variables by value reference (realSlots; NULL: the general path only) */
+    const double **rslot;      /* where each one's value is */
+    unsigned char *rkind;      /* RK_NONE .. RK_INPUT */
 };
+
+/* what fmi2GetReal and fmi2SetReal may do with a value reference on their short path:
+ * nothing (another type, a local, or no such variable: the general path says why), read it,
+ * read it once the outputs are computed, or read and set it */
+enum { RK_NONE = 0, RK_READ = 1, RK_OUTPUT = 2, RK_INPUT = 3 };
 
 /* The live snapshots of this library, shared by its instances (an FMU state may be set
  * into another instance of the same FMU), behind a spin lock: the critical sections are
@@ -389,6 +397,39 @@ static void setupPointers(Instance *c)
     }
 }
 
+/*
+ * The Real variables of the table as two arrays by value reference: the slot of each one's
+ * value (P, u, y, or a constant's start; the instance's arrays never move) and what a get or
+ * a set may do with it. With them, fmi2GetReal and fmi2SetReal of the variables a master
+ * exchanges every step (inputs, outputs, parameters) check and copy each value in a few
+ * instructions (core_get, core_set); anything else takes the general path. Only for a table
+ * numbered 0, 1, ... (value reference = index, as native_model.py writes it); else, or out
+ * of memory, the arrays stay NULL and every call takes the general path.
+ */
+static void realSlots(Instance *c)
+{
+    for (int i = 0; i < M->nvars; i++)
+        if (M->vars[i].vr != (unsigned)i) return;
+    c->rslot = (const double **)calloc((size_t)M->nvars + 1, sizeof(double *));
+    c->rkind = (unsigned char *)calloc((size_t)M->nvars + 1, 1);
+    if (!c->rslot || !c->rkind) {
+        free(c->rslot); free(c->rkind);
+        c->rslot = NULL; c->rkind = NULL;
+        return;
+    }
+    for (int i = 0; i < M->nvars; i++) {
+        const Var *v = &M->vars[i];
+        if (v->type != T_REAL) continue;
+        switch (v->role) {
+        case R_PARAM: c->rslot[i] = &c->P[v->index]; c->rkind[i] = RK_READ; break;
+        case R_CONST: c->rslot[i] = &v->start; c->rkind[i] = RK_READ; break;
+        case R_OUTPUT: c->rslot[i] = &c->y[v->index]; c->rkind[i] = RK_OUTPUT; break;
+        case R_INPUT: c->rslot[i] = &c->u[v->index]; c->rkind[i] = RK_INPUT; break;
+        case R_LOCAL: break;    /* the weights: read from the core, which may not exist yet */
+        }
+    }
+}
+
 Instance *core_instantiate(const char *name, const char *token, int fmi, core_logger log, void *env,
                            int loggingOn)
 {
@@ -426,6 +467,7 @@ Instance *core_instantiate(const char *name, const char *token, int fmi, core_lo
         return NULL;
     }
     startValues(c);
+    realSlots(c);
     return c;
 }
 
@@ -451,6 +493,7 @@ void core_free(Instance *c)
     free(c->cats);
     free(c->S); free(c->strout); free(c->P); free(c->u); free(c->y); free(c->x); free(c->cfg);
     free(c->ref); free(c->ext); free(c->lamd); free(c->info); free(c->work); free(c->kwork);
+    free(c->rslot); free(c->rkind);
     free(c->error);
     free(c->name);
     free(c);
@@ -1187,6 +1230,24 @@ int core_get(Instance *c, const char *fn, char kind, const unsigned vr[], size_t
 {
     ALLOW(fn, GET_STATES);
     if (!sizeCheck(c, fn, nvr, vr, values)) return failed(c);
+    if (kind == 'R' && c->rslot) {             /* the short path (realSlots) */
+        size_t i;
+        int outputs = 0;
+        for (i = 0; i < nvr; i++) {
+            unsigned r = vr[i];
+            if (r >= (unsigned)M->nvars || c->rkind[r] == RK_NONE) break;
+            outputs |= c->rkind[r] == RK_OUTPUT;
+        }
+        if (i == nvr) {
+            if (outputs && !c->outputs_valid && refresh(c) != ST_OK) {
+                LOG_ERROR(c, "%s: FloatingPointError: the outputs cannot be computed (see the message before)", fn);
+                return failed(c);
+            }
+            double *out = (double *)values;
+            for (i = 0; i < nvr; i++) out[i] = *c->rslot[vr[i]];
+            return ST_OK;
+        }
+    }
     if (!checkVrs(c, fn, kind, vr, nvr, 0)) return failed(c);
     if (kind == 'S' && nvr > c->nstrout) {
         char **grown = (char **)realloc(c->strout, nvr * sizeof(char *));
@@ -1291,6 +1352,24 @@ int core_set(Instance *c, const char *fn, char kind, const unsigned vr[], size_t
 {
     ALLOW(fn, SET_STATES);
     if (!sizeCheck(c, fn, nvr, vr, values)) return failed(c);
+    if (kind == 'R' && c->rslot) {             /* the short path (realSlots): inputs only */
+        size_t i;
+        for (i = 0; i < nvr; i++) {
+            unsigned r = vr[i];
+            if (r >= (unsigned)M->nvars || c->rkind[r] != RK_INPUT) break;
+        }
+        if (i == nvr) {
+            const double *in = (const double *)values;
+            for (i = 0; i < nvr; i++) {
+                double *slot = (double *)c->rslot[vr[i]], x = in[i];
+                if (*slot != x || isnan(x)) {
+                    *slot = x;
+                    c->outputs_valid = 0;
+                }
+            }
+            return ST_OK;
+        }
+    }
     if (!checkVrs(c, fn, kind, vr, nvr, 1)) return failed(c);
     for (size_t i = 0; i < nvr; i++) {
         const Var *v = findVar(vr[i]);
