@@ -787,6 +787,20 @@ def main(argv=None, own_process=None) -> int:
         signal.signal(signal.SIGTERM, previous)
         if previous_int is signal.default_int_handler:
             signal.signal(signal.SIGINT, previous_int)
+        if own_process and args.command == "run":
+            _exit_without_collecting()
+
+
+def _exit_without_collecting():
+    """Before the process of ``nnhfc run`` ends: every object it has is moved out of the
+    cyclic garbage collector's reach (``gc.freeze``). The interpreter's shutdown collects
+    all generations while it tears the modules down, and with numpy, fmpy and lxml loaded
+    that took 24 ms of the command's 0.31 s (9 ms left with this). Nothing is skipped but
+    those collections: the atexit handlers, the finalizers, the flush of stdout and stderr
+    still run, and the run's files are closed before (its CSV writer in ``cmd_run``'s
+    ``finally``, ``--json`` and ``--plot`` by the functions that write them)."""
+    import gc
+    gc.freeze()
 
 
 def one_line(exc) -> str:

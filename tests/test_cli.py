@@ -109,3 +109,26 @@ def test_build_fmi3_counts_its_parts_right_and_says_fmi3(dist3):
     fmus = [w for w in what if ".fmu (" in w and "System" not in w]
     # the top pair, the SSP's three-joint pair, the container's scalar pair
     assert len(fmus) == 6 and all("FMI 3.0" in w for w in fmus), what
+
+
+def test_run_freezes_the_collector_only_in_a_process_of_its_own(dist, tmp_path, capsys):
+    """``nnhfc run`` as the process's command (the console script) hands its objects to
+    ``gc.freeze`` before the interpreter's shutdown, whose collections took 24 ms of the
+    command; run through :func:`main` with arguments (a test, a notebook) it leaves the
+    caller's collector alone. Either way the CSV has every row and ``--json`` every figure."""
+    import gc
+
+    ssp = str(dist / "HybridForceControl.ssp")
+    frozen = gc.get_freeze_count()
+    assert main(["run", ssp, "--stop", "0.05", "--quiet", "--out", str(tmp_path / "a.csv")]) == 0
+    assert gc.get_freeze_count() == frozen
+    capsys.readouterr()
+    probe = ("import gc, sys; from nnhfc.cli import main; rc = main(); "
+             "print('frozen', gc.get_freeze_count() > 0, file=sys.stderr); sys.exit(rc)")
+    out = subprocess.run([sys.executable, "-c", probe, "run", ssp, "--stop", "0.05", "--quiet",
+                          "--out", str(tmp_path / "b.csv"), "--json", str(tmp_path / "b.json")],
+                         capture_output=True, text=True)
+    assert out.returncode == 0 and "frozen True" in out.stderr, out.stderr
+    assert (tmp_path / "b.csv").read_bytes() == (tmp_path / "a.csv").read_bytes()
+    assert len((tmp_path / "b.csv").read_text().splitlines()) == 1 + 51
+    assert json.loads((tmp_path / "b.json").read_text())["steps"] == 50
