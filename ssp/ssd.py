@@ -14,10 +14,8 @@ import posixpath
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from lxml import etree
-
 from .package import safe_extract
-from .validated import validate_once
+from .validated import parsed_once, validate_once
 
 __all__ = ["SSPError", "Connector", "Connection", "Parameter", "ParameterBinding", "Component",
            "System", "DefaultExperiment", "SystemStructureDescription", "read_ssd", "open_system",
@@ -144,6 +142,7 @@ def _validate(root, xsd, label) -> None:
     element validated before; an SSPError of one line, ``label: ...``, with the schema's
     first complaint."""
     from fmpy.ssp.ssd import validate_tree
+    from lxml import etree
 
     def check():
         try:
@@ -156,11 +155,21 @@ def _validate(root, xsd, label) -> None:
     validate_once(etree.tostring(root), xsd, check)
 
 
-def _parse(path, label):
-    """The root element of the XML file ``path``; an SSPError naming ``label`` if it cannot be read."""
+def _read(path, label) -> bytes:
+    """The bytes of the file ``path``; an SSPError naming ``label`` if it cannot be read."""
     try:
-        return etree.parse(str(path)).getroot()
-    except (OSError, etree.XMLSyntaxError) as exc:
+        return Path(path).read_bytes()
+    except OSError as exc:
+        raise SSPError(f"{label}: cannot read ({exc})") from None
+
+
+def _parse(content: bytes, path, label):
+    """The root element of the XML document ``content`` (the file ``path``, which parse
+    errors name); an SSPError naming ``label`` if it is not well-formed XML."""
+    from lxml import etree
+    try:
+        return etree.fromstring(content, base_url=str(path))
+    except etree.XMLSyntaxError as exc:
         raise SSPError(f"{label}: cannot read ({exc})") from None
 
 
@@ -195,23 +204,70 @@ def _source_path(base: Path, source: str, what: str, allow_external) -> Path:
     return path
 
 
-def _read_binding(elem, base: Path, allow_external=None) -> ParameterBinding:
+def _parameter_set(root) -> list[tuple[str, str, str]]:
+    """``(name, type, value)`` of each parameter of the ``ssv:ParameterSet`` ``root`` (fmpy's
+    reader of it)."""
     from fmpy.ssp.ssd import _get_parameter_set
-    source = elem.get("source")
-    prefix = elem.get("prefix") or ""
+    return [(p.name, p.type, p.value) for p in _get_parameter_set(root).parameters]
+
+
+def _binding_content(elem):
+    """What one ``ssd:ParameterBinding`` element says: ``(source, prefix, parameters)``, the
+    parameters of an inline ``ParameterValues`` (:func:`_parameter_set`), else None."""
+    root = elem.find("ssd:ParameterValues/ssv:ParameterSet", NS)
+    return elem.get("source"), elem.get("prefix") or "", None if root is None else _parameter_set(root)
+
+
+def _ssv_content(content: bytes, path, label):
+    """:func:`_parameter_set` of an ``.ssv`` document, validated (:func:`parsed_once`)."""
+    def parse():
+        root = _parse(content, path, label)
+        _validate(root, "SystemStructureParameterValues.xsd", label)
+        return _parameter_set(root)
+    return parsed_once(content, "ssv parameters", parse)
+
+
+def _read_binding(content, base: Path, allow_external=None) -> ParameterBinding:
+    """The :class:`ParameterBinding` of :func:`_binding_content`'s ``content``: its source's
+    parameters, read (inside ``base`` unless ``allow_external``), or the inline ones."""
+    source, prefix, inline = content
     if source is not None:
         path = _source_path(base, source, "ParameterBinding", allow_external)
         if not path.is_file():
             raise SSPError(f"ParameterBinding source {source!r} not found")
-        root = _parse(path, source)
-        _validate(root, "SystemStructureParameterValues.xsd", source)
+        params = _ssv_content(_read(path, source), path, source)
+    elif inline is None:
+        raise SSPError("ParameterBinding without source or inline ParameterValues")
     else:
-        root = elem.find("ssd:ParameterValues/ssv:ParameterSet", NS)
-        if root is None:
-            raise SSPError("ParameterBinding without source or inline ParameterValues")
-    ps = _get_parameter_set(root)
-    params = [Parameter(p.name, p.type, p.value) for p in ps.parameters]
-    return ParameterBinding(source, prefix, params)
+        params = inline
+    return ParameterBinding(source, prefix, [Parameter(*p) for p in params])
+
+
+def _ssd_content(content: bytes, path, label, validate):
+    """What an ``.ssd`` document says, as plain values, for :func:`read_ssd` to check and
+    resolve (:func:`parsed_once`: a later process with the same bytes reads it back without
+    lxml): its name, the system's name, its components ``(name, source, connectors,
+    bindings)``, connections, system-level bindings (:func:`_binding_content`), the
+    OMSimulator step size and ``DefaultExperiment``'s times, as the document writes them."""
+    def parse():
+        root = _parse(content, path, label)
+        if validate:
+            validate_ssd(root, label)
+        sys_el = root.find("ssd:System", NS)
+        components = [(c.get("name"), c.get("source"),
+                       [(k.get("name"), k.get("kind")) for k in c.findall("ssd:Connectors/ssd:Connector", NS)],
+                       [_binding_content(b) for b in c.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS)])
+                      for c in sys_el.findall("ssd:Elements/ssd:Component", NS)]
+        connections = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"))
+                       for c in sys_el.findall("ssd:Connections/ssd:Connection", NS)]
+        bindings = [_binding_content(b) for b in sys_el.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS)]
+        fsm = sys_el.find(".//oms:FixedStepMaster", NS)
+        de = root.find("ssd:DefaultExperiment", NS)
+        return {"name": root.get("name"), "system": sys_el.get("name"), "components": components,
+                "connections": connections, "bindings": bindings,
+                "step": fsm.get("stepSize") if fsm is not None else None,
+                "experiment": None if de is None else (de.get("startTime"), de.get("stopTime"))}
+    return parsed_once(content, "ssd validated" if validate else "ssd", parse)
 
 
 def read_ssd(ssd_file, base_dir=None, validate=True, label=None, allow_external=None) -> SystemStructureDescription:
@@ -229,30 +285,21 @@ def read_ssd(ssd_file, base_dir=None, validate=True, label=None, allow_external=
     ssd_file = Path(ssd_file)
     label = label or str(ssd_file)
     base = Path(base_dir) if base_dir is not None else ssd_file.parent
-    root = _parse(ssd_file, label)
-    if validate:
-        validate_ssd(root, label)
-    sys_el = root.find("ssd:System", NS)
+    doc = _ssd_content(_read(ssd_file, label), ssd_file, label, validate)
     elements = {}
-    components = sys_el.findall("ssd:Elements/ssd:Component", NS)
-    if len(components) > MAX_COMPONENTS:
-        raise SSPError(f"{label}: {len(components)} components, more than {MAX_COMPONENTS} "
+    if len(doc["components"]) > MAX_COMPONENTS:
+        raise SSPError(f"{label}: {len(doc['components'])} components, more than {MAX_COMPONENTS} "
                        "(each is an FMU instance in memory)")
-    for c in components:
-        source = c.get("source")
-        path = _source_path(base, source, f"{label}: component {c.get('name')}:", allow_external)
+    for name, source, connectors, bindings in doc["components"]:
+        path = _source_path(base, source, f"{label}: component {name}:", allow_external)
         comp = Component(
-            name=c.get("name"), source=source, path=path,
-            connectors=[Connector(k.get("name"), k.get("kind"))
-                        for k in c.findall("ssd:Connectors/ssd:Connector", NS)],
-            parameterBindings=[_read_binding(b, base, allow_external)
-                               for b in c.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS)])
+            name=name, source=source, path=path,
+            connectors=[Connector(*k) for k in connectors],
+            parameterBindings=[_read_binding(b, base, allow_external) for b in bindings])
         if not path.is_file():
             raise SSPError(f"{label}: component {comp.name}: FMU {source!r} not found")
         elements[comp.name] = comp
-    connections = [Connection(c.get("startElement"), c.get("startConnector"),
-                              c.get("endElement"), c.get("endConnector"))
-                   for c in sys_el.findall("ssd:Connections/ssd:Connection", NS)]
+    connections = [Connection(*c) for c in doc["connections"]]
     kinds_of = {name: comp.kinds for name, comp in elements.items()}
     for c in connections:
         where = f"{label}: connection {c.startElement}.{c.startConnector} -> {c.endElement}.{c.endConnector}"
@@ -265,23 +312,18 @@ def read_ssd(ssd_file, base_dir=None, validate=True, label=None, allow_external=
                 raise SSPError(f"{where}: {el} declares no connector {connector!r}")
             if kinds.get(connector) == wrong:
                 raise SSPError(f"{where}: {el}.{connector} is an {wrong} connector")
-    bindings = [_read_binding(b, base, allow_external)
-                for b in sys_el.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS)]
-    step = None
-    fsm = sys_el.find(".//oms:FixedStepMaster", NS)
-    if fsm is not None and fsm.get("stepSize"):
-        step = float(fsm.get("stepSize"))
-    de = root.find("ssd:DefaultExperiment", NS)
+    bindings = [_read_binding(b, base, allow_external) for b in doc["bindings"]]
+    step = float(doc["step"]) if doc["step"] else None
     experiment = DefaultExperiment()
-    if de is not None:
+    if doc["experiment"] is not None:
+        start, stop = doc["experiment"]
         try:
-            experiment = DefaultExperiment(float(de.get("startTime", 0.0)),
-                                           float(de.get("stopTime")) if de.get("stopTime") else None)
+            experiment = DefaultExperiment(float(start if start is not None else 0.0), float(stop) if stop else None)
         except ValueError:
-            raise SSPError(f"{label}: DefaultExperiment startTime = {de.get('startTime')!r}, "
-                           f"stopTime = {de.get('stopTime')!r}: not numbers") from None
-    system = System(sys_el.get("name"), elements, connections, bindings, step)
-    return SystemStructureDescription(root.get("name"), ssd_file, system, experiment)
+            raise SSPError(f"{label}: DefaultExperiment startTime = {start!r}, "
+                           f"stopTime = {stop!r}: not numbers") from None
+    system = System(doc["system"], elements, connections, bindings, step)
+    return SystemStructureDescription(doc["name"], ssd_file, system, experiment)
 
 
 def _members_for(archive, ssd_name):
@@ -290,6 +332,8 @@ def _members_for(archive, ssd_name):
     FMUs for each), or None (all of them) where that cannot be told: a variant, an
     archive or an XML that the reading proper will report on."""
     import zipfile
+
+    from lxml import etree
     try:
         with zipfile.ZipFile(archive) as z:
             root = etree.fromstring(z.read(ssd_name))

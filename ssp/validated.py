@@ -4,8 +4,9 @@ Validating an SSD, an SSV or an FMU's ``modelDescription.xml`` with lxml loads t
 schema's XSD files first: 1–2 ms for an SSD and 2–4 ms for a model description, the
 same work in every process, for documents that do not change between runs. A document
 that validated is remembered by a marker file in the user's cache, named by the hash of
-its bytes, the schema and the versions of fmpy (whose XSDs are used) and of lxml and
-libxml2 (which validate); a document with the same name is validated again.
+its bytes, the schema and the versions of fmpy (whose XSDs are used) and of lxml (its
+etree module's build, which links libxml2 and validates); a document with the same name
+is validated again.
 A marker is written only after a validation passed, so an invalid document is reported
 every time, as it would be without the cache. :func:`parsed_once` keeps what fmpy reads
 of a model description (2-4 ms of parsing an FMU, 0.5-1.5 ms to load again) the same way.
@@ -77,10 +78,26 @@ def cache_folder(name: str) -> Path:
 
 @functools.cache
 def _versions() -> bytes:
-    # the modules' own versions: importlib.metadata takes 10 ms to find a distribution
+    """fmpy's version (its XSDs), lxml's, and the size and time of the lxml.etree extension
+    module that validates and parses (libxml2 is linked into it in lxml's wheels): a key part
+    read without importing lxml.etree (9 ms, most of what a warm ``nnhfc run`` would otherwise
+    import for nothing) or asking importlib.metadata (10 ms to find a distribution). A build
+    of lxml against the system's libxml2 that is upgraded beneath it keeps its key: those
+    documents are validated again only once lxml is."""
+    import importlib.machinery
+
     import fmpy
-    from lxml import etree
-    return f"fmpy {fmpy.__version__} lxml {etree.LXML_VERSION} libxml2 {etree.LIBXML_VERSION}".encode()
+    import lxml
+    folder = os.path.dirname(lxml.__file__)
+    etree = "none"
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:       # the import system's own order
+        try:
+            st = os.stat(os.path.join(folder, "etree" + suffix))
+        except OSError:
+            continue
+        etree = f"{suffix} {st.st_size} {st.st_mtime_ns}"
+        break
+    return f"fmpy {fmpy.__version__} lxml {lxml.__version__} etree {etree}".encode()
 
 
 def _key(*parts: bytes) -> str:
@@ -97,7 +114,7 @@ def _key(*parts: bytes) -> str:
 
 def validate_once(content: bytes, schema: str, validate) -> None:
     """Call ``validate()`` (which raises on an invalid document) unless ``content``
-    validated against ``schema`` before, with these versions of fmpy, lxml and libxml2.
+    validated against ``schema`` before, with these versions of fmpy and lxml (:func:`_versions`).
 
     Parameters
     ----------
@@ -134,7 +151,7 @@ def parsed_once(content: bytes, what: str, parse):
 
     What ``parse`` returns is pickled into the user's cache (:func:`cache_folder`
     ``("parsed")``, only where that is private to the user: a pickle is code), named by the
-    hash of ``content``, ``what`` and the versions of Python, fmpy, lxml and libxml2; it is
+    hash of ``content``, ``what`` and the versions of Python, fmpy and lxml (:func:`_versions`); it is
     written only after ``parse`` returned, so an invalid document is refused every time. The
     :data:`PARSED_KEEP` used last are kept.
     With :data:`VALIDATED_ENV` off, ``parse()`` is called every time.
