@@ -70,6 +70,7 @@ struct Instance {
     char **strout;             /* what the last fmi2GetString returned (valid until the next) */
     size_t nstrout;
     double cost;               /* seconds per native sub-step (measured, averaged) */
+    unsigned long long steps;  /* fmi2DoStep calls that stepped: which ones measure the cost */
     double *ptrs[CTRL_PTR_COUNT > PLANT_PTR_COUNT ? CTRL_PTR_COUNT : PLANT_PTR_COUNT];
     /* the Real variables by value reference (realSlots; NULL: the general path only) */
     const double **rslot;      /* where each one's value is */
@@ -375,6 +376,7 @@ static void startValues(Instance *c)
     free(c->error);
     c->error = NULL;
     c->cost = NATIVE_SUBSTEP_SECONDS;
+    c->steps = 0;
 }
 
 static void setupPointers(Instance *c)
@@ -1133,11 +1135,17 @@ int core_do_step(Instance *c, const char *fn, double t, double h)
         c->state = S_STEP_FAILED;
         return ST_DISCARD;
     }
-    double start = now();
+    /* the cost of a sub-step, averaged: measured in every step of 8 sub-steps or more, and in
+     * the first 8 steps and every 8th of the others (two clock reads were 2.5 % of a step of
+     * one sub-step, about 3 us) */
+    int timed = n >= 8.0 || c->steps < 8 || (c->steps & 7) == 0;
+    c->steps++;
+    double start = timed ? now() : 0.0;
     long long st = M->step(t, h, c->ptrs);
-    double spent = now() - start;
-    double per = spent / n;
-    c->cost = 0.9 * c->cost + 0.1 * fmin(per, 4.0 * c->cost);
+    if (timed) {
+        double per = (now() - start) / n;
+        c->cost = 0.9 * c->cost + 0.1 * fmin(per, 4.0 * c->cost);
+    }
     if (st != 0) {
         reprf(a, sizeof a, t);
         if (M->kind == MODEL_CONTROLLER) {
