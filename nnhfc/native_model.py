@@ -107,10 +107,10 @@ def model_source(ident: str, slave, guid: str) -> str:
         ncfg = NATIVE_HEAD + 7 + 4 + 2 * n + n * n
         nwork = int(controller_work(nx, n, p, N_h))
     else:
-        from plant_models.contact import N_CONSTANTS, NATIVE_HEAD, plant_work
+        from plant_models.contact import config_size, plant_work
         from plant_models.plant import plant_layout as layout_of
         nx = 2 * n + 1
-        ncfg = NATIVE_HEAD + N_CONSTANTS + 7 + 4 + 2 * n + n * n
+        ncfg = int(config_size(n))
         nwork = int(plant_work(n))
     layout = layout_of(params)
 

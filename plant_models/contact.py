@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from .accel import carray, compile_kernels, matrix, native
-from .arm import PlanarArm, arm_joints, arm_parts, friction_of, gravity_of, mass_and_coriolis
+from .arm import ARM_HEAD, PlanarArm, arm_joints, arm_parts, friction_of, gravity_of, mass_and_coriolis
 from .integrators import accept_step, all_finite, rk4_of, rk4_work, step_problem
 from .linalg import solve, solve_into
 from .surfaces import (
@@ -238,11 +238,17 @@ def two_joint_outputs(x, tau, tau_d, k, out, w):
     status = rigid_two_joint(k, x[:1], x[1], tau_d[0], tau_d[1], f)
     if status != OK:
         return status
+    two_joint_outputs_of(f, x, tau, out)
+    return OK
+
+
+def two_joint_outputs_of(f, x, tau, out):
+    """:func:`two_joint_outputs` from the fields ``f`` of :func:`rigid_two_joint` at ``x``:
+    only ``lambda_true`` depends on ``tau`` (R7)."""
     out[0], out[1], out[2], out[3] = x[0], f[0], x[1], f[1]
     out[4] = x[2]
     out[5] = accel_and_lambda(f, tau[0], tau[1])[1]
     out[6], out[7], out[8] = f[4], f[2], f[3]
-    return OK
 
 
 # -- n joints on one surface: the rigid reduced model and the compliant wall as kernels --
@@ -345,6 +351,12 @@ def rigid_state_work(n):
     return 6 * n + 3 + 3 * n * p + 2 * n * n + rigid_terms_work(n)
 
 
+def _rigid_views(w, n):
+    """``q, q', B, h`` (n each) and the tip's ``(x, y, phi)``: the head of
+    :func:`_rigid_at_state`'s work array."""
+    return w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:4 * n], w[4 * n:4 * n + 3]
+
+
 def _rigid_at_state(arm, srf, x, tau_d, w):
     """:func:`rigid_terms_at` at the rigid state ``x = [q1, q1', lambda_m]`` with
     ``q2 = Omega(q1)`` in closed form (R2): ``(status, q, q', X, B, h, tip)``, views of
@@ -352,7 +364,7 @@ def _rigid_at_state(arm, srf, x, tau_d, w):
     n = arm_joints(arm)
     p = n - 1
     q1, dq1 = x[:p], x[p:2 * p]
-    q, dq, B, h, tip = w[:n], w[n:2 * n], w[2 * n:3 * n], w[3 * n:4 * n], w[4 * n:4 * n + 3]
+    q, dq, B, h, tip = _rigid_views(w, n)
     o = 4 * n + 3
     X = matrix(w[o:], p, n)
     o += p * n
@@ -410,11 +422,19 @@ def rigid_outputs(x, tau, tau_d, arm, srf, out, w):
     """The plant FMU's outputs in rigid contact into ``out``: ``[q (n), q' (n), lambda_m,
     lambda_true, phi, x_tip, y_tip]`` (R1-R7); returns the status of :func:`rigid_terms_at`.
     ``w``: :func:`rigid_state_work` doubles."""
-    n = arm_joints(arm)
-    p = n - 1
     status, q, dq, X, B, h, tip = _rigid_at_state(arm, srf, x, tau_d, w)
     if status != OK:
         return status
+    rigid_outputs_of(arm, x, tau, w, out)
+    return OK
+
+
+def rigid_outputs_of(arm, x, tau, w, out):
+    """:func:`rigid_outputs` from the terms :func:`_rigid_at_state` left in ``w`` at ``x``:
+    only ``lambda_true = B (tau - h)`` depends on ``tau`` (R7)."""
+    n = arm_joints(arm)
+    p = n - 1
+    q, dq, B, h, tip = _rigid_views(w, n)
     lam = 0.0
     for j in range(n):
         lam += B[j] * (tau[j] - h[j])
@@ -423,7 +443,6 @@ def rigid_outputs(x, tau, tau_d, arm, srf, out, w):
     out[2 * n] = x[2 * p]
     out[2 * n + 1] = lam
     out[2 * n + 2], out[2 * n + 3], out[2 * n + 4] = tip[2], tip[0], tip[1]
-    return OK
 
 
 def contact_force(k_env, d_env, phi, phi_dot):
@@ -740,9 +759,10 @@ class ForceSensor:
 
 
 compile_kernels(globals(), ["two_joint_constants", "rigid_two_joint", "accel_and_lambda", "sensor_rate",
-                            "rates_of_fields", "two_joint_rates_into", "two_joint_rates", "two_joint_outputs", "rigid_terms_work",
-                            "rigid_terms_at", "rigid_state_work", "_rigid_at_state", "rigid_rates_into",
-                            "rigid_rates", "rigid_outputs", "contact_force", "compliant_terms_work",
+                            "rates_of_fields", "two_joint_rates_into", "two_joint_rates", "two_joint_outputs",
+                            "two_joint_outputs_of", "rigid_terms_work", "rigid_terms_at", "rigid_state_work",
+                            "_rigid_views", "_rigid_at_state", "rigid_rates_into", "rigid_rates", "rigid_outputs", "rigid_outputs_of",
+                            "contact_force", "compliant_terms_work",
                             "compliant_terms", "compliant_work", "_compliant_scratch", "compliant_rates_into",
                             "compliant_rates", "compliant_outputs"])
 _rk4_two_joint = rk4_of(two_joint_rates_into, name="rk4_two_joint_rates")
@@ -772,12 +792,30 @@ def native_config(compliant, n, nx, max_substep, k_env, d_env, T_s, k, srf, arm)
     return np.concatenate([[float(compliant), n, nx, max_substep, k_env, d_env, T_s], k, srf, arm])
 
 
-def plant_work(n):
-    """The doubles of the work array of the plant's step, outputs and diagnosis (the FMU's
-    C layer allocates it once): the step's new state and its RK4 of the rates of any of
-    the three models (the outputs need less)."""
+def config_parts(cfg):
+    """``cfg``'s two-joint constants (:data:`N_CONSTANTS`), surface (7) and arm, as views."""
+    o = NATIVE_HEAD + N_CONSTANTS
+    return cfg[NATIVE_HEAD:o], cfg[o:o + 7], cfg[o + 7:]
+
+
+def config_size(n):
+    """The doubles of :func:`native_config`'s ``cfg`` for ``n`` joints."""
+    return NATIVE_HEAD + N_CONSTANTS + 7 + ARM_HEAD + 2 * n + n * n
+
+
+def step_work(n):
+    """The doubles of the work of the plant's step, outputs and diagnosis: the step's new
+    state and its RK4 of the rates of any of the three models (the outputs need less)."""
     nx = 2 * n + 1
     return nx + rk4_work(nx, max(N_FIELDS, rigid_state_work(n), compliant_work(n)))
+
+
+def plant_work(n):
+    """The doubles of the work array of :func:`native_step`, :func:`native_outputs` and
+    :func:`plant_diagnose` (the FMU's C layer allocates it once, zeroed, and zeroes it
+    whenever it configures the kernels anew): :func:`step_work`, then the outputs' key,
+    ``[1, x (2n + 1), tau_d (n)]`` (:func:`outputs_reusing`)."""
+    return step_work(n) + 1 + 3 * n + 1
 
 
 #: the sizes ``(n, nx)`` that the plant's step and outputs are also compiled for as
@@ -794,7 +832,7 @@ def _sizes(ptrs):
 
 
 def _plant_arrays(ptrs, n, nx):
-    cfg = carray(ptrs[P_CFG], NATIVE_HEAD + N_CONSTANTS + 7 + 4 + 2 * n + n * n)
+    cfg = carray(ptrs[P_CFG], config_size(n))
     return (cfg, carray(ptrs[P_TIME], 1), carray(ptrs[P_STATE], nx), carray(ptrs[P_TAU], n),
             carray(ptrs[P_TAU_D], n), n, carray(ptrs[P_WORK], plant_work(n)))
 
@@ -805,8 +843,7 @@ def plant_advance_into(cfg, t, x, h, tau, tau_d, out, w):
     :func:`advance_compliant_into` (NaN where the state leaves the model). ``cfg``:
     :func:`native_config`; ``w``: :func:`plant_work` doubles."""
     n = tau.size
-    o = NATIVE_HEAD + N_CONSTANTS
-    k, srf, arm = cfg[NATIVE_HEAD:o], cfg[o:o + 7], cfg[o + 7:]
+    k, srf, arm = config_parts(cfg)
     if cfg[CFG_COMPLIANT] != 0.0:
         advance_compliant_into(t, x, h, cfg[CFG_MAX_SUBSTEP], out, w, tau, tau_d, arm, srf, cfg[CFG_K_ENV:CFG_T_S + 1])
     elif n == 2:
@@ -827,8 +864,7 @@ def plant_outputs_into(cfg, x, tau, tau_d, out, w):
     or :func:`compliant_outputs`; their status. ``cfg``: :func:`native_config`; ``w``:
     :func:`plant_work` doubles."""
     n = tau.size
-    o = NATIVE_HEAD + N_CONSTANTS
-    k, srf, arm = cfg[NATIVE_HEAD:o], cfg[o:o + 7], cfg[o + 7:]
+    k, srf, arm = config_parts(cfg)
     if cfg[CFG_COMPLIANT] != 0.0:
         return compliant_outputs(x, tau, tau_d, arm, srf, cfg[CFG_K_ENV:CFG_T_S + 1], out, w)
     if n == 2:
@@ -851,8 +887,7 @@ def plant_rates_checked(t, x, r, w, tau, tau_d, cfg, info):
     not finite, why into ``info``: ``[status, c, q1 (p)]`` out of reach (the closed form's
     ``c``), ``[status, 0, q (n)]`` at a singular ``J2``, ``[status]`` otherwise (R2, R3)."""
     n = int(cfg[CFG_N])
-    o = NATIVE_HEAD + N_CONSTANTS
-    k, srf, arm = cfg[NATIVE_HEAD:o], cfg[o:o + 7], cfg[o + 7:]
+    k, srf, arm = config_parts(cfg)
     if cfg[CFG_COMPLIANT] != 0.0:
         compliant_rates_into(t, x, r, w, tau, tau_d, arm, srf, cfg[CFG_K_ENV:CFG_T_S + 1])
     elif n == 2:
@@ -885,24 +920,67 @@ def plant_diagnose(t, h, ptrs):
     info = carray(ptrs[P_INFO], n + 3)
     info[:] = 0.0
     nx = x.size
-    _rk4_checked(t, x, h, cfg[CFG_MAX_SUBSTEP], work[work.size - nx:], work[:work.size - nx], (tau, tau_d, cfg, info))
+    w = work[:step_work(n)]
+    work[w.size] = 0.0                            # the outputs' key (outputs_reusing): this writes w
+    _rk4_checked(t, x, h, cfg[CFG_MAX_SUBSTEP], w[w.size - nx:], w[:w.size - nx], (tau, tau_d, cfg, info))
     return int(info[0])
+
+
+def outputs_reusing(cfg, x, tau, tau_d, out, w, key):
+    """:func:`plant_outputs_into`, reusing the terms of its last call where the state and
+    ``tau_d`` are those of that call, bit for bit, in ``key`` (``[1, x, tau_d]``: it is
+    written after a call whose terms were computed and were finite; :func:`native_step`
+    and :func:`plant_diagnose` clear it, the C layer zeroes it with every configuration).
+    In rigid contact only ``lambda_true`` depends on ``tau`` (R7), and a master that sets
+    the torques after reading the state asks for the outputs twice a step: the second time
+    costs :func:`two_joint_outputs_of` (or :func:`rigid_outputs_of`), not
+    :func:`rigid_two_joint` again. Compliant contact computes them every time."""
+    n = tau.size
+    nx = x.size
+    rigid = cfg[CFG_COMPLIANT] == 0.0
+    if rigid and key[0] == 1.0 and same_bits(key[1:1 + nx], x) and same_bits(key[1 + nx:1 + nx + n], tau_d):
+        if n == 2:
+            two_joint_outputs_of(w[:N_FIELDS], x, tau, out)
+        else:
+            rigid_outputs_of(config_parts(cfg)[2], x, tau, w, out)
+        return OK
+    key[0] = 0.0
+    status = plant_outputs_into(cfg, x, tau, tau_d, out, w)
+    if status == OK and rigid:
+        for i in range(nx):
+            key[1 + i] = x[i]
+        for i in range(n):
+            key[1 + nx + i] = tau_d[i]
+        key[0] = 1.0
+    return status
+
+
+def same_bits(a, b):
+    """Whether the arrays ``a`` and ``b`` hold the same doubles bit for bit (``-0.0`` is
+    not ``0.0`` here, and a NaN matches nothing)."""
+    for i in range(a.size):
+        if a[i] != b[i] or math.copysign(1.0, a[i]) != math.copysign(1.0, b[i]):
+            return False
+    return True
 
 
 def _step_sized(t, h, ptrs, n, nx):
     """:func:`native_step` for ``n`` joints and ``nx`` states."""
     cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs, n, nx)
+    w = work[:step_work(n)]
+    work[w.size] = 0.0                            # the outputs' key (outputs_reusing): the step writes w
     if step_problem(t, h, time[0], cfg[CFG_MAX_SUBSTEP]):
         return 1
-    new = work[work.size - nx:]
-    plant_advance_into(cfg, t, x, h, tau, tau_d, new, work[:work.size - nx])
+    new = w[w.size - nx:]
+    plant_advance_into(cfg, t, x, h, tau, tau_d, new, w[:w.size - nx])
     return accept_step(new, x, time, t + h)
 
 
 def _outputs_sized(t, h, ptrs, n, nx):
     """:func:`native_outputs` for ``n`` joints and ``nx`` states."""
     cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs, n, nx)
-    return plant_outputs_into(cfg, x, tau, tau_d, carray(ptrs[P_OUTPUTS], 2 * n + 5), work)
+    size = step_work(n)
+    return outputs_reusing(cfg, x, tau, tau_d, carray(ptrs[P_OUTPUTS], 2 * n + 5), work[:size], work[size:])
 
 
 def native_step(t, h, ptrs):
@@ -932,7 +1010,8 @@ def native_outputs(t, h, ptrs):
     return _outputs_sized(t, h, ptrs, n, nx)
 
 
-compile_kernels(globals(), ["plant_work", "_sizes", "_plant_arrays", "_step_sized", "_outputs_sized", "plant_advance_into", "plant_advance",
+compile_kernels(globals(), ["config_parts", "config_size", "step_work", "plant_work", "_sizes", "_plant_arrays", "same_bits",
+                            "outputs_reusing", "_step_sized", "_outputs_sized", "plant_advance_into", "plant_advance",
                             "plant_outputs_into", "plant_outputs", "plant_rates_checked"])
 _rk4_checked = rk4_of(plant_rates_checked)
 native_step = native(native_step)

@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from .accel import carray, compile_kernels, native
-from .arm import ARM_HEAD, PlanarArm, PlanarKinematics, arm_constants_into
+from .arm import PlanarArm, PlanarKinematics, arm_constants_into
 from .contact import (
     CFG_COMPLIANT,
     CFG_D_ENV,
@@ -26,8 +26,6 @@ from .contact import (
     CFG_N,
     CFG_NX,
     CFG_T_S,
-    N_CONSTANTS,
-    NATIVE_HEAD,
     OK,
     SINGULAR,
     CompliantContact,
@@ -35,6 +33,8 @@ from .contact import (
     RigidContact,
     RigidTerms2,
     _rigid_at_state,
+    config_parts,
+    config_size,
     rigid_state_work,
     two_joint_constants,
 )
@@ -252,13 +252,12 @@ def plant_configure(t, h, ptrs):
     info = carray(ptrs[C_INFO], n + 1)
     compliant = P[int(off[_P_CONTACT])] == 1.0
     nx = 2 * n + 1 if compliant else 2 * p + 1
-    cfg = carray(ptrs[C_CFG], NATIVE_HEAD + N_CONSTANTS + 7 + ARM_HEAD + 2 * n + n * n)
+    cfg = carray(ptrs[C_CFG], config_size(n))
     x0 = carray(ptrs[C_STATE], nx)
     cfg[CFG_COMPLIANT], cfg[CFG_N], cfg[CFG_NX] = 1.0 if compliant else 0.0, n, nx
     cfg[CFG_MAX_SUBSTEP] = P[int(lay[LAYOUT_HEAD + nd])]
     cfg[CFG_K_ENV], cfg[CFG_D_ENV], cfg[CFG_T_S] = P[int(off[_P_KENV])], P[int(off[_P_DENV])], P[int(off[_P_TS])]
-    o = NATIVE_HEAD + N_CONSTANTS
-    srf, arm, k = cfg[o:o + 7], cfg[o + 7:], cfg[NATIVE_HEAD:o]
+    k, srf, arm = config_parts(cfg)
     if not surface_into(P[int(off[_P_SURFACE])], P[int(off[_P_WX])], P[int(off[_P_WY])], P[int(off[_P_WNX])],
                         P[int(off[_P_WNY])], P[int(off[_P_CX])], P[int(off[_P_CY])], P[int(off[_P_CR])],
                         P[int(off[_P_BRANCH])], srf):

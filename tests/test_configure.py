@@ -46,7 +46,7 @@ PLANTS = [(2, {}), (2, dict(contact="compliant", surface="circle", q1_start=1.45
 def _plant_call(native_call, P):
     n = P.sizes["n"]
     vec = np.concatenate([P.vector(), [1e-3]])
-    cfg = np.full(C.NATIVE_HEAD + C.N_CONSTANTS + 7 + 4 + 2 * n + n * n, np.nan)
+    cfg = np.full(C.config_size(n), np.nan)
     x0, info = np.full(2 * n + 1, np.nan), np.full(n + 1, np.nan)
     return native_call(plant_configure, [vec, plant_layout(P), cfg, x0, info]), cfg, x0, info
 

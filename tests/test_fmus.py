@@ -458,6 +458,28 @@ def test_a_set_call_with_one_bad_reference_sets_nothing(dist):
     inst.fmu.freeInstance()
 
 
+def test_a_reset_to_another_gravity_gives_the_outputs_of_that_plant(dist):
+    """The plant's outputs keep their terms while the state and ``tau_d`` stay
+    (contact.outputs_reusing); the C layer zeroes the kernels' work with each configuration,
+    so after fmi2Reset and another ``g``, at the same start state and torques, the outputs
+    are the new plant's (a fresh instance's, to the bit), not the terms kept of the old."""
+    names = ["q[1]", "q[2]", "dq[1]", "dq[2]", "lambda[1]", "lambda_true[1]", "phi", "x_tip", "y_tip"]
+    torques = {"tau[1]": 3.0, "tau[2]": -1.5}
+    inst = Instance(dist / PLANT, "g").setup()
+    inst.set(**torques)
+    before = inst.get(names)
+    inst.fmu.reset()
+    inst.setup(g=4.0)
+    inst.set(**torques)
+    after = inst.get(names)
+    fresh = Instance(dist / PLANT, "fresh").setup(g=4.0)
+    fresh.set(**torques)
+    assert np.array(after).tobytes() == np.array(fresh.get(names)).tobytes()
+    assert after[5] != before[5] and after[:5] == before[:5]        # lambda_true moved, the state not
+    fresh.fmu.freeInstance()
+    inst.fmu.freeInstance()
+
+
 @pytest.mark.parametrize("fmu", [CTRL, PLANT])
 def test_one_get_of_many_reals_reads_what_the_general_path_reads(dist, fmu):
     """fmi2GetReal and fmi2SetReal of inputs, outputs and parameters take a short path

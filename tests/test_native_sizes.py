@@ -78,14 +78,19 @@ PLANTS = [(2, {}), (3, THREE), (2, dict(contact="compliant", surface="circle", q
           (4, dict(a=[0.5, 0.5, 0.4, 0.4], m=[1.0, 0.8, 0.6, 0.4], q1_start=[0.3, 0.5, -0.2], wall_x=1.2))]
 
 
-@pytest.mark.parametrize("n, values", PLANTS)
-def test_the_plant_step_and_outputs_are_the_compiled_kernels(native_call, n, values):
+def configured_plant(native_call, n, values):
+    """``(cfg, x0, info)`` of the plant of ``n`` joints and ``values`` from its compiled
+    configuration kernel; ``x0`` of the state's size."""
     P = PlantParameters(n, **values)
-    cfg = np.full(C.NATIVE_HEAD + C.N_CONSTANTS + 7 + 4 + 2 * n + n * n, np.nan)
+    cfg = np.full(C.config_size(n), np.nan)
     x0, info = np.full(2 * n + 1, np.nan), np.full(n + 3, np.nan)
     assert native_call(plant_configure, [np.concatenate([P.vector(), [1e-3]]), plant_layout(P), cfg, x0, info]) == PL.START_OK
-    nx = int(cfg[C.CFG_NX])
-    x = x0[:nx].copy()
+    return cfg, x0[:int(cfg[C.CFG_NX])].copy(), info
+
+
+@pytest.mark.parametrize("n, values", PLANTS)
+def test_the_plant_step_and_outputs_are_the_compiled_kernels(native_call, n, values):
+    cfg, x, info = configured_plant(native_call, n, values)
     tau, tau_d = np.linspace(2.0, -1.0, n), np.linspace(0.1, 0.3, n)
     t, h = 0.5, 1e-3
     outputs = np.full(2 * n + 5, np.nan)
@@ -99,3 +104,41 @@ def test_the_plant_step_and_outputs_are_the_compiled_kernels(native_call, n, val
     assert native_call(C.native_step, arrays, t, h) == 0
     assert state.tobytes() == C.plant_advance(cfg, t, x, h, tau, tau_d).tobytes()
     assert time[0] == t + h and not np.array_equal(state, x)
+
+
+@pytest.mark.parametrize("n, values", PLANTS)
+def test_the_plant_outputs_reuse_their_terms_only_at_the_same_state(native_call, n, values):
+    """``native_outputs`` keeps its terms between two calls at the same state and ``tau_d``
+    (contact.outputs_reusing): a new ``tau`` (what a master sets between its two reads of a
+    step) gives the outputs computed afresh to the bit, and so do a new ``tau_d``, a new
+    state, a zero of the other sign and a step between (which clears the key)."""
+    cfg, state, info = configured_plant(native_call, n, values)
+    tau, tau_d = np.linspace(2.0, -1.0, n), np.zeros(n)
+    outputs, work = np.full(2 * n + 5, np.nan), np.zeros(C.plant_work(n))   # zeroed, as the C layer gives it
+    time = np.array([0.5])
+    arrays = [cfg, time, state, tau, tau_d, outputs, info, work]
+    key = work[C.step_work(n):]
+    rigid = cfg[C.CFG_COMPLIANT] == 0.0
+
+    def check():
+        assert native_call(C.native_outputs, arrays, 0.5, 1e-3) == 0
+        want = np.full(outputs.size, np.nan)
+        assert C.plant_outputs(cfg, state, tau, tau_d, want) == 0
+        assert outputs.tobytes() == want.tobytes()
+        return outputs.copy()
+
+    first = check()
+    assert key[0] == (1.0 if rigid else 0.0)
+    tau[:] = np.linspace(-3.0, 1.5, n)
+    moved = check()
+    assert (moved[2 * n + 1] != first[2 * n + 1]) == rigid  # lambda_true follows tau in rigid contact
+    assert moved[:2 * n + 1].tobytes() == first[:2 * n + 1].tobytes()
+    tau_d[0] = -0.0                                         # the other zero: computed afresh, not taken
+    check()
+    tau_d[:] = np.linspace(0.1, 0.3, n)
+    check()
+    state[-2] += 1e-3                                       # a velocity: the terms of another state
+    check()
+    assert native_call(C.native_step, arrays, 0.5, 1e-3) == 0
+    assert key[0] == 0.0
+    check()

@@ -891,6 +891,9 @@ static int buildCore(Instance *c, char *msg, size_t n)
                 memset(c->x, 0, sizeof(double) * (size_t)((M->N_h + 1) * M->n));
         }
     }
+    /* the kernels' work array starts zeroed with each configuration: what a kernel keeps
+     * there between calls (the plant's outputs_reusing) belongs to one configuration */
+    memset(c->kwork, 0, sizeof(double) * ((size_t)M->nwork + 1));
     setupPointers(c);
     c->has_core = 1;
     c->outputs_valid = 0;
