@@ -25,8 +25,11 @@
 
 #include "ryu_d2s.c"
 
-/* The longest cell: "-2.2250738585072014e-308", 24 bytes. */
+/* The longest cell: "-2.2250738585072014e-308", 24 bytes. A cell writes up to 33 bytes
+ * from its start (repr_double's fixed-size copies): the bytes past it are the next cell's,
+ * and a buffer has NNHFC_SLACK more at its end. */
 #define NNHFC_CELL_MAX 24
+#define NNHFC_SLACK 16
 
 /*
  * The decimal digits of v (below 10^17), most significant first, into end[-n] .. end[-1]
@@ -105,29 +108,28 @@ static int repr_double(const double f, char *const out)
         v = d2d(mantissa, exponent);
     }
 
-    /* the digits, most significant first */
-    char digits[17];
+    /* the digits, most significant first; the bytes after them are copied along and
+     * overwritten (every copy below has a fixed size: no call to memcpy) */
+    char digits[32] = {0};
     const int n = (int)decimalLength17(v.mantissa);
     write_digits(v.mantissa, digits + n);
     const int decpt = n + v.exponent;
 
     if (decpt > -4 && decpt <= 16) {
-        if (decpt <= 0) {                         /* 0.000ddd */
-            *p++ = '0';
-            *p++ = '.';
-            for (int i = 0; i < -decpt; i++) *p++ = '0';
-            memcpy(p, digits, (size_t)n);
+        if (decpt <= 0) {                         /* 0.000ddd: at most three zeros */
+            memcpy(p, "0.000000", 8);
+            p += 2 - decpt;
+            memcpy(p, digits, 24);                /* n <= 17 */
             p += n;
-        } else if (decpt < n) {                   /* dd.ddd */
-            memcpy(p, digits, (size_t)decpt);
+        } else if (decpt < n) {                   /* dd.ddd: decpt <= 16, n - decpt <= 16 */
+            memcpy(p, digits, 16);
+            p[decpt] = '.';
+            memcpy(p + decpt + 1, digits + decpt, 16);
+            p += n + 1;
+        } else {                                  /* ddd00.0: n <= decpt <= 16 */
+            memcpy(p, digits, 16);
+            memset(p + n, '0', 16);
             p += decpt;
-            *p++ = '.';
-            memcpy(p, digits + decpt, (size_t)(n - decpt));
-            p += n - decpt;
-        } else {                                  /* ddd00.0 */
-            memcpy(p, digits, (size_t)n);
-            p += n;
-            for (int i = n; i < decpt; i++) *p++ = '0';
             *p++ = '.';
             *p++ = '0';
         }
@@ -136,7 +138,7 @@ static int repr_double(const double f, char *const out)
     *p++ = digits[0];                             /* d.ddde+XX */
     if (n > 1) {
         *p++ = '.';
-        memcpy(p, digits + 1, (size_t)(n - 1));
+        memcpy(p, digits + 1, 16);
         p += n - 1;
     }
     int e = decpt - 1;
@@ -155,7 +157,7 @@ static int repr_double(const double f, char *const out)
 /* The bytes nnhfc_csv_rows needs at most for rows x cols cells. */
 int64_t nnhfc_csv_capacity(int64_t rows, int64_t cols)
 {
-    return rows * (cols * (NNHFC_CELL_MAX + 1) + 2);
+    return rows * (cols * (NNHFC_CELL_MAX + 1) + 2) + NNHFC_SLACK;
 }
 
 /*
@@ -189,7 +191,7 @@ int64_t nnhfc_repr(double x, char *out)
 /* repr of n doubles, each cell followed by '\n', for tests against Python's repr. */
 int64_t nnhfc_repr_lines(const double *x, int64_t n, char *out, int64_t cap)
 {
-    if (n < 0 || cap < n * (NNHFC_CELL_MAX + 1)) return -1;
+    if (n < 0 || cap < n * (NNHFC_CELL_MAX + 1) + NNHFC_SLACK) return -1;
     char *p = out;
     for (int64_t i = 0; i < n; i++) {
         p += repr_double(x[i], p);

@@ -24,6 +24,9 @@ SOURCE = Path(__file__).parent / "csv_format.c"
 RYU_SOURCE = Path(__file__).parent / "ryu_d2s.c"
 #: bytes of the longest cell ("-2.2250738585072014e-308"), ``NNHFC_CELL_MAX`` in C
 CELL_MAX = 24
+#: bytes an output buffer has past its cells (a cell's fixed-size copies write up to 33 bytes
+#: from its start), ``NNHFC_SLACK`` in C
+SLACK = 16
 
 _lib = None
 _why = None                # why the C formatter is not available (None: not tried, or it is)
@@ -89,7 +92,7 @@ def format_rows(rows, native=True, buffer=None) -> bytes:
     if not rows.flags.c_contiguous:
         rows = np.ascontiguousarray(rows)
     n, m = rows.shape
-    cap = n * (m * (CELL_MAX + 1) + 2)
+    cap = n * (m * (CELL_MAX + 1) + 2) + SLACK
     buf = (buffer or _shared).get(max(cap, 1))
     written = lib.nnhfc_csv_rows(rows.ctypes.data, n, m, m, buf, cap)
     if written < 0:                  # cannot happen: cap is the C side's own bound
@@ -104,7 +107,7 @@ def format_repr(values) -> list[str]:
     if lib is None:
         raise RuntimeError(f"the C formatter is not available: {_why}")
     x = np.ascontiguousarray(values, dtype=np.float64).ravel()
-    cap = len(x) * (CELL_MAX + 1)
+    cap = len(x) * (CELL_MAX + 1) + SLACK
     buf = ctypes.create_string_buffer(max(cap, 1))
     written = lib.nnhfc_repr_lines(x.ctypes.data, len(x), buf, cap)
     return ctypes.string_at(buf, written).decode("ascii").split("\n")[:-1]

@@ -149,6 +149,28 @@ def test_format_rows_is_csv_writer_of_repr():
         format_rows(np.zeros(3))
 
 
+def test_the_longest_cells_stay_inside_the_capacity():
+    """A cell's fixed-size copies write up to 33 bytes from its start (``NNHFC_SLACK`` covers
+    the last): a block of the longest cells, the last of them the one that writes furthest
+    (17 digits, 16 before the point), in a buffer of exactly ``nnhfc_csv_capacity`` bytes,
+    writes the CSV of ``repr`` and not one byte after the capacity."""
+    import ctypes
+
+    lib = csv_format.library()
+    lib.nnhfc_csv_capacity.restype = ctypes.c_int64
+    lib.nnhfc_csv_capacity.argtypes = [ctypes.c_int64, ctypes.c_int64]
+    rows = np.full((3, 4), -2.2250738585072014e-308)            # 24 bytes, the longest
+    rows[-1, -1] = 1234567890123456.7
+    cap = lib.nnhfc_csv_capacity(*rows.shape)
+    assert cap == rows.shape[0] * (rows.shape[1] * (csv_format.CELL_MAX + 1) + 2) + csv_format.SLACK
+    guard = 64
+    buf = ctypes.create_string_buffer(b"\xaa" * (cap + guard), cap + guard)
+    written = lib.nnhfc_csv_rows(rows.ctypes.data, 3, 4, 4, buf, cap)
+    assert buf.raw[:written] == csv_writer_bytes(rows)
+    assert buf.raw[cap:] == b"\xaa" * guard
+    assert lib.nnhfc_csv_rows(rows.ctypes.data, 3, 4, 4, buf, cap - 1) == -1
+
+
 @pytest.mark.parametrize("variant", ["SystemStructure", "IdealSensing", "CompliantWall", "ThreeLinkWall",
                                      "TwoLinkCircle"])
 def test_the_csv_of_every_variant_is_the_repr_one(dist, tmp_path, monkeypatch, variant):
