@@ -50,10 +50,14 @@ CONSTANTS = ("Lambda", "F", "G", "kappa", "Kv", "Kf", "KI", "Kz", "ZB", "N_h", "
 def reference_into(t, offset, A, w, q1d, dq1d, ddq1d):
     """``(q1d, q1d', q1d'')`` of ``q1d = offset + A sin(w t)`` at ``t`` into the arrays (K0)."""
     for i in range(offset.size):
+        # sin and cos of one argument before any store: compiled for glibc, one sincos call
+        # (the same doubles as sin and cos there; a store to q1d could alias w, and reading
+        # w[i] again after it kept the two calls apart)
         Aw = A[i] * w[i]
-        st = math.sin(w[i] * t)
+        wt = w[i] * t
+        st, ct = math.sin(wt), math.cos(wt)
         q1d[i] = offset[i] + A[i] * st
-        dq1d[i] = Aw * math.cos(w[i] * t)
+        dq1d[i] = Aw * ct
         ddq1d[i] = -(Aw * w[i]) * st
 
 
