@@ -31,8 +31,9 @@ A warm-up run of each checkout first writes its bytecode (as ``pip install`` doe
 machine sets ``PYTHONDONTWRITEBYTECODE``, which the engines' processes do not inherit).
 The rounds alternate which checkout goes first; the medians are reported. The goal: the
 project's master (``nnhfc run``'s ``wall_time_s``, loading included) at least 3 times
-faster than the lean loop (loading excluded) in the same run. Prints the table and writes
-JSON.
+faster than the lean loop (loading excluded) in the same run; against a ``--before`` of
+6b5ba78, the issue's other goals too, as figures and as ratios to that commit in the same run
+(:data:`ISSUE_28`). Prints the table and writes JSON.
 """
 
 from __future__ import annotations
@@ -53,6 +54,34 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 TOOLS = Path(os.environ.get("NNHFC_TOOLS", ROOT.parent / "shared" / "tools"))
 SSP, CONTAINER = "HybridForceControl.ssp", "HybridForceControlSystem.fmu"
+
+#: issue 28's figures of 6b5ba78 on this machine (its text: ``wall_time_s`` 0.71 s, the whole
+#: command 2.2-2.8 s, of which the low end, stepping about 10 us a step) and its goals. The
+#: machine runs at speeds up to 2x apart from one minute to the next: against a ``--before``
+#: of 6b5ba78 each goal is also judged as the ratio it asks for (goal / figure), after over
+#: before in the same run, which the speed of the moment does not move
+ISSUE_28 = {"commit": "6b5ba78",
+            "figures": {"wall_time_s": 0.71, "whole_command_s": 2.2, "stepping_us": 10.0},
+            "goals": {"wall_time_s": 0.15, "whole_command_s": 0.6, "stepping_us": 6.0}}
+
+
+def issue_goals(table, commits):
+    """Each goal of :data:`ISSUE_28`: this run's figure after and before, their ratio, the
+    ratio the goal asks for, whether the figure and the ratio meet it, and the figure at the
+    issue's speed (after x the issue's figure / before); None unless ``before`` is 6b5ba78."""
+    if not (commits.get("before") or "").startswith(ISSUE_28["commit"]):
+        return None
+    fig = {"wall_time_s": lambda w: table[w]["nnhfc run"]["wall_s"],
+           "whole_command_s": lambda w: table[w]["nnhfc run"]["process_s"],
+           "stepping_us": lambda w: table[w]["master"]["stepping_us_per_step"]}
+    out = {}
+    for key, goal in ISSUE_28["goals"].items():
+        after, before, figure = fig[key]("after"), fig[key]("before"), ISSUE_28["figures"][key]
+        out[key] = {"after": after, "before": before, "ratio": after / before, "goal": goal,
+                    "goal_ratio": goal / figure, "met": after <= goal, "ratio_met": after / before <= goal / figure,
+                    "at_the_issues_speed": after * figure / before}
+    return out
+
 
 #: each engine's script: prints one line of JSON with its own timings (``wall_s``: loading
 #: included; ``steps``); run with the checkout first on sys.path, in a scratch folder
@@ -195,6 +224,7 @@ def main(argv=None):
                           "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None},
               "date": time.strftime("%Y-%m-%d"), "table": table,
               "master_over_lean_loop": goal,
+              "issue_28_goals": issue_goals(table, {w: _commit(r) for w, r in roots.items()}),
               "notes": "wall_s: loading included (nnhfc run: its wall_time_s; process_s adds the "
                        "interpreter and imports); lean loop: stepping alone; medians of the rounds"}
     print()
@@ -213,6 +243,14 @@ def main(argv=None):
         print(f"{w}: whole nnhfc run command {table[w]['nnhfc run']['process_s']:.3f} s; master stepping "
               f"{table[w]['master']['stepping_us_per_step']:.2f} us/step; nnhfc run is "
               f"{goal[w]:.2f}x the lean loop (goal: 3x)")
+    goals = result["issue_28_goals"]
+    if goals:
+        print(f"issue 28's goals against {ISSUE_28['commit']} in this run (ratio: after / before; "
+              "the goal's: goal / the issue's figure of 6b5ba78):")
+        for key, g in goals.items():
+            print(f"  {key}: {g['after']:.4g} (before {g['before']:.4g}), goal {g['goal']:g}: "
+                  f"{'met' if g['met'] else 'missed'}; ratio {g['ratio']:.3f}, goal's {g['goal_ratio']:.3f}: "
+                  f"{'met' if g['ratio_met'] else 'missed'}; at the issue's speed {g['at_the_issues_speed']:.4g}")
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {a.out}")
