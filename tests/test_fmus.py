@@ -489,7 +489,7 @@ def test_one_get_of_many_reals_reads_what_the_general_path_reads(dist, fmu):
     input set again to a new value gives the outputs of that value, as a new instance set
     one input at a time does."""
     inst = Instance(dist / fmu, "short").setup()
-    md = inst.md.modelVariables
+    md = list(inst.vars.values())
     reals = [v.valueReference for v in md if v.type == "Real" and v.causality != "local"]
     local = next(v.valueReference for v in md if v.causality == "local" and v.type == "Real"
                  and v.variability != "constant") if fmu == CTRL else None
