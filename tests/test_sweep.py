@@ -102,8 +102,10 @@ def test_results_do_not_depend_on_where_they_ran(ssp):
     distributed = pytest.importorskip("distributed")
     kw = dict(steps=[1e-3, 2e-3], stop=0.2, bisect=False, progress=False)
     local = sweep(ssp, **kw)
+    # a port of its own: the scheduler's HTTP server takes 8787 even with no dashboard, where
+    # another scheduler (the other xdist worker's study test) may hold it, and Dask warns
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+                                  dashboard_address=":0") as cluster, distributed.Client(cluster) as client:
         remote = sweep(ssp, dask=client, **kw)
     assert remote["ran_on"].startswith("dask")
     for a, b in zip(local["steps"], remote["steps"]):
