@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from plant_models.accel import carray, compile_kernels, matrix, native
-from plant_models.arm import arm_parts, friction_of, gravity_of, mass_and_coriolis
+from plant_models.arm import ARM_HEAD, arm_parts, friction_of, gravity_of, mass_and_coriolis
 from plant_models.integrators import accept_step, rk4_of, rk4_work, step_problem
 from plant_models.surfaces import (
     chain_J,
@@ -195,10 +195,17 @@ def reference_at(t, ref, external):
     return reference_at_into(t, ref, external, np.empty(p), np.empty(p), np.empty(p))
 
 
+def state_offsets(n, p, N_h):
+    """Where ``V`` and ``z`` start in the controller state ``xc = [vec W, vec V, z]``:
+    ``((N_h + 1) n, (N_h + 1) n + (5p + 1) N_h)``."""
+    sW = (N_h + 1) * n
+    return sW, sW + (5 * p + 1) * N_h
+
+
 def state_size(n, p, m, N_h):
     """The doubles of the controller state ``xc = [vec W, vec V, z]``:
     ``(N_h + 1) n + (5p + 1) N_h + m``."""
-    return (N_h + 1) * n + (5 * p + 1) * N_h + m
+    return state_offsets(n, p, N_h)[1] + m
 
 
 def hidden_units(nx, n, p, m):
@@ -209,8 +216,7 @@ def hidden_units(nx, n, p, m):
 
 
 def _unpack(xc, n, p, N_h):
-    sW = (N_h + 1) * n
-    sWV = sW + (5 * p + 1) * N_h
+    sW, sWV = state_offsets(n, p, N_h)
     return matrix(xc, N_h + 1, n), matrix(xc[sW:sWV], 5 * p + 1, N_h), sWV
 
 
@@ -438,7 +444,8 @@ def computed_torque_outputs(t, xc, q, dq, J, L, lam_m, lam_d, ref, c, arm, srf, 
 
 compile_kernels(globals(), ["reference_into", "reference", "errors_into", "errors", "force_term_into", "force_term",
                             "torque0_into", "torque0", "weight_rates", "frobenius", "reference_at_into",
-                            "reference_at", "state_size", "hidden_units", "_unpack", "law_work", "_law_scratch", "law_rates_into", "law_rates",
+                            "reference_at", "state_offsets", "state_size", "hidden_units", "_unpack", "law_work",
+                            "_law_scratch", "law_rates_into", "law_rates",
                             "_pack_outputs", "law_outputs_into", "law_outputs", "measured_work", "measured_J_L",
                             "exact_work", "exact_model_term", "computed_torque_outputs"])
 _rk4_law = rk4_of(law_rates_into, name="rk4_law_rates")
@@ -466,6 +473,16 @@ def native_config(c, nx, n, p, m, max_substep, computed_torque, srf, arm):
     return np.concatenate([c, [nx, n, p, m, max_substep, float(computed_torque)], srf, arm])
 
 
+def config_size(n):
+    """The doubles of :func:`native_config`'s ``cfg`` for ``n`` joints."""
+    return NATIVE_HEAD + 7 + ARM_HEAD + 2 * n + n * n
+
+
+def config_parts(cfg):
+    """``cfg``'s surface (7) and arm, as views."""
+    return cfg[NATIVE_HEAD:NATIVE_HEAD + 7], cfg[NATIVE_HEAD + 7:]
+
+
 def controller_work(nx, n, p, N_h):
     """The doubles of the work array of the controller's step and outputs (the FMU's C
     layer allocates it once): ``J`` and ``L`` at the measured ``q`` with
@@ -481,7 +498,7 @@ def _native_arrays(ptrs, n, m, N_h):
     ``N_h`` hidden units (every size of the step computed from these three)."""
     p = n - m
     nx = state_size(n, p, m, N_h)
-    cfg = carray(ptrs[P_CFG], NATIVE_HEAD + 7 + 4 + 2 * n + n * n)
+    cfg = carray(ptrs[P_CFG], config_size(n))
     ref = carray(ptrs[P_REF], (3, p))
     if cfg[CFG_EXTERNAL] != 0.0:        # the external reference: its inputs into ref's rows
         r0, r1, r2 = carray(ptrs[P_Q1_REF], p), carray(ptrs[P_DQ1_REF], p), carray(ptrs[P_DDQ1_REF], p)
@@ -511,7 +528,8 @@ def _J_L(cfg, q, p, w):
     J = matrix(w, 1, n)
     L = matrix(w[n:], n, p)
     o = n + n * p
-    regular = measured_J_L(cfg[NATIVE_HEAD + 7:], cfg[NATIVE_HEAD:NATIVE_HEAD + 7], q, J, L, w[o:o + measured_work(n)])
+    srf, arm = config_parts(cfg)
+    regular = measured_J_L(arm, srf, q, J, L, w[o:o + measured_work(n)])
     return regular, J, L, w[o + measured_work(n):]
 
 
@@ -546,8 +564,8 @@ def controller_outputs_into(cfg, t, xc, q, dq, lam, lam_d, ref, out, w):
     if not regular:
         return False
     if cfg[CFG_COMPUTED_TORQUE] != 0.0:
-        return computed_torque_outputs(t, xc, q, dq, J, L, lam, lam_d, ref, cfg[:12],
-                                       cfg[NATIVE_HEAD + 7:], cfg[NATIVE_HEAD:NATIVE_HEAD + 7], out, rest)
+        srf, arm = config_parts(cfg)
+        return computed_torque_outputs(t, xc, q, dq, J, L, lam, lam_d, ref, cfg[:12], arm, srf, out, rest)
     law_outputs_into(t, xc, q[:p], dq[:p], J, L, lam, lam_d, ref, cfg[:12], out, rest)
     return True
 
@@ -609,7 +627,7 @@ def native_outputs(t, h, ptrs):
     return _outputs_sized(t, h, ptrs, n, m, N_h)
 
 
-compile_kernels(globals(), ["controller_work", "_native_arrays", "_sizes", "_J_L", "controller_advance_into",
+compile_kernels(globals(), ["config_size", "config_parts", "controller_work", "_native_arrays", "_sizes", "_J_L", "controller_advance_into",
                             "controller_advance", "controller_outputs_into", "controller_outputs", "_step_sized",
                             "_outputs_sized"])
 native_step = native(native_step)

@@ -279,7 +279,7 @@ class NNHybridLaw:
 
 # -- the controller FMU's configuration and start as a native entry point -----------------
 from plant_models.accel import carray, native  # noqa: E402
-from plant_models.arm import ARM_HEAD, arm_constants_into  # noqa: E402
+from plant_models.arm import arm_constants_into  # noqa: E402
 from plant_models.plant import (  # noqa: E402
     C_CFG,
     C_LAMBDA_D,
@@ -312,8 +312,6 @@ _C_OFFSET, _C_AMPLITUDE, _C_OMEGA, _C_LAMD = _CI["q1_offset"], _CI["q1_amplitude
 _C_M, _C_G, _C_FV, _C_FC, _C_EPS, _C_A = _CI["m"], _CI["g"], _CI["Fv"], _CI["Fc"], _CI["Fc_eps"], _CI["a"]
 _C_SURFACE, _C_WX, _C_WY, _C_WNX, _C_WNY = _CI["surface"], _CI["wall_x"], _CI["wall_y"], _CI["wall_nx"], _CI["wall_ny"]
 _C_CX, _C_CY, _C_CR, _C_BRANCH = _CI["circle_x"], _CI["circle_y"], _CI["circle_R"], _CI["branch"]
-#: the law's constants, the sizes and the flags of kernels.native_config: 12 + 6
-_C_HEAD = kernels.NATIVE_HEAD
 
 
 def controller_configure(t, h, ptrs):
@@ -333,10 +331,9 @@ def controller_configure(t, h, ptrs):
     off = lay[LAYOUT_HEAD:]
     N_h = int(lay[LAYOUT_HEAD + nd + 1])
     p, m = n - 1, 1
-    sW = (N_h + 1) * n
-    sWV = sW + (5 * p + 1) * N_h
-    nx = sWV + m
-    cfg = carray(ptrs[C_CFG], _C_HEAD + 7 + ARM_HEAD + 2 * n + n * n)
+    sW, sWV = kernels.state_offsets(n, p, N_h)
+    nx = kernels.state_size(n, p, m, N_h)
+    cfg = carray(ptrs[C_CFG], kernels.config_size(n))
     xc = carray(ptrs[C_STATE], nx)
     ref, lam_d = carray(ptrs[C_REF], (3, p)), carray(ptrs[C_LAMBDA_D], m)
     for i in range(9):
@@ -347,7 +344,7 @@ def controller_configure(t, h, ptrs):
     cfg[CFG_EXTERNAL] = 1.0 if P[int(off[_C_EXT])] != 0.0 else 0.0
     cfg[CFG_NX], cfg[CFG_N], cfg[CFG_P], cfg[CFG_M] = nx, n, p, m
     cfg[CFG_MAX_SUBSTEP], cfg[CFG_COMPUTED_TORQUE] = P[int(lay[LAYOUT_HEAD + nd])], 1.0 if ct else 0.0
-    srf, arm = cfg[_C_HEAD:_C_HEAD + 7], cfg[_C_HEAD + 7:]
+    srf, arm = kernels.config_parts(cfg)
     if not surface_into(P[int(off[_C_SURFACE])], P[int(off[_C_WX])], P[int(off[_C_WY])], P[int(off[_C_WNX])],
                         P[int(off[_C_WNY])], P[int(off[_C_CX])], P[int(off[_C_CY])], P[int(off[_C_CR])],
                         P[int(off[_C_BRANCH])], srf):

@@ -101,10 +101,10 @@ def model_source(ident: str, slave, guid: str) -> str:
     controller = ident == "NNHybridController"
     N_h = int(params.N_h) if controller else 0
     if controller:
-        from fmu_controller.kernels import NATIVE_HEAD, controller_work, state_size
+        from fmu_controller.kernels import config_size, controller_work, state_size
         from fmu_controller.law import controller_layout as layout_of
         nx = int(state_size(n, p, m, N_h))
-        ncfg = NATIVE_HEAD + 7 + 4 + 2 * n + n * n
+        ncfg = int(config_size(n))
         nwork = int(controller_work(nx, n, p, N_h))
     else:
         from plant_models.contact import config_size, plant_work

@@ -920,10 +920,17 @@ def plant_diagnose(t, h, ptrs):
     info = carray(ptrs[P_INFO], n + 3)
     info[:] = 0.0
     nx = x.size
-    w = work[:step_work(n)]
-    work[w.size] = 0.0                            # the outputs' key (outputs_reusing): this writes w
+    w, key = _work_and_key(work, n)
+    key[0] = 0.0                                  # the outputs' terms (outputs_reusing): this writes w
     _rk4_checked(t, x, h, cfg[CFG_MAX_SUBSTEP], w[w.size - nx:], w[:w.size - nx], (tau, tau_d, cfg, info))
     return int(info[0])
+
+
+def _work_and_key(work, n):
+    """The :func:`plant_work` array as the step's, outputs' and diagnosis' work
+    (:func:`step_work`) and the outputs' key behind it (:func:`outputs_reusing`)."""
+    size = step_work(n)
+    return work[:size], work[size:]
 
 
 def outputs_reusing(cfg, x, tau, tau_d, out, w, key):
@@ -967,8 +974,8 @@ def same_bits(a, b):
 def _step_sized(t, h, ptrs, n, nx):
     """:func:`native_step` for ``n`` joints and ``nx`` states."""
     cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs, n, nx)
-    w = work[:step_work(n)]
-    work[w.size] = 0.0                            # the outputs' key (outputs_reusing): the step writes w
+    w, key = _work_and_key(work, n)
+    key[0] = 0.0                                  # the outputs' terms (outputs_reusing): the step writes w
     if step_problem(t, h, time[0], cfg[CFG_MAX_SUBSTEP]):
         return 1
     new = w[w.size - nx:]
@@ -979,8 +986,8 @@ def _step_sized(t, h, ptrs, n, nx):
 def _outputs_sized(t, h, ptrs, n, nx):
     """:func:`native_outputs` for ``n`` joints and ``nx`` states."""
     cfg, time, x, tau, tau_d, n, work = _plant_arrays(ptrs, n, nx)
-    size = step_work(n)
-    return outputs_reusing(cfg, x, tau, tau_d, carray(ptrs[P_OUTPUTS], 2 * n + 5), work[:size], work[size:])
+    w, key = _work_and_key(work, n)
+    return outputs_reusing(cfg, x, tau, tau_d, carray(ptrs[P_OUTPUTS], 2 * n + 5), w, key)
 
 
 def native_step(t, h, ptrs):
@@ -1010,7 +1017,7 @@ def native_outputs(t, h, ptrs):
     return _outputs_sized(t, h, ptrs, n, nx)
 
 
-compile_kernels(globals(), ["config_parts", "config_size", "step_work", "plant_work", "_sizes", "_plant_arrays", "same_bits",
+compile_kernels(globals(), ["config_parts", "config_size", "step_work", "plant_work", "_sizes", "_plant_arrays", "_work_and_key", "same_bits",
                             "outputs_reusing", "_step_sized", "_outputs_sized", "plant_advance_into", "plant_advance",
                             "plant_outputs_into", "plant_outputs", "plant_rates_checked"])
 _rk4_checked = rk4_of(plant_rates_checked)

@@ -26,7 +26,7 @@ def test_controller_configure_is_the_adapters(native_call, n, values):
     P = ControllerParameters(n, **values)
     law = NNHybridLaw(P)
     vec = np.concatenate([P.vector(), [2.5e-4]])
-    cfg = np.full(K.NATIVE_HEAD + 7 + 4 + 2 * n + n * n, np.nan)
+    cfg = np.full(K.config_size(n), np.nan)
     xc, ref, lamd = np.full(law.nx, np.nan), np.full((3, n - 1), np.nan), np.full(1, np.nan)
     assert native_call(controller_configure, [vec, controller_layout(P), cfg, xc, ref, lamd]) == PL.START_OK
     kin = law.kin

@@ -46,7 +46,7 @@ def test_the_controller_step_and_outputs_are_the_compiled_kernels(native_call, n
     P = ControllerParameters(n, **values)
     law = NNHybridLaw(P)
     p = n - 1
-    cfg = np.full(K.NATIVE_HEAD + 7 + 4 + 2 * n + n * n, np.nan)
+    cfg = np.full(K.config_size(n), np.nan)
     xc, ref, lam_d = np.full(law.nx, np.nan), np.full((3, p), np.nan), np.full(1, np.nan)
     assert native_call(controller_configure, [np.concatenate([P.vector(), [2.5e-4]]), controller_layout(P), cfg, xc, ref,
                                        lam_d]) == PL.START_OK

@@ -1237,6 +1237,23 @@ static int sizeCheck(Instance *c, const char *fn, size_t nvr, const void *vr, co
     return 1;
 }
 
+/* the outputs computed for a get, or its error (refresh logged why): 1 if they are */
+static int outputsFor(Instance *c, const char *fn)
+{
+    if (c->outputs_valid || refresh(c) == ST_OK) return 1;
+    LOG_ERROR(c, "%s: FloatingPointError: the outputs cannot be computed (see the message before)", fn);
+    return 0;
+}
+
+/* an input set: the outputs computed at the old value are stale (a NaN always counts as new) */
+static void setInput(Instance *c, double *slot, double x)
+{
+    if (*slot != x || isnan(x)) {
+        *slot = x;
+        c->outputs_valid = 0;
+    }
+}
+
 int core_get(Instance *c, const char *fn, char kind, const unsigned vr[], size_t nvr, void *values)
 {
     ALLOW(fn, GET_STATES);
@@ -1250,10 +1267,7 @@ int core_get(Instance *c, const char *fn, char kind, const unsigned vr[], size_t
             outputs |= c->rkind[r] == RK_OUTPUT;
         }
         if (i == nvr) {
-            if (outputs && !c->outputs_valid && refresh(c) != ST_OK) {
-                LOG_ERROR(c, "%s: FloatingPointError: the outputs cannot be computed (see the message before)", fn);
-                return failed(c);
-            }
+            if (outputs && !outputsFor(c, fn)) return failed(c);
             double *out = (double *)values;
             for (i = 0; i < nvr; i++) out[i] = *c->rslot[vr[i]];
             return ST_OK;
@@ -1276,10 +1290,7 @@ int core_get(Instance *c, const char *fn, char kind, const unsigned vr[], size_t
         case R_INPUT: x = c->u[v->index]; break;
         case R_CONST: x = v->start; break;
         case R_OUTPUT:
-            if (!c->outputs_valid && refresh(c) != ST_OK) {
-                LOG_ERROR(c, "%s: FloatingPointError: the outputs cannot be computed (see the message before)", fn);
-                return failed(c);
-            }
+            if (!outputsFor(c, fn)) return failed(c);
             x = c->y[v->index];
             break;
         case R_LOCAL: {
@@ -1371,13 +1382,7 @@ int core_set(Instance *c, const char *fn, char kind, const unsigned vr[], size_t
         }
         if (i == nvr) {
             const double *in = (const double *)values;
-            for (i = 0; i < nvr; i++) {
-                double *slot = (double *)c->rslot[vr[i]], x = in[i];
-                if (*slot != x || isnan(x)) {
-                    *slot = x;
-                    c->outputs_valid = 0;
-                }
-            }
+            for (i = 0; i < nvr; i++) setInput(c, (double *)c->rslot[vr[i]], in[i]);
             return ST_OK;
         }
     }
@@ -1389,10 +1394,7 @@ int core_set(Instance *c, const char *fn, char kind, const unsigned vr[], size_t
         else if (kind == 'I') x = ((const int *)values)[i];
         else if (kind == 'B') x = ((const int *)values)[i] != 0;
         if (v->role == R_INPUT) {
-            if (c->u[v->index] != x || isnan(x)) {
-                c->u[v->index] = x;
-                c->outputs_valid = 0;
-            }
+            setInput(c, &c->u[v->index], x);
             continue;
         }
         if (kind == 'S') {
